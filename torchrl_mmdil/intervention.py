@@ -1,0 +1,149 @@
+"""The collector transform: ask the oracle where the state is unfamiliar, take over where the learner errs.
+
+The MMD-IL rule (Kim & Pineau 2013, Algorithm 1), for every state s of the batch:
+
+    queried    = MMD(s, D_{k*}) > alpha              (alpha = 0: the oracle watches every step)
+    intervened = queried and ||pi*(s) - a_learn||_p > gamma     (p = 1 in the paper)
+    executed   = pi*(s) where intervened, a_learn elsewhere;  labels = the intervened (s, pi*(s))
+
+DAgger's labelling is the same transform with ``beta`` set: every step is queried and labelled, and the
+executed action is the oracle's with probability beta (per step), the learner's otherwise.
+
+Where it sits: after the policy, ``TensorDictSequential(policy, OracleIntervention(...))``, passed to a
+torchrl collector as its policy. The oracle therefore runs where the policy runs: in the collector's
+process for ``Collector`` (over one env or a batched ``SerialEnv``/``ParallelEnv``: one oracle call per
+step for all envs), and inside each worker process for ``MultiSyncCollector`` / ``MultiaSyncCollector``
+(the oracle must then be picklable, and the labels come back with the batch).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.envs.transforms import Transform
+
+from .policy import EXPERT, LEARNER_ACTION, MMD, call_on_observation
+
+__all__ = ["OracleIntervention", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED"]
+
+ORACLE_ACTION = ("mmdil", "oracle_action")
+QUERIED = ("mmdil", "queried")
+INTERVENED = ("mmdil", "intervened")
+LABELLED = ("mmdil", "labelled")
+
+
+class OracleIntervention(Transform):
+    """The alpha/gamma gate of MMD-IL (or DAgger's beta-mixture) as a policy-chain transform.
+
+    Args:
+        oracle: a TensorDictModule reading ``observation_key`` and writing ``action_key``, or a callable
+            ``observation [N, d] -> action [N, k]``. It is only called on the queried rows.
+        alpha: query threshold on ``("mmdil", "mmd")`` (written by ``MMDMixturePolicy``); 0 queries every
+            step and then needs no MMD key.
+        gamma: mistake threshold on ``||a* - a_learn||_norm``.
+        norm: the order p of the mistake norm (1 as in the paper; 2, ``math.inf``, ...).
+        beta: ``None`` for MMD-IL. A number in [0, 1] switches to DAgger: query and label every step,
+            execute the oracle's action with probability beta. Can be changed between iterations.
+        generator: the ``torch.Generator`` of the beta coin flips (seed it for reproducible runs).
+
+    Keys written (DESIGN §4): the executed action under ``action_key``; ``("mmdil","learner_action")``,
+    ``("mmdil","oracle_action")`` (NaN where not queried), ``("mmdil","queried")``,
+    ``("mmdil","intervened")`` (the oracle's action was executed), ``("mmdil","labelled")`` (the pair
+    goes to the dataset: == intervened for MMD-IL, == queried for DAgger), and, when the policy is not an
+    ``MMDMixturePolicy``, ``("mmdil","expert")`` = 0 and ``("mmdil","mmd")`` = NaN.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> gate = OracleIntervention(lambda obs: torch.ones(obs.shape[0], 1), alpha=0.0, gamma=0.5)
+        >>> td = TensorDict(observation=torch.zeros(2, 3), action=torch.tensor([[0.9], [0.0]]), batch_size=[2])
+        >>> gate(td)["action"].squeeze(-1).tolist(), td["mmdil", "intervened"].tolist()
+        ([0.8999999761581421, 1.0], [False, True])
+    """
+
+    def __init__(self, oracle: Callable, alpha: float = 0.0, gamma: float = 0.0, norm: float = 1,
+                 beta: float | None = None, observation_key: NestedKey = "observation",
+                 action_key: NestedKey = "action", generator: torch.Generator | None = None) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        if oracle is None or not callable(oracle):
+            raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
+        _check_nonneg("alpha", alpha)
+        _check_nonneg("gamma", gamma)
+        if not (isinstance(norm, (int, float)) and norm > 0):
+            raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
+        self.oracle = oracle
+        self.alpha, self.gamma, self.norm = float(alpha), float(gamma), float(norm)
+        self.beta = beta
+        self.observation_key, self.action_key = observation_key, action_key
+        self.generator = generator
+
+    @property
+    def beta(self) -> float | None:
+        return self._beta
+
+    @beta.setter
+    def beta(self, value: float | None) -> None:
+        if value is not None and not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+            raise ValueError(f"beta must be None or in [0, 1], got {value!r}")
+        self._beta = None if value is None else float(value)
+
+    @classmethod
+    def dagger(cls, oracle: Callable, beta: float = 0.0, **kwargs) -> "OracleIntervention":
+        """DAgger's labelling: every step queried and labelled, oracle executed with probability beta."""
+        return cls(oracle, alpha=0.0, beta=beta, **kwargs)
+
+    def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        if self.beta is not None or self.alpha == 0.0:
+            return torch.ones(batch, dtype=torch.bool, device=device)
+        mmd = td.get(MMD, None)
+        if mmd is None:
+            raise KeyError(f"alpha={self.alpha} > 0 needs {MMD} from an MMDMixturePolicy placed before the transform")
+        return mmd > self.alpha
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.observation_key)
+        learner = tensordict.get(self.action_key)
+        batch = obs.shape[:-1]
+        device = obs.device
+        queried = self._query_mask(tensordict, batch, device)
+        oracle_action = torch.full_like(learner, float("nan"))
+        flat_q = queried.reshape(-1)
+        rows = flat_q.nonzero().squeeze(-1)
+        if rows.numel():
+            a_star = call_on_observation(self.oracle, obs.reshape(-1, obs.shape[-1])[rows], self.observation_key, self.action_key)
+            oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.dtype)
+        if self.beta is None:
+            err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
+            intervened = queried & (err > self.gamma)  # NaN (not queried) compares False
+            labelled = intervened
+        else:
+            coin = torch.rand(batch, generator=self.generator, device="cpu" if self.generator is None else self.generator.device)
+            intervened = queried & (coin.to(device) < self.beta)
+            labelled = queried
+        executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)
+        tensordict.set(LEARNER_ACTION, learner.clone())
+        tensordict.set(self.action_key, executed)
+        tensordict.set(ORACLE_ACTION, oracle_action)
+        tensordict.set(QUERIED, queried)
+        tensordict.set(INTERVENED, intervened)
+        tensordict.set(LABELLED, labelled)
+        if tensordict.get(EXPERT, None) is None:
+            tensordict.set(EXPERT, torch.zeros(batch, dtype=torch.long, device=device))
+        if tensordict.get(MMD, None) is None:
+            tensordict.set(MMD, torch.full(batch, float("nan"), device=device))
+        return tensordict
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:  # appended to an env: not its place
+        raise RuntimeError("OracleIntervention belongs in the policy chain: TensorDictSequential(policy, OracleIntervention(...))")
+
+    def __repr__(self) -> str:
+        mode = f"beta={self.beta}" if self.beta is not None else f"alpha={self.alpha}, gamma={self.gamma}, norm={self.norm}"
+        return f"{type(self).__name__}({mode})"
+
+
+def _check_nonneg(name: str, value) -> None:
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0) and value != math.inf:
+        raise ValueError(f"{name} must be a number >= 0, got {value!r}")

@@ -1,0 +1,122 @@
+"""The mixture-of-experts policy: every state goes to the expert whose dataset is closest in MMD."""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import nn
+
+from .mmd import MMDIndex
+
+__all__ = ["MMDMixturePolicy", "LEARNER_ACTION", "EXPERT", "MMD"]
+
+LEARNER_ACTION = ("mmdil", "learner_action")
+EXPERT = ("mmdil", "expert")
+MMD = ("mmdil", "mmd")
+
+
+def call_on_observation(fn, observation: torch.Tensor, observation_key: NestedKey, action_key: NestedKey) -> torch.Tensor:
+    """Run a TensorDictModule (reading ``observation_key``, writing ``action_key``) or a plain callable
+    ``observation -> action`` on a batch of observations ``[N, d]``."""
+    if isinstance(fn, TensorDictModuleBase):
+        td = TensorDict({observation_key: observation}, batch_size=observation.shape[:1], device=observation.device)
+        return fn(td)[action_key]
+    return torch.as_tensor(fn(observation), device=observation.device)
+
+
+class MMDMixturePolicy(TensorDictModuleBase):
+    """pi_MMD: route each state to ``argmin_k MMD(s, D_k)`` and run expert k on it.
+
+    Each expert runs once per call, on the rows routed to it. Writes the executed-action key, the same
+    action under ``("mmdil", "learner_action")``, the expert index under ``("mmdil", "expert")`` and
+    ``MMD(s, D_{k*})`` under ``("mmdil", "mmd")``.
+
+    Args:
+        experts: one module per partition of ``index``: TensorDictModules reading ``observation_key`` and
+            writing ``action_key`` (what the learners return), or callables ``observation -> action``.
+        index: the ``MMDIndex`` over the experts' datasets (expert k was trained on partition k).
+
+    Example:
+        >>> import torch
+        >>> from torchrl_mmdil import MMDIndex, DecisionTreeLearner
+        >>> from tensordict import TensorDict
+        >>> index = MMDIndex(); x0, x1 = torch.randn(40, 2), torch.randn(40, 2) + 4
+        >>> _ = index.add_partition(x0); _ = index.add_partition(x1)
+        >>> learner = DecisionTreeLearner(max_depth=2)
+        >>> experts = [learner.fit(x0, torch.zeros(40, 1)), learner.fit(x1, torch.ones(40, 1))]
+        >>> policy = MMDMixturePolicy(experts, index)
+        >>> td = policy(TensorDict(observation=torch.tensor([[0.0, 0.0], [4.0, 4.0]]), batch_size=[2]))
+        >>> td["mmdil", "expert"].tolist(), td["action"].squeeze(-1).tolist()
+        ([0, 1], [0.0, 1.0])
+    """
+
+    def __init__(self, experts: Sequence[Callable], index: MMDIndex, observation_key: NestedKey = "observation",
+                 action_key: NestedKey = "action") -> None:
+        super().__init__()
+        experts = list(experts)
+        if not experts:
+            raise ValueError("experts is empty: the mixture needs at least one expert")
+        if len(experts) != index.num_partitions:
+            raise ValueError(f"experts has {len(experts)} entries but index has {index.num_partitions} partitions")
+        self.experts = nn.ModuleList([e if isinstance(e, nn.Module) else _Callable(e) for e in experts])
+        self.index = index
+        self.observation_key, self.action_key = observation_key, action_key
+        self.in_keys = [observation_key]
+        self.out_keys = [action_key, LEARNER_ACTION, EXPERT, MMD]
+
+    @property
+    def num_experts(self) -> int:
+        return len(self.experts)
+
+    def add_expert(self, expert: Callable) -> None:
+        """Append the expert trained on the index's newest partition."""
+        if self.index.num_partitions != len(self.experts) + 1:
+            raise ValueError(f"add the expert's partition to the index first ({self.index.num_partitions} partitions, {len(self.experts)} experts)")
+        self.experts.append(expert if isinstance(expert, nn.Module) else _Callable(expert))
+
+    def route(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(k*, MMD(s, D_{k*}))`` for ``[*B, d]`` observations."""
+        mmd = self.index.index(observation)
+        best, k = mmd.min(-1)
+        return k, best
+
+    def act(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        batch = observation.shape[:-1]
+        flat = observation.reshape(-1, observation.shape[-1])
+        k, best = self.route(flat)
+        action = None
+        for e, expert in enumerate(self.experts):  # a loop over experts, each run once on its own rows
+            rows = (k == e).nonzero().squeeze(-1)
+            if rows.numel() == 0:
+                continue
+            a = call_on_observation(expert, flat[rows], self.observation_key, self.action_key)
+            if action is None:
+                action = a.new_full((flat.shape[0], a.shape[-1]), float("nan"))
+            action[rows] = a.to(action.dtype)
+        if action is None:  # empty batch: ask expert 0 for the action width
+            action = call_on_observation(self.experts[0], flat[:0], self.observation_key, self.action_key)
+        return action.reshape(*batch, -1), k.reshape(batch), best.reshape(batch)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action, k, best = self.act(tensordict.get(self.observation_key))
+        tensordict.set(self.action_key, action)
+        tensordict.set(LEARNER_ACTION, action.clone())
+        tensordict.set(EXPERT, k)
+        tensordict.set(MMD, best)
+        return tensordict
+
+    def prefix(self, k: int) -> "MMDMixturePolicy":
+        """The mixture of the first ``k`` experts (the policy as it was after they were trained)."""
+        return MMDMixturePolicy(list(self.experts[:k]), self.index.prefix(k), self.observation_key, self.action_key)
+
+
+class _Callable(nn.Module):
+    def __init__(self, fn: Callable) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.fn(observation)
