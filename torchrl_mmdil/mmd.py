@@ -29,13 +29,16 @@ def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch
 
 
 def median_heuristic(
-    x: torch.Tensor, max_pairs: int = _MEDIAN_MAX_PAIRS, generator: torch.Generator | None = None
+    x: torch.Tensor, max_pairs: int = _MEDIAN_MAX_PAIRS, generator: torch.Generator | None = None,
+    min_distance: float = 1e-3,
 ) -> float:
-    """Median Euclidean distance between distinct points of ``x`` ``[n, d]``.
+    """Median Euclidean distance between pairs of points of ``x`` ``[n, d]``, near-duplicates ignored.
 
     All ``n(n-1)/2`` pairs are used when there are at most ``max_pairs`` of them, otherwise ``max_pairs``
-    random pairs ``(i, j), i != j`` drawn with ``generator``. Falls back to the mean non-zero distance,
-    then to 1.0, when the median is zero (many duplicate points).
+    random pairs ``(i, j), i != j`` drawn with ``generator``. Pairs closer than ``min_distance`` are left
+    out: a demonstration that holds a set-point (the car at 7 m/s for 85 of 100 steps) is mostly repeated
+    states, and their ~0 distances would otherwise make the median, hence the bandwidth, vanish.
+    Returns 1.0 when no pair is left.
     """
     n = x.shape[0]
     if n < 2:
@@ -48,11 +51,8 @@ def median_heuristic(
         j = torch.randint(0, n - 1, (max_pairs,), generator=generator, device="cpu").to(x.device)
         j = j + (j >= i).long()  # j != i, uniform over the others
     dist = (x[i] - x[j]).norm(dim=-1)
-    med = dist.median().item()
-    if med > 0:
-        return med
-    nz = dist[dist > 0]
-    return nz.mean().item() if nz.numel() else 1.0
+    dist = dist[dist > min_distance]
+    return dist.median().item() if dist.numel() else 1.0
 
 
 def _check_states(states: torch.Tensor, name: str, dim: int | None) -> torch.Tensor:
@@ -73,7 +73,8 @@ class MMDIndex:
     Args:
         bandwidth: the kernel's sigma in *standardised* units; ``None`` (default) is the median heuristic:
             the median distance between pairs of standardised points of the first partition (all pairs up
-            to 20,000, else 20,000 random pairs from ``seed``), times ``bandwidth_scale``.
+            to 20,000, else 20,000 random pairs from ``seed``; near-duplicate pairs closer than 1e-3 left
+            out, see :func:`median_heuristic`), times ``bandwidth_scale``.
         bandwidth_scale: multiplies the bandwidth (heuristic or given).
         method: ``"exact"`` (one pass over all data per query batch), ``"nystrom"`` (``num_landmarks``
             landmarks drawn across partitions; cross term approximated, self terms exact; per-query cost

@@ -59,7 +59,7 @@ class PartitionedReplayBuffer:
             if key not in data.keys(include_nested=True):
                 raise ValueError(f"data has no {name} {key!r}")
         data = data.select(self.observation_key, self.action_key).reshape(-1)
-        if data.numel() == 0:
+        if data.shape[0] == 0:
             raise ValueError("data is empty: a partition needs at least one point")
         act = data[self.action_key]
         if not torch.isfinite(act).all():
@@ -81,7 +81,7 @@ class PartitionedReplayBuffer:
         """Store ``data`` (any batch shape, flattened) as a new dataset D_K; returns K."""
         data = self._check(data)
         self.index.add_partition(data[self.observation_key])  # validates the states first
-        rb = self._new_buffer(2 * data.numel())
+        rb = self._new_buffer(2 * data.shape[0])
         rb.extend(data.clone())
         self.buffers.append(rb)
         return len(self.buffers) - 1
@@ -94,8 +94,8 @@ class PartitionedReplayBuffer:
         self.index.extend_partition(partition, data[self.observation_key])
         rb = self.buffers[partition]
         cap = rb.storage.max_size
-        if len(rb) + data.numel() > cap:
-            bigger = self._new_buffer(2 * (len(rb) + data.numel()))
+        if len(rb) + data.shape[0] > cap:
+            bigger = self._new_buffer(2 * (len(rb) + data.shape[0]))
             bigger.extend(rb[:])
             self.buffers[partition] = rb = bigger
         rb.extend(data.clone())
@@ -179,4 +179,5 @@ def as_pairs(observations: torch.Tensor, actions: torch.Tensor, observation_key:
     if observations.shape[:-1] != actions.shape[:-1]:
         raise ValueError(f"observations {tuple(observations.shape)} and actions {tuple(actions.shape)} disagree on the batch shape")
     n = observations.shape[:-1].numel()
-    return TensorDict({observation_key: observations.reshape(n, -1), action_key: actions.reshape(n, -1)}, batch_size=[n])
+    return TensorDict({observation_key: observations.reshape(n, observations.shape[-1]),
+                       action_key: actions.reshape(n, actions.shape[-1])}, batch_size=[n])

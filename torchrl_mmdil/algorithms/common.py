@@ -59,7 +59,8 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
         raise ValueError(f"frames must be >= 1, got {frames!r}")
     if seed is not None:
         env.set_seed(int(seed))
-    collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=int(frames))
+    collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=int(frames),
+                          auto_register_policy_transforms=False)
     try:
         batch = next(iter(collector)).clone()
     finally:
@@ -77,7 +78,7 @@ def labelled_pairs(batch: TensorDictBase, observation_key: NestedKey, action_key
 
 def counts(batch: TensorDictBase) -> dict:
     return {"queries": int(batch.get(QUERIED).sum()), "labels": int(batch.get(LABELLED).sum()),
-            "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.numel()}
+            "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.batch_size.numel()}
 
 
 def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int | None = None,
@@ -85,7 +86,7 @@ def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int
     """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs."""
     batch = collect(env, as_module(oracle, observation_key, action_key), frames, seed).reshape(-1)
     return TensorDict({observation_key: batch.get(observation_key), action_key: batch.get(action_key)},
-                      batch_size=[batch.numel()])
+                      batch_size=[batch.shape[0]])
 
 
 @torch.no_grad()

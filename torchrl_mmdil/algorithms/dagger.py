@@ -69,7 +69,7 @@ class DAgger:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
         if demonstrations is None:
             demonstrations = oracle_demonstrations(self.env, self.oracle, demonstration_frames or self.frames_per_iteration,
-                                                   self.seed - 1, self.observation_key, self.action_key)
+                                                   self.seed, self.observation_key, self.action_key)
         self.buffer.add_partition(demonstrations)
         self.policy = self._fit_all()
         n0 = self.buffer.sizes[0]

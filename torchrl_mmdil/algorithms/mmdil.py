@@ -66,13 +66,13 @@ class MMDIL:
         """Run N iterations; returns N + 1 records (record 0: the demonstration D_0 and pi_0).
 
         ``demonstrations``: D* as a TensorDict of (observation, action); if None, the oracle drives
-        ``demonstration_frames`` (default ``frames_per_iteration``) steps with env seed ``seed - 1``.
+        ``demonstration_frames`` (default ``frames_per_iteration``) steps with env seed ``seed``.
         """
         if int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
         if demonstrations is None:
             demonstrations = oracle_demonstrations(self.env, self.oracle, demonstration_frames or self.frames_per_iteration,
-                                                   self.seed - 1, self.observation_key, self.action_key)
+                                                   self.seed, self.observation_key, self.action_key)
         # D_0 <- D*;  pi_0 <- Train(D_0)
         self.buffer.add_partition(demonstrations)
         self.policy = MMDMixturePolicy([self._train_expert(self.buffer[0])], self.buffer.index,
@@ -85,7 +85,7 @@ class MMDIL:
             # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
             batch = collect(self.env, chain, self.frames_per_iteration, self.seed + i)
             new = labelled_pairs(batch, self.observation_key, self.action_key)
-            if new.numel():  # an iteration with no intervention adds no dataset and no expert
+            if new.shape[0]:  # an iteration with no intervention adds no dataset and no expert
                 self.buffer.add_partition(new)
                 self.policy.add_expert(self._train_expert(new))  # pi_{i+1} <- Train(D_{i+1}) alone
             c = counts(batch)

@@ -1,0 +1,45 @@
+"""Shared fixtures: a tiny 2-D point-mass task with a known oracle (written here, independent of the envs)."""
+
+import logging
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+logging.getLogger("torchrl").setLevel(logging.WARNING)
+
+
+class PointEnv(gym.Env):
+    """Drive a point to the origin: s' = s + 0.2 a, a in [-1, 1]^2, start uniform in [-2, 2]^2, T steps."""
+
+    def __init__(self, horizon: int = 20):
+        self.observation_space = gym.spaces.Box(-5, 5, (2,), np.float32)
+        self.action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        self.horizon = horizon
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = self.np_random.uniform(-2, 2, 2).astype(np.float32)
+        self.t = 0
+        return self.s.copy(), {}
+
+    def step(self, action):
+        self.s = np.clip(self.s + 0.2 * np.clip(np.asarray(action, np.float32), -1, 1), -5, 5).astype(np.float32)
+        self.t += 1
+        return self.s.copy(), -float(np.abs(self.s).sum()), False, self.t >= self.horizon, {}
+
+
+def point_oracle(obs):
+    return torch.clamp(-2.0 * torch.as_tensor(obs), -1.0, 1.0)
+
+
+def make_point_env(horizon: int = 20):
+    from torchrl.envs import GymWrapper
+
+    return GymWrapper(PointEnv(horizon))
+
+
+@pytest.fixture
+def point_env():
+    return make_point_env()

@@ -1,0 +1,150 @@
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import SerialEnv
+
+from conftest import make_point_env, point_oracle
+from torchrl_mmdil import (EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED,
+                           DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention)
+
+
+class CountingOracle:
+    def __init__(self):
+        self.rows = 0
+
+    def __call__(self, obs):
+        self.rows += obs.shape[0]
+        return point_oracle(obs)
+
+
+def hand_batch():
+    # learner actions vs oracle (1, 1): L1 errors 0, 0.3, 1.0, 2.0 ; mmd 0.05, 0.5, 0.2, 0.9
+    obs = torch.zeros(4, 2)
+    learner = torch.tensor([[1.0, 1.0], [0.8, 0.9], [0.5, 0.5], [0.0, 0.0]])
+    td = TensorDict(observation=obs, action=learner.clone(), batch_size=[4])
+    td[MMD] = torch.tensor([0.05, 0.5, 0.2, 0.9])
+    td[EXPERT] = torch.zeros(4, dtype=torch.long)
+    return td, learner
+
+
+ones = lambda obs: torch.ones(obs.shape[0], 2)  # noqa: E731
+
+
+def test_alpha_gamma_rule_hand_worked():
+    td, learner = hand_batch()
+    out = OracleIntervention(ones, alpha=0.3, gamma=0.5)(td)
+    assert out[QUERIED].tolist() == [False, True, False, True]
+    assert out[INTERVENED].tolist() == [False, False, False, True]
+    assert torch.equal(out[LABELLED], out[INTERVENED])
+    assert torch.equal(out["action"], torch.stack([learner[0], learner[1], learner[2], torch.ones(2)]))
+    assert torch.isnan(out[ORACLE_ACTION][[0, 2]]).all() and out[ORACLE_ACTION][[1, 3]].eq(1).all()
+    assert torch.equal(out[LEARNER_ACTION], learner)
+
+
+def test_norm_choice():
+    td, _ = hand_batch()
+    # L-inf errors are 0, 0.2, 0.5, 1.0; with gamma 0.4 rows 2 and 3 are mistakes (L1 would add row 1 too)
+    out = OracleIntervention(ones, alpha=0.0, gamma=0.4, norm=math.inf)(td)
+    assert out[INTERVENED].tolist() == [False, False, True, True]
+    td, _ = hand_batch()
+    assert OracleIntervention(ones, alpha=0.0, gamma=0.25)(td)[INTERVENED].tolist() == [False, True, True, True]
+
+
+def test_oracle_called_only_on_queried_rows():
+    oracle = CountingOracle()
+    td, _ = hand_batch()
+    OracleIntervention(oracle, alpha=0.3, gamma=0.1)(td)
+    assert oracle.rows == 2
+
+
+def test_dagger_mode_labels_everything_and_mixes_with_beta():
+    td, learner = hand_batch()
+    out = OracleIntervention.dagger(ones, beta=0.0)(td)
+    assert out[QUERIED].all() and out[LABELLED].all() and not out[INTERVENED].any()
+    assert torch.equal(out["action"], learner)
+    td, _ = hand_batch()
+    assert OracleIntervention.dagger(ones, beta=1.0)(td)["action"].eq(1).all()
+    big = TensorDict(observation=torch.zeros(4000, 2), action=torch.zeros(4000, 2), batch_size=[4000])
+    frac = OracleIntervention.dagger(ones, beta=0.3, generator=torch.Generator().manual_seed(0))(big)[INTERVENED]
+    assert abs(frac.float().mean().item() - 0.3) < 0.03
+
+
+@pytest.mark.parametrize("kwargs,name", [({"alpha": -0.1}, "alpha"), ({"gamma": -1}, "gamma"),
+                                         ({"alpha": float("nan")}, "alpha"), ({"norm": 0}, "norm"),
+                                         ({"beta": 1.5}, "beta")])
+def test_invalid_parameters(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        OracleIntervention(ones, **kwargs)
+
+
+def test_alpha_needs_the_mmd_key():
+    td = TensorDict(observation=torch.zeros(2, 2), action=torch.zeros(2, 2), batch_size=[2])
+    with pytest.raises(KeyError, match="mmd"):
+        OracleIntervention(ones, alpha=0.2)(td)
+
+
+def mixture_for_point_env():
+    """A one-expert mixture trained on a few oracle labels near the origin."""
+    obs = torch.rand(30, 2) * 0.4 - 0.2
+    index = MMDIndex()
+    index.add_partition(obs)
+    return MMDMixturePolicy([DecisionTreeLearner(max_depth=3).fit(obs, point_oracle(obs))], index)
+
+
+def collect(env, policy, frames):
+    col = Collector(env, policy, frames_per_batch=frames, total_frames=frames, auto_register_policy_transforms=False)
+    batch = next(iter(col))
+    col.shutdown()
+    return batch
+
+
+def check_batch_consistency(batch):
+    iv = batch[INTERVENED]
+    assert torch.equal(batch["action"][iv], batch[ORACLE_ACTION][iv])
+    assert torch.equal(batch["action"][~iv], batch[LEARNER_ACTION][~iv])
+    assert torch.isnan(batch[ORACLE_ACTION][~batch[QUERIED]]).all()
+    assert not torch.isnan(batch[ORACLE_ACTION][batch[QUERIED]]).any()
+    assert (iv <= batch[QUERIED]).all()
+    # the executed action is what moved the point: s' = s + 0.2 clip(a)
+    step = batch["next", "observation"] - batch["observation"]
+    expected = 0.2 * batch["action"].clamp(-1, 1)
+    ok = ~batch["next", "done"].squeeze(-1)
+    assert torch.allclose(step[ok], expected[ok], atol=1e-5)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_in_a_real_collector(batched):
+    env = SerialEnv(2, make_point_env) if batched else make_point_env()
+    env.set_seed(0)
+    policy = mixture_for_point_env()
+    never = collect(env, TensorDictSequential(policy, OracleIntervention(point_oracle, alpha=10.0, gamma=0.1)), 40)
+    assert not never[QUERIED].any() and not never[INTERVENED].any()
+    assert torch.equal(never["action"], never[LEARNER_ACTION])
+    watch = collect(env, TensorDictSequential(policy, OracleIntervention(point_oracle, alpha=0.0, gamma=math.inf)), 40)
+    assert watch[QUERIED].all() and not watch[INTERVENED].any()
+    gated = collect(env, TensorDictSequential(policy, OracleIntervention(point_oracle, alpha=0.1, gamma=0.1)), 40)
+    assert gated[INTERVENED].any() and (~gated[INTERVENED]).any()
+    assert torch.equal(gated[QUERIED], gated[MMD] > 0.1)
+    for b in (never, watch, gated):
+        assert b.batch_size == ((2, 20) if batched else (40,))
+        check_batch_consistency(b)
+
+
+def _make_gated_policy():
+    torch.manual_seed(0)
+    return TensorDictSequential(mixture_for_point_env(), OracleIntervention(point_oracle, alpha=0.1, gamma=0.1))
+
+
+def test_in_a_multisync_collector():
+    col = MultiSyncCollector([make_point_env, make_point_env], _make_gated_policy(), frames_per_batch=40,
+                             total_frames=40, auto_register_policy_transforms=False)
+    try:
+        batch = next(iter(col))
+    finally:
+        col.shutdown()
+    assert batch[QUERIED].any()
+    check_batch_consistency(batch.reshape(-1))

@@ -1,0 +1,86 @@
+import math
+
+import pytest
+import torch
+
+from conftest import make_point_env, point_oracle
+from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, beta_schedule, evaluate, oracle_demonstrations
+
+
+def run_mmdil(seed=0, iterations=8, alpha=0.2):
+    algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), alpha=alpha, gamma=0.2,
+                 frames_per_iteration=60, seed=seed, progress=False)
+    return algo, algo.train(iterations)
+
+
+def test_mmdil_end_to_end_interventions_fall():
+    algo, records = run_mmdil()
+    iv = [r.interventions for r in records[1:]]
+    assert sum(iv[:2]) / 2 > 1.3 * (sum(iv[-3:]) / 3)
+    # bookkeeping: one partition and one expert per non-empty iteration, labels == interventions
+    nonempty = [r for r in records[1:] if r.labels]
+    assert algo.buffer.sizes == [records[0].labels] + [r.labels for r in nonempty]
+    assert algo.policy.num_experts == len(algo.buffer) == records[-1].num_experts
+    assert all(r.labels == r.interventions <= r.queries <= r.steps == 60 for r in records[1:])
+    assert records[-1].cumulative_labels == sum(algo.buffer.sizes)
+    assert [r.policy.num_experts for r in records] == [r.num_experts for r in records]
+    # each expert was trained on its own partition alone: it reproduces that partition's labels
+    for k in range(algo.policy.num_experts):
+        data = algo.buffer[k]
+        ref = DecisionTreeLearner(max_depth=4).fit(data["observation"], data["action"])
+        assert torch.equal(algo.policy.experts[k].module(data["observation"]), ref.module(data["observation"]))
+    # the learned mixture beats its first expert on the task
+    env = make_point_env()
+    first = evaluate(records[0].policy, env, 6, 20, seed=100).mean()
+    last = evaluate(records[-1].policy, env, 6, 20, seed=100).mean()
+    assert last > first
+
+
+def test_mmdil_is_deterministic_for_a_seed():
+    _, a = run_mmdil(seed=3, iterations=3)
+    _, b = run_mmdil(seed=3, iterations=3)
+    assert [r.as_dict() for r in a] == [r.as_dict() for r in b]
+
+
+def test_empty_iteration_adds_no_expert():
+    algo, records = run_mmdil(iterations=2, alpha=10.0)  # never queries
+    assert [r.queries for r in records[1:]] == [0, 0]
+    assert algo.policy.num_experts == 1 and len(algo.buffer) == 1
+
+
+def test_dagger_labels_every_state_and_trains_on_the_aggregate():
+    algo = DAgger(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), frames_per_iteration=60,
+                  progress=False)
+    records = algo.train(3)
+    assert [r.labels for r in records] == [60, 60, 60, 60]
+    assert [r.cumulative_labels for r in records] == [60, 120, 180, 240]
+    assert all(r.interventions == 0 for r in records[1:])  # beta_i = 0 for i >= 1
+    data = algo.buffer.all()
+    assert torch.equal(data["action"], point_oracle(data["observation"]))  # every label is pi*(s)
+    ref = DecisionTreeLearner(max_depth=4).fit(data["observation"], data["action"])
+    assert torch.equal(algo.policy.module(data["observation"]), ref.module(data["observation"]))
+
+
+def test_dagger_beta_schedule():
+    assert beta_schedule(0.5)(2) == 0.25 and beta_schedule("zero")(1) == 0.0
+    algo = DAgger(make_point_env(), point_oracle, DecisionTreeLearner(), frames_per_iteration=40,
+                  beta_schedule=lambda i: 1.0, progress=False)
+    records = algo.train(1)
+    assert records[1].interventions == 40
+    with pytest.raises(ValueError, match="beta_schedule"):
+        beta_schedule(2.0)
+
+
+def test_loop_arguments_validated():
+    with pytest.raises(ValueError, match="frames_per_iteration"):
+        MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(), alpha=0.1, gamma=0.1, frames_per_iteration=0)
+    with pytest.raises(ValueError, match="alpha"):
+        MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(), alpha=-1, gamma=0.1, frames_per_iteration=5)
+    with pytest.raises(ValueError, match="learner"):
+        DAgger(make_point_env(), point_oracle, object(), frames_per_iteration=5)
+
+
+def test_demonstrations_are_oracle_actions():
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 25, seed=0)
+    assert demo.batch_size == (25,)
+    assert torch.allclose(demo["action"], point_oracle(demo["observation"]))

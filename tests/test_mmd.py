@@ -1,0 +1,207 @@
+import math
+
+import pytest
+import torch
+
+import torchrl_mmdil.mmd as mmd_mod
+from torchrl_mmdil import MMDIndex, median_heuristic
+
+
+def brute_mmd(s, parts, sigma):
+    """Float64 double loop of MMD(s, D) = sqrt(k(s,s) - 2/n sum k(s,x) + 1/n^2 sum k(x,x'))."""
+    k = lambda a, b: math.exp(-float(((a - b) ** 2).sum()) / (2 * sigma**2))  # noqa: E731
+    out = torch.zeros(len(s), len(parts), dtype=torch.float64)
+    for i, x in enumerate(s):
+        for j, D in enumerate(parts):
+            n = len(D)
+            cross = sum(k(x, y) for y in D)
+            self_ = sum(k(a, b) for a in D for b in D)
+            out[i, j] = math.sqrt(max(1.0 - 2.0 * cross / n + self_ / n**2, 0.0))
+    return out
+
+
+def make_parts(d, sizes=(25, 15, 8), seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(n, d, generator=g, dtype=torch.float64) * (1 + j) + 2.0 * j for j, n in enumerate(sizes)]
+
+
+@pytest.mark.parametrize("d", [1, 4, 9])
+@pytest.mark.parametrize("sigma", [0.7, 2.5])
+def test_exact_matches_double_loop(d, sigma):
+    parts = make_parts(d)
+    index = MMDIndex(bandwidth=sigma, standardize=False)
+    for p in parts:
+        index.add_partition(p.float())
+    q = torch.cat([torch.randn(6, d, dtype=torch.float64) * 2, parts[1][:3]])
+    expected = brute_mmd(q, parts, sigma)
+    got = index.index(q.float()).double()
+    assert got.shape == (9, 3)
+    assert (got - expected).abs().max() < 1e-5
+
+
+def test_standardised_median_bandwidth_matches_brute_force():
+    parts = make_parts(3, sizes=(40, 20))
+    index = MMDIndex()  # median heuristic + standardisation frozen at the first partition
+    for p in parts:
+        index.add_partition(p.float())
+    mean, std = parts[0].mean(0), parts[0].std(0, correction=0)
+    z = [(p - mean) / std for p in parts]
+    dists = torch.pdist(z[0])
+    sigma = dists[dists > 1e-3].median().item()
+    assert index.bandwidth == pytest.approx(sigma, rel=1e-6)
+    q = torch.randn(5, 3, dtype=torch.float64) * 3
+    expected = brute_mmd((q - mean) / std, z, sigma)
+    assert (index.index(q.float()).double() - expected).abs().max() < 1e-5
+
+
+def test_median_heuristic_all_pairs_and_scale():
+    x = torch.randn(30, 2, dtype=torch.float64)
+    assert median_heuristic(x) == pytest.approx(torch.pdist(x).median().item())
+    index = MMDIndex(bandwidth_scale=3.0, standardize=False)
+    index.add_partition(x.float())
+    assert index.bandwidth == pytest.approx(3.0 * torch.pdist(x).median().item(), rel=1e-5)
+
+
+def test_median_heuristic_ignores_duplicates_and_samples_large_sets():
+    x = torch.cat([torch.zeros(90, 1), torch.linspace(1, 2, 10)[:, None]]).double()  # mostly repeats
+    d = torch.pdist(x)
+    assert median_heuristic(x) == pytest.approx(d[d > 1e-3].median().item())
+    big = torch.randn(5000, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    est = median_heuristic(big, generator=torch.Generator().manual_seed(0))
+    exact = torch.pdist(big[:1500]).median().item()
+    assert est == pytest.approx(exact, rel=0.03)
+    assert median_heuristic(torch.zeros(5, 2)) == 1.0  # no informative pair: a finite fallback
+
+
+def test_constant_feature_does_not_divide_by_zero():
+    x = torch.randn(50, 3)
+    x[:, 1] = 4.0
+    a, b = MMDIndex(), MMDIndex()
+    a.add_partition(x)
+    b.add_partition(x[:, [0, 2]])
+    q = torch.randn(10, 3)
+    q[:, 1] = 4.0
+    ma = a.index(q)
+    assert torch.isfinite(ma).all()
+    assert torch.allclose(ma, b.index(q[:, [0, 2]]), atol=1e-6)
+
+
+def test_properties_range_zero_and_batch_shape():
+    index = MMDIndex(bandwidth=1.0, standardize=False)
+    index.add_partition(torch.tensor([[1.0, 2.0]]))
+    index.add_partition(torch.randn(30, 2))
+    m = index.index(torch.tensor([[1.0, 2.0]]))
+    assert m[0, 0].item() == pytest.approx(0.0, abs=1e-3)  # one-point dataset, same state
+    far = index.index(torch.full((1, 2), 100.0))
+    assert far[0, 0].item() == pytest.approx(math.sqrt(2.0), abs=1e-6)  # k(s,x)=0, self term 1
+    q = torch.randn(3, 4, 2)
+    out = index.index(q)
+    assert out.shape == (3, 4, 2)
+    assert ((out >= 0) & (out <= math.sqrt(2) + 1e-6)).all()
+    assert torch.allclose(out.reshape(12, 2), index.index(q.reshape(12, 2)))
+
+
+def test_extend_partition_equals_rebuild():
+    parts = make_parts(3)
+    inc, full = MMDIndex(bandwidth=1.5, standardize=False), MMDIndex(bandwidth=1.5, standardize=False)
+    inc.add_partition(parts[0][:10].float())
+    inc.add_partition(parts[1].float())
+    inc.extend_partition(0, parts[0][10:].float())
+    full.add_partition(parts[0].float())
+    full.add_partition(parts[1].float())
+    assert torch.allclose(inc.self_terms, full.self_terms, atol=1e-10)
+    q = torch.randn(7, 3)
+    assert torch.allclose(inc.index(q), full.index(q), atol=1e-6)
+
+
+def test_chunked_pass_equals_one_block(monkeypatch):
+    parts = make_parts(4, sizes=(300, 200, 100))
+    index = MMDIndex()
+    for p in parts:
+        index.add_partition(p.float())
+    q = torch.randn(33, 4) * 2
+    one = index.index(q)
+    monkeypatch.setattr(mmd_mod, "_BLOCK_ELEMS", 97)  # many blocks straddling partition borders
+    index._cache.clear()
+    fresh = MMDIndex()
+    for p in parts:
+        fresh.add_partition(p.float())
+    assert torch.allclose(fresh.index(q), one, atol=1e-6)
+    assert torch.allclose(index.index(q), one, atol=1e-6)
+
+
+def test_nystrom_exact_when_data_fits_in_landmarks():
+    parts = make_parts(3)
+    index = MMDIndex(bandwidth=1.2, standardize=False, method="nystrom", num_landmarks=1024)
+    for p in parts:
+        index.add_partition(p.float())
+    q = torch.randn(8, 3, dtype=torch.float64)
+    assert (index.index(q.float()).double() - brute_mmd(q, parts, 1.2)).abs().max() < 1e-5
+
+
+def clustered(n_parts=6, n=600, d=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    centres = torch.randn(n_parts, d, generator=g) * 3
+    parts = [c + torch.randn(n, d, generator=g) * 0.7 for c in centres]
+    queries = torch.cat([c + torch.randn(50, d, generator=g) for c in centres])
+    return parts, queries
+
+
+@pytest.mark.parametrize("method,tol,agree", [("nystrom", 1e-2, 0.98), ("rff", 5e-2, 0.9)])
+def test_approximations_track_exact_on_clustered_data(method, tol, agree):
+    parts, q = clustered()
+    exact, approx = MMDIndex(), MMDIndex(method=method, num_landmarks=256, num_features=4096)
+    for p in parts:
+        exact.add_partition(p)
+        approx.add_partition(p)
+    e, a = exact.index(q), approx.index(q)
+    assert (e - a).abs().quantile(0.99) < tol
+    assert (e.argmin(-1) == a.argmin(-1)).float().mean() >= agree
+
+
+@pytest.mark.parametrize(
+    "kwargs,name",
+    [({"bandwidth": 0.0}, "bandwidth"), ({"bandwidth": -1.0}, "bandwidth"), ({"bandwidth": float("nan")}, "bandwidth"),
+     ({"bandwidth_scale": 0.0}, "bandwidth_scale"), ({"method": "kdtree"}, "method"),
+     ({"num_landmarks": 0}, "num_landmarks")],
+)
+def test_invalid_parameters_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        MMDIndex(**kwargs)
+
+
+def test_invalid_partitions_and_queries_raise():
+    index = MMDIndex()
+    with pytest.raises(ValueError, match="no partition"):
+        index.index(torch.zeros(1, 3))
+    with pytest.raises(ValueError, match="empty"):
+        index.add_partition(torch.zeros(0, 3))
+    with pytest.raises(ValueError, match="NaN"):
+        index.add_partition(torch.tensor([[0.0, float("nan"), 1.0]]))
+    index.add_partition(torch.randn(10, 3))
+    with pytest.raises(ValueError, match="width"):
+        index.add_partition(torch.randn(10, 4))
+    with pytest.raises(ValueError, match="width"):
+        index.index(torch.randn(2, 2))
+    with pytest.raises(ValueError, match="NaN"):
+        index.index(torch.tensor([[float("nan"), 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="partition"):
+        index.extend_partition(3, torch.randn(2, 3))
+
+
+def test_state_dict_round_trip_and_prefix():
+    parts = make_parts(2)
+    index = MMDIndex(method="nystrom", num_landmarks=16)
+    for p in parts:
+        index.add_partition(p.float())
+    clone = MMDIndex.from_state_dict(index.state_dict())
+    q = torch.randn(5, 2)
+    assert torch.equal(clone.index(q), index.index(q))
+    exact = MMDIndex()
+    for p in parts:
+        exact.add_partition(p.float())
+    first = exact.prefix(2)
+    assert first.num_partitions == 2 and exact.num_partitions == 3
+    assert torch.allclose(first.index(q), exact.index(q)[:, :2])
+    with pytest.raises(ValueError, match="k must be"):
+        exact.prefix(0)

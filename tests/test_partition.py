@@ -1,0 +1,78 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_mmdil import MMDIndex, PartitionedReplayBuffer, as_pairs
+
+
+def pairs(n, shift=0.0, d=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return as_pairs(torch.randn(n, d, generator=g) + shift, torch.rand(n, 2, generator=g))
+
+
+def test_partitions_are_whole_and_index_in_sync():
+    rb = PartitionedReplayBuffer(min_capacity=4)
+    a, b = pairs(10), pairs(5, shift=4.0, seed=1)
+    assert rb.add_partition(a) == 0 and rb.add_partition(b) == 1
+    assert torch.equal(rb[0]["observation"], a["observation"]) and torch.equal(rb[1]["action"], b["action"])
+    more = pairs(20, shift=4.0, seed=2)
+    rb.extend(1, more)  # grows past its capacity
+    assert rb.sizes == [10, 25] == rb.index.sizes
+    assert torch.equal(rb[1]["observation"], torch.cat([b["observation"], more["observation"]]))
+    ref = MMDIndex()
+    ref.add_partition(a["observation"])
+    ref.add_partition(torch.cat([b["observation"], more["observation"]]))
+    q = torch.randn(6, 3)
+    assert torch.allclose(rb.index.index(q), ref.index(q), atol=1e-6)
+    assert torch.equal(rb.all()["observation"], torch.cat([rb[0]["observation"], rb[1]["observation"]]))
+
+
+def test_sampling_across_partitions():
+    rb = PartitionedReplayBuffer()
+    rb.add_partition(as_pairs(torch.zeros(300, 1), torch.zeros(300, 1)))
+    rb.add_partition(as_pairs(torch.ones(100, 1), torch.ones(100, 1)))
+    s = rb.sample(2000, generator=torch.Generator().manual_seed(0))
+    assert s.batch_size == (2000,)
+    assert abs(s["action"].mean().item() - 0.25) < 0.04  # by size: 100 of 400 points have action 1
+    u = rb.sample(2000, weighting="uniform", generator=torch.Generator().manual_seed(0))
+    assert abs(u["action"].mean().item() - 0.5) < 0.04
+    assert torch.equal(s["observation"], s["action"])  # pairs stay paired
+
+
+def test_dumps_loads_round_trip(tmp_path):
+    rb = PartitionedReplayBuffer(index=MMDIndex(bandwidth_scale=0.5))
+    rb.add_partition(pairs(12))
+    rb.add_partition(pairs(7, shift=3.0, seed=1))
+    rb.extend(0, pairs(3, seed=3))
+    rb.dumps(tmp_path / "rb")
+    back = PartitionedReplayBuffer.loads(tmp_path / "rb")
+    assert back.sizes == rb.sizes
+    for k in range(2):
+        for key in ("observation", "action"):
+            assert torch.equal(back[k][key], rb[k][key])
+    assert back.index.bandwidth == rb.index.bandwidth
+    assert torch.equal(back.index.mean, rb.index.mean) and torch.equal(back.index.std, rb.index.std)
+    q = torch.randn(5, 3)
+    assert torch.equal(back.index.index(q), rb.index.index(q))
+    back.add_partition(pairs(4, seed=9))  # still usable
+    assert back.index.num_partitions == 3
+
+
+def test_invalid_data_raises():
+    rb = PartitionedReplayBuffer()
+    with pytest.raises(ValueError, match="empty"):
+        rb.add_partition(as_pairs(torch.zeros(0, 3), torch.zeros(0, 2)))
+    with pytest.raises(ValueError, match="action_key"):
+        rb.add_partition(TensorDict(observation=torch.zeros(3, 3), batch_size=[3]))
+    with pytest.raises(ValueError, match="NaN"):
+        rb.add_partition(as_pairs(torch.full((2, 3), float("nan")), torch.zeros(2, 2)))
+    rb.add_partition(pairs(4))
+    with pytest.raises(ValueError, match="observation of shape"):
+        rb.add_partition(pairs(4, d=5))
+    with pytest.raises(ValueError, match="action"):
+        rb.add_partition(as_pairs(torch.zeros(2, 3), torch.zeros(2, 1)))
+    with pytest.raises(ValueError, match="partition"):
+        rb.extend(5, pairs(2))
+    with pytest.raises(ValueError, match="batch"):
+        as_pairs(torch.zeros(3, 3), torch.zeros(2, 2))
+    assert rb.sizes == [4]  # failed writes left nothing behind
