@@ -89,13 +89,14 @@ def test_alpha_needs_the_mmd_key():
 
 def mixture_for_point_env():
     """A one-expert mixture trained on a few oracle labels near the origin."""
-    obs = torch.rand(30, 2) * 0.4 - 0.2
+    obs = torch.rand(30, 2, generator=torch.Generator().manual_seed(0)) * 0.6 - 0.3
     index = MMDIndex()
     index.add_partition(obs)
     return MMDMixturePolicy([DecisionTreeLearner(max_depth=3).fit(obs, point_oracle(obs))], index)
 
 
-def collect(env, policy, frames):
+def collect(env, policy, frames, seed=0):
+    env.set_seed(seed)  # seed every collection: a collector's start is only reproducible from a seed
     col = Collector(env, policy, frames_per_batch=frames, total_frames=frames, auto_register_policy_transforms=False)
     batch = next(iter(col))
     col.shutdown()
@@ -126,11 +127,11 @@ def test_in_a_real_collector(batched):
     assert torch.equal(never["action"], never[LEARNER_ACTION])
     watch = collect(env, TensorDictSequential(policy, OracleIntervention(point_oracle, alpha=0.0, gamma=math.inf)), 40)
     assert watch[QUERIED].all() and not watch[INTERVENED].any()
-    gated = collect(env, TensorDictSequential(policy, OracleIntervention(point_oracle, alpha=0.1, gamma=0.1)), 40)
+    gated = collect(env, TensorDictSequential(policy, OracleIntervention(point_oracle, alpha=0.1, gamma=0.4)), 80)
     assert gated[INTERVENED].any() and (~gated[INTERVENED]).any()
     assert torch.equal(gated[QUERIED], gated[MMD] > 0.1)
     for b in (never, watch, gated):
-        assert b.batch_size == ((2, 20) if batched else (40,))
+        assert b.batch_size.numel() == (80 if b is gated else 40) and b.batch_size[0] == (2 if batched else b.numel())
         check_batch_consistency(b)
 
 

@@ -18,8 +18,8 @@ import torch
 __all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic"]
 
 _METHODS = ("exact", "nystrom", "rff")
-# A kernel block holds at most this many float32 entries (64 MiB): memory stays bounded for any m and B.
-_BLOCK_ELEMS = 1 << 24
+# A kernel block holds at most this many entries (16 MiB float32, 32 MiB for its float64 prefix sum): memory stays bounded for any m and B.
+_BLOCK_ELEMS = 1 << 22
 _MEDIAN_MAX_PAIRS = 20_000
 
 
@@ -127,14 +127,18 @@ class MMDIndex:
         self.bandwidth: float | None = None  # effective sigma, set at the first partition
         self.mean: torch.Tensor | None = None
         self.std: torch.Tensor | None = None
-        self._parts: list[torch.Tensor] = []  # scaled states (standardised / sigma), float32, per partition
+        # all partitions in one growable float32 matrix, rows [x / sigma (standardised), -|x|^2 / 2, 1],
+        # so one GEMV with [q, 1, -|q|^2 / 2] gives -|x - q|^2 / 2 for every stored x; partition k holds
+        # rows bounds[k]:bounds[k+1]
+        self._store: torch.Tensor | None = None
+        self._bounds: list[int] = [0]
         self._self_sums: list[float] = []  # sum_{x,x'} k(x,x') per partition, float64
         self._cache: dict = {}
 
     # ------------------------------------------------------------------ properties
     @property
     def num_partitions(self) -> int:
-        return len(self._parts)
+        return len(self._bounds) - 1
 
     @property
     def dim(self) -> int | None:
@@ -142,18 +146,27 @@ class MMDIndex:
 
     @property
     def sizes(self) -> list[int]:
-        return [p.shape[0] for p in self._parts]
+        return [b - a for a, b in zip(self._bounds[:-1], self._bounds[1:])]
 
     @property
     def self_terms(self) -> torch.Tensor:
         """``(1/n^2) sum k(x,x')`` per partition, float64."""
-        n = torch.tensor(self.sizes, dtype=torch.float64)
-        return torch.tensor(self._self_sums, dtype=torch.float64) / n.pow(2)
+        if "self_terms" not in self._cache:
+            n = torch.tensor(self.sizes, dtype=torch.float64)
+            self._cache["self_terms"] = (torch.tensor(self._self_sums, dtype=torch.float64) / n.pow(2)).to(self.device)
+        return self._cache["self_terms"]
+
+    def partition(self, k: int) -> torch.Tensor:
+        """The stored points of partition k, standardised and divided by the bandwidth ``[n_k, d]``."""
+        return self._store[self._bounds[k] : self._bounds[k + 1], : self.dim]
 
     # ------------------------------------------------------------------ building
     def _scale(self, states: torch.Tensor) -> torch.Tensor:
-        states = states.to(self.device, torch.float32)
-        return (states - self.mean) / self.std / self.bandwidth
+        if "affine" not in self._cache:  # (s - mean) / std / sigma as one fused s * a - b
+            a = 1.0 / (self.std * self.bandwidth)
+            self._cache["affine"] = (a, self.mean * a)
+        a, b = self._cache["affine"]
+        return torch.addcmul(-b, states.to(self.device, torch.float32), a)
 
     def _fit_first(self, states: torch.Tensor) -> None:
         if self.device is None:
@@ -173,6 +186,26 @@ class MMDIndex:
         self.mean, self.std = mean.float(), std.float()
         self.bandwidth = sigma * self.bandwidth_scale
 
+    @staticmethod
+    def _augment(x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x, -0.5 * x.pow(2).sum(-1, keepdim=True), torch.ones_like(x[:, :1])], -1)
+
+    def _insert_rows(self, at: int, x: torch.Tensor) -> None:
+        """Insert scaled points at row ``at``; appending at the end is amortised O(n_new)."""
+        rows = self._augment(x)
+        n = self._bounds[-1]
+        if self._store is None:
+            self._store = torch.empty(max(2 * rows.shape[0], 64), rows.shape[1], device=self.device)
+        if at == n and n + rows.shape[0] <= self._store.shape[0]:
+            self._store[n : n + rows.shape[0]] = rows
+            return
+        cap = max(2 * (n + rows.shape[0]), 64)
+        store = torch.empty(cap, rows.shape[1], device=self.device)
+        store[:at] = self._store[:at]
+        store[at : at + rows.shape[0]] = rows
+        store[at + rows.shape[0] : n + rows.shape[0]] = self._store[at:n]
+        self._store = store  # a fresh tensor: views held by prefix() indices stay valid
+
     def _pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float:
         """sum_{i,j} k(a_i, b_j) for scaled points, chunked, accumulated in float64."""
         total = torch.zeros((), dtype=torch.float64, device=a.device)
@@ -181,7 +214,7 @@ class MMDIndex:
         for s in range(0, a.shape[0], rows):
             ac = a[s : s + rows]
             arg = ac @ b.T
-            arg.mul_(2).sub_(ac.pow(2).sum(-1, keepdim=True)).sub_(bsq).clamp_(max=0).mul_(0.5)
+            arg.mul_(2).sub_(ac.pow(2).sum(-1, keepdim=True)).sub_(bsq).mul_(0.5).clamp_(min=-80.0, max=0.0)
             total += arg.exp_().sum(dtype=torch.float64)
         return total.item()
 
@@ -194,62 +227,96 @@ class MMDIndex:
         if self.mean is None:
             self._fit_first(states)
         x = self._scale(states).contiguous()
-        self._parts.append(x)
         self._self_sums.append(self._pair_sum(x, x))
+        self._insert_rows(self._bounds[-1], x)
+        self._bounds.append(self._bounds[-1] + x.shape[0])
         self._cache.clear()
-        return len(self._parts) - 1
+        return self.num_partitions - 1
 
     def extend_partition(self, partition: int, states: torch.Tensor) -> None:
         """Append points to a partition; its self term is updated in O(n_old * n_new * d)."""
         if not (0 <= int(partition) < self.num_partitions):
             raise ValueError(f"partition must be in [0, {self.num_partitions}), got {partition!r}")
+        partition = int(partition)
         states = _check_states(states, "states", self.dim).reshape(-1, self.dim)
         if states.shape[0] == 0:
             return
         new = self._scale(states).contiguous()
-        old = self._parts[partition]
+        old = self.partition(partition)
         self._self_sums[partition] += 2.0 * self._pair_sum(new, old) + self._pair_sum(new, new)
-        self._parts[partition] = torch.cat([old, new])
+        self._insert_rows(self._bounds[partition + 1], new)
+        self._bounds[partition + 1 :] = [b + new.shape[0] for b in self._bounds[partition + 1 :]]
         self._cache.clear()
 
     def prefix(self, k: int) -> "MMDIndex":
-        """A new index over partitions ``0..k-1`` only (data tensors shared, not copied)."""
+        """A new index over partitions ``0..k-1`` only (a view of the stored data, not a copy)."""
         if not (1 <= k <= self.num_partitions):
             raise ValueError(f"k must be in [1, {self.num_partitions}], got {k!r}")
         new = MMDIndex.__new__(MMDIndex)
         new.__dict__.update(self.__dict__)
-        new._parts = list(self._parts[:k])
+        new._bounds = list(self._bounds[: k + 1])
+        new._store = self._store[: new._bounds[-1]]  # capacity == size: its own appends reallocate
         new._self_sums = list(self._self_sums[:k])
         new._cache = {}
         return new
 
+    def with_method(self, method: str, num_landmarks: int | None = None, num_features: int | None = None) -> "MMDIndex":
+        """The same data and self terms queried with another ``method`` (nothing recomputed)."""
+        if method not in _METHODS:
+            raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+        new = MMDIndex.__new__(MMDIndex)
+        new.__dict__.update(self.__dict__)
+        new._bounds, new._self_sums, new._cache = list(self._bounds), list(self._self_sums), {}
+        if self._store is not None:
+            new._store = self._store[: self._bounds[-1]]
+        new.method = method
+        if num_landmarks is not None:
+            new.num_landmarks = int(num_landmarks)
+        if num_features is not None:
+            new.num_features = int(num_features)
+        return new
+
     # ------------------------------------------------------------------ querying
-    def _concat(self) -> dict:
+    def _segment_sums(self, fn, out_cols: int) -> torch.Tensor:
+        """``[K, C]`` float64: per partition, the sum over its rows of ``fn(store_rows) -> [r, C]``.
+
+        One pass over the stored rows in memory-bounded blocks, no loop over partitions or states.
+        Partitions are contiguous, so with one column a segment sum is a float64 prefix sum read at the
+        partition bounds; with several, it is one GEMM of a 0/1 partition-indicator matrix (only the
+        partitions a block overlaps) with the block, over blocks of at most 8192 rows so float32
+        accumulation stays well under 1e-6 relative.
+        """
+        n = self._bounds[-1]
         c = self._cache
-        if "data" not in c:
-            c["data"] = torch.cat(self._parts) if len(self._parts) > 1 else self._parts[0]
-            c["half_sq"] = 0.5 * c["data"].pow(2).sum(-1)
-            c["seg"] = torch.repeat_interleave(
-                torch.arange(self.num_partitions, device=self.device),
-                torch.tensor(self.sizes, device=self.device),
-            )
-        return c
+        if "bounds" not in c:
+            c["bounds"] = torch.tensor(self._bounds, device=self.device)
+            c["seg"] = torch.repeat_interleave(torch.arange(self.num_partitions, device=self.device),
+                                               torch.tensor(self.sizes, device=self.device))
+        bounds, seg = c["bounds"], c["seg"]
+        out = torch.zeros(self.num_partitions, out_cols, dtype=torch.float64, device=self.device)
+        rows = _BLOCK_ELEMS if out_cols == 1 else min(8192, max(1, _BLOCK_ELEMS // out_cols))
+        for s in range(0, n, rows):  # blocks of memory, not partitions
+            e = min(s + rows, n)
+            vals = fn(self._store[s:e])
+            if out_cols == 1:
+                cs = vals.reshape(-1).cumsum(0, dtype=torch.float64)
+                lo, hi = bounds[:-1].clamp(s, e) - s, bounds[1:].clamp(s, e) - s
+                upto = lambda p: torch.where(p > 0, cs[(p - 1).clamp(min=0)], 0.0)  # noqa: E731
+                out[:, 0] += upto(hi) - upto(lo)
+            else:
+                k0, k1 = int(seg[s]), int(seg[e - 1]) + 1
+                ind = seg[s:e][None, :] == torch.arange(k0, k1, device=self.device)[:, None]
+                out[k0:k1] += (ind.to(vals.dtype) @ vals).double()
+        return out
 
     def _cross_exact(self, q: torch.Tensor) -> torch.Tensor:
         """sum_{x in D_k} k(q, x) for scaled queries ``[B, d]`` -> ``[B, K]`` (float64)."""
-        c = self._concat()
-        data, half_sq, seg = c["data"], c["half_sq"], c["seg"]
-        q_half = 0.5 * q.pow(2).sum(-1)
-        out = torch.zeros(self.num_partitions, q.shape[0], dtype=torch.float64, device=q.device)
-        rows = max(1, _BLOCK_ELEMS // max(1, q.shape[0]))
-        for s in range(0, data.shape[0], rows):  # blocks of memory, not partitions: bounded memory
-            e = min(s + rows, data.shape[0])
-            arg = data[s:e] @ q.T  # [rows, B]: x.q - |x|^2/2 - |q|^2/2 = -|x-q|^2/2
-            arg.sub_(half_sq[s:e, None]).sub_(q_half).clamp_(max=0).exp_()
-            # segment sum per partition in one op; float64 so that 10^6 terms keep 1e-7 precision
-            out.index_add_(0, seg[s:e], arg.double())
-        return out.T
-        return out
+        q_aug = torch.cat([q, torch.ones_like(q[:, :1]), -0.5 * q.pow(2).sum(-1, keepdim=True)], -1).T.contiguous()
+
+        def kernel(rows):  # one GEMV / GEMM: -|x - q|^2 / 2; clamped below so exp never makes denormals
+            return (rows @ q_aug).clamp_(min=-80.0, max=0.0).exp_()
+
+        return self._segment_sums(kernel, q.shape[0]).T
 
     def _landmark_state(self) -> dict:
         c = self._cache
@@ -265,44 +332,32 @@ class MMDIndex:
         while left > 0:
             room = [n - q for n, q in zip(sizes, quota)]
             tot = sum(room)
-            extra = [min(r, max(1 if r else 0, (left * r) // tot)) for r in room]
-            for k, e in enumerate(extra):
-                e = min(e, left)
+            for k, r in enumerate(room):
+                e = min(r, max(1 if r else 0, (left * r) // tot), left)
                 quota[k] += e
                 left -= e
-        lm = torch.cat([p[torch.randperm(p.shape[0], generator=g)[:q].to(p.device)] for p, q in zip(self._parts, quota) if q])
+        picks = [self._bounds[k] + torch.randperm(n, generator=g)[:q] for k, (n, q) in enumerate(zip(sizes, quota)) if q]
+        lm = self._store[torch.cat(picks).to(self.device), : self.dim]
         kll = torch.exp(-torch.cdist(lm.double(), lm.double()).pow(2) / 2)
         evals, evecs = torch.linalg.eigh(kll)
         keep = evals > evals.max() * 1e-10
         w = evecs[:, keep] / evals[keep].sqrt()  # phi(x) = k_L(x) @ w, so phi(x).phi(y) ~ k(x, y)
-        # mean feature per partition: (1/n) sum_x phi(x), one pass over the data in blocks
-        mu = torch.zeros(self.num_partitions, w.shape[1], dtype=torch.float64, device=lm.device)
-        for k, p in enumerate(self._parts):
-            rows = max(1, _BLOCK_ELEMS // lm.shape[0])
-            acc = torch.zeros(lm.shape[0], dtype=torch.float64, device=lm.device)
-            for s in range(0, p.shape[0], rows):
-                acc += self._landmark_kernel(p[s : s + rows], lm).sum(0, dtype=torch.float64)
-            mu[k] = (acc @ w) / p.shape[0]
-        # cross term of a query = k_L(q) @ (w @ mu^T): [L, K], stored float32 for a fast GEMM
-        proj = (w @ mu.T).float()
-        c["nys"] = {"landmarks": lm, "lm_half_sq": 0.5 * lm.pow(2).sum(-1), "proj": proj}
+        lm_aug = torch.cat([lm, torch.ones_like(lm[:, :1]), -0.5 * lm.pow(2).sum(-1, keepdim=True)], -1).T.contiguous()
+        sums = self._segment_sums(lambda rows: (rows @ lm_aug).clamp_(min=-80.0, max=0.0).exp_(), lm.shape[0])
+        mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[:, None]  # mean phi per partition
+        # cross term of a query = k_L(q) @ (w @ mu^T): [L, K], float32 for one small GEMM per batch
+        c["nys"] = {"landmarks_aug": self._augment(lm).T.contiguous(), "proj": (w @ mu.T).float()}
         return c["nys"]
-
-    @staticmethod
-    def _landmark_kernel(x: torch.Tensor, lm: torch.Tensor, lm_half_sq: torch.Tensor | None = None) -> torch.Tensor:
-        if lm_half_sq is None:
-            lm_half_sq = 0.5 * lm.pow(2).sum(-1)
-        arg = x @ lm.T
-        return arg.sub_(0.5 * x.pow(2).sum(-1, keepdim=True)).sub_(lm_half_sq).clamp_(max=0).exp_()
 
     def _rff_state(self) -> dict:
         c = self._cache
         if "rff" not in c:
             g = torch.Generator().manual_seed(self.seed + 2)
-            D = self.num_features
-            omega = torch.randn(self.dim, D, generator=g).to(self.device)  # kernel of unit bandwidth
+            D, d = self.num_features, self.dim
+            omega = torch.randn(d, D, generator=g).to(self.device)  # kernel of unit bandwidth (scaled data)
             phase = (torch.rand(D, generator=g) * 2 * math.pi).to(self.device)
-            mu = torch.stack([self._rff(p, omega, phase).mean(0, dtype=torch.float64) for p in self._parts])
+            sums = self._segment_sums(lambda rows: self._rff(rows[:, :d], omega, phase), D)
+            mu = sums / torch.tensor(self.sizes, dtype=torch.float64, device=self.device)[:, None]
             c["rff"] = {"omega": omega, "phase": phase, "mu": mu.float()}
         return c["rff"]
 
@@ -317,12 +372,14 @@ class MMDIndex:
         states = _check_states(states, "states", self.dim)
         batch = states.shape[:-1]
         q = self._scale(states.reshape(-1, self.dim))
-        n = torch.tensor(self.sizes, dtype=torch.float64, device=q.device)
         if self.method == "exact":
-            mk = self._cross_exact(q) / n
+            if "sizes" not in self._cache:
+                self._cache["sizes"] = torch.tensor(self.sizes, dtype=torch.float64, device=self.device)
+            mk = self._cross_exact(q) / self._cache["sizes"]
         elif self.method == "nystrom":
             st = self._landmark_state()
-            mk = self._landmark_kernel(q, st["landmarks"], st["lm_half_sq"]) @ st["proj"]
+            q_aug = torch.cat([q, torch.ones_like(q[:, :1]), -0.5 * q.pow(2).sum(-1, keepdim=True)], -1)
+            mk = (q_aug @ st["landmarks_aug"]).clamp_(min=-80.0, max=0.0).exp_() @ st["proj"]
         else:
             st = self._rff_state()
             mk = self._rff(q, st["omega"], st["phase"]) @ st["mu"].T
@@ -347,7 +404,7 @@ class MMDIndex:
             "effective_bandwidth": self.bandwidth,
             "mean": None if self.mean is None else self.mean.cpu(),
             "std": None if self.std is None else self.std.cpu(),
-            "parts": [p.cpu() for p in self._parts],
+            "parts": [self.partition(k).cpu().clone() for k in range(self.num_partitions)],
             "self_sums": list(self._self_sums),
         }
 
@@ -359,7 +416,9 @@ class MMDIndex:
             new.device = dev
             new.bandwidth = state["effective_bandwidth"]
             new.mean, new.std = state["mean"].to(dev), state["std"].to(dev)
-            new._parts = [p.to(dev) for p in state["parts"]]
+            for p in state["parts"]:
+                new._insert_rows(new._bounds[-1], p.to(dev))
+                new._bounds.append(new._bounds[-1] + p.shape[0])
             new._self_sums = list(state["self_sums"])
         return new
 
