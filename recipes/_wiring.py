@@ -1,0 +1,61 @@
+"""Config -> objects for the recipes (wiring only: envs, oracle, learner, logger)."""
+
+from __future__ import annotations
+
+import functools
+import logging
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import GymEnv, SerialEnv
+from torchrl.record.loggers import get_logger
+
+import mmdil_envs  # noqa: F401  (registers the gymnasium ids)
+
+logging.getLogger("torchrl").setLevel(logging.WARNING)
+
+
+def _kwargs(node) -> dict:
+    return OmegaConf.to_container(node, resolve=True) if node is not None else {}
+
+
+def make_env(env_cfg: DictConfig):
+    """The training env: ``GymEnv(id, **train_kwargs)`` (noise off, as in the paper)."""
+    return GymEnv(env_cfg.id, **_kwargs(env_cfg.get("train_kwargs")))
+
+
+def make_test_env(env_cfg: DictConfig, episodes: int):
+    """Test episodes run side by side in a ``SerialEnv`` (noise on)."""
+    make = functools.partial(GymEnv, env_cfg.id, **_kwargs(env_cfg.get("test_kwargs")))
+    return SerialEnv(max(1, min(int(episodes), int(env_cfg.get("test_batch", 15)))), make)
+
+
+def make_oracle(env_cfg: DictConfig):
+    return hydra.utils.get_method(env_cfg.oracle)
+
+
+def make_learner(learner_cfg: DictConfig, max_depth="keep"):
+    node = OmegaConf.to_container(learner_cfg, resolve=True)
+    if max_depth != "keep":
+        node["max_depth"] = max_depth
+    return hydra.utils.instantiate(node)
+
+
+def make_logger(cfg: DictConfig, name: str):
+    if not cfg.logger.backend:
+        return None
+    return get_logger(cfg.logger.backend, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name=name)
+
+
+def setup(cfg: DictConfig) -> None:
+    torch.manual_seed(int(cfg.seed))
+    torch.set_num_threads(int(cfg.get("threads", 1)))  # tiny tensors: threads cost more than they give
+
+
+def print_table(rows, columns=("iteration", "queries", "labels", "interventions", "cumulative_labels",
+                               "num_experts", "test_reward_mean", "test_reward_std")) -> None:
+    print(" ".join(f"{c:>17}" for c in columns))
+    for r in rows:
+        print(" ".join(f"{r[c]:>17.1f}" if isinstance(r[c], float) else f"{r[c]!s:>17}" for c in columns))

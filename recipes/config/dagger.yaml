@@ -1,0 +1,14 @@
+# python recipes/dagger.py env=car_pedal
+defaults:
+  - env: car_pedal
+  - learner: tree
+  - _self_
+
+beta_schedule: zero      # zero: beta_i = 0 for i >= 1; a float p: beta_i = p**i
+iterations: 10
+test_episodes: 15
+seed: 0
+threads: 1
+logger:
+  backend: csv
+out_dir: ${hydra:runtime.output_dir}

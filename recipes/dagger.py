@@ -1,0 +1,25 @@
+"""DAgger baseline on one env: python recipes/dagger.py env=car_pedal (Hydra overrides on the command line)."""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from _wiring import make_env, make_learner, make_logger, make_oracle, make_test_env, print_table, setup
+from torchrl_mmdil.experiment import run_method, write_csv
+
+
+@hydra.main(version_base="1.3", config_path="config", config_name="dagger")
+def main(cfg: DictConfig) -> None:
+    setup(cfg)
+    rows = run_method(
+        "dagger", make_env(cfg.env), make_oracle(cfg.env), make_learner(cfg.learner), cfg.iterations,
+        cfg.env.frames_per_iteration, test_env=make_test_env(cfg.env, cfg.test_episodes),
+        test_episodes=cfg.test_episodes, beta_schedule=cfg.beta_schedule, seed=cfg.seed,
+        logger=make_logger(cfg, "dagger"), progress=True)
+    print_table(rows)
+    print("wrote", write_csv(rows, Path(cfg.out_dir) / "dagger.csv"))
+
+
+if __name__ == "__main__":
+    main()

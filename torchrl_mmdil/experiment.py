@@ -1,0 +1,106 @@
+"""Run a method for N iterations, test every iteration's policy, and tabulate the costs (what recipes call).
+
+Everything here is plain Python on torchrl objects: a recipe turns its Hydra config into these arguments,
+and a notebook can call the same functions.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import torch
+
+from .algorithms import MMDIL, DAgger, evaluate, oracle_demonstrations
+from .mmd import MMDIndex
+
+__all__ = ["run_method", "write_csv", "read_csv", "aggregate", "COLUMNS"]
+
+COLUMNS = ["method", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
+           "cumulative_labels", "num_experts", "test_reward_mean", "test_reward_std"]
+
+
+def run_method(method: str, env, oracle: Callable, learner, iterations: int, frames_per_iteration: int, *,
+               test_env=None, test_episodes: int = 15, test_max_steps: int | None = None, test_seed: int = 10_000,
+               alpha: float = 0.0, gamma: float = 0.0, norm: float = 1, beta_schedule="zero",
+               index_kwargs: dict | None = None, demonstration_frames: int | None = None, seed: int = 0,
+               test_every: int = 1, logger=None, progress: bool = False, extra: dict | None = None) -> list[dict]:
+    """Train ``method`` ("mmdil" or "dagger") and return one row per iteration (0 = the demonstration).
+
+    Every ``test_every``-th iteration's policy (and the last) runs ``test_episodes`` episodes on
+    ``test_env`` from ``test_seed`` (the same seeds for every policy and method: common random numbers).
+    ``logger`` is any ``torchrl.record.loggers.Logger``; each numeric column is logged per iteration.
+    """
+    if method not in ("mmdil", "dagger"):
+        raise ValueError(f"method must be 'mmdil' or 'dagger', got {method!r}")
+    if int(test_every) < 1:
+        raise ValueError(f"test_every must be >= 1, got {test_every!r}")
+    demo = oracle_demonstrations(env, oracle, demonstration_frames or frames_per_iteration, seed)
+    if method == "mmdil":
+        algo = MMDIL(env, oracle, learner, alpha=alpha, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
+                     index=MMDIndex(**(index_kwargs or {})), seed=seed, progress=progress)
+    else:
+        algo = DAgger(env, oracle, learner, frames_per_iteration=frames_per_iteration, beta_schedule=beta_schedule,
+                      seed=seed, progress=progress)
+    records = algo.train(iterations, demonstrations=demo)
+    rows = []
+    for r in records:
+        row = {"method": method, "alpha": alpha if method == "mmdil" else None,
+               "max_depth": getattr(learner, "max_depth", None), "seed": seed, **r.as_dict(),
+               "test_reward_mean": float("nan"), "test_reward_std": float("nan")}
+        if test_env is not None and (r.iteration % int(test_every) == 0 or r is records[-1]):
+            ret = evaluate(r.policy, test_env, test_episodes, test_max_steps or frames_per_iteration, seed=test_seed)
+            row["test_reward_mean"], row["test_reward_std"] = ret.mean().item(), ret.std(correction=0).item()
+        row.update(extra or {})
+        rows.append(row)
+        if logger is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
+                    logger.log_scalar(k, float(v), step=int(r.iteration))
+    return rows
+
+
+def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
+    """Write rows (dicts) to ``path`` with the union of their keys as the header (COLUMNS first)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = [c for c in COLUMNS if any(c in r for r in rows)] + sorted({k for r in rows for k in r} - set(COLUMNS))
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
+    return path
+
+
+def read_csv(path: str | Path) -> list[dict]:
+    """Rows of a CSV written by :func:`write_csv`, numbers parsed back."""
+    def parse(v: str):
+        if v == "":
+            return None
+        try:
+            f = float(v)
+        except ValueError:
+            return v
+        return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() and v != "nan" else f
+
+    with Path(path).open() as f:
+        return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def aggregate(rows: Iterable[dict], by: Sequence[str], value: str) -> list[dict]:
+    """Mean, std (over rows, e.g. over seeds) and count of ``value`` per group of ``by`` columns."""
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        v = r.get(value)
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            continue
+        groups.setdefault(tuple(r.get(b) for b in by), []).append(float(v))
+    out = []
+    for key, vals in groups.items():
+        t = torch.tensor(vals, dtype=torch.float64)
+        out.append({**dict(zip(by, key)), "mean": t.mean().item(), "std": t.std(correction=0).item(), "n": len(vals)})
+    return out
+
