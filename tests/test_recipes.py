@@ -1,0 +1,48 @@
+"""The recipes run end to end with tiny overrides and write what they promise."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(script, tmp_path, *overrides):
+    out = tmp_path / script.replace(".py", "")
+    cmd = [sys.executable, str(ROOT / "recipes" / script), f"out_dir={out}", f"hydra.run.dir={out}/hydra", *overrides]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out, proc.stdout
+
+
+def header(path):
+    with open(path) as f:
+        return next(csv.reader(f)), sum(1 for _ in f)
+
+
+@pytest.mark.parametrize("script", ["mmdil.py", "dagger.py"])
+def test_single_method_recipes(tmp_path, script):
+    out, stdout = run(script, tmp_path, "iterations=2", "test_episodes=2")
+    cols, n = header(out / script.replace(".py", ".csv"))
+    for c in ("iteration", "queries", "labels", "interventions", "cumulative_labels", "test_reward_mean",
+              "test_reward_std"):
+        assert c in cols
+    assert n == 3  # iterations 0, 1, 2
+    scalars = out / "logs" / script.replace(".py", "") / "scalars"
+    assert (scalars / "test_reward_mean.csv").exists() and (scalars / "cumulative_labels.csv").exists()
+
+
+def test_paper_car_recipe(tmp_path):
+    out, stdout = run("paper_car.py", tmp_path, "seeds=1", "iterations=2", "test_episodes=2",
+                      "depth_sweep=[3,7]", "depth_iterations=2", "alphas=[0.3]")
+    for f in ("iterations.csv", "depth.csv", "oracle.csv", "claims.md"):
+        assert (out / f).stat().st_size > 0
+    for f in ("fig1_reward.png", "fig2_labels.png", "fig3_depth.png"):
+        assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cols, n = header(out / "iterations.csv")
+    assert {"method", "alpha", "seed", "iteration", "labels", "test_reward_mean"} <= set(cols)
+    assert n == 2 * 3  # (MMD-IL a=0.3, DAgger) x iterations 0..2
+    assert "(4) MMD-IL with depth-3" in (out / "claims.md").read_text()
