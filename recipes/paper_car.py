@@ -23,13 +23,13 @@ def main(cfg: DictConfig) -> None:
     setup(cfg)
     out = Path(cfg.out_dir)
     results = paper_comparison(
-        make_env(cfg.env), make_test_env(cfg.env, cfg.test_episodes), make_oracle(cfg.env),
+        lambda: make_env(cfg.env), lambda: make_test_env(cfg.env, cfg.test_episodes), make_oracle(cfg.env),
         lambda depth: make_learner(cfg.learner, max_depth=depth),
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)), alphas=list(cfg.alphas),
         iterations=cfg.iterations, frames_per_iteration=cfg.env.frames_per_iteration, gamma=cfg.env.gamma,
         test_episodes=cfg.test_episodes, max_depth=cfg.max_depth, depth_sweep=list(cfg.depth_sweep),
         depth_iterations=cfg.depth_iterations, depth_alpha=cfg.depth_alpha, beta_schedule=cfg.beta_schedule,
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True))
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers)
     write_csv(results["iterations"], out / "iterations.csv")
     write_csv([{"policy": "oracle", "test_reward_mean": results["oracle"][0], "test_reward_std": results["oracle"][1]}],
               out / "oracle.csv")

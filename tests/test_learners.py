@@ -47,3 +47,15 @@ def test_bad_hyperparameters_raise():
         MLPLearner(epochs=0)
     with pytest.raises(ValueError, match="lr"):
         MLPLearner(lr=0)
+
+
+def test_fast_tree_path_equals_sklearn_predict():
+    x = torch.randn(200, 4)
+    y = torch.stack([x[:, 0].sin(), x[:, 1] * x[:, 2]], -1)
+    for depth in (2, None):
+        expert = DecisionTreeLearner(max_depth=depth).fit(x, y)
+        q = torch.randn(50, 4)
+        ref = expert.module.estimator.predict(q.numpy())
+        assert torch.equal(expert.module(q), torch.as_tensor(ref, dtype=torch.float32))
+    one_out = DecisionTreeLearner().fit(x, y[:, :1])
+    assert torch.allclose(one_out.module(q)[:, 0], torch.as_tensor(one_out.module.estimator.predict(q.numpy()), dtype=torch.float32))

@@ -46,3 +46,24 @@ def test_paper_car_recipe(tmp_path):
     assert {"method", "alpha", "seed", "iteration", "labels", "test_reward_mean"} <= set(cols)
     assert n == 2 * 3  # (MMD-IL a=0.3, DAgger) x iterations 0..2
     assert "(4) MMD-IL with depth-3" in (out / "claims.md").read_text()
+
+
+def test_paper_comparison_does_not_depend_on_workers():
+    import functools
+
+    from torchrl.envs import GymEnv, SerialEnv
+
+    import mmdil_envs
+    from torchrl_mmdil import DecisionTreeLearner
+    from torchrl_mmdil.paper import paper_comparison
+
+    def go(workers):
+        test_env = lambda: SerialEnv(2, functools.partial(GymEnv, "mmdil/CarPedal-v0", velocity_noise_std=0.1))  # noqa: E731
+        return paper_comparison(lambda: GymEnv("mmdil/CarPedal-v0"), test_env, mmdil_envs.car_oracle,
+                                lambda d: DecisionTreeLearner(max_depth=d), seeds=[0, 1], alphas=[0.3], iterations=2,
+                                frames_per_iteration=100, gamma=0.1, test_episodes=2, depth_sweep=[2],
+                                depth_iterations=1, workers=workers, progress=False)
+
+    one, two = go(1), go(2)
+    assert one["iterations"] == two["iterations"] and one["depth"] == two["depth"]
+    assert len(one["iterations"]) == 2 * 2 * 3 and one["oracle"] == two["oracle"]

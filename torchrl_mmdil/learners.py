@@ -39,7 +39,13 @@ class SklearnRegressorModule(nn.Module):
         if batch.numel() == 0:
             return observation.new_zeros(*batch, self.action_dim)
         x = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy().astype(np.float32, copy=False)
-        y = np.asarray(self.estimator.predict(x), dtype=np.float32).reshape(-1, self.action_dim)
+        tree = getattr(self.estimator, "tree_", None)
+        if tree is not None and getattr(self.estimator, "n_features_in_", None) == x.shape[1]:
+            # a fitted tree: its Cython predict directly, skipping sklearn's per-call input validation
+            # (a third of a policy step on the car); same numbers as estimator.predict
+            y = tree.predict(np.ascontiguousarray(x)).astype(np.float32).reshape(-1, self.action_dim)
+        else:
+            y = np.asarray(self.estimator.predict(x), dtype=np.float32).reshape(-1, self.action_dim)
         return torch.from_numpy(y).to(observation.device).reshape(*batch, self.action_dim)
 
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from typing import Callable, Sequence
+
+import torch
 
 from .algorithms import evaluate
 from .experiment import aggregate, run_method
@@ -10,32 +13,70 @@ from .experiment import aggregate, run_method
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
 
 
-def paper_comparison(env, test_env, oracle: Callable, make_learner: Callable[[int | None], object], *,
+_CONTEXT: dict = {}  # what every job needs; inherited by forked workers, so nothing has to be pickled
+_ENVS: dict = {}  # per process: envs are built in the process that steps them (batched envs share buffers)
+
+
+def _envs() -> tuple:
+    pid = os.getpid()
+    if pid not in _ENVS:
+        _ENVS.clear()
+        _ENVS[pid] = (_CONTEXT["make_env"](), _CONTEXT["make_test_env"]())
+    return _ENVS[pid]
+
+
+def _run_job(job: tuple) -> list[dict]:
+    c = _CONTEXT
+    seed, method, alpha, depth, n_iter, curve = job
+    env, test_env = _envs()
+    rows = run_method(method, env, c["oracle"], c["make_learner"](depth), n_iter, c["frames_per_iteration"],
+                      test_env=test_env, test_episodes=c["test_episodes"], test_seed=c["test_seed"],
+                      alpha=alpha or 0.0, gamma=c["gamma"], beta_schedule=c["beta_schedule"],
+                      index_kwargs=c["index_kwargs"], seed=seed, test_every=1 if curve else n_iter)
+    for r in rows:
+        r["max_depth"] = depth
+    return rows
+
+
+def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callable, make_learner: Callable[[int | None], object], *,
                      seeds: Sequence[int], alphas: Sequence[float], iterations: int, frames_per_iteration: int,
                      gamma: float, test_episodes: int, max_depth: int | None = None,
                      depth_sweep: Sequence[int] = (), depth_iterations: int = 5, depth_alpha: float = 0.3,
                      beta_schedule="zero", index_kwargs: dict | None = None, test_seed: int = 10_000,
-                     progress: bool = True) -> dict:
+                     workers: int = 1, progress: bool = True) -> dict:
     """The paper's car protocol (Figs. 1-3) on any env: MMD-IL for each alpha and DAgger, per seed.
 
-    Returns ``{"iterations": rows, "depth": rows, "oracle": (mean, std)}``; rows as :func:`run_method`.
+    ``make_env`` / ``make_test_env`` build the training and test envs (called once per process). Every
+    run seeds its envs, learner and index, so results do not depend on ``workers`` (runs are spread over
+    that many forked processes). Returns ``{"iterations": rows, "depth": rows,
+    "oracle": (mean, std)}``; rows as :func:`run_method`.
     """
+    import multiprocessing
+
     from tqdm.auto import tqdm
 
-    oracle_ret = evaluate(oracle, test_env, test_episodes, frames_per_iteration, seed=test_seed)
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    _CONTEXT.update(make_env=make_env, make_test_env=make_test_env)
+    _ENVS.clear()
+    oracle_ret = evaluate(oracle, _envs()[1], test_episodes, frames_per_iteration, seed=test_seed)
     runs = [("mmdil", a) for a in alphas] + [("dagger", None)]
     jobs = [(s, m, a, max_depth, iterations, True) for s in seeds for m, a in runs]
     jobs += [(s, m, depth_alpha if m == "mmdil" else None, d, depth_iterations, False)
              for s in seeds for d in depth_sweep for m in ("mmdil", "dagger")]
-    it_rows, depth_rows = [], []
-    for seed, method, alpha, depth, n_iter, curve in tqdm(jobs, desc="runs", disable=not progress):
-        rows = run_method(method, env, oracle, make_learner(depth), n_iter, frames_per_iteration, test_env=test_env,
-                          test_episodes=test_episodes, test_seed=test_seed, alpha=alpha or 0.0, gamma=gamma,
-                          beta_schedule=beta_schedule, index_kwargs=index_kwargs, seed=seed,
-                          test_every=1 if curve else n_iter)
-        for r in rows:
-            r["max_depth"] = depth
-        (it_rows if curve else depth_rows).extend(rows)
+    _CONTEXT.update(oracle=oracle, make_learner=make_learner,
+                    frames_per_iteration=frames_per_iteration, test_episodes=test_episodes, test_seed=test_seed,
+                    gamma=gamma, beta_schedule=beta_schedule, index_kwargs=index_kwargs)
+    bar = dict(total=len(jobs), desc="runs", disable=not progress)
+    if int(workers) > 1:
+        # forked workers inherit the envs; one torch thread each (an inherited OpenMP pool can hang)
+        _ENVS.clear()  # workers build their own
+        with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            results = list(tqdm(pool.imap(_run_job, jobs), **bar))
+    else:
+        results = [_run_job(j) for j in tqdm(jobs, **bar)]
+    it_rows = [r for job, rows in zip(jobs, results) if job[5] for r in rows]
+    depth_rows = [r for job, rows in zip(jobs, results) if not job[5] for r in rows]
     return {"iterations": it_rows, "depth": depth_rows,
             "oracle": (oracle_ret.mean().item(), oracle_ret.std(correction=0).item())}
 

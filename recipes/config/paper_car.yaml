@@ -13,7 +13,8 @@ depth_sweep: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
 depth_iterations: 5                    # Fig. 3: after 5 iterations, MMD-IL with alpha 0.3
 depth_alpha: 0.3
 beta_schedule: zero
-threads: 1
+threads: 1                             # torch threads per process
+workers: 2                             # runs in parallel (forked processes); results do not depend on it
 seed: 0
 index:
   method: exact
