@@ -149,3 +149,19 @@ def test_in_a_multisync_collector():
         col.shutdown()
     assert batch[QUERIED].any()
     check_batch_consistency(batch.reshape(-1))
+
+
+def test_module_oracle_reads_privileged_keys_of_queried_rows():
+    seen = []
+
+    def privileged(state):
+        seen.append(state.shape[0])
+        return state[:, :2] * 0 + 1.0
+
+    oracle = TensorDictModule(privileged, in_keys=["true_state"], out_keys=["action"])
+    td, learner = hand_batch()
+    td["true_state"] = torch.zeros(4, 5)
+    out = OracleIntervention(oracle, alpha=0.3, gamma=0.5)(td)
+    assert seen == [2]
+    assert out[INTERVENED].tolist() == [False, False, False, True]
+    assert torch.equal(out["action"][3], torch.ones(2)) and torch.equal(out["action"][:3], learner[:3])

@@ -23,9 +23,10 @@ from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.transforms import Transform
 
-from .policy import EXPERT, LEARNER_ACTION, MMD, call_on_observation
+from .policy import EXPERT, LEARNER_ACTION, MMD
 
 __all__ = ["OracleIntervention", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED"]
 
@@ -39,8 +40,9 @@ class OracleIntervention(Transform):
     """The alpha/gamma gate of MMD-IL (or DAgger's beta-mixture) as a policy-chain transform.
 
     Args:
-        oracle: a TensorDictModule reading ``observation_key`` and writing ``action_key``, or a callable
-            ``observation [N, d] -> action [N, k]``. It is only called on the queried rows.
+        oracle: a callable ``observation [N, d] -> action [N, k]``, or a TensorDictModule writing
+            ``action_key``, which receives the queried rows of the batch whole (so a privileged oracle can
+            read other keys than the observation). It is only called on the queried rows.
         alpha: query threshold on ``("mmdil", "mmd")`` (written by ``MMDMixturePolicy``); 0 queries every
             step and then needs no MMD key.
         gamma: mistake threshold on ``||a* - a_learn||_norm``.
@@ -113,7 +115,12 @@ class OracleIntervention(Transform):
         flat_q = queried.reshape(-1)
         rows = flat_q.nonzero().squeeze(-1)
         if rows.numel():
-            a_star = call_on_observation(self.oracle, obs.reshape(-1, obs.shape[-1])[rows], self.observation_key, self.action_key)
+            if isinstance(self.oracle, TensorDictModuleBase):
+                # a module oracle sees the queried rows whole, so it can read privileged keys (true poses)
+                sub = tensordict.reshape(-1)[rows].exclude(self.action_key, ("mmdil",))
+                a_star = self.oracle(sub).get(self.action_key)
+            else:
+                a_star = torch.as_tensor(self.oracle(obs.reshape(-1, obs.shape[-1])[rows]), device=device)
             oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.dtype)
         if self.beta is None:
             err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)

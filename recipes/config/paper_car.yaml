@@ -20,7 +20,7 @@ index:
   method: exact
   bandwidth: null
   bandwidth_scale: 1.0
-out_dir: results/car
+out_dir: benchmarks/results/car
 hydra:
   run:
     dir: ${out_dir}/hydra
