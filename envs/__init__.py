@@ -1,14 +1,23 @@
 """Environments of the MMD-IL paper as gymnasium envs (package ``mmdil_envs``; no torchrl import).
 
-Registered ids: ``mmdil/CarPedal-v0``. Reach them from TorchRL with ``GymEnv("mmdil/CarPedal-v0")``
-after ``import mmdil_envs``.
+Registered ids: ``mmdil/CarPedal-v0``, ``mmdil/WheelchairStatic-v0``, ``mmdil/WheelchairPedestrian-v0``.
+Reach them from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
+imported only when a wheelchair env is built.
 """
 
 import gymnasium as gym
 
 from .car_pedal import CarPedalEnv, car_oracle
+from .navigation_oracle import NavigationOracle, navigation_oracle
+from .wheelchair import WheelchairEnv
 
-__all__ = ["CarPedalEnv", "car_oracle"]
+__all__ = ["CarPedalEnv", "car_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle"]
 
-if "mmdil/CarPedal-v0" not in gym.registry:
-    gym.register(id="mmdil/CarPedal-v0", entry_point="mmdil_envs.car_pedal:CarPedalEnv")
+_IDS = {
+    "mmdil/CarPedal-v0": ("mmdil_envs.car_pedal:CarPedalEnv", {}),
+    "mmdil/WheelchairStatic-v0": ("mmdil_envs.wheelchair:WheelchairEnv", {"variant": "static"}),
+    "mmdil/WheelchairPedestrian-v0": ("mmdil_envs.wheelchair:WheelchairEnv", {"variant": "pedestrian"}),
+}
+for _id, (_entry, _kwargs) in _IDS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=_entry, kwargs=_kwargs)

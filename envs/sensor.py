@@ -40,9 +40,10 @@ class DepthGridSensor:
         self.tan_y = self.tan_x * self.H / self.W
         vfov = math.degrees(2 * math.atan(self.tan_y))
         self.proj = self.p.computeProjectionMatrixFOV(vfov, self.W / self.H, self.near, self.far)
-        # per-pixel ray in the camera frame (x right, y up, looking along -z), through the pixel centre
-        u = (2 * (np.arange(self.W) + 0.5) / self.W - 1) * self.tan_x
-        v = (1 - 2 * (np.arange(self.H) + 0.5) / self.H) * self.tan_y
+        # per-pixel ray in the camera frame (x right, y up, looking along -z); TinyRenderer samples depth
+        # at the pixel corner, not its centre (with this convention depth matches rays to < 1 mm)
+        u = (2 * np.arange(self.W) / self.W - 1) * self.tan_x
+        v = (1 - 2 * np.arange(self.H) / self.H) * self.tan_y
         self.ray_x, self.ray_y = np.meshgrid(u, v)  # [H, W]
         # solid angle of a pixel at offset (u, v): du dv / (1 + u^2 + v^2)^(3/2)
         self.omega = (2 * self.tan_x / self.W) * (2 * self.tan_y / self.H) / (1 + self.ray_x**2 + self.ray_y**2) ** 1.5
@@ -61,7 +62,7 @@ class DepthGridSensor:
         z = self.far * self.near / (self.far - (self.far - self.near) * depth)
         return z, seg
 
-    def points(self, x: float, y: float, theta: float):
+    def points(self, x: float, y: float, theta: float, ignore: tuple = ()):
         """Points in the robot frame: forward, lateral (left +), height, plus area and body id, [N] each."""
         z, seg = self.render(x, y, theta)
         # camera frame -> robot frame: the camera looks forward, pitched by `pitch`
@@ -73,16 +74,22 @@ class DepthGridSensor:
         height = self.cam_h + (-zc) * sp + yc * cp
         lateral = -xc
         rng = np.sqrt(xc**2 + yc**2 + zc**2)
-        keep = (seg >= 0) & (height > 0.05) & (rng < self.far * 0.999)
+        # drop the floor by its body id (the depth buffer's precision at 7 m lifts it by ~7 cm) and misses
+        keep = (seg >= 0) & ~np.isin(seg, list(ignore)) & (height > 0.02) & (rng < self.far * 0.999)
         area = (rng**2 * self.omega)[keep]
         return forward[keep], lateral[keep], height[keep], area, seg[keep]
 
-    def grid(self, x: float, y: float, theta: float, velocities: dict | None = None):
-        """``density [7, 3]`` and, with ``velocities`` {body id: (vx, vy) in the world}, ``vel [2, 7, 3]``."""
-        f, l, _, area, body = self.points(x, y, theta)
+    def grid(self, x: float, y: float, theta: float, velocities: dict | None = None, ignore: tuple = ()):
+        """``density [7, 3]`` and, with ``velocities`` {body id: (vx, vy) in the world}, ``vel [2, 7, 3]``.
+
+        Points up to 5 cm outside the grid's sides are counted in the outer columns: the grid is as wide
+        as the hallway, so a centred robot's walls lie exactly on its sides.
+        """
+        f, l, _, area, body = self.points(x, y, theta, ignore)
+        half = GRID_LATERAL * CELL / 2
         i = np.floor(f / CELL).astype(np.int64)
-        j = np.floor((l + GRID_LATERAL * CELL / 2) / CELL).astype(np.int64)
-        ok = (i >= 0) & (i < GRID_FORWARD) & (j >= 0) & (j < GRID_LATERAL)
+        j = np.floor((np.clip(l, -half, half - 1e-9) + half) / CELL).astype(np.int64)
+        ok = (i >= 0) & (i < GRID_FORWARD) & (np.abs(l) <= half + 0.05)
         flat = i[ok] * GRID_LATERAL + j[ok]
         a = area[ok]
         dens = np.bincount(flat, weights=a, minlength=GRID_FORWARD * GRID_LATERAL)

@@ -95,7 +95,7 @@ class WheelchairEnv(gym.Env):
         for x in (-0.05, LENGTH + 0.05):
             p.createMultiBody(0, -1, end, [x, 0, 0.5])
         floor = p.createVisualShape(p.GEOM_BOX, halfExtents=[LENGTH / 2, HALF_WIDTH + 1, 0.01])
-        p.createMultiBody(0, -1, floor, [LENGTH / 2, 0, -0.01])
+        self.floor_id = p.createMultiBody(0, -1, floor, [LENGTH / 2, 0, -0.01])
         self.obstacle_ids = []
         for ox, oy, r in self.obstacles:
             vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=1.0)
@@ -120,11 +120,28 @@ class WheelchairEnv(gym.Env):
                                                     half_width=HALF_WIDTH)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``options`` can fix the layout (for tests and figures): ``obstacles`` [(x, y, r), ...],
+        ``robot`` (x, y, theta), ``pedestrian`` {"pos", "vel", "goal", "speed"} or None."""
         super().reset(seed=seed)
+        options = options or {}
         self._layout()
+        if "obstacles" in options:
+            obstacles = [tuple(map(float, o)) for o in options["obstacles"]]
+            if len(obstacles) > MAX_OBSTACLES or any(len(o) != 3 or o[2] <= 0 for o in obstacles):
+                raise ValueError(f"options['obstacles'] must be at most {MAX_OBSTACLES} (x, y, r>0), got {options['obstacles']!r}")
+            self.obstacles = obstacles
+        if "pedestrian" in options:
+            ped = options["pedestrian"]
+            self.pedestrian = None if ped is None else SocialForcePedestrian(
+                start=ped["pos"], goal=ped.get("goal", (0.5, 0.0)), speed=ped.get("speed", 1.0), radius=PED_RADIUS,
+                half_width=HALF_WIDTH)
+            if ped is not None and "vel" in ped:
+                self.pedestrian.vel[:] = ped["vel"]
         self._build()
         rng = self.np_random
         self.x, self.y, self.theta = START_X, rng.uniform(-0.3, 0.3), rng.uniform(-0.1, 0.1)
+        if "robot" in options:
+            self.x, self.y, self.theta = map(float, options["robot"])
         self.v = self.w = 0.0
         self.t = 0
         self._ready = True
@@ -167,7 +184,7 @@ class WheelchairEnv(gym.Env):
         if self.ped_id is not None:
             self.p.resetBasePositionAndOrientation(self.ped_id, [*self.pedestrian.pos, 0.85], [0, 0, 0, 1])
         vel = {self.ped_id: tuple(self.pedestrian.vel)} if self.ped_id is not None else None
-        dens, v = self.sensor.grid(self.x, self.y, self.theta, vel)
+        dens, v = self.sensor.grid(self.x, self.y, self.theta, vel, ignore=(self.floor_id,))
         obs = dens.reshape(-1) if v is None else np.concatenate([dens.reshape(-1), v.reshape(-1)])
         lo, hi = self.observation_space["observation"].low, self.observation_space["observation"].high
         return {"observation": np.clip(obs, lo, hi).astype(np.float32), "oracle_state": self.oracle_state()}

@@ -1,0 +1,147 @@
+import math
+
+import numpy as np
+import pytest
+
+from mmdil_envs import WheelchairEnv, navigation_oracle
+from mmdil_envs.wheelchair import HALF_WIDTH, ROBOT_RADIUS
+
+
+@pytest.fixture(scope="module")
+def static_env():
+    env = WheelchairEnv("static")
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def ped_env():
+    env = WheelchairEnv("pedestrian")
+    yield env
+    env.close()
+
+
+def grid(obs, channel=0):
+    return obs["observation"][21 * channel : 21 * (channel + 1)].reshape(7, 3)
+
+
+def test_shapes_and_bounds(static_env, ped_env):
+    for env, n in ((static_env, 21), (ped_env, 63)):
+        obs, info = env.reset(seed=1)
+        assert obs["observation"].shape == (n,) and obs["oracle_state"].shape == (19,)
+        assert env.observation_space.contains(obs)
+        for _ in range(20):
+            obs, r, term, trunc, info = env.step(env.action_space.sample())
+            assert env.observation_space.contains(obs)
+            if term:
+                break
+        assert {"collision", "out_of_track", "success", "clearance"} <= set(info)
+        assert (grid(obs) >= 0).all() and (grid(obs) <= 1).all()
+
+
+def test_grid_sees_an_obstacle_in_its_cell(static_env):
+    base = dict(robot=(2.0, 0.0, 0.0), pedestrian=None)
+    empty = grid(static_env.reset(seed=0, options={**base, "obstacles": []})[0])
+    # a 0.3 m pillar 3.5 m ahead on the centre line: its front face is 3.2 m ahead -> row 3, middle column
+    seen = grid(static_env.reset(seed=0, options={**base, "obstacles": [(5.5, 0.0, 0.3)]})[0])
+    diff = seen - empty
+    assert np.unravel_index(diff.argmax(), diff.shape) == (3, 1)
+    assert diff[3, 1] > 0.05
+    assert np.abs(np.delete(diff.reshape(-1), 3 * 3 + 1)).max() < 0.02  # nothing elsewhere
+    # the same pillar 1.2 m to the left lands in the left column (robot frame: left = +lateral = column 2)
+    left = grid(static_env.reset(seed=0, options={**base, "obstacles": [(5.5, 1.0, 0.3)]})[0]) - empty
+    assert np.unravel_index(left.argmax(), left.shape) == (3, 2)
+
+
+def test_grid_measures_a_pedestrian_velocity_in_the_robot_frame(ped_env):
+    # robot faces +y; the pedestrian 2 m ahead walks towards -x in the world = towards the robot's left
+    opts = dict(robot=(7.0, -1.0, math.pi / 2), obstacles=[], pedestrian={"pos": (7.0, 1.0), "vel": (-1.0, 0.0)})
+    obs = ped_env.reset(seed=0, options=opts)[0]
+    dens, vx, vy = grid(obs, 0), grid(obs, 1), grid(obs, 2)
+    cell = (1, 1)  # its near face is 1.75 m ahead, on the centre line; the wall behind it is in row 2
+    assert dens[cell] > 0.05
+    assert vx[cell] == pytest.approx(0.0, abs=1e-6) and vy[cell] == pytest.approx(1.0, abs=1e-6)
+    assert np.all(vx[dens < 0.01] == 0) and np.all(vy[dens < 0.01] == 0)
+    # walking away along the robot's heading: forward velocity, no lateral
+    opts["pedestrian"] = {"pos": (7.0, 1.0), "vel": (0.0, 0.8)}
+    obs = ped_env.reset(seed=0, options=opts)[0]
+    assert grid(obs, 1)[cell] == pytest.approx(0.8, abs=1e-6) and grid(obs, 2)[cell] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_collision_and_out_of_track_on_hand_placed_poses(static_env):
+    obstacle = [(5.0, 0.0, 0.3)]
+    env = static_env
+    env.reset(seed=0, options=dict(obstacles=obstacle, robot=(4.3, 0.0, 0.0), pedestrian=None))
+    info = env.step([0.0, 0.5])[4]  # 0.7 m between centres > 0.3 + 0.35: free
+    assert not info["collision"] and info["clearance"] == pytest.approx(0.7 - 0.3 - 0.35, abs=1e-6)
+    env.reset(seed=0, options=dict(obstacles=obstacle, robot=(4.3, 0.0, 0.0), pedestrian=None))
+    _, r, term, _, info = env.step([1.0, 0.5])  # 0.1 m forward: 0.6 < 0.65 -> contact
+    assert info["collision"] and term and not info["success"]
+    env.reset(seed=0, options=dict(obstacles=[], robot=(3.0, HALF_WIDTH - ROBOT_RADIUS - 0.01, 0.0), pedestrian=None))
+    assert not env.step([0.0, 0.5])[4]["out_of_track"]
+    env.reset(seed=0, options=dict(obstacles=[], robot=(3.0, HALF_WIDTH - ROBOT_RADIUS - 0.01, math.pi / 2), pedestrian=None))
+    _, _, term, _, info = env.step([1.0, 0.5])  # 0.1 m towards the wall
+    assert info["out_of_track"] and term
+
+
+def test_same_seed_same_stream_across_clients():
+    a, b = WheelchairEnv("pedestrian"), WheelchairEnv("pedestrian")
+    oa, ob = a.reset(seed=7)[0], b.reset(seed=7)[0]
+    rng = np.random.default_rng(0)
+    for _ in range(30):  # interleaved: the two pybullet clients do not share state
+        act = rng.uniform(0, 1, 2)
+        oa, ob = a.step(act)[0], b.step(act)[0]
+        assert np.array_equal(oa["observation"], ob["observation"]) and np.array_equal(oa["oracle_state"], ob["oracle_state"])
+    a.close()
+    b.close()
+
+
+@pytest.mark.parametrize("variant", ["static", "pedestrian"])
+def test_oracle_reaches_the_goal_smoothly(variant):
+    env = WheelchairEnv(variant)
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        actions = []
+        for _ in range(env.max_steps):
+            a = navigation_oracle(obs["oracle_state"])
+            actions.append(a)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        assert info["success"], (seed, info)
+        acts = np.array(actions)
+        # no wiggling: the planner's acceleration limits bound every change of command
+        assert np.abs(np.diff(acts[:, 0])).max() <= 1.0 * 0.1 / 1.0 + 1e-6  # 1 m/s^2
+        assert np.abs(np.diff(acts[:, 1])).max() <= 3.0 * 0.1 / (2 * 1.2) + 1e-6  # 3 rad/s^2
+        sign_flips = np.sum(np.diff(np.sign(acts[:, 1] - 0.5)) != 0)
+        assert sign_flips <= 12
+    env.close()
+
+
+def test_checks_and_render():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    import mmdil_envs  # noqa: F401
+
+    check_env(gym.make("mmdil/WheelchairStatic-v0").unwrapped, skip_render_check=True)
+    check_env_specs(GymEnv("mmdil/WheelchairPedestrian-v0"))
+    env = WheelchairEnv("pedestrian", render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (120, 600, 3) and img.dtype == np.uint8
+    env.close()
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="variant"):
+        WheelchairEnv("crowd")
+    env = WheelchairEnv("static")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step([np.nan, 0.5])
+    with pytest.raises(ValueError, match="obstacles"):
+        env.reset(seed=0, options={"obstacles": [(1, 2, 3, 4)]})
+    env.close()
