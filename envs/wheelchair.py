@@ -10,7 +10,9 @@ robot is a disc moved kinematically as a unicycle (dt = 0.1 s) and collisions ar
 - ``pedestrian``: one obstacle near x = 6 and a pedestrian walking from x = 14.5 to the robot's start
   (social force, ``pedestrian.py``). Observation: 21 densities + 21 + 21 velocity components.
 - action in [0, 1]^2: v = 1.0 m/s * a0, omega = 1.2 rad/s * (2 a1 - 1) (a1 = 0.5 drives straight).
-- episode ends on collision, leaving the track, or reaching the goal; truncated after 300 steps.
+- episode ends on collision, leaving the track, or reaching the goal; truncated after 300 steps. With
+  ``cut_clearance > 0`` it also ends (``info["cut"]``) when the clearance falls below it: the operator
+  stopping a run whose collision is imminent (DAgger's training runs in the paper).
 - info: collision, out_of_track, success, clearance (to the nearest obstacle, pedestrian or wall), and
   ``oracle_state`` (the true poses the privileged oracle reads), also returned in the observation dict.
 """
@@ -57,19 +59,20 @@ class WheelchairEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, variant: str = "static", max_steps: int = 300, render_mode: str | None = None,
-                 camera_width: int = 80, camera_height: int = 40) -> None:
+                 camera_width: int = 80, camera_height: int = 40, cut_clearance: float = 0.0) -> None:
         if variant not in ("static", "pedestrian"):
             raise ValueError(f"variant must be 'static' or 'pedestrian', got {variant!r}")
         if int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        import pybullet
-        from pybullet_utils.bullet_client import BulletClient
-
+        if not cut_clearance >= 0:
+            raise ValueError(f"cut_clearance must be >= 0, got {cut_clearance!r}")
         self.variant, self.max_steps, self.render_mode = variant, int(max_steps), render_mode
-        self.p = BulletClient(connection_mode=pybullet.DIRECT)  # one client per env: envs do not interfere
-        self.sensor = DepthGridSensor(self.p, camera_width, camera_height)
+        self.cut_clearance = float(cut_clearance)
+        self._camera = (int(camera_width), int(camera_height))
+        self.p = None
+        self._connect()
         n = GRID_FORWARD * GRID_LATERAL * (3 if variant == "pedestrian" else 1)
         self.obs_dim = n
         self.observation_space = spaces.Dict({
@@ -82,8 +85,19 @@ class WheelchairEnv(gym.Env):
         self._bodies: list[int] = []
         self._ready = False
 
+    def _connect(self) -> None:
+        """One pybullet client per env (DIRECT mode), so envs in one process do not interfere; made again
+        on reset after ``close()`` (collectors may close an env they did not create)."""
+        import pybullet
+        from pybullet_utils.bullet_client import BulletClient
+
+        self.p = BulletClient(connection_mode=pybullet.DIRECT)
+        self.sensor = DepthGridSensor(self.p, *self._camera)
+
     # ------------------------------------------------------------------ world
     def _build(self) -> None:
+        if self.p is None:
+            self._connect()
         p = self.p
         p.resetSimulation()
         self._bodies = []
@@ -165,8 +179,12 @@ class WheelchairEnv(gym.Env):
         d = self._discs()
         coll = bool(len(d) and np.any(np.hypot(d[:, 0] - self.x, d[:, 1] - self.y) < d[:, 2] + ROBOT_RADIUS))
         out = bool(abs(self.y) + ROBOT_RADIUS > HALF_WIDTH or self.x < 0 or self.x > LENGTH)
-        return {"collision": coll, "out_of_track": out, "success": bool(self.x >= GOAL_X and not coll and not out),
-                "clearance": self.clearance(), "pose": np.array([self.x, self.y, self.theta])}
+        clear = self.clearance()
+        cut = bool(self.cut_clearance > 0 and clear < self.cut_clearance and not coll and not out)
+        # numpy values, so torchrl's info-dict reader can put them in the batch
+        return {"collision": np.array(coll), "out_of_track": np.array(out), "cut": np.array(cut),
+                "success": np.array(bool(self.x >= GOAL_X and not coll and not out)),
+                "clearance": np.array(clear, np.float32), "pose": np.array([self.x, self.y, self.theta], np.float32)}
 
     def oracle_state(self) -> np.ndarray:
         s = np.zeros(ORACLE_STATE_DIM, np.float32)
@@ -206,7 +224,7 @@ class WheelchairEnv(gym.Env):
             self.pedestrian.step(DT, others)
         self.t += 1
         info = self._info()
-        terminated = info["collision"] or info["out_of_track"] or info["success"]
+        terminated = bool(info["collision"] or info["out_of_track"] or info["success"] or info["cut"])
         reward = (self.x - x0) - 10.0 * (info["collision"] or info["out_of_track"]) + 10.0 * info["success"]
         return self._observe(), float(reward), bool(terminated), self.t >= self.max_steps, info
 

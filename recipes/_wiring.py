@@ -10,7 +10,10 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import GymEnv, SerialEnv
+from torchrl.envs.libs.gym import default_info_dict_reader
 from torchrl.record.loggers import get_logger
+
+from torchrl_mmdil.algorithms.common import as_module
 
 import mmdil_envs  # noqa: F401  (registers the gymnasium ids)
 
@@ -21,19 +24,31 @@ def _kwargs(node) -> dict:
     return OmegaConf.to_container(node, resolve=True) if node is not None else {}
 
 
+def _gym(env_id: str, info_keys=(), **kwargs):
+    env = GymEnv(env_id, **kwargs)
+    if info_keys:  # e.g. collision / success flags of the wheelchair, into the collected batches
+        env.set_info_dict_reader(default_info_dict_reader(list(info_keys)))
+    return env
+
+
 def make_env(env_cfg: DictConfig):
     """The training env: ``GymEnv(id, **train_kwargs)`` (noise off, as in the paper)."""
-    return GymEnv(env_cfg.id, **_kwargs(env_cfg.get("train_kwargs")))
+    return _gym(env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_kwargs(env_cfg.get("train_kwargs")))
 
 
 def make_test_env(env_cfg: DictConfig, episodes: int):
-    """Test episodes run side by side in a ``SerialEnv`` (noise on)."""
-    make = functools.partial(GymEnv, env_cfg.id, **_kwargs(env_cfg.get("test_kwargs")))
-    return SerialEnv(max(1, min(int(episodes), int(env_cfg.get("test_batch", 15)))), make)
+    """Test episodes run side by side in a ``SerialEnv`` of ``test_batch`` envs (noise on), or one by one."""
+    make = functools.partial(_gym, env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_kwargs(env_cfg.get("test_kwargs")))
+    n = max(1, min(int(episodes), int(env_cfg.get("test_batch", 15))))
+    return make() if n == 1 else SerialEnv(n, make)
 
 
 def make_oracle(env_cfg: DictConfig):
-    return hydra.utils.get_method(env_cfg.oracle)
+    """The oracle: a function of the observation, or (``oracle_key`` set) a TensorDictModule reading
+    that key, e.g. the wheelchair's privileged ``oracle_state``."""
+    fn = hydra.utils.get_method(env_cfg.oracle)
+    key = env_cfg.get("oracle_key")
+    return as_module(fn, observation_key=key) if key else fn
 
 
 def make_learner(learner_cfg: DictConfig, max_depth="keep"):

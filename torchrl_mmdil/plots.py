@@ -12,11 +12,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from .experiment import aggregate  # noqa: E402
 
-__all__ = ["plot_reward_per_iteration", "plot_labels_per_iteration", "plot_depth_sweep", "label"]
+__all__ = ["plot_reward_per_iteration", "plot_labels_per_iteration", "plot_depth_sweep", "plot_intervention_ratio",
+           "plot_image_grid", "label"]
 
 
 def label(method: str, alpha) -> str:
-    return "DAgger" if method == "dagger" else f"MMD-IL a={alpha:g}"
+    return "DAgger" if method == "dagger" else f"MMD-IL a={alpha or 0:g}"
 
 
 def _series(rows, value):
@@ -91,3 +92,39 @@ def _save(fig, path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_intervention_ratio(rows: Sequence[dict], path, title: str) -> Path:
+    """Oracle intervention ratio |S*|/T of the assisted test runs per iteration, per method.
+
+    Error bars: the std over test runs (averaged over seeds when there are several)."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for method in sorted({r["method"] for r in rows}, key=lambda m: m != "dagger"):
+        sel = [r for r in rows if r["method"] == method]
+        mean = aggregate(sel, ["iteration"], "intervention_ratio_mean")
+        std = {a["iteration"]: a["mean"] for a in aggregate(sel, ["iteration"], "intervention_ratio_std")}
+        mean.sort(key=lambda a: a["iteration"])
+        ax.errorbar([a["iteration"] for a in mean], [a["mean"] for a in mean], yerr=[std[a["iteration"]] for a in mean],
+                    marker="o", ms=3, capsize=2, label=label(method, 0.0), ls="--" if method == "dagger" else "-")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("oracle intervention ratio |S*| / T (test runs)")
+    ax.set_ylim(bottom=0)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_image_grid(images: Sequence, titles: Sequence[str], path, ncols: int = 1, title: str = "") -> Path:
+    """Images (H x W x 3 uint8) in a grid with a title each."""
+    n = len(images)
+    nrows = (n + ncols - 1) // ncols
+    h, w = images[0].shape[:2]
+    fig, axes = plt.subplots(nrows, ncols, figsize=(ncols * 6.0, nrows * 6.0 * h / w + 0.6), squeeze=False)
+    for ax in axes.reshape(-1):
+        ax.axis("off")
+    for ax, img, t in zip(axes.reshape(-1), images, titles):
+        ax.imshow(img)
+        ax.set_title(t, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

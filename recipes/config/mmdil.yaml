@@ -4,7 +4,7 @@ defaults:
   - learner: tree
   - _self_
 
-alpha: 0.3
+alpha: ${env.alpha}
 gamma: ${env.gamma}
 norm: 1
 iterations: 10

@@ -59,7 +59,8 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
         raise ValueError(f"frames must be >= 1, got {frames!r}")
     if seed is not None:
         env.set_seed(int(seed))
-    collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=int(frames),
+    # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
+    collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=-1,
                           auto_register_policy_transforms=False)
     try:
         batch = next(iter(collector)).clone()

@@ -2,6 +2,7 @@
 id: mmdil/CarPedal-v0
 oracle: mmdil_envs.car_oracle
 frames_per_iteration: 100   # one trajectory of T = 100 steps per iteration
+alpha: 0.3                  # default query threshold for recipes/mmdil.py
 gamma: 0.1                  # the paper's mistake threshold (L1, pedal units)
 train_kwargs: {}            # training and demonstrations: no noise (the paper adds noise at test time)
 test_kwargs:

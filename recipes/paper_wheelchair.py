@@ -1,0 +1,90 @@
+"""The paper's navigation comparison (Figs. 5-8) with one command: python recipes/paper_wheelchair.py
+
+For each variant (static obstacles; one obstacle and a pedestrian): MMD-IL (alpha = 0, gamma = 0.2) and
+DAgger (the oracle labels but never drives; a training run is cut when a collision is imminent) from one
+oracle demonstration; after every iteration, 4 assisted test runs in which the oracle corrects mistakes.
+Writes to ``out_dir`` (default benchmarks/results/wheelchair): iterations.csv, fig5_static_ratio.png,
+fig8_pedestrian_ratio.png, fig6_static_paths.png, fig7_pedestrian_paths.png, safety.md.
+"""
+
+import time
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from _wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from mmdil_envs import WheelchairEnv
+from torchrl_mmdil.experiment import aggregate, write_csv
+from torchrl_mmdil.navigation import navigation_comparison
+from torchrl_mmdil.plots import plot_image_grid, plot_intervention_ratio
+
+FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
+       "pedestrian": ("fig8_pedestrian_ratio.png", "fig7_pedestrian_paths.png", "Pedestrian (Figs. 7, 8)")}
+
+
+def safety_markdown(rows) -> str:
+    lines = ["| variant | method | training steps | collisions | track departures | runs cut (collision imminent) | "
+             "oracle labels | final intervention ratio | final test runs reaching the goal |", "|---|---|---|---|---|---|---|---|---|"]
+    for v in sorted({r["variant"] for r in rows}, reverse=True):
+        for m in ("mmdil", "dagger"):
+            sel = [r for r in rows if r["variant"] == v and r["method"] == m and r["iteration"] > 0]
+            if not sel:
+                continue
+            last = max(r["iteration"] for r in sel)
+            fin = [r for r in sel if r["iteration"] == last]
+            lines.append(f"| {v} | {'MMD-IL' if m == 'mmdil' else 'DAgger'} | {sum(r['steps'] for r in sel)} | "
+                         f"{sum(r['train_collision'] for r in sel)} | {sum(r['train_out_of_track'] for r in sel)} | "
+                         f"{sum(r['train_cut'] for r in sel)} | {max(r['cumulative_labels'] for r in sel)} | "
+                         f"{sum(r['intervention_ratio_mean'] for r in fin) / len(fin):.3f} | "
+                         f"{sum(r['test_success'] for r in fin)}/{sum(r['test_runs'] for r in fin)} |")
+    return "\n".join(lines) + "\n"
+
+
+@hydra.main(version_base="1.3", config_path="config", config_name="paper_wheelchair")
+def main(cfg: DictConfig) -> None:
+    start = time.perf_counter()
+    setup(cfg)
+    out = Path(cfg.out_dir)
+    variants = list(cfg.variants)
+    envs = {v: cfg[v] for v in variants}
+    results = navigation_comparison(
+        {v: (lambda c=envs[v]: make_env(c)) for v in variants},
+        {v: (lambda c=envs[v]: make_test_env(c, 1)) for v in variants},
+        {v: make_oracle(envs[v]) for v in variants}, lambda: make_learner(cfg.learner),
+        variants=variants, iterations=cfg.iterations, frames_per_iteration=envs[variants[0]].frames_per_iteration,
+        demo_frames=cfg.demo_frames, gamma=envs[variants[0]].gamma, alpha=envs[variants[0]].alpha,
+        test_runs=cfg.test_runs, max_steps=envs[variants[0]].max_steps,
+        seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)),
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers)
+    rows = results["rows"]
+    write_csv(rows, out / "iterations.csv")
+    for v in variants:
+        ratio_png, paths_png, title = FIG[v]
+        plot_intervention_ratio([r for r in rows if r["variant"] == v], out / ratio_png, title=title)
+        env = WheelchairEnv(v, render_mode="rgb_array")
+        images, titles = [], []
+        keep = set(cfg.trajectory_iterations)
+        for m in ("mmdil", "dagger"):
+            for p in results["paths"]:
+                if p["variant"] == v and p["method"] == m and p["iteration"] in keep and p is not None:
+                    env.reset(seed=p["seed"])
+                    images.append(env.render(path=p["path"], interventions=p["intervened"]))
+                    n = int(p["intervened"].sum())
+                    titles.append(f"{'MMD-IL' if m == 'mmdil' else 'DAgger'}, policy after iteration {p['iteration']}: "
+                                  f"{n}/{len(p['intervened'])} steps corrected (red)")
+        env.close()
+        plot_image_grid(images, titles, out / paths_png, ncols=2 if len(images) > 1 else 1,
+                        title=f"{title}: first assisted test run per iteration")
+    table = safety_markdown(rows)
+    wall = time.perf_counter() - start
+    ratios = aggregate(rows, ["variant", "method", "iteration"], "intervention_ratio_mean")
+    lines = [f"{a['variant']:>10} {a['method']:>6} it {a['iteration']:>2}: ratio {a['mean']:.3f}" for a in ratios]
+    (out / "safety.md").write_text(f"wall time {wall:.0f} s\n\n" + table)
+    print("\n".join(lines))
+    print(table)
+    print(f"wrote {out}/ in {wall:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

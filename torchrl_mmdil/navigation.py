@@ -1,0 +1,115 @@
+"""The paper's navigation protocol (Figs. 5-8): assisted test runs and the MMD-IL vs DAgger comparison.
+
+In a test run the learned policy drives and the oracle corrects it where it errs (alpha = 0, the same
+gamma as training), so the cost of a policy is the oracle intervention ratio |S*| / T. Nothing here
+imports pybullet: envs come from factories, poses from a key of the batch.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Callable, Sequence
+
+import torch
+from tensordict import NestedKey
+from tensordict.nn import TensorDictSequential
+
+from .algorithms import MMDIL, DAgger, oracle_demonstrations
+from .algorithms.common import as_module
+from .intervention import INTERVENED, OracleIntervention
+from .mmd import MMDIndex
+
+__all__ = ["assisted_runs", "navigation_comparison"]
+
+
+@torch.no_grad()
+def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int,
+                  pose_key: NestedKey = "oracle_state", info_keys: Sequence[str] = ("success",)) -> list[dict]:
+    """Run ``policy`` with the oracle correcting mistakes (||a* - a||_1 > gamma) for ``episodes`` episodes.
+
+    Returns per episode: steps, interventions, ratio, the xy path (first two entries of ``pose_key``), the
+    intervention mask, and the last value of each of ``info_keys`` (when the env writes them).
+    """
+    chain = TensorDictSequential(as_module(policy), OracleIntervention(oracle, alpha=0.0, gamma=gamma))
+    out = []
+    for e in range(int(episodes)):
+        env.set_seed(int(seed) + e)
+        td = env.rollout(int(max_steps), chain, break_when_any_done=True)
+        iv = td.get(INTERVENED).reshape(-1)
+        row = {"steps": iv.numel(), "interventions": int(iv.sum()), "ratio": iv.float().mean().item(),
+               "path": td.get(pose_key)[..., :2].reshape(-1, 2).numpy(), "intervened": iv.numpy(), "seed": int(seed) + e}
+        for k in info_keys:
+            if ("next", k) in td.keys(include_nested=True):
+                row[k] = bool(td.get(("next", k)).reshape(-1)[-1])
+        out.append(row)
+    return out
+
+
+_CTX: dict = {}
+_ENVS: dict = {}
+
+
+def _env(name: str):
+    key = (os.getpid(), name)
+    if key not in _ENVS:
+        _ENVS[key] = _CTX["make_env"][name]()
+    return _ENVS[key]
+
+
+def _run(job: tuple) -> dict:
+    variant, method, seed = job
+    c = _CTX
+    env, test_env = _env(variant + "/train"), _env(variant + "/test")
+    oracle, learner = c["oracle"][variant], c["make_learner"]()
+    demo = oracle_demonstrations(env, oracle, c["demo_frames"], seed)
+    if method == "mmdil":
+        algo = MMDIL(env, oracle, learner, alpha=c["alpha"], gamma=c["gamma"], frames_per_iteration=c["frames"],
+                     index=MMDIndex(**(c["index_kwargs"] or {})), seed=seed, progress=False)
+    else:
+        algo = DAgger(env, oracle, learner, frames_per_iteration=c["frames"], seed=seed, progress=False)
+    records = algo.train(c["iterations"], demonstrations=demo)
+    rows, paths = [], []
+    for r in records:
+        runs = assisted_runs(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"], c["test_seed"])
+        ratios = torch.tensor([x["ratio"] for x in runs], dtype=torch.float64)
+        train = r.rollout
+        safety = {k: int(train.get(("next", k)).sum()) if train is not None and ("next", k) in train.keys(True) else 0
+                  for k in ("collision", "out_of_track", "cut")}
+        rows.append({"variant": variant, "method": method, "seed": seed, **r.as_dict(),
+                     "intervention_ratio_mean": ratios.mean().item(), "intervention_ratio_std": ratios.std(correction=0).item(),
+                     "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
+                     **{f"train_{k}": v for k, v in safety.items()}})
+        paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"],
+                      "path": runs[0]["path"], "intervened": runs[0]["intervened"]})
+    return {"rows": rows, "paths": paths}
+
+
+def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, make_learner: Callable, *,
+                          variants: Sequence[str], iterations: int, frames_per_iteration: int, demo_frames: int,
+                          gamma: float, alpha: float = 0.0, test_runs: int = 4, max_steps: int = 300,
+                          seeds: Sequence[int] = (0,), test_seed: int = 10_000, index_kwargs: dict | None = None,
+                          workers: int = 1, progress: bool = True) -> dict:
+    """MMD-IL (alpha, gamma) and DAgger per variant and seed; per iteration the assisted test runs.
+
+    ``make_env`` / ``make_test_env`` / ``oracle``: per variant name, env factories and the oracle (a
+    TensorDictModule reading the privileged state). Returns ``{"rows": [...], "paths": [...]}``.
+    """
+    import multiprocessing
+
+    from tqdm.auto import tqdm
+
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    _CTX.update(make_env={**{f"{v}/train": make_env[v] for v in variants}, **{f"{v}/test": make_test_env[v] for v in variants}},
+                oracle=oracle, make_learner=make_learner, iterations=iterations, frames=frames_per_iteration,
+                demo_frames=demo_frames, gamma=gamma, alpha=alpha, test_runs=test_runs, max_steps=max_steps,
+                test_seed=test_seed, index_kwargs=index_kwargs)
+    _ENVS.clear()
+    jobs = [(v, m, s) for v in variants for s in seeds for m in ("mmdil", "dagger")]
+    bar = dict(total=len(jobs), desc="runs", disable=not progress)
+    if int(workers) > 1:
+        with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            results = list(tqdm(pool.imap(_run, jobs), **bar))
+    else:
+        results = [_run(j) for j in tqdm(jobs, **bar)]
+    return {"rows": [r for res in results for r in res["rows"]], "paths": [p for res in results for p in res["paths"]]}
