@@ -28,7 +28,7 @@ from gymnasium import spaces
 from .pedestrian import SocialForcePedestrian
 from .sensor import GRID_FORWARD, GRID_LATERAL, DepthGridSensor
 
-__all__ = ["WheelchairEnv", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
+__all__ = ["WheelchairEnv", "layout_from_oracle_state", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
            "V_MAX", "W_MAX", "DT", "unpack_oracle_state"]
 
 LENGTH, HALF_WIDTH = 15.0, 1.5
@@ -38,6 +38,14 @@ V_MAX, W_MAX, DT = 1.0, 1.2, 0.1
 MAX_OBSTACLES = 3
 # oracle_state: robot x, y, theta, v, omega | pedestrian x, y, vx, vy, present | 3 x (obstacle x, y, r)
 ORACLE_STATE_DIM = 10 + 3 * MAX_OBSTACLES
+
+
+def layout_from_oracle_state(s: np.ndarray) -> dict:
+    """``reset`` options that rebuild the layout an ``oracle_state`` row was taken in (for figures)."""
+    st = unpack_oracle_state(np.asarray(s, np.float64))
+    obstacles = [tuple(o) for o in st["obstacles"] if o[2] > 0]
+    ped = {"pos": tuple(st["ped"][:2]), "vel": tuple(st["ped"][2:])} if st["ped_on"] > 0.5 else None
+    return {"obstacles": obstacles, "robot": tuple(st["robot"]), "pedestrian": ped}
 
 
 def unpack_oracle_state(s: np.ndarray) -> dict:
@@ -229,7 +237,8 @@ class WheelchairEnv(gym.Env):
         return self._observe(), float(reward), bool(terminated), self.t >= self.max_steps, info
 
     # ------------------------------------------------------------------ rendering
-    def render(self, path: np.ndarray | None = None, interventions: np.ndarray | None = None, scale: int = 40):
+    def render(self, path: np.ndarray | None = None, interventions: np.ndarray | None = None, scale: int = 40,
+               pedestrian_path: np.ndarray | None = None):
         """Top-down RGB image: hallway, obstacles (grey), pedestrian (blue), robot (green), sensor grid."""
         if self.render_mode != "rgb_array" and path is None:
             return None
@@ -256,6 +265,9 @@ class WheelchairEnv(gym.Env):
             disc(ox, oy, r, (90, 90, 90))
         if self.pedestrian is not None:
             disc(*self.pedestrian.pos, PED_RADIUS, (40, 80, 220))
+        if pedestrian_path is not None:
+            for px, py in np.asarray(pedestrian_path)[::2]:
+                disc(px, py, 0.04, (120, 150, 240))
         if path is not None:
             path = np.asarray(path)
             red = np.zeros(len(path), bool) if interventions is None else np.asarray(interventions, bool)

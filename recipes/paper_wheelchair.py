@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from _wiring import make_env, make_learner, make_oracle, make_test_env, setup
 from mmdil_envs import WheelchairEnv
+from mmdil_envs.wheelchair import layout_from_oracle_state
 from torchrl_mmdil.experiment import aggregate, write_csv
 from torchrl_mmdil.navigation import navigation_comparison
 from torchrl_mmdil.plots import plot_image_grid, plot_intervention_ratio
@@ -68,8 +69,9 @@ def main(cfg: DictConfig) -> None:
         for m in ("mmdil", "dagger"):
             for p in results["paths"]:
                 if p["variant"] == v and p["method"] == m and p["iteration"] in keep and p is not None:
-                    env.reset(seed=p["seed"])
-                    images.append(env.render(path=p["path"], interventions=p["intervened"]))
+                    env.reset(seed=p["seed"], options=layout_from_oracle_state(p["states"][0]))
+                    ped = p["states"][:, 5:7] if p["states"][0, 9] > 0.5 else None
+                    images.append(env.render(path=p["path"], interventions=p["intervened"], pedestrian_path=ped))
                     n = int(p["intervened"].sum())
                     titles.append(f"{'MMD-IL' if m == 'mmdil' else 'DAgger'}, policy after iteration {p['iteration']}: "
                                   f"{n}/{len(p['intervened'])} steps corrected (red)")

@@ -28,7 +28,8 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
     """Run ``policy`` with the oracle correcting mistakes (||a* - a||_1 > gamma) for ``episodes`` episodes.
 
     Returns per episode: steps, interventions, ratio, the xy path (first two entries of ``pose_key``), the
-    intervention mask, and the last value of each of ``info_keys`` (when the env writes them).
+    intervention mask, the ``pose_key`` rows themselves (``states``: what a figure needs to redraw the
+    layout), and the last value of each of ``info_keys`` (when the env writes them).
     """
     chain = TensorDictSequential(as_module(policy), OracleIntervention(oracle, alpha=0.0, gamma=gamma))
     out = []
@@ -37,7 +38,8 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
         td = env.rollout(int(max_steps), chain, break_when_any_done=True)
         iv = td.get(INTERVENED).reshape(-1)
         row = {"steps": iv.numel(), "interventions": int(iv.sum()), "ratio": iv.float().mean().item(),
-               "path": td.get(pose_key)[..., :2].reshape(-1, 2).numpy(), "intervened": iv.numpy(), "seed": int(seed) + e}
+               "path": td.get(pose_key)[..., :2].reshape(-1, 2).numpy(), "intervened": iv.numpy(), "seed": int(seed) + e,
+               "states": td.get(pose_key).reshape(iv.numel(), -1).numpy()}
         for k in info_keys:
             if ("next", k) in td.keys(include_nested=True):
                 row[k] = bool(td.get(("next", k)).reshape(-1)[-1])
@@ -80,7 +82,7 @@ def _run(job: tuple) -> dict:
                      "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
                      **{f"train_{k}": v for k, v in safety.items()}})
         paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"],
-                      "path": runs[0]["path"], "intervened": runs[0]["intervened"]})
+                      "path": runs[0]["path"], "intervened": runs[0]["intervened"], "states": runs[0]["states"]})
     return {"rows": rows, "paths": paths}
 
 
