@@ -8,10 +8,11 @@ imported only when a wheelchair env is built.
 import gymnasium as gym
 
 from .car_pedal import CarPedalEnv, car_oracle
-from .navigation_oracle import NavigationOracle, navigation_oracle
+from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger, navigation_oracle
 from .wheelchair import WheelchairEnv
 
-__all__ = ["CarPedalEnv", "car_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle"]
+__all__ = ["CarPedalEnv", "car_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
+           "ImminentDanger", "imminent_danger"]
 
 _IDS = {
     "mmdil/CarPedal-v0": ("mmdil_envs.car_pedal:CarPedalEnv", {}),

@@ -2,8 +2,8 @@
 
 For each state (batched), 90 constant commands (6 speeds x 15 turn rates) are rolled out for 2.5 s from
 the current (v, omega) with acceleration limits (so the chosen first step is smooth, no wiggling), the
-pedestrian extrapolated at constant velocity. Each rollout is scored by: a large penalty for touching an
-obstacle, the pedestrian or a wall (earlier is worse), a clearance penalty, a pedestrian-distance
+pedestrian extrapolated at constant velocity (stopped by the walls). Each rollout is scored by: a large
+penalty for touching an obstacle, the pedestrian or a wall (earlier is worse), a clearance penalty, a pedestrian-distance
 penalty, a keep-right term while the pedestrian is ahead, progress towards the goal, the final heading
 and the change of command. The oracle executes the first step of the best rollout.
 """
@@ -12,9 +12,52 @@ from __future__ import annotations
 
 import numpy as np
 
-from .wheelchair import DT, GOAL_X, HALF_WIDTH, PED_RADIUS, ROBOT_RADIUS, V_MAX, W_MAX, unpack_oracle_state
+from .wheelchair import (DT, GOAL_X, HALF_WIDTH, LENGTH, PED_RADIUS, ROBOT_RADIUS, V_MAX, W_MAX,
+                         predicted_clearance, unpack_oracle_state)
 
-__all__ = ["NavigationOracle", "navigation_oracle"]
+__all__ = ["NavigationOracle", "navigation_oracle", "ImminentDanger", "imminent_danger"]
+
+
+def _to_numpy(a):
+    try:
+        import torch
+    except ImportError:  # pragma: no cover
+        torch = None
+    if torch is not None and isinstance(a, torch.Tensor):
+        return a.detach().cpu().double().numpy(), True
+    return np.asarray(a, np.float64), False
+
+
+class ImminentDanger:
+    """The paper's test-time notion of a mistake: "the policy is going to hit an obstacle or leave the track".
+
+    Callable ``(oracle_state [*B, 19], action [*B, 2]) -> bool [*B]``: True where holding ``action`` (the
+    env applies it at once: v = a_0 V_MAX, omega = (2 a_1 - 1) W_MAX) for ``horizon_s`` brings the robot's
+    edge within ``margin`` of an obstacle, the pedestrian (extrapolated at constant velocity) or a wall, or
+    past an end of the hallway. Batched numpy (torch tensors in, a torch bool tensor out).
+    """
+
+    def __init__(self, horizon_s: float = 0.8, margin: float = 0.05) -> None:
+        if not horizon_s > 0:
+            raise ValueError(f"horizon_s must be > 0, got {horizon_s!r}")
+        if not margin >= 0:
+            raise ValueError(f"margin must be >= 0, got {margin!r}")
+        self.T, self.margin = max(1, int(round(horizon_s / DT))), float(margin)
+
+    def __call__(self, oracle_state, action):
+        s, is_torch = _to_numpy(oracle_state)
+        a, _ = _to_numpy(action)
+        batch = s.shape[:-1]
+        if a.shape[:-1] != batch or a.shape[-1] != 2:
+            raise ValueError(f"action must be [*B, 2] for oracle_state {tuple(s.shape)}, got {tuple(a.shape)}")
+        s, a = s.reshape(-1, s.shape[-1]), np.clip(a.reshape(-1, 2), 0.0, 1.0)
+        clear, x = predicted_clearance(s, V_MAX * a[:, 0], W_MAX * (2.0 * a[:, 1] - 1.0), self.T)
+        danger = ((clear < self.margin) | (x < 0.0) | (x > LENGTH)).any(-1).reshape(batch)
+        if is_torch:
+            import torch
+
+            return torch.as_tensor(danger, device=oracle_state.device)
+        return danger
 
 
 class NavigationOracle:
@@ -46,7 +89,7 @@ class NavigationOracle:
         d_obs = (d_obs - obs[:, None, None, :, 2]).min(-1) - ROBOT_RADIUS  # [N, K, T]
         ped, on = st["ped"], st["ped_on"][:, None, None] > 0.5
         px = ped[:, 0:1, None] + ped[:, 2:3, None] * t * DT
-        py = ped[:, 1:2, None] + ped[:, 3:4, None] * t * DT
+        py = np.clip(ped[:, 1:2, None] + ped[:, 3:4, None] * t * DT, PED_RADIUS - HALF_WIDTH, HALF_WIDTH - PED_RADIUS)  # walls stop it
         d_ped = np.where(on, np.hypot(x - px, y - py) - PED_RADIUS - ROBOT_RADIUS, np.inf)
         d_wall = HALF_WIDTH - np.abs(y) - ROBOT_RADIUS
         clear = np.minimum(np.minimum(d_obs, d_ped), d_wall)
@@ -81,3 +124,6 @@ class NavigationOracle:
 
 
 navigation_oracle = NavigationOracle()
+
+
+imminent_danger = ImminentDanger()

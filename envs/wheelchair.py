@@ -10,8 +10,11 @@ robot is a disc moved kinematically as a unicycle (dt = 0.1 s) and collisions ar
 - ``pedestrian``: one obstacle near x = 6 and a pedestrian walking from x = 14.5 to the robot's start
   (social force, ``pedestrian.py``). Observation: 21 densities + 21 + 21 velocity components.
 - action in [0, 1]^2: v = 1.0 m/s * a0, omega = 1.2 rad/s * (2 a1 - 1) (a1 = 0.5 drives straight).
+- ``layout_seed``: None (default) draws the obstacles from each episode's seed; an int fixes them (one
+  room, as in the paper's lab), while the robot's start and the pedestrian still vary with the seed.
 - episode ends on collision, leaving the track, or reaching the goal; truncated after 300 steps. With
-  ``cut_clearance > 0`` it also ends (``info["cut"]``) when the clearance falls below it: the operator
+  ``cut_clearance > 0`` it also ends (``info["cut"]``) when the clearance falls below it, now or, with
+  ``cut_horizon_s > 0``, within that time if the robot held its current (v, omega): the operator
   stopping a run whose collision is imminent (DAgger's training runs in the paper).
 - info: collision, out_of_track, success, clearance (to the nearest obstacle, pedestrian or wall), and
   ``oracle_state`` (the true poses the privileged oracle reads), also returned in the observation dict.
@@ -28,7 +31,7 @@ from gymnasium import spaces
 from .pedestrian import SocialForcePedestrian
 from .sensor import GRID_FORWARD, GRID_LATERAL, DepthGridSensor
 
-__all__ = ["WheelchairEnv", "layout_from_oracle_state", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
+__all__ = ["WheelchairEnv", "layout_from_oracle_state", "predicted_clearance", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
            "V_MAX", "W_MAX", "DT", "unpack_oracle_state"]
 
 LENGTH, HALF_WIDTH = 15.0, 1.5
@@ -46,6 +49,26 @@ def layout_from_oracle_state(s: np.ndarray) -> dict:
     obstacles = [tuple(o) for o in st["obstacles"] if o[2] > 0]
     ped = {"pos": tuple(st["ped"][:2]), "vel": tuple(st["ped"][2:])} if st["ped_on"] > 0.5 else None
     return {"obstacles": obstacles, "robot": tuple(st["robot"]), "pedestrian": ped}
+
+
+def predicted_clearance(oracle_state: np.ndarray, v: np.ndarray, w: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Hold (v [N], omega [N]) for ``steps`` env steps from each ``oracle_state`` row [N, 19] (the env's
+    own Euler step; the pedestrian extrapolated at constant velocity, stopped by the walls). Returns the robot's clearance to
+    the nearest obstacle, pedestrian or wall [N, steps] and its x [N, steps]. Batched numpy."""
+    st = unpack_oracle_state(np.asarray(oracle_state, np.float64))
+    v, w = np.asarray(v, np.float64).reshape(-1, 1), np.asarray(w, np.float64).reshape(-1, 1)
+    t = np.arange(1, int(steps) + 1)[None, :]  # [1, T]
+    th = st["robot"][:, 2:3] + w * DT * t
+    x = st["robot"][:, 0:1] + np.cumsum(v * np.cos(th) * DT, axis=-1)
+    y = st["robot"][:, 1:2] + np.cumsum(v * np.sin(th) * DT, axis=-1)
+    obs = st["obstacles"]  # [N, M, 3]; padding has radius 0 far away
+    d_obs = np.hypot(x[:, :, None] - obs[:, None, :, 0], y[:, :, None] - obs[:, None, :, 1]) - obs[:, None, :, 2]
+    clear = d_obs.min(-1) - ROBOT_RADIUS
+    on = st["ped_on"][:, None] > 0.5
+    px = st["ped"][:, 0:1] + st["ped"][:, 2:3] * DT * t
+    py = np.clip(st["ped"][:, 1:2] + st["ped"][:, 3:4] * DT * t, PED_RADIUS - HALF_WIDTH, HALF_WIDTH - PED_RADIUS)
+    clear = np.where(on, np.minimum(clear, np.hypot(x - px, y - py) - PED_RADIUS - ROBOT_RADIUS), clear)
+    return np.minimum(clear, HALF_WIDTH - np.abs(y) - ROBOT_RADIUS), x
 
 
 def unpack_oracle_state(s: np.ndarray) -> dict:
@@ -67,7 +90,8 @@ class WheelchairEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, variant: str = "static", max_steps: int = 300, render_mode: str | None = None,
-                 camera_width: int = 80, camera_height: int = 40, cut_clearance: float = 0.0) -> None:
+                 camera_width: int = 80, camera_height: int = 40, cut_clearance: float = 0.0,
+                 cut_horizon_s: float = 0.0, layout_seed: int | None = None) -> None:
         if variant not in ("static", "pedestrian"):
             raise ValueError(f"variant must be 'static' or 'pedestrian', got {variant!r}")
         if int(max_steps) < 1:
@@ -76,8 +100,14 @@ class WheelchairEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not cut_clearance >= 0:
             raise ValueError(f"cut_clearance must be >= 0, got {cut_clearance!r}")
+        if layout_seed is not None and (isinstance(layout_seed, bool) or not isinstance(layout_seed, (int, np.integer)) or layout_seed < 0):
+            raise ValueError(f"layout_seed must be None or an int >= 0, got {layout_seed!r}")
+        self.layout_seed = None if layout_seed is None else int(layout_seed)
         self.variant, self.max_steps, self.render_mode = variant, int(max_steps), render_mode
+        if not cut_horizon_s >= 0:
+            raise ValueError(f"cut_horizon_s must be >= 0, got {cut_horizon_s!r}")
         self.cut_clearance = float(cut_clearance)
+        self.cut_steps = int(round(cut_horizon_s / DT))
         self._camera = (int(camera_width), int(camera_height))
         self.p = None
         self._connect()
@@ -128,13 +158,14 @@ class WheelchairEnv(gym.Env):
             self.ped_id = p.createMultiBody(0, -1, vis, [*self.pedestrian.pos, 0.85])
 
     def _layout(self) -> None:
-        rng = self.np_random
+        rng = self.np_random if self.layout_seed is None else np.random.default_rng(self.layout_seed)
         side = 1.0 if rng.random() < 0.5 else -1.0
         centres = (4.0, 7.5, 11.0) if self.variant == "static" else (6.0,)
         self.obstacles = []
         for k, cx in enumerate(centres):
             s = side * (-1) ** k
             self.obstacles.append((cx + rng.uniform(-0.5, 0.5), s * rng.uniform(0.35, 0.75), rng.uniform(0.25, 0.35)))
+        rng = self.np_random
         self.pedestrian = None
         if self.variant == "pedestrian":
             self.pedestrian = SocialForcePedestrian(start=(14.5, rng.uniform(-0.5, 0.5)), goal=(0.5, 0.0),
@@ -188,7 +219,11 @@ class WheelchairEnv(gym.Env):
         coll = bool(len(d) and np.any(np.hypot(d[:, 0] - self.x, d[:, 1] - self.y) < d[:, 2] + ROBOT_RADIUS))
         out = bool(abs(self.y) + ROBOT_RADIUS > HALF_WIDTH or self.x < 0 or self.x > LENGTH)
         clear = self.clearance()
-        cut = bool(self.cut_clearance > 0 and clear < self.cut_clearance and not coll and not out)
+        soon = clear
+        if self.cut_clearance > 0 and self.cut_steps > 0:
+            ahead, _ = predicted_clearance(self.oracle_state()[None], self.v, self.w, self.cut_steps)
+            soon = min(clear, float(ahead.min()))
+        cut = bool(self.cut_clearance > 0 and soon < self.cut_clearance and not coll and not out)
         # numpy values, so torchrl's info-dict reader can put them in the batch
         return {"collision": np.array(coll), "out_of_track": np.array(out), "cut": np.array(cut),
                 "success": np.array(bool(self.x >= GOAL_X and not coll and not out)),

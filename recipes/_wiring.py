@@ -31,9 +31,13 @@ def _gym(env_id: str, info_keys=(), **kwargs):
     return env
 
 
-def make_env(env_cfg: DictConfig):
-    """The training env: ``GymEnv(id, **train_kwargs)`` (noise off, as in the paper)."""
-    return _gym(env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_kwargs(env_cfg.get("train_kwargs")))
+def make_env(env_cfg: DictConfig, method: str | None = None):
+    """The training env: ``GymEnv(id, **train_kwargs)`` (noise off, as in the paper), plus
+    ``dagger_kwargs`` for DAgger (the wheelchair's operator cut of runs heading into a collision)."""
+    kwargs = _kwargs(env_cfg.get("train_kwargs"))
+    if method == "dagger":
+        kwargs.update(_kwargs(env_cfg.get("dagger_kwargs")))
+    return _gym(env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **kwargs)
 
 
 def make_test_env(env_cfg: DictConfig, episodes: int):

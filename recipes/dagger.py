@@ -13,7 +13,7 @@ from torchrl_mmdil.experiment import run_method, write_csv
 def main(cfg: DictConfig) -> None:
     setup(cfg)
     rows = run_method(
-        "dagger", make_env(cfg.env), make_oracle(cfg.env), make_learner(cfg.learner), cfg.iterations,
+        "dagger", make_env(cfg.env, "dagger"), make_oracle(cfg.env), make_learner(cfg.learner), cfg.iterations,
         cfg.env.frames_per_iteration, test_env=make_test_env(cfg.env, cfg.test_episodes),
         test_episodes=cfg.test_episodes, beta_schedule=cfg.beta_schedule, seed=cfg.seed,
         logger=make_logger(cfg, "dagger"), progress=True)

@@ -2,7 +2,10 @@
 
 For each variant (static obstacles; one obstacle and a pedestrian): MMD-IL (alpha = 0, gamma = 0.2) and
 DAgger (the oracle labels but never drives; a training run is cut when a collision is imminent) from one
-oracle demonstration; after every iteration, 4 assisted test runs in which the oracle corrects mistakes.
+oracle demonstration; after every iteration, 4 assisted test runs in which the oracle takes over where the
+policy is about to hit something or leave the track (``test_rule=danger``, the paper's test protocol; or
+``test_rule=gamma``: the training rule). ``layout_seed`` fixes the obstacles (one room, as in the paper's
+lab); ``layout_seed=null`` draws a new layout for every episode.
 Writes to ``out_dir`` (default benchmarks/results/wheelchair): iterations.csv, fig5_static_ratio.png,
 fig8_pedestrian_ratio.png, fig6_static_paths.png, fig7_pedestrian_paths.png, safety.md.
 """
@@ -14,10 +17,10 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from _wiring import make_env, make_learner, make_oracle, make_test_env, setup
-from mmdil_envs import WheelchairEnv
+from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import layout_from_oracle_state
 from torchrl_mmdil.experiment import aggregate, write_csv
-from torchrl_mmdil.navigation import navigation_comparison
+from torchrl_mmdil.navigation import navigation_comparison, state_rule
 from torchrl_mmdil.plots import plot_image_grid, plot_intervention_ratio
 
 FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
@@ -48,22 +51,31 @@ def main(cfg: DictConfig) -> None:
     setup(cfg)
     out = Path(cfg.out_dir)
     variants = list(cfg.variants)
-    envs = {v: cfg[v] for v in variants}
+    if cfg.test_rule not in ("danger", "gamma"):
+        raise ValueError(f"test_rule must be 'danger' or 'gamma', got {cfg.test_rule!r}")
+    layout = {} if cfg.layout_seed is None else {"layout_seed": int(cfg.layout_seed)}
+    envs = {}
+    for v in variants:
+        envs[v] = OmegaConf.create(OmegaConf.to_container(cfg[v], resolve=True))  # a copy, not in struct mode
+        envs[v].train_kwargs.update(layout)
+        envs[v].test_kwargs.update(layout)
+    danger = state_rule(ImminentDanger(**OmegaConf.to_container(cfg.danger, resolve=True)), envs[variants[0]].oracle_key)
     results = navigation_comparison(
-        {v: (lambda c=envs[v]: make_env(c)) for v in variants},
+        {v: (lambda method, c=envs[v]: make_env(c, method)) for v in variants},
         {v: (lambda c=envs[v]: make_test_env(c, 1)) for v in variants},
         {v: make_oracle(envs[v]) for v in variants}, lambda: make_learner(cfg.learner),
         variants=variants, iterations=cfg.iterations, frames_per_iteration=envs[variants[0]].frames_per_iteration,
         demo_frames=cfg.demo_frames, gamma=envs[variants[0]].gamma, alpha=envs[variants[0]].alpha,
         test_runs=cfg.test_runs, max_steps=envs[variants[0]].max_steps,
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)),
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers)
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers,
+        test_mistake={v: danger for v in variants} if cfg.test_rule == "danger" else None)
     rows = results["rows"]
     write_csv(rows, out / "iterations.csv")
     for v in variants:
         ratio_png, paths_png, title = FIG[v]
         plot_intervention_ratio([r for r in rows if r["variant"] == v], out / ratio_png, title=title)
-        env = WheelchairEnv(v, render_mode="rgb_array")
+        env = WheelchairEnv(v, render_mode="rgb_array", **layout)
         images, titles = [], []
         keep = set(cfg.trajectory_iterations)
         for m in ("mmdil", "dagger"):

@@ -73,6 +73,29 @@ def test_dagger_mode_labels_everything_and_mixes_with_beta():
     assert abs(frac.float().mean().item() - 0.3) < 0.03
 
 
+def test_custom_mistake_rule_replaces_the_norm():
+    # "a mistake is a learner action whose first component is below 0.6": rows 2 and 3 (0.5, 0.0); only
+    # queried rows (mmd > 0.3: rows 1 and 3) can be corrected -> row 3 alone
+    seen = {}
+
+    def low_first(td, a_star, a):
+        seen["batch"] = td.batch_size
+        return a[:, 0] < 0.6
+
+    td, learner = hand_batch()
+    out = OracleIntervention(ones, alpha=0.3, gamma=100.0, mistake=low_first)(td)
+    assert seen["batch"] == torch.Size([4])  # it sees the whole batch, gamma no longer matters
+    assert out[INTERVENED].tolist() == [False, False, False, True] and torch.equal(out[LABELLED], out[INTERVENED])
+    assert torch.equal(out["action"], torch.stack([learner[0], learner[1], learner[2], torch.ones(2)]))
+    td, _ = hand_batch()
+    with pytest.raises(ValueError, match="mistake"):
+        OracleIntervention(ones, mistake=lambda td, a_star, a: a[:2, 0] > 0)(td)  # wrong shape
+    with pytest.raises(ValueError, match="mistake"):
+        OracleIntervention(ones, mistake="collision")
+    with pytest.raises(ValueError, match="mistake"):
+        OracleIntervention(ones, beta=0.5, mistake=low_first)
+
+
 @pytest.mark.parametrize("kwargs,name", [({"alpha": -0.1}, "alpha"), ({"gamma": -1}, "gamma"),
                                          ({"alpha": float("nan")}, "alpha"), ({"norm": 0}, "norm"),
                                          ({"beta": 1.5}, "beta")])

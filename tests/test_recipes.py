@@ -67,3 +67,31 @@ def test_paper_comparison_does_not_depend_on_workers():
     one, two = go(1), go(2)
     assert one["iterations"] == two["iterations"] and one["depth"] == two["depth"]
     assert len(one["iterations"]) == 2 * 2 * 3 and one["oracle"] == two["oracle"]
+
+
+@pytest.mark.parametrize("script,env", [("mmdil.py", "wheelchair_static"), ("dagger.py", "wheelchair_pedestrian")])
+def test_single_method_recipes_on_the_wheelchair(tmp_path, script, env):
+    out, stdout = run(script, tmp_path, f"env={env}", "iterations=1", "test_episodes=1",
+                      "env.frames_per_iteration=60")
+    cols, n = header(out / script.replace(".py", ".csv"))
+    assert {"iteration", "labels", "interventions", "test_reward_mean"} <= set(cols)
+    assert n == 2  # iterations 0, 1
+
+
+def test_paper_wheelchair_recipe(tmp_path):
+    out, stdout = run("paper_wheelchair.py", tmp_path, "iterations=1", "test_runs=1", "workers=1",
+                      "trajectory_iterations=[0,1]")
+    for f in ("fig5_static_ratio.png", "fig6_static_paths.png", "fig7_pedestrian_paths.png",
+              "fig8_pedestrian_ratio.png"):
+        assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cols, n = header(out / "iterations.csv")
+    assert {"variant", "method", "iteration", "intervention_ratio_mean", "intervention_ratio_std", "train_collision", "train_out_of_track"} <= set(cols)
+    assert n == 2 * 2 * 2  # (static, pedestrian) x (MMD-IL, DAgger) x iterations 0..1
+    with open(out / "iterations.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert all(0.0 <= float(r["intervention_ratio_mean"]) <= 1.0 for r in rows)
+    # iteration 0 is the same policy (trained on the one demonstration) for both methods
+    it0 = {(r["variant"], r["method"]): r["intervention_ratio_mean"] for r in rows if r["iteration"] == "0"}
+    assert it0[("static", "mmdil")] == it0[("static", "dagger")]
+    table = (out / "safety.md").read_text()
+    assert "| static | MMD-IL |" in table and "| pedestrian | DAgger |" in table

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from mmdil_envs import WheelchairEnv, navigation_oracle
-from mmdil_envs.wheelchair import HALF_WIDTH, ROBOT_RADIUS
+from mmdil_envs import ImminentDanger, WheelchairEnv, navigation_oracle
+from mmdil_envs.wheelchair import HALF_WIDTH, PED_RADIUS, ROBOT_RADIUS, layout_from_oracle_state
 
 
 @pytest.fixture(scope="module")
@@ -135,9 +135,82 @@ def test_checks_and_render():
     env.close()
 
 
+def _state(robot=(3.0, 0.0, 0.0), obstacles=(), ped=None):
+    s = np.zeros(19, np.float32)
+    s[0:3] = robot
+    if ped is not None:
+        s[5:9], s[9] = ped, 1.0
+    for k in range(3):
+        s[10 + 3 * k : 13 + 3 * k] = obstacles[k] if k < len(obstacles) else (-100.0, 0.0, 0.0)
+    return s
+
+
+def test_imminent_danger_on_hand_made_cases():
+    danger = ImminentDanger(horizon_s=0.8, margin=0.05)  # 8 steps held
+    straight, stop, left = [1.0, 0.5], [0.0, 0.5], [1.0, 1.0]
+    # obstacle 1.51 m ahead (edge to edge 1.51 - 0.3 - 0.35 = 0.86 m): 0.8 m of driving leaves 0.06 -> not yet
+    s = _state(obstacles=[(4.51, 0.0, 0.3)])
+    assert not danger(s[None], np.array([straight]))[0]
+    s = _state(obstacles=[(4.4, 0.0, 0.3)])  # 0.75 m gap: 0.8 m of driving closes it
+    assert danger(s[None], np.array([straight]))[0] and not danger(s[None], np.array([stop]))[0]
+    # towards the left wall at full turn rate vs straight along it
+    near_wall = _state(robot=(3.0, HALF_WIDTH - ROBOT_RADIUS - 0.2, 0.0))
+    assert danger(near_wall[None], np.array([left]))[0] and not danger(near_wall[None], np.array([straight]))[0]
+    # a pedestrian walking at 1 m/s towards a standing robot: 2 m apart (1.4 m edge to edge) -> safe for
+    # 0.8 s (0.6 m left), 1.2 m apart -> it arrives
+    for gap, expect in ((2.0, False), (1.2, True)):
+        s = _state(ped=(3.0 + gap, 0.0, -1.0, 0.0))
+        assert bool(danger(s[None], np.array([stop]))[0]) == expect, gap
+    # batched, torch in -> torch out, same answers
+    import torch
+
+    states = np.stack([_state(obstacles=[(4.51, 0.0, 0.3)]), _state(obstacles=[(4.4, 0.0, 0.3)])])
+    out = danger(torch.as_tensor(states), torch.tensor([straight, straight]))
+    assert isinstance(out, torch.Tensor) and out.tolist() == [False, True]
+    with pytest.raises(ValueError, match="horizon_s"):
+        ImminentDanger(horizon_s=0)
+    with pytest.raises(ValueError, match="action"):
+        danger(states, np.zeros((3, 2)))
+
+
+def test_cut_when_a_collision_is_imminent():
+    obstacle = [(5.0, 0.0, 0.3)]
+    now = WheelchairEnv("static", cut_clearance=0.05)
+    soon = WheelchairEnv("static", cut_clearance=0.05, cut_horizon_s=0.5)
+    for env in (now, soon):
+        env.reset(seed=0, options=dict(obstacles=obstacle, robot=(3.8, 0.0, 0.0), pedestrian=None))
+    # one step at 1 m/s: 1.1 m between centres, edge gap 0.45 m; holding it 0.5 s more leaves -0.05
+    info_now, info_soon = now.step([1.0, 0.5])[4], soon.step([1.0, 0.5])[4]
+    assert not info_now["cut"] and info_soon["cut"] and not info_soon["collision"]
+    now.close()
+    soon.close()
+
+
+def test_layout_seed_fixes_the_obstacles_only():
+    env = WheelchairEnv("pedestrian", layout_seed=3)
+    a, b = env.reset(seed=0)[0]["oracle_state"], env.reset(seed=1)[0]["oracle_state"]
+    assert np.array_equal(a[10:], b[10:])  # same obstacles
+    assert not np.array_equal(a[0:3], b[0:3]) and not np.array_equal(a[5:7], b[5:7])  # start and pedestrian vary
+    free = WheelchairEnv("pedestrian")
+    assert not np.array_equal(free.reset(seed=0)[0]["oracle_state"][10:], free.reset(seed=1)[0]["oracle_state"][10:])
+    # layout_from_oracle_state rebuilds the layout a state was taken in
+    free.reset(seed=5)
+    for _ in range(10):
+        obs = free.step([0.5, 0.5])[0]
+    again = free.reset(seed=0, options=layout_from_oracle_state(obs["oracle_state"]))[0]["oracle_state"]
+    assert np.allclose(again[10:], obs["oracle_state"][10:]) and np.allclose(again[0:3], obs["oracle_state"][0:3])
+    assert np.allclose(again[5:7], obs["oracle_state"][5:7])
+    with pytest.raises(ValueError, match="layout_seed"):
+        WheelchairEnv("static", layout_seed=-1)
+    env.close()
+    free.close()
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="variant"):
         WheelchairEnv("crowd")
+    with pytest.raises(ValueError, match="cut_horizon_s"):
+        WheelchairEnv("static", cut_horizon_s=-1)
     env = WheelchairEnv("static")
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action"):

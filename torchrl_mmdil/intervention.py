@@ -50,6 +50,10 @@ class OracleIntervention(Transform):
         beta: ``None`` for MMD-IL. A number in [0, 1] switches to DAgger: query and label every step,
             execute the oracle's action with probability beta. Can be changed between iterations.
         generator: the ``torch.Generator`` of the beta coin flips (seed it for reproducible runs).
+        mistake: ``None`` for the norm rule above. Otherwise a callable ``(tensordict, oracle_action,
+            learner_action) -> bool [*B]`` that replaces ``||a* - a|| > gamma`` as the definition of a mistake
+            (e.g. "this action makes a collision imminent", as in the paper's navigation test runs); it sees
+            the whole batch, and its answer is only used where the oracle was queried.
 
     Keys written (DESIGN §4): the executed action under ``action_key``; ``("mmdil","learner_action")``,
     ``("mmdil","oracle_action")`` (NaN where not queried), ``("mmdil","queried")``,
@@ -68,7 +72,8 @@ class OracleIntervention(Transform):
 
     def __init__(self, oracle: Callable, alpha: float = 0.0, gamma: float = 0.0, norm: float = 1,
                  beta: float | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", generator: torch.Generator | None = None) -> None:
+                 action_key: NestedKey = "action", generator: torch.Generator | None = None,
+                 mistake: Callable | None = None) -> None:
         super().__init__(in_keys=[], out_keys=[])
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
@@ -81,6 +86,11 @@ class OracleIntervention(Transform):
         self.beta = beta
         self.observation_key, self.action_key = observation_key, action_key
         self.generator = generator
+        if mistake is not None and not callable(mistake):
+            raise ValueError(f"mistake must be None or a callable (tensordict, oracle_action, learner_action) -> mask, got {mistake!r}")
+        if mistake is not None and beta is not None:
+            raise ValueError("mistake and beta exclude each other: DAgger (beta) executes a coin flip, not a mistake rule")
+        self.mistake = mistake
 
     @property
     def beta(self) -> float | None:
@@ -123,8 +133,15 @@ class OracleIntervention(Transform):
                 a_star = torch.as_tensor(self.oracle(obs.reshape(-1, obs.shape[-1])[rows]), device=device)
             oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.dtype)
         if self.beta is None:
-            err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
-            intervened = queried & (err > self.gamma)  # NaN (not queried) compares False
+            if self.mistake is None:
+                err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
+                wrong = err > self.gamma  # NaN (not queried) compares False
+            else:
+                wrong = torch.as_tensor(self.mistake(tensordict, oracle_action, learner), device=device)
+                if wrong.shape != batch:
+                    raise ValueError(f"mistake must return a mask of shape {tuple(batch)}, got {tuple(wrong.shape)}")
+                wrong = wrong.bool()
+            intervened = queried & wrong
             labelled = intervened
         else:
             coin = torch.rand(batch, generator=self.generator, device="cpu" if self.generator is None else self.generator.device)
@@ -148,6 +165,8 @@ class OracleIntervention(Transform):
 
     def __repr__(self) -> str:
         mode = f"beta={self.beta}" if self.beta is not None else f"alpha={self.alpha}, gamma={self.gamma}, norm={self.norm}"
+        if self.mistake is not None:
+            mode = f"alpha={self.alpha}, mistake={getattr(self.mistake, '__name__', type(self.mistake).__name__)}"
         return f"{type(self).__name__}({mode})"
 
 

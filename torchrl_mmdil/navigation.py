@@ -1,8 +1,10 @@
 """The paper's navigation protocol (Figs. 5-8): assisted test runs and the MMD-IL vs DAgger comparison.
 
-In a test run the learned policy drives and the oracle corrects it where it errs (alpha = 0, the same
-gamma as training), so the cost of a policy is the oracle intervention ratio |S*| / T. Nothing here
-imports pybullet: envs come from factories, poses from a key of the batch.
+In a test run the learned policy drives and the oracle corrects it where it is about to make a mistake,
+so the cost of a policy is the oracle intervention ratio |S*| / T. The paper's test-time mistake is "going
+to hit an obstacle or leave the track" (pass ``test_mistake``, e.g. ``state_rule(imminent_danger)``);
+without one the training rule ||a* - a||_1 > gamma is used. Nothing here imports pybullet: envs come from
+factories, poses from a key of the batch.
 """
 
 from __future__ import annotations
@@ -19,19 +21,36 @@ from .algorithms.common import as_module
 from .intervention import INTERVENED, OracleIntervention
 from .mmd import MMDIndex
 
-__all__ = ["assisted_runs", "navigation_comparison"]
+__all__ = ["assisted_runs", "navigation_comparison", "state_rule"]
+
+
+class state_rule:  # noqa: N801  (used like a function)
+    """Turn a predicate ``(state [N, s], action [N, a]) -> bool [N]`` on a key of the batch (the privileged
+    ``oracle_state`` by default) into ``OracleIntervention``'s ``mistake`` callable. Picklable."""
+
+    def __init__(self, predicate: Callable, state_key: NestedKey = "oracle_state") -> None:
+        if not callable(predicate):
+            raise ValueError(f"predicate must be callable, got {predicate!r}")
+        self.predicate, self.state_key = predicate, state_key
+        self.__name__ = getattr(predicate, "__name__", type(predicate).__name__)
+
+    def __call__(self, tensordict, oracle_action, learner_action):
+        state = tensordict.get(self.state_key)
+        return torch.as_tensor(self.predicate(state, learner_action), device=learner_action.device)
 
 
 @torch.no_grad()
 def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int,
-                  pose_key: NestedKey = "oracle_state", info_keys: Sequence[str] = ("success",)) -> list[dict]:
-    """Run ``policy`` with the oracle correcting mistakes (||a* - a||_1 > gamma) for ``episodes`` episodes.
+                  pose_key: NestedKey = "oracle_state", info_keys: Sequence[str] = ("success",),
+                  mistake: Callable | None = None) -> list[dict]:
+    """Run ``policy`` with the oracle correcting mistakes for ``episodes`` episodes (seeds ``seed + e``):
+    ``mistake`` as in ``OracleIntervention`` (e.g. a ``state_rule``), or ||a* - a||_1 > gamma when None.
 
     Returns per episode: steps, interventions, ratio, the xy path (first two entries of ``pose_key``), the
     intervention mask, the ``pose_key`` rows themselves (``states``: what a figure needs to redraw the
     layout), and the last value of each of ``info_keys`` (when the env writes them).
     """
-    chain = TensorDictSequential(as_module(policy), OracleIntervention(oracle, alpha=0.0, gamma=gamma))
+    chain = TensorDictSequential(as_module(policy), OracleIntervention(oracle, alpha=0.0, gamma=gamma, mistake=mistake))
     out = []
     for e in range(int(episodes)):
         env.set_seed(int(seed) + e)
@@ -54,14 +73,15 @@ _ENVS: dict = {}
 def _env(name: str):
     key = (os.getpid(), name)
     if key not in _ENVS:
-        _ENVS[key] = _CTX["make_env"][name]()
+        variant, kind, *method = name.split("/")  # "<variant>/train/<method>" or "<variant>/test"
+        _ENVS[key] = _CTX["make_env"][f"{variant}/{kind}"](*method)
     return _ENVS[key]
 
 
 def _run(job: tuple) -> dict:
     variant, method, seed = job
     c = _CTX
-    env, test_env = _env(variant + "/train"), _env(variant + "/test")
+    env, test_env = _env(f"{variant}/train/{method}"), _env(variant + "/test")
     oracle, learner = c["oracle"][variant], c["make_learner"]()
     demo = oracle_demonstrations(env, oracle, c["demo_frames"], seed)
     if method == "mmdil":
@@ -72,7 +92,8 @@ def _run(job: tuple) -> dict:
     records = algo.train(c["iterations"], demonstrations=demo)
     rows, paths = [], []
     for r in records:
-        runs = assisted_runs(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"], c["test_seed"])
+        runs = assisted_runs(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"], c["test_seed"],
+                             info_keys=("success", "collision", "out_of_track"), mistake=c["test_mistake"].get(variant))
         ratios = torch.tensor([x["ratio"] for x in runs], dtype=torch.float64)
         train = r.rollout
         safety = {k: int(train.get(("next", k)).sum()) if train is not None and ("next", k) in train.keys(True) else 0
@@ -80,6 +101,8 @@ def _run(job: tuple) -> dict:
         rows.append({"variant": variant, "method": method, "seed": seed, **r.as_dict(),
                      "intervention_ratio_mean": ratios.mean().item(), "intervention_ratio_std": ratios.std(correction=0).item(),
                      "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
+                     "test_collision": sum(x.get("collision", False) for x in runs),
+                     "test_out_of_track": sum(x.get("out_of_track", False) for x in runs),
                      **{f"train_{k}": v for k, v in safety.items()}})
         paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"],
                       "path": runs[0]["path"], "intervened": runs[0]["intervened"], "states": runs[0]["states"]})
@@ -90,11 +113,13 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
                           variants: Sequence[str], iterations: int, frames_per_iteration: int, demo_frames: int,
                           gamma: float, alpha: float = 0.0, test_runs: int = 4, max_steps: int = 300,
                           seeds: Sequence[int] = (0,), test_seed: int = 10_000, index_kwargs: dict | None = None,
-                          workers: int = 1, progress: bool = True) -> dict:
+                          test_mistake: dict | None = None, workers: int = 1, progress: bool = True) -> dict:
     """MMD-IL (alpha, gamma) and DAgger per variant and seed; per iteration the assisted test runs.
 
-    ``make_env`` / ``make_test_env`` / ``oracle``: per variant name, env factories and the oracle (a
-    TensorDictModule reading the privileged state). Returns ``{"rows": [...], "paths": [...]}``.
+    ``make_env``: per variant name, ``factory(method) -> env`` ("mmdil" or "dagger": DAgger's training
+    env may cut runs heading into a collision); ``make_test_env``: per variant, ``factory() -> env``;
+    ``oracle``: per variant, the oracle (a TensorDictModule reading the privileged state); ``test_mistake``: per variant, the test-time mistake
+    rule of ``assisted_runs`` (missing: the gamma rule). Returns ``{"rows": [...], "paths": [...]}``.
     """
     import multiprocessing
 
@@ -105,7 +130,7 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
     _CTX.update(make_env={**{f"{v}/train": make_env[v] for v in variants}, **{f"{v}/test": make_test_env[v] for v in variants}},
                 oracle=oracle, make_learner=make_learner, iterations=iterations, frames=frames_per_iteration,
                 demo_frames=demo_frames, gamma=gamma, alpha=alpha, test_runs=test_runs, max_steps=max_steps,
-                test_seed=test_seed, index_kwargs=index_kwargs)
+                test_seed=test_seed, index_kwargs=index_kwargs, test_mistake=dict(test_mistake or {}))
     _ENVS.clear()
     jobs = [(v, m, s) for v in variants for s in seeds for m in ("mmdil", "dagger")]
     bar = dict(total=len(jobs), desc="runs", disable=not progress)

@@ -8,6 +8,11 @@ defaults:
 variants: [static, pedestrian]
 iterations: 8
 test_runs: 4                  # assisted test runs per iteration (the paper: 4)
+layout_seed: 0                # obstacles fixed (the paper's one lab); null: a new layout per episode
+test_rule: danger             # test runs: oracle takes over where a collision / track departure is imminent; gamma: ||a*-a||_1 > gamma
+danger:
+  horizon_s: 0.8              # the policy's action, held this long, ...
+  margin: 0.05                # ... brings the robot's edge this close to an obstacle, the pedestrian or a wall
 demo_frames: 150              # one oracle run from start to goal
 seeds: 1
 seed: 0

@@ -6,8 +6,10 @@ alpha: 0.0                     # the paper: the oracle watches every step (a ped
 gamma: 0.2                     # the paper's mistake threshold, actions scaled to [0, 1]
 frames_per_iteration: 150      # about one run from start to goal
 info_keys: [collision, out_of_track, success, cut]
-train_kwargs:
-  cut_clearance: 0.05          # a training run is stopped when a collision is imminent
+train_kwargs: {}
+dagger_kwargs:                 # DAgger only (its oracle never drives): the operator stops a run whose collision is imminent,
+  cut_clearance: 0.05          # i.e. the robot's edge would come within 5 cm of something ...
+  cut_horizon_s: 0.5           # ... within 0.5 s if it held its current command
 test_kwargs: {}
 test_batch: 1                  # episodes end at different times: run them one by one
 max_steps: 300
