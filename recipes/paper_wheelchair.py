@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from _wiring import make_env, make_learner, make_oracle, make_test_env, setup
 from mmdil_envs import ImminentDanger, WheelchairEnv
-from mmdil_envs.wheelchair import layout_from_oracle_state
+from mmdil_envs.wheelchair import DT, layout_from_oracle_state
 from torchrl_mmdil.experiment import aggregate, write_csv
 from torchrl_mmdil.navigation import navigation_comparison, state_rule
 from torchrl_mmdil.plots import plot_image_grid, plot_intervention_ratio
@@ -29,7 +29,7 @@ FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obst
 
 def safety_markdown(rows) -> str:
     lines = ["| variant | method | training steps | collisions | track departures | runs cut (collision imminent) | "
-             "oracle labels | final intervention ratio | final test runs reaching the goal |", "|---|---|---|---|---|---|---|---|---|"]
+             "oracle labels per run | final intervention ratio | final test runs reaching the goal |", "|---|---|---|---|---|---|---|---|---|"]
     for v in sorted({r["variant"] for r in rows}, reverse=True):
         for m in ("mmdil", "dagger"):
             sel = [r for r in rows if r["variant"] == v and r["method"] == m and r["iteration"] > 0]
@@ -39,7 +39,7 @@ def safety_markdown(rows) -> str:
             fin = [r for r in sel if r["iteration"] == last]
             lines.append(f"| {v} | {'MMD-IL' if m == 'mmdil' else 'DAgger'} | {sum(r['steps'] for r in sel)} | "
                          f"{sum(r['train_collision'] for r in sel)} | {sum(r['train_out_of_track'] for r in sel)} | "
-                         f"{sum(r['train_cut'] for r in sel)} | {max(r['cumulative_labels'] for r in sel)} | "
+                         f"{sum(r['train_cut'] for r in sel)} | {sum(r['cumulative_labels'] for r in fin) / len(fin):.0f} | "
                          f"{sum(r['intervention_ratio_mean'] for r in fin) / len(fin):.3f} | "
                          f"{sum(r['test_success'] for r in fin)}/{sum(r['test_runs'] for r in fin)} |")
     return "\n".join(lines) + "\n"
@@ -59,7 +59,8 @@ def main(cfg: DictConfig) -> None:
         envs[v] = OmegaConf.create(OmegaConf.to_container(cfg[v], resolve=True))  # a copy, not in struct mode
         envs[v].train_kwargs.update(layout)
         envs[v].test_kwargs.update(layout)
-    danger = state_rule(ImminentDanger(**OmegaConf.to_container(cfg.danger, resolve=True)), envs[variants[0]].oracle_key)
+    danger = state_rule(ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin), envs[variants[0]].oracle_key,
+                        hold_steps=int(round(cfg.danger.hold_s / DT)))
     results = navigation_comparison(
         {v: (lambda method, c=envs[v]: make_env(c, method)) for v in variants},
         {v: (lambda c=envs[v]: make_test_env(c, 1)) for v in variants},
@@ -80,7 +81,7 @@ def main(cfg: DictConfig) -> None:
         keep = set(cfg.trajectory_iterations)
         for m in ("mmdil", "dagger"):
             for p in results["paths"]:
-                if p["variant"] == v and p["method"] == m and p["iteration"] in keep and p is not None:
+                if (p["variant"], p["method"], p["train_seed"]) == (v, m, int(cfg.seed)) and p["iteration"] in keep:
                     env.reset(seed=p["seed"], options=layout_from_oracle_state(p["states"][0]))
                     ped = p["states"][:, 5:7] if p["states"][0, 9] > 0.5 else None
                     images.append(env.render(path=p["path"], interventions=p["intervened"], pedestrian_path=ped))

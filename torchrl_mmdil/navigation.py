@@ -26,17 +26,36 @@ __all__ = ["assisted_runs", "navigation_comparison", "state_rule"]
 
 class state_rule:  # noqa: N801  (used like a function)
     """Turn a predicate ``(state [N, s], action [N, a]) -> bool [N]`` on a key of the batch (the privileged
-    ``oracle_state`` by default) into ``OracleIntervention``'s ``mistake`` callable. Picklable."""
+    ``oracle_state`` by default) into ``OracleIntervention``'s ``mistake`` callable. Picklable.
 
-    def __init__(self, predicate: Callable, state_key: NestedKey = "oracle_state") -> None:
+    ``hold_steps > 0``: once the predicate fires, the oracle keeps control for that many more steps (a
+    teleoperator who takes over drives past the obstacle before handing back; without it a policy that
+    keeps steering into an obstacle is nudged away one step at a time and never gets past). The hold is
+    kept per row of the batch; call ``reset()`` at the start of an episode.
+    """
+
+    def __init__(self, predicate: Callable, state_key: NestedKey = "oracle_state", hold_steps: int = 0) -> None:
         if not callable(predicate):
             raise ValueError(f"predicate must be callable, got {predicate!r}")
-        self.predicate, self.state_key = predicate, state_key
+        if isinstance(hold_steps, bool) or not isinstance(hold_steps, int) or hold_steps < 0:
+            raise ValueError(f"hold_steps must be an int >= 0, got {hold_steps!r}")
+        self.predicate, self.state_key, self.hold_steps = predicate, state_key, hold_steps
         self.__name__ = getattr(predicate, "__name__", type(predicate).__name__)
+        self._left = None
+
+    def reset(self) -> None:
+        self._left = None
 
     def __call__(self, tensordict, oracle_action, learner_action):
         state = tensordict.get(self.state_key)
-        return torch.as_tensor(self.predicate(state, learner_action), device=learner_action.device)
+        fire = torch.as_tensor(self.predicate(state, learner_action), device=learner_action.device).bool()
+        if self.hold_steps == 0:
+            return fire
+        if self._left is None or self._left.shape != fire.shape:
+            self._left = torch.zeros(fire.shape, dtype=torch.long, device=fire.device)
+        active = fire | (self._left > 0)
+        self._left = torch.where(fire, torch.full_like(self._left, self.hold_steps), (self._left - 1).clamp_min(0))
+        return active
 
 
 @torch.no_grad()
@@ -53,6 +72,8 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
     chain = TensorDictSequential(as_module(policy), OracleIntervention(oracle, alpha=0.0, gamma=gamma, mistake=mistake))
     out = []
     for e in range(int(episodes)):
+        if hasattr(mistake, "reset"):
+            mistake.reset()
         env.set_seed(int(seed) + e)
         td = env.rollout(int(max_steps), chain, break_when_any_done=True)
         iv = td.get(INTERVENED).reshape(-1)
@@ -104,7 +125,7 @@ def _run(job: tuple) -> dict:
                      "test_collision": sum(x.get("collision", False) for x in runs),
                      "test_out_of_track": sum(x.get("out_of_track", False) for x in runs),
                      **{f"train_{k}": v for k, v in safety.items()}})
-        paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"],
+        paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"], "train_seed": seed,
                       "path": runs[0]["path"], "intervened": runs[0]["intervened"], "states": runs[0]["states"]})
     return {"rows": rows, "paths": paths}
 

@@ -13,8 +13,9 @@ test_rule: danger             # test runs: oracle takes over where a collision /
 danger:
   horizon_s: 0.8              # the policy's action, held this long, ...
   margin: 0.05                # ... brings the robot's edge this close to an obstacle, the pedestrian or a wall
+  hold_s: 1.0                 # once it takes over, the oracle drives this long before handing back
 demo_frames: 150              # one oracle run from start to goal
-seeds: 1
+seeds: 3                      # training runs per method (figures: mean over seeds; error bars: std over test runs)
 seed: 0
 threads: 1
 workers: 2
