@@ -3,8 +3,8 @@
     python benchmarks/env_speed.py [--steps 2000]
 
 Prints, per variant: env.step alone (random actions, resets excluded), the oracle alone (one state per
-call, and a batch of 64 states per call), env.step + oracle (what a collector does with alpha = 0), and
-the ratio of the step rate to the 500 steps/s target.
+call, and a batch of 64 states per call), the test-time danger check (one state per call), env.step +
+oracle (what a collector does with alpha = 0), and the ratio of the step rate to the 500 steps/s target.
 """
 
 import argparse
@@ -12,14 +12,14 @@ import time
 
 import numpy as np
 
-from mmdil_envs import WheelchairEnv, navigation_oracle
+from mmdil_envs import WheelchairEnv, imminent_danger, navigation_oracle
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2000)
     args = ap.parse_args()
-    print(f"{'variant':>11} {'step/s':>8} {'vs 500':>7} {'oracle us/call':>15} {'oracle us/state (B=64)':>23} {'step+oracle/s':>14}")
+    print(f"{'variant':>11} {'step/s':>8} {'vs 500':>7} {'oracle us/call':>15} {'oracle us/state (B=64)':>23} {'danger us/call':>15} {'step+oracle/s':>14}")
     for variant in ("static", "pedestrian"):
         env = WheelchairEnv(variant)
         rng = np.random.default_rng(0)
@@ -35,6 +35,7 @@ def main() -> None:
             if term or trunc:
                 obs, _ = env.reset(seed=n)
         states = np.array(states)
+        navigation_oracle(states[0])  # warm-up
         t = time.perf_counter()
         for s in states[:500]:
             navigation_oracle(s)
@@ -43,6 +44,11 @@ def main() -> None:
         for k in range(0, 640, 64):
             navigation_oracle(states[k : k + 64])
         t_or64 = (time.perf_counter() - t) / 640
+        acts = rng.uniform(0, 1, (500, 2))
+        t = time.perf_counter()
+        for s, a in zip(states[:500], acts):
+            imminent_danger(s, a)
+        t_danger = (time.perf_counter() - t) / 500
         obs, _ = env.reset(seed=0)
         t, m = time.perf_counter(), 0
         while m < args.steps // 2:
@@ -51,7 +57,7 @@ def main() -> None:
             if term or trunc:
                 obs, _ = env.reset(seed=m)
         t_both = (time.perf_counter() - t) / m
-        print(f"{variant:>11} {n / t_step:8.0f} {n / t_step / 500:6.2f}x {t_or * 1e6:15.0f} {t_or64 * 1e6:23.1f} {1 / t_both:14.0f}")
+        print(f"{variant:>11} {n / t_step:8.0f} {n / t_step / 500:6.2f}x {t_or * 1e6:15.0f} {t_or64 * 1e6:23.1f} {t_danger * 1e6:15.0f} {1 / t_both:14.0f}")
         env.close()
 
 

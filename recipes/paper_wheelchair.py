@@ -29,7 +29,8 @@ FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obst
 
 def safety_markdown(rows) -> str:
     lines = ["| variant | method | training steps | collisions | track departures | runs cut (collision imminent) | "
-             "oracle labels per run | final intervention ratio | final test runs reaching the goal |", "|---|---|---|---|---|---|---|---|---|"]
+             "oracle labels per run | final intervention ratio | final test runs reaching the goal | "
+             "assisted test runs with a collision |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in sorted({r["variant"] for r in rows}, reverse=True):
         for m in ("mmdil", "dagger"):
             sel = [r for r in rows if r["variant"] == v and r["method"] == m and r["iteration"] > 0]
@@ -41,7 +42,8 @@ def safety_markdown(rows) -> str:
                          f"{sum(r['train_collision'] for r in sel)} | {sum(r['train_out_of_track'] for r in sel)} | "
                          f"{sum(r['train_cut'] for r in sel)} | {sum(r['cumulative_labels'] for r in fin) / len(fin):.0f} | "
                          f"{sum(r['intervention_ratio_mean'] for r in fin) / len(fin):.3f} | "
-                         f"{sum(r['test_success'] for r in fin)}/{sum(r['test_runs'] for r in fin)} |")
+                         f"{sum(r['test_success'] for r in fin)}/{sum(r['test_runs'] for r in fin)} | "
+                         f"{sum(r['test_collision'] for r in sel)}/{sum(r['test_runs'] for r in sel)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictSequential
 from .algorithms import MMDIL, DAgger, oracle_demonstrations
 from .algorithms.common import as_module
 from .intervention import INTERVENED, OracleIntervention
+from .policy import EXPERT
 from .mmd import MMDIndex
 
 __all__ = ["assisted_runs", "navigation_comparison", "state_rule"]
@@ -67,7 +68,7 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
 
     Returns per episode: steps, interventions, ratio, the xy path (first two entries of ``pose_key``), the
     intervention mask, the ``pose_key`` rows themselves (``states``: what a figure needs to redraw the
-    layout), and the last value of each of ``info_keys`` (when the env writes them).
+    layout), the routed expert per step, and the last value of each of ``info_keys`` (when the env writes them).
     """
     chain = TensorDictSequential(as_module(policy), OracleIntervention(oracle, alpha=0.0, gamma=gamma, mistake=mistake))
     out = []
@@ -79,7 +80,7 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
         iv = td.get(INTERVENED).reshape(-1)
         row = {"steps": iv.numel(), "interventions": int(iv.sum()), "ratio": iv.float().mean().item(),
                "path": td.get(pose_key)[..., :2].reshape(-1, 2).numpy(), "intervened": iv.numpy(), "seed": int(seed) + e,
-               "states": td.get(pose_key).reshape(iv.numel(), -1).numpy()}
+               "states": td.get(pose_key).reshape(iv.numel(), -1).numpy(), "expert": td.get(EXPERT).reshape(-1).numpy()}
         for k in info_keys:
             if ("next", k) in td.keys(include_nested=True):
                 row[k] = bool(td.get(("next", k)).reshape(-1)[-1])
@@ -123,6 +124,9 @@ def _run(job: tuple) -> dict:
                      "intervention_ratio_mean": ratios.mean().item(), "intervention_ratio_std": ratios.std(correction=0).item(),
                      "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
                      "test_collision": sum(x.get("collision", False) for x in runs),
+                     # which expert was routed where the oracle had to take over (0: the demonstration's)
+                     "test_takeovers": sum(x["interventions"] for x in runs),
+                     "test_takeovers_expert0": sum(int((x["expert"][x["intervened"]] == 0).sum()) for x in runs),
                      "test_out_of_track": sum(x.get("out_of_track", False) for x in runs),
                      **{f"train_{k}": v for k, v in safety.items()}})
         paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"], "train_seed": seed,
