@@ -205,3 +205,17 @@ def test_state_dict_round_trip_and_prefix():
     assert torch.allclose(first.index(q), exact.index(q)[:, :2])
     with pytest.raises(ValueError, match="k must be"):
         exact.prefix(0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("method", ["exact", "nystrom"])
+def test_cuda_matches_cpu(method):
+    parts = make_parts(5, sizes=(300, 120, 40))
+    cpu = MMDIndex(method=method, bandwidth=1.5)
+    gpu = MMDIndex(method=method, bandwidth=1.5, device="cuda")
+    for p in parts:
+        cpu.add_partition(p.float())
+        gpu.add_partition(p.float().cuda())
+    q = torch.randn(64, 5) * 2
+    a, b = cpu.index(q), gpu.index(q.cuda())
+    assert b.device.type == "cuda" and (a - b.cpu()).abs().max() < 1e-5
