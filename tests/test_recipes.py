@@ -79,7 +79,7 @@ def test_single_method_recipes_on_the_wheelchair(tmp_path, script, env):
 
 
 def test_paper_wheelchair_recipe(tmp_path):
-    out, stdout = run("paper_wheelchair.py", tmp_path, "iterations=1", "test_runs=1", "workers=1",
+    out, stdout = run("paper_wheelchair.py", tmp_path, "iterations=1", "test_runs=1", "workers=1", "seeds=1",
                       "trajectory_iterations=[0,1]")
     for f in ("fig5_static_ratio.png", "fig6_static_paths.png", "fig7_pedestrian_paths.png",
               "fig8_pedestrian_ratio.png"):
