@@ -218,3 +218,28 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="obstacles"):
         env.reset(seed=0, options={"obstacles": [(1, 2, 3, 4)]})
     env.close()
+
+
+def test_serial_and_parallel_envs_give_identical_streams():
+    import functools
+
+    import torch
+    from torchrl.envs import GymEnv, ParallelEnv, SerialEnv
+
+    # "module:id" makes gymnasium import mmdil_envs first, also in ParallelEnv's spawned workers
+    make = functools.partial(GymEnv, "mmdil_envs:mmdil/WheelchairPedestrian-v0")
+
+    def policy(td):  # deterministic, depends on the observation: a mismatch anywhere propagates
+        td["action"] = torch.stack([torch.full(td.batch_size, 0.8), 0.5 + 0.3 * td["observation"][..., 10].tanh()], -1)
+        return td
+
+    outs = []
+    for cls in (SerialEnv, ParallelEnv):
+        env = cls(2, make)
+        env.set_seed(11)
+        outs.append(env.rollout(25, policy, break_when_any_done=False))
+        env.close()
+    serial, parallel = outs
+    assert torch.equal(serial["observation"], parallel["observation"])
+    assert torch.equal(serial["next", "oracle_state"], parallel["next", "oracle_state"])
+    assert not torch.equal(serial["oracle_state"][0], serial["oracle_state"][1])  # the two envs got different seeds
