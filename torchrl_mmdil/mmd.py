@@ -188,7 +188,19 @@ class MMDIndex:
 
     @staticmethod
     def _augment(x: torch.Tensor) -> torch.Tensor:
+        """Stored rows ``[x, -|x|^2/2, 1]``."""
         return torch.cat([x, -0.5 * x.pow(2).sum(-1, keepdim=True), torch.ones_like(x[:, :1])], -1)
+
+    @staticmethod
+    def _augment_query(q: torch.Tensor) -> torch.Tensor:
+        """Query rows ``[q, 1, -|q|^2/2]``: an augmented row times one of these is -|x - q|^2 / 2."""
+        return torch.cat([q, torch.ones_like(q[:, :1]), -0.5 * q.pow(2).sum(-1, keepdim=True)], -1)
+
+    @staticmethod
+    def _kernel(rows: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
+        """``exp(rows @ other)`` for augmented rows times augmented queries (columns): the Gaussian kernel,
+        the exponent clamped below so exp never makes denormals."""
+        return (rows @ other).clamp_(min=-80.0, max=0.0).exp_()
 
     def _insert_rows(self, at: int, x: torch.Tensor) -> None:
         """Insert scaled points at row ``at``; appending at the end is amortised O(n_new)."""
@@ -311,12 +323,8 @@ class MMDIndex:
 
     def _cross_exact(self, q: torch.Tensor) -> torch.Tensor:
         """sum_{x in D_k} k(q, x) for scaled queries ``[B, d]`` -> ``[B, K]`` (float64)."""
-        q_aug = torch.cat([q, torch.ones_like(q[:, :1]), -0.5 * q.pow(2).sum(-1, keepdim=True)], -1).T.contiguous()
-
-        def kernel(rows):  # one GEMV / GEMM: -|x - q|^2 / 2; clamped below so exp never makes denormals
-            return (rows @ q_aug).clamp_(min=-80.0, max=0.0).exp_()
-
-        return self._segment_sums(kernel, q.shape[0]).T
+        q_aug = self._augment_query(q).T.contiguous()  # one GEMV / GEMM per block: -|x - q|^2 / 2
+        return self._segment_sums(lambda rows: self._kernel(rows, q_aug), q.shape[0]).T
 
     def _landmark_state(self) -> dict:
         c = self._cache
@@ -342,8 +350,8 @@ class MMDIndex:
         evals, evecs = torch.linalg.eigh(kll)
         keep = evals > evals.max() * 1e-10
         w = evecs[:, keep] / evals[keep].sqrt()  # phi(x) = k_L(x) @ w, so phi(x).phi(y) ~ k(x, y)
-        lm_aug = torch.cat([lm, torch.ones_like(lm[:, :1]), -0.5 * lm.pow(2).sum(-1, keepdim=True)], -1).T.contiguous()
-        sums = self._segment_sums(lambda rows: (rows @ lm_aug).clamp_(min=-80.0, max=0.0).exp_(), lm.shape[0])
+        lm_aug = self._augment_query(lm).T.contiguous()
+        sums = self._segment_sums(lambda rows: self._kernel(rows, lm_aug), lm.shape[0])
         mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[:, None]  # mean phi per partition
         # cross term of a query = k_L(q) @ (w @ mu^T): [L, K], float32 for one small GEMM per batch
         c["nys"] = {"landmarks_aug": self._augment(lm).T.contiguous(), "proj": (w @ mu.T).float()}
@@ -378,8 +386,7 @@ class MMDIndex:
             mk = self._cross_exact(q) / self._cache["sizes"]
         elif self.method == "nystrom":
             st = self._landmark_state()
-            q_aug = torch.cat([q, torch.ones_like(q[:, :1]), -0.5 * q.pow(2).sum(-1, keepdim=True)], -1)
-            mk = (q_aug @ st["landmarks_aug"]).clamp_(min=-80.0, max=0.0).exp_() @ st["proj"]
+            mk = self._kernel(self._augment_query(q), st["landmarks_aug"]) @ st["proj"]
         else:
             st = self._rff_state()
             mk = self._rff(q, st["omega"], st["phase"]) @ st["mu"].T
