@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .wheelchair import (DT, GOAL_X, HALF_WIDTH, LENGTH, PED_RADIUS, ROBOT_RADIUS, V_MAX, W_MAX,
-                         predicted_clearance, unpack_oracle_state)
+from .wheelchair import (DT, GOAL_X, LENGTH, V_MAX, W_MAX, predicted_clearance, trajectory_clearance,
+                         unpack_oracle_state)
 
 __all__ = ["NavigationOracle", "navigation_oracle", "ImminentDanger", "imminent_danger"]
 
@@ -83,16 +83,10 @@ class NavigationOracle:
         th = th0[:, :, None] + np.cumsum(w * DT, axis=-1)  # [N, K, T]
         x = x0[:, :, None] + np.cumsum(v * np.cos(th) * DT, axis=-1)
         y = y0[:, :, None] + np.cumsum(v * np.sin(th) * DT, axis=-1)
-        # clearance to obstacles, pedestrian (constant velocity) and walls, robot edge to surface
-        obs = st["obstacles"]  # [N, M, 3]
-        d_obs = np.hypot(x[:, :, :, None] - obs[:, None, None, :, 0], y[:, :, :, None] - obs[:, None, None, :, 1])
-        d_obs = (d_obs - obs[:, None, None, :, 2]).min(-1) - ROBOT_RADIUS  # [N, K, T]
-        ped, on = st["ped"], st["ped_on"][:, None, None] > 0.5
-        px = ped[:, 0:1, None] + ped[:, 2:3, None] * t * DT
-        py = np.clip(ped[:, 1:2, None] + ped[:, 3:4, None] * t * DT, PED_RADIUS - HALF_WIDTH, HALF_WIDTH - PED_RADIUS)  # walls stop it
-        d_ped = np.where(on, np.hypot(x - px, y - py) - PED_RADIUS - ROBOT_RADIUS, np.inf)
-        d_wall = HALF_WIDTH - np.abs(y) - ROBOT_RADIUS
+        # clearance to obstacles, pedestrian (constant velocity) and walls, robot edge to surface [N, K, T]
+        d_obs, d_ped, d_wall = trajectory_clearance(st, x, y, t[0, 0])
         clear = np.minimum(np.minimum(d_obs, d_ped), d_wall)
+        ped, on = st["ped"], st["ped_on"][:, None, None] > 0.5
         hit = np.cumsum(clear < self.margin, axis=-1) > 0  # from the first contact on
         cost = 1000.0 * hit.sum(-1) / T + 500.0 * hit[..., -1]
         alive = ~hit
@@ -110,15 +104,12 @@ class NavigationOracle:
         return np.stack([v1 / V_MAX, (w1 / W_MAX + 1.0) / 2.0], -1).clip(0.0, 1.0)
 
     def __call__(self, oracle_state):
-        try:
-            import torch
-        except ImportError:  # pragma: no cover
-            torch = None
-        is_torch = torch is not None and isinstance(oracle_state, torch.Tensor)
-        s = oracle_state.detach().cpu().double().numpy() if is_torch else np.asarray(oracle_state, np.float64)
+        s, is_torch = _to_numpy(oracle_state)
         batch = s.shape[:-1]
         a = self.plan(s.reshape(-1, s.shape[-1])).reshape(*batch, 2)
         if is_torch:
+            import torch
+
             return torch.as_tensor(a, dtype=torch.float32, device=oracle_state.device)
         return a.astype(np.float32)
 

@@ -31,7 +31,7 @@ from gymnasium import spaces
 from .pedestrian import SocialForcePedestrian
 from .sensor import GRID_FORWARD, GRID_LATERAL, DepthGridSensor
 
-__all__ = ["WheelchairEnv", "layout_from_oracle_state", "predicted_clearance", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
+__all__ = ["WheelchairEnv", "layout_from_oracle_state", "predicted_clearance", "trajectory_clearance", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
            "V_MAX", "W_MAX", "DT", "unpack_oracle_state"]
 
 LENGTH, HALF_WIDTH = 15.0, 1.5
@@ -51,24 +51,34 @@ def layout_from_oracle_state(s: np.ndarray) -> dict:
     return {"obstacles": obstacles, "robot": tuple(st["robot"]), "pedestrian": ped}
 
 
+def trajectory_clearance(st: dict, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Clearances of robot positions ``x, y`` ``[N, *P, T]`` (P: any candidate axes) at step ``t`` ``[T]``
+    from the unpacked ``oracle_state`` rows ``st`` (N of them): to the nearest obstacle, to the pedestrian
+    (extrapolated at constant velocity, stopped by the walls; inf where there is none) and to the walls,
+    each from the robot's edge, ``[N, *P, T]``. Shared by the oracle's planner and the danger checks."""
+    lead = (slice(None),) + (None,) * (x.ndim - 1)  # [N] -> [N, 1, ..., 1]
+    obs = st["obstacles"]  # [N, M, 3]; padding has radius 0 far away
+    ox, oy, r = (obs[lead + (slice(None), k)] for k in range(3))  # [N, 1.., M]
+    d_obs = (np.hypot(x[..., None] - ox, y[..., None] - oy) - r).min(-1) - ROBOT_RADIUS
+    ped, on = st["ped"], st["ped_on"][lead] > 0.5
+    px = ped[lead + (0,)] + ped[lead + (2,)] * t * DT
+    py = np.clip(ped[lead + (1,)] + ped[lead + (3,)] * t * DT, PED_RADIUS - HALF_WIDTH, HALF_WIDTH - PED_RADIUS)
+    d_ped = np.where(on, np.hypot(x - px, y - py) - PED_RADIUS - ROBOT_RADIUS, np.inf)
+    return d_obs, d_ped, HALF_WIDTH - np.abs(y) - ROBOT_RADIUS
+
+
 def predicted_clearance(oracle_state: np.ndarray, v: np.ndarray, w: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Hold (v [N], omega [N]) for ``steps`` env steps from each ``oracle_state`` row [N, 19] (the env's
-    own Euler step; the pedestrian extrapolated at constant velocity, stopped by the walls). Returns the robot's clearance to
-    the nearest obstacle, pedestrian or wall [N, steps] and its x [N, steps]. Batched numpy."""
+    own Euler step). Returns the robot's clearance to the nearest obstacle, pedestrian or wall
+    (:func:`trajectory_clearance`) [N, steps] and its x [N, steps]. Batched numpy."""
     st = unpack_oracle_state(np.asarray(oracle_state, np.float64))
     v, w = np.asarray(v, np.float64).reshape(-1, 1), np.asarray(w, np.float64).reshape(-1, 1)
-    t = np.arange(1, int(steps) + 1)[None, :]  # [1, T]
+    t = np.arange(1, int(steps) + 1)  # [T]
     th = st["robot"][:, 2:3] + w * DT * t
     x = st["robot"][:, 0:1] + np.cumsum(v * np.cos(th) * DT, axis=-1)
     y = st["robot"][:, 1:2] + np.cumsum(v * np.sin(th) * DT, axis=-1)
-    obs = st["obstacles"]  # [N, M, 3]; padding has radius 0 far away
-    d_obs = np.hypot(x[:, :, None] - obs[:, None, :, 0], y[:, :, None] - obs[:, None, :, 1]) - obs[:, None, :, 2]
-    clear = d_obs.min(-1) - ROBOT_RADIUS
-    on = st["ped_on"][:, None] > 0.5
-    px = st["ped"][:, 0:1] + st["ped"][:, 2:3] * DT * t
-    py = np.clip(st["ped"][:, 1:2] + st["ped"][:, 3:4] * DT * t, PED_RADIUS - HALF_WIDTH, HALF_WIDTH - PED_RADIUS)
-    clear = np.where(on, np.minimum(clear, np.hypot(x - px, y - py) - PED_RADIUS - ROBOT_RADIUS), clear)
-    return np.minimum(clear, HALF_WIDTH - np.abs(y) - ROBOT_RADIUS), x
+    d_obs, d_ped, d_wall = trajectory_clearance(st, x, y, t)
+    return np.minimum(np.minimum(d_obs, d_ped), d_wall), x
 
 
 def unpack_oracle_state(s: np.ndarray) -> dict:
@@ -294,7 +304,7 @@ class WheelchairEnv(gym.Env):
         inside = (i >= 0) & (i < GRID_FORWARD) & (j >= 0) & (j < GRID_LATERAL)
         shade = (230 - 150 * dens[i.clip(0, GRID_FORWARD - 1), j.clip(0, GRID_LATERAL - 1)]).astype(np.uint8)
         img[inside] = np.stack([np.full_like(shade, 255), shade, shade], -1)[inside]
-        img[(i >= 0) & (i < GRID_FORWARD) & (j >= 0) & (j < GRID_LATERAL) & ((np.abs(f - np.round(f)) < 0.02) | (np.abs(l + 1.5 - np.round(l + 1.5)) < 0.02))] = (200, 120, 120)
+        img[inside & ((np.abs(f - np.round(f)) < 0.02) | (np.abs(l + 1.5 - np.round(l + 1.5)) < 0.02))] = (200, 120, 120)
         img[:, int(GOAL_X * scale)] = (0, 160, 0)
         for ox, oy, r in self.obstacles:
             disc(ox, oy, r, (90, 90, 90))
