@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
@@ -16,7 +17,7 @@ import torch
 from .algorithms import MMDIL, DAgger, evaluate, oracle_demonstrations
 from .mmd import MMDIndex
 
-__all__ = ["run_method", "write_csv", "read_csv", "aggregate", "COLUMNS"]
+__all__ = ["run_method", "write_csv", "read_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs"]
 
 COLUMNS = ["method", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
            "cumulative_labels", "num_experts", "test_reward_mean", "test_reward_std"]
@@ -104,3 +105,38 @@ def aggregate(rows: Iterable[dict], by: Sequence[str], value: str) -> list[dict]
         out.append({**dict(zip(by, key)), "mean": t.mean().item(), "std": t.std(correction=0).item(), "n": len(vals)})
     return out
 
+
+_PROCESS_ENVS: dict = {}
+
+
+def process_env(name: str, factory: Callable):
+    """The env ``name``, built by ``factory()`` once per process. Batched envs share buffers, so an env
+    must never be stepped from two forked processes: every worker builds its own."""
+    key = (os.getpid(), name)
+    if key not in _PROCESS_ENVS:
+        _PROCESS_ENVS[key] = factory()
+    return _PROCESS_ENVS[key]
+
+
+def clear_process_envs() -> None:
+    """Forget the envs of :func:`process_env` (a new experiment brings new factories)."""
+    _PROCESS_ENVS.clear()
+
+
+def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = True, desc: str = "runs") -> list:
+    """``[fn(job) for job in jobs]`` in order, with a tqdm bar; over ``workers`` forked processes when > 1.
+
+    Forked workers inherit ``fn`` and the module state it reads, so nothing but the jobs and results is
+    pickled; each runs one torch thread (an inherited OpenMP pool can hang).
+    """
+    import multiprocessing
+
+    from tqdm.auto import tqdm
+
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    bar = dict(total=len(jobs), desc=desc, disable=not progress)
+    if int(workers) > 1:
+        with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            return list(tqdm(pool.imap(fn, jobs), **bar))
+    return [fn(j) for j in tqdm(jobs, **bar)]

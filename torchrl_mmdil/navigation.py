@@ -9,7 +9,6 @@ factories, poses from a key of the batch.
 
 from __future__ import annotations
 
-import os
 from typing import Callable, Sequence
 
 import torch
@@ -18,6 +17,7 @@ from tensordict.nn import TensorDictSequential
 
 from .algorithms import MMDIL, DAgger, oracle_demonstrations
 from .algorithms.common import as_module
+from .experiment import clear_process_envs, map_jobs, process_env
 from .intervention import INTERVENED, OracleIntervention
 from .policy import EXPERT
 from .mmd import MMDIndex
@@ -88,22 +88,14 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
     return out
 
 
-_CTX: dict = {}
-_ENVS: dict = {}
-
-
-def _env(name: str):
-    key = (os.getpid(), name)
-    if key not in _ENVS:
-        variant, kind, *method = name.split("/")  # "<variant>/train/<method>" or "<variant>/test"
-        _ENVS[key] = _CTX["make_env"][f"{variant}/{kind}"](*method)
-    return _ENVS[key]
+_CTX: dict = {}  # what every job needs; inherited by forked workers, so nothing has to be pickled
 
 
 def _run(job: tuple) -> dict:
     variant, method, seed = job
     c = _CTX
-    env, test_env = _env(f"{variant}/train/{method}"), _env(variant + "/test")
+    env = process_env(f"{variant}/train/{method}", lambda: c["make_env"][variant](method))
+    test_env = process_env(f"{variant}/test", c["make_test_env"][variant])
     oracle, learner = c["oracle"][variant], c["make_learner"]()
     demo = oracle_demonstrations(env, oracle, c["demo_frames"], seed)
     if method == "mmdil":
@@ -146,22 +138,10 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
     ``oracle``: per variant, the oracle (a TensorDictModule reading the privileged state); ``test_mistake``: per variant, the test-time mistake
     rule of ``assisted_runs`` (missing: the gamma rule). Returns ``{"rows": [...], "paths": [...]}``.
     """
-    import multiprocessing
-
-    from tqdm.auto import tqdm
-
-    if int(workers) < 1:
-        raise ValueError(f"workers must be >= 1, got {workers!r}")
-    _CTX.update(make_env={**{f"{v}/train": make_env[v] for v in variants}, **{f"{v}/test": make_test_env[v] for v in variants}},
-                oracle=oracle, make_learner=make_learner, iterations=iterations, frames=frames_per_iteration,
+    _CTX.update(make_env=make_env, make_test_env=make_test_env, oracle=oracle, make_learner=make_learner, iterations=iterations, frames=frames_per_iteration,
                 demo_frames=demo_frames, gamma=gamma, alpha=alpha, test_runs=test_runs, max_steps=max_steps,
                 test_seed=test_seed, index_kwargs=index_kwargs, test_mistake=dict(test_mistake or {}))
-    _ENVS.clear()
+    clear_process_envs()
     jobs = [(v, m, s) for v in variants for s in seeds for m in ("mmdil", "dagger")]
-    bar = dict(total=len(jobs), desc="runs", disable=not progress)
-    if int(workers) > 1:
-        with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            results = list(tqdm(pool.imap(_run, jobs), **bar))
-    else:
-        results = [_run(j) for j in tqdm(jobs, **bar)]
+    results = map_jobs(_run, jobs, workers, progress)
     return {"rows": [r for res in results for r in res["rows"]], "paths": [p for res in results for p in res["paths"]]}

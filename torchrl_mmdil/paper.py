@@ -2,27 +2,20 @@
 
 from __future__ import annotations
 
-import os
 from typing import Callable, Sequence
 
-import torch
-
 from .algorithms import evaluate
-from .experiment import aggregate, run_method
+from .experiment import aggregate, clear_process_envs, map_jobs, process_env, run_method
 
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
 
 
 _CONTEXT: dict = {}  # what every job needs; inherited by forked workers, so nothing has to be pickled
-_ENVS: dict = {}  # per process: envs are built in the process that steps them (batched envs share buffers)
 
 
 def _envs() -> tuple:
-    pid = os.getpid()
-    if pid not in _ENVS:
-        _ENVS.clear()
-        _ENVS[pid] = (_CONTEXT["make_env"](), _CONTEXT["make_test_env"]())
-    return _ENVS[pid]
+    """(train, test) envs of this process (built where they are stepped)."""
+    return process_env("car/train", _CONTEXT["make_env"]), process_env("car/test", _CONTEXT["make_test_env"])
 
 
 def _run_job(job: tuple) -> list[dict]:
@@ -51,14 +44,10 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
     that many forked processes). Returns ``{"iterations": rows, "depth": rows,
     "oracle": (mean, std)}``; rows as :func:`run_method`.
     """
-    import multiprocessing
-
-    from tqdm.auto import tqdm
-
-    if int(workers) < 1:
+    if int(workers) < 1:  # before the oracle's test episodes
         raise ValueError(f"workers must be >= 1, got {workers!r}")
     _CONTEXT.update(make_env=make_env, make_test_env=make_test_env)
-    _ENVS.clear()
+    clear_process_envs()
     oracle_ret = evaluate(oracle, _envs()[1], test_episodes, frames_per_iteration, seed=test_seed)
     runs = [("mmdil", a) for a in alphas] + [("dagger", None)]
     jobs = [(s, m, a, max_depth, iterations, True) for s in seeds for m, a in runs]
@@ -67,14 +56,7 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
     _CONTEXT.update(oracle=oracle, make_learner=make_learner,
                     frames_per_iteration=frames_per_iteration, test_episodes=test_episodes, test_seed=test_seed,
                     gamma=gamma, beta_schedule=beta_schedule, index_kwargs=index_kwargs)
-    bar = dict(total=len(jobs), desc="runs", disable=not progress)
-    if int(workers) > 1:
-        # forked workers inherit the envs; one torch thread each (an inherited OpenMP pool can hang)
-        _ENVS.clear()  # workers build their own
-        with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            results = list(tqdm(pool.imap(_run_job, jobs), **bar))
-    else:
-        results = [_run_job(j) for j in tqdm(jobs, **bar)]
+    results = map_jobs(_run_job, jobs, workers, progress)  # forked workers build their own envs
     it_rows = [r for job, rows in zip(jobs, results) if job[5] for r in rows]
     depth_rows = [r for job, rows in zip(jobs, results) if not job[5] for r in rows]
     return {"iterations": it_rows, "depth": depth_rows,
