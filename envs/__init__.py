@@ -1,17 +1,20 @@
 """Environments of the MMD-IL paper as gymnasium envs (package ``mmdil_envs``; no torchrl import).
 
 Registered ids: ``mmdil/CarPedal-v0``, ``mmdil/WheelchairStatic-v0``, ``mmdil/WheelchairPedestrian-v0``.
-Reach them from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
+Scripted oracles for gymnasium's ``Pendulum-v1``, ``MountainCarContinuous-v0`` and
+``LunarLanderContinuous-v3`` (benchmark tasks not in the paper): ``pendulum_oracle``,
+``mountain_car_oracle``, ``lunar_lander_oracle``. Reach the ids from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
 imported only when a wheelchair env is built.
 """
 
 import gymnasium as gym
 
 from .car_pedal import CarPedalEnv, car_oracle
+from .classic_control import lunar_lander_oracle, mountain_car_oracle, pendulum_oracle
 from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger, navigation_oracle
 from .wheelchair import WheelchairEnv
 
-__all__ = ["CarPedalEnv", "car_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
+__all__ = ["CarPedalEnv", "car_oracle", "pendulum_oracle", "mountain_car_oracle", "lunar_lander_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
            "ImminentDanger", "imminent_danger"]
 
 _IDS = {

@@ -5,8 +5,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from _wiring import make_env, make_learner, make_logger, make_oracle, make_test_env, print_table, setup
-from torchrl_mmdil.experiment import run_method, write_csv
+from mmdil_harness.wiring import make_env, make_learner, make_logger, make_oracle, make_test_env, print_table, setup
+from mmdil_harness.experiment import run_method, write_csv
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="dagger")

@@ -11,10 +11,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from _wiring import make_env, make_learner, make_oracle, make_test_env, setup
-from torchrl_mmdil.experiment import write_csv
-from torchrl_mmdil.paper import claims_markdown, claims_table, paper_comparison
-from torchrl_mmdil.plots import plot_depth_sweep, plot_labels_per_iteration, plot_reward_per_iteration
+from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from mmdil_harness.experiment import write_csv
+from mmdil_harness.paper import claims_markdown, claims_table, paper_comparison
+from mmdil_harness.plots import plot_depth_sweep, plot_labels_per_iteration, plot_reward_per_iteration
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="paper_car")
@@ -27,7 +27,8 @@ def main(cfg: DictConfig) -> None:
         lambda depth: make_learner(cfg.learner, max_depth=depth),
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)), alphas=list(cfg.alphas),
         iterations=cfg.iterations, frames_per_iteration=cfg.env.frames_per_iteration, gamma=cfg.env.gamma,
-        test_episodes=cfg.test_episodes, max_depth=cfg.max_depth, depth_sweep=list(cfg.depth_sweep),
+        test_episodes=cfg.test_episodes, max_depth=cfg.max_depth, default_alphas=list(cfg.default_alphas),
+        depth_sweep=list(cfg.depth_sweep),
         depth_iterations=cfg.depth_iterations, depth_alpha=cfg.depth_alpha, beta_schedule=cfg.beta_schedule,
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers)
     write_csv(results["iterations"], out / "iterations.csv")

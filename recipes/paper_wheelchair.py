@@ -16,29 +16,29 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from _wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import DT, layout_from_oracle_state
-from torchrl_mmdil.experiment import aggregate, write_csv
-from torchrl_mmdil.navigation import navigation_comparison, state_rule
-from torchrl_mmdil.plots import plot_image_grid, plot_intervention_ratio
+from mmdil_harness.experiment import LABELS, aggregate, write_csv
+from mmdil_harness.navigation import StateRule, navigation_comparison
+from mmdil_harness.plots import plot_image_grid, plot_intervention_ratio
 
 FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
        "pedestrian": ("fig8_pedestrian_ratio.png", "fig7_pedestrian_paths.png", "Pedestrian (Figs. 7, 8)")}
 
 
-def safety_markdown(rows) -> str:
+def safety_markdown(rows, methods) -> str:
     lines = ["| variant | method | training steps | collisions | track departures | runs cut (collision imminent) | "
              "oracle labels per run | final intervention ratio | final test runs reaching the goal | "
              "assisted test runs with a collision |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in sorted({r["variant"] for r in rows}, reverse=True):
-        for m in ("mmdil", "dagger"):
+        for m in methods:
             sel = [r for r in rows if r["variant"] == v and r["method"] == m and r["iteration"] > 0]
             if not sel:
                 continue
             last = max(r["iteration"] for r in sel)
             fin = [r for r in sel if r["iteration"] == last]
-            lines.append(f"| {v} | {'MMD-IL' if m == 'mmdil' else 'DAgger'} | {sum(r['steps'] for r in sel)} | "
+            lines.append(f"| {v} | {LABELS[m]} | {sum(r['steps'] for r in sel)} | "
                          f"{sum(r['train_collision'] for r in sel)} | {sum(r['train_out_of_track'] for r in sel)} | "
                          f"{sum(r['train_cut'] for r in sel)} | {sum(r['cumulative_labels'] for r in fin) / len(fin):.0f} | "
                          f"{sum(r['intervention_ratio_mean'] for r in fin) / len(fin):.3f} | "
@@ -61,7 +61,7 @@ def main(cfg: DictConfig) -> None:
         envs[v] = OmegaConf.create(OmegaConf.to_container(cfg[v], resolve=True))  # a copy, not in struct mode
         envs[v].train_kwargs.update(layout)
         envs[v].test_kwargs.update(layout)
-    danger = state_rule(ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin), envs[variants[0]].oracle_key,
+    danger = StateRule(ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin), envs[variants[0]].oracle_key,
                         hold_steps=int(round(cfg.danger.hold_s / DT)))
     results = navigation_comparison(
         {v: (lambda method, c=envs[v]: make_env(c, method)) for v in variants},
@@ -72,7 +72,7 @@ def main(cfg: DictConfig) -> None:
         test_runs=cfg.test_runs, max_steps=envs[variants[0]].max_steps,
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)),
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers,
-        test_mistake={v: danger for v in variants} if cfg.test_rule == "danger" else None)
+        test_mistake={v: danger for v in variants} if cfg.test_rule == "danger" else None, methods=list(cfg.methods))
     rows = results["rows"]
     write_csv(rows, out / "iterations.csv")
     for v in variants:
@@ -81,22 +81,22 @@ def main(cfg: DictConfig) -> None:
         env = WheelchairEnv(v, render_mode="rgb_array", **layout)
         images, titles = [], []
         keep = set(cfg.trajectory_iterations)
-        for m in ("mmdil", "dagger"):
+        for m in cfg.methods:
             for p in results["paths"]:
                 if (p["variant"], p["method"], p["train_seed"]) == (v, m, int(cfg.seed)) and p["iteration"] in keep:
                     env.reset(seed=p["seed"], options=layout_from_oracle_state(p["states"][0]))
                     ped = p["states"][:, 5:7] if p["states"][0, 9] > 0.5 else None
                     images.append(env.render(path=p["path"], interventions=p["intervened"], pedestrian_path=ped))
                     n = int(p["intervened"].sum())
-                    titles.append(f"{'MMD-IL' if m == 'mmdil' else 'DAgger'}, policy after iteration {p['iteration']}: "
+                    titles.append(f"{LABELS[m]}, policy after iteration {p['iteration']}: "
                                   f"{n}/{len(p['intervened'])} steps corrected (red)")
         env.close()
-        plot_image_grid(images, titles, out / paths_png, ncols=2 if len(images) > 1 else 1,
+        plot_image_grid(images, titles, out / paths_png, ncols=len(cfg.methods) if len(images) > 1 else 1,
                         title=f"{title}: first assisted test run per iteration")
-    table = safety_markdown(rows)
+    table = safety_markdown(rows, list(cfg.methods))
     wall = time.perf_counter() - start
     ratios = aggregate(rows, ["variant", "method", "iteration"], "intervention_ratio_mean")
-    lines = [f"{a['variant']:>10} {a['method']:>6} it {a['iteration']:>2}: ratio {a['mean']:.3f}" for a in ratios]
+    lines = [f"{a['variant']:>10} {a['method']:>11} it {a['iteration']:>2}: ratio {a['mean']:.3f}" for a in ratios]
     (out / "safety.md").write_text(f"wall time {wall:.0f} s\n\n" + table)
     print("\n".join(lines))
     print(table)

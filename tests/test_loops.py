@@ -7,9 +7,9 @@ from conftest import make_point_env, point_oracle
 from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, beta_schedule, evaluate, oracle_demonstrations
 
 
-def run_mmdil(seed=0, iterations=8, alpha=0.2):
+def run_mmdil(seed=0, iterations=8, alpha=0.2, variant="paper"):
     algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), alpha=alpha, gamma=0.2,
-                 frames_per_iteration=60, seed=seed, progress=False)
+                 frames_per_iteration=60, seed=seed, progress=False, variant=variant)
     return algo, algo.train(iterations)
 
 

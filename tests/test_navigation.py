@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_mmdil import INTERVENED, OracleIntervention
-from torchrl_mmdil.navigation import state_rule
+from mmdil_harness.navigation import StateRule
 
 
 def batch(fire):
@@ -15,7 +15,7 @@ def batch(fire):
 
 
 def test_state_rule_holds_control_per_row_and_resets():
-    rule = state_rule(lambda s, a: s[:, 0] > 0.5, hold_steps=2)
+    rule = StateRule(lambda s, a: s[:, 0] > 0.5, hold_steps=2)
     gate = OracleIntervention(lambda obs: torch.ones(obs.shape[0], 2), alpha=0.0, mistake=rule)
     # row 0 fires at step 0 only: the oracle drives steps 0, 1, 2; row 1 never fires; row 2 fires at step 2
     fires = [[1, 0, 0], [0, 0, 0], [0, 0, 1], [0, 0, 0], [0, 0, 0]]
@@ -24,9 +24,9 @@ def test_state_rule_holds_control_per_row_and_resets():
                    [False, False, True]]
     rule.reset()
     assert gate(batch([0, 0, 0]))[INTERVENED].tolist() == [False, False, False]
-    plain = state_rule(lambda s, a: s[:, 0] > 0.5)
+    plain = StateRule(lambda s, a: s[:, 0] > 0.5)
     assert plain(batch([1, 0]), None, torch.zeros(2, 2)).tolist() == [True, False]
     with pytest.raises(ValueError, match="hold_steps"):
-        state_rule(lambda s, a: s, hold_steps=-1)
+        StateRule(lambda s, a: s, hold_steps=-1)
     with pytest.raises(ValueError, match="predicate"):
-        state_rule(None)
+        StateRule(None)

@@ -44,7 +44,7 @@ def test_paper_car_recipe(tmp_path):
         assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cols, n = header(out / "iterations.csv")
     assert {"method", "alpha", "seed", "iteration", "labels", "test_reward_mean"} <= set(cols)
-    assert n == 2 * 3  # (MMD-IL a=0.3, DAgger) x iterations 0..2
+    assert n == 3 * 3  # (MMD-IL paper a=0.3, MMD-IL default a=0.3, DAgger) x iterations 0..2
     assert "(4) MMD-IL with depth-3" in (out / "claims.md").read_text()
 
 
@@ -55,7 +55,7 @@ def test_paper_comparison_does_not_depend_on_workers():
 
     import mmdil_envs
     from torchrl_mmdil import DecisionTreeLearner
-    from torchrl_mmdil.paper import paper_comparison
+    from mmdil_harness.paper import paper_comparison
 
     def go(workers):
         test_env = lambda: SerialEnv(2, functools.partial(GymEnv, "mmdil/CarPedal-v0", velocity_noise_std=0.1))  # noqa: E731
@@ -86,12 +86,13 @@ def test_paper_wheelchair_recipe(tmp_path):
         assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cols, n = header(out / "iterations.csv")
     assert {"variant", "method", "iteration", "intervention_ratio_mean", "intervention_ratio_std", "train_collision", "train_out_of_track"} <= set(cols)
-    assert n == 2 * 2 * 2  # (static, pedestrian) x (MMD-IL, DAgger) x iterations 0..1
+    assert n == 2 * 3 * 2  # (static, pedestrian) x (MMD-IL paper, MMD-IL default, DAgger) x iterations 0..1
     with open(out / "iterations.csv") as f:
         rows = list(csv.DictReader(f))
     assert all(0.0 <= float(r["intervention_ratio_mean"]) <= 1.0 for r in rows)
     # iteration 0 is the same policy (trained on the one demonstration) for both methods
     it0 = {(r["variant"], r["method"]): r["intervention_ratio_mean"] for r in rows if r["iteration"] == "0"}
-    assert it0[("static", "mmdil")] == it0[("static", "dagger")]
+    assert it0[("static", "mmdil")] == it0[("static", "dagger")] == it0[("static", "mmdil_paper")]
     table = (out / "safety.md").read_text()
-    assert "| static | MMD-IL |" in table and "| pedestrian | DAgger |" in table
+    assert "| static | MMD-IL (paper) |" in table and "| static | MMD-IL (default) |" in table
+    assert "| pedestrian | DAgger |" in table

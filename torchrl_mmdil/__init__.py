@@ -1,16 +1,16 @@
 """torchrl-mmdil: MMD imitation learning (Kim & Pineau, RSS 2013) as TorchRL components."""
 
-from .algorithms import MMDIL, DAgger, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
+from .algorithms import BC, MMDIL, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
 from .intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, OracleIntervention
 from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .partition import PartitionedReplayBuffer, as_pairs
-from .policy import EXPERT, LEARNER_ACTION, MMD, MMDMixturePolicy
+from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 
 __all__ = [
     "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",
-    "MMDMixturePolicy", "OracleIntervention", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
-    "MMDIL", "DAgger", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",
+    "MMDMixturePolicy", "ROUTINGS", "OracleIntervention", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
+    "MMDIL", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",
     "LEARNER_ACTION", "EXPERT", "MMD", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED",
 ]
 __version__ = "0.1.0"

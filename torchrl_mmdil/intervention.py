@@ -6,6 +6,10 @@ The MMD-IL rule (Kim & Pineau 2013, Algorithm 1), for every state s of the batch
     intervened = queried and ||pi*(s) - a_learn||_p > gamma     (p = 1 in the paper)
     executed   = pi*(s) where intervened, a_learn elsewhere;  labels = the intervened (s, pi*(s))
 
+``labels="queried"`` keeps every answer the oracle gave as a label (where it was asked, its answer is data
+even when the learner was within gamma); what is executed still follows the gamma rule, so safety is the
+same. ``label_budget`` caps the labels this transform may still hand out.
+
 DAgger's labelling is the same transform with ``beta`` set: every step is queried and labelled, and the
 executed action is the oracle's with probability beta (per step), the learner's otherwise.
 
@@ -28,12 +32,13 @@ from torchrl.envs.transforms import Transform
 
 from .policy import EXPERT, LEARNER_ACTION, MMD
 
-__all__ = ["OracleIntervention", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED"]
+__all__ = ["OracleIntervention", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED", "LABEL_RULES"]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
 QUERIED = ("mmdil", "queried")
 INTERVENED = ("mmdil", "intervened")
 LABELLED = ("mmdil", "labelled")
+LABEL_RULES = ("intervened", "queried")
 
 
 class OracleIntervention(Transform):
@@ -54,6 +59,13 @@ class OracleIntervention(Transform):
             learner_action) -> bool [*B]`` that replaces ``||a* - a|| > gamma`` as the definition of a mistake
             (e.g. "this action makes a collision imminent", as in the paper's navigation test runs); it sees
             the whole batch, and its answer is only used where the oracle was queried.
+        labels: ``"intervened"`` (Algorithm 1: the take-over pairs) or ``"queried"`` (every answer of the
+            oracle). DAgger mode (``beta``) always labels every queried step.
+        label_budget: ``None`` (no cap) or the number of labels still allowed; decremented as labels are
+            handed out. Once it is 0 the oracle is not asked any more (the learner drives). At the step that
+            spends it, the labelled rows past the budget (in batch order) are neither labelled nor executed;
+            where every queried row is labelled (DAgger, ``labels="queried"``) the oracle is not even asked
+            for them.
 
     Keys written (DESIGN §4): the executed action under ``action_key``; ``("mmdil","learner_action")``,
     ``("mmdil","oracle_action")`` (NaN where not queried), ``("mmdil","queried")``,
@@ -73,7 +85,7 @@ class OracleIntervention(Transform):
     def __init__(self, oracle: Callable, alpha: float = 0.0, gamma: float = 0.0, norm: float = 1,
                  beta: float | None = None, observation_key: NestedKey = "observation",
                  action_key: NestedKey = "action", generator: torch.Generator | None = None,
-                 mistake: Callable | None = None) -> None:
+                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None) -> None:
         super().__init__(in_keys=[], out_keys=[])
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
@@ -91,6 +103,20 @@ class OracleIntervention(Transform):
         if mistake is not None and beta is not None:
             raise ValueError("mistake and beta exclude each other: DAgger (beta) executes a coin flip, not a mistake rule")
         self.mistake = mistake
+        if labels not in LABEL_RULES:
+            raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
+        self.labels = labels
+        self.label_budget = label_budget
+
+    @property
+    def label_budget(self) -> int | None:
+        return self._label_budget
+
+    @label_budget.setter
+    def label_budget(self, value: int | None) -> None:
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+            raise ValueError(f"label_budget must be None or an int >= 0, got {value!r}")
+        self._label_budget = value
 
     @property
     def beta(self) -> float | None:
@@ -108,12 +134,22 @@ class OracleIntervention(Transform):
         return cls(oracle, alpha=0.0, beta=beta, **kwargs)
 
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        if self.label_budget == 0:  # spent: the oracle is not asked any more
+            return torch.zeros(batch, dtype=torch.bool, device=device)
         if self.beta is not None or self.alpha == 0.0:
-            return torch.ones(batch, dtype=torch.bool, device=device)
-        mmd = td.get(MMD, None)
-        if mmd is None:
-            raise KeyError(f"alpha={self.alpha} > 0 needs {MMD} from an MMDMixturePolicy placed before the transform")
-        return mmd > self.alpha
+            queried = torch.ones(batch, dtype=torch.bool, device=device)
+        else:
+            mmd = td.get(MMD, None)
+            if mmd is None:
+                raise KeyError(f"alpha={self.alpha} > 0 needs {MMD} from an MMDMixturePolicy placed before the transform")
+            queried = mmd > self.alpha
+        if self.label_budget is not None and self._labels_every_query:
+            queried = _first(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
+        return queried
+
+    @property
+    def _labels_every_query(self) -> bool:
+        return self.beta is not None or self.labels == "queried"
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.observation_key)
@@ -142,11 +178,16 @@ class OracleIntervention(Transform):
                     raise ValueError(f"mistake must return a mask of shape {tuple(batch)}, got {tuple(wrong.shape)}")
                 wrong = wrong.bool()
             intervened = queried & wrong
-            labelled = intervened
+            labelled = queried if self.labels == "queried" else intervened
         else:
             coin = torch.rand(batch, generator=self.generator, device="cpu" if self.generator is None else self.generator.device)
             intervened = queried & (coin.to(device) < self.beta)
             labelled = queried
+        if self.label_budget is not None:
+            kept = _first(labelled, self.label_budget)
+            intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
+            labelled = kept
+            self.label_budget -= int(labelled.sum())
         executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)
         tensordict.set(LEARNER_ACTION, learner.clone())
         tensordict.set(self.action_key, executed)
@@ -164,10 +205,16 @@ class OracleIntervention(Transform):
         raise RuntimeError("OracleIntervention belongs in the policy chain: TensorDictSequential(policy, OracleIntervention(...))")
 
     def __repr__(self) -> str:
-        mode = f"beta={self.beta}" if self.beta is not None else f"alpha={self.alpha}, gamma={self.gamma}, norm={self.norm}"
+        mode = f"beta={self.beta}" if self.beta is not None else f"alpha={self.alpha}, gamma={self.gamma}, norm={self.norm}, labels={self.labels!r}"
         if self.mistake is not None:
             mode = f"alpha={self.alpha}, mistake={getattr(self.mistake, '__name__', type(self.mistake).__name__)}"
         return f"{type(self).__name__}({mode})"
+
+
+def _first(mask: torch.Tensor, n: int) -> torch.Tensor:
+    """``mask`` with only its first ``n`` True entries (in flattened order) kept."""
+    flat = mask.reshape(-1)
+    return (flat & (flat.cumsum(0) <= n)).reshape(mask.shape)
 
 
 def _check_nonneg(name: str, value) -> None:

@@ -21,6 +21,7 @@ _METHODS = ("exact", "nystrom", "rff")
 # A kernel block holds at most this many entries (16 MiB float32, 32 MiB for its float64 prefix sum): memory stays bounded for any m and B.
 _BLOCK_ELEMS = 1 << 22
 _MEDIAN_MAX_PAIRS = 20_000
+_LEVEL_SAMPLE = 1024
 
 
 def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch.Tensor:
@@ -133,6 +134,7 @@ class MMDIndex:
         self._store: torch.Tensor | None = None
         self._bounds: list[int] = [0]
         self._self_sums: list[float] = []  # sum_{x,x'} k(x,x') per partition, float64
+        self._levels: list[float | None] = []  # mean MMD(x, D_k) over x in D_k, computed when first asked
         self._cache: dict = {}
 
     # ------------------------------------------------------------------ properties
@@ -155,6 +157,35 @@ class MMDIndex:
             n = torch.tensor(self.sizes, dtype=torch.float64)
             self._cache["self_terms"] = (torch.tensor(self._self_sums, dtype=torch.float64) / n.pow(2)).to(self.device)
         return self._cache["self_terms"]
+
+    @property
+    def self_levels(self) -> torch.Tensor:
+        """Each partition's own in-distribution MMD level: the mean of ``MMD(x, D_k)`` over its points
+        ``x`` (over a seeded sample of at most 1024 of them), ``[K]`` float64.
+
+        A one-point dataset has level 0, a spread-out one a positive floor; calibrated routing compares
+        ``MMD(s, D_k) - level_k`` across partitions so a tiny or tight dataset does not win by construction.
+        Computed once per partition (O(min(n_k, 1024) n_k d)) and again only after the partition grows.
+        """
+        if "levels" not in self._cache:
+            for k, level in enumerate(self._levels):
+                if level is None:
+                    self._levels[k] = self._level(k)
+            self._cache["levels"] = torch.tensor(self._levels, dtype=torch.float64, device=self.device)
+        return self._cache["levels"]
+
+    def _level(self, k: int) -> float:
+        lo, hi = self._bounds[k], self._bounds[k + 1]
+        n = hi - lo
+        g = torch.Generator().manual_seed(self.seed + 3 + k)
+        pick = torch.randperm(n, generator=g)[:_LEVEL_SAMPLE].to(self.device) if n > _LEVEL_SAMPLE else torch.arange(n, device=self.device)
+        q_aug = self._augment_query(self._store[lo + pick, : self.dim]).T.contiguous()
+        rows = max(1, _BLOCK_ELEMS // q_aug.shape[1])
+        cross = torch.zeros(q_aug.shape[1], dtype=torch.float64, device=self.device)
+        for s in range(lo, hi, rows):
+            cross += self._kernel(self._store[s : min(s + rows, hi)], q_aug).sum(0, dtype=torch.float64)
+        sq = 1.0 - 2.0 * cross / n + self._self_sums[k] / n**2
+        return sq.clamp_(min=0).sqrt_().mean().item()
 
     def partition(self, k: int) -> torch.Tensor:
         """The stored points of partition k, standardised and divided by the bandwidth ``[n_k, d]``."""
@@ -240,6 +271,7 @@ class MMDIndex:
             self._fit_first(states)
         x = self._scale(states).contiguous()
         self._self_sums.append(self._pair_sum(x, x))
+        self._levels.append(None)
         self._insert_rows(self._bounds[-1], x)
         self._bounds.append(self._bounds[-1] + x.shape[0])
         self._cache.clear()
@@ -256,6 +288,7 @@ class MMDIndex:
         new = self._scale(states).contiguous()
         old = self.partition(partition)
         self._self_sums[partition] += 2.0 * self._pair_sum(new, old) + self._pair_sum(new, new)
+        self._levels[partition] = None
         self._insert_rows(self._bounds[partition + 1], new)
         self._bounds[partition + 1 :] = [b + new.shape[0] for b in self._bounds[partition + 1 :]]
         self._cache.clear()
@@ -269,6 +302,7 @@ class MMDIndex:
         new._bounds = list(self._bounds[: k + 1])
         new._store = self._store[: new._bounds[-1]]  # capacity == size: its own appends reallocate
         new._self_sums = list(self._self_sums[:k])
+        new._levels = self._levels[:k]
         new._cache = {}
         return new
 
@@ -279,6 +313,7 @@ class MMDIndex:
         new = MMDIndex.__new__(MMDIndex)
         new.__dict__.update(self.__dict__)
         new._bounds, new._self_sums, new._cache = list(self._bounds), list(self._self_sums), {}
+        new._levels = list(self._levels)
         if self._store is not None:
             new._store = self._store[: self._bounds[-1]]
         new.method = method
@@ -427,6 +462,7 @@ class MMDIndex:
                 new._insert_rows(new._bounds[-1], p.to(dev))
                 new._bounds.append(new._bounds[-1] + p.shape[0])
             new._self_sums = list(state["self_sums"])
+            new._levels = [None] * len(new._self_sums)
         return new
 
     def __repr__(self) -> str:

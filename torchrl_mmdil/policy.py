@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Sequence
 
 import torch
@@ -11,7 +12,7 @@ from torch import nn
 
 from .mmd import MMDIndex
 
-__all__ = ["MMDMixturePolicy", "LEARNER_ACTION", "EXPERT", "MMD"]
+__all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]
 
 LEARNER_ACTION = ("mmdil", "learner_action")
 EXPERT = ("mmdil", "expert")
@@ -27,17 +28,37 @@ def call_on_observation(fn, observation: torch.Tensor, observation_key: NestedKe
     return torch.as_tensor(fn(observation), device=observation.device)
 
 
+ROUTINGS = ("min", "calibrated", "soft")
+
+
 class MMDMixturePolicy(TensorDictModuleBase):
-    """pi_MMD: route each state to ``argmin_k MMD(s, D_k)`` and run expert k on it.
+    """pi_MMD: route each state to the expert whose dataset is closest in MMD and run that expert on it.
+
+    Routing (``routing``):
+
+    - ``"min"`` (the paper's Algorithm 1): ``k* = argmin_k MMD(s, D_k)``.
+    - ``"calibrated"``: ``k* = argmin_k [MMD(s, D_k) - level_k]`` with ``level_k`` the mean of
+      ``MMD(x, D_k)`` over D_k's own points (``MMDIndex.self_levels``). A one-point dataset has MMD 0 at its
+      point while a spread-out D_0 never gets below its floor (about 0.1), so under ``"min"`` a tiny dataset
+      captures a whole neighbourhood; relative to their own levels both compete fairly.
+    - ``"soft"``: the actions of all experts blended with weights ``softmax(-(MMD(s, D_k) - level_k) /
+      temperature)`` (experts whose weight is below 1e-4 for a row are not run on it).
 
     Each expert runs once per call, on the rows routed to it. Writes the executed-action key, the same
-    action under ``("mmdil", "learner_action")``, the expert index under ``("mmdil", "expert")`` and
-    ``MMD(s, D_{k*})`` under ``("mmdil", "mmd")``.
+    action under ``("mmdil", "learner_action")``, the routed (for ``"soft"``: the heaviest) expert under
+    ``("mmdil", "expert")`` and the state's familiarity ``min_k MMD(s, D_k)`` over every partition of the
+    index under ``("mmdil", "mmd")`` (the gate's query test; with ``"min"`` routing and no pending partition
+    this is ``MMD(s, D_{k*})`` exactly as in Algorithm 1).
 
     Args:
         experts: one module per partition of ``index``: TensorDictModules reading ``observation_key`` and
             writing ``action_key`` (what the learners return), or callables ``observation -> action``.
-        index: the ``MMDIndex`` over the experts' datasets (expert k was trained on partition k).
+        index: the ``MMDIndex`` over the experts' datasets (expert k was trained for partition k). It may
+            hold one partition more than there are experts: the *pending* dataset of corrections too few yet
+            for an expert of their own (``MMDIL(min_expert_size=...)``); it counts as seen data for the MMD
+            written for the gate but routes nothing.
+        routing: ``"min"``, ``"calibrated"`` or ``"soft"`` (above).
+        temperature: the soft-routing temperature in MMD units (> 0).
 
     Example:
         >>> import torch
@@ -54,15 +75,21 @@ class MMDMixturePolicy(TensorDictModuleBase):
     """
 
     def __init__(self, experts: Sequence[Callable], index: MMDIndex, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action") -> None:
+                 action_key: NestedKey = "action", routing: str = "min", temperature: float = 0.05) -> None:
         super().__init__()
         experts = list(experts)
         if not experts:
             raise ValueError("experts is empty: the mixture needs at least one expert")
-        if len(experts) != index.num_partitions:
-            raise ValueError(f"experts has {len(experts)} entries but index has {index.num_partitions} partitions")
+        if index.num_partitions not in (len(experts), len(experts) + 1):
+            raise ValueError(f"experts has {len(experts)} entries but index has {index.num_partitions} partitions "
+                             "(one per expert, plus at most one pending partition)")
+        if routing not in ROUTINGS:
+            raise ValueError(f"routing must be one of {ROUTINGS}, got {routing!r}")
+        if not (isinstance(temperature, (int, float)) and math.isfinite(temperature) and temperature > 0):
+            raise ValueError(f"temperature must be a positive number, got {temperature!r}")
         self.experts = nn.ModuleList([e if isinstance(e, nn.Module) else _Callable(e) for e in experts])
         self.index = index
+        self.routing, self.temperature = routing, float(temperature)
         self.observation_key, self.action_key = observation_key, action_key
         self.in_keys = [observation_key]
         self.out_keys = [action_key, LEARNER_ACTION, EXPERT, MMD]
@@ -72,33 +99,53 @@ class MMDMixturePolicy(TensorDictModuleBase):
         return len(self.experts)
 
     def add_expert(self, expert: Callable) -> None:
-        """Append the expert trained on the index's newest partition."""
+        """Append the expert trained for the index's newest partition."""
         if self.index.num_partitions != len(self.experts) + 1:
             raise ValueError(f"add the expert's partition to the index first ({self.index.num_partitions} partitions, {len(self.experts)} experts)")
         self.experts.append(expert if isinstance(expert, nn.Module) else _Callable(expert))
 
+    def scores(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(routing scores [N, K_experts], familiarity min_k MMD(s, D_k) [N])`` for ``[N, d]`` states."""
+        mmd = self.index(observation)
+        familiarity = mmd.min(-1).values
+        scores = mmd[:, : self.num_experts]
+        if self.routing != "min":
+            scores = scores - self.index.self_levels[: self.num_experts].to(scores)
+        return scores, familiarity
+
     def route(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(k*, MMD(s, D_{k*}))`` for ``[*B, d]`` observations."""
-        mmd = self.index.index(observation)
-        best, k = mmd.min(-1)
-        return k, best
+        """``(k*, familiarity)`` for ``[*B, d]`` observations (k*: the heaviest expert under soft routing)."""
+        batch = observation.shape[:-1]
+        scores, familiarity = self.scores(observation.reshape(-1, observation.shape[-1]))
+        return scores.argmin(-1).reshape(batch), familiarity.reshape(batch)
 
     def act(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         batch = observation.shape[:-1]
         flat = observation.reshape(-1, observation.shape[-1])
-        k, best = self.route(flat)
+        scores, familiarity = self.scores(flat)
+        k = scores.argmin(-1)
+        if self.routing == "soft":
+            weights = torch.softmax(-scores.double() / self.temperature, -1)
+            weights = torch.where(weights >= 1e-4, weights, 0.0)
+            weights = weights / weights.sum(-1, keepdim=True)
+        else:
+            weights = None
         action = None
         for e, expert in enumerate(self.experts):  # a loop over experts, each run once on its own rows
-            rows = (k == e).nonzero().squeeze(-1)
+            mask = (k == e) if weights is None else (weights[:, e] > 0)
+            rows = mask.nonzero().squeeze(-1)
             if rows.numel() == 0:
                 continue
             a = call_on_observation(expert, flat[rows], self.observation_key, self.action_key)
             if action is None:
-                action = a.new_full((flat.shape[0], a.shape[-1]), float("nan"))
-            action[rows] = a.to(action.dtype)
+                action = a.new_full((flat.shape[0], a.shape[-1]), float("nan") if weights is None else 0.0)
+            if weights is None:
+                action[rows] = a.to(action.dtype)
+            else:
+                action[rows] += (weights[rows, e, None] * a.double()).to(action.dtype)
         if action is None:  # empty batch: ask expert 0 for the action width
             action = call_on_observation(self.experts[0], flat[:0], self.observation_key, self.action_key)
-        return action.reshape(*batch, -1), k.reshape(batch), best.reshape(batch)
+        return action.reshape(*batch, -1), k.reshape(batch), familiarity.reshape(batch)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
@@ -110,7 +157,8 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def prefix(self, k: int) -> "MMDMixturePolicy":
         """The mixture of the first ``k`` experts (the policy as it was after they were trained)."""
-        return MMDMixturePolicy(list(self.experts[:k]), self.index.prefix(k), self.observation_key, self.action_key)
+        return MMDMixturePolicy(list(self.experts[:k]), self.index.prefix(k), self.observation_key, self.action_key,
+                                self.routing, self.temperature)
 
 
 class _Callable(nn.Module):

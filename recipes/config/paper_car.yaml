@@ -5,7 +5,8 @@ defaults:
   - _self_
 
 seeds: 5
-alphas: [0.1, 0.3, 0.5]
+alphas: [0.1, 0.3, 0.5]                # MMD-IL, the paper's Algorithm 1 (variant="paper")
+default_alphas: [0.3]                  # the library's default MMD-IL, shown beside it
 iterations: 10
 test_episodes: 15
 max_depth: null                        # trees of Figs. 1 and 2

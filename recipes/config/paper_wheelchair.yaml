@@ -6,6 +6,7 @@ defaults:
   - _self_
 
 variants: [static, pedestrian]
+methods: [mmdil_paper, mmdil, dagger]   # MMD-IL as in the paper (Algorithm 1), the library's default, DAgger
 iterations: 8
 test_runs: 4                  # assisted test runs per iteration (the paper: 4)
 layout_seed: 0                # obstacles fixed (the paper's one lab); null: a new layout per episode

@@ -7,14 +7,15 @@ from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
+from tqdm.auto import tqdm
 
 from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
 from ..policy import _Callable
 
-__all__ = ["IterationRecord", "as_module", "collect", "oracle_demonstrations", "evaluate"]
+__all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
 
 
 @dataclass
@@ -114,3 +115,88 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
         alive[:, 1:] = ~(done.cumsum(-1)[:, :-1].bool())  # steps up to and including the first done
         returns.append((reward * alive).sum(-1))
     return torch.cat(returns)[: int(episodes)]
+
+
+class InteractiveLoop:
+    """What every loop shares: its arguments, D_0, the label budget, one record per iteration, a progress bar.
+
+    A loop is built once and trained with :meth:`train`. Subclasses say how the first policy comes from the
+    demonstration (``_start``) and what one iteration does (``_iterate``); the rest is here, so a reader of
+    ``mmdil.py`` or ``dagger.py`` sees only the algorithm.
+    """
+
+    name = "loop"
+
+    def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
+                 observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
+                 progress: bool = True) -> None:
+        if isinstance(frames_per_iteration, bool) or int(frames_per_iteration) < 1:
+            raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
+        if oracle is None or not callable(oracle):
+            raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
+        if not hasattr(learner, "fit"):
+            raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
+        self.env = _env(env)
+        self.oracle, self.learner = oracle, learner
+        self.frames_per_iteration = int(frames_per_iteration)
+        self.observation_key, self.action_key = observation_key, action_key
+        self.seed = int(seed)
+        self.progress = progress
+        self.policy = None
+
+    def _fit(self, data: TensorDictBase):
+        return self.learner.fit(data[self.observation_key], data[self.action_key])
+
+    # ---------------------------------------------------------------- what a loop defines
+    def _start(self, demonstrations: TensorDictBase) -> TensorDictModuleBase:
+        """Store D_0 and return pi_0."""
+        raise NotImplementedError
+
+    def _iterate(self, i: int, label_budget: int | None) -> tuple[TensorDictBase, dict]:
+        """Run iteration i (at most ``label_budget`` new labels) and update ``self.policy``;
+        returns the collected batch and its counts (queries, labels, interventions, steps)."""
+        raise NotImplementedError
+
+    def _num_experts(self) -> int:
+        return 1
+
+    def _snapshot(self) -> TensorDictModuleBase:
+        return self.policy
+
+    # ---------------------------------------------------------------- the loop
+    def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
+              demonstration_frames: int | None = None, label_budget: int | None = None) -> list[IterationRecord]:
+        """Run up to N iterations; returns one record per iteration run, record 0 being D_0 and pi_0.
+
+        ``demonstrations``: D* as a TensorDict of (observation, action); if None, the oracle drives
+        ``demonstration_frames`` (default ``frames_per_iteration``) steps with env seed ``seed``.
+        ``label_budget``: labels (D_0 included) never exceed it; once it is spent the oracle is not asked
+        any more and the loop ends after that iteration.
+        """
+        if isinstance(iterations, bool) or int(iterations) < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations!r}")
+        if label_budget is not None and (isinstance(label_budget, bool) or not isinstance(label_budget, int) or label_budget < 1):
+            raise ValueError(f"label_budget must be None or an int >= 1, got {label_budget!r}")
+        if demonstrations is None:
+            frames = demonstration_frames or self.frames_per_iteration
+            if label_budget is not None:
+                frames = min(frames, label_budget)
+            demonstrations = oracle_demonstrations(self.env, self.oracle, frames, self.seed,
+                                                   self.observation_key, self.action_key)
+        n0 = demonstrations.batch_size.numel()
+        if label_budget is not None and n0 > label_budget:
+            raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
+        self.policy = self._start(demonstrations)
+        records = [IterationRecord(iteration=0, queries=n0, labels=n0, interventions=n0, steps=n0,
+                                   cumulative_labels=n0, num_experts=self._num_experts(), policy=self._snapshot())]
+        bar = tqdm(range(1, int(iterations) + 1), desc=self.name, disable=not self.progress)
+        for i in bar:
+            left = None if label_budget is None else label_budget - records[-1].cumulative_labels
+            if left == 0:
+                break
+            batch, c = self._iterate(i, left)
+            records.append(IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
+                                           num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch))
+            bar.set_postfix(labels=records[-1].cumulative_labels, experts=records[-1].num_experts)
+        bar.close()
+        return records

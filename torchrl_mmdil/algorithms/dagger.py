@@ -1,4 +1,12 @@
-"""DAgger (Ross, Gordon & Bagnell, AISTATS 2011), the baseline, on the same collector machinery."""
+"""The baselines that train ONE policy on all data: DAgger, HG-DAgger and behaviour cloning (BC).
+
+- DAgger (Ross, Gordon & Bagnell, AISTATS 2011): execute beta_i pi* + (1 - beta_i) pi_i, label every
+  visited state with pi*, aggregate, refit.
+- HG-DAgger (Kelly et al., ICRA 2019): every step is watched, the oracle takes over where the learner errs
+  (||a* - a|| > gamma, MMD-IL's gate at alpha = 0), the take-over pairs are aggregated, refit. The natural
+  ablation of MMD-IL: the same gate without the mixture.
+- BC: the oracle drives every step; its (s, a*) pairs are aggregated, refit (the non-interactive floor).
+"""
 
 from __future__ import annotations
 
@@ -7,13 +15,12 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictSequential
-from tqdm.auto import tqdm
 
 from ..intervention import OracleIntervention
 from ..partition import PartitionedReplayBuffer
-from .common import IterationRecord, _env, collect, counts, labelled_pairs, oracle_demonstrations
+from .common import InteractiveLoop, as_module, collect, counts, labelled_pairs
 
-__all__ = ["DAgger", "beta_schedule"]
+__all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 
 
 def beta_schedule(spec) -> Callable[[int], float]:
@@ -30,59 +37,113 @@ def beta_schedule(spec) -> Callable[[int], float]:
     raise ValueError(f"beta_schedule must be 'zero', a float in [0, 1] or a callable, got {spec!r}")
 
 
-class DAgger:
+class _Aggregate(InteractiveLoop):
+    """One learner refit on every pair so far (each iteration's pairs kept as a partition, for inspection)."""
+
+    def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
+                 observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
+                 progress: bool = True) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+        self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
+
+    def _start(self, demonstrations: TensorDictBase):
+        self.buffer.add_partition(demonstrations)
+        return self._fit(self.buffer.all())
+
+    def _add(self, batch: TensorDictBase) -> None:
+        new = labelled_pairs(batch, self.observation_key, self.action_key)
+        if new.shape[0]:
+            self.buffer.add_partition(new)
+            self.policy = self._fit(self.buffer.all())  # one policy on the aggregate D_0 u ... u D_i
+
+
+class DAgger(_Aggregate):
     """Execute beta_i pi* + (1 - beta_i) pi_i, label every visited state, train one policy on all data.
 
     Same arguments as ``MMDIL`` where they overlap; ``beta_schedule`` as in :func:`beta_schedule`.
-    Each iteration's labels are a partition of ``self.buffer`` (so they can be inspected per iteration);
-    training uses their aggregate.
+
+    Example:
+        >>> from torchrl.envs import GymEnv  # doctest: +SKIP
+        >>> import mmdil_envs  # doctest: +SKIP
+        >>> algo = DAgger(GymEnv("mmdil/CarPedal-v0"), mmdil_envs.car_oracle, DecisionTreeLearner(),
+        ...               frames_per_iteration=100)  # doctest: +SKIP
+        >>> records = algo.train(10, label_budget=500)  # doctest: +SKIP
     """
+
+    name = "DAgger"
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int, beta_schedule="zero",
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
                  progress: bool = True) -> None:
-        if int(frames_per_iteration) < 1:
-            raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
-        if not hasattr(learner, "fit"):
-            raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
-        self.env = _env(env)
-        self.oracle, self.learner = oracle, learner
-        self.frames_per_iteration = int(frames_per_iteration)
-        self.beta = globals()["beta_schedule"](beta_schedule)
-        self.observation_key, self.action_key = observation_key, action_key
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+        self.beta = _schedule(beta_schedule)
         self.intervention = OracleIntervention.dagger(oracle, beta=0.0, observation_key=observation_key,
                                                       action_key=action_key,
                                                       generator=torch.Generator().manual_seed(int(seed)))
-        self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
-        self.seed = int(seed)
-        self.progress = progress
-        self.policy = None
 
-    def _fit_all(self):
-        data = self.buffer.all()
-        return self.learner.fit(data[self.observation_key], data[self.action_key])
+    def _iterate(self, i: int, label_budget: int | None):
+        self.intervention.beta = self.beta(i)
+        self.intervention.label_budget = label_budget
+        batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
+                        self.seed + i)
+        self._add(batch)
+        return batch, counts(batch)
 
-    def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
-              demonstration_frames: int | None = None) -> list[IterationRecord]:
-        """Run N iterations; returns N + 1 records (record 0: the demonstration and pi_0)."""
-        if int(iterations) < 0:
-            raise ValueError(f"iterations must be >= 0, got {iterations!r}")
-        if demonstrations is None:
-            demonstrations = oracle_demonstrations(self.env, self.oracle, demonstration_frames or self.frames_per_iteration,
-                                                   self.seed, self.observation_key, self.action_key)
-        self.buffer.add_partition(demonstrations)
-        self.policy = self._fit_all()
-        n0 = self.buffer.sizes[0]
-        records = [IterationRecord(0, n0, n0, n0, n0, n0, 1, self.policy)]
-        bar = tqdm(range(1, int(iterations) + 1), desc="DAgger", disable=not self.progress)
-        for i in bar:
-            self.intervention.beta = self.beta(i)
-            batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
-                            self.seed + i)
-            self.buffer.add_partition(labelled_pairs(batch, self.observation_key, self.action_key))
-            self.policy = self._fit_all()  # one policy on the aggregate D_0 u ... u D_i
-            c = counts(batch)
-            records.append(IterationRecord(i, c["queries"], c["labels"], c["interventions"], c["steps"],
-                                           records[-1].cumulative_labels + c["labels"], 1, self.policy, batch))
-            bar.set_postfix(labels=records[-1].cumulative_labels, beta=self.intervention.beta)
-        return records
+
+_schedule = beta_schedule  # DAgger.__init__ has an argument of the same name
+
+
+class HGDAgger(_Aggregate):
+    """HG-DAgger: the oracle watches every step and takes over where ``||a* - a||_norm > gamma``; the
+    take-over pairs are aggregated and ONE policy is refit on all of them (records: ``num_experts == 1``).
+
+    ``mistake`` replaces the norm rule as in ``OracleIntervention``.
+
+    Example:
+        >>> from torchrl.envs import GymEnv  # doctest: +SKIP
+        >>> import mmdil_envs  # doctest: +SKIP
+        >>> algo = HGDAgger(GymEnv("mmdil/CarPedal-v0"), mmdil_envs.car_oracle, DecisionTreeLearner(),
+        ...                 gamma=0.1, frames_per_iteration=100)  # doctest: +SKIP
+        >>> records = algo.train(10)  # doctest: +SKIP
+    """
+
+    name = "HG-DAgger"
+
+    def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
+                 mistake: Callable | None = None, observation_key: NestedKey = "observation",
+                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+        self.intervention = OracleIntervention(oracle, alpha=0.0, gamma=gamma, norm=norm, mistake=mistake,
+                                               observation_key=observation_key, action_key=action_key)
+
+    def _iterate(self, i: int, label_budget: int | None):
+        self.intervention.label_budget = label_budget
+        batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
+                        self.seed + i)
+        self._add(batch)
+        return batch, counts(batch)
+
+
+class BC(_Aggregate):
+    """Behaviour cloning: each iteration the oracle drives ``frames_per_iteration`` more steps (env seed
+    ``seed + i``); ONE policy is refit on all its (s, a*) pairs. Same label counts as DAgger per iteration,
+    none of them on the learner's own states.
+
+    Example:
+        >>> from torchrl.envs import GymEnv  # doctest: +SKIP
+        >>> import mmdil_envs  # doctest: +SKIP
+        >>> records = BC(GymEnv("mmdil/CarPedal-v0"), mmdil_envs.car_oracle, DecisionTreeLearner(),
+        ...              frames_per_iteration=100).train(5)  # doctest: +SKIP
+    """
+
+    name = "BC"
+
+    def _iterate(self, i: int, label_budget: int | None):
+        frames = self.frames_per_iteration if label_budget is None else min(self.frames_per_iteration, label_budget)
+        oracle = as_module(self.oracle, self.observation_key, self.action_key)
+        batch = collect(self.env, oracle, frames, self.seed + i)
+        pairs = batch.reshape(-1).select(self.observation_key, self.action_key)
+        self.buffer.add_partition(pairs)
+        self.policy = self._fit(self.buffer.all())
+        n = batch.batch_size.numel()
+        return batch, {"queries": n, "labels": n, "interventions": n, "steps": n}

@@ -1,4 +1,10 @@
-"""MMD-IL (Kim & Pineau, RSS 2013, Algorithm 1) as a loop over torchrl collectors. Read top to bottom."""
+"""MMD-IL (Kim & Pineau, RSS 2013, Algorithm 1) as a loop over torchrl collectors. Read top to bottom.
+
+``variant="paper"`` is Algorithm 1 exactly: every non-empty iteration's take-over pairs become a dataset
+D_{i+1}, an expert is trained on D_{i+1} alone, and states are routed to ``argmin_k MMD(s, D_k)``.
+``variant="default"`` changes only the mixture (the gate, hence safety, is the same), with the settings the
+label-efficiency benchmark found best across all its tasks (``benchmarks/label_efficiency.py``).
+"""
 
 from __future__ import annotations
 
@@ -7,19 +13,26 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictSequential
-from tqdm.auto import tqdm
 
-from ..intervention import OracleIntervention
+from ..intervention import LABEL_RULES, OracleIntervention
 from ..mmd import MMDIndex
 from ..partition import PartitionedReplayBuffer
-from ..policy import MMDMixturePolicy
-from .common import IterationRecord, _env, collect, counts, labelled_pairs, oracle_demonstrations
+from ..policy import ROUTINGS, MMDMixturePolicy
+from .common import InteractiveLoop, collect, counts, labelled_pairs
 
-__all__ = ["MMDIL"]
+__all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
+
+EXPERT_DATA = ("own", "cumulative", "with_d0")
+
+#: The named settings of the mixture. Arguments given explicitly override the variant's.
+VARIANTS = {
+    "paper": dict(routing="min", min_expert_size=1, expert_data="own", labels="intervened"),
+    "default": dict(routing="calibrated", min_expert_size=10, expert_data="cumulative", labels="intervened"),
+}
 
 
-class MMDIL:
-    """Train a mixture of experts, one per dataset of oracle corrections, routed by MMD.
+class MMDIL(InteractiveLoop):
+    """Train a mixture of experts on the oracle's corrections, routed by MMD.
 
     Args:
         env: a torchrl env (or a callable making one); batched envs collect several trajectories at once.
@@ -27,6 +40,16 @@ class MMDIL:
         learner: has ``fit(observations, actions) -> TensorDictModule`` (``DecisionTreeLearner``, ...).
         alpha, gamma, norm: the query and mistake thresholds of ``OracleIntervention``.
         frames_per_iteration: environment steps per iteration (the paper: one trajectory of length T).
+        variant: ``"default"`` or ``"paper"`` (Algorithm 1 exactly); presets of the four options below
+            (``MMDIL.VARIANTS``); an option passed explicitly overrides the preset.
+        routing: ``"min"``, ``"calibrated"`` or ``"soft"`` (see ``MMDMixturePolicy``); ``temperature`` for soft.
+        min_expert_size: corrections accumulate in a *pending* dataset (stored, in the index, so they count
+            for the gate's query test) until it holds this many pairs; only then is an expert trained on it.
+            1 = the paper (every non-empty iteration makes an expert).
+        expert_data: what an expert is trained on: ``"own"`` (its dataset D_k alone, the paper),
+            ``"cumulative"`` (D_0 ... D_k: all pairs so far) or ``"with_d0"`` (D_0 and D_k). It is still
+            routed by MMD to its own D_k.
+        labels: ``"intervened"`` (the take-over pairs, the paper) or ``"queried"`` (every oracle answer).
         index: the ``MMDIndex`` to fill (bandwidth, method); default ``MMDIndex()`` (median heuristic).
         seed: env seeds are ``seed + iteration``.
 
@@ -40,57 +63,85 @@ class MMDIL:
         >>> policy = records[-1].policy  # doctest: +SKIP
     """
 
+    name = "MMD-IL"
+    VARIANTS = VARIANTS
+
     def __init__(self, env, oracle: Callable, learner, alpha: float, gamma: float, frames_per_iteration: int,
                  norm: float = 1, index: MMDIndex | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True) -> None:
-        if int(frames_per_iteration) < 1:
-            raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
-        if not hasattr(learner, "fit"):
-            raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
-        self.env = _env(env)
-        self.oracle, self.learner = oracle, learner
-        self.frames_per_iteration = int(frames_per_iteration)
-        self.observation_key, self.action_key = observation_key, action_key
-        self.intervention = OracleIntervention(oracle, alpha=alpha, gamma=gamma, norm=norm,
-                                               observation_key=observation_key, action_key=action_key)
+                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
+                 variant: str = "default", routing: str | None = None, temperature: float = 0.05,
+                 min_expert_size: int | None = None, expert_data: str | None = None, labels: str | None = None,
+                 mistake: Callable | None = None) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
+        opts = dict(VARIANTS[variant])
+        for k, v in dict(routing=routing, min_expert_size=min_expert_size, expert_data=expert_data, labels=labels).items():
+            if v is not None:
+                opts[k] = v
+        if opts["routing"] not in ROUTINGS:
+            raise ValueError(f"routing must be one of {ROUTINGS}, got {opts['routing']!r}")
+        n_min = opts["min_expert_size"]
+        if isinstance(n_min, bool) or not isinstance(n_min, int) or n_min < 1:
+            raise ValueError(f"min_expert_size must be an int >= 1, got {n_min!r}")
+        if opts["expert_data"] not in EXPERT_DATA:
+            raise ValueError(f"expert_data must be one of {EXPERT_DATA}, got {opts['expert_data']!r}")
+        if opts["labels"] not in LABEL_RULES:
+            raise ValueError(f"labels must be one of {LABEL_RULES}, got {opts['labels']!r}")
+        self.variant = variant
+        self.routing, self.temperature = opts["routing"], temperature
+        self.min_expert_size, self.expert_data = n_min, opts["expert_data"]
+        self.intervention = OracleIntervention(oracle, alpha=alpha, gamma=gamma, norm=norm, mistake=mistake,
+                                               labels=opts["labels"], observation_key=observation_key,
+                                               action_key=action_key)
         self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
-        self.seed = int(seed)
-        self.progress = progress
-        self.policy: MMDMixturePolicy | None = None
+        self.name = f"MMD-IL ({variant})"
 
-    def _train_expert(self, data: TensorDictBase):
-        return self.learner.fit(data[self.observation_key], data[self.action_key])
+    @property
+    def options(self) -> dict:
+        """The mixture settings in effect (the variant's, with explicit overrides)."""
+        return dict(routing=self.routing, min_expert_size=self.min_expert_size, expert_data=self.expert_data,
+                    labels=self.intervention.labels)
 
-    def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
-              demonstration_frames: int | None = None) -> list[IterationRecord]:
-        """Run N iterations; returns N + 1 records (record 0: the demonstration D_0 and pi_0).
+    def _train_expert(self, k: int):
+        """Train(D) for partition k, on the data ``expert_data`` names."""
+        if self.expert_data == "own" or k == 0:
+            data = self.buffer[k]
+        elif self.expert_data == "cumulative":
+            data = torch.cat([self.buffer[j] for j in range(k + 1)])
+        else:  # with_d0
+            data = torch.cat([self.buffer[0], self.buffer[k]])
+        return self._fit(data)
 
-        ``demonstrations``: D* as a TensorDict of (observation, action); if None, the oracle drives
-        ``demonstration_frames`` (default ``frames_per_iteration``) steps with env seed ``seed``.
-        """
-        if int(iterations) < 0:
-            raise ValueError(f"iterations must be >= 0, got {iterations!r}")
-        if demonstrations is None:
-            demonstrations = oracle_demonstrations(self.env, self.oracle, demonstration_frames or self.frames_per_iteration,
-                                                   self.seed, self.observation_key, self.action_key)
+    @property
+    def pending(self) -> int:
+        """Corrections stored but not yet numerous enough for an expert of their own."""
+        return self.buffer.sizes[-1] if len(self.buffer) > self.policy.num_experts else 0
+
+    def _num_experts(self) -> int:
+        return self.policy.num_experts
+
+    def _snapshot(self):
+        return self.policy.prefix(self.policy.num_experts)
+
+    def _start(self, demonstrations: TensorDictBase):
         # D_0 <- D*;  pi_0 <- Train(D_0)
         self.buffer.add_partition(demonstrations)
-        self.policy = MMDMixturePolicy([self._train_expert(self.buffer[0])], self.buffer.index,
-                                       self.observation_key, self.action_key)
-        n0 = self.buffer.sizes[0]
-        records = [IterationRecord(0, n0, n0, n0, n0, n0, 1, self.policy.prefix(1))]
-        chain = TensorDictSequential(self.policy, self.intervention)
-        bar = tqdm(range(1, int(iterations) + 1), desc="MMD-IL", disable=not self.progress)
-        for i in bar:
-            # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
-            batch = collect(self.env, chain, self.frames_per_iteration, self.seed + i)
-            new = labelled_pairs(batch, self.observation_key, self.action_key)
-            if new.shape[0]:  # an iteration with no intervention adds no dataset and no expert
+        policy = MMDMixturePolicy([self._fit(self.buffer[0])], self.buffer.index, self.observation_key,
+                                  self.action_key, routing=self.routing, temperature=self.temperature)
+        self._chain = TensorDictSequential(policy, self.intervention)
+        return policy
+
+    def _iterate(self, i: int, label_budget: int | None):
+        # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
+        self.intervention.label_budget = label_budget
+        batch = collect(self.env, self._chain, self.frames_per_iteration, self.seed + i)
+        new = labelled_pairs(batch, self.observation_key, self.action_key)
+        if new.shape[0]:  # an iteration with no label adds no dataset and no expert
+            if self.pending:
+                self.buffer.extend(len(self.buffer) - 1, new)
+            else:
                 self.buffer.add_partition(new)
-                self.policy.add_expert(self._train_expert(new))  # pi_{i+1} <- Train(D_{i+1}) alone
-            c = counts(batch)
-            records.append(IterationRecord(i, c["queries"], c["labels"], c["interventions"], c["steps"],
-                                           records[-1].cumulative_labels + c["labels"], self.policy.num_experts,
-                                           self.policy.prefix(self.policy.num_experts), batch))
-            bar.set_postfix(labels=c["labels"], experts=self.policy.num_experts)
-        return records
+            if self.buffer.sizes[-1] >= self.min_expert_size:
+                self.policy.add_expert(self._train_expert(len(self.buffer) - 1))  # pi_{i+1} <- Train(D_{i+1})
+        return batch, counts(batch)

@@ -9,3 +9,7 @@ test_kwargs:
   velocity_noise_std: 0.1
   gain_noise: 0.1
 test_batch: 15              # test episodes run side by side in a SerialEnv
+iterations: 10
+test: return                # test metric: undiscounted return over test episodes
+test_episodes: 15
+max_steps: 100

@@ -13,3 +13,7 @@ dagger_kwargs:                 # DAgger only (its oracle never drives): the oper
 test_kwargs: {}
 test_batch: 1                  # episodes end at different times: run them one by one
 max_steps: 300
+iterations: 8
+test: assisted              # test metric: oracle intervention ratio of assisted runs (the paper's Figs. 5, 8)
+test_episodes: 4            # assisted test runs per iteration (the paper: 4)
+demo_frames: 150            # one oracle run from start to goal

@@ -13,11 +13,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 from .experiment import aggregate  # noqa: E402
 
 __all__ = ["plot_reward_per_iteration", "plot_labels_per_iteration", "plot_depth_sweep", "plot_intervention_ratio",
-           "plot_image_grid", "label"]
+           "plot_image_grid", "plot_label_curves", "label"]
 
 
 def label(method: str, alpha) -> str:
-    return "DAgger" if method == "dagger" else f"MMD-IL a={alpha or 0:g}"
+    from .experiment import LABELS
+
+    name = LABELS.get(method, method)
+    return f"{name} α={alpha:g}" if method.startswith("mmdil") and alpha else name
 
 
 def _series(rows, value):
@@ -47,18 +50,24 @@ def plot_reward_per_iteration(rows: Sequence[dict], path, oracle: tuple[float, f
 
 
 def plot_labels_per_iteration(rows: Sequence[dict], path, cumulative: bool = True,
-                              title: str = "Oracle labels (Fig. 2)") -> Path:
-    """Oracle labels (cumulative by default) per iteration, mean and std over seeds."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    value = "cumulative_labels" if cumulative else "labels"
-    for (method, alpha), pts in _series(rows, value).items():
-        x = [p["iteration"] for p in pts]
-        ax.errorbar(x, [p["mean"] for p in pts], yerr=[p["std"] for p in pts], marker="o", ms=3, capsize=2,
-                    label=label(method, alpha), ls="--" if method == "dagger" else "-")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("cumulative oracle labels" if cumulative else "oracle labels in the iteration")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
+                              title: str = "Oracle cost (Fig. 2)") -> Path:
+    """Oracle labels (answers trained on) and, where the rows have them, oracle queries (answers asked
+    for), cumulative by default, per iteration; mean and std over seeds. The paper's "demonstration
+    actions" may be either."""
+    panels = [("labels", "cumulative_labels" if cumulative else "labels")]
+    if any("cumulative_queries" in r for r in rows):
+        panels.append(("queries", "cumulative_queries" if cumulative else "queries"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False)
+    for ax, (what, value) in zip(axes[0], panels):
+        for (method, alpha), pts in _series(rows, value).items():
+            x = [p["iteration"] for p in pts]
+            ax.errorbar(x, [p["mean"] for p in pts], yerr=[p["std"] for p in pts], marker="o", ms=3, capsize=2,
+                        label=label(method, alpha), ls="--" if method == "dagger" else "-")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(f"cumulative oracle {what}" if cumulative else f"oracle {what} in the iteration")
+        ax.set_yscale("symlog", linthresh=100)
+        ax.set_title(f"{title}: {what}")
+        ax.legend(fontsize=8)
     return _save(fig, path)
 
 
@@ -99,7 +108,7 @@ def plot_intervention_ratio(rows: Sequence[dict], path, title: str) -> Path:
 
     Error bars: the std over test runs (averaged over seeds when there are several)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for method in sorted({r["method"] for r in rows}, key=lambda m: m != "dagger"):
+    for method in sorted({r["method"] for r in rows}, key=lambda m: (m != "dagger", m)):
         sel = [r for r in rows if r["method"] == method]
         mean = aggregate(sel, ["iteration"], "intervention_ratio_mean")
         std = {a["iteration"]: a["mean"] for a in aggregate(sel, ["iteration"], "intervention_ratio_std")}
@@ -127,4 +136,32 @@ def plot_image_grid(images: Sequence, titles: Sequence[str], path, ncols: int = 
         ax.set_title(t, fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_label_curves(curves_by_learner: dict, path, title: str, oracle: float | None = None,
+                      ylabel: str = "test return", higher_is_better: bool = True) -> Path:
+    """Test metric vs cumulative oracle labels, one panel per learner, one line per method (mean over
+    seeds, band: std over seeds). ``curves_by_learner``: learner -> ``label_efficiency.curves(...)``."""
+    from .experiment import LABELS
+
+    n = len(curves_by_learner)
+    fig, axes = plt.subplots(1, n, figsize=(6.0 * n, 4.2), squeeze=False)
+    styles = {"mmdil": ("C3", "-", "o"), "mmdil_paper": ("C1", "--", "s"), "hgdagger": ("C2", "-.", "^"),
+              "dagger": ("C0", "-", "D"), "bc": ("C7", ":", "v")}
+    for ax, (learner, curves) in zip(axes[0], curves_by_learner.items()):
+        for m, (x, y, s) in curves.items():
+            c, ls, mk = styles.get(m, (None, "-", "."))
+            ax.plot(x, y, color=c, linestyle=ls, marker=mk, markersize=4, label=LABELS.get(m, m))
+            lo = [a - b for a, b in zip(y, s)]
+            hi = [a + b for a, b in zip(y, s)]
+            ax.fill_between(x, lo, hi, color=c, alpha=0.15, linewidth=0)
+        if oracle is not None:
+            ax.axhline(oracle, color="k", linewidth=1, linestyle=":", label="oracle" if higher_is_better else "oracle (0)")
+        ax.set_xscale("symlog", linthresh=100)
+        ax.set_xlabel("cumulative oracle labels (answers trained on)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title}, {learner}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     return _save(fig, path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Callable, Sequence
 
-from .algorithms import evaluate
+from torchrl_mmdil.algorithms import evaluate
 from .experiment import aggregate, clear_process_envs, map_jobs, process_env, run_method
 
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
@@ -33,11 +33,12 @@ def _run_job(job: tuple) -> list[dict]:
 
 def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callable, make_learner: Callable[[int | None], object], *,
                      seeds: Sequence[int], alphas: Sequence[float], iterations: int, frames_per_iteration: int,
-                     gamma: float, test_episodes: int, max_depth: int | None = None,
+                     gamma: float, test_episodes: int, max_depth: int | None = None, default_alphas: Sequence[float] = (),
                      depth_sweep: Sequence[int] = (), depth_iterations: int = 5, depth_alpha: float = 0.3,
                      beta_schedule="zero", index_kwargs: dict | None = None, test_seed: int = 10_000,
                      workers: int = 1, progress: bool = True) -> dict:
-    """The paper's car protocol (Figs. 1-3) on any env: MMD-IL for each alpha and DAgger, per seed.
+    """The paper's car protocol (Figs. 1-3) on any env: MMD-IL (paper variant) for each of ``alphas``, the
+    library's default MMD-IL for each of ``default_alphas``, and DAgger, per seed.
 
     ``make_env`` / ``make_test_env`` build the training and test envs (called once per process). Every
     run seeds its envs, learner and index, so results do not depend on ``workers`` (runs are spread over
@@ -49,10 +50,10 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
     _CONTEXT.update(make_env=make_env, make_test_env=make_test_env)
     clear_process_envs()
     oracle_ret = evaluate(oracle, _envs()[1], test_episodes, frames_per_iteration, seed=test_seed)
-    runs = [("mmdil", a) for a in alphas] + [("dagger", None)]
+    runs = [("mmdil_paper", a) for a in alphas] + [("mmdil", a) for a in default_alphas] + [("dagger", None)]
     jobs = [(s, m, a, max_depth, iterations, True) for s in seeds for m, a in runs]
-    jobs += [(s, m, depth_alpha if m == "mmdil" else None, d, depth_iterations, False)
-             for s in seeds for d in depth_sweep for m in ("mmdil", "dagger")]
+    jobs += [(s, m, depth_alpha if m.startswith("mmdil") else None, d, depth_iterations, False)
+             for s in seeds for d in depth_sweep for m in ("mmdil_paper", "dagger")]
     _CONTEXT.update(oracle=oracle, make_learner=make_learner,
                     frames_per_iteration=frames_per_iteration, test_episodes=test_episodes, test_seed=test_seed,
                     gamma=gamma, beta_schedule=beta_schedule, index_kwargs=index_kwargs)
@@ -64,7 +65,7 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
 
 
 def _at(rows, method, alpha, iteration, value="test_reward_mean", depth="any"):
-    sel = [r for r in rows if r["method"] == method and (r.get("alpha") == alpha or method == "dagger")
+    sel = [r for r in rows if r["method"] == method and (r.get("alpha") == alpha or not method.startswith("mmdil"))
            and r["iteration"] == iteration and (depth == "any" or r["max_depth"] == depth)]
     agg = aggregate(sel, ["method"], value)
     return (agg[0]["mean"], agg[0]["std"]) if agg else (float("nan"), float("nan"))
@@ -88,14 +89,14 @@ def claims_table(results: dict, alphas: Sequence[float], near: float = 0.15, dep
     last = max(r["iteration"] for r in rows)
     out = []
     ours = "; ".join(
-        f"a={a:g}: {_at(rows, 'mmdil', a, 1)[0]:.0f} ± {_at(rows, 'mmdil', a, 1)[1]:.0f} with "
-        f"{_at(rows, 'mmdil', a, 1, 'cumulative_labels')[0]:.0f} labels" for a in alphas)
-    ok = all(_at(rows, "mmdil", a, 1)[0] >= om * (1 + near) for a in alphas)
+        f"a={a:g}: {_at(rows, 'mmdil_paper', a, 1)[0]:.0f} ± {_at(rows, 'mmdil_paper', a, 1)[1]:.0f} with "
+        f"{_at(rows, 'mmdil_paper', a, 1, 'cumulative_labels')[0]:.0f} labels" for a in alphas)
+    ok = all(_at(rows, "mmdil_paper", a, 1)[0] >= om * (1 + near) for a in alphas)
     out.append({"claim": "(1) MMD-IL is close to the oracle after iteration 1, with ~200 labels",
                 "paper": "reward ≈ oracle's after iteration 1, ~200 labels",
                 "ours": f"oracle {om:.0f} ± {os_:.0f}; iteration 1: {ours}", "holds": ok})
     i_d, l_d = _first_near(rows, "dagger", None, om, near)
-    mm = [(a, *_first_near(rows, "mmdil", a, om, near)) for a in alphas]
+    mm = [(a, *_first_near(rows, "mmdil_paper", a, om, near)) for a in alphas]
     ours = (f"DAgger first within {near:.0%} of the oracle at iteration {i_d} ({l_d:.0f} labels)" if i_d is not None
             else f"DAgger never within {near:.0%} of the oracle in {last} iterations")
     ours += "; " + "; ".join(f"MMD-IL a={a:g}: " + (f"iteration {i} ({l:.0f} labels)" if i is not None else "never")
@@ -104,7 +105,7 @@ def claims_table(results: dict, alphas: Sequence[float], near: float = 0.15, dep
                 "paper": "DAgger near-competitive only after ~8 iterations / 800 labels",
                 "ours": ours, "holds": i_d is not None and i_d >= 5 and all(i is not None and i <= 2 for _, i, _ in mm)})
     dl = _at(rows, "dagger", None, last, "cumulative_labels")[0]
-    ml = [_at(rows, "mmdil", a, last, "cumulative_labels")[0] for a in alphas]
+    ml = [_at(rows, "mmdil_paper", a, last, "cumulative_labels")[0] for a in alphas]
     mono = all(x >= y for x, y in zip(ml, ml[1:]))
     out.append({"claim": "(3) labels grow linearly for DAgger, much slower for MMD-IL, fewer as alpha grows",
                 "paper": "DAgger +100 per iteration; MMD-IL far fewer, decreasing in alpha",
@@ -113,8 +114,8 @@ def claims_table(results: dict, alphas: Sequence[float], near: float = 0.15, dep
                 "holds": all(x < dl / 2 for x in ml) and mono})
     if depth_rows:
         it = max(r["iteration"] for r in depth_rows)
-        da = [a for a in {r.get("alpha") for r in depth_rows if r["method"] == "mmdil"}][0]
-        m3 = _at(depth_rows, "mmdil", da, it, depth=depths[0])
+        da = [a for a in {r.get("alpha") for r in depth_rows if r["method"] == "mmdil_paper"}][0]
+        m3 = _at(depth_rows, "mmdil_paper", da, it, depth=depths[0])
         d7 = _at(depth_rows, "dagger", None, it, depth=depths[1])
         out.append({"claim": f"(4) MMD-IL with depth-{depths[0]} trees beats DAgger with depth-{depths[1]}",
                     "paper": f"after 5 iterations, a=0.3: MMD-IL depth {depths[0]} > DAgger depth {depths[1]}",

@@ -2,7 +2,7 @@
 
 In a test run the learned policy drives and the oracle corrects it where it is about to make a mistake,
 so the cost of a policy is the oracle intervention ratio |S*| / T. The paper's test-time mistake is "going
-to hit an obstacle or leave the track" (pass ``test_mistake``, e.g. ``state_rule(imminent_danger)``);
+to hit an obstacle or leave the track" (pass ``test_mistake``, e.g. ``StateRule(imminent_danger)``);
 without one the training rule ||a* - a||_1 > gamma is used. Nothing here imports pybullet: envs come from
 factories, poses from a key of the batch.
 """
@@ -15,17 +15,17 @@ import torch
 from tensordict import NestedKey
 from tensordict.nn import TensorDictSequential
 
-from .algorithms import MMDIL, DAgger, oracle_demonstrations
-from .algorithms.common import as_module
-from .experiment import clear_process_envs, map_jobs, process_env
-from .intervention import INTERVENED, OracleIntervention
-from .policy import EXPERT
-from .mmd import MMDIndex
+from torchrl_mmdil.algorithms import oracle_demonstrations
+from torchrl_mmdil.algorithms.common import as_module
+from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
+from torchrl_mmdil.policy import EXPERT
 
-__all__ = ["assisted_runs", "navigation_comparison", "state_rule"]
+from .experiment import clear_process_envs, make_algorithm, map_jobs, process_env
+
+__all__ = ["assisted_runs", "assisted_metrics", "navigation_comparison", "StateRule"]
 
 
-class state_rule:  # noqa: N801  (used like a function)
+class StateRule:
     """Turn a predicate ``(state [N, s], action [N, a]) -> bool [N]`` on a key of the batch (the privileged
     ``oracle_state`` by default) into ``OracleIntervention``'s ``mistake`` callable. Picklable.
 
@@ -64,7 +64,7 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
                   pose_key: NestedKey = "oracle_state", info_keys: Sequence[str] = ("success",),
                   mistake: Callable | None = None) -> list[dict]:
     """Run ``policy`` with the oracle correcting mistakes for ``episodes`` episodes (seeds ``seed + e``):
-    ``mistake`` as in ``OracleIntervention`` (e.g. a ``state_rule``), or ||a* - a||_1 > gamma when None.
+    ``mistake`` as in ``OracleIntervention`` (e.g. a ``StateRule``), or ||a* - a||_1 > gamma when None.
 
     Returns per episode: steps, interventions, ratio, the xy path (first two entries of ``pose_key``), the
     intervention mask, the ``pose_key`` rows themselves (``states``: what a figure needs to redraw the
@@ -88,6 +88,28 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
     return out
 
 
+def assisted_metrics(policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int,
+                     mistake: Callable | None = None) -> tuple[dict, list[dict]]:
+    """Summary of :func:`assisted_runs` (intervention ratio mean/std, successes, collisions, take-overs
+    and those under expert 0) and the runs themselves."""
+    runs = assisted_runs(policy, env, oracle, gamma, episodes, max_steps, seed,
+                         info_keys=("success", "collision", "out_of_track"), mistake=mistake)
+    ratios = torch.tensor([x["ratio"] for x in runs], dtype=torch.float64)
+    return {"intervention_ratio_mean": ratios.mean().item(), "intervention_ratio_std": ratios.std(correction=0).item(),
+            "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
+            "test_collision": sum(x.get("collision", False) for x in runs),
+            # which expert was routed where the oracle had to take over (0: the demonstration's)
+            "test_takeovers": sum(x["interventions"] for x in runs),
+            "test_takeovers_expert0": sum(int((x["expert"][x["intervened"]] == 0).sum()) for x in runs),
+            "test_out_of_track": sum(x.get("out_of_track", False) for x in runs)}, runs
+
+
+def training_safety(rollout) -> dict:
+    """Collisions, track departures and operator cuts in a training batch (0 where the env has no such flag)."""
+    return {f"train_{k}": int(rollout.get(("next", k)).sum()) if rollout is not None and ("next", k) in rollout.keys(True) else 0
+            for k in ("collision", "out_of_track", "cut")}
+
+
 _CTX: dict = {}  # what every job needs; inherited by forked workers, so nothing has to be pickled
 
 
@@ -98,29 +120,15 @@ def _run(job: tuple) -> dict:
     test_env = process_env(f"{variant}/test", c["make_test_env"][variant])
     oracle, learner = c["oracle"][variant], c["make_learner"]()
     demo = oracle_demonstrations(env, oracle, c["demo_frames"], seed)
-    if method == "mmdil":
-        algo = MMDIL(env, oracle, learner, alpha=c["alpha"], gamma=c["gamma"], frames_per_iteration=c["frames"],
-                     index=MMDIndex(**(c["index_kwargs"] or {})), seed=seed, progress=False)
-    else:
-        algo = DAgger(env, oracle, learner, frames_per_iteration=c["frames"], seed=seed, progress=False)
+    algo = make_algorithm(method, env, oracle, learner, c["frames"], alpha=c["alpha"], gamma=c["gamma"],
+                          index_kwargs=c["index_kwargs"], seed=seed)
     records = algo.train(c["iterations"], demonstrations=demo)
     rows, paths = [], []
     for r in records:
-        runs = assisted_runs(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"], c["test_seed"],
-                             info_keys=("success", "collision", "out_of_track"), mistake=c["test_mistake"].get(variant))
-        ratios = torch.tensor([x["ratio"] for x in runs], dtype=torch.float64)
-        train = r.rollout
-        safety = {k: int(train.get(("next", k)).sum()) if train is not None and ("next", k) in train.keys(True) else 0
-                  for k in ("collision", "out_of_track", "cut")}
-        rows.append({"variant": variant, "method": method, "seed": seed, **r.as_dict(),
-                     "intervention_ratio_mean": ratios.mean().item(), "intervention_ratio_std": ratios.std(correction=0).item(),
-                     "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
-                     "test_collision": sum(x.get("collision", False) for x in runs),
-                     # which expert was routed where the oracle had to take over (0: the demonstration's)
-                     "test_takeovers": sum(x["interventions"] for x in runs),
-                     "test_takeovers_expert0": sum(int((x["expert"][x["intervened"]] == 0).sum()) for x in runs),
-                     "test_out_of_track": sum(x.get("out_of_track", False) for x in runs),
-                     **{f"train_{k}": v for k, v in safety.items()}})
+        metrics, runs = assisted_metrics(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"],
+                                         c["test_seed"], mistake=c["test_mistake"].get(variant))
+        rows.append({"variant": variant, "method": method, "seed": seed, **r.as_dict(), **metrics,
+                     **training_safety(r.rollout)})
         paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"], "train_seed": seed,
                       "path": runs[0]["path"], "intervened": runs[0]["intervened"], "states": runs[0]["states"]})
     return {"rows": rows, "paths": paths}
@@ -130,18 +138,19 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
                           variants: Sequence[str], iterations: int, frames_per_iteration: int, demo_frames: int,
                           gamma: float, alpha: float = 0.0, test_runs: int = 4, max_steps: int = 300,
                           seeds: Sequence[int] = (0,), test_seed: int = 10_000, index_kwargs: dict | None = None,
-                          test_mistake: dict | None = None, workers: int = 1, progress: bool = True) -> dict:
-    """MMD-IL (alpha, gamma) and DAgger per variant and seed; per iteration the assisted test runs.
+                          test_mistake: dict | None = None, methods: Sequence[str] = ("mmdil_paper", "mmdil", "dagger"),
+                          workers: int = 1, progress: bool = True) -> dict:
+    """Each of ``methods`` (``experiment.METHODS``) per variant and seed; per iteration the assisted test runs.
 
-    ``make_env``: per variant name, ``factory(method) -> env`` ("mmdil" or "dagger": DAgger's training
-    env may cut runs heading into a collision); ``make_test_env``: per variant, ``factory() -> env``;
-    ``oracle``: per variant, the oracle (a TensorDictModule reading the privileged state); ``test_mistake``: per variant, the test-time mistake
-    rule of ``assisted_runs`` (missing: the gamma rule). Returns ``{"rows": [...], "paths": [...]}``.
+    ``make_env``: per variant name, ``factory(method) -> env`` (DAgger's training env may cut runs heading
+    into a collision); ``make_test_env``: per variant, ``factory() -> env``; ``oracle``: per variant, the
+    oracle (a TensorDictModule reading the privileged state); ``test_mistake``: per variant, the test-time
+    mistake rule of ``assisted_runs`` (missing: the gamma rule). Returns ``{"rows": [...], "paths": [...]}``.
     """
     _CTX.update(make_env=make_env, make_test_env=make_test_env, oracle=oracle, make_learner=make_learner, iterations=iterations, frames=frames_per_iteration,
                 demo_frames=demo_frames, gamma=gamma, alpha=alpha, test_runs=test_runs, max_steps=max_steps,
                 test_seed=test_seed, index_kwargs=index_kwargs, test_mistake=dict(test_mistake or {}))
     clear_process_envs()
-    jobs = [(v, m, s) for v in variants for s in seeds for m in ("mmdil", "dagger")]
+    jobs = [(v, m, s) for v in variants for s in seeds for m in methods]
     results = map_jobs(_run, jobs, workers, progress)
     return {"rows": [r for res in results for r in res["rows"]], "paths": [p for res in results for p in res["paths"]]}

@@ -14,47 +14,71 @@ from typing import Callable, Iterable, Sequence
 
 import torch
 
-from .algorithms import MMDIL, DAgger, evaluate, oracle_demonstrations
-from .mmd import MMDIndex
+from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, evaluate, oracle_demonstrations
+from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["run_method", "write_csv", "read_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs"]
+__all__ = ["METHODS", "LABELS", "make_algorithm", "run_method", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs"]
 
-COLUMNS = ["method", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
-           "cumulative_labels", "num_experts", "test_reward_mean", "test_reward_std"]
+COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
+           "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
+
+
+METHODS = ("mmdil", "mmdil_paper", "hgdagger", "dagger", "bc")
+LABELS = {"mmdil": "MMD-IL (default)", "mmdil_paper": "MMD-IL (paper)", "hgdagger": "HG-DAgger", "dagger": "DAgger",
+          "bc": "BC"}
+
+
+def make_algorithm(method: str, env, oracle: Callable, learner, frames_per_iteration: int, *, alpha: float = 0.0,
+                   gamma: float = 0.0, norm: float = 1, beta_schedule="zero", index_kwargs: dict | None = None,
+                   mmdil_options: dict | None = None, seed: int = 0, progress: bool = False):
+    """The loop of ``method`` (one of ``METHODS``): "mmdil" is ``MMDIL`` with its default variant,
+    "mmdil_paper" the paper's Algorithm 1; ``mmdil_options`` override the variant's mixture options."""
+    base = method.split(":")[0]  # "mmdil:<tag>": an ablation of the default with mmdil_options
+    if base not in METHODS or (base != method and base != "mmdil"):
+        raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>'), got {method!r}")
+    method = base
+    if method in ("mmdil", "mmdil_paper"):
+        return MMDIL(env, oracle, learner, alpha=alpha, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
+                     index=MMDIndex(**(index_kwargs or {})), seed=seed, progress=progress,
+                     variant="paper" if method == "mmdil_paper" else "default", **(mmdil_options or {}))
+    if method == "hgdagger":
+        return HGDAgger(env, oracle, learner, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
+                        seed=seed, progress=progress)
+    if method == "dagger":
+        return DAgger(env, oracle, learner, frames_per_iteration=frames_per_iteration, beta_schedule=beta_schedule,
+                      seed=seed, progress=progress)
+    return BC(env, oracle, learner, frames_per_iteration=frames_per_iteration, seed=seed, progress=progress)
 
 
 def run_method(method: str, env, oracle: Callable, learner, iterations: int, frames_per_iteration: int, *,
                test_env=None, test_episodes: int = 15, test_max_steps: int | None = None, test_seed: int = 10_000,
                alpha: float = 0.0, gamma: float = 0.0, norm: float = 1, beta_schedule="zero",
-               index_kwargs: dict | None = None, demonstration_frames: int | None = None, seed: int = 0,
-               test_every: int = 1, logger=None, progress: bool = False, extra: dict | None = None) -> list[dict]:
-    """Train ``method`` ("mmdil" or "dagger") and return one row per iteration (0 = the demonstration).
+               index_kwargs: dict | None = None, mmdil_options: dict | None = None,
+               demonstration_frames: int | None = None, seed: int = 0, label_budget: int | None = None,
+               test_every: int = 1, logger=None, progress: bool = False) -> list[dict]:
+    """Train ``method`` (one of ``METHODS``) and return one row per iteration (0 = the demonstration).
 
     Every ``test_every``-th iteration's policy (and the last) runs ``test_episodes`` episodes on
     ``test_env`` from ``test_seed`` (the same seeds for every policy and method: common random numbers).
     ``logger`` is any ``torchrl.record.loggers.Logger``; each numeric column is logged per iteration.
     """
-    if method not in ("mmdil", "dagger"):
-        raise ValueError(f"method must be 'mmdil' or 'dagger', got {method!r}")
     if int(test_every) < 1:
         raise ValueError(f"test_every must be >= 1, got {test_every!r}")
+    algo = make_algorithm(method, env, oracle, learner, frames_per_iteration, alpha=alpha, gamma=gamma, norm=norm,
+                          beta_schedule=beta_schedule, index_kwargs=index_kwargs, mmdil_options=mmdil_options,
+                          seed=seed, progress=progress)
     demo = oracle_demonstrations(env, oracle, demonstration_frames or frames_per_iteration, seed)
-    if method == "mmdil":
-        algo = MMDIL(env, oracle, learner, alpha=alpha, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
-                     index=MMDIndex(**(index_kwargs or {})), seed=seed, progress=progress)
-    else:
-        algo = DAgger(env, oracle, learner, frames_per_iteration=frames_per_iteration, beta_schedule=beta_schedule,
-                      seed=seed, progress=progress)
-    records = algo.train(iterations, demonstrations=demo)
+    records = algo.train(iterations, demonstrations=demo, label_budget=label_budget)
     rows = []
+    queries = 0
     for r in records:
-        row = {"method": method, "alpha": alpha if method == "mmdil" else None,
+        queries += r.queries
+        row = {"method": method, "alpha": alpha if method.startswith("mmdil") else None,
                "max_depth": getattr(learner, "max_depth", None), "seed": seed, **r.as_dict(),
-               "test_reward_mean": float("nan"), "test_reward_std": float("nan")}
+               "cumulative_queries": queries, "test_reward_mean": float("nan"), "test_reward_std": float("nan")}
         if test_env is not None and (r.iteration % int(test_every) == 0 or r is records[-1]):
             ret = evaluate(r.policy, test_env, test_episodes, test_max_steps or frames_per_iteration, seed=test_seed)
             row["test_reward_mean"], row["test_reward_std"] = ret.mean().item(), ret.std(correction=0).item()
-        row.update(extra or {})
         rows.append(row)
         if logger is not None:
             for k, v in row.items():
@@ -74,21 +98,6 @@ def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
     return path
-
-
-def read_csv(path: str | Path) -> list[dict]:
-    """Rows of a CSV written by :func:`write_csv`, numbers parsed back."""
-    def parse(v: str):
-        if v == "":
-            return None
-        try:
-            f = float(v)
-        except ValueError:
-            return v
-        return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() and v != "nan" else f
-
-    with Path(path).open() as f:
-        return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def aggregate(rows: Iterable[dict], by: Sequence[str], value: str) -> list[dict]:

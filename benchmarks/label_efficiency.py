@@ -1,0 +1,84 @@
+"""Label efficiency across tasks: python benchmarks/label_efficiency.py
+
+MMD-IL (default and paper variants), HG-DAgger, DAgger and BC, with decision trees and MLPs, over seeds,
+on the car (the paper's, and with training noise), two gymnasium tasks with scripted oracles (Pendulum-v1,
+MountainCarContinuous-v0) and the two wheelchair tasks. Every iteration's policy is tested on the same test
+seeds. Writes to ``out_dir`` (default benchmarks/results/label_efficiency): iterations.csv (every run and
+iteration), summary.csv and summary.md (labels and queries to come within 5 % / 10 % of the oracle, metric
+at label budgets, final metric, training safety, wall time), oracles.md and one PNG per task.
+Overrides as usual, e.g. ``task_names=[car,pendulum] learner_names=[tree] seeds=2``; ablations through
+``+mmdil_options.mmdil.routing=min``.
+"""
+
+import time
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from mmdil_harness.experiment import write_csv
+from mmdil_harness.label_efficiency import Task, curves, run_benchmark, summarise, summary_markdown
+from mmdil_harness.navigation import StateRule
+from mmdil_harness.plots import plot_label_curves
+from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
+
+
+def build_task(name: str, c: DictConfig, cfg: DictConfig) -> Task:
+    mistake = None
+    if c.test == "assisted":
+        from mmdil_envs import ImminentDanger
+        from mmdil_envs.wheelchair import DT
+
+        mistake = StateRule(ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin), c.oracle_key,
+                            hold_steps=int(round(cfg.danger.hold_s / DT)))
+    return Task(name=name, make_env=lambda method: make_env(c, method), make_test_env=lambda: make_test_env(c, c.test_episodes),
+                oracle=make_oracle(c), alpha=float(c.alpha), gamma=float(c.gamma),
+                frames_per_iteration=int(c.frames_per_iteration), iterations=int(cfg.iterations or c.iterations),
+                test=c.test, test_episodes=int(c.test_episodes), test_max_steps=int(c.max_steps),
+                demo_frames=c.get("demo_frames"), mistake=mistake)
+
+
+@hydra.main(version_base="1.3", config_path="../recipes/config", config_name="label_efficiency")
+def main(cfg: DictConfig) -> None:
+    start = time.perf_counter()
+    setup(cfg)
+    out = Path(cfg.out_dir)
+    for name in cfg.task_names:
+        if name not in cfg.tasks:
+            raise ValueError(f"task_names: unknown task {name!r}; known: {sorted(cfg.tasks)}")
+    for name in cfg.learner_names:
+        if name not in cfg.learners:
+            raise ValueError(f"learner_names: unknown learner {name!r}; known: {sorted(cfg.learners)}")
+    tasks = [build_task(n, cfg.tasks[n], cfg) for n in cfg.task_names]
+    tests = {t.name: t.test for t in tasks}
+    results = run_benchmark(
+        tasks, list(cfg.methods), {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
+        seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)), test_seed=int(cfg.test_seed),
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
+        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True), workers=int(cfg.workers))
+    write_csv(results["rows"], out / "iterations.csv")
+    summary = summarise(results, tests)
+    write_csv(summary, out / "summary.csv")
+    for t in tasks:
+        assisted = t.test == "assisted"
+        plot_label_curves({ln: curves(results["rows"], t.name, ln) for ln in cfg.learner_names}, out / f"{t.name}.png",
+                          title=t.name, oracle=results["oracle"][t.name][0],
+                          ylabel="oracle intervention ratio (assisted test runs)" if assisted else "test return",
+                          higher_is_better=not assisted)
+    wall = time.perf_counter() - start
+    head = (f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
+            f"wall time {wall:.0f} s with {cfg.workers} workers. 'labels to 5 %': mean cumulative labels (answers "
+            "trained on, D_0 included) at the first iteration whose test metric is within 5 % of the oracle's "
+            "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair), over the seeds that got there; "
+            "'metric @ B labels': the policy of the last iteration with at most B labels.\n\n")
+    (out / "summary.md").write_text(head + summary_markdown(summary, tests))
+    orc = ["| task | oracle test metric (mean ± std over test episodes) | test episodes |", "|---|---|---|"]
+    orc += [f"| {t.name} | {results['oracle'][t.name][0]:.2f} ± {results['oracle'][t.name][1]:.2f} | {t.test_episodes} |"
+            for t in tasks if t.test == "return"]
+    (out / "oracles.md").write_text("\n".join(orc) + "\n")
+    print(summary_markdown(summary, tests))
+    print(f"wrote {out}/ in {wall:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+# python benchmarks/label_efficiency.py   (tasks x methods x learners x seeds; table + one figure per task)
+defaults:
+  - env@tasks.car: car_pedal
+  - env@tasks.car_train_noise: car_pedal
+  - env@tasks.pendulum: pendulum
+  - env@tasks.mountain_car: mountain_car
+  - env@tasks.lunar_lander: lunar_lander
+  - env@tasks.wheelchair_static: wheelchair_static
+  - env@tasks.wheelchair_pedestrian: wheelchair_pedestrian
+  - learner@learners.tree: tree
+  - learner@learners.mlp: mlp
+  - _self_
+
+tasks:
+  car_train_noise:               # the car with the test noise in training as well
+    train_kwargs: {velocity_noise_std: 0.1, gain_noise: 0.1}
+  wheelchair_static:             # one room (fixed obstacles), as in the paper's lab
+    train_kwargs: {layout_seed: 0}
+    test_kwargs: {layout_seed: 0}
+  wheelchair_pedestrian:
+    train_kwargs: {layout_seed: 0}
+    test_kwargs: {layout_seed: 0}
+
+task_names: [car, car_train_noise, pendulum, mountain_car, lunar_lander, wheelchair_static, wheelchair_pedestrian]
+methods: [mmdil_paper, mmdil, hgdagger, dagger, bc]
+learner_names: [tree, mlp]
+seeds: 3
+seed: 0
+iterations: null                 # null: each task's own (env.iterations)
+test_seed: 10000                 # test episodes on seeds test_seed, test_seed + 1, ...: the same for every method
+danger:                          # the navigation tasks' test-time mistake (as recipes/paper_wheelchair.py)
+  horizon_s: 0.8
+  margin: 0.05
+  hold_s: 1.0
+mmdil_options: {}                # per method name, overrides of MMD-IL's mixture options (ablations)
+threads: 1
+workers: 2
+index:
+  method: exact
+  bandwidth: null
+  bandwidth_scale: 1.0
+out_dir: benchmarks/results/label_efficiency
+hydra:
+  run:
+    dir: ${out_dir}/hydra
