@@ -22,6 +22,7 @@ step for all envs), and inside each worker process for ``MultiSyncCollector`` / 
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Callable
 
@@ -107,6 +108,18 @@ class OracleIntervention(Transform):
             raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
         self.labels = labels
         self.label_budget = label_budget
+        self.dry = False  # see dry_run()
+
+    @contextlib.contextmanager
+    def dry_run(self):
+        """Within this context the transform writes its keys but asks no oracle, counts no label and leaves
+        the mistake rule's state alone: a torchrl ``Collector`` runs its policy once when it is built, to
+        learn the output keys, and that call must not cost an oracle query or a label."""
+        self.dry = True
+        try:
+            yield self
+        finally:
+            self.dry = False
 
     @property
     def label_budget(self) -> int | None:
@@ -134,7 +147,7 @@ class OracleIntervention(Transform):
         return cls(oracle, alpha=0.0, beta=beta, **kwargs)
 
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
-        if self.label_budget == 0:  # spent: the oracle is not asked any more
+        if self.label_budget == 0 or self.dry:  # spent (or a dry run): the oracle is not asked
             return torch.zeros(batch, dtype=torch.bool, device=device)
         if self.beta is not None or self.alpha == 0.0:
             queried = torch.ones(batch, dtype=torch.bool, device=device)
@@ -169,7 +182,9 @@ class OracleIntervention(Transform):
                 a_star = torch.as_tensor(self.oracle(obs.reshape(-1, obs.shape[-1])[rows]), device=device)
             oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.dtype)
         if self.beta is None:
-            if self.mistake is None:
+            if self.dry:
+                wrong = torch.zeros(batch, dtype=torch.bool, device=device)
+            elif self.mistake is None:
                 err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
                 wrong = err > self.gamma  # NaN (not queried) compares False
             else:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -60,9 +61,13 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
         raise ValueError(f"frames must be >= 1, got {frames!r}")
     if seed is not None:
         env.set_seed(int(seed))
-    # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
-    collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=-1,
-                          auto_register_policy_transforms=False)
+    gates = [m for m in policy.modules() if hasattr(m, "dry_run")] if isinstance(policy, torch.nn.Module) else []
+    with contextlib.ExitStack() as stack:  # the collector's own policy call at construction asks no oracle
+        for g in gates:
+            stack.enter_context(g.dry_run())
+        # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
+        collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=-1,
+                              auto_register_policy_transforms=False)
     try:
         batch = next(iter(collector)).clone()
     finally:
@@ -83,10 +88,44 @@ def counts(batch: TensorDictBase) -> dict:
             "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.batch_size.numel()}
 
 
+class OracleDriver(TensorDictModuleBase):
+    """The oracle as the acting policy (demonstrations, BC), with a :meth:`dry_run` in which it writes the
+    action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
+
+    def __init__(self, oracle: Callable, action_spec, observation_key: NestedKey = "observation",
+                 action_key: NestedKey = "action") -> None:
+        super().__init__()
+        self.module = as_module(oracle, observation_key, action_key)
+        self.action_spec, self.action_key = action_spec, action_key
+        self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
+        self.dry = False
+
+    @contextlib.contextmanager
+    def dry_run(self):
+        self.dry = True
+        try:
+            yield self
+        finally:
+            self.dry = False
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.dry:
+            return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
+        return self.module(tensordict)
+
+
+def oracle_driver(env: EnvBase, oracle: Callable, observation_key: NestedKey = "observation",
+                  action_key: NestedKey = "action") -> OracleDriver:
+    spec = env.full_action_spec[action_key]
+    if env.batch_size and spec.shape[: len(env.batch_size)] == env.batch_size:
+        spec = spec[(0,) * len(env.batch_size)]  # one env's spec; the driver is called on any batch
+    return OracleDriver(oracle, spec, observation_key, action_key)
+
+
 def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int | None = None,
                           observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> TensorDict:
     """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs."""
-    batch = collect(env, as_module(oracle, observation_key, action_key), frames, seed).reshape(-1)
+    batch = collect(env, oracle_driver(env, oracle, observation_key, action_key), frames, seed).reshape(-1)
     return TensorDict({observation_key: batch.get(observation_key), action_key: batch.get(action_key)},
                       batch_size=[batch.shape[0]])
 

@@ -18,7 +18,7 @@ from tensordict.nn import TensorDictSequential
 
 from ..intervention import OracleIntervention
 from ..partition import PartitionedReplayBuffer
-from .common import InteractiveLoop, as_module, collect, counts, labelled_pairs
+from .common import InteractiveLoop, collect, counts, labelled_pairs, oracle_driver
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 
@@ -140,7 +140,7 @@ class BC(_Aggregate):
 
     def _iterate(self, i: int, label_budget: int | None):
         frames = self.frames_per_iteration if label_budget is None else min(self.frames_per_iteration, label_budget)
-        oracle = as_module(self.oracle, self.observation_key, self.action_key)
+        oracle = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key)
         batch = collect(self.env, oracle, frames, self.seed + i)
         pairs = batch.reshape(-1).select(self.observation_key, self.action_key)
         self.buffer.add_partition(pairs)
