@@ -27,7 +27,8 @@ EXPERT_DATA = ("own", "cumulative", "with_d0")
 #: The named settings of the mixture. Arguments given explicitly override the variant's.
 VARIANTS = {
     "paper": dict(routing="min", min_expert_size=1, expert_data="own", labels="intervened"),
-    "default": dict(routing="calibrated", min_expert_size=10, expert_data="cumulative", labels="intervened"),
+    # the ablation's best across all tasks with one setting (benchmarks/results/label_efficiency_ablation*)
+    "default": dict(routing="soft", min_expert_size=10, expert_data="cumulative", labels="intervened"),
 }
 
 
