@@ -33,7 +33,8 @@ from torchrl.envs.transforms import Transform
 
 from .policy import EXPERT, LEARNER_ACTION, MMD
 
-__all__ = ["OracleIntervention", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED", "LABEL_RULES"]
+__all__ = ["OracleIntervention", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
+           "LABELLED", "LABEL_RULES"]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
 QUERIED = ("mmdil", "queried")
@@ -179,8 +180,9 @@ class OracleIntervention(Transform):
                 sub = tensordict.reshape(-1)[rows].exclude(self.action_key, ("mmdil",))
                 a_star = self.oracle(sub).get(self.action_key)
             else:
-                a_star = torch.as_tensor(self.oracle(obs.reshape(-1, obs.shape[-1])[rows]), device=device)
-            oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.dtype)
+                a_star = self.oracle(obs.reshape(-1, obs.shape[-1])[rows])
+            a_star = check_oracle_answer(self.oracle, a_star, (rows.numel(), learner.shape[-1]), learner.dtype)
+            oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(device)
         if self.beta is None:
             if self.dry:
                 wrong = torch.zeros(batch, dtype=torch.bool, device=device)
@@ -224,6 +226,30 @@ class OracleIntervention(Transform):
         if self.mistake is not None:
             mode = f"alpha={self.alpha}, mistake={getattr(self.mistake, '__name__', type(self.mistake).__name__)}"
         return f"{type(self).__name__}({mode})"
+
+
+class OracleError(ValueError):
+    """The oracle's answer broke its contract (shape, finiteness, dtype)."""
+
+
+def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> torch.Tensor:
+    """The oracle's answer for ``shape[0]`` queried states as a tensor of exactly ``shape``: no broadcasting
+    of a scalar, an unbatched ``[k]`` or a ``[n, 1]`` answer, finite, castable to ``dtype``; otherwise an
+    :class:`OracleError` naming the oracle and what it returned."""
+    name = getattr(oracle, "__name__", type(oracle).__name__)
+    try:
+        answer = torch.as_tensor(answer)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise OracleError(f"oracle {name} returned {type(answer).__name__}, not an array of actions: {e}") from e
+    if tuple(answer.shape) != tuple(shape):
+        raise OracleError(f"oracle {name} returned an action of shape {tuple(answer.shape)}; expected exactly "
+                          f"{tuple(shape)} (one row per queried state, no broadcasting)")
+    if answer.dtype == torch.bool or answer.is_complex():
+        raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
+    if answer.is_floating_point() and not torch.isfinite(answer).all():
+        bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
+        raise OracleError(f"oracle {name} returned non-finite actions (NaN or inf), rows {bad}")
+    return answer.to(dtype)
 
 
 def _first(mask: torch.Tensor, n: int) -> torch.Tensor:

@@ -13,7 +13,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
+from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, OracleError, check_oracle_answer
 from ..policy import _Callable
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
@@ -111,7 +111,11 @@ class OracleDriver(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.dry:
             return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
-        return self.module(tensordict)
+        out = self.module(tensordict)
+        shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
+        oracle = self.module.module if isinstance(self.module, TensorDictModule) else self.module
+        answer = check_oracle_answer(getattr(oracle, "fn", oracle), out.get(self.action_key), shape, self.action_spec.dtype)
+        return out.set(self.action_key, answer)
 
 
 def oracle_driver(env: EnvBase, oracle: Callable, observation_key: NestedKey = "observation",
@@ -202,6 +206,24 @@ class InteractiveLoop:
     def _snapshot(self) -> TensorDictModuleBase:
         return self.policy
 
+    def _check_demonstrations(self, demo: TensorDictBase) -> None:
+        """Demonstrations and env agree on the observation and action widths, with one clear message."""
+        if not isinstance(demo, TensorDictBase):
+            raise ValueError(f"demonstrations must be a TensorDict of (observation, action) pairs, got {type(demo).__name__}")
+        for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
+                                ("action", self.action_key, self.env.full_action_spec)):
+            if key not in demo.keys(include_nested=True):
+                raise ValueError(f"demonstrations have no {name} key {key!r}; keys: {list(demo.keys(True, True))}")
+            if key not in spec.keys(include_nested=True):
+                raise ValueError(f"the env has no {name} key {key!r} (observation_key/action_key); "
+                                 f"its keys: {list(spec.keys(True, True))}")
+            want = spec[key].shape[-1:]
+            got = demo.get(key).shape[-1:]
+            if want != got:
+                raise ValueError(f"demonstrations' {name} {key!r} has width {tuple(got)}, the env's is {tuple(want)}")
+            if not demo.get(key).is_floating_point():
+                raise ValueError(f"demonstrations' {name} {key!r} has dtype {demo.get(key).dtype}; expected floating point")
+
     # ---------------------------------------------------------------- the loop
     def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
               demonstration_frames: int | None = None, label_budget: int | None = None) -> list[IterationRecord]:
@@ -225,6 +247,7 @@ class InteractiveLoop:
         n0 = demonstrations.batch_size.numel()
         if label_budget is not None and n0 > label_budget:
             raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
+        self._check_demonstrations(demonstrations)
         self.policy = self._start(demonstrations)
         records = [IterationRecord(iteration=0, queries=n0, labels=n0, interventions=n0, steps=n0,
                                    cumulative_labels=n0, num_experts=self._num_experts(), policy=self._snapshot())]
@@ -233,7 +256,10 @@ class InteractiveLoop:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
             if left == 0:
                 break
-            batch, c = self._iterate(i, left)
+            try:
+                batch, c = self._iterate(i, left)
+            except OracleError as e:
+                raise OracleError(f"iteration {i} of {self.name}: {e}") from e
             records.append(IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
                                            num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch))
             bar.set_postfix(labels=records[-1].cumulative_labels, experts=records[-1].num_experts)
