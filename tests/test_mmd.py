@@ -219,3 +219,28 @@ def test_cuda_matches_cpu(method):
     q = torch.randn(64, 5) * 2
     a, b = cpu.index(q), gpu.index(q.cuda())
     assert b.device.type == "cuda" and (a - b.cpu()).abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("method", ["exact", "nystrom", "rff"])
+def test_zero_row_queries_return_empty_results(method):
+    index = MMDIndex(method=method)
+    index.add_partition(torch.randn(20, 3))
+    index.add_partition(torch.randn(5, 3))
+    assert index.index(torch.zeros(0, 3)).shape == (0, 2)
+    assert index.index(torch.zeros(4, 0, 3)).shape == (4, 0, 2)
+
+
+def test_exact_far_from_the_origin_matches_float64():
+    # unstandardised data at 3000 + N(0, 1): float32 rows of |x|^2 ~ 1e7 would lose every digit
+    worst = 0.0
+    for t in range(40):
+        g = torch.Generator().manual_seed(t)
+        off, scale = 10 ** (torch.rand(1, generator=g).item() * 8 - 4), 10 ** (torch.rand(1, generator=g).item() * 8 - 4)
+        d, n = int(torch.randint(1, 8, (1,), generator=g)), int(torch.randint(1, 40, (1,), generator=g))
+        x = (off + scale * torch.randn(n, d, generator=g, dtype=torch.float64)).float().double()
+        q = (off + scale * torch.randn(6, d, generator=g, dtype=torch.float64)).float().double()
+        bw = scale * (0.5 + torch.rand(1, generator=g).item())
+        index = MMDIndex(bandwidth=bw, standardize=False)
+        index.add_partition(x.float())
+        worst = max(worst, (index.index(q.float())[:, 0].double() - brute_mmd(q, [x], bw)[:, 0]).abs().max().item())
+    assert worst < 1e-5

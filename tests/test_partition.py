@@ -76,3 +76,86 @@ def test_invalid_data_raises():
     with pytest.raises(ValueError, match="batch"):
         as_pairs(torch.zeros(3, 3), torch.zeros(2, 2))
     assert rb.sizes == [4]  # failed writes left nothing behind
+
+
+def _dump(tmp_path):
+    rb = PartitionedReplayBuffer()
+    rb.add_partition(pairs(12))
+    rb.add_partition(pairs(7, shift=3.0, seed=1))
+    rb.dumps(tmp_path / "rb")
+    return rb, tmp_path / "rb"
+
+
+class _Payload:  # unpickling this runs code
+    def __reduce__(self):
+        import os
+        return (os.system, ("touch PWNED",))
+
+
+@pytest.mark.parametrize("name", ["index.pt", "partition_0000.pt"])
+def test_a_pickle_payload_is_refused_even_with_a_matching_manifest(tmp_path, name, monkeypatch):
+    import hashlib
+    import json
+    import pickle
+
+    _, path = _dump(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    data = pickle.dumps(_Payload())
+    (path / name).write_bytes(data)
+    manifest = json.loads((path / "manifest.json").read_text())  # an attacker rewrites the manifest too
+    manifest["files"][name] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(Exception):
+        PartitionedReplayBuffer.loads(path)
+    assert not (tmp_path / "PWNED").exists()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "zero", "delete", "flip"])
+@pytest.mark.parametrize("name", ["index.pt", "partition_0001.pt", "meta.json"])
+def test_damaged_files_are_named(tmp_path, damage, name):
+    _, path = _dump(tmp_path)
+    f = path / name
+    data = f.read_bytes()
+    if damage == "truncate":
+        f.write_bytes(data[: len(data) // 2])
+    elif damage == "zero":
+        f.write_bytes(bytes(len(data)))
+    elif damage == "delete":
+        f.unlink()
+    else:
+        f.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
+    with pytest.raises(ValueError, match=name):
+        PartitionedReplayBuffer.loads(path)
+
+
+def test_tampered_self_terms_are_caught_against_the_data(tmp_path):
+    import hashlib
+    import io
+    import json
+
+    _, path = _dump(tmp_path)
+    state = torch.load(path / "index.pt", weights_only=True)
+    state["self_sums"][1] *= 1.5
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    (path / "index.pt").write_bytes(buf.getvalue())
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["files"]["index.pt"] = {"sha256": hashlib.sha256(buf.getvalue()).hexdigest(), "size": len(buf.getvalue())}
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="self term"):
+        PartitionedReplayBuffer.loads(path)
+
+
+def test_a_refused_write_changes_nothing():
+    rb = PartitionedReplayBuffer()
+    rb.add_partition(pairs(5))
+    before_index = rb.index.index(torch.zeros(2, 3))
+    ints = TensorDict(observation=torch.zeros(3, 3), action=torch.zeros(3, 2, dtype=torch.long), batch_size=[3])
+    with pytest.raises(ValueError, match="dtype"):
+        rb.extend(0, ints)
+    with pytest.raises(ValueError, match="dtype"):
+        rb.add_partition(ints)
+    with pytest.raises(ValueError, match="NaN"):
+        rb.extend(0, as_pairs(torch.full((2, 3), float("nan")), torch.zeros(2, 2)))
+    assert rb.sizes == [5] and rb.index.sizes == [5]
+    assert torch.equal(rb.index.index(torch.zeros(2, 3)), before_index)

@@ -81,7 +81,9 @@ class MMDIndex:
             landmarks drawn across partitions; cross term approximated, self terms exact; per-query cost
             independent of m) or ``"rff"`` (``num_features`` random Fourier features).
         standardize: states are standardised with the mean and std of the *first* partition, frozen from
-            then on (so later distances stay comparable); a constant feature gets std 1 instead of 0.
+            then on (so later distances stay comparable); a constant feature gets std 1 instead of 0. With
+            ``False`` states are only centred on that mean (distances unchanged), which keeps the float32
+            store exact for data far from the origin.
         seed: seeds the median-heuristic pairs, the landmarks and the Fourier features.
         device: where data is stored; default the device of the first partition.
 
@@ -194,10 +196,11 @@ class MMDIndex:
     # ------------------------------------------------------------------ building
     def _scale(self, states: torch.Tensor) -> torch.Tensor:
         if "affine" not in self._cache:  # (s - mean) / std / sigma as one fused s * a - b
-            a = 1.0 / (self.std * self.bandwidth)
-            self._cache["affine"] = (a, self.mean * a)
+            a = 1.0 / (self.std.double() * self.bandwidth)
+            self._cache["affine"] = (a, self.mean.double() * a)
         a, b = self._cache["affine"]
-        return torch.addcmul(-b, states.to(self.device, torch.float32), a)
+        # in float64, then stored as float32: centring first keeps the digits of data far from the origin
+        return torch.addcmul(-b, states.to(self.device, torch.float64), a).float()
 
     def _fit_first(self, states: torch.Tensor) -> None:
         if self.device is None:
@@ -207,8 +210,8 @@ class MMDIndex:
             mean = x.mean(0)
             std = x.std(0, correction=0) if x.shape[0] > 1 else torch.ones_like(mean)
             std = torch.where(std > 1e-12, std, torch.ones_like(std))
-        else:
-            mean, std = torch.zeros(x.shape[1], dtype=x.dtype, device=x.device), torch.ones(x.shape[1], dtype=x.dtype, device=x.device)
+        else:  # centred all the same: MMD is translation-invariant, and float32 rows far from 0 lose every digit
+            mean, std = x.mean(0), torch.ones(x.shape[1], dtype=x.dtype, device=x.device)
         if self.requested_bandwidth is None:
             g = torch.Generator().manual_seed(self.seed)
             sigma = median_heuristic((x - mean) / std, generator=g)
@@ -414,6 +417,8 @@ class MMDIndex:
             raise ValueError("the index has no partition: add_partition first")
         states = _check_states(states, "states", self.dim)
         batch = states.shape[:-1]
+        if batch.numel() == 0:  # no state: an empty answer, whatever the method
+            return torch.zeros(*batch, self.num_partitions, device=states.device)
         q = self._scale(states.reshape(-1, self.dim))
         if self.method == "exact":
             if "sizes" not in self._cache:
@@ -451,18 +456,45 @@ class MMDIndex:
         }
 
     @classmethod
-    def from_state_dict(cls, state: dict, device: torch.device | str | None = None) -> "MMDIndex":
+    def from_state_dict(cls, state: dict, device: torch.device | str | None = None,
+                        states: Sequence[torch.Tensor] | None = None) -> "MMDIndex":
+        """Rebuild an index from :meth:`state_dict`.
+
+        ``states``: the raw states of every partition (e.g. from the replay buffer's own files). The stored
+        rows are then recomputed from them with the saved statistics, and so are the self terms, which must
+        agree with the saved ones (else ``ValueError``): derived values are checked against the data, never
+        trusted blindly.
+        """
         new = cls(**state["config"], device=device)
-        if state["mean"] is not None:
-            dev = new.device or torch.device("cpu")
-            new.device = dev
-            new.bandwidth = state["effective_bandwidth"]
-            new.mean, new.std = state["mean"].to(dev), state["std"].to(dev)
-            for p in state["parts"]:
-                new._insert_rows(new._bounds[-1], p.to(dev))
-                new._bounds.append(new._bounds[-1] + p.shape[0])
-            new._self_sums = list(state["self_sums"])
-            new._levels = [None] * len(new._self_sums)
+        if state["mean"] is None:
+            return new
+        dev = new.device or torch.device("cpu")
+        new.device = dev
+        bw = state["effective_bandwidth"]
+        if not (isinstance(bw, float) and math.isfinite(bw) and bw > 0):
+            raise ValueError(f"index state: effective_bandwidth must be a positive float, got {bw!r}")
+        mean, std = state["mean"].to(dev, torch.float32), state["std"].to(dev, torch.float32)
+        if mean.shape != std.shape or mean.ndim != 1 or not (torch.isfinite(mean).all() and (std > 0).all()):
+            raise ValueError("index state: mean and std must be finite [d] tensors with std > 0")
+        new.bandwidth, new.mean, new.std = bw, mean, std
+        if states is None:
+            parts = [p.to(dev) for p in state["parts"]]
+        else:
+            parts = [new._scale(_check_states(x, "states", new.dim).reshape(-1, new.dim)).contiguous() for x in states]
+        saved = list(state["self_sums"])
+        if len(saved) != len(parts):
+            raise ValueError(f"index state has {len(saved)} self terms for {len(parts)} partitions")
+        for p in parts:
+            new._insert_rows(new._bounds[-1], p)
+            new._bounds.append(new._bounds[-1] + p.shape[0])
+        if states is None:
+            new._self_sums = saved
+        else:
+            new._self_sums = [new._pair_sum(p, p) for p in parts]
+            for k, (a, b) in enumerate(zip(saved, new._self_sums)):
+                if not math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-6):
+                    raise ValueError(f"index state: partition {k}'s self term {a!r} does not match its data ({b!r})")
+        new._levels = [None] * len(new._self_sums)
         return new
 
     def __repr__(self) -> str:

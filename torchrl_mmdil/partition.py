@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -61,9 +64,13 @@ class PartitionedReplayBuffer:
         data = data.select(self.observation_key, self.action_key).reshape(-1)
         if data.shape[0] == 0:
             raise ValueError("data is empty: a partition needs at least one point")
-        act = data[self.action_key]
-        if not torch.isfinite(act).all():
-            raise ValueError("data contains NaN or infinite actions")
+        # everything is checked before anything is written: a refused write leaves buffer and index unchanged
+        for name, key in (("observations", self.observation_key), ("actions", self.action_key)):
+            value = data[key]
+            if not value.is_floating_point():
+                raise ValueError(f"data {name} have dtype {value.dtype}; expected floating point")
+            if not torch.isfinite(value).all():
+                raise ValueError(f"data contains NaN or infinite {name}")
         if self.buffers:
             ref = self.buffers[0][:1]
             for name, key in (("observation", self.observation_key), ("action", self.action_key)):
@@ -72,6 +79,8 @@ class PartitionedReplayBuffer:
                         f"{name} of shape {tuple(data[key].shape[1:])} does not match the buffer's "
                         f"{tuple(ref[key].shape[1:])}"
                     )
+                if data[key].dtype != ref[key].dtype:
+                    raise ValueError(f"{name} of dtype {data[key].dtype} does not match the buffer's {ref[key].dtype}")
         return data
 
     def _new_buffer(self, capacity: int) -> ReplayBuffer:
@@ -136,34 +145,64 @@ class PartitionedReplayBuffer:
         return out.exclude("index", "buffer_ids")
 
     # ------------------------------------------------------------------ persistence
+    FORMAT_VERSION = 2
+
     def dumps(self, path: str | Path) -> None:
-        """Write every partition (torchrl's ``ReplayBuffer.dumps``), the index and the metadata to ``path``."""
+        """Write every partition, the index state and the metadata to ``path``, with a manifest.
+
+        Partitions are plain tensors (``torch.save`` of ``{"observation", "action"}``, read back with
+        ``weights_only=True``); ``manifest.json`` holds the format version and the sha256 and size of every
+        file. Each file is written to a temporary name and renamed, the manifest last.
+        """
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
-        for k, rb in enumerate(self.buffers):
-            rb.dumps(path / f"partition_{k:04d}")
-        torch.save(self.index.state_dict(), path / "index.pt")
+        files = {}
+        for k in range(len(self.buffers)):
+            data = self[k]
+            files[f"partition_{k:04d}.pt"] = _atomic_save(
+                {"observation": data[self.observation_key].contiguous(), "action": data[self.action_key].contiguous()},
+                path / f"partition_{k:04d}.pt")
+        state = self.index.state_dict()
+        state.pop("parts")  # the rows are recomputed from the partitions' own files on load
+        files["index.pt"] = _atomic_save(state, path / "index.pt")
         meta = {
             "num_partitions": len(self.buffers),
             "sizes": self.sizes,
-            "capacities": [rb.storage.max_size for rb in self.buffers],
             "observation_key": list(self.observation_key) if isinstance(self.observation_key, tuple) else self.observation_key,
             "action_key": list(self.action_key) if isinstance(self.action_key, tuple) else self.action_key,
             "min_capacity": self.min_capacity,
         }
-        (path / "meta.json").write_text(json.dumps(meta, indent=1))
+        files["meta.json"] = _atomic_write(json.dumps(meta, indent=1).encode(), path / "meta.json")
+        manifest = {"format": "torchrl_mmdil.PartitionedReplayBuffer", "format_version": self.FORMAT_VERSION, "files": files}
+        _atomic_write(json.dumps(manifest, indent=1).encode(), path / "manifest.json")
 
     @classmethod
     def loads(cls, path: str | Path, device: torch.device | str | None = None) -> "PartitionedReplayBuffer":
-        """Rebuild a buffer written by :meth:`dumps`."""
+        """Rebuild a buffer written by :meth:`dumps`, verifying every file against the manifest first
+        (missing, truncated, zeroed or altered files raise ``ValueError`` naming the file). Nothing is
+        unpickled: tensors are read with ``torch.load(weights_only=True)``; the index is recomputed from the
+        partitions and its saved self terms are checked against them."""
         path = Path(path)
+        manifest = verify_manifest(path)
         meta = json.loads((path / "meta.json").read_text())
         key = lambda k: tuple(k) if isinstance(k, list) else k  # noqa: E731
         new = cls(observation_key=key(meta["observation_key"]), action_key=key(meta["action_key"]), min_capacity=meta["min_capacity"])
-        new.index = MMDIndex.from_state_dict(torch.load(path / "index.pt", weights_only=False), device=device)
-        for k, cap in enumerate(meta["capacities"]):
-            rb = ReplayBuffer(storage=LazyTensorStorage(cap), batch_size=None)
-            rb.loads(path / f"partition_{k:04d}")
+        names = sorted(n for n in manifest["files"] if n.startswith("partition_"))
+        if len(names) != meta["num_partitions"]:
+            raise ValueError(f"{path}: {len(names)} partition files for {meta['num_partitions']} partitions")
+        parts = []
+        for name in names:
+            raw = torch.load(path / name, weights_only=True, map_location=device or "cpu")
+            if not (isinstance(raw, dict) and set(raw) == {"observation", "action"}):
+                raise ValueError(f"{path / name}: not a partition file")
+            parts.append(TensorDict({new.observation_key: raw["observation"], new.action_key: raw["action"]},
+                                    batch_size=raw["observation"].shape[:1]))
+        state = torch.load(path / "index.pt", weights_only=True)
+        new.index = MMDIndex.from_state_dict(state, device=device, states=[p[new.observation_key] for p in parts])
+        for p in parts:
+            p = new._check(p)
+            rb = new._new_buffer(2 * p.shape[0])
+            rb.extend(p)
             new.buffers.append(rb)
         if new.sizes != meta["sizes"] or new.index.sizes != meta["sizes"]:
             raise ValueError(f"{path} is inconsistent: sizes {new.sizes} / index {new.index.sizes} vs {meta['sizes']}")
@@ -181,3 +220,49 @@ def as_pairs(observations: torch.Tensor, actions: torch.Tensor, observation_key:
     n = observations.shape[:-1].numel()
     return TensorDict({observation_key: observations.reshape(n, observations.shape[-1]),
                        action_key: actions.reshape(n, actions.shape[-1])}, batch_size=[n])
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _atomic_write(data: bytes, path: Path) -> dict:
+    """Write ``data`` to ``path`` through a temporary file and a rename; returns its manifest entry."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return {"sha256": _sha256(data), "size": len(data)}
+
+
+def _atomic_save(obj, path: Path) -> dict:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return _atomic_write(buf.getvalue(), path)
+
+
+def verify_manifest(path: str | Path) -> dict:
+    """Check every file listed in ``path/manifest.json`` (present, size, sha256); returns the manifest."""
+    path = Path(path)
+    mf = path / "manifest.json"
+    if not mf.exists():
+        raise ValueError(f"{mf} is missing: not a directory written by dumps (or a checkpoint)")
+    try:
+        manifest = json.loads(mf.read_text())
+        files = manifest["files"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{mf} is not a valid manifest: {e}") from e
+    for name, entry in files.items():
+        f = path / name
+        if "/" in name or name.startswith("."):
+            raise ValueError(f"{mf} names a file outside the directory: {name!r}")
+        if not f.exists():
+            raise ValueError(f"{f} is missing (listed in the manifest)")
+        data = f.read_bytes()
+        if len(data) != entry["size"]:
+            raise ValueError(f"{f} has {len(data)} bytes, the manifest says {entry['size']} (truncated or replaced)")
+        if _sha256(data) != entry["sha256"]:
+            raise ValueError(f"{f} does not match its sha256 in the manifest (altered or zeroed)")
+    return manifest

@@ -145,7 +145,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
                 action[rows] += (weights[rows, e, None] * a.double()).to(action.dtype)
         if action is None:  # empty batch: ask expert 0 for the action width
             action = call_on_observation(self.experts[0], flat[:0], self.observation_key, self.action_key)
-        return action.reshape(*batch, -1), k.reshape(batch), familiarity.reshape(batch)
+        return action.reshape(*batch, action.shape[-1]), k.reshape(batch), familiarity.reshape(batch)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
