@@ -1,6 +1,7 @@
 """torchrl-mmdil: MMD imitation learning (Kim & Pineau, RSS 2013) as TorchRL components."""
 
 from .algorithms import BC, MMDIL, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
+from .checkpoint import Checkpoint
 from .intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, OracleIntervention
 from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
@@ -8,7 +9,7 @@ from .partition import PartitionedReplayBuffer, as_pairs
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 
 __all__ = [
-    "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",
+    "Checkpoint", "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",
     "MMDMixturePolicy", "ROUTINGS", "OracleIntervention", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
     "MMDIL", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",
     "LEARNER_ACTION", "EXPERT", "MMD", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED",

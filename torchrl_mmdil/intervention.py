@@ -110,6 +110,7 @@ class OracleIntervention(Transform):
         self.labels = labels
         self.label_budget = label_budget
         self.dry = False  # see dry_run()
+        self.label_sink = None  # a callable (observations, actions) called with each step's new labels
 
     @contextlib.contextmanager
     def dry_run(self):
@@ -205,6 +206,9 @@ class OracleIntervention(Transform):
             intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
             labelled = kept
             self.label_budget -= int(labelled.sum())
+        if self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
+            flat = labelled.reshape(-1)
+            self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
         executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)
         tensordict.set(LEARNER_ACTION, learner.clone())
         tensordict.set(self.action_key, executed)

@@ -31,7 +31,11 @@ class IterationRecord:
     cumulative_labels: int
     num_experts: int
     policy: TensorDictModuleBase = field(repr=False)  # the policy after this iteration
-    rollout: TensorDictBase | None = field(default=None, repr=False)  # the collected batch
+    rollout: TensorDictBase | None = field(default=None, repr=False)  # the collected batch (None when resumed)
+    partial: bool = False  # an interrupted iteration whose labels were kept (train(keep_partial=True))
+    num_partitions: int = field(default=0, repr=False)  # datasets stored after this iteration
+
+    COUNTS = ("iteration", "queries", "labels", "interventions", "steps")
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("iteration", "queries", "labels", "interventions", "steps",
@@ -93,10 +97,11 @@ class OracleDriver(TensorDictModuleBase):
     action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
 
     def __init__(self, oracle: Callable, action_spec, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action") -> None:
+                 action_key: NestedKey = "action", label_sink: Callable | None = None) -> None:
         super().__init__()
         self.module = as_module(oracle, observation_key, action_key)
-        self.action_spec, self.action_key = action_spec, action_key
+        self.action_spec, self.action_key, self.observation_key = action_spec, action_key, observation_key
+        self.label_sink = label_sink
         self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
         self.dry = False
 
@@ -115,15 +120,18 @@ class OracleDriver(TensorDictModuleBase):
         shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
         oracle = self.module.module if isinstance(self.module, TensorDictModule) else self.module
         answer = check_oracle_answer(getattr(oracle, "fn", oracle), out.get(self.action_key), shape, self.action_spec.dtype)
+        if self.label_sink is not None:
+            obs = tensordict.get(self.observation_key)
+            self.label_sink(obs.reshape(-1, obs.shape[-1]), answer.reshape(-1, answer.shape[-1]))
         return out.set(self.action_key, answer)
 
 
 def oracle_driver(env: EnvBase, oracle: Callable, observation_key: NestedKey = "observation",
-                  action_key: NestedKey = "action") -> OracleDriver:
+                  action_key: NestedKey = "action", label_sink: Callable | None = None) -> OracleDriver:
     spec = env.full_action_spec[action_key]
     if env.batch_size and spec.shape[: len(env.batch_size)] == env.batch_size:
         spec = spec[(0,) * len(env.batch_size)]  # one env's spec; the driver is called on any batch
-    return OracleDriver(oracle, spec, observation_key, action_key)
+    return OracleDriver(oracle, spec, observation_key, action_key, label_sink)
 
 
 def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int | None = None,
@@ -186,6 +194,7 @@ class InteractiveLoop:
         self.seed = int(seed)
         self.progress = progress
         self.policy = None
+        self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
 
     def _fit(self, data: TensorDictBase):
         return self.learner.fit(data[self.observation_key], data[self.action_key])
@@ -224,20 +233,86 @@ class InteractiveLoop:
             if not demo.get(key).is_floating_point():
                 raise ValueError(f"demonstrations' {name} {key!r} has dtype {demo.get(key).dtype}; expected floating point")
 
+    # ---------------------------------------------------------------- checkpoints
+    def _fingerprint(self) -> dict:
+        """The arguments a checkpoint must have been written with (subclasses add theirs)."""
+        widths = {}
+        for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
+                                ("action", self.action_key, self.env.full_action_spec)):
+            widths[f"{name}_width"] = int(spec[key].shape[-1]) if key in spec.keys(True) else None
+        env_id = getattr(self.env, "env_name", None) or getattr(getattr(self.env, "_env", None), "spec", None)
+        env_id = getattr(env_id, "id", env_id)
+        return {"loop": type(self).__name__, "env": str(env_id) if env_id is not None else type(self.env).__name__,
+                "frames_per_iteration": self.frames_per_iteration, "seed": self.seed,
+                "observation_key": str(self.observation_key), "action_key": str(self.action_key), **widths}
+
+    def _loop_state(self) -> dict:
+        return {}
+
+    def _rng_state(self) -> dict:
+        return {}
+
+    def _restore(self, buffer, loop_state: dict, rng: dict, records: list[dict]) -> list:
+        """Rebuild the data, the policy and the snapshot policy of each record from a checkpoint."""
+        raise NotImplementedError
+
+    def _absorb(self, new: TensorDictBase) -> None:
+        """Add an iteration's labelled pairs to the data and update the policy."""
+        raise NotImplementedError
+
+    def _commit(self, ckpt, records: list[IterationRecord]) -> None:
+        metas = [{**r.as_dict(), "partial": r.partial, "num_partitions": r.num_partitions} for r in records]
+        ckpt.commit(records[-1].iteration, self.buffer, metas, self._loop_state(), self._rng_state())
+
+    def _resume(self, ckpt, keep_partial: bool) -> list[IterationRecord]:
+        state, buffer, rng = ckpt.load()
+        metas = state["records"]
+        policies = self._restore(buffer, state["loop_state"], rng, metas)
+        records = [IterationRecord(**{k: m[k] for k in IterationRecord.COUNTS}, cumulative_labels=m["cumulative_labels"],
+                                   num_experts=m["num_experts"], policy=pol, partial=m["partial"],
+                                   num_partitions=m["num_partitions"])
+                   for m, pol in zip(metas, policies)]
+        i = records[-1].iteration + 1
+        pending = ckpt.pending(i, self.observation_key, self.action_key)
+        if pending is not None and keep_partial:  # the interrupted iteration's labels become its data
+            self._absorb(pending)
+            n = pending.shape[0]
+            records.append(IterationRecord(iteration=i, queries=n, labels=n, interventions=n, steps=0,
+                                           cumulative_labels=records[-1].cumulative_labels + n,
+                                           num_experts=self._num_experts(), policy=self._snapshot(), partial=True,
+                                           num_partitions=len(self.buffer)))
+            self._commit(ckpt, records)
+        return records
+
     # ---------------------------------------------------------------- the loop
     def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
-              demonstration_frames: int | None = None, label_budget: int | None = None) -> list[IterationRecord]:
+              demonstration_frames: int | None = None, label_budget: int | None = None,
+              checkpoint_dir: str | None = None, keep_partial: bool = False) -> list[IterationRecord]:
         """Run up to N iterations; returns one record per iteration run, record 0 being D_0 and pi_0.
 
         ``demonstrations``: D* as a TensorDict of (observation, action); if None, the oracle drives
         ``demonstration_frames`` (default ``frames_per_iteration``) steps with env seed ``seed``.
         ``label_budget``: labels (D_0 included) never exceed it; once it is spent the oracle is not asked
         any more and the loop ends after that iteration.
+        ``checkpoint_dir``: commit data, records and generator states after every iteration (see
+        ``torchrl_mmdil.checkpoint``); every label is written there the moment the oracle gives it. A fresh
+        loop with the same arguments and the same ``checkpoint_dir`` resumes after the last committed
+        iteration (records restored; their ``rollout`` is None); arguments that differ raise ``ValueError``.
+        An interrupted iteration is run again from its start, or, with ``keep_partial=True``, its labels
+        on disk become that iteration's data (a record with ``partial=True``).
         """
         if isinstance(iterations, bool) or int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
         if label_budget is not None and (isinstance(label_budget, bool) or not isinstance(label_budget, int) or label_budget < 1):
             raise ValueError(f"label_budget must be None or an int >= 1, got {label_budget!r}")
+        ckpt = None
+        if checkpoint_dir is not None:
+            from ..checkpoint import Checkpoint
+
+            ckpt = Checkpoint(checkpoint_dir, {**self._fingerprint(), "label_budget": label_budget})
+        if ckpt is not None and ckpt.exists():
+            records = self._resume(ckpt, keep_partial)
+            return self._run(records, int(iterations), label_budget, ckpt)
         if demonstrations is None:
             frames = demonstration_frames or self.frames_per_iteration
             if label_budget is not None:
@@ -250,18 +325,38 @@ class InteractiveLoop:
         self._check_demonstrations(demonstrations)
         self.policy = self._start(demonstrations)
         records = [IterationRecord(iteration=0, queries=n0, labels=n0, interventions=n0, steps=n0,
-                                   cumulative_labels=n0, num_experts=self._num_experts(), policy=self._snapshot())]
-        bar = tqdm(range(1, int(iterations) + 1), desc=self.name, disable=not self.progress)
+                                   cumulative_labels=n0, num_experts=self._num_experts(), policy=self._snapshot(),
+                                   num_partitions=len(self.buffer))]
+        if ckpt is not None:
+            self._commit(ckpt, records)
+        return self._run(records, int(iterations), label_budget, ckpt)
+
+    def _run(self, records: list[IterationRecord], iterations: int, label_budget: int | None, ckpt) -> list[IterationRecord]:
+        bar = tqdm(range(records[-1].iteration + 1, iterations + 1), desc=self.name, disable=not self.progress)
         for i in bar:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
             if left == 0:
                 break
+            self.label_sink = None if ckpt is None else ckpt.pending_writer(i, self.observation_key, self.action_key)
             try:
                 batch, c = self._iterate(i, left)
             except OracleError as e:
-                raise OracleError(f"iteration {i} of {self.name}: {e}") from e
+                err = OracleError(f"iteration {i} of {self.name}: {e}")
+                if ckpt is not None:
+                    err.add_note(f"the labels given in iteration {i} so far are in {ckpt.pending_dir(i)}")
+                raise err from e
+            except BaseException as e:  # KeyboardInterrupt too: say where the labels in flight are
+                if ckpt is not None:
+                    e.add_note(f"the labels given in iteration {i} so far are in {ckpt.pending_dir(i)}; "
+                               "train again with the same checkpoint_dir to resume (keep_partial=True keeps them)")
+                raise
+            finally:
+                self.label_sink = None
             records.append(IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
-                                           num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch))
+                                           num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch,
+                                           num_partitions=len(self.buffer)))
+            if ckpt is not None:
+                self._commit(ckpt, records)
             bar.set_postfix(labels=records[-1].cumulative_labels, experts=records[-1].num_experts)
         bar.close()
         return records

@@ -51,10 +51,23 @@ class _Aggregate(InteractiveLoop):
         return self._fit(self.buffer.all())
 
     def _add(self, batch: TensorDictBase) -> None:
-        new = labelled_pairs(batch, self.observation_key, self.action_key)
+        self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
+
+    def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:
             self.buffer.add_partition(new)
             self.policy = self._fit(self.buffer.all())  # one policy on the aggregate D_0 u ... u D_i
+
+    def _restore(self, buffer, loop_state, rng, records):
+        # the one policy after each record's iteration, refit on the partitions stored by then
+        self.buffer = buffer
+        fits = {}
+        for r in records:
+            n = r["num_partitions"]
+            if n not in fits:
+                fits[n] = self._fit(torch.cat([buffer[k] for k in range(n)]))
+        self.policy = fits[len(buffer)] if len(buffer) in fits else self._fit(buffer.all())
+        return [fits[r["num_partitions"]] for r in records]
 
 
 class DAgger(_Aggregate):
@@ -77,13 +90,26 @@ class DAgger(_Aggregate):
                  progress: bool = True) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
         self.beta = _schedule(beta_schedule)
+        self._beta_spec = beta_schedule if isinstance(beta_schedule, (str, int, float, type(None))) else \
+            getattr(beta_schedule, "__name__", type(beta_schedule).__name__)
         self.intervention = OracleIntervention.dagger(oracle, beta=0.0, observation_key=observation_key,
                                                       action_key=action_key,
                                                       generator=torch.Generator().manual_seed(int(seed)))
 
+    def _fingerprint(self) -> dict:
+        return {**super()._fingerprint(), "beta_schedule": self._beta_spec}
+
+    def _rng_state(self) -> dict:
+        return {"coin": self.intervention.generator.get_state()}
+
+    def _restore(self, buffer, loop_state, rng, records):
+        self.intervention.generator.set_state(rng["coin"])
+        return super()._restore(buffer, loop_state, rng, records)
+
     def _iterate(self, i: int, label_budget: int | None):
         self.intervention.beta = self.beta(i)
         self.intervention.label_budget = label_budget
+        self.intervention.label_sink = self.label_sink
         batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
                         self.seed + i)
         self._add(batch)
@@ -116,8 +142,14 @@ class HGDAgger(_Aggregate):
         self.intervention = OracleIntervention(oracle, alpha=0.0, gamma=gamma, norm=norm, mistake=mistake,
                                                observation_key=observation_key, action_key=action_key)
 
+    def _fingerprint(self) -> dict:
+        g = self.intervention
+        return {**super()._fingerprint(), "gamma": g.gamma, "norm": g.norm,
+                "mistake": None if g.mistake is None else getattr(g.mistake, "__name__", type(g.mistake).__name__)}
+
     def _iterate(self, i: int, label_budget: int | None):
         self.intervention.label_budget = label_budget
+        self.intervention.label_sink = self.label_sink
         batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
                         self.seed + i)
         self._add(batch)
@@ -140,10 +172,8 @@ class BC(_Aggregate):
 
     def _iterate(self, i: int, label_budget: int | None):
         frames = self.frames_per_iteration if label_budget is None else min(self.frames_per_iteration, label_budget)
-        oracle = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key)
+        oracle = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key, self.label_sink)
         batch = collect(self.env, oracle, frames, self.seed + i)
-        pairs = batch.reshape(-1).select(self.observation_key, self.action_key)
-        self.buffer.add_partition(pairs)
-        self.policy = self._fit(self.buffer.all())
+        self._absorb(batch.reshape(-1).select(self.observation_key, self.action_key))
         n = batch.batch_size.numel()
         return batch, {"queries": n, "labels": n, "interventions": n, "steps": n}

@@ -136,8 +136,12 @@ class MMDIL(InteractiveLoop):
     def _iterate(self, i: int, label_budget: int | None):
         # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
         self.intervention.label_budget = label_budget
+        self.intervention.label_sink = self.label_sink
         batch = collect(self.env, self._chain, self.frames_per_iteration, self.seed + i)
-        new = labelled_pairs(batch, self.observation_key, self.action_key)
+        self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
+        return batch, counts(batch)
+
+    def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:  # an iteration with no label adds no dataset and no expert
             if self.pending:
                 self.buffer.extend(len(self.buffer) - 1, new)
@@ -145,4 +149,22 @@ class MMDIL(InteractiveLoop):
                 self.buffer.add_partition(new)
             if self.buffer.sizes[-1] >= self.min_expert_size:
                 self.policy.add_expert(self._train_expert(len(self.buffer) - 1))  # pi_{i+1} <- Train(D_{i+1})
-        return batch, counts(batch)
+
+    # checkpoints: experts are refit from the stored partitions (deterministic learners), never unpickled
+    def _fingerprint(self) -> dict:
+        g = self.intervention
+        return {**super()._fingerprint(), "alpha": g.alpha, "gamma": g.gamma, "norm": g.norm,
+                "mistake": None if g.mistake is None else getattr(g.mistake, "__name__", type(g.mistake).__name__),
+                "variant": self.variant, **self.options, "temperature": self.temperature,
+                "index": self.buffer.index.state_dict()["config"]}
+
+    def _loop_state(self) -> dict:
+        return {"num_experts": self.policy.num_experts}
+
+    def _restore(self, buffer, loop_state, rng, records):
+        self.buffer = buffer
+        experts = [self._train_expert(k) for k in range(loop_state["num_experts"])]
+        self.policy = MMDMixturePolicy(experts, buffer.index, self.observation_key, self.action_key,
+                                       routing=self.routing, temperature=self.temperature)
+        self._chain = TensorDictSequential(self.policy, self.intervention)
+        return [self.policy.prefix(r["num_experts"]) for r in records]

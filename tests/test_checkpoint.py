@@ -1,0 +1,103 @@
+"""Checkpoints: resume == uninterrupted, labels in flight kept, arguments checked, nothing redone."""
+
+import pytest
+import torch
+
+from conftest import make_point_env, point_oracle
+from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, HGDAgger
+
+
+class Oracle:
+    """point_oracle that counts the rows it answered and can raise at a given call."""
+
+    def __init__(self, fail_at=None, error=KeyboardInterrupt):
+        self.calls, self.rows, self.fail_at, self.error = 0, 0, fail_at, error
+
+    def __call__(self, obs):
+        self.calls += 1
+        if self.fail_at is not None and self.calls == self.fail_at:
+            raise self.error()
+        self.rows += obs.reshape(-1, obs.shape[-1]).shape[0]
+        return point_oracle(obs)
+
+
+LOOPS = {
+    "mmdil": lambda o, **kw: MMDIL(make_point_env(), o, DecisionTreeLearner(max_depth=4), alpha=0.0, gamma=0.05,
+                                   frames_per_iteration=40, progress=False, **kw),
+    "mmdil-paper": lambda o, **kw: MMDIL(make_point_env(), o, DecisionTreeLearner(max_depth=4), alpha=0.2, gamma=0.1,
+                                         frames_per_iteration=40, progress=False, variant="paper", **kw),
+    "hgdagger": lambda o, **kw: HGDAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05,
+                                         frames_per_iteration=40, progress=False, **kw),
+    "dagger": lambda o, **kw: DAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), frames_per_iteration=40,
+                                     beta_schedule=0.5, progress=False, **kw),
+    "bc": lambda o, **kw: BC(make_point_env(), o, DecisionTreeLearner(max_depth=4), frames_per_iteration=40,
+                             progress=False, **kw),
+}
+
+
+def data(algo):
+    return [algo.buffer[k] for k in range(len(algo.buffer))]
+
+
+@pytest.mark.parametrize("name", list(LOOPS))
+def test_resume_equals_an_uninterrupted_run(tmp_path, name):
+    make = LOOPS[name]
+    ref_algo = make(Oracle())
+    ref = ref_algo.train(4)
+    # interrupted in iteration 3: the demonstration takes 40 calls, iterations 1 and 2 at most 40 each
+    first = Oracle(fail_at=40 * 2 + 15 + 1)
+    with pytest.raises(KeyboardInterrupt) as info:
+        make(first).train(4, checkpoint_dir=tmp_path / "ck")
+    assert any("pending" in n for n in getattr(info.value, "__notes__", []))
+    fresh = Oracle()
+    algo = make(fresh)
+    got = algo.train(4, checkpoint_dir=tmp_path / "ck")
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in ref]
+    for a, b in zip(data(algo), data(ref_algo)):
+        assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["action"], b["action"])
+    # committed iterations are not redone: the fresh oracle only answered what was left
+    committed = [r for r in got if r.rollout is None]
+    assert fresh.rows == sum(r.queries for r in got if r.rollout is not None) and len(committed) >= 2
+    probe = torch.randn(16, 2)
+    from tensordict import TensorDict
+
+    for r_got, r_ref in zip(got, ref):  # the restored snapshot policies act like the originals
+        a = r_got.policy(TensorDict(observation=probe.clone(), batch_size=[16]))["action"]
+        b = r_ref.policy(TensorDict(observation=probe.clone(), batch_size=[16]))["action"]
+        assert torch.equal(a, b)
+    # training again with the same directory: everything is committed, nothing is asked
+    again = Oracle()
+    assert [r.as_dict() for r in make(again).train(4, checkpoint_dir=tmp_path / "ck")] == [r.as_dict() for r in ref]
+    assert again.rows == 0
+
+
+def test_keep_partial_commits_the_labels_in_flight(tmp_path):
+    make = LOOPS["hgdagger"]
+    ref = make(Oracle()).train(1)[1]
+    with pytest.raises(KeyboardInterrupt):
+        make(Oracle(fail_at=40 + 30 + 1)).train(3, checkpoint_dir=tmp_path / "ck")  # 30 steps into iteration 1
+    pending = sorted((tmp_path / "ck" / "pending" / "iteration_0001").glob("*.pt"))
+    assert pending  # on disk before the interruption
+    algo = make(Oracle())
+    records = algo.train(1, checkpoint_dir=tmp_path / "ck", keep_partial=True)
+    assert records[1].partial and 0 < records[1].labels <= ref.labels
+    assert algo.buffer.sizes == [40, records[1].labels]
+    # the kept labels are the oracle's answers at the states it was asked about
+    assert torch.equal(algo.buffer[1]["action"], point_oracle(algo.buffer[1]["observation"]))
+
+
+def test_other_arguments_are_refused(tmp_path):
+    LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck")
+    with pytest.raises(ValueError, match="gamma"):
+        MMDIL(make_point_env(), Oracle(), DecisionTreeLearner(max_depth=4), alpha=0.0, gamma=0.3,
+              frames_per_iteration=40, progress=False).train(2, checkpoint_dir=tmp_path / "ck")
+    with pytest.raises(ValueError, match="loop"):
+        LOOPS["dagger"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+
+
+def test_a_damaged_checkpoint_is_named(tmp_path):
+    LOOPS["dagger"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    state = next((tmp_path / "ck").glob("iteration_*")) / "state.json"
+    state.write_text(state.read_text().replace('"labels": 40', '"labels": 41'))
+    with pytest.raises(ValueError, match="state.json"):
+        LOOPS["dagger"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
