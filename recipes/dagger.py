@@ -16,7 +16,8 @@ def main(cfg: DictConfig) -> None:
         "dagger", make_env(cfg.env, "dagger"), make_oracle(cfg.env), make_learner(cfg.learner), cfg.iterations,
         cfg.env.frames_per_iteration, test_env=make_test_env(cfg.env, cfg.test_episodes),
         test_episodes=cfg.test_episodes, beta_schedule=cfg.beta_schedule, seed=cfg.seed,
-        logger=make_logger(cfg, "dagger"), progress=True)
+        logger=make_logger(cfg, "dagger"), progress=True, test_max_steps=cfg.env.get("max_steps"),
+        checkpoint_dir=cfg.resume or cfg.checkpoint_dir)
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / "dagger.csv"))
 

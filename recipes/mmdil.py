@@ -17,7 +17,8 @@ def main(cfg: DictConfig) -> None:
         cfg.env.frames_per_iteration, test_env=make_test_env(cfg.env, cfg.test_episodes),
         test_episodes=cfg.test_episodes, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm,
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed,
-        logger=make_logger(cfg, "mmdil"), progress=True)
+        logger=make_logger(cfg, "mmdil"), progress=True, test_max_steps=cfg.env.get("max_steps"),
+        checkpoint_dir=cfg.resume or cfg.checkpoint_dir, mmdil_variant=cfg.variant)
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / "mmdil.csv"))
 

@@ -96,3 +96,21 @@ def test_paper_wheelchair_recipe(tmp_path):
     table = (out / "safety.md").read_text()
     assert "| static | MMD-IL (paper) |" in table and "| static | MMD-IL (default) |" in table
     assert "| pedestrian | DAgger |" in table
+
+
+def test_mmdil_recipe_checkpoints_and_resumes(tmp_path):
+    out, _ = run("mmdil.py", tmp_path, "iterations=1", "test_episodes=2", "env=pendulum", "env.frames_per_iteration=50")
+    ckpt = out / "checkpoint"
+    assert (ckpt / "LATEST").read_text() == "iteration_0001"
+    out2 = tmp_path / "again"
+    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), f"out_dir={out2}", f"hydra.run.dir={out2}/hydra",
+           "iterations=2", "test_episodes=2", "env=pendulum", "env.frames_per_iteration=50", f"resume={ckpt}"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    cols, n = header(out2 / "mmdil.csv")
+    assert n == 3 and (ckpt / "LATEST").read_text() == "iteration_0002"
+    with open(out / "mmdil.csv") as f, open(out2 / "mmdil.csv") as g:
+        first, second = list(csv.DictReader(f)), list(csv.DictReader(g))
+    assert [r["cumulative_labels"] for r in second[:2]] == [r["cumulative_labels"] for r in first]
+    bad = subprocess.run(cmd[:-1] + ["gamma=0.9", f"resume={ckpt}"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "gamma" in bad.stderr

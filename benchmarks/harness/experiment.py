@@ -55,20 +55,30 @@ def run_method(method: str, env, oracle: Callable, learner, iterations: int, fra
                alpha: float = 0.0, gamma: float = 0.0, norm: float = 1, beta_schedule="zero",
                index_kwargs: dict | None = None, mmdil_options: dict | None = None,
                demonstration_frames: int | None = None, seed: int = 0, label_budget: int | None = None,
-               test_every: int = 1, logger=None, progress: bool = False) -> list[dict]:
+               test_every: int = 1, logger=None, progress: bool = False, checkpoint_dir: str | None = None,
+               mmdil_variant: str | None = None) -> list[dict]:
     """Train ``method`` (one of ``METHODS``) and return one row per iteration (0 = the demonstration).
 
     Every ``test_every``-th iteration's policy (and the last) runs ``test_episodes`` episodes on
     ``test_env`` from ``test_seed`` (the same seeds for every policy and method: common random numbers).
     ``logger`` is any ``torchrl.record.loggers.Logger``; each numeric column is logged per iteration.
+    ``checkpoint_dir``: as ``train``'s (a run that finds one there resumes after its last iteration).
+    ``mmdil_variant``: for "mmdil", the ``MMDIL`` variant ("paper" is the same as method "mmdil_paper").
     """
     if int(test_every) < 1:
         raise ValueError(f"test_every must be >= 1, got {test_every!r}")
     algo = make_algorithm(method, env, oracle, learner, frames_per_iteration, alpha=alpha, gamma=gamma, norm=norm,
                           beta_schedule=beta_schedule, index_kwargs=index_kwargs, mmdil_options=mmdil_options,
                           seed=seed, progress=progress)
-    demo = oracle_demonstrations(env, oracle, demonstration_frames or frames_per_iteration, seed)
-    records = algo.train(iterations, demonstrations=demo, label_budget=label_budget)
+    if mmdil_variant is not None and method == "mmdil":
+        method = {"paper": "mmdil_paper", "default": "mmdil"}.get(mmdil_variant)
+        if method is None:
+            raise ValueError(f"mmdil_variant must be 'paper' or 'default', got {mmdil_variant!r}")
+        algo = make_algorithm(method, env, oracle, learner, frames_per_iteration, alpha=alpha, gamma=gamma, norm=norm,
+                              index_kwargs=index_kwargs, mmdil_options=mmdil_options, seed=seed, progress=progress)
+    # the loop drives the demonstration itself (env seed ``seed``), so a resumed run asks the oracle for none
+    records = algo.train(iterations, demonstration_frames=demonstration_frames or frames_per_iteration,
+                         label_budget=label_budget, checkpoint_dir=checkpoint_dir)
     rows = []
     queries = 0
     for r in records:

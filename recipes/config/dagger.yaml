@@ -11,4 +11,6 @@ seed: 0
 threads: 1
 logger:
   backend: csv
+checkpoint_dir: ${out_dir}/checkpoint   # committed after every iteration; null: none
+resume: null             # a checkpoint_dir of an earlier run: continue it (same arguments)
 out_dir: ${hydra:runtime.output_dir}

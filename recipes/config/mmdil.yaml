@@ -4,6 +4,7 @@ defaults:
   - learner: tree
   - _self_
 
+variant: default         # default | paper (Algorithm 1 exactly)
 alpha: ${env.alpha}
 gamma: ${env.gamma}
 norm: 1
@@ -17,4 +18,6 @@ index:
   bandwidth_scale: 1.0
 logger:
   backend: csv           # csv | tensorboard | wandb | "" (none)
+checkpoint_dir: ${out_dir}/checkpoint   # committed after every iteration; null: none
+resume: null             # a checkpoint_dir of an earlier run: continue it (same arguments)
 out_dir: ${hydra:runtime.output_dir}
