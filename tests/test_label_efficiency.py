@@ -70,6 +70,11 @@ def test_benchmark_script_end_to_end(tmp_path):
     md = (out / "summary.md").read_text()
     assert "labels to 5 %" in md and "MMD-IL (default)" in md and "HG-DAgger" in md
     assert "| pendulum |" in (out / "oracles.md").read_text()
+    targets = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "label_efficiency_targets.py"), str(out)],
+                             capture_output=True, text=True, timeout=120)
+    assert targets.returncode == 0, targets.stderr[-2000:]
+    text = (out / "targets.md").read_text()
+    assert "meets the main target in" in text and "| car | tree |" in text and "| pendulum | tree |" in text
     bad = subprocess.run(cmd[:2] + [f"out_dir={out}2", f"hydra.run.dir={out}2/hydra", "task_names=[moon]"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "task_names" in bad.stderr

@@ -1,0 +1,88 @@
+"""The label-efficiency targets, checked on a finished run: python benchmarks/label_efficiency_targets.py [DIR]
+
+Reads ``DIR/iterations.csv`` and ``DIR/summary.csv`` (default benchmarks/results/label_efficiency, written by
+``benchmarks/label_efficiency.py``) and writes ``DIR/targets.md``: per task and learner, whether MMD-IL
+(default) ends within 5 % of the oracle (wheelchair: intervention ratio <= 0.05) with at most half of DAgger's
+labels and no more than HG-DAgger's; the car-with-training-noise target (within 5 % at every iteration 1-5
+with <= 250 labels); the wheelchair targets (no training collision at alpha = 0, static ratio <= 0.05 by
+iteration 4). Every miss is listed as a miss.
+"""
+
+import csv
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+from mmdil_harness.label_efficiency import within
+
+
+def _read(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def main(out: Path) -> str:
+    rows, summary = _read(out / "iterations.csv"), _read(out / "summary.csv")
+    s = {(r["task"], r["learner"], r["method"]): r for r in summary}
+    assisted = {r["task"] for r in rows if "wheelchair" in r["task"]}
+    test = lambda t: "assisted" if t in assisted else "return"  # noqa: E731
+    lines = ["| task | learner | MMD-IL (default) final | within 5 %? | its labels | ≤ 50 % of DAgger's? | ≤ HG-DAgger's? | all three |",
+             "|---|---|---|---|---|---|---|---|"]
+    hits = 0
+    cells = sorted({(t, ln) for t, ln, _ in s})
+    for t, ln in cells:
+        m, d, h = s.get((t, ln, "mmdil")), s.get((t, ln, "dagger")), s.get((t, ln, "hgdagger"))
+        if m is None or d is None or h is None:
+            continue
+        ok5 = within(float(m["final_metric"]), float(m["oracle"]), 0.05, test(t))
+        lab = float(m["final_labels"])
+        half, hg = lab <= 0.5 * float(d["final_labels"]), lab <= float(h["final_labels"])
+        hits += ok5 and half and hg
+        fmt = "{:.3f}" if test(t) == "assisted" else "{:.1f}"
+        lines.append(f"| {t} | {ln} | {fmt.format(float(m['final_metric']))} (oracle {fmt.format(float(m['oracle']))}) | "
+                     f"{'yes' if ok5 else 'no'} | {lab:.0f} | {'yes' if half else 'no'} ({float(d['final_labels']):.0f}) | "
+                     f"{'yes' if hg else 'no'} ({float(h['final_labels']):.0f}) | {'**yes**' if ok5 and half and hg else 'no'} |")
+    text = [f"MMD-IL (default) meets the main target in {hits} of {len(lines) - 2} task × learner cells.", "", *lines, ""]
+    # car with training noise: within 5 % at every iteration 1..5 with <= 250 labels (per seed)
+    per = defaultdict(list)
+    for r in rows:
+        if r["task"] == "car_train_noise" and r["method"] == "mmdil" and 1 <= int(r["iteration"]) <= 5:
+            per[(r["learner"], r["seed"])].append(r)
+    if per:
+        oracle = float(next(x for x in summary if x["task"] == "car_train_noise")["oracle"])
+        text.append("Car with training noise, MMD-IL (default), iterations 1–5 (target: within 5 % at every one, ≤ 250 labels):")
+        text.append("")
+        for (ln, seed), rs in sorted(per.items()):
+            ok = all(within(float(r["metric"]), oracle, 0.05, "return") for r in rs)
+            lab = max(int(r["cumulative_labels"]) for r in rs)
+            worst = min(float(r["metric"]) for r in rs)
+            text.append(f"- {ln}, seed {seed}: worst {worst:.1f} (oracle {oracle:.1f}), {lab} labels by iteration 5: "
+                        f"{'**met**' if ok and lab <= 250 else 'missed'}")
+        text.append("")
+    # wheelchair: no training collision at alpha = 0; static ratio <= 0.05 by iteration 4
+    wc = [r for r in rows if r["task"] in assisted and r["method"] == "mmdil"]
+    if wc:
+        text.append("Wheelchair, MMD-IL (default):")
+        text.append("")
+        for t in sorted({r["task"] for r in wc}):
+            for ln in sorted({r["learner"] for r in wc if r["task"] == t}):
+                sel = [r for r in wc if r["task"] == t and r["learner"] == ln]
+                coll = sum(int(r["train_collision"]) for r in sel)
+                line = f"- {t}, {ln}: {coll} training collisions over {len({r['seed'] for r in sel})} seeds"
+                if "static" in t:
+                    by4 = defaultdict(list)
+                    for r in sel:
+                        if int(r["iteration"]) <= 4:
+                            by4[int(r["iteration"])].append(float(r["intervention_ratio_mean"] if "intervention_ratio_mean" in r else r["metric"]))
+                    mean4 = {i: sum(v) / len(v) for i, v in by4.items()}
+                    first = next((i for i in sorted(mean4) if mean4[i] <= 0.05), None)
+                    line += (f"; mean static ratio ≤ 0.05 first at iteration {first}" if first is not None else
+                             f"; mean static ratio by iteration 4: {mean4.get(4, float('nan')):.3f} (target ≤ 0.05: missed)")
+                text.append(line)
+    out_text = "\n".join(text) + "\n"
+    (out / "targets.md").write_text(out_text)
+    return out_text
+
+
+if __name__ == "__main__":
+    print(main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("benchmarks/results/label_efficiency")))
