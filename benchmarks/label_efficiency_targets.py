@@ -81,7 +81,37 @@ def main(out: Path) -> str:
                 text.append(line)
     out_text = "\n".join(text) + "\n"
     (out / "targets.md").write_text(out_text)
+    (out / "compact.md").write_text(compact(summary, test))
     return out_text
+
+
+METHODS = [("mmdil", "MMD-IL (default)"), ("mmdil_paper", "MMD-IL (paper)"), ("hgdagger", "HG-DAgger"),
+           ("dagger", "DAgger"), ("bc", "BC")]
+
+
+def compact(summary, test) -> str:
+    """One row per task and learner: each method's final metric (mean over seeds) with its labels, and the
+    labels each needed to come within 5 % (seeds that got there)."""
+    s = {(r["task"], r["learner"], r["method"]): r for r in summary}
+    head = ("| task (oracle) | learner | " + " | ".join(n for _, n in METHODS) + " | labels to 5 %: "
+            + " / ".join(n.replace("MMD-IL (default)", "default").replace("MMD-IL (paper)", "paper") for _, n in METHODS) + " |")
+    lines = [head, "|" + "---|" * (3 + len(METHODS))]
+    for t, ln in sorted({(t, ln) for t, ln, _ in s}):
+        d = 3 if test(t) == "assisted" else 0
+        cells, to5 = [], []
+        oracle = None
+        for m, _ in METHODS:
+            r = s.get((t, ln, m))
+            if r is None:
+                cells.append("–")
+                to5.append("–")
+                continue
+            oracle = float(r["oracle"])
+            cells.append(f"{float(r['final_metric']):.{d}f} ({float(r['final_labels']):,.0f})")
+            v = float(r["labels_to_5%"])
+            to5.append("–" if v != v else f"{v:,.0f}" + ("" if r["reached_5%"] == r["seeds"] else f"<sup>{r['reached_5%']}/{r['seeds']}</sup>"))
+        lines.append(f"| {t} ({oracle:.{d}f}) | {ln} | " + " | ".join(cells) + " | " + " / ".join(to5) + " |")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

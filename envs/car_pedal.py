@@ -1,6 +1,6 @@
 """Car velocity control with continuous pedals (TEXPLORE ``RobotCarVel``, task car2to7) and its oracle.
 
-Specification: ``shared/specs/car_pedal.md``. Observation order (the source's, not the paper's):
+Specification: ``docs/environments.md``. Observation order (the source's, not the paper's):
 ``[target_velocity, velocity, throttle_target, brake_target]``; action ``[throttle, brake]`` in
 ``[0, 0.4] x [0, 1]``. One step, in the source's order: reward on the old velocity, pedals <- targets
 (optional brake lag), velocity update, targets <- action (so an action acts one step later).

@@ -1,6 +1,6 @@
 """Wheelchair in a 3 m x 15 m hallway with static obstacles and (variant) an oncoming pedestrian, pybullet.
 
-Specification: ``shared/specs/wheelchair.md``. pybullet runs in DIRECT mode with one client per env; the
+Specification: ``docs/environments.md``. pybullet runs in DIRECT mode with one client per env; the
 robot is a disc moved kinematically as a unicycle (dt = 0.1 s) and collisions are checked analytically
 (discs and walls); pybullet renders what the depth sensor sees (``sensor.py``).
 

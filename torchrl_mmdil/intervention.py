@@ -69,7 +69,7 @@ class OracleIntervention(Transform):
             where every queried row is labelled (DAgger, ``labels="queried"``) the oracle is not even asked
             for them.
 
-    Keys written (DESIGN §4): the executed action under ``action_key``; ``("mmdil","learner_action")``,
+    Keys written (docs/algorithm.md): the executed action under ``action_key``; ``("mmdil","learner_action")``,
     ``("mmdil","oracle_action")`` (NaN where not queried), ``("mmdil","queried")``,
     ``("mmdil","intervened")`` (the oracle's action was executed), ``("mmdil","labelled")`` (the pair
     goes to the dataset: == intervened for MMD-IL, == queried for DAgger), and, when the policy is not an

@@ -1,4 +1,4 @@
-# Car velocity control with pedals (shared/specs/car_pedal.md); the paper's first domain.
+# Car velocity control with pedals (docs/environments.md); the paper's first domain.
 id: mmdil/CarPedal-v0
 oracle: mmdil_envs.car_oracle
 frames_per_iteration: 100   # one trajectory of T = 100 steps per iteration

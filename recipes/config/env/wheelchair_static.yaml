@@ -1,4 +1,4 @@
-# Wheelchair in a 3 m x 15 m hallway (shared/specs/wheelchair.md), variant 'static'; the paper's section IV-B.
+# Wheelchair in a 3 m x 15 m hallway (docs/environments.md), variant 'static'; the paper's section IV-B.
 id: mmdil/WheelchairStatic-v0
 oracle: mmdil_envs.navigation_oracle
 oracle_key: oracle_state       # the privileged oracle reads the true poses, not the sensor grid
