@@ -187,6 +187,7 @@ class WheelchairEnv(gym.Env):
         ``robot`` (x, y, theta), ``pedestrian`` {"pos", "vel", "goal", "speed"} or None."""
         super().reset(seed=seed)
         options = options or {}
+        _check_finite_options(options)
         self._layout()
         if "obstacles" in options:
             obstacles = [tuple(map(float, o)) for o in options["obstacles"]]
@@ -260,7 +261,13 @@ class WheelchairEnv(gym.Env):
         lo, hi = self.observation_space["observation"].low, self.observation_space["observation"].high
         return {"observation": np.clip(obs, lo, hi).astype(np.float32), "oracle_state": self.oracle_state()}
 
+    def _require_open(self) -> None:
+        if getattr(self, "p", None) is None:
+            raise RuntimeError("this WheelchairEnv was closed (its pybullet client is disconnected); "
+                               "call reset() to reconnect")
+
     def step(self, action):
+        self._require_open()
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -329,3 +336,22 @@ class WheelchairEnv(gym.Env):
             except Exception:  # noqa: BLE001  (already disconnected)
                 pass
             self.p = None
+
+
+def _check_finite_options(options: dict) -> None:
+    """NaN or infinite poses in ``reset`` options would silently poison the physics: refuse them."""
+    def numbers(name, value):
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"options[{name!r}] must be numbers, got {value!r}") from e
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"options[{name!r}] must be finite, got {value!r}")
+
+    for key in ("obstacles", "robot"):
+        if key in options:
+            numbers(key, options[key])
+    ped = options.get("pedestrian")
+    if isinstance(ped, dict):
+        for k, v in ped.items():
+            numbers(f"pedestrian.{k}", v)

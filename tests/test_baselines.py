@@ -136,3 +136,21 @@ def test_the_oracle_is_asked_exactly_the_counted_queries(make):
     oracle = CountingOracle()
     records = make(oracle).train(3)
     assert oracle.rows == sum(r.queries for r in records)
+
+
+def test_numpy_scalars_are_numbers_everywhere():
+    import numpy as np
+
+    from torchrl_mmdil import MMDIndex, MMDMixturePolicy
+
+    algo = MMDIL(make_point_env(), point_oracle, tree(), alpha=np.float32(0.1), gamma=np.float64(0.2),
+                 frames_per_iteration=np.int64(30), seed=np.int64(1), min_expert_size=np.int64(5), progress=False,
+                 index=MMDIndex(bandwidth=np.float32(1.0), bandwidth_scale=np.float64(1.0)))
+    records = algo.train(np.int64(1), label_budget=np.int64(45))
+    assert records[-1].cumulative_labels <= 45
+    dagger = DAgger(make_point_env(), point_oracle, tree(), frames_per_iteration=20, beta_schedule=np.float32(0.5),
+                    progress=False)
+    assert len(dagger.train(1)) == 2
+    OracleIntervention(point_oracle, alpha=np.int64(0), gamma=np.float16(0.5), norm=np.int32(2), beta=np.float32(0.3))
+    with pytest.raises(ValueError, match="alpha"):
+        OracleIntervention(point_oracle, alpha=np.bool_(True))

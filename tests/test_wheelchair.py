@@ -243,3 +243,24 @@ def test_serial_and_parallel_envs_give_identical_streams():
     assert torch.equal(serial["observation"], parallel["observation"])
     assert torch.equal(serial["next", "oracle_state"], parallel["next", "oracle_state"])
     assert not torch.equal(serial["oracle_state"][0], serial["oracle_state"][1])  # the two envs got different seeds
+
+
+def test_bad_reset_options_and_step_after_close():
+    import math
+
+    import pytest
+
+    from mmdil_envs import WheelchairEnv
+
+    env = WheelchairEnv("pedestrian", layout_seed=0)
+    for options, name in [({"robot": (1.0, math.nan, 0.0)}, "robot"), ({"obstacles": [(3.0, 0.0, math.inf)]}, "obstacles"),
+                          ({"pedestrian": {"pos": (math.nan, 0.0)}}, "pedestrian.pos"), ({"robot": ("a", 0, 0)}, "robot")]:
+        with pytest.raises(ValueError, match=name):
+            env.reset(seed=0, options=options)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step([0.5, 0.5])
+    env.reset(seed=0)  # reconnects
+    assert env.step([0.5, 0.5])[0]["observation"].shape == (63,)
+    env.close()

@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import contextlib
 import math
+import numbers
 from typing import Callable
 
+import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -93,7 +95,7 @@ class OracleIntervention(Transform):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
         _check_nonneg("alpha", alpha)
         _check_nonneg("gamma", gamma)
-        if not (isinstance(norm, (int, float)) and norm > 0):
+        if not (_is_number(norm) and norm > 0):
             raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
         self.oracle = oracle
         self.alpha, self.gamma, self.norm = float(alpha), float(gamma), float(norm)
@@ -129,9 +131,9 @@ class OracleIntervention(Transform):
 
     @label_budget.setter
     def label_budget(self, value: int | None) -> None:
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+        if value is not None and (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0):
             raise ValueError(f"label_budget must be None or an int >= 0, got {value!r}")
-        self._label_budget = value
+        self._label_budget = None if value is None else int(value)
 
     @property
     def beta(self) -> float | None:
@@ -139,7 +141,7 @@ class OracleIntervention(Transform):
 
     @beta.setter
     def beta(self, value: float | None) -> None:
-        if value is not None and not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+        if value is not None and not (_is_number(value) and 0.0 <= value <= 1.0):
             raise ValueError(f"beta must be None or in [0, 1], got {value!r}")
         self._beta = None if value is None else float(value)
 
@@ -262,6 +264,11 @@ def _first(mask: torch.Tensor, n: int) -> torch.Tensor:
     return (flat & (flat.cumsum(0) <= n)).reshape(mask.shape)
 
 
+def _is_number(value) -> bool:
+    """A real number, Python or numpy (``numbers.Real``), but not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
 def _check_nonneg(name: str, value) -> None:
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0) and value != math.inf:
+    if not (_is_number(value) and (math.isfinite(value) or value == math.inf) and value >= 0):
         raise ValueError(f"{name} must be a number >= 0, got {value!r}")

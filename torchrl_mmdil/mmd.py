@@ -11,6 +11,7 @@ a constant per query with ``nystrom`` landmarks / random Fourier features (``rff
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Sequence
 
 import torch
@@ -54,6 +55,10 @@ def median_heuristic(
     dist = (x[i] - x[j]).norm(dim=-1)
     dist = dist[dist > min_distance]
     return dist.median().item() if dist.numel() else 1.0
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and type(value).__name__ != "bool_"
 
 
 def _check_states(states: torch.Tensor, name: str, dim: int | None) -> torch.Tensor:
@@ -109,9 +114,9 @@ class MMDIndex:
         seed: int = 0,
         device: torch.device | str | None = None,
     ) -> None:
-        if bandwidth is not None and not (isinstance(bandwidth, (int, float)) and math.isfinite(bandwidth) and bandwidth > 0):
+        if bandwidth is not None and not (_is_number(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0):
             raise ValueError(f"bandwidth must be a positive finite number or None, got {bandwidth!r}")
-        if not (math.isfinite(bandwidth_scale) and bandwidth_scale > 0):
+        if not (_is_number(bandwidth_scale) and math.isfinite(bandwidth_scale) and bandwidth_scale > 0):
             raise ValueError(f"bandwidth_scale must be positive, got {bandwidth_scale!r}")
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")

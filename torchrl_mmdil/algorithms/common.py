@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import numbers
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -303,8 +304,10 @@ class InteractiveLoop:
         """
         if isinstance(iterations, bool) or int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
-        if label_budget is not None and (isinstance(label_budget, bool) or not isinstance(label_budget, int) or label_budget < 1):
+        if label_budget is not None and (isinstance(label_budget, bool) or not isinstance(label_budget, numbers.Integral)
+                                         or label_budget < 1):
             raise ValueError(f"label_budget must be None or an int >= 1, got {label_budget!r}")
+        label_budget = None if label_budget is None else int(label_budget)
         ckpt = None
         if checkpoint_dir is not None:
             from ..checkpoint import Checkpoint

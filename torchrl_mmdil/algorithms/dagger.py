@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import numbers
 from typing import Callable
 
 import torch
@@ -32,7 +33,7 @@ def beta_schedule(spec) -> Callable[[int], float]:
         return spec
     if spec is None or spec == "zero":
         return lambda i: 0.0
-    if isinstance(spec, (int, float)) and 0.0 <= spec <= 1.0:
+    if isinstance(spec, numbers.Real) and not isinstance(spec, bool) and 0.0 <= spec <= 1.0:
         return lambda i: float(spec) ** i
     raise ValueError(f"beta_schedule must be 'zero', a float in [0, 1] or a callable, got {spec!r}")
 

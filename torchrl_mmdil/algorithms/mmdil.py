@@ -8,6 +8,7 @@ label-efficiency benchmark found best across all its tasks (``benchmarks/label_e
 
 from __future__ import annotations
 
+import numbers
 from typing import Callable
 
 import torch
@@ -83,8 +84,9 @@ class MMDIL(InteractiveLoop):
         if opts["routing"] not in ROUTINGS:
             raise ValueError(f"routing must be one of {ROUTINGS}, got {opts['routing']!r}")
         n_min = opts["min_expert_size"]
-        if isinstance(n_min, bool) or not isinstance(n_min, int) or n_min < 1:
+        if isinstance(n_min, bool) or not isinstance(n_min, numbers.Integral) or n_min < 1:
             raise ValueError(f"min_expert_size must be an int >= 1, got {n_min!r}")
+        opts["min_expert_size"] = n_min = int(n_min)
         if opts["expert_data"] not in EXPERT_DATA:
             raise ValueError(f"expert_data must be one of {EXPERT_DATA}, got {opts['expert_data']!r}")
         if opts["labels"] not in LABEL_RULES:
