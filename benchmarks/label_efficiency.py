@@ -1,13 +1,14 @@
 """Label efficiency across tasks: python benchmarks/label_efficiency.py
 
 MMD-IL (default and paper variants), HG-DAgger, DAgger and BC, with decision trees and MLPs, over seeds,
-on the car (the paper's, and with training noise), two gymnasium tasks with scripted oracles (Pendulum-v1,
-MountainCarContinuous-v0) and the two wheelchair tasks. Every iteration's policy is tested on the same test
-seeds. Writes to ``out_dir`` (default benchmarks/results/label_efficiency): iterations.csv (every run and
+on the car (the paper's, and with training noise), three gymnasium tasks with scripted oracles (Pendulum-v1,
+MountainCarContinuous-v0, LunarLanderContinuous-v3) and the two wheelchair tasks. Every iteration's policy is tested on the same test
+seeds. Writes to ``out_dir`` (default outputs/label_efficiency; the committed results:
+``out_dir=benchmarks/results/label_efficiency``): iterations.csv (every run and
 iteration), summary.csv and summary.md (labels and queries to come within 5 % / 10 % of the oracle, metric
 at label budgets, final metric, training safety, wall time), oracles.md and one PNG per task.
-Overrides as usual, e.g. ``task_names=[car,pendulum] learner_names=[tree] seeds=2``; ablations through
-``+mmdil_options.mmdil.routing=min``.
+Overrides as usual, e.g. ``task_names=[car,pendulum] learner_names=[tree] seeds=2``; the ablations of the
+mixture options: ``--config-name label_efficiency_ablation`` (and ``label_efficiency_ablation_wheelchair``).
 """
 
 import time

@@ -1,6 +1,7 @@
 """The paper's car-brake comparison (Figs. 1, 2, 3) with one command: python recipes/paper_car.py
 
-Writes to ``out_dir`` (default benchmarks/results/car): iterations.csv, depth.csv, fig1_reward.png,
+Writes to ``out_dir`` (default outputs/paper_car; the committed results: ``out_dir=benchmarks/results/car``):
+iterations.csv, depth.csv, fig1_reward.png,
 fig2_labels.png, fig3_depth.png and claims.md (the paper's claims next to ours). Overrides as usual:
 ``seeds=2 iterations=3 depth_sweep=[3,7]``.
 """

@@ -6,7 +6,8 @@ oracle demonstration; after every iteration, 4 assisted test runs in which the o
 policy is about to hit something or leave the track (``test_rule=danger``, the paper's test protocol; or
 ``test_rule=gamma``: the training rule). ``layout_seed`` fixes the obstacles (one room, as in the paper's
 lab); ``layout_seed=null`` draws a new layout for every episode.
-Writes to ``out_dir`` (default benchmarks/results/wheelchair): iterations.csv, fig5_static_ratio.png,
+Writes to ``out_dir`` (default outputs/paper_wheelchair; the committed results:
+``out_dir=benchmarks/results/wheelchair``): iterations.csv, fig5_static_ratio.png,
 fig8_pedestrian_ratio.png, fig6_static_paths.png, fig7_pedestrian_paths.png, safety.md.
 """
 

@@ -39,7 +39,7 @@ index:
   method: exact
   bandwidth: null
   bandwidth_scale: 1.0
-out_dir: benchmarks/results/label_efficiency
+out_dir: outputs/label_efficiency   # the committed results: out_dir=benchmarks/results/label_efficiency
 hydra:
   run:
     dir: ${out_dir}/hydra

@@ -21,7 +21,7 @@ index:
   method: exact
   bandwidth: null
   bandwidth_scale: 1.0
-out_dir: benchmarks/results/car
+out_dir: outputs/paper_car      # the committed results: out_dir=benchmarks/results/car
 hydra:
   run:
     dir: ${out_dir}/hydra

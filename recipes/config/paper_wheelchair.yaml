@@ -25,7 +25,7 @@ index:
   method: exact
   bandwidth: null
   bandwidth_scale: 1.0
-out_dir: benchmarks/results/wheelchair
+out_dir: outputs/paper_wheelchair   # the committed results: out_dir=benchmarks/results/wheelchair
 hydra:
   run:
     dir: ${out_dir}/hydra
