@@ -51,8 +51,14 @@ class _Aggregate(InteractiveLoop):
         self.buffer.add_partition(demonstrations)
         return self._fit(self.buffer.all())
 
-    def _add(self, batch: TensorDictBase) -> None:
+    def _gated_iteration(self, i: int, label_budget: int | None):
+        """Run the policy with ``self.intervention`` after it for one iteration; aggregate its labels."""
+        self.intervention.label_budget = label_budget
+        self.intervention.label_sink = self.label_sink
+        batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
+                        self.seed + i)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
+        return batch, counts(batch)
 
     def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:
@@ -109,12 +115,7 @@ class DAgger(_Aggregate):
 
     def _iterate(self, i: int, label_budget: int | None):
         self.intervention.beta = self.beta(i)
-        self.intervention.label_budget = label_budget
-        self.intervention.label_sink = self.label_sink
-        batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
-                        self.seed + i)
-        self._add(batch)
-        return batch, counts(batch)
+        return self._gated_iteration(i, label_budget)
 
 
 _schedule = beta_schedule  # DAgger.__init__ has an argument of the same name
@@ -149,12 +150,7 @@ class HGDAgger(_Aggregate):
                 "mistake": None if g.mistake is None else getattr(g.mistake, "__name__", type(g.mistake).__name__)}
 
     def _iterate(self, i: int, label_budget: int | None):
-        self.intervention.label_budget = label_budget
-        self.intervention.label_sink = self.label_sink
-        batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
-                        self.seed + i)
-        self._add(batch)
-        return batch, counts(batch)
+        return self._gated_iteration(i, label_budget)
 
 
 class BC(_Aggregate):
