@@ -244,3 +244,32 @@ def test_exact_far_from_the_origin_matches_float64():
         index.add_partition(x.float())
         worst = max(worst, (index.index(q.float())[:, 0].double() - brute_mmd(q, [x], bw)[:, 0]).abs().max().item())
     assert worst < 1e-5
+
+
+def test_large_partition_self_term_symmetric_and_estimated(monkeypatch):
+    # shrink the thresholds so the symmetric blocked path runs on a small partition
+    monkeypatch.setattr(mmd_mod, "_SYMMETRIC_MIN_ROWS", 50)
+    monkeypatch.setattr(mmd_mod, "_SYMMETRIC_BLOCK", 16)
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(120, 3, generator=g, dtype=torch.float64)
+    index = MMDIndex(bandwidth=1.2, standardize=False)
+    index.add_partition(x.float())
+    k = torch.exp(-torch.cdist(x, x).pow(2) / (2 * 1.2**2))
+    assert abs(index.self_terms[0].item() - k.mean().item()) < 1e-6
+    assert index.self_term_stderr == [0.0]
+    # the estimator: unbiased (the mean of 20 seeds' estimates is close), its stated error is honest
+    estimates, errs = [], []
+    for seed in range(20):
+        est = MMDIndex(bandwidth=1.2, standardize=False, self_term_max_rows=100, self_term_pairs=2000, seed=seed)
+        est.add_partition(x.float())
+        estimates.append(est.self_terms[0].item())
+        errs.append(est.self_term_stderr[0])
+    t = torch.tensor(estimates, dtype=torch.float64)
+    mean_err = sum(errs) / len(errs)
+    assert 0 < mean_err < 0.02
+    assert abs(t.mean().item() - k.mean().item()) < 3 * mean_err / 20**0.5 + 1e-4
+    assert abs(t.std().item() - mean_err) < 0.5 * mean_err  # the stated standard error matches the spread
+    with pytest.raises(ValueError, match="self_term_max_rows"):
+        MMDIndex(self_term_max_rows=0)
+    with pytest.raises(ValueError, match="self_term_pairs"):
+        MMDIndex(self_term_pairs=1)

@@ -23,6 +23,8 @@ _METHODS = ("exact", "nystrom", "rff")
 _BLOCK_ELEMS = 1 << 22
 _MEDIAN_MAX_PAIRS = 20_000
 _LEVEL_SAMPLE = 1024
+_SYMMETRIC_MIN_ROWS = 8192  # self terms of larger partitions use the kernel's symmetry (half the work)
+_SYMMETRIC_BLOCK = 4096
 
 
 def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch.Tensor:
@@ -90,6 +92,10 @@ class MMDIndex:
             ``False`` states are only centred on that mean (distances unchanged), which keeps the float32
             store exact for data far from the origin.
         seed: seeds the median-heuristic pairs, the landmarks and the Fourier features.
+        self_term_max_rows: ``None`` (default): every self term exact (O(n^2 d), using the kernel's
+            symmetry past 8,192 rows). Otherwise partitions of more rows get an unbiased estimate of their
+            self term from ``self_term_pairs`` random pairs (standard error in ``self_term_stderr``,
+            typically ~1e-4 for 1e6 pairs): a 1e6-row partition then builds in seconds instead of hours.
         device: where data is stored; default the device of the first partition.
 
     Example:
@@ -113,6 +119,8 @@ class MMDIndex:
         standardize: bool = True,
         seed: int = 0,
         device: torch.device | str | None = None,
+        self_term_max_rows: int | None = None,
+        self_term_pairs: int = 1_000_000,
     ) -> None:
         if bandwidth is not None and not (_is_number(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0):
             raise ValueError(f"bandwidth must be a positive finite number or None, got {bandwidth!r}")
@@ -124,6 +132,13 @@ class MMDIndex:
             raise ValueError(f"num_landmarks must be >= 1, got {num_landmarks!r}")
         if int(num_features) < 1:
             raise ValueError(f"num_features must be >= 1, got {num_features!r}")
+        if self_term_max_rows is not None and (isinstance(self_term_max_rows, bool) or not isinstance(self_term_max_rows, numbers.Integral) or self_term_max_rows < 1):
+            raise ValueError(f"self_term_max_rows must be None or an int >= 1, got {self_term_max_rows!r}")
+        if isinstance(self_term_pairs, bool) or not isinstance(self_term_pairs, numbers.Integral) or self_term_pairs < 2:
+            raise ValueError(f"self_term_pairs must be an int >= 2, got {self_term_pairs!r}")
+        self.self_term_max_rows = None if self_term_max_rows is None else int(self_term_max_rows)
+        self.self_term_pairs = int(self_term_pairs)
+        self._stderr: dict[int, float] = {}
         self.requested_bandwidth = None if bandwidth is None else float(bandwidth)
         self.bandwidth_scale = float(bandwidth_scale)
         self.method = method
@@ -269,6 +284,38 @@ class MMDIndex:
             total += arg.exp_().sum(dtype=torch.float64)
         return total.item()
 
+    def _self_sum(self, x: torch.Tensor, k: int) -> float:
+        """sum_{i,j} k(x_i, x_j) of one partition. Up to ``_SYMMETRIC_MIN_ROWS`` rows one blocked pass; above
+        it only the diagonal blocks and the blocks above them are computed (the kernel matrix is symmetric),
+        half the work. Past ``self_term_max_rows`` rows an unbiased estimate from ``self_term_pairs`` random
+        pairs (``self_term_stderr`` holds its standard error, in self-term units)."""
+        n = x.shape[0]
+        if self.self_term_max_rows is not None and n > self.self_term_max_rows:
+            g = torch.Generator().manual_seed(self.seed + 4 + k)
+            m = self.self_term_pairs
+            i = torch.randint(0, n, (m,), generator=g).to(x.device)
+            j = torch.randint(0, n - 1, (m,), generator=g).to(x.device)
+            j = j + (j >= i).long()  # i != j, uniform over the pairs
+            kv = torch.cat([torch.exp(-0.5 * (x[i[c : c + 65536]] - x[j[c : c + 65536]]).pow(2).sum(-1).double())
+                            for c in range(0, m, 65536)])  # chunks: bounded memory for any m and d
+            # E[k(x_i, x_j)], i != j, estimated without bias; the diagonal is exactly n
+            self._stderr[k] = (kv.std().item() / math.sqrt(m)) * (n - 1) / n
+            return n + n * (n - 1) * kv.mean().item()
+        if n <= _SYMMETRIC_MIN_ROWS:
+            return self._pair_sum(x, x)
+        total = 0.0
+        for s in range(0, n, _SYMMETRIC_BLOCK):
+            a = x[s : s + _SYMMETRIC_BLOCK]
+            total += self._pair_sum(a, a)
+            if s + _SYMMETRIC_BLOCK < n:
+                total += 2.0 * self._pair_sum(a, x[s + _SYMMETRIC_BLOCK :])
+        return total
+
+    @property
+    def self_term_stderr(self) -> list[float]:
+        """Standard error of each partition's self term: 0 where it is exact."""
+        return [self._stderr.get(k, 0.0) for k in range(self.num_partitions)]
+
     def add_partition(self, states: torch.Tensor) -> int:
         """Add a dataset ``[n, d]`` (n >= 1) as a new partition; returns its id."""
         states = _check_states(states, "states", self.dim)
@@ -278,7 +325,7 @@ class MMDIndex:
         if self.mean is None:
             self._fit_first(states)
         x = self._scale(states).contiguous()
-        self._self_sums.append(self._pair_sum(x, x))
+        self._self_sums.append(self._self_sum(x, len(self._self_sums)))
         self._levels.append(None)
         self._insert_rows(self._bounds[-1], x)
         self._bounds.append(self._bounds[-1] + x.shape[0])
@@ -451,7 +498,8 @@ class MMDIndex:
             "config": dict(
                 bandwidth=self.requested_bandwidth, bandwidth_scale=self.bandwidth_scale, method=self.method,
                 num_landmarks=self.num_landmarks, num_features=self.num_features,
-                standardize=self.standardize, seed=self.seed,
+                standardize=self.standardize, seed=self.seed, self_term_max_rows=self.self_term_max_rows,
+                self_term_pairs=self.self_term_pairs,
             ),
             "effective_bandwidth": self.bandwidth,
             "mean": None if self.mean is None else self.mean.cpu(),
@@ -495,7 +543,7 @@ class MMDIndex:
         if states is None:
             new._self_sums = saved
         else:
-            new._self_sums = [new._pair_sum(p, p) for p in parts]
+            new._self_sums = [new._self_sum(p, k) for k, p in enumerate(parts)]
             for k, (a, b) in enumerate(zip(saved, new._self_sums)):
                 if not math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-6):
                     raise ValueError(f"index state: partition {k}'s self term {a!r} does not match its data ({b!r})")
