@@ -43,7 +43,18 @@ def main(dirs: list[Path]) -> str:
     for k, (m, s) in enumerate(ranked, 1):
         lines.append(f"| {k} | {LABELS.get(m, m)} | {s['w10']}/{s['cells']} | {s['w5']}/{s['cells']} | "
                      f"{sum(s['gap']) / len(s['gap']):.3f} | {s['labels']:,.0f} | {s['queries']:,.0f} |")
-    text = "\n".join(lines) + "\n"
+    # per cell: each method's final metric and, in brackets, its labels
+    cells = sorted({(r["task"], r["learner"]) for r in rows})
+    by = {(r["task"], r["learner"], r["method"]): r for r in rows}
+    table = ["| method | " + " | ".join(f"{t}, {ln}" for t, ln in cells) + " |", "|" + "---|" * (len(cells) + 1)]
+    for m, _ in ranked:
+        vals = []
+        for t, ln in cells:
+            r = by.get((t, ln, m))
+            d = 3 if "wheelchair" in t else 0
+            vals.append("–" if r is None else f"{float(r['final_metric']):.{d}f} ({float(r['final_labels']):,.0f})")
+        table.append(f"| {LABELS.get(m, m)} | " + " | ".join(vals) + " |")
+    text = "\n".join(lines) + "\n\nFinal metric per cell (labels):\n\n" + "\n".join(table) + "\n"
     (dirs[0] / "scoreboard.md").write_text(text)
     return text
 
