@@ -24,18 +24,17 @@ from __future__ import annotations
 
 import contextlib
 import math
-import numbers
 from typing import Callable
 
-import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.transforms import Transform
 
+from ._checks import is_integer, is_real
 from .policy import EXPERT, LEARNER_ACTION, MMD
 
-__all__ = ["OracleIntervention", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
+__all__ = ["OracleIntervention", "DryRun", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
            "LABELLED", "LABEL_RULES"]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
@@ -45,7 +44,24 @@ LABELLED = ("mmdil", "labelled")
 LABEL_RULES = ("intervened", "queried")
 
 
-class OracleIntervention(Transform):
+class DryRun:
+    """A module that can run *dry*: within ``dry_run()`` it writes its keys but asks no oracle, counts no
+    label and leaves its state alone. A torchrl ``Collector`` runs its policy once when it is built, to learn
+    the output keys, and that call must not cost an oracle query; ``collect`` enters every such module's
+    ``dry_run()`` around the collector's construction."""
+
+    dry = False
+
+    @contextlib.contextmanager
+    def dry_run(self):
+        self.dry = True
+        try:
+            yield self
+        finally:
+            self.dry = False
+
+
+class OracleIntervention(DryRun, Transform):
     """The alpha/gamma gate of MMD-IL (or DAgger's beta-mixture) as a policy-chain transform.
 
     Args:
@@ -95,7 +111,7 @@ class OracleIntervention(Transform):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
         _check_nonneg("alpha", alpha)
         _check_nonneg("gamma", gamma)
-        if not (_is_number(norm) and norm > 0):
+        if not (is_real(norm) and norm > 0):
             raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
         self.oracle = oracle
         self.alpha, self.gamma, self.norm = float(alpha), float(gamma), float(norm)
@@ -111,19 +127,8 @@ class OracleIntervention(Transform):
             raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
         self.labels = labels
         self.label_budget = label_budget
-        self.dry = False  # see dry_run()
         self.label_sink = None  # a callable (observations, actions) called with each step's new labels
 
-    @contextlib.contextmanager
-    def dry_run(self):
-        """Within this context the transform writes its keys but asks no oracle, counts no label and leaves
-        the mistake rule's state alone: a torchrl ``Collector`` runs its policy once when it is built, to
-        learn the output keys, and that call must not cost an oracle query or a label."""
-        self.dry = True
-        try:
-            yield self
-        finally:
-            self.dry = False
 
     @property
     def label_budget(self) -> int | None:
@@ -131,7 +136,7 @@ class OracleIntervention(Transform):
 
     @label_budget.setter
     def label_budget(self, value: int | None) -> None:
-        if value is not None and (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0):
+        if value is not None and not (is_integer(value) and value >= 0):
             raise ValueError(f"label_budget must be None or an int >= 0, got {value!r}")
         self._label_budget = None if value is None else int(value)
 
@@ -141,7 +146,7 @@ class OracleIntervention(Transform):
 
     @beta.setter
     def beta(self, value: float | None) -> None:
-        if value is not None and not (_is_number(value) and 0.0 <= value <= 1.0):
+        if value is not None and not (is_real(value) and 0.0 <= value <= 1.0):
             raise ValueError(f"beta must be None or in [0, 1], got {value!r}")
         self._beta = None if value is None else float(value)
 
@@ -264,11 +269,6 @@ def _first(mask: torch.Tensor, n: int) -> torch.Tensor:
     return (flat & (flat.cumsum(0) <= n)).reshape(mask.shape)
 
 
-def _is_number(value) -> bool:
-    """A real number, Python or numpy (``numbers.Real``), but not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
 def _check_nonneg(name: str, value) -> None:
-    if not (_is_number(value) and (math.isfinite(value) or value == math.inf) and value >= 0):
+    if not (is_real(value) and (math.isfinite(value) or value == math.inf) and value >= 0):
         raise ValueError(f"{name} must be a number >= 0, got {value!r}")

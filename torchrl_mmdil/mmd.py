@@ -11,10 +11,11 @@ a constant per query with ``nystrom`` landmarks / random Fourier features (``rff
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Sequence
 
 import torch
+
+from ._checks import is_integer, is_real
 
 __all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic"]
 
@@ -57,10 +58,6 @@ def median_heuristic(
     dist = (x[i] - x[j]).norm(dim=-1)
     dist = dist[dist > min_distance]
     return dist.median().item() if dist.numel() else 1.0
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and type(value).__name__ != "bool_"
 
 
 def _check_states(states: torch.Tensor, name: str, dim: int | None) -> torch.Tensor:
@@ -122,9 +119,9 @@ class MMDIndex:
         self_term_max_rows: int | None = None,
         self_term_pairs: int = 1_000_000,
     ) -> None:
-        if bandwidth is not None and not (_is_number(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0):
+        if bandwidth is not None and not (is_real(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0):
             raise ValueError(f"bandwidth must be a positive finite number or None, got {bandwidth!r}")
-        if not (_is_number(bandwidth_scale) and math.isfinite(bandwidth_scale) and bandwidth_scale > 0):
+        if not (is_real(bandwidth_scale) and math.isfinite(bandwidth_scale) and bandwidth_scale > 0):
             raise ValueError(f"bandwidth_scale must be positive, got {bandwidth_scale!r}")
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
@@ -132,9 +129,9 @@ class MMDIndex:
             raise ValueError(f"num_landmarks must be >= 1, got {num_landmarks!r}")
         if int(num_features) < 1:
             raise ValueError(f"num_features must be >= 1, got {num_features!r}")
-        if self_term_max_rows is not None and (isinstance(self_term_max_rows, bool) or not isinstance(self_term_max_rows, numbers.Integral) or self_term_max_rows < 1):
+        if self_term_max_rows is not None and not (is_integer(self_term_max_rows) and self_term_max_rows >= 1):
             raise ValueError(f"self_term_max_rows must be None or an int >= 1, got {self_term_max_rows!r}")
-        if isinstance(self_term_pairs, bool) or not isinstance(self_term_pairs, numbers.Integral) or self_term_pairs < 2:
+        if not (is_integer(self_term_pairs) and self_term_pairs >= 2):
             raise ValueError(f"self_term_pairs must be an int >= 2, got {self_term_pairs!r}")
         self.self_term_max_rows = None if self_term_max_rows is None else int(self_term_max_rows)
         self.self_term_pairs = int(self_term_pairs)

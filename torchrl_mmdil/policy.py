@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Callable, Sequence
 
 import torch
@@ -11,6 +10,7 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
+from ._checks import is_real
 from .mmd import MMDIndex
 
 __all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]
@@ -86,8 +86,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
                              "(one per expert, plus at most one pending partition)")
         if routing not in ROUTINGS:
             raise ValueError(f"routing must be one of {ROUTINGS}, got {routing!r}")
-        if not (isinstance(temperature, numbers.Real) and not isinstance(temperature, bool) and math.isfinite(temperature)
-                and temperature > 0):
+        if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
             raise ValueError(f"temperature must be a positive number, got {temperature!r}")
         self.experts = nn.ModuleList([e if isinstance(e, nn.Module) else _Callable(e) for e in experts])
         self.index = index

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import numbers
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -14,7 +13,8 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, OracleError, check_oracle_answer
+from .._checks import is_integer
+from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OracleError, check_oracle_answer
 from ..policy import _Callable
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
@@ -66,7 +66,7 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
         raise ValueError(f"frames must be >= 1, got {frames!r}")
     if seed is not None:
         env.set_seed(int(seed))
-    gates = [m for m in policy.modules() if hasattr(m, "dry_run")] if isinstance(policy, torch.nn.Module) else []
+    gates = [m for m in policy.modules() if isinstance(m, DryRun)] if isinstance(policy, torch.nn.Module) else []
     with contextlib.ExitStack() as stack:  # the collector's own policy call at construction asks no oracle
         for g in gates:
             stack.enter_context(g.dry_run())
@@ -93,7 +93,7 @@ def counts(batch: TensorDictBase) -> dict:
             "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.batch_size.numel()}
 
 
-class OracleDriver(TensorDictModuleBase):
+class OracleDriver(DryRun, TensorDictModuleBase):
     """The oracle as the acting policy (demonstrations, BC), with a :meth:`dry_run` in which it writes the
     action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
 
@@ -104,15 +104,6 @@ class OracleDriver(TensorDictModuleBase):
         self.action_spec, self.action_key, self.observation_key = action_spec, action_key, observation_key
         self.label_sink = label_sink
         self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
-        self.dry = False
-
-    @contextlib.contextmanager
-    def dry_run(self):
-        self.dry = True
-        try:
-            yield self
-        finally:
-            self.dry = False
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.dry:
@@ -304,8 +295,7 @@ class InteractiveLoop:
         """
         if isinstance(iterations, bool) or int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
-        if label_budget is not None and (isinstance(label_budget, bool) or not isinstance(label_budget, numbers.Integral)
-                                         or label_budget < 1):
+        if label_budget is not None and not (is_integer(label_budget) and label_budget >= 1):
             raise ValueError(f"label_budget must be None or an int >= 1, got {label_budget!r}")
         label_budget = None if label_budget is None else int(label_budget)
         ckpt = None

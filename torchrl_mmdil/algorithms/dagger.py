@@ -10,13 +10,13 @@
 
 from __future__ import annotations
 
-import numbers
 from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictSequential
 
+from .._checks import is_real
 from ..intervention import OracleIntervention
 from ..partition import PartitionedReplayBuffer
 from .common import InteractiveLoop, collect, counts, labelled_pairs, oracle_driver
@@ -33,7 +33,7 @@ def beta_schedule(spec) -> Callable[[int], float]:
         return spec
     if spec is None or spec == "zero":
         return lambda i: 0.0
-    if isinstance(spec, numbers.Real) and not isinstance(spec, bool) and 0.0 <= spec <= 1.0:
+    if is_real(spec) and 0.0 <= spec <= 1.0:
         return lambda i: float(spec) ** i
     raise ValueError(f"beta_schedule must be 'zero', a float in [0, 1] or a callable, got {spec!r}")
 

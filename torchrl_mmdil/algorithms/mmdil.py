@@ -8,13 +8,13 @@ label-efficiency benchmark found best across all its tasks (``benchmarks/label_e
 
 from __future__ import annotations
 
-import numbers
 from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictSequential
 
+from .._checks import is_integer
 from ..intervention import LABEL_RULES, OracleIntervention
 from ..mmd import MMDIndex
 from ..partition import PartitionedReplayBuffer
@@ -84,7 +84,7 @@ class MMDIL(InteractiveLoop):
         if opts["routing"] not in ROUTINGS:
             raise ValueError(f"routing must be one of {ROUTINGS}, got {opts['routing']!r}")
         n_min = opts["min_expert_size"]
-        if isinstance(n_min, bool) or not isinstance(n_min, numbers.Integral) or n_min < 1:
+        if not (is_integer(n_min) and n_min >= 1):
             raise ValueError(f"min_expert_size must be an int >= 1, got {n_min!r}")
         opts["min_expert_size"] = n_min = int(n_min)
         if opts["expert_data"] not in EXPERT_DATA:
