@@ -232,10 +232,15 @@ class OracleIntervention(DryRun, Transform):
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:  # appended to an env: not its place
         raise RuntimeError("OracleIntervention belongs in the policy chain: TensorDictSequential(policy, OracleIntervention(...))")
 
+    @property
+    def mistake_name(self) -> str | None:
+        """The mistake rule's name (None for the norm rule), for reprs and checkpoint fingerprints."""
+        return None if self.mistake is None else getattr(self.mistake, "__name__", type(self.mistake).__name__)
+
     def __repr__(self) -> str:
         mode = f"beta={self.beta}" if self.beta is not None else f"alpha={self.alpha}, gamma={self.gamma}, norm={self.norm}, labels={self.labels!r}"
         if self.mistake is not None:
-            mode = f"alpha={self.alpha}, mistake={getattr(self.mistake, '__name__', type(self.mistake).__name__)}"
+            mode = f"alpha={self.alpha}, mistake={self.mistake_name}"
         return f"{type(self).__name__}({mode})"
 
 

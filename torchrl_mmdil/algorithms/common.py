@@ -39,8 +39,7 @@ class IterationRecord:
     COUNTS = ("iteration", "queries", "labels", "interventions", "steps")
 
     def as_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("iteration", "queries", "labels", "interventions", "steps",
-                                              "cumulative_labels", "num_experts")}
+        return {k: getattr(self, k) for k in (*self.COUNTS, "cumulative_labels", "num_experts")}
 
 
 def as_module(fn: Callable, observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> TensorDictModuleBase:

@@ -147,7 +147,7 @@ class HGDAgger(_Aggregate):
     def _fingerprint(self) -> dict:
         g = self.intervention
         return {**super()._fingerprint(), "gamma": g.gamma, "norm": g.norm,
-                "mistake": None if g.mistake is None else getattr(g.mistake, "__name__", type(g.mistake).__name__)}
+                "mistake": g.mistake_name}
 
     def _iterate(self, i: int, label_budget: int | None):
         return self._gated_iteration(i, label_budget)

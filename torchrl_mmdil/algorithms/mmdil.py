@@ -156,7 +156,7 @@ class MMDIL(InteractiveLoop):
     def _fingerprint(self) -> dict:
         g = self.intervention
         return {**super()._fingerprint(), "alpha": g.alpha, "gamma": g.gamma, "norm": g.norm,
-                "mistake": None if g.mistake is None else getattr(g.mistake, "__name__", type(g.mistake).__name__),
+                "mistake": g.mistake_name,
                 "variant": self.variant, **self.options, "temperature": self.temperature,
                 "index": self.buffer.index.state_dict()["config"]}
 
