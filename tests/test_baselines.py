@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from conftest import make_point_env, point_oracle
-from torchrl_mmdil import (BC, INTERVENED, LABELLED, MMD, MMDIL, QUERIED, DAgger, DecisionTreeLearner, HGDAgger,
+from torchrl_mmdil import (BC, DAggerMixture, INTERVENED, LABELLED, MMD, MMDIL, QUERIED, DAgger, DecisionTreeLearner, HGDAgger,
                            OracleIntervention)
 
 
@@ -100,7 +100,7 @@ def test_gate_budget_hand_worked_and_oracle_not_asked_when_spent():
     assert oracle.rows == 0 and not out[QUERIED].any() and torch.equal(out["action"], learner)
     # DAgger labels every query, so it asks for no more answers than it may keep
     oracle = CountingOracle()
-    dagger = OracleIntervention.dagger(oracle, label_budget=3)
+    dagger = DAggerMixture(oracle, label_budget=3)
     out = dagger(td())
     assert oracle.rows == 3 and out[LABELLED].tolist() == [True, True, True, False]
 
@@ -151,6 +151,7 @@ def test_numpy_scalars_are_numbers_everywhere():
     dagger = DAgger(make_point_env(), point_oracle, tree(), frames_per_iteration=20, beta_schedule=np.float32(0.5),
                     progress=False)
     assert len(dagger.train(1)) == 2
-    OracleIntervention(point_oracle, alpha=np.int64(0), gamma=np.float16(0.5), norm=np.int32(2), beta=np.float32(0.3))
+    OracleIntervention(point_oracle, alpha=np.int64(0), gamma=np.float16(0.5), norm=np.int32(2))
+    assert DAggerMixture(point_oracle, schedule=np.float32(0.3)).beta == pytest.approx(0.3)
     with pytest.raises(ValueError, match="alpha"):
         OracleIntervention(point_oracle, alpha=np.bool_(True))

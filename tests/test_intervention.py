@@ -9,7 +9,8 @@ from torchrl.envs import SerialEnv
 
 from conftest import make_point_env, point_oracle
 from torchrl_mmdil import (EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED,
-                           DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention)
+                           BetaSchedule, DAggerMixture, DecisionTreeLearner, MMDIndex, MMDMixturePolicy,
+                           OracleIntervention)
 
 
 class CountingOracle:
@@ -61,16 +62,49 @@ def test_oracle_called_only_on_queried_rows():
     assert oracle.rows == 2
 
 
-def test_dagger_mode_labels_everything_and_mixes_with_beta():
+def test_dagger_mixture_labels_everything_and_mixes_with_beta():
     td, learner = hand_batch()
-    out = OracleIntervention.dagger(ones, beta=0.0)(td)
+    out = DAggerMixture(ones, schedule="zero")(td)
     assert out[QUERIED].all() and out[LABELLED].all() and not out[INTERVENED].any()
     assert torch.equal(out["action"], learner)
     td, _ = hand_batch()
-    assert OracleIntervention.dagger(ones, beta=1.0)(td)["action"].eq(1).all()
+    assert DAggerMixture(ones, schedule=lambda i: 1.0)(td)["action"].eq(1).all()
     big = TensorDict(observation=torch.zeros(4000, 2), action=torch.zeros(4000, 2), batch_size=[4000])
-    frac = OracleIntervention.dagger(ones, beta=0.3, generator=torch.Generator().manual_seed(0))(big)[INTERVENED]
+    frac = DAggerMixture(ones, schedule=lambda i: 0.3, generator=torch.Generator().manual_seed(0))(big)[INTERVENED]
     assert abs(frac.float().mean().item() - 0.3) < 0.03
+
+
+def test_beta_schedule_steps_like_torchrl_annealing():
+    # p**i from iteration 1, advanced by step(); state_dict restores it; a bad callable is caught at use
+    mix = DAggerMixture(ones, schedule=0.5)
+    seen = []
+    for _ in range(3):
+        seen.append(mix.beta)
+        mix.step()
+    assert seen == [0.5, 0.25, 0.125] and mix.schedule.iteration == 4
+    s = BetaSchedule(0.5)
+    s.load_state_dict(mix.schedule.state_dict())
+    assert s.value == 0.5 ** 4
+    with pytest.raises(ValueError, match="beta_schedule returned"):
+        BetaSchedule(lambda i: 2.0).value
+    with pytest.raises(ValueError, match="beta_schedule"):
+        DAggerMixture(ones, schedule=1.5)
+
+
+def test_gates_declare_the_keys_they_read_and_write():
+    written = {"action", LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, EXPERT, MMD}
+    gate = OracleIntervention(ones, alpha=0.3, gamma=0.1)
+    assert set(gate.in_keys) == {"observation", "action", MMD} and set(gate.out_keys) == written
+    assert set(OracleIntervention(ones, alpha=0.0).in_keys) == {"observation", "action"}  # alpha = 0: no MMD read
+    mix = DAggerMixture(ones, observation_key="obs", action_key=("agent", "act"))
+    assert set(mix.in_keys) == {"obs", ("agent", "act")} and ("agent", "act") in mix.out_keys
+    # the chain sees them: its out_keys are the union, and running it writes exactly what was declared
+    policy = TensorDictModule(lambda o: torch.zeros(o.shape[0], 2), in_keys=["observation"], out_keys=["action"])
+    chain = TensorDictSequential(policy, gate)
+    assert written <= set(chain.out_keys)
+    td, _ = hand_batch()
+    out = gate(td)
+    assert written <= set(out.keys(True, True))
 
 
 def test_custom_mistake_rule_replaces_the_norm():
@@ -92,13 +126,12 @@ def test_custom_mistake_rule_replaces_the_norm():
         OracleIntervention(ones, mistake=lambda td, a_star, a: a[:2, 0] > 0)(td)  # wrong shape
     with pytest.raises(ValueError, match="mistake"):
         OracleIntervention(ones, mistake="collision")
-    with pytest.raises(ValueError, match="mistake"):
+    with pytest.raises(TypeError):  # beta is DAggerMixture's, not a mode of the MMD-IL gate
         OracleIntervention(ones, beta=0.5, mistake=low_first)
 
 
 @pytest.mark.parametrize("kwargs,name", [({"alpha": -0.1}, "alpha"), ({"gamma": -1}, "gamma"),
-                                         ({"alpha": float("nan")}, "alpha"), ({"norm": 0}, "norm"),
-                                         ({"beta": 1.5}, "beta")])
+                                         ({"alpha": float("nan")}, "alpha"), ({"norm": 0}, "norm")])
 def test_invalid_parameters(kwargs, name):
     with pytest.raises(ValueError, match=name):
         OracleIntervention(ones, **kwargs)

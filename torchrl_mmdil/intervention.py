@@ -10,8 +10,12 @@ The MMD-IL rule (Kim & Pineau 2013, Algorithm 1), for every state s of the batch
 even when the learner was within gamma); what is executed still follows the gamma rule, so safety is the
 same. ``label_budget`` caps the labels this transform may still hand out.
 
-DAgger's labelling is the same transform with ``beta`` set: every step is queried and labelled, and the
-executed action is the oracle's with probability beta (per step), the learner's otherwise.
+DAgger's labelling is its own transform, :class:`DAggerMixture`: every step is queried and labelled, and
+the executed action is the oracle's with probability beta (per step), the learner's otherwise; beta follows a
+:class:`BetaSchedule` advanced with ``step()`` (as torchrl's exploration modules anneal with ``step()``).
+Both gates share one base, :class:`OracleGate`: it asks the oracle on the queried rows, checks its answers,
+spends the label budget, streams labels to a sink and writes the keys below, which it declares in
+``in_keys`` / ``out_keys``.
 
 Where it sits: after the policy, ``TensorDictSequential(policy, OracleIntervention(...))``, passed to a
 torchrl collector as its policy. The oracle therefore runs where the policy runs: in the collector's
@@ -32,9 +36,10 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.transforms import Transform
 
 from ._checks import is_integer, is_real
+from .modules import as_module, callable_name, tensor_function
 from .policy import EXPERT, LEARNER_ACTION, MMD
 
-__all__ = ["OracleIntervention", "DryRun", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
+__all__ = ["OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "beta_schedule", "DryRun", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
            "LABELLED", "LABEL_RULES"]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
@@ -61,74 +66,40 @@ class DryRun:
             self.dry = False
 
 
-class OracleIntervention(DryRun, Transform):
-    """The alpha/gamma gate of MMD-IL (or DAgger's beta-mixture) as a policy-chain transform.
+_WRITTEN = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, EXPERT, MMD]
 
-    Args:
-        oracle: a callable ``observation [N, d] -> action [N, k]``, or a TensorDictModule writing
-            ``action_key``, which receives the queried rows of the batch whole (so a privileged oracle can
-            read other keys than the observation). It is only called on the queried rows.
-        alpha: query threshold on ``("mmdil", "mmd")`` (written by ``MMDMixturePolicy``); 0 queries every
-            step and then needs no MMD key.
-        gamma: mistake threshold on ``||a* - a_learn||_norm``.
-        norm: the order p of the mistake norm (1 as in the paper; 2, ``math.inf``, ...).
-        beta: ``None`` for MMD-IL. A number in [0, 1] switches to DAgger: query and label every step,
-            execute the oracle's action with probability beta. Can be changed between iterations.
-        generator: the ``torch.Generator`` of the beta coin flips (seed it for reproducible runs).
-        mistake: ``None`` for the norm rule above. Otherwise a callable ``(tensordict, oracle_action,
-            learner_action) -> bool [*B]`` that replaces ``||a* - a|| > gamma`` as the definition of a mistake
-            (e.g. "this action makes a collision imminent", as in the paper's navigation test runs); it sees
-            the whole batch, and its answer is only used where the oracle was queried.
-        labels: ``"intervened"`` (Algorithm 1: the take-over pairs) or ``"queried"`` (every answer of the
-            oracle). DAgger mode (``beta``) always labels every queried step.
-        label_budget: ``None`` (no cap) or the number of labels still allowed; decremented as labels are
-            handed out. Once it is 0 the oracle is not asked any more (the learner drives). At the step that
-            spends it, the labelled rows past the budget (in batch order) are neither labelled nor executed;
-            where every queried row is labelled (DAgger, ``labels="queried"``) the oracle is not even asked
-            for them.
 
-    Keys written (docs/algorithm.md): the executed action under ``action_key``; ``("mmdil","learner_action")``,
-    ``("mmdil","oracle_action")`` (NaN where not queried), ``("mmdil","queried")``,
-    ``("mmdil","intervened")`` (the oracle's action was executed), ``("mmdil","labelled")`` (the pair
-    goes to the dataset: == intervened for MMD-IL, == queried for DAgger), and, when the policy is not an
-    ``MMDMixturePolicy``, ``("mmdil","expert")`` = 0 and ``("mmdil","mmd")`` = NaN.
+class OracleGate(DryRun, Transform):
+    """What every oracle gate shares (subclasses say which rows are queried, intervened and labelled).
 
-    Example:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> gate = OracleIntervention(lambda obs: torch.ones(obs.shape[0], 1), alpha=0.0, gamma=0.5)
-        >>> td = TensorDict(observation=torch.zeros(2, 3), action=torch.tensor([[0.9], [0.0]]), batch_size=[2])
-        >>> gate(td)["action"].squeeze(-1).tolist(), td["mmdil", "intervened"].tolist()
-        ([0.8999999761581421, 1.0], [False, True])
+    The oracle becomes a TensorDictModule once, here: a callable ``observation [N, d] -> action [N, k]`` is
+    wrapped to read ``observation_key``; a TensorDictModule writing ``action_key`` is used as is and receives
+    the queried rows of the batch whole (so a privileged oracle can read other keys than the observation).
+    It is only called on the queried rows, and its answer is checked (:func:`check_oracle_answer`).
+
+    Keys read (``in_keys``): ``observation_key`` and ``action_key`` (the learner's proposal), plus those the
+    subclass needs. Keys written (``out_keys``): the executed action under ``action_key``;
+    ``("mmdil","learner_action")``, ``("mmdil","oracle_action")`` (NaN where not queried),
+    ``("mmdil","queried")``, ``("mmdil","intervened")`` (the oracle's action was executed),
+    ``("mmdil","labelled")`` (the pair goes to the dataset), and, when no ``MMDMixturePolicy`` wrote them
+    before, ``("mmdil","expert")`` = 0 and ``("mmdil","mmd")`` = NaN.
+
+    ``label_budget``: ``None`` (no cap) or the number of labels still allowed; decremented as labels are
+    handed out. Once it is 0 the oracle is not asked any more (the learner drives). At the step that spends
+    it, the labelled rows past the budget (in batch order) are neither labelled nor executed; where every
+    queried row is labelled the oracle is not even asked for them. ``label_sink``: ``None`` or a callable
+    ``(observations, actions)`` called with each step's new labels before the step goes on.
     """
 
-    def __init__(self, oracle: Callable, alpha: float = 0.0, gamma: float = 0.0, norm: float = 1,
-                 beta: float | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", generator: torch.Generator | None = None,
-                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None) -> None:
-        super().__init__(in_keys=[], out_keys=[])
-        if oracle is None or not callable(oracle):
-            raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
-        _check_nonneg("alpha", alpha)
-        _check_nonneg("gamma", gamma)
-        if not (is_real(norm) and norm > 0):
-            raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
-        self.oracle = oracle
-        self.alpha, self.gamma, self.norm = float(alpha), float(gamma), float(norm)
-        self.beta = beta
+    def __init__(self, oracle, observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+                 label_budget: int | None = None, extra_in_keys: tuple = ()) -> None:
+        super().__init__(in_keys=[observation_key, action_key, *extra_in_keys], out_keys=[action_key, *_WRITTEN])
+        self.oracle_name = callable_name(oracle)
+        self.oracle = as_module(oracle, observation_key, action_key, name="oracle")
+        self._oracle_reads_obs_only = not isinstance(oracle, TensorDictModuleBase)
         self.observation_key, self.action_key = observation_key, action_key
-        self.generator = generator
-        if mistake is not None and not callable(mistake):
-            raise ValueError(f"mistake must be None or a callable (tensordict, oracle_action, learner_action) -> mask, got {mistake!r}")
-        if mistake is not None and beta is not None:
-            raise ValueError("mistake and beta exclude each other: DAgger (beta) executes a coin flip, not a mistake rule")
-        self.mistake = mistake
-        if labels not in LABEL_RULES:
-            raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
-        self.labels = labels
         self.label_budget = label_budget
-        self.label_sink = None  # a callable (observations, actions) called with each step's new labels
-
+        self.label_sink = None
 
     @property
     def label_budget(self) -> int | None:
@@ -140,74 +111,47 @@ class OracleIntervention(DryRun, Transform):
             raise ValueError(f"label_budget must be None or an int >= 0, got {value!r}")
         self._label_budget = None if value is None else int(value)
 
-    @property
-    def beta(self) -> float | None:
-        return self._beta
+    # ------------------------------------------------------------------ what a gate defines
+    _labels_every_query = False  # every oracle answer becomes a label (DAgger, labels="queried")
 
-    @beta.setter
-    def beta(self, value: float | None) -> None:
-        if value is not None and not (is_real(value) and 0.0 <= value <= 1.0):
-            raise ValueError(f"beta must be None or in [0, 1], got {value!r}")
-        self._beta = None if value is None else float(value)
+    def _queried(self, tensordict: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        raise NotImplementedError
 
-    @classmethod
-    def dagger(cls, oracle: Callable, beta: float = 0.0, **kwargs) -> "OracleIntervention":
-        """DAgger's labelling: every step queried and labelled, oracle executed with probability beta."""
-        return cls(oracle, alpha=0.0, beta=beta, **kwargs)
+    def _decide(self, tensordict, queried, oracle_action, learner) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(intervened, labelled)`` masks of the batch."""
+        raise NotImplementedError
 
+    # ------------------------------------------------------------------ the shared step
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
         if self.label_budget == 0 or self.dry:  # spent (or a dry run): the oracle is not asked
             return torch.zeros(batch, dtype=torch.bool, device=device)
-        if self.beta is not None or self.alpha == 0.0:
-            queried = torch.ones(batch, dtype=torch.bool, device=device)
-        else:
-            mmd = td.get(MMD, None)
-            if mmd is None:
-                raise KeyError(f"alpha={self.alpha} > 0 needs {MMD} from an MMDMixturePolicy placed before the transform")
-            queried = mmd > self.alpha
+        queried = self._queried(td, batch, device)
         if self.label_budget is not None and self._labels_every_query:
             queried = _first(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
         return queried
 
-    @property
-    def _labels_every_query(self) -> bool:
-        return self.beta is not None or self.labels == "queried"
+    def _ask(self, tensordict: TensorDictBase, queried: torch.Tensor, learner: torch.Tensor) -> torch.Tensor:
+        """The oracle's actions at the queried rows (NaN elsewhere)."""
+        oracle_action = torch.full_like(learner, float("nan"))
+        rows = queried.reshape(-1).nonzero().squeeze(-1)
+        if rows.numel():
+            if self._oracle_reads_obs_only:  # a wrapped callable: called on the tensor, its answer checked below
+                obs = tensordict.get(self.observation_key)
+                a_star = tensor_function(self.oracle, self.observation_key, self.action_key)(obs.reshape(-1, obs.shape[-1])[rows])
+            else:
+                sub = tensordict.reshape(-1)[rows].exclude(self.action_key, "mmdil")
+                a_star = self.oracle(sub).get(self.action_key)
+            a_star = check_oracle_answer(self.oracle_name, a_star, (rows.numel(), learner.shape[-1]), learner.dtype)
+            oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.device)
+        return oracle_action
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.observation_key)
         learner = tensordict.get(self.action_key)
-        batch = obs.shape[:-1]
-        device = obs.device
+        batch, device = obs.shape[:-1], obs.device
         queried = self._query_mask(tensordict, batch, device)
-        oracle_action = torch.full_like(learner, float("nan"))
-        flat_q = queried.reshape(-1)
-        rows = flat_q.nonzero().squeeze(-1)
-        if rows.numel():
-            if isinstance(self.oracle, TensorDictModuleBase):
-                # a module oracle sees the queried rows whole, so it can read privileged keys (true poses)
-                sub = tensordict.reshape(-1)[rows].exclude(self.action_key, ("mmdil",))
-                a_star = self.oracle(sub).get(self.action_key)
-            else:
-                a_star = self.oracle(obs.reshape(-1, obs.shape[-1])[rows])
-            a_star = check_oracle_answer(self.oracle, a_star, (rows.numel(), learner.shape[-1]), learner.dtype)
-            oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(device)
-        if self.beta is None:
-            if self.dry:
-                wrong = torch.zeros(batch, dtype=torch.bool, device=device)
-            elif self.mistake is None:
-                err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
-                wrong = err > self.gamma  # NaN (not queried) compares False
-            else:
-                wrong = torch.as_tensor(self.mistake(tensordict, oracle_action, learner), device=device)
-                if wrong.shape != batch:
-                    raise ValueError(f"mistake must return a mask of shape {tuple(batch)}, got {tuple(wrong.shape)}")
-                wrong = wrong.bool()
-            intervened = queried & wrong
-            labelled = queried if self.labels == "queried" else intervened
-        else:
-            coin = torch.rand(batch, generator=self.generator, device="cpu" if self.generator is None else self.generator.device)
-            intervened = queried & (coin.to(device) < self.beta)
-            labelled = queried
+        oracle_action = self._ask(tensordict, queried, learner)
+        intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
         if self.label_budget is not None:
             kept = _first(labelled, self.label_budget)
             intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
@@ -229,19 +173,201 @@ class OracleIntervention(DryRun, Transform):
             tensordict.set(MMD, torch.full(batch, float("nan"), device=device))
         return tensordict
 
+    def _misplaced(self):
+        return RuntimeError(f"{type(self).__name__} belongs in the policy chain: "
+                            f"TensorDictSequential(policy, {type(self).__name__}(...)), not appended to an env")
+
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:  # appended to an env: not its place
-        raise RuntimeError("OracleIntervention belongs in the policy chain: TensorDictSequential(policy, OracleIntervention(...))")
+        raise self._misplaced()
+
+    def transform_output_spec(self, output_spec):  # the first thing an env asks of its transforms
+        raise self._misplaced()
+
+
+class OracleIntervention(OracleGate):
+    """The alpha/gamma gate of MMD-IL as a policy-chain transform (see :class:`OracleGate` for the oracle,
+    the keys, ``label_budget`` and ``label_sink``).
+
+    Args:
+        oracle: a callable ``observation [N, d] -> action [N, k]``, or a TensorDictModule writing
+            ``action_key`` (it receives the queried rows whole).
+        alpha: query threshold on ``("mmdil", "mmd")`` (written by ``MMDMixturePolicy``); 0 queries every
+            step and then needs no MMD key (it is then not in ``in_keys``).
+        gamma: mistake threshold on ``||a* - a_learn||_norm``.
+        norm: the order p of the mistake norm (1 as in the paper; 2, ``math.inf``, ...).
+        mistake: ``None`` for the norm rule above. Otherwise a callable ``(tensordict, oracle_action,
+            learner_action) -> bool [*B]`` that replaces ``||a* - a|| > gamma`` as the definition of a mistake
+            (e.g. "this action makes a collision imminent", as in the paper's navigation test runs); it sees
+            the whole batch, and its answer is only used where the oracle was queried.
+        labels: ``"intervened"`` (Algorithm 1: the take-over pairs) or ``"queried"`` (every answer of the
+            oracle; what is executed still follows the gamma rule).
+        label_budget: see :class:`OracleGate`.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> gate = OracleIntervention(lambda obs: torch.ones(obs.shape[0], 1), alpha=0.0, gamma=0.5)
+        >>> td = TensorDict(observation=torch.zeros(2, 3), action=torch.tensor([[0.9], [0.0]]), batch_size=[2])
+        >>> gate(td)["action"].squeeze(-1).tolist(), td["mmdil", "intervened"].tolist()
+        ([0.8999999761581421, 1.0], [False, True])
+    """
+
+    def __init__(self, oracle: Callable, alpha: float = 0.0, gamma: float = 0.0, norm: float = 1,
+                 observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None) -> None:
+        _check_nonneg("alpha", alpha)
+        _check_nonneg("gamma", gamma)
+        if not (is_real(norm) and norm > 0):
+            raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
+        if mistake is not None and not callable(mistake):
+            raise ValueError(f"mistake must be None or a callable (tensordict, oracle_action, learner_action) -> mask, got {mistake!r}")
+        if labels not in LABEL_RULES:
+            raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
+        super().__init__(oracle, observation_key, action_key, label_budget, extra_in_keys=(MMD,) if alpha > 0 else ())
+        self.alpha, self.gamma, self.norm = float(alpha), float(gamma), float(norm)
+        self.mistake = mistake
+        self.labels = labels
+
+    @property
+    def _labels_every_query(self) -> bool:
+        return self.labels == "queried"
+
+    def _queried(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        if self.alpha == 0.0:
+            return torch.ones(batch, dtype=torch.bool, device=device)
+        mmd = td.get(MMD, None)
+        if mmd is None:
+            raise KeyError(f"alpha={self.alpha} > 0 needs {MMD} from an MMDMixturePolicy placed before the transform")
+        return mmd > self.alpha
+
+    def _decide(self, tensordict, queried, oracle_action, learner):
+        batch = queried.shape
+        if self.dry:
+            wrong = torch.zeros(batch, dtype=torch.bool, device=queried.device)
+        elif self.mistake is None:
+            err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
+            wrong = err > self.gamma  # NaN (not queried) compares False
+        else:
+            wrong = torch.as_tensor(self.mistake(tensordict, oracle_action, learner), device=queried.device)
+            if wrong.shape != batch:
+                raise ValueError(f"mistake must return a mask of shape {tuple(batch)}, got {tuple(wrong.shape)}")
+            wrong = wrong.bool()
+        intervened = queried & wrong
+        return intervened, (queried if self.labels == "queried" else intervened)
 
     @property
     def mistake_name(self) -> str | None:
         """The mistake rule's name (None for the norm rule), for reprs and checkpoint fingerprints."""
-        return None if self.mistake is None else getattr(self.mistake, "__name__", type(self.mistake).__name__)
+        return None if self.mistake is None else callable_name(self.mistake)
 
     def __repr__(self) -> str:
-        mode = f"beta={self.beta}" if self.beta is not None else f"alpha={self.alpha}, gamma={self.gamma}, norm={self.norm}, labels={self.labels!r}"
-        if self.mistake is not None:
-            mode = f"alpha={self.alpha}, mistake={self.mistake_name}"
-        return f"{type(self).__name__}({mode})"
+        rule = f"gamma={self.gamma}, norm={self.norm}" if self.mistake is None else f"mistake={self.mistake_name}"
+        return f"{type(self).__name__}(alpha={self.alpha}, {rule}, labels={self.labels!r}, oracle={self.oracle_name})"
+
+
+def beta_schedule(spec) -> Callable[[int], float]:
+    """beta_i for iteration i >= 1 (beta_0 = 1 is the demonstration) as a function of i.
+
+    ``"zero"`` (default): beta_i = 0; a float p in [0, 1]: beta_i = p**i; a callable i -> beta is used as is.
+    """
+    if isinstance(spec, BetaSchedule):
+        return spec.fn
+    if callable(spec):
+        return spec
+    if spec is None or spec == "zero":
+        return lambda i: 0.0
+    if is_real(spec) and 0.0 <= spec <= 1.0:
+        return lambda i: float(spec) ** i
+    raise ValueError(f"beta_schedule must be 'zero', a float in [0, 1] or a callable, got {spec!r}")
+
+
+class BetaSchedule:
+    """DAgger's beta over iterations, advanced with :meth:`step` (one call per iteration).
+
+    ``spec`` as in :func:`beta_schedule`; ``iteration`` is the iteration whose beta :attr:`value` gives
+    (1 at the start: beta_0 = 1 is the demonstration itself).
+
+    Example:
+        >>> s = BetaSchedule(0.5)
+        >>> s.value, s.step().value, s.step().value
+        (0.5, 0.25, 0.125)
+    """
+
+    def __init__(self, spec="zero", iteration: int = 1) -> None:
+        self.fn = beta_schedule(spec)
+        self.name = spec if isinstance(spec, (str, int, float, type(None))) else callable_name(spec)
+        if not (is_integer(iteration) and iteration >= 1):
+            raise ValueError(f"iteration must be an int >= 1, got {iteration!r}")
+        self.iteration = int(iteration)
+
+    @property
+    def value(self) -> float:
+        beta = self.fn(self.iteration)
+        if not (is_real(beta) and 0.0 <= beta <= 1.0):
+            raise ValueError(f"beta_schedule returned {beta!r} for iteration {self.iteration}; expected a number in [0, 1]")
+        return float(beta)
+
+    def step(self, iterations: int = 1) -> "BetaSchedule":
+        self.iteration += int(iterations)
+        return self
+
+    def state_dict(self) -> dict:
+        return {"iteration": self.iteration}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.iteration = int(state["iteration"])
+
+    def __repr__(self) -> str:
+        return f"BetaSchedule({self.name!r}, iteration={self.iteration})"
+
+
+class DAggerMixture(OracleGate):
+    """DAgger's labelling (Ross et al. 2011) as a policy-chain transform: every step is queried and labelled
+    (within ``label_budget``), and the executed action is the oracle's with probability beta per step,
+    the learner's otherwise (see :class:`OracleGate` for the oracle and the keys).
+
+    Args:
+        oracle: as for :class:`OracleIntervention`.
+        schedule: a :class:`BetaSchedule`, or its spec (``"zero"``, a float p for p**i, a callable i -> beta).
+            :meth:`step` advances it (the DAgger loop calls it once per iteration).
+        generator: the ``torch.Generator`` of the coin flips (seed it for reproducible runs).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> mix = DAggerMixture(lambda obs: torch.ones(obs.shape[0], 1), schedule=lambda i: 1.0)
+        >>> td = mix(TensorDict(observation=torch.zeros(2, 3), action=torch.zeros(2, 1), batch_size=[2]))
+        >>> td["action"].squeeze(-1).tolist(), td["mmdil", "labelled"].tolist()
+        ([1.0, 1.0], [True, True])
+    """
+
+    _labels_every_query = True
+
+    def __init__(self, oracle: Callable, schedule="zero", observation_key: NestedKey = "observation",
+                 action_key: NestedKey = "action", generator: torch.Generator | None = None,
+                 label_budget: int | None = None) -> None:
+        super().__init__(oracle, observation_key, action_key, label_budget)
+        self.schedule = schedule if isinstance(schedule, BetaSchedule) else BetaSchedule(schedule)
+        self.generator = generator
+
+    @property
+    def beta(self) -> float:
+        return self.schedule.value
+
+    def step(self, iterations: int = 1) -> None:
+        """Advance beta to the next iteration's."""
+        self.schedule.step(iterations)
+
+    def _queried(self, td, batch, device):
+        return torch.ones(batch, dtype=torch.bool, device=device)
+
+    def _decide(self, tensordict, queried, oracle_action, learner):
+        gen_device = "cpu" if self.generator is None else self.generator.device
+        coin = torch.rand(queried.shape, generator=self.generator, device=gen_device)
+        return queried & (coin.to(queried.device) < self.beta), queried
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.schedule!r}, oracle={self.oracle_name})"
 
 
 class OracleError(ValueError):
@@ -251,8 +377,8 @@ class OracleError(ValueError):
 def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> torch.Tensor:
     """The oracle's answer for ``shape[0]`` queried states as a tensor of exactly ``shape``: no broadcasting
     of a scalar, an unbatched ``[k]`` or a ``[n, 1]`` answer, finite, castable to ``dtype``; otherwise an
-    :class:`OracleError` naming the oracle and what it returned."""
-    name = getattr(oracle, "__name__", type(oracle).__name__)
+    :class:`OracleError` naming the oracle (or the name given) and what it returned."""
+    name = oracle if isinstance(oracle, str) else callable_name(oracle)
     try:
         answer = torch.as_tensor(answer)
     except (TypeError, ValueError, RuntimeError) as e:

@@ -6,27 +6,19 @@ import math
 from typing import Callable, Sequence
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from ._checks import is_real
 from .mmd import MMDIndex
+from .modules import as_module, tensor_function
 
 __all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]
 
 LEARNER_ACTION = ("mmdil", "learner_action")
 EXPERT = ("mmdil", "expert")
 MMD = ("mmdil", "mmd")
-
-
-def call_on_observation(fn, observation: torch.Tensor, observation_key: NestedKey, action_key: NestedKey) -> torch.Tensor:
-    """Run a TensorDictModule (reading ``observation_key``, writing ``action_key``) or a plain callable
-    ``observation -> action`` on a batch of observations ``[N, d]``."""
-    if isinstance(fn, TensorDictModuleBase):
-        td = TensorDict({observation_key: observation}, batch_size=observation.shape[:1], device=observation.device)
-        return fn(td)[action_key]
-    return torch.as_tensor(fn(observation), device=observation.device)
 
 
 ROUTINGS = ("min", "calibrated", "soft")
@@ -88,7 +80,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
             raise ValueError(f"routing must be one of {ROUTINGS}, got {routing!r}")
         if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
             raise ValueError(f"temperature must be a positive number, got {temperature!r}")
-        self.experts = nn.ModuleList([e if isinstance(e, nn.Module) else _Callable(e) for e in experts])
+        self.experts = nn.ModuleList([as_module(e, observation_key, action_key, name="expert") for e in experts])
         self.index = index
         self.routing, self.temperature = routing, float(temperature)
         self.observation_key, self.action_key = observation_key, action_key
@@ -103,14 +95,14 @@ class MMDMixturePolicy(TensorDictModuleBase):
         """Append the expert trained for the index's newest partition."""
         if self.index.num_partitions != len(self.experts) + 1:
             raise ValueError(f"add the expert's partition to the index first ({self.index.num_partitions} partitions, {len(self.experts)} experts)")
-        self.experts.append(expert if isinstance(expert, nn.Module) else _Callable(expert))
+        self.experts.append(as_module(expert, self.observation_key, self.action_key, name="expert"))
 
     def scores(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(routing scores [N, K_experts], familiarity min_k MMD(s, D_k) [N])`` for ``[N, d]`` states."""
         mmd = self.index(observation)
         familiarity = mmd.min(-1).values
         scores = mmd[:, : self.num_experts]
-        if self.routing != "min":
+        if self.routing != "min" and self.num_experts > 1:  # one expert: nothing to compare
             scores = scores - self.index.self_levels[: self.num_experts].to(scores)
         return scores, familiarity
 
@@ -124,20 +116,23 @@ class MMDMixturePolicy(TensorDictModuleBase):
         batch = observation.shape[:-1]
         flat = observation.reshape(-1, observation.shape[-1])
         scores, familiarity = self.scores(flat)
+        if self.num_experts == 1:  # one expert: every row is its (any routing gives weight 1 to it)
+            action = self._run(0, flat)
+            return (action.reshape(*batch, action.shape[-1]), torch.zeros(batch, dtype=torch.long, device=flat.device),
+                    familiarity.reshape(batch))
         k = scores.argmin(-1)
         if self.routing == "soft":
             weights = torch.softmax(-scores.double() / self.temperature, -1)
             weights = torch.where(weights >= 1e-4, weights, 0.0)
             weights = weights / weights.sum(-1, keepdim=True)
+            active = (weights > 0).any(0).nonzero().squeeze(-1).tolist()
         else:
             weights = None
+            active = k.unique().tolist()
         action = None
-        for e, expert in enumerate(self.experts):  # a loop over experts, each run once on its own rows
-            mask = (k == e) if weights is None else (weights[:, e] > 0)
-            rows = mask.nonzero().squeeze(-1)
-            if rows.numel() == 0:
-                continue
-            a = call_on_observation(expert, flat[rows], self.observation_key, self.action_key)
+        for e in active:  # only the experts some row is routed to, each run once on its own rows
+            rows = ((k == e) if weights is None else (weights[:, e] > 0)).nonzero().squeeze(-1)
+            a = self._run(e, flat[rows])
             if action is None:
                 action = a.new_full((flat.shape[0], a.shape[-1]), float("nan") if weights is None else 0.0)
             if weights is None:
@@ -145,8 +140,12 @@ class MMDMixturePolicy(TensorDictModuleBase):
             else:
                 action[rows] += (weights[rows, e, None] * a.double()).to(action.dtype)
         if action is None:  # empty batch: ask expert 0 for the action width
-            action = call_on_observation(self.experts[0], flat[:0], self.observation_key, self.action_key)
+            action = self._run(0, flat[:0])
         return action.reshape(*batch, action.shape[-1]), k.reshape(batch), familiarity.reshape(batch)
+
+    def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
+        out = tensor_function(self.experts[e], self.observation_key, self.action_key)(observation)
+        return torch.as_tensor(out, device=observation.device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
@@ -160,12 +159,3 @@ class MMDMixturePolicy(TensorDictModuleBase):
         """The mixture of the first ``k`` experts (the policy as it was after they were trained)."""
         return MMDMixturePolicy(list(self.experts[:k]), self.index.prefix(k), self.observation_key, self.action_key,
                                 self.routing, self.temperature)
-
-
-class _Callable(nn.Module):
-    def __init__(self, fn: Callable) -> None:
-        super().__init__()
-        self.fn = fn
-
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.fn(observation)

@@ -87,7 +87,8 @@ def run_method(method: str, env, oracle: Callable, learner, iterations: int, fra
                "max_depth": getattr(learner, "max_depth", None), "seed": seed, **r.as_dict(),
                "cumulative_queries": queries, "test_reward_mean": float("nan"), "test_reward_std": float("nan")}
         if test_env is not None and (r.iteration % int(test_every) == 0 or r is records[-1]):
-            ret = evaluate(r.policy, test_env, test_episodes, test_max_steps or frames_per_iteration, seed=test_seed)
+            ret = evaluate(r.policy, test_env, test_episodes, test_max_steps or frames_per_iteration, seed=test_seed,
+                           seeding="set_seed")  # the committed results' protocol
             row["test_reward_mean"], row["test_reward_std"] = ret.mean().item(), ret.std(correction=0).item()
         rows.append(row)
         if logger is not None:

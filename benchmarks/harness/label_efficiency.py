@@ -71,7 +71,8 @@ def _test(task: Task, policy) -> dict:
                                       task.test_max_steps, _CTX["test_seed"], mistake=task.mistake)
         return {"metric": metrics["intervention_ratio_mean"], "metric_std": metrics["intervention_ratio_std"],
                 "test_collision": metrics["test_collision"], "test_success": metrics["test_success"]}
-    ret = evaluate(policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"])
+    ret = evaluate(policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"],
+                   seeding="set_seed")  # the committed results' protocol
     return {"metric": ret.mean().item(), "metric_std": ret.std(correction=0).item()}
 
 
@@ -111,7 +112,7 @@ def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: d
     for t in tasks:
         if t.test == "return":
             ret = evaluate(t.oracle, process_env(f"{t.name}/test", t.make_test_env), t.test_episodes, t.test_max_steps,
-                           seed=int(test_seed))
+                           seed=int(test_seed), seeding="set_seed")
             oracle[t.name] = (ret.mean().item(), ret.std(correction=0).item())
         else:
             oracle[t.name] = (0.0, 0.0)  # the oracle never needs itself

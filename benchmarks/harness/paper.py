@@ -49,7 +49,8 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
         raise ValueError(f"workers must be >= 1, got {workers!r}")
     _CONTEXT.update(make_env=make_env, make_test_env=make_test_env)
     clear_process_envs()
-    oracle_ret = evaluate(oracle, _envs()[1], test_episodes, frames_per_iteration, seed=test_seed)
+    oracle_ret = evaluate(oracle, _envs()[1], test_episodes, frames_per_iteration, seed=test_seed,
+                          seeding="set_seed")  # the committed results' protocol
     runs = [("mmdil_paper", a) for a in alphas] + [("mmdil", a) for a in default_alphas] + [("dagger", None)]
     jobs = [(s, m, a, max_depth, iterations, True) for s in seeds for m, a in runs]
     jobs += [(s, m, depth_alpha if m.startswith("mmdil") else None, d, depth_iterations, False)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 from dataclasses import dataclass, field
 from typing import Callable
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
@@ -15,7 +16,7 @@ from tqdm.auto import tqdm
 
 from .._checks import is_integer
 from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OracleError, check_oracle_answer
-from ..policy import _Callable
+from ..modules import as_module, callable_name
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
 
@@ -42,13 +43,19 @@ class IterationRecord:
         return {k: getattr(self, k) for k in (*self.COUNTS, "cumulative_labels", "num_experts")}
 
 
-def as_module(fn: Callable, observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> TensorDictModuleBase:
-    """A TensorDictModule from a TensorDictModule (returned as is) or a callable ``obs -> action``."""
-    if isinstance(fn, TensorDictModuleBase):
-        return fn
-    if not callable(fn):
-        raise ValueError(f"expected a TensorDictModule or a callable, got {fn!r}")
-    return TensorDictModule(_Callable(fn), in_keys=[observation_key], out_keys=[action_key])
+def _with_keys(learner, observation_key: NestedKey, action_key: NestedKey):
+    """The learner, given the loop's keys: a learner with ``observation_key`` / ``action_key`` attributes
+    (``DecisionTreeLearner``, ``MLPLearner``) that differ is copied with the loop's (the user's object is
+    left alone); any learner's modules are checked against them at every fit."""
+    if not hasattr(learner, "fit"):
+        raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
+    if not (hasattr(learner, "observation_key") and hasattr(learner, "action_key")):
+        return learner
+    if (unravel_key(learner.observation_key), unravel_key(learner.action_key)) == (unravel_key(observation_key), unravel_key(action_key)):
+        return learner
+    learner = copy.copy(learner)
+    learner.observation_key, learner.action_key = observation_key, action_key
+    return learner
 
 
 def _env(env) -> EnvBase:
@@ -99,7 +106,8 @@ class OracleDriver(DryRun, TensorDictModuleBase):
     def __init__(self, oracle: Callable, action_spec, observation_key: NestedKey = "observation",
                  action_key: NestedKey = "action", label_sink: Callable | None = None) -> None:
         super().__init__()
-        self.module = as_module(oracle, observation_key, action_key)
+        self.oracle_name = callable_name(oracle)
+        self.module = as_module(oracle, observation_key, action_key, name="oracle")
         self.action_spec, self.action_key, self.observation_key = action_spec, action_key, observation_key
         self.label_sink = label_sink
         self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
@@ -109,8 +117,7 @@ class OracleDriver(DryRun, TensorDictModuleBase):
             return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
         out = self.module(tensordict)
         shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
-        oracle = self.module.module if isinstance(self.module, TensorDictModule) else self.module
-        answer = check_oracle_answer(getattr(oracle, "fn", oracle), out.get(self.action_key), shape, self.action_spec.dtype)
+        answer = check_oracle_answer(self.oracle_name, out.get(self.action_key), shape, self.action_spec.dtype)
         if self.label_sink is not None:
             obs = tensordict.get(self.observation_key)
             self.label_sink(obs.reshape(-1, obs.shape[-1]), answer.reshape(-1, answer.shape[-1]))
@@ -133,23 +140,43 @@ def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int
                       batch_size=[batch.shape[0]])
 
 
+SEEDINGS = ("reset", "set_seed")
+
+
 @torch.no_grad()
 def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed: int | None = None,
-             observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> torch.Tensor:
+             observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+             seeding: str = "reset") -> torch.Tensor:
     """Undiscounted return of ``episodes`` episodes of at most ``max_steps`` steps -> ``[episodes]``.
 
-    A batched env (``SerialEnv``/``ParallelEnv`` of n copies) runs n episodes per rollout. Rewards after
-    an env's first ``done`` are not counted.
+    ``seeding="reset"`` (default): episode j starts from the env's own ``reset(seed=seed + j)`` (for a
+    gymnasium env: the same initial states as ``gym.make(id).reset(seed=seed + j)``, so the numbers compare
+    with another library's on the same seeds). ``seeding="set_seed"``: ``env.set_seed(seed + r * n)`` before
+    rollout r of a batched env of n copies (one seeded reset stream; what a ``SerialEnv``/``ParallelEnv``
+    supports, and the protocol of the committed benchmark results). Rewards after an env's first ``done``
+    are not counted.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    if seeding not in SEEDINGS:
+        raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
     policy = as_module(policy, observation_key, action_key)
     per = max(1, env.batch_size.numel())
+    if seeding == "reset" and seed is not None and per > 1:
+        raise ValueError("seeding='reset' runs one env's reset(seed=...) per episode; for a batched env "
+                         f"(batch_size={tuple(env.batch_size)}) pass seeding='set_seed'")
     returns = []
     for r in range((int(episodes) + per - 1) // per):
-        if seed is not None:
+        start = None
+        if seed is not None and seeding == "set_seed":
             env.set_seed(int(seed) + r * per)
-        td = env.rollout(int(max_steps), policy, break_when_any_done=False, auto_cast_to_device=True)
+        elif seed is not None:
+            try:
+                start = env.reset(seed=int(seed) + r)
+            except TypeError as e:
+                raise ValueError(f"the env's reset does not take a seed ({e}); pass seeding='set_seed'") from e
+        td = env.rollout(int(max_steps), policy, break_when_any_done=False, auto_cast_to_device=True,
+                         auto_reset=start is None, tensordict=start)
         td = td.reshape(per, -1) if env.batch_size.numel() else td.reshape(1, -1)
         reward = td.get(("next", "reward")).reshape(per, -1)
         done = td.get(("next", "done")).reshape(per, -1)
@@ -176,10 +203,8 @@ class InteractiveLoop:
             raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
-        if not hasattr(learner, "fit"):
-            raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
         self.env = _env(env)
-        self.oracle, self.learner = oracle, learner
+        self.oracle, self.learner = oracle, _with_keys(learner, observation_key, action_key)
         self.frames_per_iteration = int(frames_per_iteration)
         self.observation_key, self.action_key = observation_key, action_key
         self.seed = int(seed)
@@ -188,7 +213,15 @@ class InteractiveLoop:
         self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
 
     def _fit(self, data: TensorDictBase):
-        return self.learner.fit(data[self.observation_key], data[self.action_key])
+        module = self.learner.fit(data[self.observation_key], data[self.action_key])
+        if isinstance(module, TensorDictModuleBase):
+            keys = (("observation_key", self.observation_key, module.in_keys), ("action_key", self.action_key, module.out_keys))
+            for name, key, have in keys:
+                if unravel_key(key) not in [unravel_key(k) for k in have]:
+                    raise ValueError(f"the learner {type(self.learner).__name__} returned a module with in_keys="
+                                     f"{list(module.in_keys)}, out_keys={list(module.out_keys)}: it does not use the "
+                                     f"loop's {name}={key!r}; give the learner the loop's keys")
+        return module
 
     # ---------------------------------------------------------------- what a loop defines
     def _start(self, demonstrations: TensorDictBase) -> TensorDictModuleBase:
@@ -206,6 +239,14 @@ class InteractiveLoop:
     def _snapshot(self) -> TensorDictModuleBase:
         return self.policy
 
+    def _check_env_keys(self) -> None:
+        """The env has the loop's observation and action keys (checked when ``train`` starts)."""
+        for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
+                                ("action", self.action_key, self.env.full_action_spec)):
+            if key not in spec.keys(include_nested=True):
+                raise ValueError(f"the env has no {name} key {key!r} ({name}_key); its {name} keys: "
+                                 f"{list(spec.keys(True, True))}")
+
     def _check_demonstrations(self, demo: TensorDictBase) -> None:
         """Demonstrations and env agree on the observation and action widths, with one clear message."""
         if not isinstance(demo, TensorDictBase):
@@ -214,9 +255,6 @@ class InteractiveLoop:
                                 ("action", self.action_key, self.env.full_action_spec)):
             if key not in demo.keys(include_nested=True):
                 raise ValueError(f"demonstrations have no {name} key {key!r}; keys: {list(demo.keys(True, True))}")
-            if key not in spec.keys(include_nested=True):
-                raise ValueError(f"the env has no {name} key {key!r} (observation_key/action_key); "
-                                 f"its keys: {list(spec.keys(True, True))}")
             want = spec[key].shape[-1:]
             got = demo.get(key).shape[-1:]
             if want != got:
@@ -297,6 +335,7 @@ class InteractiveLoop:
         if label_budget is not None and not (is_integer(label_budget) and label_budget >= 1):
             raise ValueError(f"label_budget must be None or an int >= 1, got {label_budget!r}")
         label_budget = None if label_budget is None else int(label_budget)
+        self._check_env_keys()
         ckpt = None
         if checkpoint_dir is not None:
             from ..checkpoint import Checkpoint

@@ -16,26 +16,11 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictSequential
 
-from .._checks import is_real
-from ..intervention import OracleIntervention
+from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
 from ..partition import PartitionedReplayBuffer
 from .common import InteractiveLoop, collect, counts, labelled_pairs, oracle_driver
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
-
-
-def beta_schedule(spec) -> Callable[[int], float]:
-    """beta_i for iteration i >= 1 (beta_0 = 1 is the demonstration).
-
-    ``"zero"`` (default): beta_i = 0; a float p in [0, 1]: beta_i = p**i; a callable i -> beta is used as is.
-    """
-    if callable(spec):
-        return spec
-    if spec is None or spec == "zero":
-        return lambda i: 0.0
-    if is_real(spec) and 0.0 <= spec <= 1.0:
-        return lambda i: float(spec) ** i
-    raise ValueError(f"beta_schedule must be 'zero', a float in [0, 1] or a callable, got {spec!r}")
 
 
 class _Aggregate(InteractiveLoop):
@@ -96,15 +81,12 @@ class DAgger(_Aggregate):
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
                  progress: bool = True) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
-        self.beta = _schedule(beta_schedule)
-        self._beta_spec = beta_schedule if isinstance(beta_schedule, (str, int, float, type(None))) else \
-            getattr(beta_schedule, "__name__", type(beta_schedule).__name__)
-        self.intervention = OracleIntervention.dagger(oracle, beta=0.0, observation_key=observation_key,
-                                                      action_key=action_key,
-                                                      generator=torch.Generator().manual_seed(int(seed)))
+        self.intervention = DAggerMixture(oracle, BetaSchedule(beta_schedule), observation_key=observation_key,
+                                          action_key=action_key, generator=torch.Generator().manual_seed(int(seed)))
+        self.schedule = self.intervention.schedule
 
     def _fingerprint(self) -> dict:
-        return {**super()._fingerprint(), "beta_schedule": self._beta_spec}
+        return {**super()._fingerprint(), "beta_schedule": self.schedule.name}
 
     def _rng_state(self) -> dict:
         return {"coin": self.intervention.generator.get_state()}
@@ -114,11 +96,14 @@ class DAgger(_Aggregate):
         return super()._restore(buffer, loop_state, rng, records)
 
     def _iterate(self, i: int, label_budget: int | None):
-        self.intervention.beta = self.beta(i)
-        return self._gated_iteration(i, label_budget)
+        out = self._gated_iteration(i, label_budget)  # with beta_i: the schedule stands at iteration i
+        self.intervention.step()
+        return out
 
-
-_schedule = beta_schedule  # DAgger.__init__ has an argument of the same name
+    def _resume(self, ckpt, keep_partial: bool):
+        records = super()._resume(ckpt, keep_partial)
+        self.schedule.load_state_dict({"iteration": records[-1].iteration + 1})  # the next iteration's beta
+        return records
 
 
 class HGDAgger(_Aggregate):

@@ -1,0 +1,100 @@
+"""The loop's keys reach every part it builds; evaluate's seeds are the env's own reset seeds."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.envs import GymEnv, RenameTransform, SerialEnv, TransformedEnv
+
+from conftest import PointEnv, make_point_env, point_oracle
+from mmdil_envs.classic_control import pendulum_oracle
+from torchrl_mmdil import MMDIL, DAgger, DAggerMixture, DecisionTreeLearner, HGDAgger, OracleIntervention, evaluate
+
+
+def renamed_point_env():
+    # a dict-observation user's env: the state lives under "obs_goal", not "observation"
+    return TransformedEnv(make_point_env(), RenameTransform(["observation"], ["obs_goal"], create_copy=False))
+
+
+@pytest.mark.parametrize("make", [
+    lambda env, learner: MMDIL(env, point_oracle, learner, alpha=0.0, gamma=0.2, frames_per_iteration=20,
+                               observation_key="obs_goal", progress=False),
+    lambda env, learner: DAgger(env, point_oracle, learner, frames_per_iteration=20, observation_key="obs_goal",
+                                progress=False),
+    lambda env, learner: HGDAgger(env, point_oracle, learner, gamma=0.2, frames_per_iteration=20,
+                                  observation_key="obs_goal", progress=False),
+])
+def test_loop_keys_reach_the_default_learner(make):
+    learner = DecisionTreeLearner()  # default keys: "observation" / "action"
+    algo = make(renamed_point_env(), learner)
+    records = algo.train(2)
+    assert len(records) == 3
+    assert learner.observation_key == "observation"  # the user's learner is left alone; the loop used a copy
+    assert algo.learner.observation_key == "obs_goal"
+    expert = algo.policy.experts[0] if hasattr(algo.policy, "experts") else algo.policy
+    assert list(expert.in_keys) == ["obs_goal"]
+
+
+def test_key_mismatches_are_reported_when_train_starts():
+    calls = []
+
+    def oracle(obs):
+        calls.append(obs.shape[0])
+        return point_oracle(obs)
+
+    algo = MMDIL(make_point_env(), oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.2, frames_per_iteration=20,
+                 observation_key="obs_goal", progress=False)
+    with pytest.raises(ValueError, match="observation_key"):
+        algo.train(1)
+    assert not calls  # reported before the oracle was asked anything
+
+    class WrongKeys:  # a user's learner whose modules read another key than the loop's
+        def fit(self, obs, act):
+            return TensorDictModule(torch.nn.Linear(2, 2), in_keys=["pixels"], out_keys=["action"])
+
+    algo = DAgger(make_point_env(), point_oracle, WrongKeys(), frames_per_iteration=20, progress=False)
+    with pytest.raises(ValueError, match="observation_key='observation'"):
+        algo.train(1)
+
+
+@pytest.mark.parametrize("gate", [OracleIntervention(point_oracle, alpha=0.0, gamma=0.1), DAggerMixture(point_oracle)])
+def test_gate_appended_to_an_env_says_where_it_belongs(gate):
+    env = TransformedEnv(make_point_env(), gate)
+    with pytest.raises(RuntimeError, match="belongs in the policy chain"):
+        env.reset()
+
+
+def gym_returns(policy, env_id, seeds, max_steps):
+    """The same episodes with gymnasium alone: reset(seed=s), at most max_steps steps, stop at the first done."""
+    env = gym.make(env_id)
+    out = []
+    for s in seeds:
+        obs, _ = env.reset(seed=s)
+        total = 0.0
+        for _ in range(max_steps):
+            obs, r, term, trunc, _ = env.step(np.asarray(policy(obs[None]))[0])
+            total += r
+            if term or trunc:
+                break
+        out.append(total)
+    return np.array(out)
+
+
+def test_evaluate_seed_j_is_the_envs_reset_seed_plus_j():
+    got = evaluate(pendulum_oracle, GymEnv("Pendulum-v1"), 4, 60, seed=1000).numpy()
+    want = gym_returns(pendulum_oracle, "Pendulum-v1", [1000, 1001, 1002, 1003], 60)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3)
+    # the legacy single-stream protocol differs (it is what a batched env supports)
+    legacy = evaluate(pendulum_oracle, GymEnv("Pendulum-v1"), 4, 60, seed=1000, seeding="set_seed").numpy()
+    assert not np.allclose(legacy, want)
+
+
+def test_evaluate_seeding_bad_input():
+    env = SerialEnv(2, make_point_env)
+    with pytest.raises(ValueError, match="seeding='set_seed'"):
+        evaluate(point_oracle, env, 2, 5, seed=0)
+    assert evaluate(point_oracle, env, 2, 5, seed=0, seeding="set_seed").shape == (2,)
+    with pytest.raises(ValueError, match="seeding"):
+        evaluate(point_oracle, make_point_env(), 2, 5, seed=0, seeding="gym")
+    env.close()

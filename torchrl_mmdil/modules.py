@@ -1,0 +1,62 @@
+"""Callables become TensorDictModules once, at construction: the one helper every component uses."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from tensordict import NestedKey, TensorDict, unravel_key
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch import nn
+
+__all__ = ["as_module", "tensor_function", "callable_name"]
+
+
+class _Callable(nn.Module):
+    """A plain ``observation -> action`` callable as an ``nn.Module`` (so it can sit in a ``ModuleList``)."""
+
+    def __init__(self, fn: Callable) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, observation: torch.Tensor):
+        return self.fn(observation)  # as returned: the caller checks it (an oracle's answer is validated)
+
+    def __repr__(self) -> str:
+        return f"Callable({callable_name(self.fn)})"
+
+
+def callable_name(fn) -> str:
+    """A readable name for a policy, oracle or rule (for messages and fingerprints)."""
+    while isinstance(fn, (TensorDictModule, _Callable)):
+        fn = fn.module if isinstance(fn, TensorDictModule) else fn.fn
+    return getattr(fn, "__name__", type(fn).__name__)
+
+
+def as_module(fn, observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+              name: str = "policy") -> TensorDictModuleBase:
+    """A TensorDictModule from a TensorDictModule (returned as is) or a callable ``observation -> action``
+    (wrapped to read ``observation_key`` and write ``action_key``). ``name`` is the parameter named in the
+    error for anything else."""
+    if isinstance(fn, TensorDictModuleBase):
+        return fn
+    if fn is None or not callable(fn):
+        raise ValueError(f"{name} must be a TensorDictModule or a callable observation -> action, got {fn!r}")
+    return TensorDictModule(_Callable(fn), in_keys=[observation_key], out_keys=[action_key])
+
+
+def tensor_function(module: TensorDictModuleBase, observation_key: NestedKey,
+                    action_key: NestedKey) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``observation [N, d] -> action [N, k]`` for a module reading ``observation_key`` and writing
+    ``action_key``. A ``TensorDictModule`` with exactly those keys is called on the tensor directly (no
+    TensorDict built per call: the hot path of a mixture step); any other module gets a TensorDict."""
+    if (isinstance(module, TensorDictModule) and list(module.in_keys) == [unravel_key(observation_key)]
+            and list(module.out_keys) == [unravel_key(action_key)] and isinstance(module.module, nn.Module)):
+        inner = module.module
+        return lambda obs: inner(obs)
+
+    def call(obs: torch.Tensor) -> torch.Tensor:
+        td = TensorDict({observation_key: obs}, batch_size=obs.shape[:1], device=obs.device)
+        return module(td).get(action_key)
+
+    return call
