@@ -50,11 +50,14 @@ class CarPedalEnv(gym.Env):
         ((4,), True)
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, lag: bool = False, velocity_noise_std: float = 0.0, gain_noise: float = 0.0,
                  source_order: bool = True, horizon: int = 100, initial_velocity: float = 2.0,
-                 target_velocity: float = 7.0) -> None:
+                 target_velocity: float = 7.0, render_mode: str | None = None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
         if velocity_noise_std < 0:
             raise ValueError(f"velocity_noise_std must be >= 0, got {velocity_noise_std!r}")
         if not 0 <= gain_noise < 1:
@@ -124,6 +127,29 @@ class CarPedalEnv(gym.Env):
             reward = -10.0 * abs(self.v - self.target_velocity)
         self.t += 1
         return self._obs(), float(reward), False, self.t >= self.horizon, {"velocity": self.v}
+
+    def render(self):
+        """Gauges as an RGB image ``[240, 320, 3]``: the speed (bar, 0 to 12 m/s) with the target as a red
+        line, and the two pedal targets (throttle green, brake red) as bars scaled to their ranges."""
+        if self.render_mode != "rgb_array":
+            return None
+        H, W = 240, 320
+        img = np.full((H, W, 3), 245, np.uint8)
+
+        def bar(y0, y1, frac, colour):  # a horizontal gauge: frame, then the filled fraction
+            img[y0:y1, 20:300] = 215
+            img[y0:y1, 20:20 + int(round(280 * min(max(frac, 0.0), 1.0)))] = colour
+
+        v = getattr(self, "v", self.initial_velocity)
+        bar(30, 90, v / MAX_VELOCITY, (70, 110, 200))
+        xt = 20 + int(round(280 * self.target_velocity / MAX_VELOCITY))
+        img[22:98, max(xt - 2, 0):xt + 2] = (220, 40, 40)  # the target speed
+        for k in range(0, int(MAX_VELOCITY) + 1, 2):  # ticks every 2 m/s
+            x = 20 + int(round(280 * k / MAX_VELOCITY))
+            img[90:100, x:x + 1] = 60
+        bar(130, 165, getattr(self, "throttle_target", 0.0) / MAX_THROTTLE, (60, 170, 80))
+        bar(185, 220, getattr(self, "brake_target", 0.0) / MAX_BRAKE, (200, 60, 60))
+        return img
 
 
 def car_oracle(observation):

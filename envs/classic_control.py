@@ -4,7 +4,7 @@
   energy pumping far from upright, a PD law near it.
 - ``mountain_car_oracle`` for ``MountainCarContinuous-v0`` (observation ``[position, velocity]``, force in
   [-1, 1]): push along the velocity (bang-bang energy pumping), so the car swings up to the flag.
-- ``lunar_lander_oracle`` for ``LunarLanderContinuous-v3`` (needs ``box2d``, extra ``[bench]``): two PD
+- ``lunar_lander_oracle`` for ``LunarLanderContinuous-v3`` (needs ``box2d``, extra ``[recipes]``): two PD
   loops, attitude toward a tilt that brings the lander over the pad, and throttle toward a glide height
   that shrinks with the distance to the pad.
 

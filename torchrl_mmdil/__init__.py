@@ -2,7 +2,7 @@
 
 from .algorithms import BC, MMDIL, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
 from .checkpoint import Checkpoint
-from .intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OracleError,
+from .intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OperatorStop, OracleError,
                            OracleGate, OracleIntervention)
 from .modules import as_module
 from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
@@ -12,7 +12,7 @@ from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 
 __all__ = [
     "Checkpoint", "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",
-    "MMDMixturePolicy", "ROUTINGS", "OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "OracleError",
+    "MMDMixturePolicy", "ROUTINGS", "OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "OracleError", "OperatorStop",
     "as_module", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
     "MMDIL", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",
     "LEARNER_ACTION", "EXPERT", "MMD", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED",

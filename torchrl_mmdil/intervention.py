@@ -39,7 +39,7 @@ from ._checks import is_integer, is_real
 from .modules import as_module, callable_name, tensor_function
 from .policy import EXPERT, LEARNER_ACTION, MMD
 
-__all__ = ["OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "beta_schedule", "DryRun", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
+__all__ = ["OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "beta_schedule", "DryRun", "OperatorStop", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
            "LABELLED", "LABEL_RULES"]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
@@ -74,7 +74,8 @@ class OracleGate(DryRun, Transform):
 
     The oracle becomes a TensorDictModule once, here: a callable ``observation [N, d] -> action [N, k]`` is
     wrapped to read ``observation_key``; a TensorDictModule writing ``action_key`` is used as is and receives
-    the queried rows of the batch whole (so a privileged oracle can read other keys than the observation).
+    the queried rows of the batch whole (so a privileged oracle can read other keys than the observation),
+    with the learner's proposal under ``("mmdil", "learner_action")`` (a human oracle's window shows it).
     It is only called on the queried rows, and its answer is checked (:func:`check_oracle_answer`).
 
     Keys read (``in_keys``): ``observation_key`` and ``action_key`` (the learner's proposal), plus those the
@@ -140,6 +141,7 @@ class OracleGate(DryRun, Transform):
                 a_star = tensor_function(self.oracle, self.observation_key, self.action_key)(obs.reshape(-1, obs.shape[-1])[rows])
             else:
                 sub = tensordict.reshape(-1)[rows].exclude(self.action_key, "mmdil")
+                sub.set(LEARNER_ACTION, learner.reshape(-1, learner.shape[-1])[rows])  # the proposal, to show or use
                 a_star = self.oracle(sub).get(self.action_key)
             a_star = check_oracle_answer(self.oracle_name, a_star, (rows.numel(), learner.shape[-1]), learner.dtype)
             oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.device)
@@ -368,6 +370,11 @@ class DAggerMixture(OracleGate):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.schedule!r}, oracle={self.oracle_name})"
+
+
+class OperatorStop(Exception):
+    """Raised by an oracle (a person pressing "stop this run") during an iteration: the loop ends the
+    iteration there and keeps the labels given so far as its data (a record with ``partial=True``)."""
 
 
 class OracleError(ValueError):

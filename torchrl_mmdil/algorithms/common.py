@@ -15,7 +15,8 @@ from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
 from .._checks import is_integer
-from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OracleError, check_oracle_answer
+from ..intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OperatorStop, OracleError,
+                            check_oracle_answer)
 from ..modules import as_module, callable_name
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
@@ -41,6 +42,12 @@ class IterationRecord:
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in (*self.COUNTS, "cumulative_labels", "num_experts")}
+
+
+def _pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
+    obs = torch.cat([o for o, _ in given]) if given else torch.zeros(0)
+    act = torch.cat([a for _, a in given]) if given else torch.zeros(0)
+    return TensorDict({observation_key: obs, action_key: act}, batch_size=[obs.shape[0]])
 
 
 def _with_keys(learner, observation_key: NestedKey, action_key: NestedKey):
@@ -304,14 +311,17 @@ class InteractiveLoop:
         i = records[-1].iteration + 1
         pending = ckpt.pending(i, self.observation_key, self.action_key)
         if pending is not None and keep_partial:  # the interrupted iteration's labels become its data
-            self._absorb(pending)
-            n = pending.shape[0]
-            records.append(IterationRecord(iteration=i, queries=n, labels=n, interventions=n, steps=0,
-                                           cumulative_labels=records[-1].cumulative_labels + n,
-                                           num_experts=self._num_experts(), policy=self._snapshot(), partial=True,
-                                           num_partitions=len(self.buffer)))
+            records.append(self._partial_record(i, records[-1], pending))
             self._commit(ckpt, records)
         return records
+
+    def _partial_record(self, i: int, last: IterationRecord, pairs: TensorDictBase) -> IterationRecord:
+        """Iteration i cut short (resumed, or stopped by the operator): its labelled pairs become its data."""
+        self._absorb(pairs)
+        n = pairs.shape[0]
+        return IterationRecord(iteration=i, queries=n, labels=n, interventions=n, steps=0,
+                               cumulative_labels=last.cumulative_labels + n, num_experts=self._num_experts(),
+                               policy=self._snapshot(), partial=True, num_partitions=len(self.buffer))
 
     # ---------------------------------------------------------------- the loop
     def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
@@ -368,9 +378,22 @@ class InteractiveLoop:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
             if left == 0:
                 break
-            self.label_sink = None if ckpt is None else ckpt.pending_writer(i, self.observation_key, self.action_key)
+            given, writer = [], None if ckpt is None else ckpt.pending_writer(i, self.observation_key, self.action_key)
+
+            def sink(obs, act, given=given, writer=writer):  # every label as it is given: memory (and disk)
+                given.append((obs.clone(), act.clone()))
+                if writer is not None:
+                    writer(obs, act)
+
+            self.label_sink = sink
             try:
                 batch, c = self._iterate(i, left)
+            except OperatorStop:  # "stop this run": the iteration ends here, its labels become its data
+                self.label_sink = None
+                records.append(self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key)))
+                if ckpt is not None:
+                    self._commit(ckpt, records)
+                continue
             except OracleError as e:
                 err = OracleError(f"iteration {i} of {self.name}: {e}")
                 if ckpt is not None:
