@@ -1,26 +1,58 @@
-"""MMD-IL on one env: python recipes/mmdil.py env=car_pedal alpha=0.3 (Hydra overrides on the command line)."""
+"""One interactive-imitation run, read top to bottom (TorchRL sota-recipe style).
+
+    python recipes/mmdil.py env=car_pedal                       # MMD-IL (default variant)
+    python recipes/mmdil.py method=dagger env=wheelchair_static # DAgger; also mmdil_paper, hgdagger, bc
+    python recipes/mmdil.py oracle=human demonstrations=demo    # a person as the oracle (recipes/teleop.py)
+
+Hydra overrides on the command line; config groups in recipes/config (env, learner).
+"""
 
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 
-from mmdil_harness.wiring import make_env, make_learner, make_logger, make_oracle, make_test_env, print_table, setup
-from mmdil_harness.experiment import run_method, write_csv
+from mmdil_harness.experiment import make_algorithm, score_records, write_csv
+from mmdil_harness.wiring import (make_env, make_human, make_learner, make_logger, make_oracle, make_test_env,
+                                  print_table, setup)
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="mmdil")
 def main(cfg: DictConfig) -> None:
+    # logger and seeds
     setup(cfg)
-    rows = run_method(
-        "mmdil", make_env(cfg.env), make_oracle(cfg.env), make_learner(cfg.learner), cfg.iterations,
-        cfg.env.frames_per_iteration, test_env=make_test_env(cfg.env, cfg.test_episodes),
-        test_episodes=cfg.test_episodes, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm,
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed,
-        logger=make_logger(cfg, "mmdil"), progress=True, test_max_steps=cfg.env.get("max_steps"),
-        checkpoint_dir=cfg.resume or cfg.checkpoint_dir, mmdil_variant=cfg.variant)
+    logger = make_logger(cfg, cfg.method)
+
+    # envs: training (noise off, as in the paper) and test (noise on, episodes side by side)
+    env = make_env(cfg.env, cfg.method, render=cfg.oracle == "human")
+    test_env = make_test_env(cfg.env, cfg.test_episodes)
+
+    # the oracle: the env's script, or a person at the keyboard / gamepad
+    if cfg.oracle not in ("scripted", "human"):
+        raise ValueError(f"oracle must be 'scripted' or 'human', got {cfg.oracle!r}")
+    oracle = make_oracle(cfg.env) if cfg.oracle == "scripted" else make_human(cfg, env)
+
+    # the learner and the loop (the gate and the mixture are built by the loop)
+    learner = make_learner(cfg.learner)
+    algo = make_algorithm(cfg.method, env, oracle, learner, cfg.env.frames_per_iteration, alpha=cfg.alpha,
+                          gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
+                          index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed, progress=True)
+    if cfg.oracle == "human":
+        algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
+
+    # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
+    demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
+    records = algo.train(cfg.iterations, demonstrations=demonstrations,
+                         demonstration_frames=cfg.env.get("demo_frames") or cfg.env.frames_per_iteration,
+                         checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=bool(cfg.keep_partial))
+
+    # test every iteration's policy on the same seeded episodes; one row per iteration
+    rows = score_records(records, cfg.method, test_env=test_env, test_episodes=cfg.test_episodes,
+                         test_max_steps=cfg.env.get("max_steps") or cfg.env.frames_per_iteration, alpha=cfg.alpha,
+                         max_depth=getattr(learner, "max_depth", None), seed=cfg.seed, logger=logger)
     print_table(rows)
-    print("wrote", write_csv(rows, Path(cfg.out_dir) / "mmdil.csv"))
+    print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))
 
 
 if __name__ == "__main__":

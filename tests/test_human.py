@@ -5,7 +5,6 @@ import os
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
-import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import pygame  # noqa: E402
 import pytest  # noqa: E402
@@ -120,7 +119,9 @@ def test_mmdil_iteration_with_a_scripted_person_on_the_car():
                     input=ScriptedInput(mmdil_envs.car_oracle, CAR_LOW, CAR_HIGH))
     algo = MMDIL(env, h, DecisionTreeLearner(max_depth=3), alpha=0.0, gamma=0.05, frames_per_iteration=40,
                  progress=False, variant="paper")
+    algo.monitor = h.monitor()  # the window at every step, after the gate
     records = algo.train(1)
+    assert h.steps == 40 + 40 and h.iteration == 1  # 40 driven (D*), 40 watched by the monitor
     batch = records[1].rollout
     q = batch["mmdil", "queried"]
     assert q.all() and h.queries == 40 + 40  # the demonstration and the iteration: every step asked at alpha = 0
@@ -141,7 +142,7 @@ def test_wheelchair_session_with_the_monitor_and_a_screenshot(tmp_path):
     learner = DecisionTreeLearner(max_depth=2).fit(torch.zeros(4, env.observation_spec["observation"].shape[-1]),
                                                    torch.full((4, 2), 0.5))
     gate = OracleIntervention(h, alpha=0.0, gamma=0.1)
-    batch = collect(env, TensorDictSequential(learner, gate, h.monitor()), 5, seed=0)
+    collect(env, TensorDictSequential(learner, gate, h.monitor()), 5, seed=0)
     assert h.steps == 5 and h.queries == 5 and h.status == "watching"  # the learner agreed: never took over
     shot = tmp_path / "teleop.png"
     h.screenshot(shot)

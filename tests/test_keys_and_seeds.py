@@ -7,7 +7,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs import GymEnv, RenameTransform, SerialEnv, TransformedEnv
 
-from conftest import PointEnv, make_point_env, point_oracle
+from conftest import make_point_env, point_oracle
 from mmdil_envs.classic_control import pendulum_oracle
 from torchrl_mmdil import MMDIL, DAgger, DAggerMixture, DecisionTreeLearner, HGDAgger, OracleIntervention, evaluate
 

@@ -23,16 +23,58 @@ def header(path):
         return next(csv.reader(f)), sum(1 for _ in f)
 
 
-@pytest.mark.parametrize("script", ["mmdil.py", "dagger.py"])
-def test_single_method_recipes(tmp_path, script):
-    out, stdout = run(script, tmp_path, "iterations=2", "test_episodes=2")
-    cols, n = header(out / script.replace(".py", ".csv"))
+# a smoke-test table in the style of TorchRL's test_sota.py: every method, logger backend and oracle the
+# recipes advertise, with tiny overrides; (script, overrides, csv written, where the logger writes)
+SMOKE = {
+    "mmdil": ("mmdil.py", [], "mmdil.csv", "logs/mmdil/scalars/test_reward_mean.csv"),
+    "mmdil_paper": ("mmdil.py", ["method=mmdil_paper"], "mmdil_paper.csv", "logs/mmdil_paper/scalars/labels.csv"),
+    "hgdagger": ("mmdil.py", ["method=hgdagger"], "hgdagger.csv", "logs/hgdagger/scalars/labels.csv"),
+    "bc": ("mmdil.py", ["method=bc"], "bc.csv", "logs/bc/scalars/labels.csv"),
+    "dagger": ("dagger.py", ["beta_schedule=0.5"], "dagger.csv", "logs/dagger/scalars/test_reward_mean.csv"),
+    "tensorboard": ("mmdil.py", ["logger.backend=tensorboard"], "mmdil.csv", "logs/mmdil/events.out.tfevents.*"),
+    "wandb": ("mmdil.py", ["logger.backend=wandb"], "mmdil.csv", "logs/wandb/offline-run-*/run-*.wandb"),
+    "no_logger": ("mmdil.py", ["logger.backend="], "mmdil.csv", None),
+}
+
+
+@pytest.mark.parametrize("name", list(SMOKE))
+def test_recipe_smoke(tmp_path, name):
+    script, overrides, csv_name, logged = SMOKE[name]
+    out, stdout = run(script, tmp_path, "iterations=2", "test_episodes=2", *overrides)
+    cols, n = header(out / csv_name)
     for c in ("iteration", "queries", "labels", "interventions", "cumulative_labels", "test_reward_mean",
               "test_reward_std"):
         assert c in cols
     assert n == 3  # iterations 0, 1, 2
-    scalars = out / "logs" / script.replace(".py", "") / "scalars"
-    assert (scalars / "test_reward_mean.csv").exists() and (scalars / "cumulative_labels.csv").exists()
+    if logged is None:
+        assert not (out / "logs").exists()
+    else:
+        assert list(out.glob(logged)), f"{logged} not written under {out}"
+
+
+def test_teleop_then_an_interactive_session(tmp_path):
+    # a scripted "person" drives the real window (SDL's dummy driver): demonstration, then MMD-IL with oracle=human
+    import os
+
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
+    demo = tmp_path / "demo"
+    cmd = [sys.executable, str(ROOT / "recipes" / "teleop.py"), f"out={demo}", "frames=40", "human.input=scripted",
+           "human.realtime=false", f"hydra.run.dir={tmp_path}/t"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    from tensordict import TensorDict
+
+    d = TensorDict.load_memmap(demo)
+    assert d.shape == (40,) and d["action"].shape == (40, 2) and d["observation"].shape == (40, 4)
+    out = tmp_path / "session"
+    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), "oracle=human", "human.input=scripted",
+           "human.realtime=false", f"demonstrations={demo}", "iterations=1", "test_episodes=2", "alpha=0.3",
+           f"out_dir={out}", f"hydra.run.dir={out}/hydra"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(out / "mmdil.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows[0]["labels"] == "40"  # D_0 is the recorded demonstration, not a new oracle run
 
 
 def test_paper_car_recipe(tmp_path):

@@ -380,7 +380,11 @@ class HumanOracle(TensorDictModuleBase):
             sys.stdout.write("\a")
             sys.stdout.flush()
         for n in range(flat.shape[0]):  # one person: the rows of a batched env are asked one after another
-            self.status = "asked"
+            # behind a gate the person is asked (the gate decides whether their action is executed); alone
+            # (a demonstration, teleop) they drive every step and every answer is a label
+            self.status = "asked" if learner is not None else "you are driving"
+            if learner is None:
+                self.steps, self.labels = self.steps + 1, self.labels + 1
             self.last["learner"] = None if learner is None else learner.reshape(-1, learner.shape[-1])[n].tolist()
             self.draw(flat[n])
             a = self._period(flat[n].cpu().numpy(), driving=True)

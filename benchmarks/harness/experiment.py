@@ -14,10 +14,10 @@ from typing import Callable, Iterable, Sequence
 
 import torch
 
-from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, evaluate, oracle_demonstrations
+from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["METHODS", "LABELS", "make_algorithm", "run_method", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs"]
+__all__ = ["METHODS", "LABELS", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs"]
 
 COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
            "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
@@ -79,15 +79,25 @@ def run_method(method: str, env, oracle: Callable, learner, iterations: int, fra
     # the loop drives the demonstration itself (env seed ``seed``), so a resumed run asks the oracle for none
     records = algo.train(iterations, demonstration_frames=demonstration_frames or frames_per_iteration,
                          label_budget=label_budget, checkpoint_dir=checkpoint_dir)
+    return score_records(records, method, test_env=test_env, test_episodes=test_episodes,
+                         test_max_steps=test_max_steps or frames_per_iteration, test_seed=test_seed, alpha=alpha,
+                         max_depth=getattr(learner, "max_depth", None), seed=seed, test_every=test_every, logger=logger)
+
+
+def score_records(records, method: str, *, test_env=None, test_episodes: int = 15, test_max_steps: int = 100,
+                  test_seed: int = 10_000, alpha: float | None = None, max_depth=None, seed: int = 0,
+                  test_every: int = 1, logger=None) -> list[dict]:
+    """One row per record: its counts, and the test return of its policy (every ``test_every``-th and the
+    last) over ``test_episodes`` episodes from ``test_seed``; each numeric column logged per iteration."""
     rows = []
     queries = 0
     for r in records:
         queries += r.queries
         row = {"method": method, "alpha": alpha if method.startswith("mmdil") else None,
-               "max_depth": getattr(learner, "max_depth", None), "seed": seed, **r.as_dict(),
+               "max_depth": max_depth, "seed": seed, **r.as_dict(),
                "cumulative_queries": queries, "test_reward_mean": float("nan"), "test_reward_std": float("nan")}
         if test_env is not None and (r.iteration % int(test_every) == 0 or r is records[-1]):
-            ret = evaluate(r.policy, test_env, test_episodes, test_max_steps or frames_per_iteration, seed=test_seed,
+            ret = evaluate(r.policy, test_env, test_episodes, test_max_steps, seed=test_seed,
                            seeding="set_seed")  # the committed results' protocol
             row["test_reward_mean"], row["test_reward_std"] = ret.mean().item(), ret.std(correction=0).item()
         rows.append(row)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import GymEnv, SerialEnv
@@ -31,12 +33,15 @@ def _gym(env_id: str, info_keys=(), **kwargs):
     return env
 
 
-def make_env(env_cfg: DictConfig, method: str | None = None):
+def make_env(env_cfg: DictConfig, method: str | None = None, render: bool = False):
     """The training env: ``GymEnv(id, **train_kwargs)`` (noise off, as in the paper), plus
-    ``dagger_kwargs`` for DAgger (the wheelchair's operator cut of runs heading into a collision)."""
+    ``dagger_kwargs`` for DAgger (the wheelchair's operator cut of runs heading into a collision);
+    ``render``: with ``render_mode="rgb_array"`` (a person's window shows its frames)."""
     kwargs = _kwargs(env_cfg.get("train_kwargs"))
     if method == "dagger":
         kwargs.update(_kwargs(env_cfg.get("dagger_kwargs")))
+    if render:
+        kwargs["render_mode"] = "rgb_array"
     return _gym(env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **kwargs)
 
 
@@ -65,7 +70,15 @@ def make_learner(learner_cfg: DictConfig, max_depth="keep"):
 def make_logger(cfg: DictConfig, name: str):
     if not cfg.logger.backend:
         return None
-    return get_logger(cfg.logger.backend, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name=name)
+    kwargs = {}
+    if cfg.logger.backend == "wandb":  # offline unless WANDB_MODE says otherwise: no account needed; `wandb sync` uploads
+        os.environ.setdefault("WANDB_MODE", "offline")
+        kwargs = {"project": "torchrl-mmdil"}
+    try:
+        return get_logger(cfg.logger.backend, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name=name, **kwargs)
+    except ImportError as e:
+        raise ImportError(f"logger.backend={cfg.logger.backend} needs its package: pip install "
+                          f"'torchrl-mmdil[loggers]' ({e})") from e
 
 
 def setup(cfg: DictConfig) -> None:
@@ -78,3 +91,22 @@ def print_table(rows, columns=("iteration", "queries", "labels", "interventions"
     print(" ".join(f"{c:>17}" for c in columns))
     for r in rows:
         print(" ".join(f"{r[c]:>17.1f}" if isinstance(r[c], float) else f"{r[c]!s:>17}" for c in columns))
+
+
+def make_human(cfg: DictConfig, env):
+    """A person as the oracle (``oracle=human``): ``HumanOracle`` on the env's frames, with the env's keymap
+    and control rate; ``human.input=scripted`` lets the env's scripted oracle play the person (dry runs)."""
+    from torchrl_mmdil.human import HumanOracle, ScriptedInput
+
+    spec = env.action_spec
+    low, high = spec.space.low.numpy(), spec.space.high.numpy()
+    h = cfg.human
+    inp = h.input
+    key = "observation"
+    if inp == "scripted":  # the scripted oracle reads what it always reads (the wheelchair's: the true poses)
+        fn = hydra.utils.get_method(cfg.env.oracle)
+        key = cfg.env.get("oracle_key") or key
+        inp = ScriptedInput(lambda obs: np.asarray(fn(obs[None]))[0], low, high)
+    return HumanOracle(low, high, render=env._env.render, input=inp, keymap=h.keymap or cfg.env.get("keymap", "car"),
+                       control_hz=float(cfg.env.get("control_hz", 10.0)), realtime=bool(h.realtime), cue=bool(h.cue),
+                       observation_key=key)

@@ -1,23 +1,44 @@
-# python recipes/mmdil.py env=car_pedal alpha=0.3
+# python recipes/mmdil.py env=car_pedal method=mmdil  (recipes/dagger.py: the same with method=dagger)
 defaults:
   - env: car_pedal
   - learner: tree
   - _self_
 
-variant: default         # default | paper (Algorithm 1 exactly)
+method: mmdil            # mmdil | mmdil_paper (Algorithm 1 exactly) | hgdagger | dagger | bc
+name: ${method}          # the CSV's and logger's name
+oracle: scripted         # scripted (the env's) | human (recipes/teleop.py's window; the [human] extra)
+demonstrations: null     # D*: a directory written by recipes/teleop.py; null: the oracle drives it
+
+# gate (MMD-IL, HG-DAgger) and DAgger's mixture
 alpha: ${env.alpha}
 gamma: ${env.gamma}
 norm: 1
-iterations: 10
-test_episodes: 15
-seed: 0
-threads: 1
+beta_schedule: zero      # DAgger: zero (beta_i = 0 for i >= 1) | a float p (beta_i = p**i)
+
+# MMD index (MMD-IL)
 index:
   method: exact          # exact | nystrom | rff
   bandwidth: null        # null: median heuristic on the standardised demonstration
   bandwidth_scale: 1.0
+
+# the person (oracle=human)
+human:
+  input: keyboard        # keyboard | gamepad | scripted (the env's scripted oracle plays the person)
+  keymap: null           # null: the env's (car | wheelchair), or {keys: {name: [axis, direction]}, rest: [...]}
+  realtime: true         # pace at the env's control rate
+  cue: true              # a bell when the gate asks after watching
+
+# loop
+iterations: 10
+test_episodes: 15
+seed: 0
+threads: 1
 logger:
-  backend: csv           # csv | tensorboard | wandb | "" (none)
+  backend: csv           # csv | tensorboard | wandb (the [loggers] extra; wandb runs offline) | "" (none)
 checkpoint_dir: ${out_dir}/checkpoint   # committed after every iteration; null: none
 resume: null             # a checkpoint_dir of an earlier run: continue it (same arguments)
-out_dir: ${hydra:runtime.output_dir}
+keep_partial: false      # resuming: the interrupted iteration's labels become its data
+out_dir: outputs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+hydra:
+  run:
+    dir: ${out_dir}/hydra

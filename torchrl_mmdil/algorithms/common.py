@@ -9,7 +9,7 @@ from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
@@ -218,6 +218,12 @@ class InteractiveLoop:
         self.progress = progress
         self.policy = None
         self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
+        #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
+        self.monitor: TensorDictModuleBase | None = None
+
+    def _chain(self, policy: TensorDictModuleBase, gate) -> TensorDictModuleBase:
+        """The collector's policy: the policy, the gate, and the monitor if there is one."""
+        return TensorDictSequential(policy, gate, *([self.monitor] if self.monitor is not None else []))
 
     def _fit(self, data: TensorDictBase):
         module = self.learner.fit(data[self.observation_key], data[self.action_key])
@@ -386,6 +392,8 @@ class InteractiveLoop:
                     writer(obs, act)
 
             self.label_sink = sink
+            if hasattr(self.oracle, "iteration"):  # a person's window shows it
+                self.oracle.iteration = i
             try:
                 batch, c = self._iterate(i, left)
             except OperatorStop:  # "stop this run": the iteration ends here, its labels become its data

@@ -14,7 +14,6 @@ from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDictBase
-from tensordict.nn import TensorDictSequential
 
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
 from ..partition import PartitionedReplayBuffer
@@ -40,8 +39,7 @@ class _Aggregate(InteractiveLoop):
         """Run the policy with ``self.intervention`` after it for one iteration; aggregate its labels."""
         self.intervention.label_budget = label_budget
         self.intervention.label_sink = self.label_sink
-        batch = collect(self.env, TensorDictSequential(self.policy, self.intervention), self.frames_per_iteration,
-                        self.seed + i)
+        batch = collect(self.env, self._chain(self.policy, self.intervention), self.frames_per_iteration, self.seed + i)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
         return batch, counts(batch)
 

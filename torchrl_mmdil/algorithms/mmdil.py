@@ -12,7 +12,6 @@ from typing import Callable
 
 import torch
 from tensordict import NestedKey, TensorDictBase
-from tensordict.nn import TensorDictSequential
 
 from .._checks import is_integer
 from ..intervention import LABEL_RULES, OracleIntervention
@@ -132,14 +131,13 @@ class MMDIL(InteractiveLoop):
         self.buffer.add_partition(demonstrations)
         policy = MMDMixturePolicy([self._fit(self.buffer[0])], self.buffer.index, self.observation_key,
                                   self.action_key, routing=self.routing, temperature=self.temperature)
-        self._chain = TensorDictSequential(policy, self.intervention)
         return policy
 
     def _iterate(self, i: int, label_budget: int | None):
         # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
         self.intervention.label_budget = label_budget
         self.intervention.label_sink = self.label_sink
-        batch = collect(self.env, self._chain, self.frames_per_iteration, self.seed + i)
+        batch = collect(self.env, self._chain(self.policy, self.intervention), self.frames_per_iteration, self.seed + i)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
         return batch, counts(batch)
 
@@ -168,5 +166,4 @@ class MMDIL(InteractiveLoop):
         experts = [self._train_expert(k) for k in range(loop_state["num_experts"])]
         self.policy = MMDMixturePolicy(experts, buffer.index, self.observation_key, self.action_key,
                                        routing=self.routing, temperature=self.temperature)
-        self._chain = TensorDictSequential(self.policy, self.intervention)
         return [self.policy.prefix(r["num_experts"]) for r in records]

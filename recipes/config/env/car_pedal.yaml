@@ -13,3 +13,5 @@ iterations: 10
 test: return                # test metric: undiscounted return over test episodes
 test_episodes: 15
 max_steps: 100
+keymap: car                 # recipes/teleop.py and oracle=human: up = throttle, down = brake
+control_hz: 10

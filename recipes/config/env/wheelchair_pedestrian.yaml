@@ -17,3 +17,5 @@ iterations: 8
 test: assisted              # test metric: oracle intervention ratio of assisted runs (the paper's Figs. 5, 8)
 test_episodes: 4            # assisted test runs per iteration (the paper: 4)
 demo_frames: 150            # one oracle run from start to goal
+keymap: wheelchair             # oracle=human: up/down speed, left/right turn
+control_hz: 10                 # 1 / dt

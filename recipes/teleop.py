@@ -1,0 +1,40 @@
+"""Record a demonstration D* by tele-operation: a person drives the env in a pygame window.
+
+    python recipes/teleop.py env=wheelchair_static out=demo        # keyboard (the env's keymap)
+    python recipes/mmdil.py oracle=human demonstrations=demo        # then an interactive MMD-IL session
+
+Writes the (observation, action) pairs as a memory-mapped TensorDict to ``out`` (``TensorDict.load_memmap``).
+``human.input=scripted`` lets the env's scripted oracle play the person (a dry run of the set-up);
+``screenshot=PATH`` saves the window at the end.
+"""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from mmdil_harness.wiring import make_env, make_human, setup
+from torchrl_mmdil import oracle_demonstrations
+from torchrl_mmdil.human import OperatorQuit, OperatorStop
+
+
+@hydra.main(version_base="1.3", config_path="config", config_name="teleop")
+def main(cfg: DictConfig) -> None:
+    setup(cfg)
+    env = make_env(cfg.env, render=True)
+    person = make_human(cfg, env)
+    frames = int(cfg.frames or cfg.env.get("demo_frames") or cfg.env.frames_per_iteration)
+    try:
+        demo = oracle_demonstrations(env, person, frames, seed=cfg.seed)
+    except (OperatorStop, OperatorQuit) as e:
+        raise SystemExit(f"no demonstration written: {e}") from None
+    if cfg.screenshot:
+        Path(cfg.screenshot).parent.mkdir(parents=True, exist_ok=True)
+        person.screenshot(cfg.screenshot)
+    person.close()
+    demo.memmap(cfg.out)
+    print(f"wrote {demo.shape[0]} pairs to {cfg.out} ({person.queries} steps driven)")
+
+
+if __name__ == "__main__":
+    main()
