@@ -413,9 +413,9 @@ class MMDIndex:
 
     def _small(self, states: torch.Tensor) -> bool:
         """A few CPU states against a small exact index: the numpy path of :meth:`_small_query`."""
-        return (self.method == "exact" and isinstance(states, torch.Tensor) and states.device.type == "cpu"
-                and self.device.type == "cpu" and 0 < states[..., 0].numel() <= _NUMPY_QUERIES
-                and self.num_partitions > 0 and self._bounds[-1] <= _SMALL_ROWS)
+        return (self.method == "exact" and self.num_partitions > 0 and self._bounds[-1] <= _SMALL_ROWS
+                and self.device is not None and self.device.type == "cpu" and isinstance(states, torch.Tensor)
+                and states.ndim >= 1 and states.device.type == "cpu" and 0 < states[..., 0].numel() <= _NUMPY_QUERIES)
 
     def _small_query(self, states: torch.Tensor) -> np.ndarray:
         """The exact mean kernel of a few CPU states ``[B, d]`` (a policy step) in numpy: the same float64
