@@ -221,9 +221,15 @@ class InteractiveLoop:
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor: TensorDictModuleBase | None = None
 
-    def _chain(self, policy: TensorDictModuleBase, gate) -> TensorDictModuleBase:
-        """The collector's policy: the policy, the gate, and the monitor if there is one."""
-        return TensorDictSequential(policy, gate, *([self.monitor] if self.monitor is not None else []))
+    def _gated_iteration(self, i: int, label_budget: int | None):
+        """Run ``self.policy`` with ``self.intervention`` (and the monitor) after it for one iteration
+        (env seed ``seed + i``) and absorb its labelled pairs; returns the batch and its counts."""
+        self.intervention.label_budget = label_budget
+        self.intervention.label_sink = self.label_sink
+        chain = TensorDictSequential(self.policy, self.intervention, *([self.monitor] if self.monitor is not None else []))
+        batch = collect(self.env, chain, self.frames_per_iteration, self.seed + i)
+        self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
+        return batch, counts(batch)
 
     def _fit(self, data: TensorDictBase):
         module = self.learner.fit(data[self.observation_key], data[self.action_key])

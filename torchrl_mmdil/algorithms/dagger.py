@@ -17,7 +17,7 @@ from tensordict import NestedKey, TensorDictBase
 
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
 from ..partition import PartitionedReplayBuffer
-from .common import InteractiveLoop, collect, counts, labelled_pairs, oracle_driver
+from .common import InteractiveLoop, collect, oracle_driver
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 
@@ -34,14 +34,6 @@ class _Aggregate(InteractiveLoop):
     def _start(self, demonstrations: TensorDictBase):
         self.buffer.add_partition(demonstrations)
         return self._fit(self.buffer.all())
-
-    def _gated_iteration(self, i: int, label_budget: int | None):
-        """Run the policy with ``self.intervention`` after it for one iteration; aggregate its labels."""
-        self.intervention.label_budget = label_budget
-        self.intervention.label_sink = self.label_sink
-        batch = collect(self.env, self._chain(self.policy, self.intervention), self.frames_per_iteration, self.seed + i)
-        self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
-        return batch, counts(batch)
 
     def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:

@@ -18,7 +18,7 @@ from ..intervention import LABEL_RULES, OracleIntervention
 from ..mmd import MMDIndex
 from ..partition import PartitionedReplayBuffer
 from ..policy import ROUTINGS, MMDMixturePolicy
-from .common import InteractiveLoop, collect, counts, labelled_pairs
+from .common import InteractiveLoop
 
 __all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
 
@@ -135,11 +135,7 @@ class MMDIL(InteractiveLoop):
 
     def _iterate(self, i: int, label_budget: int | None):
         # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
-        self.intervention.label_budget = label_budget
-        self.intervention.label_sink = self.label_sink
-        batch = collect(self.env, self._chain(self.policy, self.intervention), self.frames_per_iteration, self.seed + i)
-        self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
-        return batch, counts(batch)
+        return self._gated_iteration(i, label_budget)
 
     def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:  # an iteration with no label adds no dataset and no expert
