@@ -336,7 +336,8 @@ class HumanOracle(TensorDictModuleBase):
 
     def screenshot(self, path: str) -> None:
         """Save the window as a PNG."""
-        _pygame().image.save(self._open() and self._screen, str(path))
+        pg = self._open()
+        pg.image.save(self._screen, str(path))
 
     # ------------------------------------------------------------------ input
     def _poll(self) -> None:

@@ -521,20 +521,22 @@ class MMDIndex:
             mk = self._rff(q, st["omega"], st["phase"]) @ st["mu"].T
         return mk.reshape(*batch, self.num_partitions).to(states.device)
 
+    def _one_plus_self(self) -> torch.Tensor:
+        """``1 + self term`` per partition (float64), cached: the constant part of every MMD^2."""
+        if "one_plus_self" not in self._cache:
+            self._cache["one_plus_self"] = 1.0 + self.self_terms
+        return self._cache["one_plus_self"]
+
     def index(self, states: torch.Tensor) -> torch.Tensor:
         """MMD of every state ``[*B, d]`` to every partition -> ``[*B, K]`` (float32, in [0, sqrt 2])."""
         if self._small(states):  # a policy step: all in numpy, one answer tensor
             states = _check_states(states, "states", self.dim)
             mk = self._small_query(states.reshape(-1, self.dim))
-            if "np_one_plus_self" not in self._cache:
-                self._cache["np_one_plus_self"] = (1.0 + self.self_terms).numpy()
-            sq = self._cache["np_one_plus_self"] - 2.0 * mk
+            sq = self._one_plus_self().cpu().numpy() - 2.0 * mk
             np.maximum(sq, 0.0, out=sq)
             return torch.from_numpy(np.sqrt(sq).astype(np.float32)).reshape(*states.shape[:-1], self.num_partitions)
         mk = self.mean_kernel(states).double()
-        if "one_plus_self" not in self._cache:
-            self._cache["one_plus_self"] = 1.0 + self.self_terms
-        sq = torch.add(self._cache["one_plus_self"].to(mk.device), mk, alpha=-2.0)  # 1 - 2 mk + self term
+        sq = torch.add(self._one_plus_self().to(mk.device), mk, alpha=-2.0)  # 1 - 2 mk + self term
         return sq.clamp_(min=0).sqrt_().float()
 
     __call__ = index
