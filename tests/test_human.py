@@ -5,6 +5,7 @@ import os
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
+import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import pygame  # noqa: E402
 import pytest  # noqa: E402
@@ -189,3 +190,21 @@ def test_stop_this_run_ends_the_iteration_and_keeps_its_labels():
     h = HumanOracle(CAR_LOW, CAR_HIGH, realtime=False, input=StopAt(mmdil_envs.car_oracle, CAR_LOW, CAR_HIGH))
     records = DAgger(env, h, DecisionTreeLearner(max_depth=3), frames_per_iteration=40, progress=False).train(2)
     assert [r.labels for r in records] == [40, 9, 40] and records[1].partial and not records[2].partial
+
+
+def test_the_wheelchair_window_draws_the_path_so_far():
+    from mmdil_harness.wiring import _live_render
+
+    env = gym.make("mmdil/WheelchairStatic-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    render = _live_render(env)
+    render()
+    for _ in range(15):
+        env.step(np.array([1.0, 0.5]))
+        frame = render()
+    plain = env.unwrapped.render()
+    dark = lambda img: int((img.sum(-1) < 100).sum())  # noqa: E731  the path's dark discs (and the robot's nose)
+    assert dark(frame) > dark(plain) + 50  # the same state, with the path driven to it
+    env.reset(seed=1)  # a new run: the path starts again
+    assert dark(render()) < dark(frame)
+    env.close()

@@ -387,10 +387,10 @@ class HumanOracle(TensorDictModuleBase):
             if learner is None:
                 self.steps, self.labels = self.steps + 1, self.labels + 1
             self.last["learner"] = None if learner is None else learner.reshape(-1, learner.shape[-1])[n].tolist()
+            self.queries += 1
             self.draw(flat[n])
             a = self._period(flat[n].cpu().numpy(), driving=True)
             self.last["person"] = a
-            self.queries += 1
             rows.append(a)
         action = torch.as_tensor(np.stack(rows) if rows else np.zeros((0, self.low.size)), dtype=torch.float32)
         return tensordict.set(self.action_key, action.reshape(*obs.shape[:-1], self.low.size).to(obs.device))

@@ -107,6 +107,23 @@ def make_human(cfg: DictConfig, env):
         fn = hydra.utils.get_method(cfg.env.oracle)
         key = cfg.env.get("oracle_key") or key
         inp = ScriptedInput(lambda obs: np.asarray(fn(obs[None]))[0], low, high)
-    return HumanOracle(low, high, render=env._env.render, input=inp, keymap=h.keymap or cfg.env.get("keymap", "car"),
+    return HumanOracle(low, high, render=_live_render(env._env), input=inp, keymap=h.keymap or cfg.env.get("keymap", "car"),
                        control_hz=float(cfg.env.get("control_hz", 10.0)), realtime=bool(h.realtime), cue=bool(h.cue),
                        observation_key=key)
+
+
+def _live_render(gym_env):
+    """The env's frame for the person's window; the wheelchair's with the path driven since the last reset."""
+    base = gym_env.unwrapped
+    if not isinstance(base, mmdil_envs.WheelchairEnv):  # the car: its gauges
+        return gym_env.render
+    path = []
+
+    def render():
+        pose = (float(base.x), float(base.y))
+        if path and abs(pose[0] - path[-1][0]) + abs(pose[1] - path[-1][1]) > 1.0:  # a reset: a new run
+            path.clear()
+        path.append(pose)
+        return base.render(path=np.asarray(path))
+
+    return render
