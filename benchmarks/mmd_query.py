@@ -72,6 +72,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 64, 1024])
     ap.add_argument("--part", type=int, default=5000, help="points per partition (cluster)")
     ap.add_argument("--landmarks", type=int, default=1024)
+    ap.add_argument("--no-build", action="store_true", help="skip the partition-build rows")
     args = ap.parse_args()
     sizes = [int(m) for m in (args.sizes or ([1e3, 1e4] if args.quick else [1e3, 1e4, 1e5, 1e6]))]
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
@@ -127,6 +128,11 @@ def main() -> None:
     for m, d, te, tn, roof in big:
         print(f"m={m} d={d} B=1: exact {te * 1e3:.2f} ms/query ({roof:.0%} of GEMV roofline), "
               f"nystrom {tn * 1e6:.0f} us/query, {te / tn:.0f}x faster")
+    if not args.no_build:  # building a partition: its O(n^2) self term (benchmarks/partition_build.py)
+        from partition_build import main as build_rows  # this script's folder is on sys.path
+
+        print("partition build:")
+        print(build_rows(), end="", flush=True)
 
 
 if __name__ == "__main__":

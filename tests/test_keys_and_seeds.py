@@ -98,3 +98,61 @@ def test_evaluate_seeding_bad_input():
     with pytest.raises(ValueError, match="seeding"):
         evaluate(point_oracle, make_point_env(), 2, 5, seed=0, seeding="gym")
     env.close()
+
+
+class _Task:
+    """The goal sampler, with its own generator (as panda-gym's task keeps one apart from the robot's)."""
+
+    def __init__(self):
+        self.np_random = np.random.default_rng()  # unseeded until the env's reset(seed=...) seeds it
+
+    def sample_goal(self):
+        return self.np_random.uniform(-1.5, 1.5, 2).astype(np.float32)
+
+
+class GoalEnv(gym.Env):
+    """Reach a goal: observation [position, goal], action a velocity; the goal comes from the task's RNG."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-5, 5, (4,), np.float32)
+        self.action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        self.task = _Task()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.task.np_random = np.random.default_rng(seed + 1)
+        self.pos = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        self.goal = self.task.sample_goal()
+        self.t = 0
+        return np.concatenate([self.pos, self.goal]), {}
+
+    def step(self, action):
+        self.pos = np.clip(self.pos + 0.2 * np.clip(np.asarray(action, np.float32), -1, 1), -5, 5).astype(np.float32)
+        self.t += 1
+        return np.concatenate([self.pos, self.goal]), -float(np.abs(self.pos - self.goal).sum()), False, self.t >= 15, {}
+
+
+def goal_oracle(obs):
+    obs = torch.as_tensor(obs)
+    return torch.clamp(2.0 * (obs[..., 2:] - obs[..., :2]), -1.0, 1.0)
+
+
+@pytest.mark.parametrize("loop", ["mmdil", "dagger", "hgdagger"])
+def test_same_seed_same_records_and_data_on_an_env_with_a_task_rng(loop):
+    from torchrl.envs import GymWrapper
+
+    def run(seed):
+        env = GymWrapper(GoalEnv())
+        kw = dict(frames_per_iteration=30, seed=seed, progress=False)
+        algo = {"mmdil": lambda: MMDIL(env, goal_oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.2, **kw),
+                "dagger": lambda: DAgger(env, goal_oracle, DecisionTreeLearner(), beta_schedule=0.5, **kw),
+                "hgdagger": lambda: HGDAgger(env, goal_oracle, DecisionTreeLearner(), gamma=0.2, **kw)}[loop]()
+        records = algo.train(3)
+        return [r.as_dict() for r in records], algo.buffer.all(), evaluate(records[-1].policy, env, 3, 15, seed=50)
+
+    (ra, da, ea), (rb, db, eb), (rc, dc, _) = run(7), run(7), run(8)
+    assert ra == rb and torch.equal(da["observation"], db["observation"]) and torch.equal(da["action"], db["action"])
+    assert torch.equal(ea, eb)
+    # the goals (task RNG) and starts follow the seed: another seed sees other states
+    assert not torch.equal(da["observation"][:30], dc["observation"][:30])
