@@ -24,7 +24,7 @@ _METHODS = ("exact", "nystrom", "rff")
 # A kernel block holds at most this many entries (16 MiB float32, 32 MiB for its float64 prefix sum): memory stays bounded for any m and B.
 _BLOCK_ELEMS = 1 << 22
 _NUMPY_QUERIES = 16  # at most this many CPU query states: the numpy path of a policy step
-_SMALL_ROWS = 8192  # at most this many stored rows: a query is one block (float32 kernel, float64 sums)
+_SMALL_ROWS = 8192  # at most this many stored rows for the numpy path of a policy step (one kernel block)
 _MEDIAN_MAX_PAIRS = 20_000
 _LEVEL_SAMPLE = 1024
 _SYMMETRIC_MIN_ROWS = 8192  # self terms of larger partitions use the kernel's symmetry (half the work)
@@ -440,15 +440,6 @@ class MMDIndex:
     def _cross_exact(self, q: torch.Tensor) -> torch.Tensor:
         """sum_{x in D_k} k(q, x) for scaled queries ``[B, d]`` -> ``[B, K]`` (float64)."""
         q_aug = self._augment_query(q).T.contiguous()  # one GEMV / GEMM per block: -|x - q|^2 / 2
-        n = self._bounds[-1]
-        if n <= _SMALL_ROWS and n * (self.num_partitions + q.shape[0]) <= _BLOCK_ELEMS:
-            # small index (a policy step): one kernel block and one float64 GEMM with the cached 0/1
-            # partition indicator, instead of the blocked pass (a dozen fewer kernel launches per step)
-            if "indicator" not in self._cache:
-                seg = torch.repeat_interleave(torch.arange(self.num_partitions, device=self.device),
-                                              torch.tensor(self.sizes, device=self.device))
-                self._cache["indicator"] = (seg[None, :] == torch.arange(self.num_partitions, device=self.device)[:, None]).double()
-            return (self._cache["indicator"] @ self._kernel(self._store[:n], q_aug).double()).T
         return self._segment_sums(lambda rows: self._kernel(rows, q_aug), q.shape[0]).T
 
     def _landmark_state(self) -> dict:
