@@ -22,7 +22,10 @@ robot is a disc moved kinematically as a unicycle (dt = 0.1 s) and collisions ar
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -87,6 +90,33 @@ def unpack_oracle_state(s: np.ndarray) -> dict:
             "obstacles": s[..., 10:].reshape(*s.shape[:-1], MAX_OBSTACLES, 3)}
 
 
+@contextlib.contextmanager
+def _quiet_c_output():
+    """Process-level stdout and stderr (fds 1 and 2) to /dev/null for the block: pybullet prints its
+    banners from C, which ``contextlib.redirect_stdout`` cannot catch. ``MMDIL_PYBULLET_VERBOSE=1`` keeps them."""
+    if os.environ.get("MMDIL_PYBULLET_VERBOSE") == "1":
+        yield
+        return
+    fds = []
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+            fds.append(stream.fileno())
+        except (AttributeError, ValueError, OSError):  # no real fd (a captured stream): nothing to silence
+            pass
+    saved = [os.dup(fd) for fd in fds]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in fds:
+            os.dup2(devnull, fd)
+        yield
+    finally:
+        for fd, keep in zip(fds, saved):
+            os.dup2(keep, fd)
+            os.close(keep)
+        os.close(devnull)
+
+
 class WheelchairEnv(gym.Env):
     """The paper's navigation task. ``variant``: ``"static"`` or ``"pedestrian"``.
 
@@ -136,10 +166,11 @@ class WheelchairEnv(gym.Env):
     def _connect(self) -> None:
         """One pybullet client per env (DIRECT mode), so envs in one process do not interfere; made again
         on reset after ``close()`` (collectors may close an env they did not create)."""
-        import pybullet
-        from pybullet_utils.bullet_client import BulletClient
+        with _quiet_c_output():  # pybullet's C banners ("pybullet build time ...", "argv[0]=")
+            import pybullet
+            from pybullet_utils.bullet_client import BulletClient
 
-        self.p = BulletClient(connection_mode=pybullet.DIRECT)
+            self.p = BulletClient(connection_mode=pybullet.DIRECT)
         self.sensor = DepthGridSensor(self.p, *self._camera)
 
     # ------------------------------------------------------------------ world

@@ -35,7 +35,7 @@ def main(cfg: DictConfig) -> None:
 
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
-    algo = make_algorithm(cfg.method, env, oracle, learner, cfg.env.frames_per_iteration, alpha=cfg.alpha,
+    algo = make_algorithm(cfg.method, env, oracle, learner, cfg.frames_per_iteration, alpha=cfg.alpha,
                           gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
                           index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed, progress=True)
     if cfg.oracle == "human":
@@ -44,13 +44,13 @@ def main(cfg: DictConfig) -> None:
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
     records = algo.train(cfg.iterations, demonstrations=demonstrations,
-                         demonstration_frames=cfg.env.get("demo_frames") or cfg.env.frames_per_iteration,
+                         demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
                          checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=bool(cfg.keep_partial))
 
     # test every iteration's policy on the same seeded episodes; one row per iteration
     rows = score_records(records, cfg.method, test_env=test_env, test_episodes=cfg.test_episodes,
-                         test_max_steps=cfg.env.get("max_steps") or cfg.env.frames_per_iteration, alpha=cfg.alpha,
-                         max_depth=getattr(learner, "max_depth", None), seed=cfg.seed, logger=logger)
+                         test_max_steps=cfg.env.get("max_steps") or cfg.frames_per_iteration, alpha=cfg.alpha,
+                         max_depth=getattr(learner, "max_depth", None), seed=cfg.seed, logger=logger, progress=True)
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))
 

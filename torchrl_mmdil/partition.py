@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 import io
 import json
 import os
@@ -91,7 +92,7 @@ class PartitionedReplayBuffer:
         data = self._check(data)
         self.index.add_partition(data[self.observation_key])  # validates the states first
         rb = self._new_buffer(2 * data.shape[0])
-        rb.extend(data.clone())
+        _extend_quietly(rb, data.clone())
         self.buffers.append(rb)
         return len(self.buffers) - 1
 
@@ -105,9 +106,9 @@ class PartitionedReplayBuffer:
         cap = rb.storage.max_size
         if len(rb) + data.shape[0] > cap:
             bigger = self._new_buffer(2 * (len(rb) + data.shape[0]))
-            bigger.extend(rb[:])
+            _extend_quietly(bigger, rb[:])
             self.buffers[partition] = rb = bigger
-        rb.extend(data.clone())
+        _extend_quietly(rb, data.clone())
 
     # ------------------------------------------------------------------ reading
     def __len__(self) -> int:
@@ -202,7 +203,7 @@ class PartitionedReplayBuffer:
         for p in parts:
             p = new._check(p)
             rb = new._new_buffer(2 * p.shape[0])
-            rb.extend(p)
+            _extend_quietly(rb, p)
             new.buffers.append(rb)
         if new.sizes != meta["sizes"] or new.index.sizes != meta["sizes"]:
             raise ValueError(f"{path} is inconsistent: sizes {new.sizes} / index {new.index.sizes} vs {meta['sizes']}")
@@ -266,3 +267,16 @@ def verify_manifest(path: str | Path) -> dict:
         if _sha256(data) != entry["sha256"]:
             raise ValueError(f"{f} does not match its sha256 in the manifest (altered or zeroed)")
     return manifest
+
+
+def _extend_quietly(rb: ReplayBuffer, data: TensorDictBase) -> None:
+    """``rb.extend(data)`` without torchrl's INFO line ("Initialized LazyTensorStorage ...") for every new
+    dataset: the torchrl logger is raised to WARNING for the call only, the user's level restored after."""
+    logger = logging.getLogger("torchrl")
+    level = logger.level
+    if logger.getEffectiveLevel() < logging.WARNING:
+        logger.setLevel(logging.WARNING)
+    try:
+        rb.extend(data)
+    finally:
+        logger.setLevel(level)

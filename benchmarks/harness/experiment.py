@@ -81,17 +81,21 @@ def run_method(method: str, env, oracle: Callable, learner, iterations: int, fra
                          label_budget=label_budget, checkpoint_dir=checkpoint_dir)
     return score_records(records, method, test_env=test_env, test_episodes=test_episodes,
                          test_max_steps=test_max_steps or frames_per_iteration, test_seed=test_seed, alpha=alpha,
-                         max_depth=getattr(learner, "max_depth", None), seed=seed, test_every=test_every, logger=logger)
+                         max_depth=getattr(learner, "max_depth", None), seed=seed, test_every=test_every, logger=logger,
+                         progress=progress)
 
 
 def score_records(records, method: str, *, test_env=None, test_episodes: int = 15, test_max_steps: int = 100,
                   test_seed: int = 10_000, alpha: float | None = None, max_depth=None, seed: int = 0,
-                  test_every: int = 1, logger=None) -> list[dict]:
+                  test_every: int = 1, logger=None, progress: bool = False) -> list[dict]:
     """One row per record: its counts, and the test return of its policy (every ``test_every``-th and the
-    last) over ``test_episodes`` episodes from ``test_seed``; each numeric column logged per iteration."""
+    last) over ``test_episodes`` episodes from ``test_seed``; each numeric column logged per iteration.
+    ``progress``: a bar over the tested policies (the test phase can take longer than training)."""
+    from tqdm.auto import tqdm
+
     rows = []
     queries = 0
-    for r in records:
+    for r in tqdm(records, desc=f"test ({test_episodes} episodes per policy)", disable=not (progress and test_env is not None)):
         queries += r.queries
         row = {"method": method, "alpha": alpha if method.startswith("mmdil") else None,
                "max_depth": max_depth, "seed": seed, **r.as_dict(),

@@ -23,6 +23,34 @@ def label(method: str, alpha) -> str:
     return f"{name} α={alpha:g}" if method.startswith("mmdil") and alpha else name
 
 
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def _style(i: int, n: int, method: str) -> dict:
+    """Series i of n: its own marker, dashed for DAgger, and a small x offset (``dodge``) so series that
+    coincide (e.g. MMD-IL at several alpha with the same labels) stay distinguishable."""
+    return {"marker": _MARKERS[i % len(_MARKERS)], "ms": 4, "capsize": 2, "ls": "--" if method == "dagger" else "-",
+            "dodge": (i - (n - 1) / 2) * 0.06}
+
+
+def _errorbar(ax, x, pts, i, n, method, label_text):
+    st = _style(i, n, method)
+    dodge = st.pop("dodge")
+    ax.errorbar([v + dodge for v in x], [p["mean"] for p in pts], yerr=[p["std"] for p in pts], label=label_text, **st)
+
+
+def _oracle(ax, oracle, band: bool = True) -> None:
+    """The oracle as a line (and its std as a band), kept off the frame by a margin."""
+    if oracle is None:
+        return
+    ax.axhline(oracle[0], color="k", lw=1, label="oracle")
+    if band:
+        ax.axhspan(oracle[0] - oracle[1], oracle[0] + oracle[1], color="k", alpha=0.08)
+    lo, hi = ax.get_ylim()
+    pad = 0.06 * (hi - lo)
+    ax.set_ylim(min(lo, oracle[0] - oracle[1] - pad), max(hi, oracle[0] + oracle[1] + pad))
+
+
 def _series(rows, value):
     agg = aggregate(rows, ["method", "alpha", "iteration"], value)
     series: dict[tuple, list] = {}
@@ -35,13 +63,10 @@ def plot_reward_per_iteration(rows: Sequence[dict], path, oracle: tuple[float, f
                               title: str = "Test reward per iteration (Fig. 1)") -> Path:
     """Mean test reward per iteration, error bars = std over seeds; the oracle as a horizontal band."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for (method, alpha), pts in _series(rows, "test_reward_mean").items():
-        x = [p["iteration"] for p in pts]
-        ax.errorbar(x, [p["mean"] for p in pts], yerr=[p["std"] for p in pts], marker="o", ms=3, capsize=2,
-                    label=label(method, alpha), ls="--" if method == "dagger" else "-")
-    if oracle is not None:
-        ax.axhline(oracle[0], color="k", lw=1, label="oracle")
-        ax.axhspan(oracle[0] - oracle[1], oracle[0] + oracle[1], color="k", alpha=0.08)
+    series = _series(rows, "test_reward_mean")
+    for i, ((method, alpha), pts) in enumerate(series.items()):
+        _errorbar(ax, [p["iteration"] for p in pts], pts, i, len(series), method, label(method, alpha))
+    _oracle(ax, oracle)
     ax.set_xlabel("iteration")
     ax.set_ylabel("cumulative reward over T = 100 (test, noise on)")
     ax.set_title(title)
@@ -59,10 +84,9 @@ def plot_labels_per_iteration(rows: Sequence[dict], path, cumulative: bool = Tru
         panels.append(("queries", "cumulative_queries" if cumulative else "queries"))
     fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False)
     for ax, (what, value) in zip(axes[0], panels):
-        for (method, alpha), pts in _series(rows, value).items():
-            x = [p["iteration"] for p in pts]
-            ax.errorbar(x, [p["mean"] for p in pts], yerr=[p["std"] for p in pts], marker="o", ms=3, capsize=2,
-                        label=label(method, alpha), ls="--" if method == "dagger" else "-")
+        series = _series(rows, value)
+        for i, ((method, alpha), pts) in enumerate(series.items()):
+            _errorbar(ax, [p["iteration"] for p in pts], pts, i, len(series), method, label(method, alpha))
         ax.set_xlabel("iteration")
         ax.set_ylabel(f"cumulative oracle {what}" if cumulative else f"oracle {what} in the iteration")
         ax.set_yscale("symlog", linthresh=100)
@@ -81,12 +105,11 @@ def plot_depth_sweep(rows: Sequence[dict], path, oracle: tuple[float, float] | N
             last[key] = r
     agg = aggregate(last.values(), ["method", "alpha", "max_depth"], "test_reward_mean")
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for key in sorted({(a["method"], a["alpha"]) for a in agg}, key=lambda k: k[0] != "dagger"):
+    keys = sorted({(a["method"], a["alpha"]) for a in agg}, key=lambda k: k[0] != "dagger")
+    for i, key in enumerate(keys):
         pts = sorted((a for a in agg if (a["method"], a["alpha"]) == key), key=lambda a: a["max_depth"])
-        ax.errorbar([p["max_depth"] for p in pts], [p["mean"] for p in pts], yerr=[p["std"] for p in pts],
-                    marker="o", ms=3, capsize=2, label=label(*key), ls="--" if key[0] == "dagger" else "-")
-    if oracle is not None:
-        ax.axhline(oracle[0], color="k", lw=1, label="oracle")
+        _errorbar(ax, [p["max_depth"] for p in pts], pts, i, len(keys), key[0], label(*key))
+    _oracle(ax, oracle)
     ax.set_xlabel("max depth of the decision trees")
     ax.set_ylabel("cumulative reward (test, noise on)")
     ax.set_title(title)
@@ -108,13 +131,14 @@ def plot_intervention_ratio(rows: Sequence[dict], path, title: str) -> Path:
 
     Error bars: the std over test runs (averaged over seeds when there are several)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for method in sorted({r["method"] for r in rows}, key=lambda m: (m != "dagger", m)):
+    methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "dagger", m))
+    for i, method in enumerate(methods):
         sel = [r for r in rows if r["method"] == method]
         mean = aggregate(sel, ["iteration"], "intervention_ratio_mean")
         std = {a["iteration"]: a["mean"] for a in aggregate(sel, ["iteration"], "intervention_ratio_std")}
         mean.sort(key=lambda a: a["iteration"])
-        ax.errorbar([a["iteration"] for a in mean], [a["mean"] for a in mean], yerr=[std[a["iteration"]] for a in mean],
-                    marker="o", ms=3, capsize=2, label=label(method, 0.0), ls="--" if method == "dagger" else "-")
+        pts = [{"mean": a["mean"], "std": std[a["iteration"]]} for a in mean]
+        _errorbar(ax, [a["iteration"] for a in mean], pts, i, len(methods), method, label(method, 0.0))
     ax.set_xlabel("iteration")
     ax.set_ylabel("oracle intervention ratio |S*| / T (test runs)")
     ax.set_ylim(bottom=0)

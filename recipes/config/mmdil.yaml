@@ -9,6 +9,8 @@ name: ${method}          # the CSV's and logger's name
 oracle: scripted         # scripted (the env's) | human (recipes/teleop.py's window; the [human] extra)
 demonstrations: null     # D*: a directory written by recipes/teleop.py; null: the oracle drives it
 
+frames_per_iteration: ${env.frames_per_iteration}   # environment steps per iteration
+
 # gate (MMD-IL, HG-DAgger) and DAgger's mixture
 alpha: ${env.alpha}
 gamma: ${env.gamma}
