@@ -413,7 +413,7 @@ class HumanMonitor(DryRun, TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         h = self.oracle
-        if self.dry or tensordict.get(QUERIED, None) is None:  # a collector's construction-time call
+        if self._dry_call() or self.dry or tensordict.get(QUERIED, None) is None:  # a collector's own call
             return tensordict
         queried, intervened = tensordict.get(QUERIED).reshape(-1), tensordict.get(INTERVENED).reshape(-1)
         h.steps += queried.numel()

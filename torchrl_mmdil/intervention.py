@@ -27,6 +27,7 @@ step for all envs), and inside each worker process for ``MultiSyncCollector`` / 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from typing import Callable
 
@@ -56,6 +57,15 @@ class DryRun:
     ``dry_run()`` around the collector's construction."""
 
     dry = False
+    #: the next this-many calls run dry: set to 1 on a policy about to be sent to collector workers, whose
+    #: own construction-time call is the first call each worker makes
+    dry_calls = 0
+
+    def _dry_call(self) -> bool:
+        if self.dry_calls > 0 and not self.dry:
+            self.dry_calls -= 1
+            return True
+        return False
 
     @contextlib.contextmanager
     def dry_run(self):
@@ -148,6 +158,9 @@ class OracleGate(DryRun, Transform):
         return oracle_action
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._dry_call():
+            with self.dry_run():
+                return self.forward(tensordict)
         obs = tensordict.get(self.observation_key)
         learner = tensordict.get(self.action_key)
         batch, device = obs.shape[:-1], obs.device
@@ -277,10 +290,18 @@ def beta_schedule(spec) -> Callable[[int], float]:
     if callable(spec):
         return spec
     if spec is None or spec == "zero":
-        return lambda i: 0.0
+        return _zero
     if is_real(spec) and 0.0 <= spec <= 1.0:
-        return lambda i: float(spec) ** i
+        return functools.partial(_power, float(spec))  # picklable: collector workers get a copy
     raise ValueError(f"beta_schedule must be 'zero', a float in [0, 1] or a callable, got {spec!r}")
+
+
+def _zero(i: int) -> float:
+    return 0.0
+
+
+def _power(p: float, i: int) -> float:
+    return p ** i
 
 
 class BetaSchedule:
@@ -355,6 +376,21 @@ class DAggerMixture(OracleGate):
     @property
     def beta(self) -> float:
         return self.schedule.value
+
+    def __getstate__(self):  # to collector workers: the generator as its state (a torch.Generator is not sent)
+        state = dict(self.__dict__)
+        gen = state.get("generator")
+        if isinstance(gen, torch.Generator):
+            state["generator"] = ("torch.Generator", gen.get_state().numpy().tobytes(), str(gen.device))
+        return state
+
+    def __setstate__(self, state):
+        gen = state.get("generator")
+        if isinstance(gen, tuple) and gen and gen[0] == "torch.Generator":
+            g = torch.Generator(device=gen[2])
+            g.set_state(torch.frombuffer(bytearray(gen[1]), dtype=torch.uint8))
+            state = {**state, "generator": g}
+        self.__dict__.update(state)
 
     def step(self, iterations: int = 1) -> None:
         """Advance beta to the next iteration's."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -16,7 +17,7 @@ from tqdm.auto import tqdm
 
 from .._checks import is_integer
 from ..intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OperatorStop, OracleError,
-                            check_oracle_answer)
+                            _first, check_oracle_answer)
 from ..modules import as_module, callable_name
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
@@ -93,6 +94,54 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
     return batch
 
 
+def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: int, seed: int | None,
+                    workers: int) -> TensorDictBase:
+    """One batch of ``frames`` steps from a ``torchrl.collectors.MultiSyncCollector`` of ``workers``
+    processes, each with its own env from ``make_env`` and a copy of ``policy`` (mixture, gate and oracle
+    rebuilt in the worker from the pickled policy: the experts and index of this iteration).
+
+    Worker k's env is seeded as env k of ``SerialEnv(workers, make_env)`` with ``set_seed(seed)`` would be
+    (seed, then torchrl's ``seed_generator`` chain), before the worker's first reset; the batch is
+    ``[workers, frames // workers]``, in the same order as that SerialEnv's. The gates' construction-time
+    call in each worker asks no oracle (``DryRun.dry_calls``).
+    """
+    from torchrl._utils import seed_generator
+    from torchrl.collectors import MultiSyncCollector
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    if int(frames) < 1 or int(frames) % int(workers):
+        raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
+    seeds = [None] * int(workers)
+    if seed is not None:
+        seeds[0] = int(seed)
+        for k in range(1, int(workers)):
+            seeds[k] = seed_generator(seeds[k - 1])
+    gates = [m for m in policy.modules() if isinstance(m, DryRun)]
+    for g in gates:  # pickled with the policy: each worker's first call (the collector's own) is dry
+        g.dry_calls = 1
+    try:
+        # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
+        collector = MultiSyncCollector([functools.partial(_seeded, make_env, s) for s in seeds], policy,
+                                       frames_per_batch=int(frames), total_frames=-1,
+                                       auto_register_policy_transforms=False,
+                                       weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+    finally:
+        for g in gates:
+            g.dry_calls = 0
+    try:
+        batch = next(iter(collector)).clone()
+    finally:
+        collector.shutdown()
+    return batch
+
+
+def _seeded(make_env: Callable, seed: int | None) -> EnvBase:
+    env = make_env()
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
 def labelled_pairs(batch: TensorDictBase, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
     """The (s, a*) pairs of a collected batch that the intervention marked as labels."""
     flat = batch.reshape(-1)
@@ -120,7 +169,7 @@ class OracleDriver(DryRun, TensorDictModuleBase):
         self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.dry:
+        if self.dry or self._dry_call():
             return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
         out = self.module(tensordict)
         shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
@@ -205,11 +254,21 @@ class InteractiveLoop:
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True) -> None:
+                 progress: bool = True, *, workers: int = 1) -> None:
         if isinstance(frames_per_iteration, bool) or int(frames_per_iteration) < 1:
             raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
+        if not (is_integer(workers) and workers >= 1):
+            raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+        self.workers = int(workers)
+        if self.workers > 1:
+            if isinstance(env, EnvBase) or not callable(env):
+                raise ValueError("workers > 1 needs env as a callable making one env (each worker builds its own), "
+                                 f"got {type(env).__name__}")
+            if int(frames_per_iteration) % self.workers:
+                raise ValueError(f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({workers})")
+        self.make_env = None if isinstance(env, EnvBase) else env
         self.env = _env(env)
         self.oracle, self.learner = oracle, _with_keys(learner, observation_key, action_key)
         self.frames_per_iteration = int(frames_per_iteration)
@@ -225,11 +284,36 @@ class InteractiveLoop:
         """Run ``self.policy`` with ``self.intervention`` (and the monitor) after it for one iteration
         (env seed ``seed + i``) and absorb its labelled pairs; returns the batch and its counts."""
         self.intervention.label_budget = label_budget
-        self.intervention.label_sink = self.label_sink
         chain = TensorDictSequential(self.policy, self.intervention, *([self.monitor] if self.monitor is not None else []))
-        batch = collect(self.env, chain, self.frames_per_iteration, self.seed + i)
+        batch = self._collect(chain, self.intervention, self.frames_per_iteration, i, label_budget)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
         return batch, counts(batch)
+
+    def _collect(self, policy, sink_holder, frames: int, i: int, label_budget: int | None) -> TensorDictBase:
+        """One iteration's batch, in this process or over ``workers`` processes (``collect_workers``).
+
+        In this process every label reaches ``self.label_sink`` as it is given. Over workers each worker's
+        gate holds a copy of the budget and no sink: the labels past the budget (in batch order) are dropped
+        here and the rest reach the sink when the batch is back (a crash mid-iteration loses that
+        iteration's labels)."""
+        if self.workers == 1 or frames % self.workers:  # (a last share smaller than the workers: here)
+            sink_holder.label_sink = self.label_sink
+            try:
+                return collect(self.env, policy, frames, self.seed + i)
+            finally:
+                sink_holder.label_sink = None
+        if self.monitor is not None:
+            raise ValueError("a monitor (a person's window) runs in this process: use workers=1")
+        sink_holder.label_sink = None
+        batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
+        if label_budget is not None:
+            batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
+        if self.label_sink is not None:
+            pairs = (labelled_pairs(batch, self.observation_key, self.action_key) if LABELLED in batch.keys(True)
+                     else batch.reshape(-1).select(self.observation_key, self.action_key))  # the oracle drove
+            if pairs.shape[0]:
+                self.label_sink(pairs[self.observation_key], pairs[self.action_key])
+        return batch
 
     def _fit(self, data: TensorDictBase):
         module = self.learner.fit(data[self.observation_key], data[self.action_key])

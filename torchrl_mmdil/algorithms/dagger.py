@@ -17,7 +17,7 @@ from tensordict import NestedKey, TensorDictBase
 
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
 from ..partition import PartitionedReplayBuffer
-from .common import InteractiveLoop, collect, oracle_driver
+from .common import InteractiveLoop, oracle_driver
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 
@@ -27,8 +27,9 @@ class _Aggregate(InteractiveLoop):
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+                 progress: bool = True, *, workers: int = 1) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
+                         workers=workers)
         self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
 
     def _start(self, demonstrations: TensorDictBase):
@@ -69,8 +70,9 @@ class DAgger(_Aggregate):
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int, beta_schedule="zero",
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+                 progress: bool = True, *, workers: int = 1) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
+                         workers=workers)
         self.intervention = DAggerMixture(oracle, BetaSchedule(beta_schedule), observation_key=observation_key,
                                           action_key=action_key, generator=torch.Generator().manual_seed(int(seed)))
         self.schedule = self.intervention.schedule
@@ -114,8 +116,9 @@ class HGDAgger(_Aggregate):
 
     def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
                  mistake: Callable | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress)
+                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *, workers: int = 1) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
+                         workers=workers)
         self.intervention = OracleIntervention(oracle, alpha=0.0, gamma=gamma, norm=norm, mistake=mistake,
                                                observation_key=observation_key, action_key=action_key)
 
@@ -144,8 +147,10 @@ class BC(_Aggregate):
 
     def _iterate(self, i: int, label_budget: int | None):
         frames = self.frames_per_iteration if label_budget is None else min(self.frames_per_iteration, label_budget)
-        oracle = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key, self.label_sink)
-        batch = collect(self.env, oracle, frames, self.seed + i)
+        if self.workers > 1 and frames >= self.workers:  # whole per-worker shares, never past the budget
+            frames -= frames % self.workers
+        oracle = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key)
+        batch = self._collect(oracle, oracle, frames, i, None)
         self._absorb(batch.reshape(-1).select(self.observation_key, self.action_key))
         n = batch.batch_size.numel()
         return batch, {"queries": n, "labels": n, "interventions": n, "steps": n}

@@ -1,0 +1,74 @@
+"""Collection over worker processes (torchrl MultiSyncCollector) equals a SerialEnv of as many envs."""
+
+import pytest
+import torch
+from torchrl.envs import SerialEnv
+
+from conftest import make_point_env, point_oracle
+from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, oracle_demonstrations
+
+
+class FileCountingOracle:
+    """The point oracle, counting the states it is asked about in a file (workers are other processes)."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __call__(self, obs):
+        with open(self.path, "a") as f:
+            f.write(f"{obs.reshape(-1, obs.shape[-1]).shape[0]}\n")  # an unbatched env's step is one state [d]
+        return point_oracle(obs)
+
+    def rows(self):
+        with open(self.path) as f:
+            return sum(int(line) for line in f)
+
+
+def make(loop, env, oracle, workers=1):
+    kw = dict(frames_per_iteration=40, seed=3, progress=False, workers=workers)
+    learner = DecisionTreeLearner(max_depth=4)
+    if loop == "mmdil":
+        return MMDIL(env, oracle, learner, alpha=0.0, gamma=0.2, **kw)
+    if loop == "mmdil_alpha":
+        return MMDIL(env, oracle, learner, alpha=0.2, gamma=0.2, **kw)
+    if loop == "dagger":
+        return DAgger(env, oracle, learner, **kw)
+    return BC(env, oracle, learner, **kw)
+
+
+@pytest.mark.parametrize("loop", ["mmdil", "mmdil_alpha", "dagger", "bc"])
+def test_two_workers_equal_a_serial_env_of_two(tmp_path, loop):
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    serial = make(loop, SerialEnv(2, make_point_env), point_oracle)
+    want = serial.train(2, demonstrations=demo)
+    oracle = FileCountingOracle(tmp_path / "calls.txt")
+    pool = make(loop, make_point_env, oracle, workers=2)
+    got = pool.train(2, demonstrations=demo)
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
+    a, b = pool.buffer.all(), serial.buffer.all()
+    assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["action"], b["action"])
+    assert got[1].rollout.shape == (2, 20)
+    # the workers' own construction-time policy calls asked nothing: oracle calls == the counted queries
+    assert oracle.rows() == sum(r.queries for r in got[1:])
+    if loop in ("mmdil", "dagger"):  # alpha = 0: every step was watched (no step ran ungated)
+        assert all(bool(r.rollout["mmdil", "queried"].all()) for r in got[1:])
+
+
+def test_workers_with_a_label_budget_and_a_checkpoint(tmp_path):
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    algo = make("dagger", make_point_env, point_oracle, workers=2)
+    records = algo.train(3, demonstrations=demo, label_budget=70, checkpoint_dir=tmp_path / "ck")
+    assert records[-1].cumulative_labels == 70 and [r.labels for r in records] == [40, 30]
+    again = make("dagger", make_point_env, point_oracle, workers=2).train(3, demonstrations=demo, label_budget=70,
+                                                                         checkpoint_dir=tmp_path / "ck")
+    assert [r.labels for r in again] == [40, 30]  # resumed from the checkpoint: nothing asked again
+
+
+def test_workers_bad_input():
+    with pytest.raises(ValueError, match="callable making one env"):
+        make("mmdil", make_point_env(), point_oracle, workers=2)
+    with pytest.raises(ValueError, match="multiple of workers"):
+        MMDIL(make_point_env, point_oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.1, frames_per_iteration=41,
+              workers=2)
+    with pytest.raises(ValueError, match="workers"):
+        make("bc", make_point_env, point_oracle, workers=0)
