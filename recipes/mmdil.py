@@ -7,6 +7,7 @@
 Hydra overrides on the command line; config groups in recipes/config (env, learner).
 """
 
+import functools
 from pathlib import Path
 
 import hydra
@@ -24,8 +25,10 @@ def main(cfg: DictConfig) -> None:
     setup(cfg)
     logger = make_logger(cfg, cfg.method)
 
-    # envs: training (noise off, as in the paper) and test (noise on, episodes side by side)
+    # envs: training (noise off, as in the paper) and test (noise on, episodes side by side); with
+    # collector=multisync each worker process builds its own training env from the same config
     env = make_env(cfg.env, cfg.method, render=cfg.oracle == "human")
+    workers = int(cfg.collector.workers) if cfg.collector.kind == "multisync" else 1
     test_env = make_test_env(cfg.env, cfg.test_episodes)
 
     # the oracle: the env's script, or a person at the keyboard / gamepad
@@ -35,9 +38,11 @@ def main(cfg: DictConfig) -> None:
 
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
-    algo = make_algorithm(cfg.method, env, oracle, learner, cfg.frames_per_iteration, alpha=cfg.alpha,
+    train_env = env if workers == 1 else functools.partial(make_env, cfg.env, cfg.method)
+    algo = make_algorithm(cfg.method, train_env, oracle, learner, cfg.frames_per_iteration, alpha=cfg.alpha,
                           gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
-                          index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed, progress=True)
+                          index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed, progress=True,
+                          workers=workers)
     if cfg.oracle == "human":
         algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
 

@@ -34,6 +34,7 @@ SMOKE = {
     "tensorboard": ("mmdil.py", ["logger.backend=tensorboard"], "mmdil.csv", "logs/mmdil/events.out.tfevents.*"),
     "wandb": ("mmdil.py", ["logger.backend=wandb"], "mmdil.csv", "logs/wandb/offline-run-*/run-*.wandb"),
     "no_logger": ("mmdil.py", ["logger.backend="], "mmdil.csv", None),
+    "multisync": ("mmdil.py", ["collector=multisync"], "mmdil.csv", "logs/mmdil/scalars/labels.csv"),
 }
 
 

@@ -30,24 +30,26 @@ LABELS = {"mmdil": "MMD-IL (default)", "mmdil_paper": "MMD-IL (paper)", "hgdagge
 
 def make_algorithm(method: str, env, oracle: Callable, learner, frames_per_iteration: int, *, alpha: float = 0.0,
                    gamma: float = 0.0, norm: float = 1, beta_schedule="zero", index_kwargs: dict | None = None,
-                   mmdil_options: dict | None = None, seed: int = 0, progress: bool = False):
+                   mmdil_options: dict | None = None, seed: int = 0, progress: bool = False, workers: int = 1):
     """The loop of ``method`` (one of ``METHODS``): "mmdil" is ``MMDIL`` with its default variant,
-    "mmdil_paper" the paper's Algorithm 1; ``mmdil_options`` override the variant's mixture options."""
+    "mmdil_paper" the paper's Algorithm 1; ``mmdil_options`` override the variant's mixture options;
+    ``workers > 1``: collection over that many processes (``env`` then a callable making one env)."""
     base = method.split(":")[0]  # "mmdil:<tag>": an ablation of the default with mmdil_options
     if base not in METHODS or (base != method and base != "mmdil"):
         raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>'), got {method!r}")
     method = base
     if method in ("mmdil", "mmdil_paper"):
         return MMDIL(env, oracle, learner, alpha=alpha, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
-                     index=MMDIndex(**(index_kwargs or {})), seed=seed, progress=progress,
+                     index=MMDIndex(**(index_kwargs or {})), seed=seed, progress=progress, workers=workers,
                      variant="paper" if method == "mmdil_paper" else "default", **(mmdil_options or {}))
     if method == "hgdagger":
         return HGDAgger(env, oracle, learner, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
-                        seed=seed, progress=progress)
+                        seed=seed, progress=progress, workers=workers)
     if method == "dagger":
         return DAgger(env, oracle, learner, frames_per_iteration=frames_per_iteration, beta_schedule=beta_schedule,
-                      seed=seed, progress=progress)
-    return BC(env, oracle, learner, frames_per_iteration=frames_per_iteration, seed=seed, progress=progress)
+                      seed=seed, progress=progress, workers=workers)
+    return BC(env, oracle, learner, frames_per_iteration=frames_per_iteration, seed=seed, progress=progress,
+              workers=workers)
 
 
 def run_method(method: str, env, oracle: Callable, learner, iterations: int, frames_per_iteration: int, *,
