@@ -56,6 +56,7 @@ def main(cfg: DictConfig) -> None:
     rows = score_records(records, cfg.method, test_env=test_env, test_episodes=cfg.test_episodes,
                          test_max_steps=cfg.env.get("max_steps") or cfg.frames_per_iteration, alpha=cfg.alpha,
                          max_depth=getattr(learner, "max_depth", None), seed=cfg.seed, logger=logger, progress=True)
+    rows = [{**r, "env": cfg.env.id} for r in rows]  # a sweep's runs told apart (benchmarks/aggregate_sweep.py)
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))
 

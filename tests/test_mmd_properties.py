@@ -37,7 +37,7 @@ def datasets(draw):
     return parts, q, sigma
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)  # the same examples on every run (CI)
 @given(datasets())
 def test_exact_equals_float64_brute_force(data):
     parts, q, sigma = data
@@ -48,7 +48,7 @@ def test_exact_equals_float64_brute_force(data):
     assert (got - brute(q, parts, sigma)).abs().max().item() < 1e-5
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)  # the same examples on every run (CI)
 @given(datasets(), st.integers(1, 20))
 def test_incremental_append_equals_rebuild(data, m):
     parts, q, sigma = data
@@ -66,7 +66,7 @@ def test_incremental_append_equals_rebuild(data, m):
     assert (grown.index(q.float()) - rebuilt.index(q.float())).abs().max().item() < 1e-5
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)  # the same examples on every run (CI)
 @given(st.integers(0, 2**31 - 1), st.integers(2, 6))
 def test_nystrom_routes_like_exact(seed, k):
     g = torch.Generator().manual_seed(seed)

@@ -41,7 +41,10 @@ logger:
 checkpoint_dir: ${out_dir}/checkpoint   # committed after every iteration; null: none
 resume: null             # a checkpoint_dir of an earlier run: continue it (same arguments)
 keep_partial: false      # resuming: the interrupted iteration's labels become its data
-out_dir: outputs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+out_dir: ${hydra:runtime.output_dir}   # one run: outputs/<name>/<time>; a --multirun sweep: one folder per job
 hydra:
   run:
-    dir: ${out_dir}/hydra
+    dir: outputs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:                 # --multirun (hydra/launcher=joblib runs the jobs in parallel): benchmarks/aggregate_sweep.py
+    dir: outputs/sweeps/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
