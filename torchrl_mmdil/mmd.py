@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import numpy as np
 import torch
 
 from ._checks import is_integer, is_real
@@ -23,8 +22,6 @@ __all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic"]
 _METHODS = ("exact", "nystrom", "rff")
 # A kernel block holds at most this many entries (16 MiB float32, 32 MiB for its float64 prefix sum): memory stays bounded for any m and B.
 _BLOCK_ELEMS = 1 << 22
-_NUMPY_QUERIES = 16  # at most this many CPU query states: the numpy path of a policy step
-_SMALL_ROWS = 8192  # at most this many stored rows for the numpy path of a policy step (one kernel block)
 _MEDIAN_MAX_PAIRS = 20_000
 _LEVEL_SAMPLE = 1024
 _SYMMETRIC_MIN_ROWS = 8192  # self terms of larger partitions use the kernel's symmetry (half the work)
@@ -411,32 +408,6 @@ class MMDIndex:
                 out[k0:k1] += (ind.to(vals.dtype) @ vals).double()
         return out
 
-    def _small(self, states: torch.Tensor) -> bool:
-        """A few CPU states against a small exact index: the numpy path of :meth:`_small_query`."""
-        return (self.method == "exact" and self.num_partitions > 0 and self._bounds[-1] <= _SMALL_ROWS
-                and self.device is not None and self.device.type == "cpu" and isinstance(states, torch.Tensor)
-                and states.ndim >= 1 and states.device.type == "cpu" and 0 < states[..., 0].numel() <= _NUMPY_QUERIES)
-
-    def _small_query(self, states: torch.Tensor) -> np.ndarray:
-        """The exact mean kernel of a few CPU states ``[B, d]`` (a policy step) in numpy: the same float64
-        scaling, float32 kernel and float64 per-partition sums as the blocked torch pass, at a tenth of its
-        per-call overhead (a dozen torch dispatches cost more than the arithmetic on a few hundred rows)."""
-        c = self._cache
-        if "np_small" not in c:
-            n = self._bounds[-1]
-            a = 1.0 / (self.std.double() * self.bandwidth)
-            seg = np.repeat(np.arange(self.num_partitions), self.sizes)
-            c["np_small"] = (a.numpy(), (self.mean.double() * a).numpy(), self._store[:n].numpy(),
-                             (seg[None, :] == np.arange(self.num_partitions)[:, None]).astype(np.float64)
-                             / np.asarray(self.sizes, dtype=np.float64)[:, None])
-        a, b, store, avg = c["np_small"]
-        q = (states.detach().numpy().astype(np.float64) * a - b).astype(np.float32)  # [B, d] scaled
-        q_aug = np.concatenate([q, np.ones_like(q[:, :1]), -0.5 * (q * q).sum(-1, keepdims=True)], -1).T
-        k = store @ q_aug  # [n, B]: -|x - q|^2 / 2
-        np.clip(k, -80.0, 0.0, out=k)
-        np.exp(k, out=k)
-        return (avg @ k.astype(np.float64)).T  # [B, K] float64 means
-
     def _cross_exact(self, q: torch.Tensor) -> torch.Tensor:
         """sum_{x in D_k} k(q, x) for scaled queries ``[B, d]`` -> ``[B, K]`` (float64)."""
         q_aug = self._augment_query(q).T.contiguous()  # one GEMV / GEMM per block: -|x - q|^2 / 2
@@ -497,8 +468,6 @@ class MMDIndex:
         batch = states.shape[:-1]
         if batch.numel() == 0:  # no state: an empty answer, whatever the method
             return torch.zeros(*batch, self.num_partitions, device=states.device)
-        if self._small(states):
-            return torch.from_numpy(self._small_query(states.reshape(-1, self.dim))).reshape(*batch, self.num_partitions)
         q = self._scale(states.reshape(-1, self.dim))
         if self.method == "exact":
             if "sizes" not in self._cache:
@@ -512,22 +481,10 @@ class MMDIndex:
             mk = self._rff(q, st["omega"], st["phase"]) @ st["mu"].T
         return mk.reshape(*batch, self.num_partitions).to(states.device)
 
-    def _one_plus_self(self) -> torch.Tensor:
-        """``1 + self term`` per partition (float64), cached: the constant part of every MMD^2."""
-        if "one_plus_self" not in self._cache:
-            self._cache["one_plus_self"] = 1.0 + self.self_terms
-        return self._cache["one_plus_self"]
-
     def index(self, states: torch.Tensor) -> torch.Tensor:
         """MMD of every state ``[*B, d]`` to every partition -> ``[*B, K]`` (float32, in [0, sqrt 2])."""
-        if self._small(states):  # a policy step: all in numpy, one answer tensor
-            states = _check_states(states, "states", self.dim)
-            mk = self._small_query(states.reshape(-1, self.dim))
-            sq = self._one_plus_self().cpu().numpy() - 2.0 * mk
-            np.maximum(sq, 0.0, out=sq)
-            return torch.from_numpy(np.sqrt(sq).astype(np.float32)).reshape(*states.shape[:-1], self.num_partitions)
         mk = self.mean_kernel(states).double()
-        sq = torch.add(self._one_plus_self().to(mk.device), mk, alpha=-2.0)  # 1 - 2 mk + self term
+        sq = 1.0 - 2.0 * mk + self.self_terms.to(mk.device)
         return sq.clamp_(min=0).sqrt_().float()
 
     __call__ = index
