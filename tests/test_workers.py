@@ -46,7 +46,13 @@ def test_two_workers_equal_a_serial_env_of_two(tmp_path, loop):
     got = pool.train(2, demonstrations=demo)
     assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
     a, b = pool.buffer.all(), serial.buffer.all()
-    assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["action"], b["action"])
+    if loop.startswith("mmdil"):
+        # the MMD of one state (a worker's step) is summed in float64, that of a SerialEnv's two states per
+        # step by a float32 GEMM: the mixture's soft blend differs by an ulp, so the data agree to float32
+        torch.testing.assert_close(a["observation"], b["observation"], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(a["action"], b["action"], rtol=1e-5, atol=1e-6)
+    else:
+        assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["action"], b["action"])
     assert got[1].rollout.shape == (2, 20)
     # the workers' own construction-time policy calls asked nothing: oracle calls == the counted queries
     assert oracle.rows() == sum(r.queries for r in got[1:])
