@@ -14,6 +14,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
+from torchrl_mmdil import RayWorkers
 from mmdil_harness.experiment import make_algorithm, score_records, write_csv
 from mmdil_harness.wiring import (make_env, make_human, make_learner, make_logger, make_oracle, make_test_env,
                                   print_table, setup)
@@ -26,9 +27,14 @@ def main(cfg: DictConfig) -> None:
     logger = make_logger(cfg, cfg.method)
 
     # envs: training (noise off, as in the paper) and test (noise on, episodes side by side); with
-    # collector=multisync each worker process builds its own training env from the same config
+    # collector=multisync|ray each worker builds its own training env from the same config
     env = make_env(cfg.env, cfg.method, render=cfg.oracle == "human")
-    workers = int(cfg.collector.workers) if cfg.collector.kind == "multisync" else 1
+    if cfg.collector.kind not in ("single", "multisync", "ray"):
+        raise ValueError(f"collector.kind must be single | multisync | ray, got {cfg.collector.kind!r}")
+    workers = int(cfg.collector.workers) if cfg.collector.kind != "single" else 1
+    if cfg.collector.kind == "ray":  # Ray workers: a local instance, $RAY_ADDRESS, or collector.address
+        workers = RayWorkers(workers, ray_init={"address": cfg.collector.address},
+                             actor_options={"num_cpus": cfg.collector.cpus_per_worker})
     test_env = make_test_env(cfg.env, cfg.test_episodes)
 
     # the oracle: the env's script, or a person at the keyboard / gamepad
@@ -38,7 +44,7 @@ def main(cfg: DictConfig) -> None:
 
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
-    train_env = env if workers == 1 else functools.partial(make_env, cfg.env, cfg.method)
+    train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
     algo = make_algorithm(cfg.method, train_env, oracle, learner, cfg.frames_per_iteration, alpha=cfg.alpha,
                           gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
                           index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed, progress=True,

@@ -53,6 +53,18 @@ def test_recipe_smoke(tmp_path, name):
         assert list(out.glob(logged)), f"{logged} not written under {out}"
 
 
+def test_collector_ray_gives_the_multisync_run(tmp_path):
+    # Ray workers (a local Ray instance started by the run) seeded as the MultiSyncCollector's processes
+    pytest.importorskip("ray")
+    runs = {}
+    for kind in ("multisync", "ray"):
+        (tmp_path / kind).mkdir()
+        out, _ = run("mmdil.py", tmp_path / kind, "iterations=2", "test_episodes=2", f"collector={kind}",
+                     "logger.backend=")
+        runs[kind] = (out / "mmdil.csv").read_text()
+    assert runs["ray"] == runs["multisync"]
+
+
 def test_teleop_then_an_interactive_session(tmp_path):
     # a scripted "person" drives the real window (SDL's dummy driver): demonstration, then MMD-IL with oracle=human
     import os

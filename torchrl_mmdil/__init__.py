@@ -2,6 +2,7 @@
 
 from .algorithms import BC, MMDIL, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
 from .checkpoint import Checkpoint
+from .distributed import RayWorkers
 from .intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OperatorStop, OracleError,
                            OracleGate, OracleIntervention)
 from .modules import as_module
@@ -11,7 +12,7 @@ from .partition import PartitionedReplayBuffer, as_pairs
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 
 __all__ = [
-    "Checkpoint", "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",
+    "Checkpoint", "RayWorkers", "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",
     "MMDMixturePolicy", "ROUTINGS", "OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "OracleError", "OperatorStop",
     "as_module", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
     "MMDIL", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",

@@ -30,10 +30,11 @@ LABELS = {"mmdil": "MMD-IL (default)", "mmdil_paper": "MMD-IL (paper)", "hgdagge
 
 def make_algorithm(method: str, env, oracle: Callable, learner, frames_per_iteration: int, *, alpha: float = 0.0,
                    gamma: float = 0.0, norm: float = 1, beta_schedule="zero", index_kwargs: dict | None = None,
-                   mmdil_options: dict | None = None, seed: int = 0, progress: bool = False, workers: int = 1):
+                   mmdil_options: dict | None = None, seed: int = 0, progress: bool = False, workers=1):
     """The loop of ``method`` (one of ``METHODS``): "mmdil" is ``MMDIL`` with its default variant,
     "mmdil_paper" the paper's Algorithm 1; ``mmdil_options`` override the variant's mixture options;
-    ``workers > 1``: collection over that many processes (``env`` then a callable making one env)."""
+    ``workers``: an int > 1 collects over that many local processes, a ``RayWorkers`` over Ray workers
+    (``env`` then a callable making one env)."""
     base = method.split(":")[0]  # "mmdil:<tag>": an ablation of the default with mmdil_options
     if base not in METHODS or (base != method and base != "mmdil"):
         raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>'), got {method!r}")

@@ -2,7 +2,7 @@
 defaults:
   - env: car_pedal
   - learner: tree
-  - collector: single      # single | multisync (collector.workers processes)
+  - collector: single      # single | multisync (collector.workers processes) | ray (Ray workers)
   - _self_
 
 method: mmdil            # mmdil | mmdil_paper (Algorithm 1 exactly) | hgdagger | dagger | bc

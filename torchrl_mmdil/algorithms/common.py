@@ -105,17 +105,12 @@ def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: in
     ``[workers, frames // workers]``, in the same order as that SerialEnv's. The gates' construction-time
     call in each worker asks no oracle (``DryRun.dry_calls``).
     """
-    from torchrl._utils import seed_generator
     from torchrl.collectors import MultiSyncCollector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
     if int(frames) < 1 or int(frames) % int(workers):
         raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
-    seeds = [None] * int(workers)
-    if seed is not None:
-        seeds[0] = int(seed)
-        for k in range(1, int(workers)):
-            seeds[k] = seed_generator(seeds[k - 1])
+    seeds = worker_seeds(seed, workers)
     gates = [m for m in policy.modules() if isinstance(m, DryRun)]
     for g in gates:  # pickled with the policy: each worker's first call (the collector's own) is dry
         g.dry_calls = 1
@@ -133,6 +128,19 @@ def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: in
     finally:
         collector.shutdown()
     return batch
+
+
+def worker_seeds(seed: int | None, workers: int) -> list:
+    """Worker k's env seed: env k's of ``SerialEnv(workers)`` after ``set_seed(seed)`` (torchrl's
+    ``seed_generator`` chain from ``seed``); ``None`` for every worker when ``seed`` is None."""
+    from torchrl._utils import seed_generator
+
+    seeds = [None] * int(workers)
+    if seed is not None:
+        seeds[0] = int(seed)
+        for k in range(1, int(workers)):
+            seeds[k] = seed_generator(seeds[k - 1])
+    return seeds
 
 
 def _seeded(make_env: Callable, seed: int | None) -> EnvBase:
@@ -254,14 +262,19 @@ class InteractiveLoop:
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: int = 1) -> None:
+                 progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
         if isinstance(frames_per_iteration, bool) or int(frames_per_iteration) < 1:
             raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
+        from ..distributed import RayWorkers
+
+        self.ray = workers if isinstance(workers, RayWorkers) else None  # None: local processes (MultiSync)
+        workers = workers.n if self.ray is not None else workers
         if not (is_integer(workers) and workers >= 1):
-            raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+            raise ValueError(f"workers must be an int >= 1 or a RayWorkers, got {workers!r}")
         self.workers = int(workers)
+        self._rounds = None  # backend="ray": the Ray workers, kept for one train()
         if self.workers > 1:
             if isinstance(env, EnvBase) or not callable(env):
                 raise ValueError("workers > 1 needs env as a callable making one env (each worker builds its own), "
@@ -305,7 +318,14 @@ class InteractiveLoop:
         if self.monitor is not None:
             raise ValueError("a monitor (a person's window) runs in this process: use workers=1")
         sink_holder.label_sink = None
-        batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
+        if self.ray is not None:
+            if self._rounds is None:
+                from ..distributed import RayRounds
+
+                self._rounds = RayRounds(self.make_env, self.ray)
+            batch = self._rounds.batch(policy, frames, worker_seeds(self.seed + i, self.workers))
+        else:
+            batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
         if label_budget is not None:
             batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
         if self.label_sink is not None:
@@ -469,6 +489,15 @@ class InteractiveLoop:
         return self._run(records, int(iterations), label_budget, ckpt)
 
     def _run(self, records: list[IterationRecord], iterations: int, label_budget: int | None, ckpt) -> list[IterationRecord]:
+        try:
+            return self._run_iterations(records, iterations, label_budget, ckpt)
+        finally:
+            if self._rounds is not None:  # the Ray workers live for one train()
+                rounds, self._rounds = self._rounds, None
+                rounds.close()
+
+    def _run_iterations(self, records: list[IterationRecord], iterations: int, label_budget: int | None,
+                        ckpt) -> list[IterationRecord]:
         bar = tqdm(range(records[-1].iteration + 1, iterations + 1), desc=self.name, disable=not self.progress)
         for i in bar:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels

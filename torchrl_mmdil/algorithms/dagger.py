@@ -27,7 +27,7 @@ class _Aggregate(InteractiveLoop):
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: int = 1) -> None:
+                 progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
                          workers=workers)
         self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
@@ -70,7 +70,7 @@ class DAgger(_Aggregate):
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int, beta_schedule="zero",
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: int = 1) -> None:
+                 progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
                          workers=workers)
         self.intervention = DAggerMixture(oracle, BetaSchedule(beta_schedule), observation_key=observation_key,
@@ -116,7 +116,7 @@ class HGDAgger(_Aggregate):
 
     def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
                  mistake: Callable | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *, workers: int = 1) -> None:
+                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
                          workers=workers)
         self.intervention = OracleIntervention(oracle, alpha=0.0, gamma=gamma, norm=norm, mistake=mistake,

@@ -72,7 +72,7 @@ class MMDIL(InteractiveLoop):
                  action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
                  variant: str = "default", routing: str | None = None, temperature: float = 0.05,
                  min_expert_size: int | None = None, expert_data: str | None = None, labels: str | None = None,
-                 mistake: Callable | None = None, workers: int = 1) -> None:
+                 mistake: Callable | None = None, workers: "int | RayWorkers" = 1) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
                          workers=workers)
         if variant not in VARIANTS:

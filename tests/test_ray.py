@@ -1,0 +1,89 @@
+"""Collection on a local Ray cluster (torchrl RayCollector, workers kept across iterations) equals a
+SerialEnv of as many envs, as the MultiSyncCollector path does."""
+
+import os
+
+import pytest
+import torch
+from torchrl.envs import SerialEnv
+
+ray = pytest.importorskip("ray")
+
+from conftest import make_point_env, point_oracle  # noqa: E402
+from test_workers import FileCountingOracle, make  # noqa: E402
+from torchrl_mmdil import oracle_demonstrations  # noqa: E402
+from torchrl_mmdil import RayWorkers  # noqa: E402
+from torchrl_mmdil.distributed import RayRounds  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A 2-CPU local Ray cluster whose workers import the tests' helpers (conftest, test_workers)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    path = os.pathsep.join([here, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning",
+             runtime_env={"env_vars": {"PYTHONPATH": path}})
+    yield
+    ray.shutdown()
+
+
+@pytest.mark.parametrize("loop", ["mmdil_alpha", "dagger", "bc"])
+def test_two_ray_workers_equal_a_serial_env_of_two(local_ray, tmp_path, loop):
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    serial = make(loop, SerialEnv(2, make_point_env), point_oracle)
+    want = serial.train(3, demonstrations=demo)
+    oracle = FileCountingOracle(tmp_path / "calls.txt")
+    pool = make(loop, make_point_env, oracle, workers=RayWorkers(2))
+    got = pool.train(3, demonstrations=demo)
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
+    a, b = pool.buffer.all(), serial.buffer.all()
+    if loop.startswith("mmdil"):  # one state's MMD in float64 vs a batch's float32 GEMM (see test_workers)
+        torch.testing.assert_close(a["observation"], b["observation"], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(a["action"], b["action"], rtol=1e-5, atol=1e-6)
+    else:
+        assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["action"], b["action"])
+    assert got[1].rollout.shape == (2, 20) and got[2].rollout.shape == (2, 20)
+    # iterations 2 and 3 ran on the same workers (new chain, new seeds), and asked only the counted queries
+    assert oracle.rows() == sum(r.queries for r in got[1:])
+    assert pool._rounds is None  # the workers are stopped when train returns
+
+
+def test_ray_rounds_reseed_the_kept_workers(local_ray):
+    """A round on kept workers gives the batch a fresh collector gives for the same seeds."""
+    from torchrl_mmdil.algorithms.common import collect_workers, oracle_driver, worker_seeds
+
+    env = make_point_env()
+    policy = oracle_driver(env, point_oracle)
+    rounds = RayRounds(make_point_env, RayWorkers(2))
+    try:
+        for seed in (5, 9, 5):
+            got = rounds.batch(policy, 20, worker_seeds(seed, 2))
+            want = collect_workers(make_point_env, policy, 20, seed, 2)
+            assert torch.equal(got["observation"], want["observation"])
+            assert torch.equal(got["next", "observation"], want["next", "observation"])
+    finally:
+        rounds.close()
+
+
+def test_ray_bad_input(local_ray):
+    with pytest.raises(ValueError, match="RayWorkers n"):
+        RayWorkers(0)
+    with pytest.raises(ValueError, match="ray_init"):
+        RayWorkers(2, ray_init="auto")
+    with pytest.raises(ValueError, match="callable making one env"):
+        make("bc", make_point_env(), point_oracle, workers=RayWorkers(2))
+    with pytest.raises(ValueError, match="multiple of workers"):
+        make("bc", make_point_env, point_oracle, workers=RayWorkers(3))
+
+
+class NaNOracle:
+    def __call__(self, obs):
+        return torch.full_like(torch.as_tensor(obs), float("nan"))
+
+
+def test_an_oracle_error_in_a_ray_worker_reaches_the_driver(local_ray):
+    from torchrl_mmdil import OracleError
+
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    with pytest.raises(OracleError, match="finite"):
+        make("dagger", make_point_env, NaNOracle(), workers=RayWorkers(2)).train(1, demonstrations=demo)

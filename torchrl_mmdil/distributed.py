@@ -1,0 +1,169 @@
+"""Collection on Ray workers: torchrl's ``RayCollector``, kept for a whole ``train()``.
+
+Each Ray worker (an actor, local or on another node of a cluster) holds one env and a
+:class:`RoundCollector` (a ``torchrl.collectors.Collector``). Every iteration ("round") the driver sends
+the new policy chain (mixture + gate + oracle: this iteration's experts and MMD index, pickled by Ray)
+and the env seed, the worker seeds and resets its env, and one synchronous batch comes back
+(``[workers, frames // workers]``, worker k's seed chained as env k of a ``SerialEnv`` would be, as
+for ``MultiSyncCollector``). The policy is *rebuilt* in the workers each round, not weight-synced: a new
+round brings new expert modules (trees have no parameters), so there is nothing to sync in place. What
+is kept is the process, its imports and its env, so a round costs a round trip instead of a start-up.
+
+Ray is an optional dependency (``pip install torchrl-mmdil[distributed]``). Point the driver at a
+cluster with ``ray.init(address=...)`` before ``train`` (or ``RAY_ADDRESS``); without one a local Ray
+instance is started and stopped with the loop's collector.
+"""
+
+from __future__ import annotations
+
+import functools
+import numbers
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Callable
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+
+__all__ = ["RayWorkers", "RoundCollector", "RayRounds"]
+
+#: ``ray.init`` arguments used when no Ray runtime is running (``address=None`` honours ``RAY_ADDRESS``)
+DEFAULT_RAY_INIT = {"address": None, "include_dashboard": False, "logging_level": "warning", "log_to_driver": True}
+
+
+class _Slot(TensorDictModuleBase):
+    """The collector's policy: a fixed module (same keys every round) whose chain a round replaces."""
+
+    def __init__(self, chain: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = list(chain.in_keys), list(chain.out_keys)
+        self.chain = chain
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.chain(tensordict)
+
+
+class RoundCollector(Collector):
+    """A ``Collector`` whose policy chain and env seed are replaced at the start of each round
+    (:meth:`start_round`); the env and the process stay. Built by ``RayCollector`` in each Ray worker."""
+
+    def __init__(self, create_env_fn, policy: TensorDictModuleBase | None = None, **kwargs) -> None:
+        if not isinstance(policy, TensorDictModuleBase):
+            raise ValueError(f"policy must be a TensorDictModuleBase (the loop's chain), got {type(policy).__name__}")
+        self._round_slot = _Slot(policy)
+        super().__init__(create_env_fn, self._round_slot, **kwargs)
+
+    def __bool__(self) -> bool:  # Ray tests the actor's truth when storing a task's error; len() is inf here
+        return True
+
+    def start_round(self, chain: TensorDictModuleBase, seed: int | None) -> None:
+        """This round's chain; the env seeded with ``seed`` (if given) and reset, as a fresh collector's."""
+        if list(chain.out_keys) != self._round_slot.out_keys or list(chain.in_keys) != self._round_slot.in_keys:
+            raise ValueError("a round's chain must read and write the keys of the first round's chain")
+        self._round_slot.chain = chain
+        if seed is not None:
+            self.env.set_seed(int(seed))
+        self.reset()
+
+
+@dataclass(frozen=True)
+class RayWorkers:
+    """Collect each iteration over ``n`` Ray workers: pass as a loop's ``workers=`` (an int means local
+    processes, torchrl's ``MultiSyncCollector``).
+
+    ``ray_init``: ``ray.init`` arguments used when no Ray runtime is running yet (merged over
+    :data:`DEFAULT_RAY_INIT`; e.g. ``{"address": "auto"}`` joins a cluster started with ``ray start``);
+    ``actor_options``: each worker's Ray resources (default ``{"num_cpus": 1}``).
+
+    >>> MMDIL(make_env, oracle, learner, alpha=0.1, gamma=0.2, frames_per_iteration=400,
+    ...       workers=RayWorkers(4, ray_init={"address": "auto"}))  # doctest: +SKIP
+    """
+
+    n: int
+    ray_init: dict | None = None
+    actor_options: dict | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n, bool) or not isinstance(self.n, numbers.Integral) or self.n < 1:
+            raise ValueError(f"RayWorkers n must be an int >= 1, got {self.n!r}")
+        for name in ("ray_init", "actor_options"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), Mapping):
+                raise ValueError(f"RayWorkers {name} must be a dict or None, got {getattr(self, name)!r}")
+
+
+class RayRounds:
+    """One iteration's batch per :meth:`batch` call, from ``ray.n`` Ray workers kept across calls.
+
+    The workers (a torchrl ``RayCollector`` of :class:`RoundCollector`) are made at the first call and
+    again only when the frames per batch or the chain's keys change; :meth:`close` stops them (and the
+    local Ray instance, if this collector started it).
+    """
+
+    def __init__(self, make_env: Callable, ray: RayWorkers) -> None:
+        try:
+            import ray as _ray  # noqa: F401
+        except ImportError as e:
+            raise ImportError("RayWorkers needs Ray: pip install 'torchrl-mmdil[distributed]'") from e
+        if not callable(make_env):
+            raise ValueError(f"make_env must be a callable making one env, got {make_env!r}")
+        if not isinstance(ray, RayWorkers):
+            raise ValueError(f"ray must be a RayWorkers, got {ray!r}")
+        self.make_env, self.workers = make_env, ray.n
+        self.ray_init = {**DEFAULT_RAY_INIT, **(ray.ray_init or {})}
+        self.remote_config = {"num_cpus": 1, **(ray.actor_options or {})}
+        self._collector = None
+        self._iterator = None
+        self._key = None
+
+    def batch(self, policy: TensorDictModuleBase, frames: int, seeds: list) -> TensorDictBase:
+        """``frames`` steps of ``policy`` (``[workers, frames // workers]``); worker k's env seeded ``seeds[k]``."""
+        import ray
+        from torchrl.collectors.distributed import RayCollector
+
+        from .intervention import DryRun
+        from .algorithms.common import _seeded
+
+        if int(frames) < 1 or int(frames) % self.workers:
+            raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")
+        if len(seeds) != self.workers:
+            raise ValueError(f"seeds must have one entry per worker ({self.workers}), got {len(seeds)}")
+        key = (int(frames), tuple(map(str, policy.in_keys)), tuple(map(str, policy.out_keys)))
+        if self._collector is None or key != self._key:
+            self.close()
+            gates = [m for m in policy.modules() if isinstance(m, DryRun)]
+            for g in gates:  # pickled with the policy: each worker's construction-time call is dry
+                g.dry_calls = 1
+            try:
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message=".*weight")
+                    self._collector = RayCollector(
+                        [functools.partial(_seeded, self.make_env, s) for s in seeds], policy,
+                        collector_class=RoundCollector, frames_per_batch=int(frames), total_frames=2**62,
+                        sync=True, num_collectors=self.workers, ray_init_config=self.ray_init,
+                        remote_configs=self.remote_config, weight_sync_schemes={},
+                        collector_kwargs={"auto_register_policy_transforms": False})
+            finally:
+                for g in gates:
+                    g.dry_calls = 0
+            self._key = key
+            self._iterator = None
+        ray.get([c.start_round.remote(policy, s) for c, s in zip(self._collector.remote_collectors, seeds)])
+        if self._iterator is None:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*weight synchronization")
+                self._iterator = iter(self._collector)
+                return next(self._iterator).clone()
+        return next(self._iterator).clone()
+
+    def close(self) -> None:
+        if self._collector is not None:
+            collector, self._collector, self._iterator = self._collector, None, None
+            collector.shutdown()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
