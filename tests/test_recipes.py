@@ -171,20 +171,23 @@ def test_mmdil_recipe_checkpoints_and_resumes(tmp_path):
     assert bad.returncode != 0 and "gamma" in bad.stderr
 
 
-def test_a_joblib_sweep_equals_the_sequential_one(tmp_path):
-    # the same grid as a Hydra multirun, jobs in parallel (joblib launcher) and one after another (basic);
+def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
+    # the same grid as a Hydra multirun, jobs in parallel (joblib; Ray) and one after another (basic);
     # the runs' CSVs are identical, and the aggregation step reads them into one table
     grid = ["method=mmdil,dagger", "seed=3", "iterations=1", "test_episodes=2", "env.frames_per_iteration=50"]
     outs = {}
-    for launcher in ("joblib", "basic"):
+    launch = {"joblib": ["hydra.launcher.n_jobs=2"], "basic": [],
+              "ray": ["+hydra.launcher.ray.init.num_cpus=2"]}  # hydra-ray-launcher: a local Ray instance
+    for launcher, extra in launch.items():
         sweep = tmp_path / launcher
         cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), "--multirun", f"hydra/launcher={launcher}",
-               f"hydra.sweep.dir={sweep}", *grid] + (["hydra.launcher.n_jobs=2"] if launcher == "joblib" else [])
+               f"hydra.sweep.dir={sweep}", *grid, *extra]
         proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs[launcher] = sweep
     for job, name in ((0, "mmdil.csv"), (1, "dagger.csv")):
-        assert (outs["joblib"] / str(job) / name).read_bytes() == (outs["basic"] / str(job) / name).read_bytes()
+        for launcher in ("joblib", "ray"):
+            assert (outs[launcher] / str(job) / name).read_bytes() == (outs["basic"] / str(job) / name).read_bytes()
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "aggregate_sweep.py"), str(outs["joblib"])],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
