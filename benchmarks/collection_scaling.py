@@ -6,9 +6,11 @@ The policy chain is what an iteration runs: the mixture (one decision-tree exper
 demonstration) and the gate at alpha = 0 asking the privileged navigation oracle at every step. "single" is
 one torchrl Collector in this process (``collect``); "workers=n" a MultiSyncCollector of n processes
 (``collect_workers``), built afresh as every iteration builds it, so its process start-up is in the time;
-"warm, n" is the same collector's second batch (the workers already up: what a persistent collector with
-weight sync would cost per iteration). Printed side by side in one run, median of ``--repeats``, with the
-ratio to the single-process figure.
+"warm, n" is the same collector's second batch (the workers already up). "ray, n" is ``RayWorkers(n)``'s
+collection (torchrl RayCollector on a local Ray instance): "first" the first iteration's (actors started),
+"kept" a later iteration's on the kept workers (new chain and seeds sent, envs reset: what every
+iteration after the first costs). Printed side by side in one run, median of ``--repeats``, with the
+ratio to the single-process figure; ``--no-ray`` leaves the Ray rows out.
 """
 
 import argparse
@@ -63,32 +65,63 @@ def warm_batch(chain, frames: int, n: int):
     return batch
 
 
+def ray_batch(chain, frames: int, n: int, kept: bool):
+    """One iteration over ``RayWorkers(n)``: the first round (actors started) or a later one (kept)."""
+    from torchrl_mmdil import RayWorkers
+    from torchrl_mmdil.algorithms.common import worker_seeds
+    from torchrl_mmdil.distributed import RayRounds
+
+    rounds = RayRounds(make_env, RayWorkers(n, actor_options={"num_cpus": min(1.0, os.cpu_count() / n)}))
+    try:
+        t = time.perf_counter()
+        batch = rounds.batch(chain, frames, worker_seeds(1, n))
+        if kept:
+            t = time.perf_counter()
+            batch = rounds.batch(chain, frames, worker_seeds(2, n))
+        ray_batch.elapsed = time.perf_counter() - t
+    finally:
+        rounds.close()
+    return batch
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-ray", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
     env, chain = build()
     print(f"wheelchair (static), {args.frames} frames per iteration, {os.cpu_count()} CPU cores, "
           f"median of {args.repeats}")
-    print(f"{'collection':>12} {'s/iteration':>12} {'steps/s':>9} {'vs single':>10}")
+    print(f"{'collection':>16} {'s/iteration':>12} {'steps/s':>9} {'vs single':>10}")
     runs = {"single": lambda: collect(env, chain, args.frames, seed=1)}
     for n in (2, 4):
         runs[f"workers={n}"] = functools.partial(collect_workers, make_env, chain, args.frames, 1, n)
     for n in (2, 4):
         runs[f"warm, {n}"] = functools.partial(warm_batch, chain, args.frames, n)
+    if not args.no_ray:
+        import ray
+
+        t = time.perf_counter()
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="warning", log_to_driver=False)
+        print(f"(a local Ray instance started in {time.perf_counter() - t:.1f} s, once)")
+        for n in (2, 4):
+            runs[f"ray, {n}, first"] = functools.partial(ray_batch, chain, args.frames, n, False)
+            runs[f"ray, {n}, kept"] = functools.partial(ray_batch, chain, args.frames, n, True)
     base = None
     for name, run in runs.items():
         times = []
         for _ in range(args.repeats):
             t = time.perf_counter()
             batch = run()
-            times.append(getattr(warm_batch, "elapsed", None) if name.startswith("warm") else time.perf_counter() - t)
+            elapsed = time.perf_counter() - t
+            times.append(warm_batch.elapsed if name.startswith("warm") else ray_batch.elapsed if name.startswith("ray")
+                         else elapsed)
             assert batch.batch_size.numel() == args.frames
         t = statistics.median(times)
         base = base or t
-        print(f"{name:>12} {t:>12.2f} {args.frames / t:>9.0f} {base / t:>9.2f}x", flush=True)
+        print(f"{name:>16} {t:>12.2f} {args.frames / t:>9.0f} {base / t:>9.2f}x", flush=True)
     env.close()
 
 

@@ -56,7 +56,7 @@ def main(cfg: DictConfig) -> None:
         tasks, list(cfg.methods), {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)), test_seed=int(cfg.test_seed),
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
-        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True), workers=int(cfg.workers))
+        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True), workers=int(cfg.workers), backend=cfg.parallel)
     write_csv(results["rows"], out / "iterations.csv")
     summary = summarise(results, tests)
     write_csv(summary, out / "summary.csv")

@@ -31,7 +31,7 @@ def main(cfg: DictConfig) -> None:
         test_episodes=cfg.test_episodes, max_depth=cfg.max_depth, default_alphas=list(cfg.default_alphas),
         depth_sweep=list(cfg.depth_sweep),
         depth_iterations=cfg.depth_iterations, depth_alpha=cfg.depth_alpha, beta_schedule=cfg.beta_schedule,
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers)
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers, backend=cfg.parallel)
     write_csv(results["iterations"], out / "iterations.csv")
     write_csv([{"policy": "oracle", "test_reward_mean": results["oracle"][0], "test_reward_std": results["oracle"][1]}],
               out / "oracle.csv")

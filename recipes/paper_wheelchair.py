@@ -72,7 +72,7 @@ def main(cfg: DictConfig) -> None:
         demo_frames=cfg.demo_frames, gamma=envs[variants[0]].gamma, alpha=envs[variants[0]].alpha,
         test_runs=cfg.test_runs, max_steps=envs[variants[0]].max_steps,
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)),
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers,
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers, backend=cfg.parallel,
         test_mistake={v: danger for v in variants} if cfg.test_rule == "danger" else None, methods=list(cfg.methods))
     rows = results["rows"]
     write_csv(rows, out / "iterations.csv")

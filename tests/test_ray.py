@@ -74,6 +74,9 @@ def test_ray_bad_input(local_ray):
         make("bc", make_point_env(), point_oracle, workers=RayWorkers(2))
     with pytest.raises(ValueError, match="multiple of workers"):
         make("bc", make_point_env, point_oracle, workers=RayWorkers(3))
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    with pytest.raises(ValueError, match="asks for 4 CPUs"):  # 4 one-CPU actors on 2 CPUs: never placed
+        make("bc", make_point_env, point_oracle, workers=RayWorkers(4)).train(1, demonstrations=demo)
 
 
 class NaNOracle:

@@ -103,7 +103,7 @@ def test_paper_car_recipe(tmp_path):
     assert "(4) MMD-IL with depth-3" in (out / "claims.md").read_text()
 
 
-def test_paper_comparison_does_not_depend_on_workers():
+def test_paper_comparison_does_not_depend_on_workers_or_backend():
     import functools
 
     from torchrl.envs import GymEnv, SerialEnv
@@ -112,16 +112,19 @@ def test_paper_comparison_does_not_depend_on_workers():
     from torchrl_mmdil import DecisionTreeLearner
     from mmdil_harness.paper import paper_comparison
 
-    def go(workers):
+    def go(workers, backend="fork"):
         test_env = lambda: SerialEnv(2, functools.partial(GymEnv, "mmdil/CarPedal-v0", velocity_noise_std=0.1))  # noqa: E731
         return paper_comparison(lambda: GymEnv("mmdil/CarPedal-v0"), test_env, mmdil_envs.car_oracle,
                                 lambda d: DecisionTreeLearner(max_depth=d), seeds=[0, 1], alphas=[0.3], iterations=2,
                                 frames_per_iteration=100, gamma=0.1, test_episodes=2, depth_sweep=[2],
-                                depth_iterations=1, workers=workers, progress=False)
+                                depth_iterations=1, workers=workers, backend=backend, progress=False)
 
-    one, two = go(1), go(2)
-    assert one["iterations"] == two["iterations"] and one["depth"] == two["depth"]
-    assert len(one["iterations"]) == 2 * 2 * 3 and one["oracle"] == two["oracle"]
+    one = go(1)
+    assert len(one["iterations"]) == 2 * 2 * 3
+    # forked processes; joblib's loky processes and Ray workers, which get the context with each job
+    for other in (go(2), go(2, "joblib"), go(2, "ray")):
+        assert one["iterations"] == other["iterations"] and one["depth"] == other["depth"]
+        assert one["oracle"] == other["oracle"]
 
 
 @pytest.mark.parametrize("script,env", [("mmdil.py", "wheelchair_static"), ("dagger.py", "wheelchair_pedestrian")])

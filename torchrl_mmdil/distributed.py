@@ -98,7 +98,8 @@ class RayRounds:
 
     The workers (a torchrl ``RayCollector`` of :class:`RoundCollector`) are made at the first call and
     again only when the frames per batch or the chain's keys change; :meth:`close` stops them (and the
-    local Ray instance, if this collector started it).
+    local Ray instance, if this collector started it). Workers asking for more CPUs than the Ray cluster
+    has are refused with a ``ValueError`` (they would wait forever to be placed).
     """
 
     def __init__(self, make_env: Callable, ray: RayWorkers) -> None:
@@ -116,6 +117,7 @@ class RayRounds:
         self._collector = None
         self._iterator = None
         self._key = None
+        self._owns_ray = False
 
     def batch(self, policy: TensorDictModuleBase, frames: int, seeds: list) -> TensorDictBase:
         """``frames`` steps of ``policy`` (``[workers, frames // workers]``); worker k's env seeded ``seeds[k]``."""
@@ -132,6 +134,7 @@ class RayRounds:
         key = (int(frames), tuple(map(str, policy.in_keys)), tuple(map(str, policy.out_keys)))
         if self._collector is None or key != self._key:
             self.close()
+            self._check_resources()
             gates = [m for m in policy.modules() if isinstance(m, DryRun)]
             for g in gates:  # pickled with the policy: each worker's construction-time call is dry
                 g.dry_calls = 1
@@ -157,10 +160,30 @@ class RayRounds:
                 return next(self._iterator).clone()
         return next(self._iterator).clone()
 
+    def _check_resources(self) -> None:
+        """Start Ray if needed, and refuse (instead of waiting forever for actors that cannot be placed)
+        when the cluster has fewer CPUs than the workers ask for."""
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(**self.ray_init)
+            self._owns_ray = True
+        need = self.workers * float(self.remote_config.get("num_cpus", 1) or 0)
+        have = float(ray.cluster_resources().get("CPU", 0))
+        if need > have:
+            raise ValueError(f"RayWorkers({self.workers}) asks for {need:g} CPUs (actor_options num_cpus="
+                             f"{self.remote_config.get('num_cpus')} each) but the Ray cluster has {have:g}: "
+                             "lower n or actor_options['num_cpus'] (e.g. 0.5 for two workers per core)")
+
     def close(self) -> None:
         if self._collector is not None:
             collector, self._collector, self._iterator = self._collector, None, None
             collector.shutdown()
+        if getattr(self, "_owns_ray", False):  # the local Ray instance this collector started
+            import ray
+
+            self._owns_ray = False
+            ray.shutdown()
 
     def __del__(self) -> None:
         try:

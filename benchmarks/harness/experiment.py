@@ -17,7 +17,7 @@ import torch
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["METHODS", "LABELS", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs"]
+__all__ = ["METHODS", "LABELS", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "BACKENDS"]
 
 COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
            "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
@@ -160,20 +160,83 @@ def clear_process_envs() -> None:
     _PROCESS_ENVS.clear()
 
 
-def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = True, desc: str = "runs") -> list:
-    """``[fn(job) for job in jobs]`` in order, with a tqdm bar; over ``workers`` forked processes when > 1.
+BACKENDS = ("fork", "joblib", "ray")
 
-    Forked workers inherit ``fn`` and the module state it reads, so nothing but the jobs and results is
-    pickled; each runs one torch thread (an inherited OpenMP pool can hang).
+
+def _experiment(context: dict | None) -> dict:
+    import uuid
+
+    return {**(context or {}), "_token": uuid.uuid4().hex}  # one experiment's context
+
+
+def _map_ray(fn: Callable, jobs: Sequence, workers: int, context: dict, bar: dict) -> list:
+    """Ray tasks of one CPU each, at most ``workers`` in flight; results in job order."""
+    import ray
+    from tqdm.auto import tqdm
+
+    started = not ray.is_initialized()
+    if started:  # a local instance for this call ($RAY_ADDRESS: that cluster)
+        ray.init(include_dashboard=False, logging_level="warning")
+    try:
+        task, ctx = ray.remote(num_cpus=1)(fn), ray.put(context)
+        refs, pending = [], []
+        with tqdm(**bar) as progress:
+            for job in jobs:
+                if len(pending) >= workers:
+                    done, pending = ray.wait(pending, num_returns=1)
+                    progress.update(len(done))
+                refs.append(task.remote(job, ctx=ctx))
+                pending.append(refs[-1])
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                progress.update(len(done))
+        return ray.get(refs)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def adopt_context(module_ctx: dict, ctx: dict | None) -> None:
+    """In a joblib / Ray worker: make ``ctx`` (sent with the job) the module's context; a new experiment's
+    context (another token) also drops the envs :func:`process_env` built for the previous one."""
+    if ctx is None or module_ctx.get("_token") == ctx.get("_token"):
+        return
+    torch.set_num_threads(1)  # one thread per worker, as with fork (results do not depend on the pool)
+    clear_process_envs()
+    module_ctx.clear()
+    module_ctx.update(ctx)
+
+
+def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = True, desc: str = "runs", *,
+             backend: str = "fork", context: dict | None = None) -> list:
+    """``[fn(job) for job in jobs]`` in order, with a tqdm bar; over ``workers`` processes when > 1.
+
+    ``backend``: "fork" — processes forked from this one, which inherit ``fn`` and the module state it
+    reads (``context``), so nothing but the jobs and results is pickled; "joblib" — joblib's own (loky)
+    worker processes; "ray" — one Ray task per job (one CPU each) on the running Ray runtime (or a local
+    one started for this call), at most ``workers`` in flight. With "joblib" and "ray", ``fn`` is called as
+    ``fn(job, ctx=context)``: the context travels with each job (cloudpickle). Every worker runs one torch
+    thread (an inherited OpenMP pool can hang, and results must not depend on the thread count).
     """
-    import multiprocessing
-
     from tqdm.auto import tqdm
 
     if int(workers) < 1:
         raise ValueError(f"workers must be >= 1, got {workers!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     bar = dict(total=len(jobs), desc=desc, disable=not progress)
+    if backend == "joblib":
+        import joblib
+
+        ctx = _experiment(context)
+        calls = (joblib.delayed(fn)(job, ctx=ctx) for job in jobs)
+        with joblib.parallel_config(backend="loky", n_jobs=int(workers), inner_max_num_threads=1):
+            return list(tqdm(joblib.Parallel(return_as="generator")(calls), **bar))
+    if backend == "ray":
+        return _map_ray(fn, jobs, int(workers), _experiment(context), bar)
     if int(workers) > 1:
+        import multiprocessing
+
         with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
             return list(tqdm(pool.imap(fn, jobs), **bar))
     return [fn(j) for j in tqdm(jobs, **bar)]

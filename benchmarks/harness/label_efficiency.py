@@ -18,7 +18,7 @@ import torch
 
 from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
-from .experiment import LABELS, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
+from .experiment import LABELS, adopt_context, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
 from .navigation import assisted_metrics, training_safety
 
 __all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "within"]
@@ -76,7 +76,8 @@ def _test(task: Task, policy) -> dict:
     return {"metric": ret.mean().item(), "metric_std": ret.std(correction=0).item()}
 
 
-def _run(job: tuple) -> list[dict]:
+def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
+    adopt_context(_CTX, ctx)
     task_name, method, learner_name, seed = job
     task: Task = _CTX["tasks"][task_name]
     env = process_env(f"{task_name}/train/{method}", lambda: task.make_env(method))
@@ -99,11 +100,11 @@ def _run(job: tuple) -> list[dict]:
 
 def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: dict, seeds: Sequence[int], *,
                   test_seed: int = 10_000, index_kwargs: dict | None = None, mmdil_options: dict | None = None,
-                  workers: int = 1, progress: bool = True) -> dict:
+                  workers: int = 1, backend: str = "fork", progress: bool = True) -> dict:
     """Every (task, method, learner, seed) run; returns ``{"rows": [...], "oracle": {task: (mean, std)}}``.
 
     ``make_learner``: name -> factory. ``mmdil_options``: per method name, overrides of MMD-IL's mixture
-    options (ablations). Results do not depend on ``workers`` (every run seeds its envs and learner).
+    options (ablations); ``backend``: as ``experiment.map_jobs``'s. Results do not depend on ``workers`` (every run seeds its envs and learner).
     """
     _CTX.update(tasks={t.name: t for t in tasks}, make_learner=dict(make_learner), test_seed=int(test_seed),
                 index_kwargs=index_kwargs, mmdil_options=dict(mmdil_options or {}))
@@ -118,7 +119,7 @@ def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: d
             oracle[t.name] = (0.0, 0.0)  # the oracle never needs itself
     clear_process_envs()  # workers build their own
     jobs = [(t.name, m, ln, s) for t in tasks for ln in make_learner for m in methods for s in seeds]
-    results = map_jobs(_run, jobs, workers, progress, desc="label efficiency")
+    results = map_jobs(_run, jobs, workers, progress, desc="label efficiency", backend=backend, context=_CTX)
     return {"rows": [r for rows in results for r in rows], "oracle": oracle}
 
 

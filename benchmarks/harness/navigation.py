@@ -20,7 +20,7 @@ from torchrl_mmdil.algorithms.common import as_module
 from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
 from torchrl_mmdil.policy import EXPERT
 
-from .experiment import clear_process_envs, make_algorithm, map_jobs, process_env
+from .experiment import adopt_context, clear_process_envs, make_algorithm, map_jobs, process_env
 
 __all__ = ["assisted_runs", "assisted_metrics", "navigation_comparison", "StateRule"]
 
@@ -113,7 +113,8 @@ def training_safety(rollout) -> dict:
 _CTX: dict = {}  # what every job needs; inherited by forked workers, so nothing has to be pickled
 
 
-def _run(job: tuple) -> dict:
+def _run(job: tuple, ctx: dict | None = None) -> dict:
+    adopt_context(_CTX, ctx)
     variant, method, seed = job
     c = _CTX
     env = process_env(f"{variant}/train/{method}", lambda: c["make_env"][variant](method))
@@ -139,7 +140,7 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
                           gamma: float, alpha: float = 0.0, test_runs: int = 4, max_steps: int = 300,
                           seeds: Sequence[int] = (0,), test_seed: int = 10_000, index_kwargs: dict | None = None,
                           test_mistake: dict | None = None, methods: Sequence[str] = ("mmdil_paper", "mmdil", "dagger"),
-                          workers: int = 1, progress: bool = True) -> dict:
+                          workers: int = 1, backend: str = "fork", progress: bool = True) -> dict:
     """Each of ``methods`` (``experiment.METHODS``) per variant and seed; per iteration the assisted test runs.
 
     ``make_env``: per variant name, ``factory(method) -> env`` (DAgger's training env may cut runs heading
@@ -152,5 +153,5 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
                 test_seed=test_seed, index_kwargs=index_kwargs, test_mistake=dict(test_mistake or {}))
     clear_process_envs()
     jobs = [(v, m, s) for v in variants for s in seeds for m in methods]
-    results = map_jobs(_run, jobs, workers, progress)
+    results = map_jobs(_run, jobs, workers, progress, backend=backend, context=_CTX)
     return {"rows": [r for res in results for r in res["rows"]], "paths": [p for res in results for p in res["paths"]]}

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from torchrl_mmdil.algorithms import evaluate
-from .experiment import aggregate, clear_process_envs, map_jobs, process_env, run_method
+from .experiment import adopt_context, aggregate, clear_process_envs, map_jobs, process_env, run_method
 
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
 
@@ -18,7 +18,8 @@ def _envs() -> tuple:
     return process_env("car/train", _CONTEXT["make_env"]), process_env("car/test", _CONTEXT["make_test_env"])
 
 
-def _run_job(job: tuple) -> list[dict]:
+def _run_job(job: tuple, ctx: dict | None = None) -> list[dict]:
+    adopt_context(_CONTEXT, ctx)
     c = _CONTEXT
     seed, method, alpha, depth, n_iter, curve = job
     env, test_env = _envs()
@@ -36,13 +37,13 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
                      gamma: float, test_episodes: int, max_depth: int | None = None, default_alphas: Sequence[float] = (),
                      depth_sweep: Sequence[int] = (), depth_iterations: int = 5, depth_alpha: float = 0.3,
                      beta_schedule="zero", index_kwargs: dict | None = None, test_seed: int = 10_000,
-                     workers: int = 1, progress: bool = True) -> dict:
+                     workers: int = 1, backend: str = "fork", progress: bool = True) -> dict:
     """The paper's car protocol (Figs. 1-3) on any env: MMD-IL (paper variant) for each of ``alphas``, the
     library's default MMD-IL for each of ``default_alphas``, and DAgger, per seed.
 
     ``make_env`` / ``make_test_env`` build the training and test envs (called once per process). Every
     run seeds its envs, learner and index, so results do not depend on ``workers`` (runs are spread over
-    that many forked processes). Returns ``{"iterations": rows, "depth": rows,
+    that many processes: ``backend`` as ``experiment.map_jobs``'s — fork, joblib or ray). Returns ``{"iterations": rows, "depth": rows,
     "oracle": (mean, std)}``; rows as :func:`run_method`.
     """
     if int(workers) < 1:  # before the oracle's test episodes
@@ -58,7 +59,7 @@ def paper_comparison(make_env: Callable, make_test_env: Callable, oracle: Callab
     _CONTEXT.update(oracle=oracle, make_learner=make_learner,
                     frames_per_iteration=frames_per_iteration, test_episodes=test_episodes, test_seed=test_seed,
                     gamma=gamma, beta_schedule=beta_schedule, index_kwargs=index_kwargs)
-    results = map_jobs(_run_job, jobs, workers, progress)  # forked workers build their own envs
+    results = map_jobs(_run_job, jobs, workers, progress, backend=backend, context=_CONTEXT)  # workers build their own envs
     it_rows = [r for job, rows in zip(jobs, results) if job[5] for r in rows]
     depth_rows = [r for job, rows in zip(jobs, results) if not job[5] for r in rows]
     return {"iterations": it_rows, "depth": depth_rows,

@@ -35,6 +35,7 @@ danger:                          # the navigation tasks' test-time mistake (as r
 mmdil_options: {}                # per method name, overrides of MMD-IL's mixture options (ablations)
 threads: 1
 workers: 2
+parallel: fork                   # fork | joblib | ray (the runs spread over a Ray cluster); results do not depend on it
 index:
   method: exact
   bandwidth: null

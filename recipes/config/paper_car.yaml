@@ -15,7 +15,8 @@ depth_iterations: 5                    # Fig. 3: after 5 iterations, MMD-IL with
 depth_alpha: 0.3
 beta_schedule: zero
 threads: 1                             # torch threads per process
-workers: 2                             # runs in parallel (forked processes); results do not depend on it
+workers: 2                             # runs in parallel; results do not depend on it
+parallel: fork                         # fork (forked processes) | joblib (loky processes) | ray (a Ray cluster)
 seed: 0
 index:
   method: exact

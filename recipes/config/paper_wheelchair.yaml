@@ -20,6 +20,7 @@ seeds: 3                      # training runs per method (figures: mean over see
 seed: 0
 threads: 1
 workers: 2
+parallel: fork         # fork | joblib | ray (the runs spread over a Ray cluster); results do not depend on it
 trajectory_iterations: [0, 1, 2, 3, 5, 8]
 index:
   method: exact
