@@ -1,3 +1,4 @@
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -62,3 +63,47 @@ def test_mismatched_experts_raise():
     policy = MMDMixturePolicy([CountingExpert(0)], index)
     with pytest.raises(ValueError, match="partition"):
         policy.add_expert(CountingExpert(1))
+
+
+@pytest.mark.parametrize("routing", ["soft", "min", "calibrated"])
+@pytest.mark.parametrize("max_depth", [3, None])
+def test_tree_bank_gives_the_per_expert_loop_bit_for_bit(routing, max_depth):
+    """All-tree mixtures run every expert in one TreeBank walk; actions equal the per-expert loop's
+    (each tree's own predict, blended in expert order) exactly, on states near and far from the data."""
+    from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy
+    from torchrl_mmdil.learners import TreeBank
+
+    g = torch.Generator().manual_seed(0)
+    index, experts = MMDIndex(), []
+    learner = DecisionTreeLearner(max_depth=max_depth)
+    for k in range(12):
+        x = torch.randn(30 if k == 0 else 4, 3, generator=g) * (1 + k / 4) + 0.3 * k
+        y = torch.stack([torch.sin(x).sum(-1), x[:, 0] * x[:, 1]], -1)
+        index.add_partition(x)
+        experts.append(learner.fit(x, y))
+    obs = torch.cat([torch.randn(200, 3, generator=g) * 2, torch.randn(5, 3, generator=g) * 50])
+    policy = MMDMixturePolicy(experts, index, routing=routing, temperature=0.5)
+    assert policy._tree_bank() is not None
+    fast, k_fast, _ = policy.act(obs)
+    policy._bank = None  # the per-expert loop
+    slow, k_slow, _ = policy.act(obs)
+    assert torch.equal(k_fast, k_slow)
+    assert fast.dtype == slow.dtype and torch.equal(fast, slow)
+    # each tree of the bank is that tree's own predict
+    bank = TreeBank([e.module.estimator for e in experts], 2)
+    per_tree = torch.stack([torch.as_tensor(e.module.estimator.predict(obs.numpy()), dtype=torch.float32)
+                            for e in experts], 1)
+    assert torch.equal(bank(obs), per_tree)
+
+
+def test_tree_bank_is_not_used_for_other_experts():
+    from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy
+
+    index = MMDIndex()
+    x = torch.randn(20, 2)
+    index.add_partition(x)
+    index.add_partition(x + 3)
+    tree = DecisionTreeLearner(max_depth=2).fit(x, x[:, :1])
+    policy = MMDMixturePolicy([tree, lambda o: o[..., :1] * 0], index, routing="soft")
+    assert policy._tree_bank() is None
+    assert policy.act(torch.randn(7, 2))[0].shape == (7, 1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import torch
 from sklearn.tree import DecisionTreeRegressor
@@ -10,7 +12,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
 
-__all__ = ["DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule"]
+__all__ = ["DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule", "TreeBank"]
 
 
 def _check_pairs(observations, actions) -> tuple[torch.Tensor, torch.Tensor]:
@@ -47,6 +49,57 @@ class SklearnRegressorModule(nn.Module):
         else:
             y = np.asarray(self.estimator.predict(x), dtype=np.float32).reshape(-1, self.action_dim)
         return torch.from_numpy(y).to(observation.device).reshape(*batch, self.action_dim)
+
+
+class TreeBank:
+    """Many fitted scikit-learn regression trees evaluated together: ``[N, d] -> [N, K, k]`` in one
+    level-by-level walk over all K trees (a handful of numpy ops per tree level instead of K predict
+    calls). Each tree's leaf is found by sklearn's own rule (``x[feature] <= threshold``, the float32
+    input compared in float64), so every row equals that tree's ``predict`` exactly."""
+
+    def __init__(self, estimators: Sequence, action_dim: int) -> None:
+        trees = [e.tree_ for e in estimators]
+        k, m = len(trees), max(t.node_count for t in trees)
+        self.feature = np.zeros((k, m), dtype=np.int64)
+        self.threshold = np.zeros((k, m), dtype=np.float64)
+        self.child = np.zeros((2, k, m), dtype=np.int64)  # left, right; a leaf (and padding) points to itself
+        self.value = np.zeros((k, m, int(action_dim)), dtype=np.float64)
+        self.depth = max(t.max_depth for t in trees)
+        own = np.arange(m)
+        for i, t in enumerate(trees):
+            n = t.node_count
+            leaf = t.children_left == -1
+            self.feature[i, :n] = np.where(leaf, 0, t.feature)
+            self.threshold[i, :n] = t.threshold
+            self.child[:, i] = own
+            self.child[0, i, :n] = np.where(leaf, own[:n], t.children_left)
+            self.child[1, i, :n] = np.where(leaf, own[:n], t.children_right)
+            self.value[i, :n] = t.value[:, :, 0].reshape(n, -1)
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        x = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy().astype(np.float32, copy=False)
+        x = x.astype(np.float64)
+        n, k = x.shape[0], self.feature.shape[0]
+        trees, rows = np.arange(k)[None, :], np.arange(n)[:, None]
+        node = np.zeros((n, k), dtype=np.int64)
+        for _ in range(self.depth):
+            right = (x[rows, self.feature[trees, node]] > self.threshold[trees, node]).astype(np.int64)
+            node = self.child[right, trees, node]
+        y = self.value[trees, node].astype(np.float32)  # [N, K, k]: each tree's predict, as SklearnRegressorModule
+        return torch.from_numpy(y).to(observation.device)
+
+    @staticmethod
+    def of(modules: Sequence) -> "TreeBank | None":
+        """A bank of these expert modules if every one is a fitted tree of one input and output width."""
+        est = [getattr(m, "estimator", None) for m in modules]
+        if not est or not all(isinstance(m, SklearnRegressorModule) and getattr(e, "tree_", None) is not None
+                              for m, e in zip(modules, est)):
+            return None
+        if len({e.n_features_in_ for e in est}) != 1 or len({m.action_dim for m in modules}) != 1:
+            return None
+        if any(e.tree_.n_outputs != modules[0].action_dim for e in est):
+            return None
+        return TreeBank(est, modules[0].action_dim)
 
 
 class DecisionTreeLearner:

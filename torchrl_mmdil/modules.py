@@ -45,14 +45,22 @@ def as_module(fn, observation_key: NestedKey = "observation", action_key: Nested
     return TensorDictModule(_Callable(fn), in_keys=[observation_key], out_keys=[action_key])
 
 
+def tensor_module(module: TensorDictModuleBase, observation_key: NestedKey, action_key: NestedKey) -> nn.Module | None:
+    """The ``nn.Module`` a ``TensorDictModule`` wraps when it reads exactly ``observation_key`` and writes
+    exactly ``action_key`` (so it can be called on the tensor itself); None for any other module."""
+    if (isinstance(module, TensorDictModule) and list(module.in_keys) == [unravel_key(observation_key)]
+            and list(module.out_keys) == [unravel_key(action_key)] and isinstance(module.module, nn.Module)):
+        return module.module
+    return None
+
+
 def tensor_function(module: TensorDictModuleBase, observation_key: NestedKey,
                     action_key: NestedKey) -> Callable[[torch.Tensor], torch.Tensor]:
     """``observation [N, d] -> action [N, k]`` for a module reading ``observation_key`` and writing
     ``action_key``. A ``TensorDictModule`` with exactly those keys is called on the tensor directly (no
     TensorDict built per call: the hot path of a mixture step); any other module gets a TensorDict."""
-    if (isinstance(module, TensorDictModule) and list(module.in_keys) == [unravel_key(observation_key)]
-            and list(module.out_keys) == [unravel_key(action_key)] and isinstance(module.module, nn.Module)):
-        inner = module.module
+    inner = tensor_module(module, observation_key, action_key)
+    if inner is not None:
         return lambda obs: inner(obs)
 
     def call(obs: torch.Tensor) -> torch.Tensor:

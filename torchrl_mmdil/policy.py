@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Callable, Sequence
 
+import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -12,7 +13,8 @@ from torch import nn
 
 from ._checks import is_real
 from .mmd import MMDIndex
-from .modules import as_module, tensor_function
+from .learners import TreeBank
+from .modules import as_module, tensor_function, tensor_module
 
 __all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]
 
@@ -125,9 +127,15 @@ class MMDMixturePolicy(TensorDictModuleBase):
             weights = torch.softmax(-scores.double() / self.temperature, -1)
             weights = torch.where(weights >= 1e-4, weights, 0.0)
             weights = weights / weights.sum(-1, keepdim=True)
-            active = (weights > 0).any(0).nonzero().squeeze(-1).tolist()
         else:
             weights = None
+        bank = self._tree_bank()
+        if bank is not None and flat.shape[0]:  # every expert a tree: all of them in one walk
+            action = self._blend(bank(flat), k, weights)
+            return action.reshape(*batch, action.shape[-1]), k.reshape(batch), familiarity.reshape(batch)
+        if weights is not None:
+            active = (weights > 0).any(0).nonzero().squeeze(-1).tolist()
+        else:
             active = k.unique().tolist()
         action = None
         for e in active:  # only the experts some row is routed to, each run once on its own rows
@@ -142,6 +150,25 @@ class MMDMixturePolicy(TensorDictModuleBase):
         if action is None:  # empty batch: ask expert 0 for the action width
             action = self._run(0, flat[:0])
         return action.reshape(*batch, action.shape[-1]), k.reshape(batch), familiarity.reshape(batch)
+
+    def _tree_bank(self):
+        """The experts as one ``TreeBank`` when they are all fitted trees (built once per expert set)."""
+        key = tuple(map(id, self.experts))
+        if getattr(self, "_bank_for", None) != key:
+            inner = [tensor_module(m, self.observation_key, self.action_key) for m in self.experts]
+            self._bank = TreeBank.of(inner) if len(inner) > 1 and all(m is not None for m in inner) else None
+            self._bank_for = key
+        return self._bank
+
+    def _blend(self, actions: torch.Tensor, k: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+        """``[N, K, k]`` expert actions -> the routed (min) or blended (soft) action, with the very float
+        operations of the per-expert loop: a float32 running sum over experts in index order, each term
+        ``float32(weight * action)`` in float64 (an expert of weight 0 adds a zero, which changes nothing)."""
+        if weights is None:
+            return actions[torch.arange(actions.shape[0]), k]
+        terms = (weights[:, :, None] * actions.double()).to(actions.dtype).cpu().numpy()
+        terms = np.concatenate([np.zeros_like(terms[:, :1]), terms], axis=1)  # the loop's sum starts at 0
+        return torch.from_numpy(np.add.accumulate(terms, axis=1)[:, -1].copy()).to(actions.device)
 
     def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
         out = tensor_function(self.experts[e], self.observation_key, self.action_key)(observation)
