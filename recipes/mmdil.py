@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
 from torchrl_mmdil import RayWorkers
-from mmdil_harness.experiment import make_algorithm, score_records, write_csv
+from mmdil_harness.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
 from mmdil_harness.wiring import (make_env, make_human, make_learner, make_logger, make_oracle, make_test_env,
                                   print_table, setup)
 
@@ -45,9 +45,9 @@ def main(cfg: DictConfig) -> None:
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
     train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
-    algo = make_algorithm(cfg.method, train_env, oracle, learner, cfg.frames_per_iteration, alpha=cfg.alpha,
-                          gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
-                          index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), seed=cfg.seed, progress=True,
+    spec = MethodSpec(cfg.method, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
+                      index_kwargs=OmegaConf.to_container(cfg.index, resolve=True))
+    algo = make_algorithm(spec, train_env, oracle, learner, cfg.frames_per_iteration, seed=cfg.seed, progress=True,
                           workers=workers)
     if cfg.oracle == "human":
         algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
@@ -59,9 +59,10 @@ def main(cfg: DictConfig) -> None:
                          checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=bool(cfg.keep_partial))
 
     # test every iteration's policy on the same seeded episodes; one row per iteration
-    rows = score_records(records, cfg.method, test_env=test_env, test_episodes=cfg.test_episodes,
-                         test_max_steps=cfg.env.get("max_steps") or cfg.frames_per_iteration, alpha=cfg.alpha,
-                         max_depth=getattr(learner, "max_depth", None), seed=cfg.seed, logger=logger, progress=True)
+    test = TestProtocol(test_env, episodes=cfg.test_episodes,
+                        max_steps=cfg.env.get("max_steps") or cfg.frames_per_iteration)
+    rows = score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=cfg.seed,
+                         logger=logger, progress=True)
     rows = [{**r, "env": cfg.env.id} for r in rows]  # a sweep's runs told apart (benchmarks/aggregate_sweep.py)
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))

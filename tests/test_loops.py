@@ -84,3 +84,24 @@ def test_demonstrations_are_oracle_actions():
     demo = oracle_demonstrations(make_point_env(), point_oracle, 25, seed=0)
     assert demo.batch_size == (25,)
     assert torch.allclose(demo["action"], point_oracle(demo["observation"]))
+
+
+def test_on_iteration_sees_every_new_record_and_can_stop_the_loop():
+    seen = []
+    algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=3), alpha=0.1, gamma=0.2,
+                 frames_per_iteration=30, seed=1, progress=False)
+    records = algo.train(3, on_iteration=seen.append)
+    assert [r.iteration for r in seen] == [1, 2, 3] and all(a is b for a, b in zip(seen, records[1:]))
+
+    class Enough(Exception):
+        pass
+
+    def stop_at_two(record):
+        if record.iteration == 2:
+            raise Enough
+
+    with pytest.raises(Enough):
+        DAgger(make_point_env(), point_oracle, DecisionTreeLearner(), frames_per_iteration=30,
+               progress=False).train(5, on_iteration=stop_at_two)
+    with pytest.raises(ValueError, match="on_iteration"):
+        algo.train(1, on_iteration="print")

@@ -198,3 +198,22 @@ def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
     assert "| mmdil/CarPedal-v0 | mmdil |" in table and "| mmdil/CarPedal-v0 | dagger |" in table
     cols, n = header(outs["joblib"] / "iterations.csv")
     assert {"env", "method", "seed", "job", "cumulative_labels"} <= set(cols) and n == 2 * 2
+
+
+def _two_iterations(job):
+    from mmdil_harness import experiment
+
+    experiment.iteration_done()
+    experiment.iteration_done()
+    return job, experiment._ITERATIONS.value
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_map_jobs_keeps_order_and_counts_the_iterations_inside_runs(workers):
+    from mmdil_harness.experiment import map_jobs
+
+    out = map_jobs(_two_iterations, list(range(6)), workers=workers, progress=False)
+    assert [j for j, _ in out] == list(range(6))  # job order, whatever finished first
+    assert max(n for _, n in out) == 12  # one counter shared by the forked workers
+    with pytest.raises(ValueError, match="backend"):
+        map_jobs(_two_iterations, [0], backend="dask")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
@@ -17,7 +18,7 @@ import torch
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["METHODS", "LABELS", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "BACKENDS"]
+__all__ = ["METHODS", "LABELS", "MethodSpec", "TestProtocol", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "iteration_done", "BACKENDS"]
 
 COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
            "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
@@ -28,83 +29,107 @@ LABELS = {"mmdil": "MMD-IL (default)", "mmdil_paper": "MMD-IL (paper)", "hgdagge
           "bc": "BC"}
 
 
-def make_algorithm(method: str, env, oracle: Callable, learner, frames_per_iteration: int, *, alpha: float = 0.0,
-                   gamma: float = 0.0, norm: float = 1, beta_schedule="zero", index_kwargs: dict | None = None,
-                   mmdil_options: dict | None = None, seed: int = 0, progress: bool = False, workers=1):
-    """The loop of ``method`` (one of ``METHODS``): "mmdil" is ``MMDIL`` with its default variant,
-    "mmdil_paper" the paper's Algorithm 1; ``mmdil_options`` override the variant's mixture options;
-    ``workers``: an int > 1 collects over that many local processes, a ``RayWorkers`` over Ray workers
-    (``env`` then a callable making one env)."""
-    base = method.split(":")[0]  # "mmdil:<tag>": an ablation of the default with mmdil_options
-    if base not in METHODS or (base != method and base != "mmdil"):
-        raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>'), got {method!r}")
-    method = base
-    if method in ("mmdil", "mmdil_paper"):
-        return MMDIL(env, oracle, learner, alpha=alpha, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
-                     index=MMDIndex(**(index_kwargs or {})), seed=seed, progress=progress, workers=workers,
-                     variant="paper" if method == "mmdil_paper" else "default", **(mmdil_options or {}))
-    if method == "hgdagger":
-        return HGDAgger(env, oracle, learner, gamma=gamma, norm=norm, frames_per_iteration=frames_per_iteration,
-                        seed=seed, progress=progress, workers=workers)
-    if method == "dagger":
-        return DAgger(env, oracle, learner, frames_per_iteration=frames_per_iteration, beta_schedule=beta_schedule,
-                      seed=seed, progress=progress, workers=workers)
-    return BC(env, oracle, learner, frames_per_iteration=frames_per_iteration, seed=seed, progress=progress,
-              workers=workers)
+@dataclass(frozen=True)
+class MethodSpec:
+    """Which loop and how it is set: ``method`` one of ``METHODS`` ("mmdil" is ``MMDIL`` with its default
+    variant, "mmdil_paper" the paper's Algorithm 1, "mmdil:<tag>" an ablation of the default with
+    ``mmdil_options``); the gate's ``alpha``/``gamma``/``norm`` (MMD-IL, HG-DAgger), DAgger's
+    ``beta_schedule``, the ``MMDIndex`` arguments and the mixture options that override the variant's."""
+
+    method: str
+    alpha: float = 0.0
+    gamma: float = 0.0
+    norm: float = 1
+    beta_schedule: str | float = "zero"
+    index_kwargs: dict | None = None
+    mmdil_options: dict | None = None
+
+    def __post_init__(self) -> None:
+        base = self.method.split(":")[0] if isinstance(self.method, str) else None
+        if base not in METHODS or (base != self.method and base != "mmdil"):
+            raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>'), got {self.method!r}")
+
+    @property
+    def base(self) -> str:
+        return self.method.split(":")[0]
+
+    @property
+    def reported_alpha(self) -> float | None:
+        """alpha as the result rows report it (None for the methods without the MMD gate)."""
+        return self.alpha if self.base.startswith("mmdil") else None
 
 
-def run_method(method: str, env, oracle: Callable, learner, iterations: int, frames_per_iteration: int, *,
-               test_env=None, test_episodes: int = 15, test_max_steps: int | None = None, test_seed: int = 10_000,
-               alpha: float = 0.0, gamma: float = 0.0, norm: float = 1, beta_schedule="zero",
-               index_kwargs: dict | None = None, mmdil_options: dict | None = None,
-               demonstration_frames: int | None = None, seed: int = 0, label_budget: int | None = None,
-               test_every: int = 1, logger=None, progress: bool = False, checkpoint_dir: str | None = None,
-               mmdil_variant: str | None = None) -> list[dict]:
-    """Train ``method`` (one of ``METHODS``) and return one row per iteration (0 = the demonstration).
+@dataclass(frozen=True)
+class TestProtocol:
+    """How every iteration's policy is tested: ``episodes`` episodes of at most ``max_steps`` steps on
+    ``env`` from ``seed`` (the same seeds for every policy and method: common random numbers), every
+    ``every``-th iteration's policy and the last."""
 
-    Every ``test_every``-th iteration's policy (and the last) runs ``test_episodes`` episodes on
-    ``test_env`` from ``test_seed`` (the same seeds for every policy and method: common random numbers).
-    ``logger`` is any ``torchrl.record.loggers.Logger``; each numeric column is logged per iteration.
-    ``checkpoint_dir``: as ``train``'s (a run that finds one there resumes after its last iteration).
-    ``mmdil_variant``: for "mmdil", the ``MMDIL`` variant ("paper" is the same as method "mmdil_paper").
-    """
-    if int(test_every) < 1:
-        raise ValueError(f"test_every must be >= 1, got {test_every!r}")
-    algo = make_algorithm(method, env, oracle, learner, frames_per_iteration, alpha=alpha, gamma=gamma, norm=norm,
-                          beta_schedule=beta_schedule, index_kwargs=index_kwargs, mmdil_options=mmdil_options,
-                          seed=seed, progress=progress)
-    if mmdil_variant is not None and method == "mmdil":
-        method = {"paper": "mmdil_paper", "default": "mmdil"}.get(mmdil_variant)
-        if method is None:
-            raise ValueError(f"mmdil_variant must be 'paper' or 'default', got {mmdil_variant!r}")
-        algo = make_algorithm(method, env, oracle, learner, frames_per_iteration, alpha=alpha, gamma=gamma, norm=norm,
-                              index_kwargs=index_kwargs, mmdil_options=mmdil_options, seed=seed, progress=progress)
+    env: object
+    episodes: int = 15
+    max_steps: int = 100
+    seed: int = 10_000
+    every: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "max_steps", "every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"TestProtocol {name} must be an int >= 1, got {v!r}")
+
+
+def make_algorithm(spec: MethodSpec, env, oracle: Callable, learner, frames_per_iteration: int, *, seed: int = 0,
+                   progress: bool = False, workers=1):
+    """The loop ``spec`` names. ``workers``: an int > 1 collects over that many local processes, a
+    ``RayWorkers`` over Ray workers (``env`` then a callable making one env)."""
+    if not isinstance(spec, MethodSpec):
+        raise ValueError(f"spec must be a MethodSpec, got {spec!r}")
+    common = dict(frames_per_iteration=frames_per_iteration, seed=seed, progress=progress, workers=workers)
+    if spec.base in ("mmdil", "mmdil_paper"):
+        return MMDIL(env, oracle, learner, alpha=spec.alpha, gamma=spec.gamma, norm=spec.norm,
+                     index=MMDIndex(**(spec.index_kwargs or {})),
+                     variant="paper" if spec.base == "mmdil_paper" else "default", **(spec.mmdil_options or {}),
+                     **common)
+    if spec.base == "hgdagger":
+        return HGDAgger(env, oracle, learner, gamma=spec.gamma, norm=spec.norm, **common)
+    if spec.base == "dagger":
+        return DAgger(env, oracle, learner, beta_schedule=spec.beta_schedule, **common)
+    return BC(env, oracle, learner, **common)
+
+
+def run_method(spec: MethodSpec, env, oracle: Callable, learner, iterations: int, frames_per_iteration: int, *,
+               test: TestProtocol | None = None, demonstration_frames: int | None = None, seed: int = 0,
+               label_budget: int | None = None, logger=None, progress: bool = False,
+               checkpoint_dir: str | None = None) -> list[dict]:
+    """Train the loop ``spec`` names and return one row per iteration (0 = the demonstration), each
+    policy tested as ``test`` says (:func:`score_records`). ``logger``: any
+    ``torchrl.record.loggers.Logger`` (each numeric column per iteration); ``checkpoint_dir``: as
+    ``train``'s (a run that finds one there resumes after its last iteration)."""
+    algo = make_algorithm(spec, env, oracle, learner, frames_per_iteration, seed=seed, progress=progress)
     # the loop drives the demonstration itself (env seed ``seed``), so a resumed run asks the oracle for none
     records = algo.train(iterations, demonstration_frames=demonstration_frames or frames_per_iteration,
-                         label_budget=label_budget, checkpoint_dir=checkpoint_dir)
-    return score_records(records, method, test_env=test_env, test_episodes=test_episodes,
-                         test_max_steps=test_max_steps or frames_per_iteration, test_seed=test_seed, alpha=alpha,
-                         max_depth=getattr(learner, "max_depth", None), seed=seed, test_every=test_every, logger=logger,
-                         progress=progress)
+                         label_budget=label_budget, checkpoint_dir=checkpoint_dir, on_iteration=iteration_done)
+    return score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=seed,
+                         logger=logger, progress=progress)
 
 
-def score_records(records, method: str, *, test_env=None, test_episodes: int = 15, test_max_steps: int = 100,
-                  test_seed: int = 10_000, alpha: float | None = None, max_depth=None, seed: int = 0,
-                  test_every: int = 1, logger=None, progress: bool = False) -> list[dict]:
-    """One row per record: its counts, and the test return of its policy (every ``test_every``-th and the
-    last) over ``test_episodes`` episodes from ``test_seed``; each numeric column logged per iteration.
-    ``progress``: a bar over the tested policies (the test phase can take longer than training)."""
+def score_records(records, spec: MethodSpec, test: TestProtocol | None = None, *, max_depth=None, seed: int = 0,
+                  logger=None, progress: bool = False) -> list[dict]:
+    """One row per record: its counts, and (with a ``test``) the test return of its policy; each numeric
+    column logged per iteration. ``progress``: a bar over the tested policies (the test phase can take
+    longer than training)."""
     from tqdm.auto import tqdm
 
     rows = []
     queries = 0
-    for r in tqdm(records, desc=f"test ({test_episodes} episodes per policy)", disable=not (progress and test_env is not None)):
+    desc = f"test ({test.episodes} episodes per policy)" if test is not None else "records"
+    for r in tqdm(records, desc=desc, disable=not (progress and test is not None)):
         queries += r.queries
-        row = {"method": method, "alpha": alpha if method.startswith("mmdil") else None,
-               "max_depth": max_depth, "seed": seed, **r.as_dict(),
-               "cumulative_queries": queries, "test_reward_mean": float("nan"), "test_reward_std": float("nan")}
-        if test_env is not None and (r.iteration % int(test_every) == 0 or r is records[-1]):
-            ret = evaluate(r.policy, test_env, test_episodes, test_max_steps, seed=test_seed,
+        row = {"method": spec.method, "alpha": spec.reported_alpha, "max_depth": max_depth, "seed": seed,
+               **r.as_dict(), "cumulative_queries": queries, "test_reward_mean": float("nan"),
+               "test_reward_std": float("nan")}
+        if test is not None and (r.iteration % test.every == 0 or r is records[-1]):
+            ret = evaluate(r.policy, test.env, test.episodes, test.max_steps, seed=test.seed,
                            seeding="set_seed")  # the committed results' protocol
             row["test_reward_mean"], row["test_reward_std"] = ret.mean().item(), ret.std(correction=0).item()
         rows.append(row)
@@ -216,7 +241,9 @@ def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = Tr
     worker processes; "ray" — one Ray task per job (one CPU each) on the running Ray runtime (or a local
     one started for this call), at most ``workers`` in flight. With "joblib" and "ray", ``fn`` is called as
     ``fn(job, ctx=context)``: the context travels with each job (cloudpickle). Every worker runs one torch
-    thread (an inherited OpenMP pool can hang, and results must not depend on the thread count).
+    thread (an inherited OpenMP pool can hang, and results must not depend on the thread count). With
+    "fork" the bar also shows the iterations finished inside the runs (runs report them with
+    :func:`iteration_done`, e.g. as ``train(on_iteration=iteration_done)``).
     """
     from tqdm.auto import tqdm
 
@@ -234,9 +261,46 @@ def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = Tr
             return list(tqdm(joblib.Parallel(return_as="generator")(calls), **bar))
     if backend == "ray":
         return _map_ray(fn, jobs, int(workers), _experiment(context), bar)
-    if int(workers) > 1:
-        import multiprocessing
+    import multiprocessing
+    import threading
 
-        with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            return list(tqdm(pool.imap(fn, jobs), **bar))
-    return [fn(j) for j in tqdm(jobs, **bar)]
+    global _ITERATIONS
+    _ITERATIONS = multiprocessing.get_context("fork").Value("q", 0)  # forked workers inherit it
+    with tqdm(**bar) as progress:
+        stop = threading.Event()
+
+        def watch():  # the iterations finished inside the runs, as the bar's postfix
+            while not stop.wait(0.5):
+                progress.set_postfix(iterations=_ITERATIONS.value, refresh=True)
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        if progress.disable is False:
+            watcher.start()
+        try:
+            if int(workers) > 1:
+                with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads,
+                                                              initargs=(1,)) as pool:
+                    out = []
+                    for r in pool.imap(fn, jobs):
+                        out.append(r)
+                        progress.update(1)
+                    return out
+            out = []
+            for j in jobs:
+                out.append(fn(j))
+                progress.update(1)
+            return out
+        finally:
+            stop.set()
+            _ITERATIONS = None
+
+
+_ITERATIONS = None  # map_jobs' counter of iterations finished inside its runs (shared with forked workers)
+
+
+def iteration_done(record=None) -> None:
+    """``train(on_iteration=...)`` of a run inside :func:`map_jobs`: counts towards its bar's postfix."""
+    counter = _ITERATIONS
+    if counter is not None:
+        with counter.get_lock():
+            counter.value += 1

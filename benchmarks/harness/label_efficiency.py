@@ -18,7 +18,7 @@ import torch
 
 from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
-from .experiment import LABELS, adopt_context, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
+from .experiment import LABELS, MethodSpec, adopt_context, iteration_done, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
 from .navigation import assisted_metrics, training_safety
 
 __all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "within"]
@@ -82,11 +82,12 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
     task: Task = _CTX["tasks"][task_name]
     env = process_env(f"{task_name}/train/{method}", lambda: task.make_env(method))
     start = time.perf_counter()
-    algo = make_algorithm(method, env, task.oracle, _CTX["make_learner"][learner_name](), task.frames_per_iteration,
-                          alpha=task.alpha, gamma=task.gamma, index_kwargs=_CTX["index_kwargs"],
-                          mmdil_options=_CTX["mmdil_options"].get(method), seed=seed)
+    spec = MethodSpec(method, alpha=task.alpha, gamma=task.gamma, index_kwargs=_CTX["index_kwargs"],
+                      mmdil_options=_CTX["mmdil_options"].get(method))
+    algo = make_algorithm(spec, env, task.oracle, _CTX["make_learner"][learner_name](), task.frames_per_iteration,
+                          seed=seed)
     demo = oracle_demonstrations(env, task.oracle, task.demo_frames or task.frames_per_iteration, seed)
-    records = algo.train(task.iterations, demonstrations=demo)
+    records = algo.train(task.iterations, demonstrations=demo, on_iteration=iteration_done)
     train_s = time.perf_counter() - start
     rows, queries = [], 0
     for r in records:

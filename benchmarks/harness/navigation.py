@@ -20,7 +20,7 @@ from torchrl_mmdil.algorithms.common import as_module
 from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
 from torchrl_mmdil.policy import EXPERT
 
-from .experiment import adopt_context, clear_process_envs, make_algorithm, map_jobs, process_env
+from .experiment import MethodSpec, adopt_context, clear_process_envs, iteration_done, make_algorithm, map_jobs, process_env
 
 __all__ = ["assisted_runs", "assisted_metrics", "navigation_comparison", "StateRule"]
 
@@ -121,9 +121,9 @@ def _run(job: tuple, ctx: dict | None = None) -> dict:
     test_env = process_env(f"{variant}/test", c["make_test_env"][variant])
     oracle, learner = c["oracle"][variant], c["make_learner"]()
     demo = oracle_demonstrations(env, oracle, c["demo_frames"], seed)
-    algo = make_algorithm(method, env, oracle, learner, c["frames"], alpha=c["alpha"], gamma=c["gamma"],
-                          index_kwargs=c["index_kwargs"], seed=seed)
-    records = algo.train(c["iterations"], demonstrations=demo)
+    spec = MethodSpec(method, alpha=c["alpha"], gamma=c["gamma"], index_kwargs=c["index_kwargs"])
+    algo = make_algorithm(spec, env, oracle, learner, c["frames"], seed=seed)
+    records = algo.train(c["iterations"], demonstrations=demo, on_iteration=iteration_done)
     rows, paths = [], []
     for r in records:
         metrics, runs = assisted_metrics(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"],

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from torchrl_mmdil.algorithms import evaluate
-from .experiment import adopt_context, aggregate, clear_process_envs, map_jobs, process_env, run_method
+from .experiment import MethodSpec, TestProtocol, adopt_context, aggregate, clear_process_envs, map_jobs, process_env, run_method
 
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
 
@@ -23,10 +23,12 @@ def _run_job(job: tuple, ctx: dict | None = None) -> list[dict]:
     c = _CONTEXT
     seed, method, alpha, depth, n_iter, curve = job
     env, test_env = _envs()
-    rows = run_method(method, env, c["oracle"], c["make_learner"](depth), n_iter, c["frames_per_iteration"],
-                      test_env=test_env, test_episodes=c["test_episodes"], test_seed=c["test_seed"],
-                      alpha=alpha or 0.0, gamma=c["gamma"], beta_schedule=c["beta_schedule"],
-                      index_kwargs=c["index_kwargs"], seed=seed, test_every=1 if curve else n_iter)
+    spec = MethodSpec(method, alpha=alpha or 0.0, gamma=c["gamma"], beta_schedule=c["beta_schedule"],
+                      index_kwargs=c["index_kwargs"])
+    test = TestProtocol(test_env, episodes=c["test_episodes"], max_steps=c["frames_per_iteration"],
+                        seed=c["test_seed"], every=1 if curve else n_iter)
+    rows = run_method(spec, env, c["oracle"], c["make_learner"](depth), n_iter, c["frames_per_iteration"],
+                      test=test, seed=seed)
     for r in rows:
         r["max_depth"] = depth
     return rows

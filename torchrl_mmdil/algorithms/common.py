@@ -442,7 +442,8 @@ class InteractiveLoop:
     # ---------------------------------------------------------------- the loop
     def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
               demonstration_frames: int | None = None, label_budget: int | None = None,
-              checkpoint_dir: str | None = None, keep_partial: bool = False) -> list[IterationRecord]:
+              checkpoint_dir: str | None = None, keep_partial: bool = False,
+              on_iteration: Callable[[IterationRecord], None] | None = None) -> list[IterationRecord]:
         """Run up to N iterations; returns one record per iteration run, record 0 being D_0 and pi_0.
 
         ``demonstrations``: D* as a TensorDict of (observation, action); if None, the oracle drives
@@ -455,7 +456,12 @@ class InteractiveLoop:
         iteration (records restored; their ``rollout`` is None); arguments that differ raise ``ValueError``.
         An interrupted iteration is run again from its start, or, with ``keep_partial=True``, its labels
         on disk become that iteration's data (a record with ``partial=True``).
+        ``on_iteration``: called with each new record (iteration 1 on) once it is committed — a progress
+        counter, a logger, an early stop that raises.
         """
+        if on_iteration is not None and not callable(on_iteration):
+            raise ValueError(f"on_iteration must be a callable or None, got {on_iteration!r}")
+        self._on_iteration = on_iteration
         if isinstance(iterations, bool) or int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
         if label_budget is not None and not (is_integer(label_budget) and label_budget >= 1):
@@ -520,6 +526,8 @@ class InteractiveLoop:
                 records.append(self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key)))
                 if ckpt is not None:
                     self._commit(ckpt, records)
+                if getattr(self, "_on_iteration", None) is not None:
+                    self._on_iteration(records[-1])
                 continue
             except OracleError as e:
                 err = OracleError(f"iteration {i} of {self.name}: {e}")
@@ -539,5 +547,7 @@ class InteractiveLoop:
             if ckpt is not None:
                 self._commit(ckpt, records)
             bar.set_postfix(labels=records[-1].cumulative_labels, experts=records[-1].num_experts)
+            if getattr(self, "_on_iteration", None) is not None:
+                self._on_iteration(records[-1])
         bar.close()
         return records
