@@ -325,7 +325,12 @@ class InteractiveLoop:
                 self._rounds = RayRounds(self.make_env, self.ray)
             batch = self._rounds.batch(policy, frames, worker_seeds(self.seed + i, self.workers))
         else:
-            batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
+            try:
+                batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
+            except RuntimeError as e:  # torchrl reports a dead worker, not its exception
+                e.add_note("a worker process failed: its own traceback (e.g. an OracleError) is printed above "
+                           "(with workers=RayWorkers(n) the worker's exception itself is raised here)")
+                raise
         if label_budget is not None:
             batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
         if self.label_sink is not None:
