@@ -152,7 +152,8 @@ class RayRounds:
                     g.dry_calls = 0
             self._key = key
             self._iterator = None
-        ray.get([c.start_round.remote(policy, s) for c, s in zip(self._collector.remote_collectors, seeds)])
+        chain = ray.put(policy)  # pickled once, fetched by every worker
+        ray.get([c.start_round.remote(chain, s) for c, s in zip(self._collector.remote_collectors, seeds)])
         if self._iterator is None:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=".*weight synchronization")
