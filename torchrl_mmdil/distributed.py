@@ -124,8 +124,7 @@ class RayRounds:
         import ray
         from torchrl.collectors.distributed import RayCollector
 
-        from .intervention import DryRun
-        from .algorithms.common import _seeded
+        from .algorithms.common import _seeded, first_call_dry
 
         if int(frames) < 1 or int(frames) % self.workers:
             raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")
@@ -135,31 +134,22 @@ class RayRounds:
         if self._collector is None or key != self._key:
             self.close()
             self._check_resources()
-            gates = [m for m in policy.modules() if isinstance(m, DryRun)]
-            for g in gates:  # pickled with the policy: each worker's construction-time call is dry
-                g.dry_calls = 1
-            try:
-                with warnings.catch_warnings():
-                    warnings.filterwarnings("ignore", message=".*weight")
-                    self._collector = RayCollector(
-                        [functools.partial(_seeded, self.make_env, s) for s in seeds], policy,
-                        collector_class=RoundCollector, frames_per_batch=int(frames), total_frames=2**62,
-                        sync=True, num_collectors=self.workers, ray_init_config=self.ray_init,
-                        remote_configs=self.remote_config, weight_sync_schemes={},
-                        collector_kwargs={"auto_register_policy_transforms": False})
-            finally:
-                for g in gates:
-                    g.dry_calls = 0
+            # no weight sync (the chain is sent whole each round), so torchrl's weight warnings do not apply
+            with first_call_dry(policy), warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*weight")
+                self._collector = RayCollector(
+                    [functools.partial(_seeded, self.make_env, s) for s in seeds], policy,
+                    collector_class=RoundCollector, frames_per_batch=int(frames), total_frames=2**62,
+                    sync=True, num_collectors=self.workers, ray_init_config=self.ray_init,
+                    remote_configs=self.remote_config, weight_sync_schemes={},
+                    collector_kwargs={"auto_register_policy_transforms": False})
             self._key = key
-            self._iterator = None
+            self._iterator = iter(self._collector)
         chain = ray.put(policy)  # pickled once, fetched by every worker
         ray.get([c.start_round.remote(chain, s) for c, s in zip(self._collector.remote_collectors, seeds)])
-        if self._iterator is None:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=".*weight synchronization")
-                self._iterator = iter(self._collector)
-                return next(self._iterator).clone()
-        return next(self._iterator).clone()
+        with warnings.catch_warnings():  # (the first batch warns that no weights were synced: none are)
+            warnings.filterwarnings("ignore", message=".*weight synchronization")
+            return next(self._iterator).clone()
 
     def _check_resources(self) -> None:
         """Start Ray if needed, and refuse (instead of waiting forever for actors that cannot be placed)

@@ -6,6 +6,7 @@ and a notebook can call the same functions.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -277,19 +278,17 @@ def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = Tr
         if progress.disable is False:
             watcher.start()
         try:
-            if int(workers) > 1:
-                with multiprocessing.get_context("fork").Pool(int(workers), initializer=torch.set_num_threads,
-                                                              initargs=(1,)) as pool:
-                    out = []
-                    for r in pool.imap(fn, jobs):
-                        out.append(r)
-                        progress.update(1)
-                    return out
-            out = []
-            for j in jobs:
-                out.append(fn(j))
-                progress.update(1)
-            return out
+            with contextlib.ExitStack() as stack:
+                results = map(fn, jobs)
+                if int(workers) > 1:
+                    pool = stack.enter_context(multiprocessing.get_context("fork").Pool(
+                        int(workers), initializer=torch.set_num_threads, initargs=(1,)))
+                    results = pool.imap(fn, jobs)
+                out = []
+                for r in results:
+                    out.append(r)
+                    progress.update(1)
+                return out
         finally:
             stop.set()
             _ITERATIONS = None

@@ -111,23 +111,31 @@ def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: in
     if int(frames) < 1 or int(frames) % int(workers):
         raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
     seeds = worker_seeds(seed, workers)
-    gates = [m for m in policy.modules() if isinstance(m, DryRun)]
-    for g in gates:  # pickled with the policy: each worker's first call (the collector's own) is dry
-        g.dry_calls = 1
-    try:
+    with first_call_dry(policy):
         # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
         collector = MultiSyncCollector([functools.partial(_seeded, make_env, s) for s in seeds], policy,
                                        frames_per_batch=int(frames), total_frames=-1,
                                        auto_register_policy_transforms=False,
                                        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
-    finally:
-        for g in gates:
-            g.dry_calls = 0
     try:
         batch = next(iter(collector)).clone()
     finally:
         collector.shutdown()
     return batch
+
+
+@contextlib.contextmanager
+def first_call_dry(policy: TensorDictModuleBase):
+    """While a policy is pickled to collector workers: every gate and oracle driver in it runs its first
+    call dry (``DryRun.dry_calls``), so each worker's own construction-time call asks no oracle."""
+    gates = [m for m in policy.modules() if isinstance(m, DryRun)]
+    for g in gates:
+        g.dry_calls = 1
+    try:
+        yield
+    finally:
+        for g in gates:
+            g.dry_calls = 0
 
 
 def worker_seeds(seed: int | None, workers: int) -> list:
@@ -466,7 +474,6 @@ class InteractiveLoop:
         """
         if on_iteration is not None and not callable(on_iteration):
             raise ValueError(f"on_iteration must be a callable or None, got {on_iteration!r}")
-        self._on_iteration = on_iteration
         if isinstance(iterations, bool) or int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations!r}")
         if label_budget is not None and not (is_integer(label_budget) and label_budget >= 1):
@@ -480,7 +487,7 @@ class InteractiveLoop:
             ckpt = Checkpoint(checkpoint_dir, {**self._fingerprint(), "label_budget": label_budget})
         if ckpt is not None and ckpt.exists():
             records = self._resume(ckpt, keep_partial)
-            return self._run(records, int(iterations), label_budget, ckpt)
+            return self._run(records, int(iterations), label_budget, ckpt, on_iteration)
         if demonstrations is None:
             frames = demonstration_frames or self.frames_per_iteration
             if label_budget is not None:
@@ -497,18 +504,19 @@ class InteractiveLoop:
                                    num_partitions=len(self.buffer))]
         if ckpt is not None:
             self._commit(ckpt, records)
-        return self._run(records, int(iterations), label_budget, ckpt)
+        return self._run(records, int(iterations), label_budget, ckpt, on_iteration)
 
-    def _run(self, records: list[IterationRecord], iterations: int, label_budget: int | None, ckpt) -> list[IterationRecord]:
+    def _run(self, records: list[IterationRecord], iterations: int, label_budget: int | None, ckpt,
+             on_iteration: Callable | None) -> list[IterationRecord]:
         try:
-            return self._run_iterations(records, iterations, label_budget, ckpt)
+            return self._run_iterations(records, iterations, label_budget, ckpt, on_iteration)
         finally:
             if self._rounds is not None:  # the Ray workers live for one train()
                 rounds, self._rounds = self._rounds, None
                 rounds.close()
 
     def _run_iterations(self, records: list[IterationRecord], iterations: int, label_budget: int | None,
-                        ckpt) -> list[IterationRecord]:
+                        ckpt, on_iteration: Callable | None) -> list[IterationRecord]:
         bar = tqdm(range(records[-1].iteration + 1, iterations + 1), desc=self.name, disable=not self.progress)
         for i in bar:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
@@ -524,16 +532,11 @@ class InteractiveLoop:
             self.label_sink = sink
             if hasattr(self.oracle, "iteration"):  # a person's window shows it
                 self.oracle.iteration = i
+            stopped = False
             try:
                 batch, c = self._iterate(i, left)
             except OperatorStop:  # "stop this run": the iteration ends here, its labels become its data
-                self.label_sink = None
-                records.append(self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key)))
-                if ckpt is not None:
-                    self._commit(ckpt, records)
-                if getattr(self, "_on_iteration", None) is not None:
-                    self._on_iteration(records[-1])
-                continue
+                stopped = True
             except OracleError as e:
                 err = OracleError(f"iteration {i} of {self.name}: {e}")
                 if ckpt is not None:
@@ -546,13 +549,17 @@ class InteractiveLoop:
                 raise
             finally:
                 self.label_sink = None
-            records.append(IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
-                                           num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch,
-                                           num_partitions=len(self.buffer)))
+            if stopped:
+                record = self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key))
+            else:
+                record = IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
+                                         num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch,
+                                         num_partitions=len(self.buffer))
+            records.append(record)
             if ckpt is not None:
                 self._commit(ckpt, records)
-            bar.set_postfix(labels=records[-1].cumulative_labels, experts=records[-1].num_experts)
-            if getattr(self, "_on_iteration", None) is not None:
-                self._on_iteration(records[-1])
+            bar.set_postfix(labels=record.cumulative_labels, experts=record.num_experts)
+            if on_iteration is not None:
+                on_iteration(record)
         bar.close()
         return records
