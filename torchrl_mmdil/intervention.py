@@ -143,18 +143,31 @@ class OracleGate(DryRun, Transform):
 
     def _ask(self, tensordict: TensorDictBase, queried: torch.Tensor, learner: torch.Tensor) -> torch.Tensor:
         """The oracle's actions at the queried rows (NaN elsewhere)."""
+        flat_q = queried.reshape(-1)
+        n = int(flat_q.numpy().sum()) if flat_q.device.type == "cpu" else int(flat_q.sum())
+        if n == 0:
+            return torch.full_like(learner, float("nan"))
+        every = n == flat_q.numel()  # the whole batch asked (alpha = 0, DAgger): no row gather or scatter
+        rows = None if every else flat_q.nonzero().squeeze(-1)
+        width = learner.shape[-1]
+        if self._oracle_reads_obs_only:  # a wrapped callable: called on the tensor, its answer checked below
+            if getattr(self, "_oracle_fn_of", None) is not self.oracle:
+                self._oracle_fn = tensor_function(self.oracle, self.observation_key, self.action_key)
+                self._oracle_fn_of = self.oracle
+            obs = tensordict.get(self.observation_key)
+            obs = obs.reshape(-1, obs.shape[-1])
+            a_star = self._oracle_fn(obs if every else obs[rows])
+        else:
+            sub = tensordict.reshape(-1)
+            sub = (sub if every else sub[rows]).exclude(self.action_key, "mmdil")
+            proposal = learner.reshape(-1, width)
+            sub.set(LEARNER_ACTION, proposal if every else proposal[rows])  # the proposal, to show or use
+            a_star = self.oracle(sub).get(self.action_key)
+        a_star = check_oracle_answer(self.oracle_name, a_star, (n, width), learner.dtype)
+        if every:  # a copy: the oracle may hand out a buffer it reuses
+            return a_star.to(learner.device, copy=True).reshape(learner.shape)
         oracle_action = torch.full_like(learner, float("nan"))
-        rows = queried.reshape(-1).nonzero().squeeze(-1)
-        if rows.numel():
-            if self._oracle_reads_obs_only:  # a wrapped callable: called on the tensor, its answer checked below
-                obs = tensordict.get(self.observation_key)
-                a_star = tensor_function(self.oracle, self.observation_key, self.action_key)(obs.reshape(-1, obs.shape[-1])[rows])
-            else:
-                sub = tensordict.reshape(-1)[rows].exclude(self.action_key, "mmdil")
-                sub.set(LEARNER_ACTION, learner.reshape(-1, learner.shape[-1])[rows])  # the proposal, to show or use
-                a_star = self.oracle(sub).get(self.action_key)
-            a_star = check_oracle_answer(self.oracle_name, a_star, (rows.numel(), learner.shape[-1]), learner.dtype)
-            oracle_action.view(-1, learner.shape[-1])[rows] = a_star.to(learner.device)
+        oracle_action.view(-1, width)[rows] = a_star.to(learner.device)
         return oracle_action
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -175,8 +188,8 @@ class OracleGate(DryRun, Transform):
         if self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
             flat = labelled.reshape(-1)
             self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
-        executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)
-        tensordict.set(LEARNER_ACTION, learner.clone())
+        executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)  # a new tensor: learner is not aliased
+        tensordict.set(LEARNER_ACTION, learner)
         tensordict.set(self.action_key, executed)
         tensordict.set(ORACLE_ACTION, oracle_action)
         tensordict.set(QUERIED, queried)
@@ -431,10 +444,17 @@ def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> tor
                           f"{tuple(shape)} (one row per queried state, no broadcasting)")
     if answer.dtype == torch.bool or answer.is_complex():
         raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
-    if answer.is_floating_point() and not torch.isfinite(answer).all():
+    if answer.is_floating_point() and not _all_finite(answer):
         bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
         raise OracleError(f"oracle {name} returned non-finite actions (NaN or inf), rows {bad}")
     return answer.to(dtype)
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):  # a few actions: numpy is cheaper
+        total = float(x.detach().numpy().sum())  # finite unless some entry is not (or the sum overflows)
+        return math.isfinite(total) or bool(torch.isfinite(x).all())
+    return bool(torch.isfinite(x).all())
 
 
 def _first(mask: torch.Tensor, n: int) -> torch.Tensor:

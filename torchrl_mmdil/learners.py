@@ -60,33 +60,43 @@ class TreeBank:
     def __init__(self, estimators: Sequence, action_dim: int) -> None:
         trees = [e.tree_ for e in estimators]
         k, m = len(trees), max(t.node_count for t in trees)
-        self.feature = np.zeros((k, m), dtype=np.int64)
-        self.threshold = np.zeros((k, m), dtype=np.float64)
-        self.child = np.zeros((2, k, m), dtype=np.int64)  # left, right; a leaf (and padding) points to itself
-        self.value = np.zeros((k, m, int(action_dim)), dtype=np.float64)
-        self.depth = max(t.max_depth for t in trees)
+        # tree i's node j is flat node i * m + j; its children are flat entries 2 * (i * m + j) + (0 left, 1 right)
+        feature = np.zeros((k, m), dtype=np.int64)
+        threshold = np.zeros((k, m), dtype=np.float64)
+        child = np.zeros((k, m, 2), dtype=np.int64)  # a leaf (and padding) points to itself
+        value = np.zeros((k, m, int(action_dim)), dtype=np.float32)
         own = np.arange(m)
         for i, t in enumerate(trees):
             n = t.node_count
             leaf = t.children_left == -1
-            self.feature[i, :n] = np.where(leaf, 0, t.feature)
-            self.threshold[i, :n] = t.threshold
-            self.child[:, i] = own
-            self.child[0, i, :n] = np.where(leaf, own[:n], t.children_left)
-            self.child[1, i, :n] = np.where(leaf, own[:n], t.children_right)
-            self.value[i, :n] = t.value[:, :, 0].reshape(n, -1)
+            feature[i, :n] = np.where(leaf, 0, t.feature)
+            threshold[i, :n] = t.threshold
+            child[i, :, 0] = child[i, :, 1] = own
+            child[i, :n, 0] = np.where(leaf, own[:n], t.children_left)
+            child[i, :n, 1] = np.where(leaf, own[:n], t.children_right)
+            value[i, :n] = t.value[:, :, 0].reshape(n, -1)  # float32: each tree's predict, as SklearnRegressorModule
+        offset = (np.arange(k) * m)[:, None, None]
+        self.feature, self.threshold = feature.ravel(), threshold.ravel()
+        self.child = (child + offset).ravel()  # flat node ids
+        self.value = value.reshape(k * m, -1)
+        self.roots = np.arange(k) * m
+        self.depth = max(t.max_depth for t in trees)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """``[N, d]`` numpy -> ``[N, K, k]`` float32: row n, tree i is tree i's ``predict(x[n])``."""
+        x = np.asarray(x, dtype=np.float32).astype(np.float64)
+        n, d = x.shape
+        node = np.broadcast_to(self.roots, (n, self.roots.size))
+        base = (np.arange(n) * d)[:, None]
+        xf = x.ravel()
+        for _ in range(self.depth):
+            right = xf.take(base + self.feature.take(node)) > self.threshold.take(node)
+            node = self.child.take(2 * node + right)
+        return self.value[node]
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
-        x = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy().astype(np.float32, copy=False)
-        x = x.astype(np.float64)
-        n, k = x.shape[0], self.feature.shape[0]
-        trees, rows = np.arange(k)[None, :], np.arange(n)[:, None]
-        node = np.zeros((n, k), dtype=np.int64)
-        for _ in range(self.depth):
-            right = (x[rows, self.feature[trees, node]] > self.threshold[trees, node]).astype(np.int64)
-            node = self.child[right, trees, node]
-        y = self.value[trees, node].astype(np.float32)  # [N, K, k]: each tree's predict, as SklearnRegressorModule
-        return torch.from_numpy(y).to(observation.device)
+        x = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy()
+        return torch.from_numpy(self.predict(x)).to(observation.device)
 
     @staticmethod
     def of(modules: Sequence) -> "TreeBank | None":

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from ._checks import is_integer, is_real
@@ -26,6 +27,11 @@ _MEDIAN_MAX_PAIRS = 20_000
 _LEVEL_SAMPLE = 1024
 _SYMMETRIC_MIN_ROWS = 8192  # self terms of larger partitions use the kernel's symmetry (half the work)
 _SYMMETRIC_BLOCK = 4096
+# Query batches of at most this many states on CPU (a policy step: one state per env) are answered in float64
+# numpy, state by state: a few vector ops instead of the ~30 torch dispatches of the batched path, which cost
+# more than the arithmetic at this size. Rows of the store are visited in blocks of _SMALL_BLOCK.
+_SMALL_BATCH = 64
+_SMALL_BLOCK = 16384
 
 
 def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch.Tensor:
@@ -60,15 +66,24 @@ def median_heuristic(
     return dist.median().item() if dist.numel() else 1.0
 
 
-def _check_states(states: torch.Tensor, name: str, dim: int | None) -> torch.Tensor:
+def _as_states(states, name: str, dim: int | None) -> torch.Tensor:
     if not isinstance(states, torch.Tensor):
         states = torch.as_tensor(states)
     if states.ndim < 1:
         raise ValueError(f"{name} must have shape [*B, d], got a scalar")
     if dim is not None and states.shape[-1] != dim:
         raise ValueError(f"{name} has width {states.shape[-1]}, the index holds states of width {dim}")
+    return states
+
+
+def _check_finite(states: torch.Tensor, name: str) -> None:
     if not torch.isfinite(states).all():
         raise ValueError(f"{name} contains NaN or infinite values")
+
+
+def _check_states(states, name: str, dim: int | None) -> torch.Tensor:
+    states = _as_states(states, name, dim)
+    _check_finite(states, name)
     return states
 
 
@@ -198,11 +213,7 @@ class MMDIndex:
         n = hi - lo
         g = torch.Generator().manual_seed(self.seed + 3 + k)
         pick = torch.randperm(n, generator=g)[:_LEVEL_SAMPLE].to(self.device) if n > _LEVEL_SAMPLE else torch.arange(n, device=self.device)
-        q_aug = self._augment_query(self._store[lo + pick, : self.dim]).T.contiguous()
-        rows = max(1, _BLOCK_ELEMS // q_aug.shape[1])
-        cross = torch.zeros(q_aug.shape[1], dtype=torch.float64, device=self.device)
-        for s in range(lo, hi, rows):
-            cross += self._kernel(self._store[s : min(s + rows, hi)], q_aug).sum(0, dtype=torch.float64)
+        cross = self._row_sums(self._store[lo + pick, : self.dim], self._store[lo:hi, : self.dim])
         sq = 1.0 - 2.0 * cross / n + self._self_sums[k] / n**2
         return sq.clamp_(min=0).sqrt_().mean().item()
 
@@ -212,12 +223,16 @@ class MMDIndex:
 
     # ------------------------------------------------------------------ building
     def _scale(self, states: torch.Tensor) -> torch.Tensor:
-        if "affine" not in self._cache:  # (s - mean) / std / sigma as one fused s * a - b
-            a = 1.0 / (self.std.double() * self.bandwidth)
-            self._cache["affine"] = (a, self.mean.double() * a)
-        a, b = self._cache["affine"]
+        a, b = self._affine()
         # in float64, then stored as float32: centring first keeps the digits of data far from the origin
         return torch.addcmul(-b, states.to(self.device, torch.float64), a).float()
+
+    def _affine(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(a, b)`` float64 with ``(s - mean) / std / sigma == s * a - b``."""
+        if "affine" not in self._cache:
+            a = 1.0 / (self.std.double() * self.bandwidth)
+            self._cache["affine"] = (a, self.mean.double() * a)
+        return self._cache["affine"]
 
     def _fit_first(self, states: torch.Tensor) -> None:
         if self.device is None:
@@ -269,17 +284,28 @@ class MMDIndex:
         store[at + rows.shape[0] : n + rows.shape[0]] = self._store[at:n]
         self._store = store  # a fresh tensor: views held by prefix() indices stay valid
 
-    def _pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float:
-        """sum_{i,j} k(a_i, b_j) for scaled points, chunked, accumulated in float64."""
-        total = torch.zeros((), dtype=torch.float64, device=a.device)
+    @staticmethod
+    def _row_sums(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """``[len(a)]`` float64: sum_j k(a_i, b_j) for scaled points, in memory-bounded chunks of ``a``.
+
+        Both sets are first centred on ``a``'s mean (distances do not change): the GEMM form
+        ``a.b - |a|^2/2 - |b|^2/2`` of ``-|a - b|^2/2`` then subtracts small numbers, not large ones, so a
+        partition far from the first partition's mean keeps its digits in float32."""
+        centre = a.mean(0, dtype=torch.float64).to(a.dtype)
+        a, b = a - centre, b - centre
+        out = torch.empty(a.shape[0], dtype=torch.float64, device=a.device)
         bsq = b.pow(2).sum(-1)
         rows = max(1, _BLOCK_ELEMS // max(1, b.shape[0]))
         for s in range(0, a.shape[0], rows):
             ac = a[s : s + rows]
             arg = ac @ b.T
             arg.mul_(2).sub_(ac.pow(2).sum(-1, keepdim=True)).sub_(bsq).mul_(0.5).clamp_(min=-80.0, max=0.0)
-            total += arg.exp_().sum(dtype=torch.float64)
-        return total.item()
+            out[s : s + rows] = arg.exp_().sum(-1, dtype=torch.float64)
+        return out
+
+    def _pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float:
+        """sum_{i,j} k(a_i, b_j) for scaled points (:meth:`_row_sums`, summed)."""
+        return self._row_sums(a, b).sum().item()
 
     def _self_sum(self, x: torch.Tensor, k: int) -> float:
         """sum_{i,j} k(x_i, x_j) of one partition. Up to ``_SYMMETRIC_MIN_ROWS`` rows one blocked pass; above
@@ -460,12 +486,68 @@ class MMDIndex:
     def _rff(x: torch.Tensor, omega: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
         return torch.cos(x @ omega + phase) * math.sqrt(2.0 / omega.shape[1])
 
-    def mean_kernel(self, states: torch.Tensor) -> torch.Tensor:
-        """``(1/n_k) sum_{x in D_k} k(s, x)`` for ``[*B, d]`` -> ``[*B, K]`` (float32)."""
+    def _small(self, states: torch.Tensor) -> np.ndarray | None:
+        """A few CPU states (a policy step) as a float64 ``[B, d]`` array for :meth:`_small_mean_kernel`,
+        checked finite; None where the batched path answers (other methods or devices, larger batches)."""
+        if not (self.method == "exact" and states.device.type == "cpu" and self.device.type == "cpu"
+                and 0 < states.numel() <= _SMALL_BATCH * self.dim and not states.requires_grad):
+            return None
+        q = states.detach().reshape(-1, self.dim).numpy().astype(np.float64)
+        if not (math.isfinite(q.sum()) or np.isfinite(q).all()):  # a finite sum: every entry finite
+            raise ValueError("states contains NaN or infinite values")
+        return q
+
+    def _small_mean_kernel(self, q: np.ndarray) -> np.ndarray:
+        """``mean_kernel`` of at most ``_SMALL_BATCH`` states ``[B, d]`` (float64, unscaled) -> ``[B, K]``.
+
+        Exact like the batched path, in float64 throughout: the states scaled as the stored points were,
+        ``|x - q|^2`` summed feature by feature, the kernel, and a sum per partition (``np.add.reduceat``
+        over its contiguous rows). Each state's row is computed alone, so its answer does not depend on the
+        other states of the batch.
+        """
+        c = self._cache
+        if "small" not in c:  # the stored points as float64 feature columns, built once per data change
+            n = self._bounds[-1]
+            a, b = self._affine()
+            c["small"] = {"x": self._store[:n, : self.dim].double().T.contiguous().numpy(),
+                          "a": a.cpu().numpy(), "b": b.cpu().numpy(), "bounds": np.asarray(self._bounds),
+                          "sizes": np.asarray(self.sizes, dtype=np.float64),
+                          "self_terms": self.self_terms.cpu().numpy()}
+        st = c["small"]
+        q = q * st["a"] - st["b"]
+        x, bounds = st["x"], st["bounds"]
+        sums = np.zeros((q.shape[0], self.num_partitions))
+        for s in range(0, bounds[-1], _SMALL_BLOCK):
+            e = min(s + _SMALL_BLOCK, bounds[-1])
+            sq = np.zeros((q.shape[0], e - s))
+            for j in range(self.dim):
+                diff = x[j, s:e][None, :] - q[:, j, None]
+                sq += diff * diff
+            kern = np.exp(-0.5 * sq)
+            if s == 0 and e == bounds[-1]:  # one block: every partition in it
+                sums += np.add.reduceat(kern, bounds[:-1], axis=1)
+                break
+            k0 = int(np.searchsorted(bounds, s, side="right")) - 1  # the partitions this block overlaps
+            k1 = int(np.searchsorted(bounds, e, side="left"))
+            starts = np.maximum(bounds[k0:k1], s) - s
+            sums[:, k0:k1] += np.add.reduceat(kern, starts, axis=1)
+        return sums / st["sizes"]
+
+    def _query(self, states) -> tuple[torch.Tensor, np.ndarray | None]:
         if self.num_partitions == 0:
             raise ValueError("the index has no partition: add_partition first")
-        states = _check_states(states, "states", self.dim)
+        states = _as_states(states, "states", self.dim)
+        small = self._small(states)
+        if small is None:
+            _check_finite(states, "states")
+        return states, small
+
+    def mean_kernel(self, states: torch.Tensor) -> torch.Tensor:
+        """``(1/n_k) sum_{x in D_k} k(s, x)`` for ``[*B, d]`` -> ``[*B, K]`` (float64)."""
+        states, small = self._query(states)
         batch = states.shape[:-1]
+        if small is not None:
+            return torch.from_numpy(self._small_mean_kernel(small)).reshape(*batch, self.num_partitions)
         if batch.numel() == 0:  # no state: an empty answer, whatever the method
             return torch.zeros(*batch, self.num_partitions, device=states.device)
         q = self._scale(states.reshape(-1, self.dim))
@@ -483,6 +565,11 @@ class MMDIndex:
 
     def index(self, states: torch.Tensor) -> torch.Tensor:
         """MMD of every state ``[*B, d]`` to every partition -> ``[*B, K]`` (float32, in [0, sqrt 2])."""
+        states, small = self._query(states)
+        if small is not None:  # a policy step: numpy end to end
+            sq = 1.0 - 2.0 * self._small_mean_kernel(small) + self._cache["small"]["self_terms"]
+            mmd = np.sqrt(np.maximum(sq, 0.0)).astype(np.float32)
+            return torch.from_numpy(mmd).reshape(*states.shape[:-1], self.num_partitions)
         mk = self.mean_kernel(states).double()
         sq = 1.0 - 2.0 * mk + self.self_terms.to(mk.device)
         return sq.clamp_(min=0).sqrt_().float()

@@ -101,55 +101,75 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def scores(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(routing scores [N, K_experts], familiarity min_k MMD(s, D_k) [N])`` for ``[N, d]`` states."""
-        mmd = self.index(observation)
-        familiarity = mmd.min(-1).values
-        scores = mmd[:, : self.num_experts]
-        if self.routing != "min" and self.num_experts > 1:  # one expert: nothing to compare
-            scores = scores - self.index.self_levels[: self.num_experts].to(scores)
-        return scores, familiarity
+        scores, familiarity = self._scores(self.index(observation))
+        return torch.from_numpy(scores), torch.from_numpy(familiarity)
 
     def route(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(k*, familiarity)`` for ``[*B, d]`` observations (k*: the heaviest expert under soft routing)."""
         batch = observation.shape[:-1]
-        scores, familiarity = self.scores(observation.reshape(-1, observation.shape[-1]))
-        return scores.argmin(-1).reshape(batch), familiarity.reshape(batch)
+        scores, familiarity = self._scores(self.index(observation.reshape(-1, observation.shape[-1])))
+        return (torch.from_numpy(scores.argmin(-1)).reshape(batch).to(observation.device),
+                torch.from_numpy(familiarity).reshape(batch).to(observation.device))
+
+    # Routing is decided on the host, in numpy: a [N, K] problem whose handful of ops cost less there than
+    # their torch dispatch on a policy step (one state); the experts then run where the data is.
+    def _scores(self, mmd: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """``[N, P]`` MMDs -> (routing scores ``[N, K]`` float32, familiarity ``[N]`` float32)."""
+        m = mmd.detach().cpu().numpy()
+        familiarity = m.min(-1)
+        scores = m[:, : self.num_experts]
+        if self.routing != "min" and self.num_experts > 1:  # one expert: nothing to compare
+            levels = self.index.self_levels
+            if getattr(self, "_levels_of", None) is not levels:  # float32 copy, once per change of the index
+                self._levels32, self._levels_of = levels[: self.num_experts].cpu().numpy().astype(np.float32), levels
+            scores = scores - self._levels32
+        return scores, familiarity
+
+    def _weights(self, scores: np.ndarray) -> np.ndarray:
+        """Soft routing's ``[N, K]`` float64 weights: the softmax of ``-scores / temperature``, weights below
+        1e-4 dropped and the rest renormalised."""
+        z = scores.astype(np.float64) / -self.temperature
+        w = np.exp(z - z.max(-1, keepdims=True))
+        w /= w.sum(-1, keepdims=True)
+        w = np.where(w >= 1e-4, w, 0.0)
+        return w / w.sum(-1, keepdims=True)
 
     def act(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        batch = observation.shape[:-1]
+        batch, device = observation.shape[:-1], observation.device
         flat = observation.reshape(-1, observation.shape[-1])
-        scores, familiarity = self.scores(flat)
+        scores, familiarity = self._scores(self.index(flat))
+        familiarity = torch.from_numpy(familiarity).reshape(batch).to(device)
         if self.num_experts == 1:  # one expert: every row is its (any routing gives weight 1 to it)
             action = self._run(0, flat)
-            return (action.reshape(*batch, action.shape[-1]), torch.zeros(batch, dtype=torch.long, device=flat.device),
-                    familiarity.reshape(batch))
+            return action.reshape(*batch, action.shape[-1]), torch.zeros(batch, dtype=torch.long, device=device), familiarity
         k = scores.argmin(-1)
-        if self.routing == "soft":
-            weights = torch.softmax(-scores.double() / self.temperature, -1)
-            weights = torch.where(weights >= 1e-4, weights, 0.0)
-            weights = weights / weights.sum(-1, keepdim=True)
-        else:
-            weights = None
+        weights = self._weights(scores) if self.routing == "soft" else None
         bank = self._tree_bank()
         if bank is not None and flat.shape[0]:  # every expert a tree: all of them in one walk
-            action = self._blend(bank(flat), k, weights)
-            return action.reshape(*batch, action.shape[-1]), k.reshape(batch), familiarity.reshape(batch)
-        if weights is not None:
-            active = (weights > 0).any(0).nonzero().squeeze(-1).tolist()
+            x = flat.detach().cpu().numpy()
+            action = torch.from_numpy(self._blend(bank.predict(x), k, weights)).to(device)
         else:
-            active = k.unique().tolist()
+            action = self._loop(flat, k, weights)
+        return action.reshape(*batch, action.shape[-1]), torch.from_numpy(k).reshape(batch).to(device), familiarity
+
+    def _loop(self, flat: torch.Tensor, k: np.ndarray, weights: np.ndarray | None) -> torch.Tensor:
+        """Only the experts some row is routed to (soft: has weight on), each run once on its own rows."""
+        active = np.unique(k) if weights is None else np.nonzero((weights > 0).any(0))[0]
         action = None
-        for e in active:  # only the experts some row is routed to, each run once on its own rows
-            rows = ((k == e) if weights is None else (weights[:, e] > 0)).nonzero().squeeze(-1)
+        for e in active.tolist():
+            rows_np = np.nonzero(k == e if weights is None else weights[:, e] > 0)[0]
+            rows = torch.from_numpy(rows_np).to(flat.device)
             a = self._run(e, flat[rows])
             if action is None:
                 action = a.new_full((flat.shape[0], a.shape[-1]), float("nan") if weights is None else 0.0)
             if weights is None:
                 action[rows] = a.to(action.dtype)
             else:
-                action[rows] += (weights[rows, e, None] * a.double()).to(action.dtype)
+                w = torch.from_numpy(weights[rows_np, e, None]).to(flat.device)
+                action[rows] += (w * a.double()).to(action.dtype)
         if action is None:  # empty batch: ask expert 0 for the action width
             action = self._run(0, flat[:0])
-        return action.reshape(*batch, action.shape[-1]), k.reshape(batch), familiarity.reshape(batch)
+        return action
 
     def _tree_bank(self):
         """The experts as one ``TreeBank`` when they are all fitted trees (built once per expert set)."""
@@ -160,19 +180,22 @@ class MMDMixturePolicy(TensorDictModuleBase):
             self._bank_for = key
         return self._bank
 
-    def _blend(self, actions: torch.Tensor, k: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
-        """``[N, K, k]`` expert actions -> the routed (min) or blended (soft) action, with the very float
-        operations of the per-expert loop: a float32 running sum over experts in index order, each term
+    @staticmethod
+    def _blend(actions: np.ndarray, k: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
+        """``[N, K, k]`` float32 expert actions -> the routed (min) or blended (soft) action, with the very
+        float operations of the per-expert loop: a float32 running sum over experts in index order, each term
         ``float32(weight * action)`` in float64 (an expert of weight 0 adds a zero, which changes nothing)."""
         if weights is None:
-            return actions[torch.arange(actions.shape[0]), k]
-        terms = (weights[:, :, None] * actions.double()).to(actions.dtype).cpu().numpy()
+            return actions[np.arange(actions.shape[0]), k]
+        terms = (weights[:, :, None] * actions.astype(np.float64)).astype(actions.dtype)
         terms = np.concatenate([np.zeros_like(terms[:, :1]), terms], axis=1)  # the loop's sum starts at 0
-        return torch.from_numpy(np.add.accumulate(terms, axis=1)[:, -1].copy()).to(actions.device)
+        return np.add.accumulate(terms, axis=1)[:, -1].copy()
 
     def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
-        out = tensor_function(self.experts[e], self.observation_key, self.action_key)(observation)
-        return torch.as_tensor(out, device=observation.device)
+        if getattr(self, "_run_for", None) != tuple(map(id, self.experts)):  # the tensor path of each expert, once
+            self._fns = [tensor_function(m, self.observation_key, self.action_key) for m in self.experts]
+            self._run_for = tuple(map(id, self.experts))
+        return torch.as_tensor(self._fns[e](observation), device=observation.device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
