@@ -141,7 +141,7 @@ class OracleGate(DryRun, Transform):
             queried = _first(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
         return queried
 
-    def _ask(self, tensordict: TensorDictBase, queried: torch.Tensor, learner: torch.Tensor) -> torch.Tensor:
+    def _ask(self, tensordict: TensorDictBase, obs: torch.Tensor, queried: torch.Tensor, learner: torch.Tensor) -> torch.Tensor:
         """The oracle's actions at the queried rows (NaN elsewhere)."""
         flat_q = queried.reshape(-1)
         n = int(flat_q.numpy().sum()) if flat_q.device.type == "cpu" else int(flat_q.sum())
@@ -154,7 +154,6 @@ class OracleGate(DryRun, Transform):
             if getattr(self, "_oracle_fn_of", None) is not self.oracle:
                 self._oracle_fn = tensor_function(self.oracle, self.observation_key, self.action_key)
                 self._oracle_fn_of = self.oracle
-            obs = tensordict.get(self.observation_key)
             obs = obs.reshape(-1, obs.shape[-1])
             a_star = self._oracle_fn(obs if every else obs[rows])
         else:
@@ -178,7 +177,7 @@ class OracleGate(DryRun, Transform):
         learner = tensordict.get(self.action_key)
         batch, device = obs.shape[:-1], obs.device
         queried = self._query_mask(tensordict, batch, device)
-        oracle_action = self._ask(tensordict, queried, learner)
+        oracle_action = self._ask(tensordict, obs, queried, learner)
         intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
         if self.label_budget is not None:
             kept = _first(labelled, self.label_budget)
@@ -189,16 +188,15 @@ class OracleGate(DryRun, Transform):
             flat = labelled.reshape(-1)
             self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
         executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)  # a new tensor: learner is not aliased
-        tensordict.set(LEARNER_ACTION, learner)
         tensordict.set(self.action_key, executed)
-        tensordict.set(ORACLE_ACTION, oracle_action)
-        tensordict.set(QUERIED, queried)
-        tensordict.set(INTERVENED, intervened)
-        tensordict.set(LABELLED, labelled)
-        if tensordict.get(EXPERT, None) is None:
-            tensordict.set(EXPERT, torch.zeros(batch, dtype=torch.long, device=device))
-        if tensordict.get(MMD, None) is None:
-            tensordict.set(MMD, torch.full(batch, float("nan"), device=device))
+        tensordict.set(LEARNER_ACTION, learner)
+        sub = tensordict.get(LEARNER_ACTION[0])  # the ("mmdil", ...) entries below in one update of it
+        keys = {ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried, INTERVENED[1]: intervened, LABELLED[1]: labelled}
+        if sub.get(EXPERT[1], None) is None:  # no MMDMixturePolicy before this gate
+            keys[EXPERT[1]] = torch.zeros(batch, dtype=torch.long, device=device)
+        if sub.get(MMD[1], None) is None:
+            keys[MMD[1]] = torch.full(batch, float("nan"), device=device)
+        sub.update(keys)
         return tensordict
 
     def _misplaced(self):
@@ -270,9 +268,10 @@ class OracleIntervention(OracleGate):
 
     def _decide(self, tensordict, queried, oracle_action, learner):
         batch = queried.shape
-        if self.dry:
-            wrong = torch.zeros(batch, dtype=torch.bool, device=queried.device)
-        elif self.mistake is None:
+        if self.dry or not bool(queried.any()):  # nothing asked: nothing to judge
+            none = torch.zeros_like(queried)
+            return none, none
+        if self.mistake is None:
             err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
             wrong = err > self.gamma  # NaN (not queried) compares False
         else:

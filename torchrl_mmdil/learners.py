@@ -52,10 +52,17 @@ class SklearnRegressorModule(nn.Module):
 
 
 class TreeBank:
-    """Many fitted scikit-learn regression trees evaluated together: ``[N, d] -> [N, K, k]`` in one
-    level-by-level walk over all K trees (a handful of numpy ops per tree level instead of K predict
-    calls). Each tree's leaf is found by sklearn's own rule (``x[feature] <= threshold``, the float32
-    input compared in float64), so every row equals that tree's ``predict`` exactly."""
+    """Many fitted scikit-learn regression trees evaluated together: ``[N, d] -> [N, K, k]`` in a handful of
+    numpy ops instead of K predict calls. Each tree's leaf is found by sklearn's own rule (``x[feature] <=
+    threshold``, the float32 input compared in float64), so every row equals that tree's ``predict`` exactly.
+
+    Two ways to find the leaves, chosen per call by size: for a few states of few features (a policy step)
+    every leaf of every tree is a box ``lo < x <= hi`` (the thresholds on its path) and a comparison per
+    feature against all boxes finds each tree's leaf; otherwise a level-by-level walk down all K trees at once.
+    """
+
+    #: the box test runs when N * (leaves of all trees) * d is at most this many comparisons
+    box_elems = 1 << 16
 
     def __init__(self, estimators: Sequence, action_dim: int) -> None:
         trees = [e.tree_ for e in estimators]
@@ -81,17 +88,54 @@ class TreeBank:
         self.value = value.reshape(k * m, -1)
         self.roots = np.arange(k) * m
         self.depth = max(t.max_depth for t in trees)
+        self._leaf_boxes(trees, m, estimators[0].n_features_in_)
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """``[N, d]`` numpy -> ``[N, K, k]`` float32: row n, tree i is tree i's ``predict(x[n])``."""
+    def _leaf_boxes(self, trees, m: int, d: int) -> None:
+        """Every leaf's box: x reaches leaf j iff ``lo[j] < x <= hi[j]`` in every feature (left is ``<=``)."""
+        real_leaf = np.zeros(self.feature.size, dtype=bool)
+        for i, t in enumerate(trees):
+            real_leaf[i * m : i * m + t.node_count] = t.children_left == -1
+        lo = np.full((self.feature.size, d), -np.inf)
+        hi = np.full((self.feature.size, d), np.inf)
+        frontier = self.roots
+        while frontier.size:  # one tree level per pass, all trees at once
+            node = frontier[~real_leaf[frontier]]
+            f, t = self.feature[node], self.threshold[node]
+            left, right = self.child[2 * node], self.child[2 * node + 1]
+            lo[left], hi[left], lo[right], hi[right] = lo[node], hi[node], lo[node], hi[node]
+            hi[left, f] = np.minimum(hi[node, f], t)
+            lo[right, f] = np.maximum(lo[node, f], t)
+            frontier = np.concatenate([left, right])
+        self.leaves = np.flatnonzero(real_leaf)  # flat node ids, tree by tree
+        self.leaf_lo, self.leaf_hi = lo[self.leaves].T.copy(), hi[self.leaves].T.copy()  # [d, L]: a row per feature
+
+    def predict(self, x: np.ndarray, trees: np.ndarray | None = None) -> np.ndarray:
+        """``[N, d]`` numpy -> ``[N, C, k]`` float32: entry ``(n, c)`` is tree ``trees[n, c]``'s ``predict(x[n])``.
+
+        ``trees``: an int array broadcastable to ``[N, C]`` (``[C]``: the same trees for every row; ``[N, 1]``:
+        one tree per row, e.g. the routed expert); None for all K trees."""
         x = np.asarray(x, dtype=np.float32).astype(np.float64)
         n, d = x.shape
-        node = np.broadcast_to(self.roots, (n, self.roots.size))
-        base = (np.arange(n) * d)[:, None]
+        k = self.roots.size
+        if d <= self.depth and n * self.leaves.size * d <= self.box_elems:  # 3 d box ops beat ~5 per level
+            inside = (x[:, :1] > self.leaf_lo[0]) & (x[:, :1] <= self.leaf_hi[0])  # [N, L]
+            for j in range(1, d):
+                inside &= x[:, j : j + 1] > self.leaf_lo[j]
+                inside &= x[:, j : j + 1] <= self.leaf_hi[j]
+            rows, cols = np.nonzero(inside)
+            if rows.size == n * k:  # one leaf per tree and row, in tree order (always, for finite x)
+                node = self.leaves[cols].reshape(n, k)
+                if trees is not None:
+                    trees = np.asarray(trees)
+                    node = np.take_along_axis(node, np.broadcast_to(trees, (n, trees.shape[-1])), axis=1)
+                return self.value[node]
+        roots = self.roots if trees is None else self.roots[np.asarray(trees)]
+        node = np.broadcast_to(roots, (n, roots.shape[-1]))
         xf = x.ravel()
+        base = (np.arange(n) * d)[:, None] if n > 1 else 0  # row n's features start at n * d of xf
         for _ in range(self.depth):
-            right = xf.take(base + self.feature.take(node)) > self.threshold.take(node)
-            node = self.child.take(2 * node + right)
+            right = xf.take(self.feature.take(node) + base) > self.threshold.take(node)
+            node = self.child.take(node + node + right)
         return self.value[node]
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:

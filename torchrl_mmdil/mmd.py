@@ -32,6 +32,7 @@ _SYMMETRIC_BLOCK = 4096
 # more than the arithmetic at this size. Rows of the store are visited in blocks of _SMALL_BLOCK.
 _SMALL_BATCH = 64
 _SMALL_BLOCK = 16384
+_RSQRT2 = 1.0 / math.sqrt(2.0)
 
 
 def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch.Tensor:
@@ -509,29 +510,38 @@ class MMDIndex:
         if "small" not in c:  # the stored points as float64 feature columns, built once per data change
             n = self._bounds[-1]
             a, b = self._affine()
-            c["small"] = {"x": self._store[:n, : self.dim].double().T.contiguous().numpy(),
-                          "a": a.cpu().numpy(), "b": b.cpu().numpy(), "bounds": np.asarray(self._bounds),
-                          "sizes": np.asarray(self.sizes, dtype=np.float64),
+            # points and queries carry a factor 1/sqrt(2), so the kernel is exp(-|x - q|^2) of them
+            c["small"] = {"x": (self._store[:n, : self.dim].double().T * _RSQRT2).contiguous().numpy(),
+                          "a": (a * _RSQRT2).cpu().numpy(), "b": (b * _RSQRT2).cpu().numpy(),
+                          "bounds": np.asarray(self._bounds), "sizes": np.asarray(self.sizes, dtype=np.float64),
                           "self_terms": self.self_terms.cpu().numpy()}
         st = c["small"]
         q = q * st["a"] - st["b"]
         x, bounds = st["x"], st["bounds"]
+        n = bounds[-1]
+        if n <= _SMALL_BLOCK:  # the usual case: one block, every partition in it
+            return np.add.reduceat(self._small_kernel(x, q), bounds[:-1], axis=1) / st["sizes"]
         sums = np.zeros((q.shape[0], self.num_partitions))
-        for s in range(0, bounds[-1], _SMALL_BLOCK):
-            e = min(s + _SMALL_BLOCK, bounds[-1])
-            sq = np.zeros((q.shape[0], e - s))
-            for j in range(self.dim):
-                diff = x[j, s:e][None, :] - q[:, j, None]
-                sq += diff * diff
-            kern = np.exp(-0.5 * sq)
-            if s == 0 and e == bounds[-1]:  # one block: every partition in it
-                sums += np.add.reduceat(kern, bounds[:-1], axis=1)
-                break
+        for s in range(0, n, _SMALL_BLOCK):
+            e = min(s + _SMALL_BLOCK, n)
             k0 = int(np.searchsorted(bounds, s, side="right")) - 1  # the partitions this block overlaps
             k1 = int(np.searchsorted(bounds, e, side="left"))
             starts = np.maximum(bounds[k0:k1], s) - s
-            sums[:, k0:k1] += np.add.reduceat(kern, starts, axis=1)
+            sums[:, k0:k1] += np.add.reduceat(self._small_kernel(x[:, s:e], q), starts, axis=1)
         return sums / st["sizes"]
+
+    @staticmethod
+    def _small_kernel(x: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """``exp(-|x - q|^2)`` for feature columns ``x [d, n]`` and states ``q [B, d]`` -> ``[B, n]``."""
+        sq = np.subtract(x[0], q[:, :1])
+        sq *= sq
+        buf = np.empty_like(sq)
+        for j in range(1, x.shape[0]):
+            np.subtract(x[j], q[:, j : j + 1], out=buf)
+            buf *= buf
+            sq += buf
+        np.negative(sq, out=sq)
+        return np.exp(sq, out=sq)
 
     def _query(self, states) -> tuple[torch.Tensor, np.ndarray | None]:
         if self.num_partitions == 0:
@@ -567,12 +577,22 @@ class MMDIndex:
         """MMD of every state ``[*B, d]`` to every partition -> ``[*B, K]`` (float32, in [0, sqrt 2])."""
         states, small = self._query(states)
         if small is not None:  # a policy step: numpy end to end
-            sq = 1.0 - 2.0 * self._small_mean_kernel(small) + self._cache["small"]["self_terms"]
-            mmd = np.sqrt(np.maximum(sq, 0.0)).astype(np.float32)
-            return torch.from_numpy(mmd).reshape(*states.shape[:-1], self.num_partitions)
+            return torch.from_numpy(self._small_index(small)).reshape(*states.shape[:-1], self.num_partitions)
         mk = self.mean_kernel(states).double()
         sq = 1.0 - 2.0 * mk + self.self_terms.to(mk.device)
         return sq.clamp_(min=0).sqrt_().float()
+
+    def _small_index(self, q: np.ndarray) -> np.ndarray:
+        sq = 1.0 - 2.0 * self._small_mean_kernel(q) + self._cache["small"]["self_terms"]
+        return np.sqrt(np.maximum(sq, 0.0)).astype(np.float32)
+
+    def index_array(self, states: torch.Tensor) -> np.ndarray:
+        """:meth:`index` of ``[N, d]`` states as a ``[N, K]`` float32 numpy array on the host (what routing
+        decides on; a policy step's few states never become a tensor in between)."""
+        states, small = self._query(states)
+        if small is not None:
+            return self._small_index(small)
+        return self.index(states).reshape(-1, self.num_partitions).cpu().numpy()
 
     __call__ = index
 

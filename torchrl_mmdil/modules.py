@@ -60,8 +60,10 @@ def tensor_function(module: TensorDictModuleBase, observation_key: NestedKey,
     ``action_key``. A ``TensorDictModule`` with exactly those keys is called on the tensor directly (no
     TensorDict built per call: the hot path of a mixture step); any other module gets a TensorDict."""
     inner = tensor_module(module, observation_key, action_key)
+    if isinstance(inner, _Callable):  # a wrapped plain callable: the callable itself
+        return inner.fn
     if inner is not None:
-        return lambda obs: inner(obs)
+        return inner
 
     def call(obs: torch.Tensor) -> torch.Tensor:
         td = TensorDict({observation_key: obs}, batch_size=obs.shape[:1], device=obs.device)

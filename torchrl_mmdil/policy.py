@@ -101,21 +101,20 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def scores(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(routing scores [N, K_experts], familiarity min_k MMD(s, D_k) [N])`` for ``[N, d]`` states."""
-        scores, familiarity = self._scores(self.index(observation))
+        scores, familiarity = self._scores(self.index.index_array(observation))
         return torch.from_numpy(scores), torch.from_numpy(familiarity)
 
     def route(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(k*, familiarity)`` for ``[*B, d]`` observations (k*: the heaviest expert under soft routing)."""
         batch = observation.shape[:-1]
-        scores, familiarity = self._scores(self.index(observation.reshape(-1, observation.shape[-1])))
+        scores, familiarity = self._scores(self.index.index_array(observation.reshape(-1, observation.shape[-1])))
         return (torch.from_numpy(scores.argmin(-1)).reshape(batch).to(observation.device),
                 torch.from_numpy(familiarity).reshape(batch).to(observation.device))
 
     # Routing is decided on the host, in numpy: a [N, K] problem whose handful of ops cost less there than
     # their torch dispatch on a policy step (one state); the experts then run where the data is.
-    def _scores(self, mmd: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    def _scores(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``[N, P]`` MMDs -> (routing scores ``[N, K]`` float32, familiarity ``[N]`` float32)."""
-        m = mmd.detach().cpu().numpy()
         familiarity = m.min(-1)
         scores = m[:, : self.num_experts]
         if self.routing != "min" and self.num_experts > 1:  # one expert: nothing to compare
@@ -137,7 +136,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def act(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         batch, device = observation.shape[:-1], observation.device
         flat = observation.reshape(-1, observation.shape[-1])
-        scores, familiarity = self._scores(self.index(flat))
+        scores, familiarity = self._scores(self.index.index_array(flat))
         familiarity = torch.from_numpy(familiarity).reshape(batch).to(device)
         if self.num_experts == 1:  # one expert: every row is its (any routing gives weight 1 to it)
             action = self._run(0, flat)
@@ -145,9 +144,17 @@ class MMDMixturePolicy(TensorDictModuleBase):
         k = scores.argmin(-1)
         weights = self._weights(scores) if self.routing == "soft" else None
         bank = self._tree_bank()
-        if bank is not None and flat.shape[0]:  # every expert a tree: all of them in one walk
+        if bank is not None and flat.shape[0]:  # every expert a tree: one walk over the trees that are needed
             x = flat.detach().cpu().numpy()
-            action = torch.from_numpy(self._blend(bank.predict(x), k, weights)).to(device)
+            if weights is None:  # each row's routed tree only
+                action = bank.predict(x, k[:, None])[:, 0]
+            else:  # the trees with weight on some row (a zero-weight term adds nothing to the blend)
+                used = np.flatnonzero(weights.sum(0))  # weights >= 0: a column sums to 0 only if all are 0
+                if used.size == weights.shape[1]:
+                    action = self._blend(bank.predict(x), weights)
+                else:
+                    action = self._blend(bank.predict(x, used), weights[:, used])
+            action = torch.from_numpy(action).to(device)
         else:
             action = self._loop(flat, k, weights)
         return action.reshape(*batch, action.shape[-1]), torch.from_numpy(k).reshape(batch).to(device), familiarity
@@ -173,7 +180,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def _tree_bank(self):
         """The experts as one ``TreeBank`` when they are all fitted trees (built once per expert set)."""
-        key = tuple(map(id, self.experts))
+        key = tuple(map(id, self.experts._modules.values()))
         if getattr(self, "_bank_for", None) != key:
             inner = [tensor_module(m, self.observation_key, self.action_key) for m in self.experts]
             self._bank = TreeBank.of(inner) if len(inner) > 1 and all(m is not None for m in inner) else None
@@ -181,21 +188,21 @@ class MMDMixturePolicy(TensorDictModuleBase):
         return self._bank
 
     @staticmethod
-    def _blend(actions: np.ndarray, k: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
-        """``[N, K, k]`` float32 expert actions -> the routed (min) or blended (soft) action, with the very
-        float operations of the per-expert loop: a float32 running sum over experts in index order, each term
-        ``float32(weight * action)`` in float64 (an expert of weight 0 adds a zero, which changes nothing)."""
-        if weights is None:
-            return actions[np.arange(actions.shape[0]), k]
+    def _blend(actions: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """``[N, C, k]`` float32 expert actions and their ``[N, C]`` weights -> the soft-routed action, with
+        the very float operations of the per-expert loop: a float32 running sum over experts in index order,
+        each term ``float32(weight * action)`` in float64."""
         terms = (weights[:, :, None] * actions.astype(np.float64)).astype(actions.dtype)
-        terms = np.concatenate([np.zeros_like(terms[:, :1]), terms], axis=1)  # the loop's sum starts at 0
-        return np.add.accumulate(terms, axis=1)[:, -1].copy()
+        # the loop's sum starts at +0.0: starting at the first term instead changes at most the sign of an
+        # all-zero sum, which the final + 0.0 restores
+        return np.add.accumulate(terms, axis=1)[:, -1] + actions.dtype.type(0.0)
 
     def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
-        if getattr(self, "_run_for", None) != tuple(map(id, self.experts)):  # the tensor path of each expert, once
-            self._fns = [tensor_function(m, self.observation_key, self.action_key) for m in self.experts]
-            self._run_for = tuple(map(id, self.experts))
-        return torch.as_tensor(self._fns[e](observation), device=observation.device)
+        module = self.experts[e]
+        cached = self.__dict__.setdefault("_fns", {}).get(e)
+        if cached is None or cached[0] is not module:  # the tensor path of each expert, found once
+            cached = self._fns[e] = (module, tensor_function(module, self.observation_key, self.action_key))
+        return torch.as_tensor(cached[1](observation), device=observation.device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
