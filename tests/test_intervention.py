@@ -62,6 +62,29 @@ def test_oracle_called_only_on_queried_rows():
     assert oracle.rows == 2
 
 
+def test_no_query_no_oracle_call_and_every_row_asked_without_gathering():
+    oracle = CountingOracle()
+    td, learner = hand_batch()
+    out = OracleIntervention(oracle, alpha=5.0, gamma=0.1)(td)  # every MMD below alpha: nobody asked
+    assert oracle.rows == 0 and not out[QUERIED].any() and not out[INTERVENED].any() and not out[LABELLED].any()
+    assert torch.isnan(out[ORACLE_ACTION]).all() and torch.equal(out["action"], learner)
+
+    class ReusedBuffer:  # hands out the same tensor every call, overwritten each time
+        def __init__(self):
+            self.buf = torch.zeros(4, 2)
+
+        def __call__(self, obs):
+            self.buf.fill_(float(self.buf[0, 0]) + 1.0)
+            return self.buf
+
+    oracle = ReusedBuffer()
+    gate = OracleIntervention(oracle, alpha=0.0, gamma=0.5)  # alpha = 0: the whole batch is asked
+    first = gate(hand_batch()[0])
+    second = gate(hand_batch()[0])
+    assert first[ORACLE_ACTION].eq(1.0).all() and second[ORACLE_ACTION].eq(2.0).all()  # a copy, not the buffer
+    assert first[INTERVENED].tolist() == [False, False, True, True]  # L1 errors 0, 0.3, 1, 2 against (1, 1)
+
+
 def test_dagger_mixture_labels_everything_and_mixes_with_beta():
     td, learner = hand_batch()
     out = DAggerMixture(ones, schedule="zero")(td)

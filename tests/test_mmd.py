@@ -25,9 +25,18 @@ def make_parts(d, sizes=(25, 15, 8), seed=0):
     return [torch.randn(n, d, generator=g, dtype=torch.float64) * (1 + j) + 2.0 * j for j, n in enumerate(sizes)]
 
 
+@pytest.fixture(params=["few states", "batched"])
+def query_path(request, monkeypatch):
+    """Runs a test on both exact query paths: a few CPU states in float64 numpy, and the batched torch path
+    (every query batched when the few-states limit is 0)."""
+    if request.param == "batched":
+        monkeypatch.setattr(mmd_mod, "_SMALL_BATCH", 0)
+    return request.param
+
+
 @pytest.mark.parametrize("d", [1, 4, 9])
 @pytest.mark.parametrize("sigma", [0.7, 2.5])
-def test_exact_matches_double_loop(d, sigma):
+def test_exact_matches_double_loop(d, sigma, query_path):
     parts = make_parts(d)
     index = MMDIndex(bandwidth=sigma, standardize=False)
     for p in parts:
@@ -39,7 +48,7 @@ def test_exact_matches_double_loop(d, sigma):
     assert (got - expected).abs().max() < 1e-5
 
 
-def test_standardised_median_bandwidth_matches_brute_force():
+def test_standardised_median_bandwidth_matches_brute_force(query_path):
     parts = make_parts(3, sizes=(40, 20))
     index = MMDIndex()  # median heuristic + standardisation frozen at the first partition
     for p in parts:
@@ -114,14 +123,17 @@ def test_extend_partition_equals_rebuild():
     assert torch.allclose(inc.index(q), full.index(q), atol=1e-6)
 
 
-def test_chunked_pass_equals_one_block(monkeypatch):
+@pytest.mark.parametrize("block", ["_BLOCK_ELEMS", "_SMALL_BLOCK"])
+def test_chunked_pass_equals_one_block(monkeypatch, block):
+    if block == "_BLOCK_ELEMS":  # the batched path's blocks
+        monkeypatch.setattr(mmd_mod, "_SMALL_BATCH", 0)
     parts = make_parts(4, sizes=(300, 200, 100))
     index = MMDIndex()
     for p in parts:
         index.add_partition(p.float())
     q = torch.randn(33, 4) * 2
     one = index.index(q)
-    monkeypatch.setattr(mmd_mod, "_BLOCK_ELEMS", 97)  # many blocks straddling partition borders
+    monkeypatch.setattr(mmd_mod, block, 97)  # many blocks straddling partition borders
     index._cache.clear()
     fresh = MMDIndex()
     for p in parts:
@@ -230,7 +242,26 @@ def test_zero_row_queries_return_empty_results(method):
     assert index.index(torch.zeros(4, 0, 3)).shape == (4, 0, 2)
 
 
-def test_exact_far_from_the_origin_matches_float64():
+def test_few_states_agree_with_the_batched_path_and_do_not_depend_on_their_batch():
+    parts = make_parts(3, sizes=(200, 40, 3))
+    index = MMDIndex()
+    for p in parts:
+        index.add_partition(p.float())
+    q = torch.cat([torch.randn(20, 3, dtype=torch.float64) * 2, parts[2].double()]).float()
+    few = index.index(q)  # 23 states: the numpy path
+    batched = index.index(torch.cat([q, torch.zeros(mmd_mod._SMALL_BATCH, 3)]))[: len(q)]
+    assert (few - batched).abs().max() < 1e-5
+    for i in range(len(q)):  # each state's answer is computed alone: the same bits in any batch
+        assert torch.equal(index.index(q[i : i + 1]), few[i : i + 1])
+        assert torch.equal(index.index(q[i]), few[i])
+    assert torch.equal(index.mean_kernel(q[:5]), index.mean_kernel(q)[:5])
+    with pytest.raises(ValueError, match="NaN"):
+        index.index(torch.tensor([[0.0, float("nan"), 1.0]]))
+    with pytest.raises(ValueError, match="NaN"):
+        index.index(torch.tensor([[0.0, float("inf"), 1.0]]))
+
+
+def test_exact_far_from_the_origin_matches_float64(query_path):
     # unstandardised data at 3000 + N(0, 1): float32 rows of |x|^2 ~ 1e7 would lose every digit
     worst = 0.0
     for t in range(40):

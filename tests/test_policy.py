@@ -1,4 +1,5 @@
 import pytest
+import numpy as np
 import torch
 from tensordict import TensorDict
 
@@ -67,11 +68,15 @@ def test_mismatched_experts_raise():
 
 @pytest.mark.parametrize("routing", ["soft", "min", "calibrated"])
 @pytest.mark.parametrize("max_depth", [3, None])
-def test_tree_bank_gives_the_per_expert_loop_bit_for_bit(routing, max_depth):
-    """All-tree mixtures run every expert in one TreeBank walk; actions equal the per-expert loop's
-    (each tree's own predict, blended in expert order) exactly, on states near and far from the data."""
+@pytest.mark.parametrize("search", ["boxes", "walk"])
+def test_tree_bank_gives_the_per_expert_loop_bit_for_bit(routing, max_depth, search, monkeypatch):
+    """All-tree mixtures run their experts in one TreeBank call (leaf boxes or a level walk); actions equal
+    the per-expert loop's (each tree's own predict, blended in expert order) exactly, on states near and
+    far from the data."""
     from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy
     from torchrl_mmdil.learners import TreeBank
+
+    monkeypatch.setattr(TreeBank, "box_elems", 1 << 40 if search == "boxes" else 0)
 
     g = torch.Generator().manual_seed(0)
     index, experts = MMDIndex(), []
@@ -90,10 +95,21 @@ def test_tree_bank_gives_the_per_expert_loop_bit_for_bit(routing, max_depth):
     assert torch.equal(k_fast, k_slow)
     assert fast.dtype == slow.dtype and torch.equal(fast, slow)
     # each tree of the bank is that tree's own predict
+    few = torch.cat([obs[:20], obs[-5:]])  # a batch small enough for the index's few-states path
+    few_a, few_k, _ = policy.act(few)
+    assert torch.allclose(few_a, torch.cat([fast[:20], fast[-5:]]), atol=1e-5)  # the batched MMD rounds apart
+    for i in range(0, len(few), 4):  # one state at a time, as a policy step: the same bits as in its batch
+        one, k_one, _ = policy.act(few[i])
+        assert torch.equal(one, few_a[i]) and int(k_one) == int(few_k[i])
     bank = TreeBank([e.module.estimator for e in experts], 2)
     per_tree = torch.stack([torch.as_tensor(e.module.estimator.predict(obs.numpy()), dtype=torch.float32)
                             for e in experts], 1)
     assert torch.equal(bank(obs), per_tree)
+    x = obs.numpy()
+    routed = np.arange(len(obs)) % len(experts)  # one tree per row
+    assert np.array_equal(bank.predict(x, routed[:, None])[:, 0], per_tree.numpy()[np.arange(len(obs)), routed])
+    some = np.array([1, 4, 11])  # the same trees for every row
+    assert np.array_equal(bank.predict(x, some), per_tree.numpy()[:, some])
 
 
 def test_tree_bank_is_not_used_for_other_experts():
