@@ -131,7 +131,7 @@ def test_chunked_pass_equals_one_block(monkeypatch, block):
     index = MMDIndex()
     for p in parts:
         index.add_partition(p.float())
-    q = torch.randn(33, 4) * 2
+    q = torch.randn(20, 4) * 2  # 20 x 600 x 4 entries: within the few-states path's size
     one = index.index(q)
     monkeypatch.setattr(mmd_mod, block, 97)  # many blocks straddling partition borders
     index._cache.clear()
@@ -249,6 +249,7 @@ def test_few_states_agree_with_the_batched_path_and_do_not_depend_on_their_batch
         index.add_partition(p.float())
     q = torch.cat([torch.randn(20, 3, dtype=torch.float64) * 2, parts[2].double()]).float()
     few = index.index(q)  # 23 states: the numpy path
+    assert index._small(q) is not None and index._small(torch.zeros(mmd_mod._SMALL_ELEMS // 3 // 243 + 1, 3)) is None
     batched = index.index(torch.cat([q, torch.zeros(mmd_mod._SMALL_BATCH, 3)]))[: len(q)]
     assert (few - batched).abs().max() < 1e-5
     for i in range(len(q)):  # each state's answer is computed alone: the same bits in any batch

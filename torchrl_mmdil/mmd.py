@@ -27,10 +27,12 @@ _MEDIAN_MAX_PAIRS = 20_000
 _LEVEL_SAMPLE = 1024
 _SYMMETRIC_MIN_ROWS = 8192  # self terms of larger partitions use the kernel's symmetry (half the work)
 _SYMMETRIC_BLOCK = 4096
-# Query batches of at most this many states on CPU (a policy step: one state per env) are answered in float64
-# numpy, state by state: a few vector ops instead of the ~30 torch dispatches of the batched path, which cost
-# more than the arithmetic at this size. Rows of the store are visited in blocks of _SMALL_BLOCK.
+# A query of at most _SMALL_BATCH CPU states (a policy step: one state per env) against an index where
+# states x stored rows x width is at most _SMALL_ELEMS is answered in float64 numpy, state by state: a few
+# vector ops instead of the ~30 torch dispatches of the batched path, which cost more than the arithmetic at
+# that size (past it the batched GEMM wins). Rows of the store are visited in blocks of _SMALL_BLOCK.
 _SMALL_BATCH = 64
+_SMALL_ELEMS = 1 << 16
 _SMALL_BLOCK = 16384
 _RSQRT2 = 1.0 / math.sqrt(2.0)
 
@@ -489,9 +491,10 @@ class MMDIndex:
 
     def _small(self, states: torch.Tensor) -> np.ndarray | None:
         """A few CPU states (a policy step) as a float64 ``[B, d]`` array for :meth:`_small_mean_kernel`,
-        checked finite; None where the batched path answers (other methods or devices, larger batches)."""
+        checked finite; None where the batched path answers (other methods or devices, larger problems)."""
         if not (self.method == "exact" and states.device.type == "cpu" and self.device.type == "cpu"
-                and 0 < states.numel() <= _SMALL_BATCH * self.dim and not states.requires_grad):
+                and 0 < states.numel() <= _SMALL_BATCH * self.dim and not states.requires_grad
+                and states.numel() * self._bounds[-1] <= _SMALL_ELEMS):
             return None
         q = states.detach().reshape(-1, self.dim).numpy().astype(np.float64)
         if not (math.isfinite(q.sum()) or np.isfinite(q).all()):  # a finite sum: every entry finite
