@@ -123,3 +123,29 @@ def test_tree_bank_is_not_used_for_other_experts():
     policy = MMDMixturePolicy([tree, lambda o: o[..., :1] * 0], index, routing="soft")
     assert policy._tree_bank() is None
     assert policy.act(torch.randn(7, 2))[0].shape == (7, 1)
+
+
+class _TwoOutputs(torch.nn.Module):
+    def forward(self, observation):
+        return observation[..., :1] * 2, observation.sum(-1, keepdim=True)
+
+
+def test_a_used_mixture_pickles_without_its_caches():
+    """A mixture keeps per-expert call paths and a tree bank once used; pickling (to collector workers,
+    torch.save) leaves them out, and the copy rebuilds them and acts the same."""
+    import pickle
+    from tensordict.nn import TensorDictModule
+    from torchrl_mmdil import DecisionTreeLearner
+
+    index = MMDIndex()
+    x = torch.randn(30, 2)
+    index.add_partition(x)
+    index.add_partition(x + 3)
+    odd = TensorDictModule(_TwoOutputs(), in_keys=["observation"], out_keys=["action", "extra"])  # not obs -> action only
+    policy = MMDMixturePolicy([DecisionTreeLearner(max_depth=2).fit(x, x[:, :1]), odd], index, routing="soft", temperature=1.0)
+    obs = torch.randn(5, 2) + 1.5
+    before = policy.act(obs)
+    copy = pickle.loads(pickle.dumps(policy))
+    assert not any(k in copy.__dict__ for k in MMDMixturePolicy._CACHES)
+    after = copy.act(obs)
+    assert all(torch.equal(a, b) for a, b in zip(before, after))

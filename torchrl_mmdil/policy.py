@@ -102,7 +102,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def scores(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(routing scores [N, K_experts], familiarity min_k MMD(s, D_k) [N])`` for ``[N, d]`` states."""
         scores, familiarity = self._scores(self.index.index_array(observation))
-        return torch.from_numpy(scores), torch.from_numpy(familiarity)
+        return torch.from_numpy(scores).to(observation.device), torch.from_numpy(familiarity).to(observation.device)
 
     def route(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(k*, familiarity)`` for ``[*B, d]`` observations (k*: the heaviest expert under soft routing)."""
@@ -203,6 +203,14 @@ class MMDMixturePolicy(TensorDictModuleBase):
         if cached is None or cached[0] is not module:  # the tensor path of each expert, found once
             cached = self._fns[e] = (module, tensor_function(module, self.observation_key, self.action_key))
         return torch.as_tensor(cached[1](observation), device=observation.device)
+
+    _CACHES = ("_fns", "_bank", "_bank_for", "_levels32", "_levels_of")
+
+    def __getstate__(self):  # the caches are rebuilt on first use (and may hold closures that do not pickle)
+        state = dict(super().__getstate__())
+        for key in self._CACHES:
+            state.pop(key, None)
+        return state
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
