@@ -124,6 +124,7 @@ class OracleGate(DryRun, Transform):
 
     # ------------------------------------------------------------------ what a gate defines
     _labels_every_query = False  # every oracle answer becomes a label (DAgger, labels="queried")
+    _decides_every_step = False  # _decide runs even when nobody was asked (DAgger: its coin stream stays per step)
 
     def _queried(self, tensordict: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
         raise NotImplementedError
@@ -141,14 +142,11 @@ class OracleGate(DryRun, Transform):
             queried = _first(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
         return queried
 
-    def _ask(self, tensordict: TensorDictBase, obs: torch.Tensor, queried: torch.Tensor, learner: torch.Tensor) -> torch.Tensor:
-        """The oracle's actions at the queried rows (NaN elsewhere)."""
-        flat_q = queried.reshape(-1)
-        n = int(flat_q.numpy().sum()) if flat_q.device.type == "cpu" else int(flat_q.sum())
-        if n == 0:
-            return torch.full_like(learner, float("nan"))
-        every = n == flat_q.numel()  # the whole batch asked (alpha = 0, DAgger): no row gather or scatter
-        rows = None if every else flat_q.nonzero().squeeze(-1)
+    def _ask(self, tensordict: TensorDictBase, obs: torch.Tensor, queried: torch.Tensor, n: int,
+             learner: torch.Tensor) -> torch.Tensor:
+        """The oracle's actions at the ``n`` >= 1 queried rows (NaN elsewhere)."""
+        every = n == queried.numel()  # the whole batch asked (alpha = 0, DAgger): no row gather or scatter
+        rows = None if every else queried.reshape(-1).nonzero().squeeze(-1)
         width = learner.shape[-1]
         if self._oracle_reads_obs_only:  # a wrapped callable: called on the tensor, its answer checked below
             if getattr(self, "_oracle_fn_of", None) is not self.oracle:
@@ -177,8 +175,12 @@ class OracleGate(DryRun, Transform):
         learner = tensordict.get(self.action_key)
         batch, device = obs.shape[:-1], obs.device
         queried = self._query_mask(tensordict, batch, device)
-        oracle_action = self._ask(tensordict, obs, queried, learner)
-        intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
+        n = int(queried.numpy().sum()) if queried.device.type == "cpu" else int(queried.sum())
+        oracle_action = self._ask(tensordict, obs, queried, n, learner) if n else torch.full_like(learner, float("nan"))
+        if n or self._decides_every_step:
+            intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
+        else:  # nobody asked: nothing to judge
+            intervened = labelled = torch.zeros_like(queried)
         if self.label_budget is not None:
             kept = _first(labelled, self.label_budget)
             intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
@@ -268,7 +270,7 @@ class OracleIntervention(OracleGate):
 
     def _decide(self, tensordict, queried, oracle_action, learner):
         batch = queried.shape
-        if self.dry or not bool(queried.any()):  # nothing asked: nothing to judge
+        if self.dry:
             none = torch.zeros_like(queried)
             return none, none
         if self.mistake is None:
@@ -377,6 +379,7 @@ class DAggerMixture(OracleGate):
     """
 
     _labels_every_query = True
+    _decides_every_step = True
 
     def __init__(self, oracle: Callable, schedule="zero", observation_key: NestedKey = "observation",
                  action_key: NestedKey = "action", generator: torch.Generator | None = None,
