@@ -56,10 +56,9 @@ def build(k: int, seed: int = 0):
 class _ContractKeys(TensorDictModuleBase):
     """Writes the chain's ("mmdil", ...) keys as constants: what the key contract costs a rollout by itself."""
 
-    def __init__(self, action_dim: int) -> None:
+    def __init__(self) -> None:
         super().__init__()
         self.in_keys, self.out_keys = ["action"], [*_KEYS]
-        self.action_dim = action_dim
 
     def forward(self, td):
         batch, action = td.batch_size, td.get("action")
@@ -97,7 +96,7 @@ def main() -> None:
         for k, target, routing in ((1, 1.5, "soft"), (100, 2.0, "soft"), (100, 2.0, "min")):
             experts, index = build(k)
             plain = TensorDictSequential(experts[0], TensorDictModule(_OracleCall(), ["observation"], [("oracle", "action")]))
-            keys = TensorDictSequential(*plain, _ContractKeys(2))
+            keys = TensorDictSequential(*plain, _ContractKeys())
             chain = TensorDictSequential(MMDMixturePolicy(experts, index, routing=routing),
                                          OracleIntervention(mmdil_envs.car_oracle, alpha=0.3, gamma=0.1))
             for policy in (plain, chain, keys):  # warm-up
