@@ -149,3 +149,29 @@ def test_a_used_mixture_pickles_without_its_caches():
     assert not any(k in copy.__dict__ for k in MMDMixturePolicy._CACHES)
     after = copy.act(obs)
     assert all(torch.equal(a, b) for a, b in zip(before, after))
+
+
+def test_overhead_benchmark_floor_writes_exactly_the_chains_keys():
+    """benchmarks/collector_overhead.py's "keys only" floor must carry what the chain carries, or its
+    ratio is not the chain's floor."""
+    import importlib.util
+    import pathlib
+
+    import mmdil_envs
+    from tensordict.nn import TensorDictSequential
+    from torchrl.envs import GymEnv
+    from torchrl_mmdil import OracleIntervention
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "collector_overhead.py"
+    spec = importlib.util.spec_from_file_location("collector_overhead", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    experts, index = bench.build(3)
+    chain = TensorDictSequential(MMDMixturePolicy(experts, index, routing="soft"),
+                                 OracleIntervention(mmdil_envs.car_oracle, alpha=0.3, gamma=0.1))
+    keys = TensorDictSequential(experts[0], bench._ContractKeys())
+    env = GymEnv("mmdil/CarPedal-v0")
+    a, b = env.rollout(5, chain), env.rollout(5, keys)
+    env.close()
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    assert all(a.get(k).dtype == b.get(k).dtype and a.get(k).shape == b.get(k).shape for k in a.keys(True, True))
