@@ -492,11 +492,12 @@ class MMDIndex:
     def _small(self, states: torch.Tensor) -> np.ndarray | None:
         """A few CPU states (a policy step) as a float64 ``[B, d]`` array for :meth:`_small_mean_kernel`,
         checked finite; None where the batched path answers (other methods or devices, larger problems)."""
+        d, size = states.shape[-1], states.numel()
         if not (self.method == "exact" and states.device.type == "cpu" and self.device.type == "cpu"
-                and 0 < states.numel() <= _SMALL_BATCH * self.dim and not states.requires_grad
-                and states.numel() * self._bounds[-1] <= _SMALL_ELEMS):
+                and 0 < size <= _SMALL_BATCH * d and size * self._bounds[-1] <= _SMALL_ELEMS
+                and not states.requires_grad):
             return None
-        q = states.detach().reshape(-1, self.dim).numpy().astype(np.float64)
+        q = states.detach().reshape(-1, d).numpy().astype(np.float64)
         if not (math.isfinite(q.sum()) or np.isfinite(q).all()):  # a finite sum: every entry finite
             raise ValueError("states contains NaN or infinite values")
         return q
@@ -586,8 +587,12 @@ class MMDIndex:
         return sq.clamp_(min=0).sqrt_().float()
 
     def _small_index(self, q: np.ndarray) -> np.ndarray:
-        sq = 1.0 - 2.0 * self._small_mean_kernel(q) + self._cache["small"]["self_terms"]
-        return np.sqrt(np.maximum(sq, 0.0)).astype(np.float32)
+        sq = self._small_mean_kernel(q)  # then 1 - 2 mk + self term, clamped at 0, sqrt: in place
+        sq *= 2.0
+        np.subtract(1.0, sq, out=sq)
+        sq += self._cache["small"]["self_terms"]
+        np.maximum(sq, 0.0, out=sq)
+        return np.sqrt(sq, out=sq).astype(np.float32)
 
     def index_array(self, states: torch.Tensor) -> np.ndarray:
         """:meth:`index` of ``[N, d]`` states as a ``[N, K]`` float32 numpy array on the host (what routing

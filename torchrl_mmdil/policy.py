@@ -116,11 +116,12 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def _scores(self, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``[N, P]`` MMDs -> (routing scores ``[N, K]`` float32, familiarity ``[N]`` float32)."""
         familiarity = m.min(-1)
-        scores = m[:, : self.num_experts]
-        if self.routing != "min" and self.num_experts > 1:  # one expert: nothing to compare
+        k = len(self.experts)
+        scores = m[:, :k]
+        if self.routing != "min" and k > 1:  # one expert: nothing to compare
             levels = self.index.self_levels
             if getattr(self, "_levels_of", None) is not levels:  # float32 copy, once per change of the index
-                self._levels32, self._levels_of = levels[: self.num_experts].cpu().numpy().astype(np.float32), levels
+                self._levels32, self._levels_of = levels[:k].cpu().numpy().astype(np.float32), levels
             scores = scores - self._levels32
         return scores, familiarity
 
@@ -198,7 +199,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
         return np.add.accumulate(terms, axis=1)[:, -1] + actions.dtype.type(0.0)
 
     def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
-        module = self.experts[e]
+        module = self.experts._modules[str(e)]  # a ModuleList's own keys (indexing it costs more)
         cached = self.__dict__.setdefault("_fns", {}).get(e)
         if cached is None or cached[0] is not module:  # the tensor path of each expert, found once
             cached = self._fns[e] = (module, tensor_function(module, self.observation_key, self.action_key))
