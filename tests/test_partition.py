@@ -52,8 +52,12 @@ def test_dumps_loads_round_trip(tmp_path):
             assert torch.equal(back[k][key], rb[k][key])
     assert back.index.bandwidth == rb.index.bandwidth
     assert torch.equal(back.index.mean, rb.index.mean) and torch.equal(back.index.std, rb.index.std)
-    q = torch.randn(5, 3)
-    assert torch.equal(back.index.index(q), rb.index.index(q))
+    assert back.index._self_sums == rb.index._self_sums  # partition 0 grew by extend: summed in pieces
+    g = torch.Generator().manual_seed(0)
+    for _ in range(20):  # the few-states path and the batched one answer as the saved index did
+        for n in (5, 500):
+            q = torch.randn(n, 3, generator=g)
+            assert torch.equal(back.index.index(q), rb.index.index(q))
     back.add_partition(pairs(4, seed=9))  # still usable
     assert back.index.num_partitions == 3
 

@@ -628,7 +628,8 @@ class MMDIndex:
         ``states``: the raw states of every partition (e.g. from the replay buffer's own files). The stored
         rows are then recomputed from them with the saved statistics, and so are the self terms, which must
         agree with the saved ones (else ``ValueError``): derived values are checked against the data, never
-        trusted blindly.
+        trusted blindly. The saved self terms are the ones kept (they passed the check), so the rebuilt index
+        answers exactly as the saved one did.
         """
         new = cls(**state["config"], device=device)
         if state["mean"] is None:
@@ -652,13 +653,15 @@ class MMDIndex:
         for p in parts:
             new._insert_rows(new._bounds[-1], p)
             new._bounds.append(new._bounds[-1] + p.shape[0])
-        if states is None:
-            new._self_sums = saved
-        else:
-            new._self_sums = [new._self_sum(p, k) for k, p in enumerate(parts)]
-            for k, (a, b) in enumerate(zip(saved, new._self_sums)):
+        if states is not None:  # derived values checked against the data, never trusted blindly
+            for k, p in enumerate(parts):
+                a, b = saved[k], new._self_sum(p, k)
                 if not math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-6):
                     raise ValueError(f"index state: partition {k}'s self term {a!r} does not match its data ({b!r})")
+        # the saved sums themselves: a partition grown by extend_partition summed its self term in pieces, which
+        # rounds apart from one pass over it; keeping them gives the saved index's answers bit for bit (a resumed
+        # run goes on as the uninterrupted one)
+        new._self_sums = [float(v) for v in saved]
         new._levels = [None] * len(new._self_sums)
         return new
 
