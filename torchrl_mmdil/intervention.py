@@ -269,10 +269,7 @@ class OracleIntervention(OracleGate):
         return mmd > self.alpha
 
     def _decide(self, tensordict, queried, oracle_action, learner):
-        batch = queried.shape
-        if self.dry:
-            none = torch.zeros_like(queried)
-            return none, none
+        batch = queried.shape  # called only with some row asked (a dry run asks none)
         if self.mistake is None:
             err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
             wrong = err > self.gamma  # NaN (not queried) compares False

@@ -559,9 +559,13 @@ class MMDIndex:
     def mean_kernel(self, states: torch.Tensor) -> torch.Tensor:
         """``(1/n_k) sum_{x in D_k} k(s, x)`` for ``[*B, d]`` -> ``[*B, K]`` (float64)."""
         states, small = self._query(states)
-        batch = states.shape[:-1]
         if small is not None:
-            return torch.from_numpy(self._small_mean_kernel(small)).reshape(*batch, self.num_partitions)
+            return torch.from_numpy(self._small_mean_kernel(small)).reshape(*states.shape[:-1], self.num_partitions)
+        return self._batched_mean_kernel(states)
+
+    def _batched_mean_kernel(self, states: torch.Tensor) -> torch.Tensor:
+        """:meth:`mean_kernel` of states already checked by :meth:`_query`, on the batched path."""
+        batch = states.shape[:-1]
         if batch.numel() == 0:  # no state: an empty answer, whatever the method
             return torch.zeros(*batch, self.num_partitions, device=states.device)
         q = self._scale(states.reshape(-1, self.dim))
@@ -582,7 +586,10 @@ class MMDIndex:
         states, small = self._query(states)
         if small is not None:  # a policy step: numpy end to end
             return torch.from_numpy(self._small_index(small)).reshape(*states.shape[:-1], self.num_partitions)
-        mk = self.mean_kernel(states).double()
+        return self._batched_index(states)
+
+    def _batched_index(self, states: torch.Tensor) -> torch.Tensor:
+        mk = self._batched_mean_kernel(states).double()
         sq = 1.0 - 2.0 * mk + self.self_terms.to(mk.device)
         return sq.clamp_(min=0).sqrt_().float()
 
@@ -600,7 +607,7 @@ class MMDIndex:
         states, small = self._query(states)
         if small is not None:
             return self._small_index(small)
-        return self.index(states).reshape(-1, self.num_partitions).cpu().numpy()
+        return self._batched_index(states).reshape(-1, self.num_partitions).cpu().numpy()
 
     __call__ = index
 
