@@ -262,6 +262,19 @@ def test_few_states_agree_with_the_batched_path_and_do_not_depend_on_their_batch
         index.index(torch.tensor([[0.0, float("inf"), 1.0]]))
 
 
+@pytest.mark.parametrize("d,b,n", [(4, 1, 100), (63, 3, 300), (9, 64, 1), (40, 1, 1), (1, 7, 50), (12, 2, 2)])
+def test_few_states_kernel_sums_the_features_in_order(d, b, n):
+    # one numpy reduction over the features, against the feature-by-feature running sum it must equal bit
+    # for bit (a one-column store is the case where numpy would otherwise sum pairwise)
+    np = pytest.importorskip("numpy")
+    rng = np.random.default_rng(d * 1000 + b * 10 + n)
+    x, q = np.ascontiguousarray(rng.normal(size=(d, n)) * 3), rng.normal(size=(b, d)) * 3
+    running = np.zeros((b, n))
+    for j in range(d):
+        running += (x[j] - q[:, j : j + 1]) ** 2
+    assert np.array_equal(MMDIndex._small_kernel(x, q), np.exp(-running))
+
+
 def test_exact_far_from_the_origin_matches_float64(query_path):
     # unstandardised data at 3000 + N(0, 1): float32 rows of |x|^2 ~ 1e7 would lose every digit
     worst = 0.0

@@ -175,3 +175,32 @@ def test_overhead_benchmark_floor_writes_exactly_the_chains_keys():
     env.close()
     assert set(a.keys(True, True)) == set(b.keys(True, True))
     assert all(a.get(k).dtype == b.get(k).dtype and a.get(k).shape == b.get(k).shape for k in a.keys(True, True))
+
+
+@pytest.mark.parametrize("experts", ["one tree", "trees", "callables"])
+@pytest.mark.parametrize("batch", [(), (3,), (2, 2), (2, 0)])
+@pytest.mark.parametrize("routing", ["min", "soft"])
+def test_every_path_keeps_the_batch_shape_and_the_rows_of_a_flat_call(experts, batch, routing):
+    """A policy step of one state (batch ``()``), a batched env's row of states, nested batches and an empty
+    batch: each key has the batch's shape and each row the answer the same state gets in a flat batch."""
+    from torchrl_mmdil import DecisionTreeLearner
+
+    g = torch.Generator().manual_seed(1)
+    parts = [torch.randn(30, 3, generator=g), torch.randn(12, 3, generator=g) + 1.5]
+    index = MMDIndex()
+    for p in parts:
+        index.add_partition(p)
+    if experts == "callables":
+        modules = [CountingExpert(0), CountingExpert(1)]
+    else:
+        learner = DecisionTreeLearner(max_depth=3)
+        modules = [learner.fit(p, torch.randn(len(p), 2, generator=g)) for p in parts]
+    if experts == "one tree":
+        modules, index = modules[:1], index.prefix(1)
+    policy = MMDMixturePolicy(modules, index, routing=routing)
+    obs = torch.randn(*batch, 3, generator=g) + 0.7
+    td = policy(TensorDict(observation=obs, batch_size=list(batch)))
+    flat = policy(TensorDict(observation=obs.reshape(-1, 3), batch_size=[obs.reshape(-1, 3).shape[0]]))
+    for key, width in (("action", (2,)), (LEARNER_ACTION, (2,)), (EXPERT, ()), (MMD, ())):
+        assert td[key].shape == (*batch, *width), key
+        assert torch.equal(td[key].reshape(-1, *width), flat[key]), key

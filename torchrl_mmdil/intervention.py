@@ -31,6 +31,7 @@ import functools
 import math
 from typing import Callable
 
+import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -175,30 +176,39 @@ class OracleGate(DryRun, Transform):
         learner = tensordict.get(self.action_key)
         batch, device = obs.shape[:-1], obs.device
         queried = self._query_mask(tensordict, batch, device)
-        n = int(queried.numpy().sum()) if queried.device.type == "cpu" else int(queried.sum())
-        oracle_action = self._ask(tensordict, obs, queried, n, learner) if n else torch.full_like(learner, float("nan"))
+        n = int(np.count_nonzero(queried.numpy())) if queried.device.type == "cpu" else int(queried.sum())
+        if n:
+            oracle_action = self._ask(tensordict, obs, queried, n, learner)
+        else:
+            oracle_action = torch.full_like(learner, float("nan"))
         if n or self._decides_every_step:
             intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
-        else:  # nobody asked: nothing to judge
+        else:  # nobody asked: nothing to judge, nothing to label, the learner's action executed
             intervened = labelled = torch.zeros_like(queried)
-        if self.label_budget is not None:
+        if n and self.label_budget is not None:
             kept = _first(labelled, self.label_budget)
             intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
             labelled = kept
             self.label_budget -= int(labelled.sum())
-        if self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
+        if n and self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
             flat = labelled.reshape(-1)
             self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
-        executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)  # a new tensor: learner is not aliased
+        if n:  # a new tensor either way: the learner's is not aliased
+            executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)
+        else:
+            executed = learner.clone()
         tensordict.set(self.action_key, executed)
-        tensordict.set(LEARNER_ACTION, learner)
-        sub = tensordict.get(LEARNER_ACTION[0])  # the ("mmdil", ...) entries below in one update of it
-        keys = {ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried, INTERVENED[1]: intervened, LABELLED[1]: labelled}
-        if sub.get(EXPERT[1], None) is None:  # no MMDMixturePolicy before this gate
+        sub = tensordict.get(LEARNER_ACTION[0], None)  # the ("mmdil", ...) entries below in one update of it
+        keys = {LEARNER_ACTION[1]: learner, ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried,
+                INTERVENED[1]: intervened, LABELLED[1]: labelled}
+        if sub is None or sub.get(EXPERT[1], None) is None:  # no MMDMixturePolicy before this gate
             keys[EXPERT[1]] = torch.zeros(batch, dtype=torch.long, device=device)
-        if sub.get(MMD[1], None) is None:
+        if sub is None or sub.get(MMD[1], None) is None:
             keys[MMD[1]] = torch.full(batch, float("nan"), device=device)
-        sub.update(keys)
+        if sub is None:
+            tensordict.set(LEARNER_ACTION[0], keys)
+        else:
+            sub.update(keys)
         return tensordict
 
     def _misplaced(self):

@@ -125,9 +125,8 @@ class TreeBank:
             rows, cols = np.nonzero(inside)
             if rows.size == n * k:  # one leaf per tree and row, in tree order (always, for finite x)
                 node = self.leaves[cols].reshape(n, k)
-                if trees is not None:
-                    trees = np.asarray(trees)
-                    node = np.take_along_axis(node, np.broadcast_to(trees, (n, trees.shape[-1])), axis=1)
+                if trees is not None:  # entry (n, c) of node[n, trees[n, c]], as one take from the flat array
+                    node = node.ravel().take((np.arange(n) * k)[:, None] + np.asarray(trees))
                 return self.value[node]
         roots = self.roots if trees is None else self.roots[np.asarray(trees)]
         node = np.broadcast_to(roots, (n, roots.shape[-1]))

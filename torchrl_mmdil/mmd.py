@@ -493,11 +493,11 @@ class MMDIndex:
         """A few CPU states (a policy step) as a float64 ``[B, d]`` array for :meth:`_small_mean_kernel`,
         checked finite; None where the batched path answers (other methods or devices, larger problems)."""
         d, size = states.shape[-1], states.numel()
-        if not (self.method == "exact" and states.device.type == "cpu" and self.device.type == "cpu"
-                and 0 < size <= _SMALL_BATCH * d and size * self._bounds[-1] <= _SMALL_ELEMS
+        if not (0 < size <= _SMALL_BATCH * d and size * self._bounds[-1] <= _SMALL_ELEMS
+                and self.method == "exact" and states.device.type == "cpu" and self.device.type == "cpu"
                 and not states.requires_grad):
             return None
-        q = states.detach().reshape(-1, d).numpy().astype(np.float64)
+        q = states.numpy().astype(np.float64).reshape(-1, d)  # no grad (checked): numpy() needs no detach
         if not (math.isfinite(q.sum()) or np.isfinite(q).all()):  # a finite sum: every entry finite
             raise ValueError("states contains NaN or infinite values")
         return q
@@ -536,16 +536,18 @@ class MMDIndex:
 
     @staticmethod
     def _small_kernel(x: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """``exp(-|x - q|^2)`` for feature columns ``x [d, n]`` and states ``q [B, d]`` -> ``[B, n]``."""
-        sq = np.subtract(x[0], q[:, :1])
+        """``exp(-|x - q|^2)`` for feature columns ``x [d, n]`` and states ``q [B, d]`` -> ``[B, n]``.
+
+        The squared differences ``[B, d, n]`` (at most ``_SMALL_ELEMS`` entries) are summed over the
+        features by one reduction along a non-contiguous axis, which numpy accumulates feature by feature in
+        order (no pairwise split): the bits of ``sum_j (x_j - q_j)^2`` added left to right, for any B."""
+        if x.shape[1] == 1:  # one stored point: numpy drops the length-1 axis and would sum the features pairwise
+            return MMDIndex._small_kernel(np.repeat(x, 2, axis=1), q)[:, :1]
+        sq = np.subtract(x, q[:, :, None])
         sq *= sq
-        buf = np.empty_like(sq)
-        for j in range(1, x.shape[0]):
-            np.subtract(x[j], q[:, j : j + 1], out=buf)
-            buf *= buf
-            sq += buf
-        np.negative(sq, out=sq)
-        return np.exp(sq, out=sq)
+        s = np.add.reduce(sq, axis=1)
+        np.negative(s, out=s)
+        return np.exp(s, out=s)
 
     def _query(self, states) -> tuple[torch.Tensor, np.ndarray | None]:
         if self.num_partitions == 0:

@@ -26,6 +26,21 @@ MMD = ("mmdil", "mmd")
 ROUTINGS = ("min", "calibrated", "soft")
 
 
+# A policy step handles one state (or one per env): reshapes are done in numpy before a host array becomes
+# a tensor, and torch's own reshape is skipped where the shape is already right (each costs more than the math).
+def _tensor(x: np.ndarray, shape: tuple, device: torch.device) -> torch.Tensor:
+    """A host array as a tensor of ``shape`` on ``device``."""
+    t = torch.from_numpy(x.reshape(shape))
+    return t if device.type == "cpu" else t.to(device)
+
+
+def _unflatten(action: torch.Tensor, batch: torch.Size) -> torch.Tensor:
+    """``[N, k]`` rows -> ``[*batch, k]``."""
+    if len(batch) == 1:
+        return action
+    return action[0] if not batch else action.reshape(*batch, action.shape[-1])
+
+
 class MMDMixturePolicy(TensorDictModuleBase):
     """pi_MMD: route each state to the expert whose dataset is closest in MMD and run that expert on it.
 
@@ -128,20 +143,24 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def _weights(self, scores: np.ndarray) -> np.ndarray:
         """Soft routing's ``[N, K]`` float64 weights: the softmax of ``-scores / temperature``, weights below
         1e-4 dropped and the rest renormalised."""
-        z = scores.astype(np.float64) / -self.temperature
-        w = np.exp(z - z.max(-1, keepdims=True))
+        w = scores.astype(np.float64)  # a copy, then in place
+        w /= -self.temperature
+        w -= w.max(-1, keepdims=True)
+        np.exp(w, out=w)
         w /= w.sum(-1, keepdims=True)
-        w = np.where(w >= 1e-4, w, 0.0)
-        return w / w.sum(-1, keepdims=True)
+        w *= w >= 1e-4  # times 1.0 or 0.0: the weight itself or +0.0
+        w /= w.sum(-1, keepdims=True)
+        return w
 
     def act(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         batch, device = observation.shape[:-1], observation.device
         flat = observation.reshape(-1, observation.shape[-1])
-        scores, familiarity = self._scores(self.index.index_array(flat))
-        familiarity = torch.from_numpy(familiarity).reshape(batch).to(device)
-        if self.num_experts == 1:  # one expert: every row is its (any routing gives weight 1 to it)
-            action = self._run(0, flat)
-            return action.reshape(*batch, action.shape[-1]), torch.zeros(batch, dtype=torch.long, device=device), familiarity
+        m = self.index.index_array(flat)
+        if len(self.experts) == 1:  # one expert: every row is its (any routing gives weight 1 to it)
+            familiarity = _tensor(m.min(-1), batch, device)
+            return _unflatten(self._run(0, flat), batch), torch.zeros(batch, dtype=torch.long, device=device), familiarity
+        scores, familiarity = self._scores(m)
+        familiarity = _tensor(familiarity, batch, device)
         k = scores.argmin(-1)
         weights = self._weights(scores) if self.routing == "soft" else None
         bank = self._tree_bank()
@@ -155,10 +174,8 @@ class MMDMixturePolicy(TensorDictModuleBase):
                     action = self._blend(bank.predict(x), weights)
                 else:
                     action = self._blend(bank.predict(x, used), weights[:, used])
-            action = torch.from_numpy(action).to(device)
-        else:
-            action = self._loop(flat, k, weights)
-        return action.reshape(*batch, action.shape[-1]), torch.from_numpy(k).reshape(batch).to(device), familiarity
+            return _tensor(action, (*batch, action.shape[-1]), device), _tensor(k, batch, device), familiarity
+        return _unflatten(self._loop(flat, k, weights), batch), _tensor(k, batch, device), familiarity
 
     def _loop(self, flat: torch.Tensor, k: np.ndarray, weights: np.ndarray | None) -> torch.Tensor:
         """Only the experts some row is routed to (soft: has weight on), each run once on its own rows."""
@@ -181,7 +198,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def _tree_bank(self):
         """The experts as one ``TreeBank`` when they are all fitted trees (built once per expert set)."""
-        key = tuple(map(id, self.experts._modules.values()))
+        key = tuple(self.experts._modules.values())  # compared by identity first: cheap when nothing changed
         if getattr(self, "_bank_for", None) != key:
             inner = [tensor_module(m, self.observation_key, self.action_key) for m in self.experts]
             self._bank = TreeBank.of(inner) if len(inner) > 1 and all(m is not None for m in inner) else None
@@ -216,9 +233,12 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
         tensordict.set(self.action_key, action)
-        tensordict.set(LEARNER_ACTION, action.clone())
-        tensordict.set(EXPERT, k)
-        tensordict.set(MMD, best)
+        keys = {LEARNER_ACTION[1]: action.clone(), EXPERT[1]: k, MMD[1]: best}  # the ("mmdil", ...) entries at once
+        sub = tensordict.get(LEARNER_ACTION[0], None)
+        if sub is None:
+            tensordict.set(LEARNER_ACTION[0], keys)
+        else:
+            sub.update(keys)
         return tensordict
 
     def prefix(self, k: int) -> "MMDMixturePolicy":
