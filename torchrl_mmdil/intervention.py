@@ -39,7 +39,7 @@ from torchrl.envs.transforms import Transform
 
 from ._checks import is_integer, is_real
 from .modules import as_module, callable_name, tensor_function
-from .policy import EXPERT, LEARNER_ACTION, MMD
+from .policy import EXPERT, LEARNER_ACTION, MMD, update_entries
 
 __all__ = ["OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "beta_schedule", "DryRun", "OperatorStop", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
            "LABELLED", "LABEL_RULES"]
@@ -177,38 +177,30 @@ class OracleGate(DryRun, Transform):
         batch, device = obs.shape[:-1], obs.device
         queried = self._query_mask(tensordict, batch, device)
         n = int(np.count_nonzero(queried.numpy())) if queried.device.type == "cpu" else int(queried.sum())
-        if n:
-            oracle_action = self._ask(tensordict, obs, queried, n, learner)
-        else:
-            oracle_action = torch.full_like(learner, float("nan"))
         if n or self._decides_every_step:
+            oracle_action = self._ask(tensordict, obs, queried, n, learner) if n else torch.full_like(learner, float("nan"))
             intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
-        else:  # nobody asked: nothing to judge, nothing to label, the learner's action executed
+            if self.label_budget is not None:
+                kept = _first(labelled, self.label_budget)
+                intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
+                labelled = kept
+                self.label_budget -= int(labelled.sum())
+            if self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
+                flat = labelled.reshape(-1)
+                self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
+            executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)  # a new tensor: learner is not aliased
+        else:  # nobody asked: nothing to judge, label or spend; the learner's action (a copy) is executed
+            oracle_action = torch.full_like(learner, float("nan"))
             intervened = labelled = torch.zeros_like(queried)
-        if n and self.label_budget is not None:
-            kept = _first(labelled, self.label_budget)
-            intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
-            labelled = kept
-            self.label_budget -= int(labelled.sum())
-        if n and self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
-            flat = labelled.reshape(-1)
-            self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
-        if n:  # a new tensor either way: the learner's is not aliased
-            executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)
-        else:
             executed = learner.clone()
         tensordict.set(self.action_key, executed)
-        sub = tensordict.get(LEARNER_ACTION[0], None)  # the ("mmdil", ...) entries below in one update of it
-        keys = {LEARNER_ACTION[1]: learner, ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried,
-                INTERVENED[1]: intervened, LABELLED[1]: labelled}
-        if sub is None or sub.get(EXPERT[1], None) is None:  # no MMDMixturePolicy before this gate
-            keys[EXPERT[1]] = torch.zeros(batch, dtype=torch.long, device=device)
-        if sub is None or sub.get(MMD[1], None) is None:
-            keys[MMD[1]] = torch.full(batch, float("nan"), device=device)
-        if sub is None:
-            tensordict.set(LEARNER_ACTION[0], keys)
-        else:
-            sub.update(keys)
+        entries = {LEARNER_ACTION[1]: learner, ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried,
+                   INTERVENED[1]: intervened, LABELLED[1]: labelled}
+        if tensordict.get(EXPERT, None) is None:  # no MMDMixturePolicy before this gate
+            entries[EXPERT[1]] = torch.zeros(batch, dtype=torch.long, device=device)
+        if tensordict.get(MMD, None) is None:
+            entries[MMD[1]] = torch.full(batch, float("nan"), device=device)
+        update_entries(tensordict, entries)
         return tensordict
 
     def _misplaced(self):

@@ -34,6 +34,16 @@ def _tensor(x: np.ndarray, shape: tuple, device: torch.device) -> torch.Tensor:
     return t if device.type == "cpu" else t.to(device)
 
 
+def update_entries(tensordict: TensorDictBase, entries: dict) -> None:
+    """Writes ``{name: tensor}`` as the ``("mmdil", name)`` entries in one update of that sub-TensorDict (made
+    here when absent): a nested ``set`` per entry costs more than a policy step's arithmetic."""
+    sub = tensordict.get(LEARNER_ACTION[0], None)
+    if sub is None:
+        tensordict.set(LEARNER_ACTION[0], entries)
+    else:
+        sub.update(entries)
+
+
 def _unflatten(action: torch.Tensor, batch: torch.Size) -> torch.Tensor:
     """``[N, k]`` rows -> ``[*batch, k]``."""
     if len(batch) == 1:
@@ -121,10 +131,9 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def route(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(k*, familiarity)`` for ``[*B, d]`` observations (k*: the heaviest expert under soft routing)."""
-        batch = observation.shape[:-1]
+        batch, device = observation.shape[:-1], observation.device
         scores, familiarity = self._scores(self.index.index_array(observation.reshape(-1, observation.shape[-1])))
-        return (torch.from_numpy(scores.argmin(-1)).reshape(batch).to(observation.device),
-                torch.from_numpy(familiarity).reshape(batch).to(observation.device))
+        return _tensor(scores.argmin(-1), batch, device), _tensor(familiarity, batch, device)
 
     # Routing is decided on the host, in numpy: a [N, K] problem whose handful of ops cost less there than
     # their torch dispatch on a policy step (one state); the experts then run where the data is.
@@ -233,12 +242,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))
         tensordict.set(self.action_key, action)
-        keys = {LEARNER_ACTION[1]: action.clone(), EXPERT[1]: k, MMD[1]: best}  # the ("mmdil", ...) entries at once
-        sub = tensordict.get(LEARNER_ACTION[0], None)
-        if sub is None:
-            tensordict.set(LEARNER_ACTION[0], keys)
-        else:
-            sub.update(keys)
+        update_entries(tensordict, {LEARNER_ACTION[1]: action.clone(), EXPERT[1]: k, MMD[1]: best})
         return tensordict
 
     def prefix(self, k: int) -> "MMDMixturePolicy":
