@@ -26,7 +26,7 @@ from torchrl.envs import GymEnv, SerialEnv
 
 import mmdil_envs
 from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention
-from torchrl_mmdil.intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
+from torchrl_mmdil.intervention import ALPHA, INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
 from torchrl_mmdil.policy import EXPERT, LEARNER_ACTION, MMD
 
 
@@ -70,10 +70,11 @@ class _ContractKeys(TensorDictModuleBase):
         td.set(LABELLED, flag)
         td.set(EXPERT, torch.zeros(batch, dtype=torch.long))
         td.set(MMD, torch.zeros(batch))
+        td.set(ALPHA, torch.zeros(batch))
         return td
 
 
-_KEYS = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, EXPERT, MMD]
+_KEYS = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, ALPHA, EXPERT, MMD]
 
 
 def time_rollout(env, policy, steps: int) -> float:

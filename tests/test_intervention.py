@@ -8,7 +8,7 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import SerialEnv
 
 from conftest import make_point_env, point_oracle
-from torchrl_mmdil import (EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED,
+from torchrl_mmdil import (ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED,
                            BetaSchedule, DAggerMixture, DecisionTreeLearner, MMDIndex, MMDMixturePolicy,
                            OracleIntervention)
 
@@ -115,7 +115,7 @@ def test_beta_schedule_steps_like_torchrl_annealing():
 
 
 def test_gates_declare_the_keys_they_read_and_write():
-    written = {"action", LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, EXPERT, MMD}
+    written = {"action", LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, ALPHA, EXPERT, MMD}
     gate = OracleIntervention(ones, alpha=0.3, gamma=0.1)
     assert set(gate.in_keys) == {"observation", "action", MMD} and set(gate.out_keys) == written
     assert set(OracleIntervention(ones, alpha=0.0).in_keys) == {"observation", "action"}  # alpha = 0: no MMD read

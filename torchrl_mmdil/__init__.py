@@ -3,12 +3,13 @@
 from .algorithms import BC, MMDIL, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
 from .checkpoint import Checkpoint
 from .distributed import RayWorkers
-from .intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OperatorStop, OracleError,
+from .intervention import (ALPHA, INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OperatorStop, OracleError,
                            OracleGate, OracleIntervention)
 from .modules import as_module
 from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .partition import PartitionedReplayBuffer, as_pairs
+from .threshold import QueryRateThreshold
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 
 __all__ = [
@@ -16,6 +17,7 @@ __all__ = [
     "MMDMixturePolicy", "ROUTINGS", "OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "OracleError", "OperatorStop",
     "as_module", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
     "MMDIL", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",
-    "LEARNER_ACTION", "EXPERT", "MMD", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED",
+    "LEARNER_ACTION", "EXPERT", "MMD", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED", "ALPHA",
+    "QueryRateThreshold",
 ]
 __version__ = "0.1.0"

@@ -2,9 +2,16 @@
 
 The MMD-IL rule (Kim & Pineau 2013, Algorithm 1), for every state s of the batch:
 
-    queried    = MMD(s, D_{k*}) > alpha              (alpha = 0: the oracle watches every step)
+    queried    = MMD(s, D_{k*}) > alpha              (alpha = 0: the oracle watches every step; a NaN MMD
+                                                    counts as unfamiliar, so it is queried)
     intervened = queried and ||pi*(s) - a_learn||_p > gamma     (p = 1 in the paper)
     executed   = pi*(s) where intervened, a_learn elsewhere;  labels = the intervened (s, pi*(s))
+
+Instead of a fixed ``alpha`` a gate can be given ``query_rate=r``: alpha is then a threshold tracked online
+(:class:`~torchrl_mmdil.threshold.QueryRateThreshold`) so that a fraction r of the steps is queried. Every gate
+writes the threshold in effect at each step under ``("mmdil", "alpha")``. The score compared with it is read
+from ``score_key``: the mixture's ``("mmdil", "mmd")`` for MMD-IL, a peer's own novelty score otherwise
+(``torchrl_mmdil.novelty``).
 
 ``labels="queried"`` keeps every answer the oracle gave as a label (where it was asked, its answer is data
 even when the learner was within gamma); what is executed still follows the gamma rule, so safety is the
@@ -40,14 +47,16 @@ from torchrl.envs.transforms import Transform
 from ._checks import is_integer, is_real
 from .modules import as_module, callable_name, tensor_function
 from .policy import EXPERT, LEARNER_ACTION, MMD, update_entries
+from .threshold import QueryRateThreshold
 
 __all__ = ["OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "beta_schedule", "DryRun", "OperatorStop", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
-           "LABELLED", "LABEL_RULES"]
+           "LABELLED", "ALPHA", "LABEL_RULES"]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
 QUERIED = ("mmdil", "queried")
 INTERVENED = ("mmdil", "intervened")
 LABELLED = ("mmdil", "labelled")
+ALPHA = ("mmdil", "alpha")
 LABEL_RULES = ("intervened", "queried")
 
 
@@ -77,7 +86,7 @@ class DryRun:
             self.dry = False
 
 
-_WRITTEN = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, EXPERT, MMD]
+_WRITTEN = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, ALPHA, EXPERT, MMD]
 
 
 class OracleGate(DryRun, Transform):
@@ -93,7 +102,8 @@ class OracleGate(DryRun, Transform):
     subclass needs. Keys written (``out_keys``): the executed action under ``action_key``;
     ``("mmdil","learner_action")``, ``("mmdil","oracle_action")`` (NaN where not queried),
     ``("mmdil","queried")``, ``("mmdil","intervened")`` (the oracle's action was executed),
-    ``("mmdil","labelled")`` (the pair goes to the dataset), and, when no ``MMDMixturePolicy`` wrote them
+    ``("mmdil","labelled")`` (the pair goes to the dataset), ``("mmdil","alpha")`` (the query threshold in
+    effect: 0 for a gate that asks every step), and, when no ``MMDMixturePolicy`` wrote them
     before, ``("mmdil","expert")`` = 0 and ``("mmdil","mmd")`` = NaN.
 
     ``label_budget``: ``None`` (no cap) or the number of labels still allowed; decremented as labels are
@@ -133,6 +143,10 @@ class OracleGate(DryRun, Transform):
     def _decide(self, tensordict, queried, oracle_action, learner) -> tuple[torch.Tensor, torch.Tensor]:
         """``(intervened, labelled)`` masks of the batch."""
         raise NotImplementedError
+
+    def current_alpha(self) -> float:
+        """The query threshold in effect (written under ``("mmdil", "alpha")``); 0: every step is asked."""
+        return 0.0
 
     # ------------------------------------------------------------------ the shared step
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
@@ -175,6 +189,7 @@ class OracleGate(DryRun, Transform):
         obs = tensordict.get(self.observation_key)
         learner = tensordict.get(self.action_key)
         batch, device = obs.shape[:-1], obs.device
+        alpha = self.current_alpha()  # before the step: a tracked threshold moves once the step is decided
         queried = self._query_mask(tensordict, batch, device)
         n = int(np.count_nonzero(queried.numpy())) if queried.device.type == "cpu" else int(queried.sum())
         if n or self._decides_every_step:
@@ -196,6 +211,7 @@ class OracleGate(DryRun, Transform):
         tensordict.set(self.action_key, executed)
         entries = {LEARNER_ACTION[1]: learner, ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried,
                    INTERVENED[1]: intervened, LABELLED[1]: labelled}
+        entries[ALPHA[1]] = torch.full(batch, alpha, dtype=torch.float32, device=device)
         if tensordict.get(EXPERT, None) is None:  # no MMDMixturePolicy before this gate
             entries[EXPERT[1]] = torch.zeros(batch, dtype=torch.long, device=device)
         if tensordict.get(MMD, None) is None:
@@ -221,8 +237,9 @@ class OracleIntervention(OracleGate):
     Args:
         oracle: a callable ``observation [N, d] -> action [N, k]``, or a TensorDictModule writing
             ``action_key`` (it receives the queried rows whole).
-        alpha: query threshold on ``("mmdil", "mmd")`` (written by ``MMDMixturePolicy``); 0 queries every
-            step and then needs no MMD key (it is then not in ``in_keys``).
+        alpha: fixed query threshold on the score at ``score_key`` (``("mmdil", "mmd")``, written by
+            ``MMDMixturePolicy``); 0 queries every step and then needs no score (it is then not in
+            ``in_keys``). ``None`` with no ``query_rate``: 0.
         gamma: mistake threshold on ``||a* - a_learn||_norm``.
         norm: the order p of the mistake norm (1 as in the paper; 2, ``math.inf``, ...).
         mistake: ``None`` for the norm rule above. Otherwise a callable ``(tensordict, oracle_action,
@@ -232,6 +249,10 @@ class OracleIntervention(OracleGate):
         labels: ``"intervened"`` (Algorithm 1: the take-over pairs) or ``"queried"`` (every answer of the
             oracle; what is executed still follows the gamma rule).
         label_budget: see :class:`OracleGate`.
+        query_rate: instead of ``alpha`` (give one of the two): the target fraction of queried steps; the
+            threshold is then tracked online by :attr:`threshold`, a
+            :class:`~torchrl_mmdil.threshold.QueryRateThreshold` (``window``, ``step_size``: its arguments).
+        score_key: where the novelty score compared with the threshold is read (a NaN score is queried).
 
     Example:
         >>> import torch
@@ -242,10 +263,17 @@ class OracleIntervention(OracleGate):
         ([0.8999999761581421, 1.0], [False, True])
     """
 
-    def __init__(self, oracle: Callable, alpha: float = 0.0, gamma: float = 0.0, norm: float = 1,
+    def __init__(self, oracle: Callable, alpha: float | None = None, gamma: float = 0.0, norm: float = 1,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None) -> None:
-        _check_nonneg("alpha", alpha)
+                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None, *,
+                 query_rate: float | None = None, score_key: NestedKey = MMD, window: int = 2000,
+                 step_size: float = 0.05) -> None:
+        if alpha is not None and query_rate is not None:
+            raise ValueError(f"give alpha or query_rate, not both (got alpha={alpha!r}, query_rate={query_rate!r})")
+        threshold = None if query_rate is None else QueryRateThreshold(query_rate, window, step_size)
+        if threshold is None:
+            alpha = 0.0 if alpha is None else alpha
+            _check_nonneg("alpha", alpha)
         _check_nonneg("gamma", gamma)
         if not (is_real(norm) and norm > 0):
             raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
@@ -253,22 +281,43 @@ class OracleIntervention(OracleGate):
             raise ValueError(f"mistake must be None or a callable (tensordict, oracle_action, learner_action) -> mask, got {mistake!r}")
         if labels not in LABEL_RULES:
             raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
-        super().__init__(oracle, observation_key, action_key, label_budget, extra_in_keys=(MMD,) if alpha > 0 else ())
-        self.alpha, self.gamma, self.norm = float(alpha), float(gamma), float(norm)
+        scored = threshold is not None or alpha > 0
+        super().__init__(oracle, observation_key, action_key, label_budget,
+                         extra_in_keys=(score_key,) if scored else ())
+        self.alpha = None if threshold is not None else float(alpha)  # None: tracked (current_alpha())
+        self.threshold = threshold
+        self.score_key = score_key
+        self.gamma, self.norm = float(gamma), float(norm)
         self.mistake = mistake
         self.labels = labels
+
+    @property
+    def query_rate(self) -> float | None:
+        """The target query rate (None for a fixed alpha)."""
+        return None if self.threshold is None else self.threshold.rate
 
     @property
     def _labels_every_query(self) -> bool:
         return self.labels == "queried"
 
+    def current_alpha(self) -> float:
+        return self.alpha if self.threshold is None else self.threshold.threshold()
+
+    def score(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The novelty score of each row (what is compared with alpha), read from ``score_key``."""
+        score = tensordict.get(self.score_key, None)
+        if score is None:
+            what = f"alpha={self.alpha} > 0" if self.threshold is None else f"query_rate={self.query_rate}"
+            raise KeyError(f"{what} needs the score {self.score_key} (for {MMD}: an MMDMixturePolicy placed before the transform)")
+        return score
+
     def _queried(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
-        if self.alpha == 0.0:
+        if self.threshold is None and self.alpha == 0.0:
             return torch.ones(batch, dtype=torch.bool, device=device)
-        mmd = td.get(MMD, None)
-        if mmd is None:
-            raise KeyError(f"alpha={self.alpha} > 0 needs {MMD} from an MMDMixturePolicy placed before the transform")
-        return mmd > self.alpha
+        score = self.score(td)
+        if self.threshold is not None:
+            return self.threshold(score)
+        return ~(score <= self.alpha)  # score > alpha, and a NaN score (nothing known) counts as unfamiliar
 
     def _decide(self, tensordict, queried, oracle_action, learner):
         batch = queried.shape  # called only with some row asked (a dry run asks none)
@@ -288,9 +337,12 @@ class OracleIntervention(OracleGate):
         """The mistake rule's name (None for the norm rule), for reprs and checkpoint fingerprints."""
         return None if self.mistake is None else callable_name(self.mistake)
 
+    def _threshold_repr(self) -> str:
+        return f"alpha={self.alpha}" if self.threshold is None else f"query_rate={self.query_rate}"
+
     def __repr__(self) -> str:
         rule = f"gamma={self.gamma}, norm={self.norm}" if self.mistake is None else f"mistake={self.mistake_name}"
-        return f"{type(self).__name__}(alpha={self.alpha}, {rule}, labels={self.labels!r}, oracle={self.oracle_name})"
+        return f"{type(self).__name__}({self._threshold_repr()}, {rule}, labels={self.labels!r}, oracle={self.oracle_name})"
 
 
 def beta_schedule(spec) -> Callable[[int], float]:

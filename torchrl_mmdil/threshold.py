@@ -1,0 +1,119 @@
+"""A query threshold tracked online so that a gate asks the oracle at a target rate r.
+
+A robot-gated gate asks where a state's novelty score (MMD-IL: the familiarity ``min_k MMD(s, D_k)``)
+exceeds a threshold. A fixed threshold alpha does not transfer between tasks: the same alpha asks at 5 % of
+the steps of one task and 97 % of another's. :class:`QueryRateThreshold` sets the threshold from the scores
+themselves, for a target fraction ``rate`` of queried steps:
+
+    theta_t = Q_{l_t}(W_t)                  the l_t-quantile of the window W_t of recent scores
+    queried = score > theta_t               (a NaN score is unfamiliar: queried)
+    l_{t+1} = l_t + step_size * (q_t - r n_t)    q_t of the step's n_t rows queried (adaptive conformal update)
+
+``l_0 = 1 - r``. ``Q_l(W)`` is the empirical quantile: the ``ceil(l |W|)``-th smallest score of W (the largest
+when ``l >= 1``, ``-inf`` when ``l <= 0`` or W is empty). W holds the scores this threshold saw, the most
+recent ``window`` of them; :meth:`refresh` replaces it by the scores of given states *under the current data*
+(the loops call it at the start of every iteration with the previous iteration's states re-scored, since new
+data make every state more familiar: ThriftyDAgger re-estimates its novelty quantile the same way).
+
+The quantile alone gives about r when the scores of the coming steps look like the window's; the level
+update corrects what it does not: over T rows, ``|queried - r T| = |l_T - l_0| / step_size``, and l stays in
+``[-step_size r n, 1 + step_size n]`` (below 0 every row is asked, above 1 almost none), so the realised rate
+is within ``(1 / step_size + n) / T`` of r whatever the scores do.
+
+Example:
+    >>> import torch
+    >>> t = QueryRateThreshold(rate=0.25)
+    >>> t.refresh(torch.tensor([0.1, 0.2, 0.3, 0.4]))
+    >>> t.threshold()  # the ceil(0.75 * 4) = 3rd smallest
+    0.30000001192092896
+    >>> t(torch.tensor([0.35, 0.05])).tolist()  # asks where the score exceeds it
+    [True, False]
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ._checks import is_integer, is_real
+
+__all__ = ["QueryRateThreshold", "empirical_quantile"]
+
+
+def empirical_quantile(scores: np.ndarray, level: float) -> float:
+    """The ``ceil(level * n)``-th smallest of ``n`` finite scores (``-inf`` for ``level <= 0`` or no scores,
+    the largest for ``level >= 1``)."""
+    n = scores.size
+    if n == 0 or level <= 0:
+        return -math.inf
+    k = min(n, max(1, math.ceil(level * n)))
+    return float(np.partition(scores, k - 1)[k - 1])
+
+
+class QueryRateThreshold:
+    """The threshold for a target query rate (the rule in the module docstring).
+
+    Args:
+        rate: the target fraction of queried steps, in (0, 1].
+        window: how many recent scores W keeps (the oldest are dropped first).
+        step_size: the adaptive update's step (per row) on the quantile level.
+
+    Called with a step's scores ``[*B]``, it returns the queried mask and updates itself; :meth:`threshold`
+    is the threshold in effect for the next step.
+    """
+
+    def __init__(self, rate: float, window: int = 2000, step_size: float = 0.05) -> None:
+        if not (is_real(rate) and 0 < rate <= 1):
+            raise ValueError(f"query_rate must be a number in (0, 1], got {rate!r}")
+        if not (is_integer(window) and window >= 1):
+            raise ValueError(f"window must be an int >= 1, got {window!r}")
+        if not (is_real(step_size) and math.isfinite(step_size) and step_size >= 0):
+            raise ValueError(f"step_size must be a finite number >= 0, got {step_size!r}")
+        self.rate, self.window, self.step_size = float(rate), int(window), float(step_size)
+        self.level = 1.0 - self.rate
+        self.scores = np.zeros(0, dtype=np.float64)  # W, oldest first
+        self.asked = 0  # rows queried since construction
+        self.seen = 0  # rows seen since construction
+
+    def threshold(self) -> float:
+        """theta: the ``level``-quantile of the window."""
+        return empirical_quantile(self.scores, self.level)
+
+    def refresh(self, scores) -> None:
+        """W <- the finite ``scores`` given (e.g. the last iteration's states scored against the current data)."""
+        s = np.asarray(torch.as_tensor(scores).detach().cpu().double().reshape(-1))
+        self.scores = s[np.isfinite(s)][-self.window :].copy()
+
+    def __call__(self, scores: torch.Tensor) -> torch.Tensor:
+        """The queried mask of one step's scores (``score > theta``, NaN queried); then W and the level move on."""
+        theta = self.threshold()
+        queried = ~(scores <= theta)  # NaN: not <= anything, so queried
+        self.observe(scores, queried)
+        return queried
+
+    def observe(self, scores: torch.Tensor, queried: torch.Tensor) -> None:
+        """Account for one step decided elsewhere (a collector worker's copy): append its finite scores to W and
+        move the level by ``step_size * (queried - rate * rows)``."""
+        s = np.asarray(scores.detach().cpu().double().reshape(-1))
+        n, q = s.size, int(queried.sum())
+        self.level += self.step_size * (q - self.rate * n)
+        self.asked += q
+        self.seen += n
+        s = s[np.isfinite(s)]
+        if s.size:
+            self.scores = np.concatenate([self.scores, s])[-self.window :]
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {"level": torch.tensor(self.level, dtype=torch.float64), "scores": torch.from_numpy(self.scores.copy()),
+                "counts": torch.tensor([self.asked, self.seen], dtype=torch.int64)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.level = float(state["level"])
+        self.scores = state["scores"].double().numpy().copy()[-self.window :]
+        self.asked, self.seen = (int(v) for v in state["counts"])
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(rate={self.rate}, window={self.window}, step_size={self.step_size})"
