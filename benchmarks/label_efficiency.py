@@ -1,12 +1,16 @@
 """Label efficiency across tasks: python benchmarks/label_efficiency.py
 
-MMD-IL (default and paper variants), HG-DAgger, DAgger and BC, with decision trees and MLPs, over seeds,
+MMD-IL (default and paper variants), HG-DAgger, DAgger and BC, and the robot-gated methods at target query
+rates (``mmdil@0.2``: MMD-IL default asking at 20 % of the steps; ``gated_mmd``/``gated_ensemble``/``gated_knn``:
+one learner on all labels behind the MMD, bootstrap-ensemble or k-NN novelty gate), with decision trees and MLPs, over seeds,
 on the car (the paper's, and with training noise), three gymnasium tasks with scripted oracles (Pendulum-v1,
 MountainCarContinuous-v0, LunarLanderContinuous-v3) and the two wheelchair tasks. Every iteration's policy is tested on the same test
 seeds. Writes to ``out_dir`` (default outputs/label_efficiency; the committed results:
 ``out_dir=benchmarks/results/label_efficiency``): iterations.csv (every run and
 iteration), summary.csv and summary.md (labels and queries to come within 5 % / 10 % of the oracle, metric
-at label budgets, final metric, training safety, wall time), oracles.md and one PNG per task.
+at label budgets, final metric, training safety, wall time), attention.md (realised query rate, area under the
+metric-vs-queries curve, take-overs, context switches, collisions by who drove), oracles.md and two PNGs per task
+(metric vs labels, and vs queries).
 Overrides as usual, e.g. ``task_names=[car,pendulum] learner_names=[tree] seeds=2``; the ablations of the
 mixture options: ``--config-name label_efficiency_ablation`` (and ``label_efficiency_ablation_wheelchair``).
 """
@@ -18,7 +22,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mmdil_harness.experiment import write_csv
-from mmdil_harness.label_efficiency import Task, curves, run_benchmark, summarise, summary_markdown
+from mmdil_harness.label_efficiency import Task, attention_markdown, curves, run_benchmark, summarise, summary_markdown
 from mmdil_harness.navigation import StateRule
 from mmdil_harness.plots import plot_label_curves
 from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
@@ -66,6 +70,10 @@ def main(cfg: DictConfig) -> None:
                           title=t.name, oracle=results["oracle"][t.name][0],
                           ylabel="oracle intervention ratio (assisted test runs)" if assisted else "test return",
                           higher_is_better=not assisted)
+        plot_label_curves({ln: curves(results["rows"], t.name, ln, "cumulative_queries") for ln in cfg.learner_names},
+                          out / f"{t.name}_queries.png", title=t.name, oracle=results["oracle"][t.name][0],
+                          ylabel="oracle intervention ratio (assisted test runs)" if assisted else "test return",
+                          higher_is_better=not assisted, xlabel="cumulative oracle queries (answers asked for)")
     wall = time.perf_counter() - start
     head = (f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
             f"wall time {wall:.0f} s with {cfg.workers} workers. 'labels to 5 %': mean cumulative labels (answers "
@@ -73,6 +81,12 @@ def main(cfg: DictConfig) -> None:
             "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair), over the seeds that got there; "
             "'metric @ B labels': the policy of the last iteration with at most B labels.\n\n")
     (out / "summary.md").write_text(head + summary_markdown(summary, tests))
+    (out / "attention.md").write_text(
+        f"The oracle's burden ({cfg.seeds} seeds). 'query rate after it. 1': queries / steps over iterations 2 on, mean "
+        "over seeds [min, max]; 'AUC vs queries': the normalised test metric (0 = pi_0, 1 = the oracle) averaged over "
+        "0 .. Q oracle queries, Q the most queries any robot-gated run at that rate made on that task and learner; "
+        "counts are the final cumulative ones, means over seeds; collisions summed over seeds.\n\n"
+        + attention_markdown(summary, tests))
     orc = ["| task | oracle test metric (mean ± std over test episodes) | test episodes |", "|---|---|---|"]
     orc += [f"| {t.name} | {results['oracle'][t.name][0]:.2f} ± {results['oracle'][t.name][1]:.2f} | {t.test_episodes} |"
             for t in tasks if t.test == "return"]

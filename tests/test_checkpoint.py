@@ -4,18 +4,22 @@ import pytest
 import torch
 
 from conftest import make_point_env, point_oracle
-from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, HGDAgger
+from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, HGDAgger, RobotGatedDAgger
 
 
 class Oracle:
     """point_oracle that counts the rows it answered and can raise at a given call."""
 
-    def __init__(self, fail_at=None, error=KeyboardInterrupt):
+    def __init__(self, fail_at=None, error=KeyboardInterrupt, fail_in=None):
         self.calls, self.rows, self.fail_at, self.error = 0, 0, fail_at, error
+        self.fail_in, self.iteration, self.calls_in = fail_in, 0, {}  # fail_in: (iteration, its k-th call)
 
     def __call__(self, obs):
         self.calls += 1
+        self.calls_in[self.iteration] = self.calls_in.get(self.iteration, 0) + 1
         if self.fail_at is not None and self.calls == self.fail_at:
+            raise self.error()
+        if self.fail_in is not None and (self.iteration, self.calls_in[self.iteration]) == self.fail_in:
             raise self.error()
         self.rows += obs.reshape(-1, obs.shape[-1]).shape[0]
         return point_oracle(obs)
@@ -32,7 +36,18 @@ LOOPS = {
                                      beta_schedule=0.5, progress=False, **kw),
     "bc": lambda o, **kw: BC(make_point_env(), o, DecisionTreeLearner(max_depth=4), frames_per_iteration=40,
                              progress=False, **kw),
+    # a tracked query threshold and a novelty refit on the data: both must come back as they were
+    "mmdil-rate": lambda o, **kw: MMDIL(make_point_env(), o, DecisionTreeLearner(max_depth=4), alpha=None, gamma=0.05,
+                                        query_rate=0.3, frames_per_iteration=40, progress=False, **kw),
+    "gated-ensemble": lambda o, **kw: RobotGatedDAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05,
+                                                       frames_per_iteration=40, novelty="ensemble", query_rate=0.3,
+                                                       progress=False, **kw),
+    "gated-knn": lambda o, **kw: RobotGatedDAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05,
+                                                  frames_per_iteration=40, novelty="knn", query_rate=0.3, progress=False, **kw),
 }
+
+
+RATED = ("mmdil-rate", "gated-ensemble", "gated-knn")
 
 
 def data(algo):
@@ -45,7 +60,8 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, name):
     ref_algo = make(Oracle())
     ref = ref_algo.train(4)
     # interrupted in iteration 3: the demonstration takes 40 calls, iterations 1 and 2 at most 40 each
-    first = Oracle(fail_at=40 * 2 + 15 + 1)
+    # (a gate at a query rate asks less: its oracle fails at its 3rd call of iteration 3)
+    first = Oracle(fail_in=(3, 3)) if name in RATED else Oracle(fail_at=40 * 2 + 15 + 1)
     with pytest.raises(KeyboardInterrupt) as info:
         make(first).train(4, checkpoint_dir=tmp_path / "ck")
     assert any("pending" in n for n in getattr(info.value, "__notes__", []))
@@ -53,6 +69,7 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, name):
     algo = make(fresh)
     got = algo.train(4, checkpoint_dir=tmp_path / "ck")
     assert [r.as_dict() for r in got] == [r.as_dict() for r in ref]
+    assert [r.burden() for r in got] == [r.burden() for r in ref]
     for a, b in zip(data(algo), data(ref_algo)):
         assert torch.equal(a["observation"], b["observation"]) and torch.equal(a["action"], b["action"])
     # committed iterations are not redone: the fresh oracle only answered what was left

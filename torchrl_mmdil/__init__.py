@@ -1,6 +1,6 @@
 """torchrl-mmdil: MMD imitation learning (Kim & Pineau, RSS 2013) as TorchRL components."""
 
-from .algorithms import BC, MMDIL, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
+from .algorithms import BC, MMDIL, RobotGatedDAgger, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
 from .checkpoint import Checkpoint
 from .distributed import RayWorkers
 from .intervention import (ALPHA, INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OperatorStop, OracleError,
@@ -10,6 +10,7 @@ from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .partition import PartitionedReplayBuffer, as_pairs
 from .threshold import QueryRateThreshold
+from .novelty import NOVELTY, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 
 __all__ = [
@@ -18,6 +19,6 @@ __all__ = [
     "as_module", "DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule",
     "MMDIL", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate", "oracle_demonstrations",
     "LEARNER_ACTION", "EXPERT", "MMD", "ORACLE_ACTION", "QUERIED", "INTERVENED", "LABELLED", "ALPHA",
-    "QueryRateThreshold",
+    "QueryRateThreshold", "NOVELTY", "EnsembleNovelty", "KNNNovelty", "MMDNovelty", "NoveltyGate", "RobotGatedDAgger",
 ]
 __version__ = "0.1.0"

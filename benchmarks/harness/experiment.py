@@ -16,18 +16,28 @@ from typing import Callable, Iterable, Sequence
 
 import torch
 
-from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, evaluate
+from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["METHODS", "LABELS", "MethodSpec", "TestProtocol", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "iteration_done", "BACKENDS"]
+__all__ = ["METHODS", "LABELS", "ROBOT_GATED", "method_label", "MethodSpec", "TestProtocol", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "iteration_done", "BACKENDS"]
 
 COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
            "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
 
 
-METHODS = ("mmdil", "mmdil_paper", "hgdagger", "dagger", "bc")
+METHODS = ("mmdil", "mmdil_paper", "hgdagger", "dagger", "bc", "gated_mmd", "gated_ensemble", "gated_knn")
 LABELS = {"mmdil": "MMD-IL (default)", "mmdil_paper": "MMD-IL (paper)", "hgdagger": "HG-DAgger", "dagger": "DAgger",
-          "bc": "BC"}
+          "bc": "BC", "gated_mmd": "MMD gate, one learner", "gated_ensemble": "ensemble gate, one learner",
+          "gated_knn": "k-NN gate, one learner"}
+#: the robot-gated methods: they take a target query rate, ``<method>@<r>`` (e.g. ``mmdil@0.2``)
+ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_knn")
+
+
+def method_label(method: str) -> str:
+    """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"``."""
+    base, _, rate = method.partition("@")
+    name = LABELS.get(base, base)
+    return f"{name} @ r={rate}" if rate else name
 
 
 @dataclass(frozen=True)
@@ -35,7 +45,9 @@ class MethodSpec:
     """Which loop and how it is set: ``method`` one of ``METHODS`` ("mmdil" is ``MMDIL`` with its default
     variant, "mmdil_paper" the paper's Algorithm 1, "mmdil:<tag>" an ablation of the default with
     ``mmdil_options``); the gate's ``alpha``/``gamma``/``norm`` (MMD-IL, HG-DAgger), DAgger's
-    ``beta_schedule``, the ``MMDIndex`` arguments and the mixture options that override the variant's."""
+    ``beta_schedule``, the ``MMDIndex`` arguments and the mixture options that override the variant's.
+    A robot-gated method (``ROBOT_GATED``) named ``"<method>@<r>"`` asks at the target query rate r instead
+    of at ``alpha``; ``"gated_*"`` are ``RobotGatedDAgger`` with the MMD, ensemble or k-NN novelty."""
 
     method: str
     alpha: float = 0.0
@@ -46,18 +58,32 @@ class MethodSpec:
     mmdil_options: dict | None = None
 
     def __post_init__(self) -> None:
-        base = self.method.split(":")[0] if isinstance(self.method, str) else None
-        if base not in METHODS or (base != self.method and base != "mmdil"):
-            raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>'), got {self.method!r}")
+        name, _, rate = self.method.partition("@") if isinstance(self.method, str) else (None, "", "")
+        base = name.split(":")[0] if name is not None else None
+        if base not in METHODS or (base != name and base != "mmdil"):
+            raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {self.method!r}")
+        if rate:
+            try:
+                r = float(rate)
+            except ValueError:
+                r = float("nan")
+            if base not in ROBOT_GATED or not 0 < r <= 1:
+                raise ValueError(f"method {self.method!r}: a query rate '@r' (0 < r <= 1) is for {ROBOT_GATED} only")
 
     @property
     def base(self) -> str:
-        return self.method.split(":")[0]
+        return self.method.partition("@")[0].split(":")[0]
+
+    @property
+    def query_rate(self) -> float | None:
+        """The target query rate of ``"<method>@<r>"`` (None: the fixed ``alpha``)."""
+        rate = self.method.partition("@")[2]
+        return float(rate) if rate else None
 
     @property
     def reported_alpha(self) -> float | None:
-        """alpha as the result rows report it (None for the methods without the MMD gate)."""
-        return self.alpha if self.base.startswith("mmdil") else None
+        """alpha as the result rows report it (None for the methods without a fixed query threshold)."""
+        return self.alpha if (self.base.startswith("mmdil") or self.base.startswith("gated")) and self.query_rate is None else None
 
 
 @dataclass(frozen=True)
@@ -80,14 +106,19 @@ class TestProtocol:
 
 
 def make_algorithm(spec: MethodSpec, env, oracle: Callable, learner, frames_per_iteration: int, *, seed: int = 0,
-                   progress: bool = False, workers=1):
+                   progress: bool = False, workers=1, safety_keys=()):
     """The loop ``spec`` names. ``workers``: an int > 1 collects over that many local processes, a
     ``RayWorkers`` over Ray workers (``env`` then a callable making one env)."""
     if not isinstance(spec, MethodSpec):
         raise ValueError(f"spec must be a MethodSpec, got {spec!r}")
-    common = dict(frames_per_iteration=frames_per_iteration, seed=seed, progress=progress, workers=workers)
+    common = dict(frames_per_iteration=frames_per_iteration, seed=seed, progress=progress, workers=workers,
+                  safety_keys=safety_keys)
+    threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
+    if spec.base.startswith("gated_"):
+        return RobotGatedDAgger(env, oracle, learner, gamma=spec.gamma, norm=spec.norm, novelty=spec.base[len("gated_"):],
+                                **threshold, **common)
     if spec.base in ("mmdil", "mmdil_paper"):
-        return MMDIL(env, oracle, learner, alpha=spec.alpha, gamma=spec.gamma, norm=spec.norm,
+        return MMDIL(env, oracle, learner, **threshold, gamma=spec.gamma, norm=spec.norm,
                      index=MMDIndex(**(spec.index_kwargs or {})),
                      variant="paper" if spec.base == "mmdil_paper" else "default", **(spec.mmdil_options or {}),
                      **common)

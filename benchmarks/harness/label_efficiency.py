@@ -18,12 +18,15 @@ import torch
 
 from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
-from .experiment import LABELS, MethodSpec, adopt_context, iteration_done, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
+from .experiment import LABELS, ROBOT_GATED, MethodSpec, method_label, adopt_context, iteration_done, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
 from .navigation import assisted_metrics, training_safety
 
-__all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "within"]
+__all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "attention_markdown", "within", "normalised",
+           "area_vs_queries", "SAFETY_KEYS"]
 
 BUDGETS = (200, 400, 800)
+#: the envs' boolean info keys counted per iteration by who was driving (0 where a task has none)
+SAFETY_KEYS = ("collision", "out_of_track")
 TOLERANCES = (0.05, 0.10)
 
 
@@ -85,15 +88,14 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
     spec = MethodSpec(method, alpha=task.alpha, gamma=task.gamma, index_kwargs=_CTX["index_kwargs"],
                       mmdil_options=_CTX["mmdil_options"].get(method))
     algo = make_algorithm(spec, env, task.oracle, _CTX["make_learner"][learner_name](), task.frames_per_iteration,
-                          seed=seed)
+                          seed=seed, safety_keys=SAFETY_KEYS)
     demo = oracle_demonstrations(env, task.oracle, task.demo_frames or task.frames_per_iteration, seed)
     records = algo.train(task.iterations, demonstrations=demo, on_iteration=iteration_done)
     train_s = time.perf_counter() - start
-    rows, queries = [], 0
+    rows = []
     for r in records:
-        queries += r.queries
         rows.append({"task": task_name, "method": method, "learner": learner_name, "seed": seed, **r.as_dict(),
-                     "cumulative_queries": queries, **_test(task, r.policy), **training_safety(r.rollout)})
+                     **r.burden(), **_test(task, r.policy), **training_safety(r.rollout)})
     for row in rows:
         row["train_wall_s"] = train_s
     return rows
@@ -131,6 +133,36 @@ def _mean_std(vals: list[float]) -> tuple[float, float]:
     return t.mean().item(), t.std(correction=0).item()
 
 
+def _order(method: str) -> tuple:
+    base, _, rate = method.partition("@")
+    return (list(LABELS).index(base) if base in LABELS else 99, float(rate) if rate else 0.0, method)
+
+
+def normalised(metric: float, start: float, oracle: float) -> float:
+    """How far a test metric got from pi_0's (``start``) to the oracle's: 0 at pi_0, 1 at the oracle, clipped
+    to [-1, 1] (1 where pi_0 is already the oracle's equal)."""
+    gap = oracle - start
+    if abs(gap) < 1e-9:
+        return 1.0
+    return max(-1.0, min(1.0, (metric - start) / gap))
+
+
+def area_vs_queries(runs: list[dict], start: float, oracle: float, horizon: float) -> float:
+    """The mean normalised metric over ``[0, horizon]`` oracle queries: at q queries, the metric of the run's
+    last iteration with at most q cumulative queries (pi_0's below D_0's, the final one past the run's end),
+    integrated over q and divided by ``horizon``."""
+    if horizon <= 0:
+        return float("nan")
+    area, q, y = 0.0, 0.0, normalised(runs[0]["metric"], start, oracle)
+    for r in runs:
+        x = min(r["cumulative_queries"], horizon)
+        if x > q:
+            area += y * (x - q)
+            q = x
+        y = normalised(r["metric"], start, oracle)
+    return (area + y * (horizon - q)) / horizon
+
+
 def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
     """One row per (task, learner, method): labels and queries to come within 5 % / 10 % of the oracle
     (per seed, the first iteration that does; mean over the seeds that got there, and how many did), the
@@ -138,8 +170,18 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
     budget), the final metric and costs, training safety events and wall time."""
     rows, oracle = results["rows"], results["oracle"]
     out = []
-    keys = sorted({(r["task"], r["learner"], r["method"]) for r in rows},
-                  key=lambda k: (k[0], k[1], list(LABELS).index(k[2]) if k[2] in LABELS else 99, k[2]))
+    keys = sorted({(r["task"], r["learner"], r["method"]) for r in rows}, key=lambda k: (k[0], k[1], *_order(k[2])))
+    start, horizon = {}, {}  # per (task, learner): pi_0's mean metric; per (task, learner, rate): the AUC's horizon
+    for task, learner in {(k[0], k[1]) for k in keys}:
+        start[task, learner] = _mean_std([r["metric"] for r in rows if (r["task"], r["learner"], r["iteration"]) == (task, learner, 0)])[0]
+    finals: dict = {}  # (task, learner, method, seed) -> the run's final cumulative queries
+    for r in rows:
+        k = (r["task"], r["learner"], r["method"], r["seed"])
+        finals[k] = max(finals.get(k, 0), r["cumulative_queries"])
+    for (task, learner, method, _), q in finals.items():  # the horizon: the most queries of a robot-gated run at that rate
+        base, _, rate = method.partition("@")
+        if base in ROBOT_GATED and rate:
+            horizon[task, learner, rate] = max(horizon.get((task, learner, rate), 0.0), q)
     for task, learner, method in keys:
         sel = [r for r in rows if (r["task"], r["learner"], r["method"]) == (task, learner, method)]
         seeds = sorted({r["seed"] for r in sel})
@@ -166,6 +208,18 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         row["final_experts"] = _mean_std([r["num_experts"] for r in last])[0]
         for k in ("train_collision", "train_out_of_track", "train_cut"):
             row[k] = sum(r.get(k, 0) for r in sel)
+        rates = [sum(r["queries"] for r in runs if r["iteration"] >= 2) / max(1, sum(r["steps"] for r in runs if r["iteration"] >= 2))
+                 for runs in per_seed.values()]
+        row["query_rate_after_1"] = _mean_std(rates)[0]
+        row["query_rate_after_1_min"], row["query_rate_after_1_max"] = (min(rates), max(rates)) if rates else (float("nan"),) * 2
+        row["final_context_switches"] = _mean_std([r.get("cumulative_context_switches", float("nan")) for r in last])[0]
+        row["final_interventions"] = _mean_std([r.get("cumulative_interventions", float("nan")) for r in last])[0]
+        h = horizon.get((task, learner, method.partition("@")[2]))
+        row["auc_queries"] = (_mean_std([area_vs_queries(runs, start[task, learner], om, h) for runs in per_seed.values()])[0]
+                              if h else float("nan"))
+        for k in SAFETY_KEYS:
+            for who in ("learner", "oracle"):
+                row[f"train_{k}_{who}"] = sum(r.get(f"{k}_{who}", 0) for r in sel)
         row["train_wall_s"] = _mean_std([runs[0]["train_wall_s"] for runs in per_seed.values()])[0]
         out.append(row)
     return out
@@ -190,7 +244,7 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
             d = 3 if tests[r["task"]] == "assisted" else 1
             n = r["seeds"]
             lines.append(
-                f"| {r['task']} (oracle {_fmt(r['oracle'], d)}) | {LABELS.get(r['method'], r['method'])} | "
+                f"| {r['task']} (oracle {_fmt(r['oracle'], d)}) | {method_label(r['method'])} | "
                 f"{_fmt(r['labels_to_5%'])} ({r['reached_5%']}/{n}) | {_fmt(r['labels_to_10%'])} ({r['reached_10%']}/{n}) | "
                 f"{_fmt(r['queries_to_5%'])} | "
                 + " | ".join(f"{_fmt(r[f'metric_at_{b}'], d)}" for b in BUDGETS)
@@ -201,12 +255,34 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
-def curves(rows: Sequence[dict], task: str, learner: str) -> dict:
-    """Per method: mean cumulative labels, mean and std metric over seeds, per iteration."""
+def attention_markdown(summary: list[dict], tests: dict[str, str]) -> str:
+    """The oracle's burden per method, one table per learner: realised query rate after the first iteration
+    (mean over seeds, [min, max] over them), area under the normalised-metric-vs-queries curve (robot-gated
+    methods at a query rate), final metric, queries, labels, take-overs, context switches, training
+    collisions by who drove."""
+    lines = []
+    for learner in sorted({r["learner"] for r in summary}):
+        lines += [f"### learner: {learner}", "",
+                  "| task | method | query rate after it. 1 [seeds] | AUC vs queries | final metric | queries | labels | "
+                  "take-overs | context switches | train collisions (learner / oracle driving) |", "|" + "---|" * 10]
+        for r in (x for x in summary if x["learner"] == learner):
+            d = 3 if tests[r["task"]] == "assisted" else 1
+            lines.append(
+                f"| {r['task']} | {method_label(r['method'])} | {_fmt(r['query_rate_after_1'], 3)} "
+                f"[{_fmt(r['query_rate_after_1_min'], 3)}, {_fmt(r['query_rate_after_1_max'], 3)}] | {_fmt(r['auc_queries'], 3)} | "
+                f"{_fmt(r['final_metric'], d)} ± {_fmt(r['final_metric_std'], d)} | {_fmt(r['final_queries'])} | "
+                f"{_fmt(r['final_labels'])} | {_fmt(r['final_interventions'])} | {_fmt(r['final_context_switches'])} | "
+                f"{r['train_collision_learner']} / {r['train_collision_oracle']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def curves(rows: Sequence[dict], task: str, learner: str, x_key: str = "cumulative_labels") -> dict:
+    """Per method: mean cumulative labels (or ``x_key``), mean and std metric over seeds, per iteration."""
     out = {}
     sel = [r for r in rows if r["task"] == task and r["learner"] == learner]
-    for m in sorted({r["method"] for r in sel}, key=lambda m: list(LABELS).index(m) if m in LABELS else 99):
-        x = {a["iteration"]: a["mean"] for a in aggregate([r for r in sel if r["method"] == m], ["iteration"], "cumulative_labels")}
+    for m in sorted({r["method"] for r in sel}, key=_order):
+        x = {a["iteration"]: a["mean"] for a in aggregate([r for r in sel if r["method"] == m], ["iteration"], x_key)}
         y = {a["iteration"]: (a["mean"], a["std"]) for a in aggregate([r for r in sel if r["method"] == m], ["iteration"], "metric")}
         its = sorted(x)
         out[m] = ([x[i] for i in its], [y[i][0] for i in its], [y[i][1] for i in its])

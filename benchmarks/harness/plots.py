@@ -164,10 +164,11 @@ def plot_image_grid(images: Sequence, titles: Sequence[str], path, ncols: int = 
 
 
 def plot_label_curves(curves_by_learner: dict, path, title: str, oracle: float | None = None,
-                      ylabel: str = "test return", higher_is_better: bool = True) -> Path:
-    """Test metric vs cumulative oracle labels, one panel per learner, one line per method (mean over
-    seeds, band: std over seeds). ``curves_by_learner``: learner -> ``label_efficiency.curves(...)``."""
-    from .experiment import LABELS
+                      ylabel: str = "test return", higher_is_better: bool = True,
+                      xlabel: str = "cumulative oracle labels (answers trained on)") -> Path:
+    """Test metric vs cumulative oracle labels (or queries: ``xlabel``), one panel per learner, one line per
+    method (mean over seeds, band: std over seeds). ``curves_by_learner``: learner -> ``label_efficiency.curves(...)``."""
+    from .experiment import method_label
 
     n = len(curves_by_learner)
     fig, axes = plt.subplots(1, n, figsize=(6.0 * n, 4.2), squeeze=False)
@@ -175,15 +176,15 @@ def plot_label_curves(curves_by_learner: dict, path, title: str, oracle: float |
               "dagger": ("C0", "-", "D"), "bc": ("C7", ":", "v")}
     for ax, (learner, curves) in zip(axes[0], curves_by_learner.items()):
         for m, (x, y, s) in curves.items():
-            c, ls, mk = styles.get(m, (None, "-", "."))
-            ax.plot(x, y, color=c, linestyle=ls, marker=mk, markersize=4, label=LABELS.get(m, m))
+            c, ls, mk = styles.get(m, (None, ":" if m.endswith("@0.05") else "-", "."))
+            ax.plot(x, y, color=c, linestyle=ls, marker=mk, markersize=4, label=method_label(m))
             lo = [a - b for a, b in zip(y, s)]
             hi = [a + b for a, b in zip(y, s)]
             ax.fill_between(x, lo, hi, color=c, alpha=0.15, linewidth=0)
         if oracle is not None:
             ax.axhline(oracle, color="k", linewidth=1, linestyle=":", label="oracle" if higher_is_better else "oracle (0)")
         ax.set_xscale("symlog", linthresh=100)
-        ax.set_xlabel("cumulative oracle labels (answers trained on)")
+        ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title}, {learner}")
         ax.grid(alpha=0.3)

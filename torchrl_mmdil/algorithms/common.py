@@ -6,7 +6,7 @@ import contextlib
 import copy
 import functools
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
@@ -17,10 +17,11 @@ from tqdm.auto import tqdm
 
 from .._checks import is_integer
 from ..intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OperatorStop, OracleError,
-                            _first, check_oracle_answer)
+                            OracleIntervention, _first, check_oracle_answer)
 from ..modules import as_module, callable_name
 
-__all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate"]
+__all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate", "context_switches",
+           "safety_events", "SUCCESS_KEYS"]
 
 
 @dataclass
@@ -38,11 +39,37 @@ class IterationRecord:
     rollout: TensorDictBase | None = field(default=None, repr=False)  # the collected batch (None when resumed)
     partial: bool = False  # an interrupted iteration whose labels were kept (train(keep_partial=True))
     num_partitions: int = field(default=0, repr=False)  # datasets stored after this iteration
+    # the oracle's burden beyond the counts above, and the training safety events (see ``burden()``)
+    context_switches: int = 0  # robot -> oracle hand-overs: taken-over steps whose previous step was not
+    alpha: float | None = None  # the query threshold in effect at the iteration's end (None: no threshold)
+    safety: dict = field(default_factory=dict)  # {info key: {"learner": n, "oracle": m}} events by who drove
+    cumulative_queries: int = 0
+    cumulative_interventions: int = 0
+    cumulative_context_switches: int = 0
 
     COUNTS = ("iteration", "queries", "labels", "interventions", "steps")
+    BURDEN = ("context_switches", "cumulative_queries", "cumulative_interventions", "cumulative_context_switches")
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in (*self.COUNTS, "cumulative_labels", "num_experts")}
+
+    def burden(self) -> dict:
+        """The oracle's burden and the training safety events: queries, take-over steps (interventions),
+        context switches and labels with their cumulative sums, the realised query rate, the threshold in
+        effect, and ``<key>_learner`` / ``<key>_oracle`` for every safety key (who was driving)."""
+        out = {"queries": self.queries, "interventions": self.interventions, "labels": self.labels,
+               **{k: getattr(self, k) for k in self.BURDEN}, "cumulative_labels": self.cumulative_labels,
+               "query_rate": self.queries / self.steps if self.steps else None, "alpha": self.alpha}
+        for key, by in self.safety.items():
+            out[f"{key}_learner"], out[f"{key}_oracle"] = by["learner"], by["oracle"]
+        return out
+
+    def follows(self, last: "IterationRecord") -> "IterationRecord":
+        """This record with its cumulative counts continued from ``last``'s."""
+        self.cumulative_queries = last.cumulative_queries + self.queries
+        self.cumulative_interventions = last.cumulative_interventions + self.interventions
+        self.cumulative_context_switches = last.cumulative_context_switches + self.context_switches
+        return self
 
 
 def _pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
@@ -171,6 +198,45 @@ def counts(batch: TensorDictBase) -> dict:
             "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.batch_size.numel()}
 
 
+def _step_done(batch: TensorDictBase) -> torch.Tensor:
+    """``[*B, T]``: the step ended its episode (False where the batch has no done flag)."""
+    done = batch.get(("next", "done"), None)
+    if done is None:
+        return torch.zeros(batch.batch_size, dtype=torch.bool)
+    return done.reshape(batch.batch_size).bool()
+
+
+def context_switches(batch: TensorDictBase) -> int:
+    """Robot -> oracle hand-overs in a collected batch ``[*B, T]`` (time last): taken-over steps whose
+    previous step in the same episode was not taken over (an episode's first step counts when taken over)."""
+    if INTERVENED not in batch.keys(True):
+        return 0
+    iv = batch.get(INTERVENED).bool()
+    if iv.ndim == 0 or iv.numel() == 0:
+        return int(iv.sum())
+    before = torch.zeros_like(iv)
+    before[..., 1:] = iv[..., :-1] & ~_step_done(batch)[..., :-1]  # the previous step, if it was this episode's
+    return int((iv & ~before).sum())
+
+
+def safety_events(batch: TensorDictBase, keys) -> dict:
+    """``{key: {"learner": n, "oracle": m}}``: the steps of ``batch`` whose ``("next", key)`` flag is set,
+    split by who was driving (the oracle where the step was taken over, or where no gate ran: an oracle
+    drive). A key the batch does not have counts 0."""
+    if not keys:
+        return {}
+    oracle = batch.get(INTERVENED).bool() if INTERVENED in batch.keys(True) else torch.ones(batch.batch_size, dtype=torch.bool)
+    out = {}
+    for key in keys:
+        flag = batch.get(("next", key), None)
+        if flag is None:
+            out[key] = {"learner": 0, "oracle": 0}
+            continue
+        flag = flag.reshape(batch.batch_size).bool()
+        out[key] = {"learner": int((flag & ~oracle).sum()), "oracle": int((flag & oracle).sum())}
+    return out
+
+
 class OracleDriver(DryRun, TensorDictModuleBase):
     """The oracle as the acting policy (demonstrations, BC), with a :meth:`dry_run` in which it writes the
     action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
@@ -215,29 +281,40 @@ def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int
 SEEDINGS = ("reset", "set_seed")
 
 
+#: info keys read as an episode's success flag (the first the rollout has), as gymnasium envs report it
+SUCCESS_KEYS = ("is_success", "success")
+
+
 @torch.no_grad()
 def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed: int | None = None,
              observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-             seeding: str = "reset") -> torch.Tensor:
+             seeding: str = "reset", details: bool = False, failure_keys: Sequence[str] = ()):
     """Undiscounted return of ``episodes`` episodes of at most ``max_steps`` steps -> ``[episodes]``.
 
     ``seeding="reset"`` (default): episode j starts from the env's own ``reset(seed=seed + j)`` (for a
     gymnasium env: the same initial states as ``gym.make(id).reset(seed=seed + j)``, so the numbers compare
     with another library's on the same seeds). ``seeding="set_seed"``: ``env.set_seed(seed + r * n)`` before
     rollout r of a batched env of n copies (one seeded reset stream; what a ``SerialEnv``/``ParallelEnv``
-    supports, and the protocol of the committed benchmark results). Rewards after an env's first ``done``
-    are not counted.
+    supports, and the protocol of the committed benchmark results). An episode ends at its first ``done``:
+    nothing after it is counted, and a rollout stops once every env of it is done.
+
+    ``details=True`` returns a dict of ``[episodes]`` tensors instead: ``"return"``, ``"length"`` (steps up to
+    and including the first done), ``"success"`` (the env's ``is_success`` / ``success`` flag at any step up
+    to the first done; NaN where the env reports none) and, for each of ``failure_keys`` (the env's boolean
+    keys, e.g. ``"collision"``), whether it was set in the episode.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes!r}")
     if seeding not in SEEDINGS:
         raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
+    if isinstance(failure_keys, str):
+        raise ValueError(f"failure_keys must be a sequence of key names, got {failure_keys!r}")
     policy = as_module(policy, observation_key, action_key)
     per = max(1, env.batch_size.numel())
     if seeding == "reset" and seed is not None and per > 1:
         raise ValueError("seeding='reset' runs one env's reset(seed=...) per episode; for a batched env "
                          f"(batch_size={tuple(env.batch_size)}) pass seeding='set_seed'")
-    returns = []
+    out = {"return": [], "length": [], "success": [], **{k: [] for k in failure_keys}}
     for r in range((int(episodes) + per - 1) // per):
         start = None
         if seed is not None and seeding == "set_seed":
@@ -247,15 +324,23 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
                 start = env.reset(seed=int(seed) + r)
             except TypeError as e:
                 raise ValueError(f"the env's reset does not take a seed ({e}); pass seeding='set_seed'") from e
-        td = env.rollout(int(max_steps), policy, break_when_any_done=False, auto_cast_to_device=True,
-                         auto_reset=start is None, tensordict=start)
+        td = env.rollout(int(max_steps), policy, break_when_any_done=False, break_when_all_done=True,
+                         auto_cast_to_device=True, auto_reset=start is None, tensordict=start)
         td = td.reshape(per, -1) if env.batch_size.numel() else td.reshape(1, -1)
         reward = td.get(("next", "reward")).reshape(per, -1)
         done = td.get(("next", "done")).reshape(per, -1)
         alive = torch.ones_like(done)
         alive[:, 1:] = ~(done.cumsum(-1)[:, :-1].bool())  # steps up to and including the first done
-        returns.append((reward * alive).sum(-1))
-    return torch.cat(returns)[: int(episodes)]
+        out["return"].append((reward * alive).sum(-1))
+        out["length"].append(alive.sum(-1))
+        key = next((("next", k) for k in SUCCESS_KEYS if ("next", k) in td.keys(True)), None)
+        out["success"].append(torch.full((per,), float("nan")) if key is None
+                              else (td.get(key).reshape(per, -1).bool() & alive).any(-1).float())
+        for k in failure_keys:
+            flag = td.get(("next", k), None)
+            out[k].append(torch.zeros(per, dtype=torch.bool) if flag is None else (flag.reshape(per, -1).bool() & alive).any(-1))
+    result = {k: torch.cat(v)[: int(episodes)] for k, v in out.items()}
+    return result if details else result["return"]
 
 
 class InteractiveLoop:
@@ -270,7 +355,7 @@ class InteractiveLoop:
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
+                 progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
         if isinstance(frames_per_iteration, bool) or int(frames_per_iteration) < 1:
             raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
         if oracle is None or not callable(oracle):
@@ -300,15 +385,47 @@ class InteractiveLoop:
         self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor: TensorDictModuleBase | None = None
+        if isinstance(safety_keys, str) or not all(isinstance(k, str) for k in safety_keys):
+            raise ValueError(f"safety_keys must be a sequence of info key names (e.g. ['collision']), got {safety_keys!r}")
+        #: the env's boolean info keys counted per iteration as training safety events (``("next", key)``)
+        self.safety_keys = tuple(safety_keys)
+        self.intervention = None  # the gate (subclasses that run one set it)
+        #: the states of the last iteration (D_0's first): a query_rate threshold is re-estimated on them
+        self._last_states: torch.Tensor | None = None
 
     def _gated_iteration(self, i: int, label_budget: int | None):
         """Run ``self.policy`` with ``self.intervention`` (and the monitor) after it for one iteration
         (env seed ``seed + i``) and absorb its labelled pairs; returns the batch and its counts."""
         self.intervention.label_budget = label_budget
+        self._refresh_threshold()
         chain = TensorDictSequential(self.policy, self.intervention, *([self.monitor] if self.monitor is not None else []))
         batch = self._collect(chain, self.intervention, self.frames_per_iteration, i, label_budget)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
+        self._last_states = batch.get(self.observation_key).reshape(-1, batch.get(self.observation_key).shape[-1]).clone()
         return batch, counts(batch)
+
+    def _threshold(self):
+        """The gate's tracked query threshold (None for a fixed alpha or no gate)."""
+        return getattr(self.intervention, "threshold", None)
+
+    def _refresh_threshold(self) -> None:
+        """query_rate: the threshold's window becomes the last iteration's states scored against the data now."""
+        threshold = self._threshold()
+        if threshold is None or self._last_states is None:
+            return
+        with torch.no_grad():
+            td = TensorDict({self.observation_key: self._last_states}, batch_size=self._last_states.shape[:1])
+            threshold.refresh(self.intervention.score(self.policy(td)))
+
+    def _replay_threshold(self, batch: TensorDictBase) -> None:
+        """After a batch from collector workers (each decided on a copy of the threshold): the driver's threshold
+        accounts for its steps in time order, all workers' rows of a step together."""
+        threshold = self._threshold()
+        if threshold is None:
+            return
+        scores, queried = batch.get(self.intervention.score_key), batch.get(QUERIED)
+        for t in range(scores.shape[-1]):
+            threshold.observe(scores[..., t], queried[..., t])
 
     def _collect(self, policy, sink_holder, frames: int, i: int, label_budget: int | None) -> TensorDictBase:
         """One iteration's batch, in this process or over ``workers`` processes (``collect_workers``).
@@ -339,6 +456,8 @@ class InteractiveLoop:
                 e.add_note("a worker process failed: its own traceback (e.g. an OracleError) is printed above "
                            "(with workers=RayWorkers(n) the worker's exception itself is raised here)")
                 raise
+        if LABELLED in batch.keys(True):  # a gate ran (not the oracle driving)
+            self._replay_threshold(batch)
         if label_budget is not None:
             batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
         if self.label_sink is not None:
@@ -371,6 +490,15 @@ class InteractiveLoop:
 
     def _num_experts(self) -> int:
         return 1
+
+    def _no_events(self) -> dict:
+        """The safety counts of a record without a batch (D_0 given or driven, an interrupted iteration's labels)."""
+        return {k: {"learner": 0, "oracle": 0} for k in self.safety_keys}
+
+    def _alpha(self) -> float | None:
+        """The gate's query threshold in effect now (None where no threshold gate runs: DAgger, BC)."""
+        gate = self.intervention
+        return gate.current_alpha() if isinstance(gate, OracleIntervention) else None
 
     def _snapshot(self) -> TensorDictModuleBase:
         return self.policy
@@ -425,17 +553,41 @@ class InteractiveLoop:
         """Add an iteration's labelled pairs to the data and update the policy."""
         raise NotImplementedError
 
+    def _gate_state(self) -> dict:
+        """The tracked threshold and the states it is re-estimated on (tensors, saved beside the generators)."""
+        threshold = self._threshold()
+        if threshold is None:
+            return {}
+        state = {f"threshold.{k}": v for k, v in threshold.state_dict().items()}
+        if self._last_states is not None:
+            state["threshold.last_states"] = self._last_states
+        return state
+
+    def _load_gate_state(self, rng: dict) -> None:
+        threshold = self._threshold()
+        if threshold is None:
+            return
+        missing = [k for k in ("level", "scores", "counts") if f"threshold.{k}" not in rng]
+        if missing:
+            raise ValueError(f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
+                             "loop with query_rate")
+        threshold.load_state_dict({k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")})
+        self._last_states = rng.get("threshold.last_states")
+
+    _META = ("partial", "num_partitions", "context_switches", "alpha", "safety", "cumulative_queries",
+             "cumulative_interventions", "cumulative_context_switches")
+
     def _commit(self, ckpt, records: list[IterationRecord]) -> None:
-        metas = [{**r.as_dict(), "partial": r.partial, "num_partitions": r.num_partitions} for r in records]
-        ckpt.commit(records[-1].iteration, self.buffer, metas, self._loop_state(), self._rng_state())
+        metas = [{**r.as_dict(), **{k: getattr(r, k) for k in self._META}} for r in records]
+        ckpt.commit(records[-1].iteration, self.buffer, metas, self._loop_state(), {**self._rng_state(), **self._gate_state()})
 
     def _resume(self, ckpt, keep_partial: bool) -> list[IterationRecord]:
         state, buffer, rng = ckpt.load()
         metas = state["records"]
         policies = self._restore(buffer, state["loop_state"], rng, metas)
+        self._load_gate_state(rng)
         records = [IterationRecord(**{k: m[k] for k in IterationRecord.COUNTS}, cumulative_labels=m["cumulative_labels"],
-                                   num_experts=m["num_experts"], policy=pol, partial=m["partial"],
-                                   num_partitions=m["num_partitions"])
+                                   num_experts=m["num_experts"], policy=pol, **{k: m[k] for k in self._META if k in m})
                    for m, pol in zip(metas, policies)]
         i = records[-1].iteration + 1
         pending = ckpt.pending(i, self.observation_key, self.action_key)
@@ -450,7 +602,8 @@ class InteractiveLoop:
         n = pairs.shape[0]
         return IterationRecord(iteration=i, queries=n, labels=n, interventions=n, steps=0,
                                cumulative_labels=last.cumulative_labels + n, num_experts=self._num_experts(),
-                               policy=self._snapshot(), partial=True, num_partitions=len(self.buffer))
+                               policy=self._snapshot(), partial=True, num_partitions=len(self.buffer),
+                               alpha=self._alpha(), safety=self._no_events()).follows(last)
 
     # ---------------------------------------------------------------- the loop
     def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
@@ -499,9 +652,11 @@ class InteractiveLoop:
             raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
         self._check_demonstrations(demonstrations)
         self.policy = self._start(demonstrations)
+        self._last_states = demonstrations.get(self.observation_key).reshape(-1, demonstrations.get(self.observation_key).shape[-1]).clone()
         records = [IterationRecord(iteration=0, queries=n0, labels=n0, interventions=n0, steps=n0,
                                    cumulative_labels=n0, num_experts=self._num_experts(), policy=self._snapshot(),
-                                   num_partitions=len(self.buffer))]
+                                   num_partitions=len(self.buffer), alpha=self._alpha(), cumulative_queries=n0,
+                                   cumulative_interventions=n0, safety=self._no_events())]
         if ckpt is not None:
             self._commit(ckpt, records)
         return self._run(records, int(iterations), label_budget, ckpt, on_iteration)
@@ -554,7 +709,9 @@ class InteractiveLoop:
             else:
                 record = IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
                                          num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch,
-                                         num_partitions=len(self.buffer))
+                                         num_partitions=len(self.buffer), context_switches=context_switches(batch),
+                                         alpha=self._alpha(), safety=safety_events(batch, self.safety_keys)
+                                         ).follows(records[-1])
             records.append(record)
             if ckpt is not None:
                 self._commit(ckpt, records)

@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
@@ -27,9 +27,9 @@ class _Aggregate(InteractiveLoop):
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
+                 progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers)
+                         workers=workers, safety_keys=safety_keys)
         self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
 
     def _start(self, demonstrations: TensorDictBase):
@@ -70,9 +70,9 @@ class DAgger(_Aggregate):
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int, beta_schedule="zero",
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
+                 progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers)
+                         workers=workers, safety_keys=safety_keys)
         self.intervention = DAggerMixture(oracle, BetaSchedule(beta_schedule), observation_key=observation_key,
                                           action_key=action_key, generator=torch.Generator().manual_seed(int(seed)))
         self.schedule = self.intervention.schedule
@@ -116,9 +116,10 @@ class HGDAgger(_Aggregate):
 
     def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
                  mistake: Callable | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *, workers: "int | RayWorkers" = 1) -> None:
+                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *, workers: "int | RayWorkers" = 1,
+                 safety_keys: Sequence[str] = ()) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers)
+                         workers=workers, safety_keys=safety_keys)
         self.intervention = OracleIntervention(oracle, alpha=0.0, gamma=gamma, norm=norm, mistake=mistake,
                                                observation_key=observation_key, action_key=action_key)
 

@@ -8,7 +8,7 @@ label-efficiency benchmark found best across all its tasks (``benchmarks/label_e
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
@@ -39,7 +39,8 @@ class MMDIL(InteractiveLoop):
         env: a torchrl env (or a callable making one); batched envs collect several trajectories at once.
         oracle: pi*, a TensorDictModule or a callable ``observation -> action``.
         learner: has ``fit(observations, actions) -> TensorDictModule`` (``DecisionTreeLearner``, ...).
-        alpha, gamma, norm: the query and mistake thresholds of ``OracleIntervention``.
+        alpha, gamma, norm: the query and mistake thresholds of ``OracleIntervention``; ``alpha=None`` with
+            ``query_rate=r``: the query threshold is tracked online so that a fraction r of the steps is queried.
         frames_per_iteration: environment steps per iteration (the paper: one trajectory of length T).
         variant: ``"default"`` or ``"paper"`` (Algorithm 1 exactly); presets of the four options below
             (``MMDIL.VARIANTS``); an option passed explicitly overrides the preset.
@@ -53,6 +54,9 @@ class MMDIL(InteractiveLoop):
         labels: ``"intervened"`` (the take-over pairs, the paper) or ``"queried"`` (every oracle answer).
         index: the ``MMDIndex`` to fill (bandwidth, method); default ``MMDIndex()`` (median heuristic).
         seed: env seeds are ``seed + iteration``.
+        query_rate: the target query rate, instead of ``alpha`` (see ``torchrl_mmdil.threshold``).
+        safety_keys: the env's boolean info keys (``("next", key)`` in the batch, e.g. ``["collision"]``) counted
+            per iteration in the records, by who was driving (``IterationRecord.burden()``).
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -67,14 +71,15 @@ class MMDIL(InteractiveLoop):
     name = "MMD-IL"
     VARIANTS = VARIANTS
 
-    def __init__(self, env, oracle: Callable, learner, alpha: float, gamma: float, frames_per_iteration: int,
+    def __init__(self, env, oracle: Callable, learner, alpha: float | None, gamma: float, frames_per_iteration: int,
                  norm: float = 1, index: MMDIndex | None = None, observation_key: NestedKey = "observation",
                  action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
                  variant: str = "default", routing: str | None = None, temperature: float = 0.05,
                  min_expert_size: int | None = None, expert_data: str | None = None, labels: str | None = None,
-                 mistake: Callable | None = None, workers: "int | RayWorkers" = 1) -> None:
+                 mistake: Callable | None = None, workers: "int | RayWorkers" = 1, query_rate: float | None = None,
+                 safety_keys: Sequence[str] = ()) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers)
+                         workers=workers, safety_keys=safety_keys)
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
         opts = dict(VARIANTS[variant])
@@ -96,7 +101,7 @@ class MMDIL(InteractiveLoop):
         self.min_expert_size, self.expert_data = n_min, opts["expert_data"]
         self.intervention = OracleIntervention(oracle, alpha=alpha, gamma=gamma, norm=norm, mistake=mistake,
                                                labels=opts["labels"], observation_key=observation_key,
-                                               action_key=action_key)
+                                               action_key=action_key, query_rate=query_rate)
         self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
         self.name = f"MMD-IL ({variant})"
 
@@ -150,7 +155,8 @@ class MMDIL(InteractiveLoop):
     # checkpoints: experts are refit from the stored partitions (deterministic learners), never unpickled
     def _fingerprint(self) -> dict:
         g = self.intervention
-        return {**super()._fingerprint(), "alpha": g.alpha, "gamma": g.gamma, "norm": g.norm,
+        return {**super()._fingerprint(), "alpha": g.alpha, **({"query_rate": g.query_rate} if g.query_rate else {}),
+                "gamma": g.gamma, "norm": g.norm,
                 "mistake": g.mistake_name,
                 "variant": self.variant, **self.options, "temperature": self.temperature,
                 "index": self.buffer.index.state_dict()["config"]}

@@ -1,0 +1,93 @@
+"""Robot-gated DAgger: a novelty gate decides when to ask the oracle, ONE learner is refit on all labels.
+
+The fair peer of MMD-IL. With ``novelty="mmd"`` it asks exactly where MMD-IL would (the familiarity
+``min_k MMD(s, D_k)`` against every iteration's data) but trains a single policy on every label, so comparing
+the two measures what the mixture adds apart from the gate. With ``"ensemble"`` (bootstrap-ensemble
+disagreement: EnsembleDAgger, ThriftyDAgger's novelty half) or ``"knn"`` (distance to the k-th nearest labelled
+state) it measures whether the MMD test is a good novelty test. HG-DAgger is the human-gated reference: it
+watches every step.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+from tensordict import NestedKey, TensorDictBase
+
+from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
+from .dagger import _Aggregate
+
+__all__ = ["RobotGatedDAgger"]
+
+
+class RobotGatedDAgger(_Aggregate):
+    """Ask where the state is novel, take over where the learner errs, refit one learner on all labels.
+
+    Args:
+        env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress, workers,
+            safety_keys: as for ``MMDIL``.
+        gamma, norm, mistake, labels: the take-over and label rules, as for ``OracleIntervention``.
+        alpha / query_rate: the query threshold on the novelty score: fixed, or tracked for a target rate
+            (give one).
+        novelty: ``"mmd"``, ``"ensemble"``, ``"knn"`` or an object with ``fit(observations, actions)`` and
+            ``score(states) -> [N]`` (``torchrl_mmdil.novelty``).
+        calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
+
+    Example:
+        >>> from torchrl.envs import GymEnv  # doctest: +SKIP
+        >>> import mmdil_envs  # doctest: +SKIP
+        >>> algo = RobotGatedDAgger(GymEnv("mmdil/CarPedal-v0"), mmdil_envs.car_oracle, DecisionTreeLearner(5),
+        ...                         gamma=0.1, frames_per_iteration=100, novelty="knn", query_rate=0.2)  # doctest: +SKIP
+        >>> records = algo.train(10)  # doctest: +SKIP
+    """
+
+    name = "robot-gated DAgger"
+
+    def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
+                 mistake: Callable | None = None, observation_key: NestedKey = "observation",
+                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
+                 novelty="mmd", alpha: float | None = None, query_rate: float | None = None,
+                 calibration: str = "online", labels: str = "intervened", workers=1,
+                 safety_keys: Sequence[str] = ()) -> None:
+        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
+                         workers=workers, safety_keys=safety_keys)
+        if isinstance(novelty, str):
+            if novelty not in NOVELTIES:
+                raise ValueError(f"novelty must be one of {tuple(NOVELTIES)} or a novelty object, got {novelty!r}")
+            novelty = {"mmd": lambda: MMDNovelty(self.buffer.index),
+                       "ensemble": lambda: EnsembleNovelty(self.learner, seed=self.seed),
+                       "knn": lambda: KNNNovelty(seed=self.seed)}[novelty]()
+        self.intervention = NoveltyGate(oracle, novelty, alpha=alpha, gamma=gamma, norm=norm, mistake=mistake,
+                                        labels=labels, observation_key=observation_key, action_key=action_key,
+                                        query_rate=query_rate, calibration=calibration)
+        self.name = f"robot-gated DAgger ({type(novelty).__name__})"
+
+    def _refit_novelty(self) -> None:
+        data = self.buffer.all()
+        self.intervention.fit(data[self.observation_key], data[self.action_key])
+
+    def _start(self, demonstrations: TensorDictBase):
+        policy = super()._start(demonstrations)
+        self._refit_novelty()
+        return policy
+
+    def _absorb(self, new: TensorDictBase) -> None:
+        super()._absorb(new)
+        if new.shape[0]:
+            self._refit_novelty()
+
+    def _restore(self, buffer, loop_state, rng, records):
+        policies = super()._restore(buffer, loop_state, rng, records)
+        if isinstance(self.intervention.novelty, MMDNovelty):
+            self.intervention.novelty.index = buffer.index  # the restored buffer's index
+        self._refit_novelty()
+        return policies
+
+    def _iterate(self, i: int, label_budget: int | None):
+        return self._gated_iteration(i, label_budget)
+
+    def _fingerprint(self) -> dict:
+        g = self.intervention
+        return {**super()._fingerprint(), "alpha": g.alpha, "query_rate": g.query_rate, "gamma": g.gamma,
+                "norm": g.norm, "mistake": g.mistake_name, "labels": g.labels, "novelty": repr(g.novelty),
+                "calibration": g.calibration}

@@ -1,0 +1,233 @@
+"""Robot-gated peers of MMD-IL's gate: other novelty scores, in the same gate API.
+
+A robot-gated gate asks the oracle where a state looks unlike the data; MMD-IL's test is the familiarity
+``min_k MMD(s, D_k)``. The peers here score novelty their own way, write the score under
+``("mmdil", "novelty")`` and then apply the same threshold (a fixed ``alpha`` or ``query_rate=r``), the same
+take-over rule (``gamma`` or ``mistake=``) and the same label rule as :class:`OracleIntervention`:
+
+- :class:`MMDNovelty`: MMD-IL's own familiarity, for a loop without the mixture (one learner on all labels).
+- :class:`EnsembleNovelty`: the disagreement of an ensemble of learners fit on bootstrap resamples of the
+  data (EnsembleDAgger, Menda et al. 2019; the novelty half of ThriftyDAgger, Hoque et al. 2021): the
+  variance of their actions, averaged over the action's dimensions.
+- :class:`KNNNovelty`: the distance from the state to its k-th nearest labelled state (standardised by the
+  data's mean and std); :meth:`KNNNovelty.conformal_threshold` gives the split-conformal (1 - r) quantile of
+  held-out distances, a threshold calibrated on the data instead of tracked online.
+
+Each has ``fit(observations, actions)`` (the loop calls it whenever the data grow) and ``score(states [N, d])
+-> [N]``. :class:`NoveltyGate` puts one in front of the gate's rule.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Callable
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+
+from ._checks import is_integer, is_real
+from .intervention import OracleIntervention
+from .mmd import MMDIndex
+from .modules import tensor_function
+
+__all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
+
+NOVELTY = ("mmdil", "novelty")
+
+
+def _states(x) -> torch.Tensor:
+    x = torch.as_tensor(x)
+    return x.reshape(-1, x.shape[-1]).float()
+
+
+class MMDNovelty:
+    """``min_k MMD(s, D_k)`` over the partitions of ``index`` (kept up to date by its buffer): MMD-IL's
+    familiarity without the mixture."""
+
+    def __init__(self, index: MMDIndex) -> None:
+        if not isinstance(index, MMDIndex):
+            raise ValueError(f"index must be an MMDIndex, got {index!r}")
+        self.index = index
+
+    def fit(self, observations, actions) -> None:  # the buffer fills the index
+        return None
+
+    def score(self, states: torch.Tensor) -> torch.Tensor:
+        x = _states(states)
+        if self.index.num_partitions == 0:
+            return torch.full(x.shape[:1], float("nan"))
+        return self.index.index(x).min(-1).values
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class EnsembleNovelty:
+    """The variance of ``members`` learners' actions, each learner fit on a bootstrap resample of the data.
+
+    Args:
+        learner: has ``fit(observations, actions) -> module`` (each member is fit with a copy of it).
+        members: the ensemble's size (>= 2).
+        seed: seeds the bootstrap resamples: a fit on n pairs draws them from ``seed + n`` (the same data and
+            seed give the same members, in a resumed run too).
+    """
+
+    def __init__(self, learner, members: int = 5, seed: int = 0) -> None:
+        if not hasattr(learner, "fit"):
+            raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
+        if not (is_integer(members) and members >= 2):
+            raise ValueError(f"members must be an int >= 2, got {members!r}")
+        if not is_integer(seed):
+            raise ValueError(f"seed must be an int, got {seed!r}")
+        self.learner, self.members, self.seed = learner, int(members), int(seed)
+        self.modules: list[Callable] = []
+
+    def fit(self, observations, actions) -> None:
+        obs, act = _states(observations), torch.as_tensor(actions).reshape(-1, torch.as_tensor(actions).shape[-1]).float()
+        n = obs.shape[0]
+        gen = torch.Generator().manual_seed(self.seed + n)
+        self.modules = []
+        for _ in range(self.members):
+            rows = torch.randint(n, (n,), generator=gen)
+            member = copy.deepcopy(self.learner).fit(obs[rows], act[rows])
+            key = getattr(self.learner, "observation_key", "observation"), getattr(self.learner, "action_key", "action")
+            self.modules.append(tensor_function(member, *key))
+
+    def score(self, states: torch.Tensor) -> torch.Tensor:
+        x = _states(states)
+        if not self.modules:
+            return torch.full(x.shape[:1], float("nan"))
+        with torch.no_grad():
+            actions = torch.stack([torch.as_tensor(m(x)).reshape(x.shape[0], -1).float() for m in self.modules])
+        return actions.var(0, correction=0).mean(-1)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(members={self.members}, learner={type(self.learner).__name__})"
+
+
+class KNNNovelty:
+    """The Euclidean distance from a state to its ``k``-th nearest labelled state, in units of the data's
+    per-feature std (features of zero spread are left unscaled).
+
+    Args:
+        k: which neighbour (1 = the nearest).
+        calibration_fraction: the share of the data held out by :meth:`conformal_threshold`.
+        seed: seeds that split.
+    """
+
+    def __init__(self, k: int = 5, calibration_fraction: float = 0.2, seed: int = 0) -> None:
+        if not (is_integer(k) and k >= 1):
+            raise ValueError(f"k must be an int >= 1, got {k!r}")
+        if not (is_real(calibration_fraction) and 0 < calibration_fraction < 1):
+            raise ValueError(f"calibration_fraction must be in (0, 1), got {calibration_fraction!r}")
+        self.k, self.calibration_fraction, self.seed = int(k), float(calibration_fraction), int(seed)
+        self.data = torch.zeros(0, 0)
+        self.mean = self.std = None
+
+    def fit(self, observations, actions=None) -> None:
+        x = _states(observations).double()
+        self.mean = x.mean(0)
+        std = x.std(0, correction=0)
+        self.std = torch.where(std > 0, std, torch.ones_like(std))
+        self.data = (x - self.mean) / self.std
+
+    def _kth(self, q: torch.Tensor, data: torch.Tensor) -> torch.Tensor:
+        k = min(self.k, data.shape[0])
+        d = torch.cdist(q, data)  # [N, n], float64
+        return d.topk(k, dim=-1, largest=False).values[:, -1]
+
+    def score(self, states: torch.Tensor) -> torch.Tensor:
+        x = _states(states)
+        if self.data.shape[0] == 0:
+            return torch.full(x.shape[:1], float("nan"))
+        return self._kth((x.double() - self.mean) / self.std, self.data).float()
+
+    def conformal_threshold(self, rate: float) -> float:
+        """Split conformal: hold out ``calibration_fraction`` of the data, score it against the rest, and return
+        the ``ceil((m + 1)(1 - rate))``-th smallest of its ``m`` distances (``inf`` when m is too small):
+        a new state drawn like the data exceeds it with probability at most ``rate``."""
+        n = self.data.shape[0]
+        m = int(math.floor(self.calibration_fraction * n))
+        if m < 1 or n - m < 1:
+            return math.inf
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(self.seed))
+        held, rest = self.data[perm[:m]], self.data[perm[m:]]
+        dist = self._kth(held, rest).sort().values
+        j = math.ceil((m + 1) * (1 - rate))
+        return math.inf if j > m else float(dist[j - 1])
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(k={self.k})"
+
+
+NOVELTIES = {"mmd": MMDNovelty, "ensemble": EnsembleNovelty, "knn": KNNNovelty}
+
+
+class NoveltyGate(OracleIntervention):
+    """A robot-gated gate with its own novelty score: writes ``novelty.score(observation)`` under
+    ``("mmdil", "novelty")`` and then decides as :class:`OracleIntervention` with that score (a fixed
+    ``alpha`` or ``query_rate``; the same ``gamma`` / ``mistake`` take-over rule and label rule).
+
+    ``calibration="online"`` (default) tracks the threshold for ``query_rate`` from the scores seen
+    (:class:`~torchrl_mmdil.threshold.QueryRateThreshold`); ``"conformal"`` uses the novelty's own
+    ``conformal_threshold(query_rate)`` (:class:`KNNNovelty`), re-computed at every :meth:`fit`.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> novelty = KNNNovelty(k=1); novelty.fit(torch.zeros(4, 2))
+        >>> gate = NoveltyGate(lambda obs: torch.ones(obs.shape[0], 1), novelty, alpha=0.5, gamma=0.1)
+        >>> td = gate(TensorDict(observation=torch.tensor([[0.0, 0.0], [3.0, 0.0]]), action=torch.zeros(2, 1),
+        ...                      batch_size=[2]))
+        >>> td["mmdil", "novelty"].tolist(), td["mmdil", "queried"].tolist(), td["action"].squeeze(-1).tolist()
+        ([0.0, 3.0], [False, True], [0.0, 1.0])
+    """
+
+    def __init__(self, oracle: Callable, novelty, alpha: float | None = None, gamma: float = 0.0, norm: float = 1,
+                 observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None, *,
+                 query_rate: float | None = None, calibration: str = "online", window: int = 2000,
+                 step_size: float = 0.05) -> None:
+        if not (hasattr(novelty, "score") and hasattr(novelty, "fit")):
+            raise ValueError(f"novelty must have fit(observations, actions) and score(states) methods, got {novelty!r}")
+        if calibration not in ("online", "conformal"):
+            raise ValueError(f"calibration must be 'online' or 'conformal', got {calibration!r}")
+        if calibration == "conformal" and (query_rate is None or not hasattr(novelty, "conformal_threshold")):
+            raise ValueError("calibration='conformal' needs query_rate and a novelty with conformal_threshold "
+                             f"(KNNNovelty), got query_rate={query_rate!r}, novelty={novelty!r}")
+        if alpha is None and query_rate is None:
+            raise ValueError("a NoveltyGate needs alpha (a fixed threshold on its novelty) or query_rate")
+        super().__init__(oracle, alpha=alpha, gamma=gamma, norm=norm, observation_key=observation_key,
+                         action_key=action_key, mistake=mistake, labels=labels, label_budget=label_budget,
+                         query_rate=query_rate, score_key=NOVELTY, window=window, step_size=step_size)
+        self.in_keys = [k for k in self.in_keys if k != NOVELTY]  # it computes its score itself
+        self.out_keys = [*self.out_keys, NOVELTY]
+        self.novelty, self.calibration = novelty, calibration
+        self.conformal_alpha = math.inf  # calibration="conformal": the threshold of the last fit
+
+    def fit(self, observations, actions) -> None:
+        """Refit the novelty on the data so far (and, for ``calibration="conformal"``, its threshold)."""
+        self.novelty.fit(observations, actions)
+        if self.calibration == "conformal":
+            self.conformal_alpha = self.novelty.conformal_threshold(self.query_rate)
+
+    def current_alpha(self) -> float:
+        return self.conformal_alpha if self.calibration == "conformal" else super().current_alpha()
+
+    def score(self, tensordict: TensorDictBase) -> torch.Tensor:
+        obs = tensordict.get(self.observation_key)
+        return self.novelty.score(obs).to(obs.device).reshape(obs.shape[:-1])
+
+    def _queried(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        score = td.get(NOVELTY)
+        if self.calibration == "conformal":
+            return ~(score <= self.conformal_alpha)
+        return super()._queried(td, batch, device)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(NOVELTY, self.score(tensordict))
+        return super().forward(tensordict)
+
+    def _threshold_repr(self) -> str:
+        return f"{self.novelty!r}, {super()._threshold_repr()}" + (", conformal" if self.calibration == "conformal" else "")
