@@ -3,11 +3,14 @@
     python recipes/mmdil.py env=car_pedal                       # MMD-IL (default variant)
     python recipes/mmdil.py method=dagger env=wheelchair_static # DAgger; also mmdil_paper, hgdagger, bc
     python recipes/mmdil.py oracle=human demonstrations=demo    # a person as the oracle (recipes/teleop.py)
+    python recipes/mmdil.py query_rate=0.1                      # ask the oracle at 1 step in 10, not at alpha
+    python recipes/mmdil.py method=gated_knn query_rate=0.1     # a robot-gated peer: one learner, k-NN novelty
 
 Hydra overrides on the command line; config groups in recipes/config (env, learner).
 """
 
 import functools
+import math
 from pathlib import Path
 
 import hydra
@@ -45,10 +48,12 @@ def main(cfg: DictConfig) -> None:
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
     train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
-    spec = MethodSpec(cfg.method, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
+    method = cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"  # a target query rate, not alpha
+    spec = MethodSpec(method, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
                       index_kwargs=OmegaConf.to_container(cfg.index, resolve=True))
+    safety_keys = [k for k in cfg.env.get("info_keys", []) if k != "success"]  # counted per iteration, by who drove
     algo = make_algorithm(spec, train_env, oracle, learner, cfg.frames_per_iteration, seed=cfg.seed, progress=True,
-                          workers=workers)
+                          workers=workers, safety_keys=safety_keys)
     if cfg.oracle == "human":
         algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
 
@@ -63,7 +68,13 @@ def main(cfg: DictConfig) -> None:
                         max_steps=cfg.env.get("max_steps") or cfg.frames_per_iteration)
     rows = score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=cfg.seed,
                          logger=logger, progress=True)
-    rows = [{**r, "env": cfg.env.id} for r in rows]  # a sweep's runs told apart (benchmarks/aggregate_sweep.py)
+    # the oracle's burden (queries, take-overs, context switches, the alpha in effect, safety events) beside them
+    rows = [{**r, **rec.burden(), "env": cfg.env.id} for r, rec in zip(rows, records)]  # env: a sweep's runs told apart
+    if logger is not None:
+        for rec in records[1:]:
+            for k, v in rec.burden().items():
+                if isinstance(v, (int, float)) and math.isfinite(v) and k not in ("queries", "labels", "interventions"):
+                    logger.log_scalar(f"burden/{k}", float(v), step=int(rec.iteration))
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))
 

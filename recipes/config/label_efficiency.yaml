@@ -22,7 +22,10 @@ tasks:
     test_kwargs: {layout_seed: 0}
 
 task_names: [car, car_train_noise, pendulum, mountain_car, lunar_lander, wheelchair_static, wheelchair_pedestrian]
-methods: [mmdil_paper, mmdil, hgdagger, dagger, bc]
+# and the robot-gated methods at target query rates, "<method>@<r>": MMD-IL (default) and one learner on all labels
+# behind the MMD, bootstrap-ensemble or k-NN novelty gate
+methods: [mmdil_paper, mmdil, hgdagger, dagger, bc, "mmdil@0.05", "mmdil@0.2", "gated_mmd@0.05", "gated_mmd@0.2",
+          "gated_ensemble@0.05", "gated_ensemble@0.2", "gated_knn@0.05", "gated_knn@0.2"]
 learner_names: [tree, mlp]
 seeds: 3
 seed: 0

@@ -5,7 +5,7 @@ defaults:
   - collector: single      # single | multisync (collector.workers processes) | ray (Ray workers)
   - _self_
 
-method: mmdil            # mmdil | mmdil_paper (Algorithm 1 exactly) | hgdagger | dagger | bc
+method: mmdil            # mmdil | mmdil_paper (Algorithm 1 exactly) | hgdagger | dagger | bc | gated_mmd | gated_ensemble | gated_knn
 name: ${method}          # the CSV's and logger's name
 oracle: scripted         # scripted (the env's) | human (recipes/teleop.py's window; the [human] extra)
 demonstrations: null     # D*: a directory written by recipes/teleop.py; null: the oracle drives it
@@ -14,6 +14,7 @@ frames_per_iteration: ${env.frames_per_iteration}   # environment steps per iter
 
 # gate (MMD-IL, HG-DAgger) and DAgger's mixture
 alpha: ${env.alpha}
+query_rate: null         # a target fraction of queried steps instead of alpha (MMD-IL and the gated_* peers)
 gamma: ${env.gamma}
 norm: 1
 beta_schedule: zero      # DAgger: zero (beta_i = 0 for i >= 1) | a float p (beta_i = p**i)
