@@ -9,6 +9,12 @@ Layout of a checkpoint directory::
       rng.pt                    generator states (tensors only)
       manifest.json             sha256 and size of state.json and rng.pt
     pending/iteration_0004/     labels of the iteration in progress, one small tensor file per oracle answer
+                                (pending/iteration_0000/: the demonstration D_0 as the oracle drives it)
+    LOCK                        held (``flock``) by the process training into the directory; it holds its pid
+
+Every file read is a regular file inside the directory, checked against a manifest (size first, then sha256)
+or, for ``LATEST`` and the pending chunks, against the shape it must have; anything malformed raises one
+``ValueError`` naming the file.
 
 Experts are not stored: learners are deterministic given their seed, so resuming refits every expert from
 the stored partitions, which gives the same experts without ever reading a model file.
@@ -16,7 +22,11 @@ the stored partitions, which gives the same experts without ever reading a model
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import io
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import Callable
@@ -24,7 +34,8 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDict
 
-from .partition import PartitionedReplayBuffer, _atomic_save, _atomic_write, verify_manifest
+from .partition import (PartitionedReplayBuffer, _atomic_save, _atomic_write, _load_tensors, read_regular, read_verified,
+                        verify_manifest)
 
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
@@ -38,10 +49,39 @@ class Checkpoint:
     def __init__(self, path: str | Path, fingerprint: dict) -> None:
         self.path = Path(path)
         self.fingerprint = json.loads(json.dumps(fingerprint))  # normalised as it will be read back
+        self._lock_fd: int | None = None
+
+    # ------------------------------------------------------------------ one writer at a time
+    def lock(self) -> None:
+        """Create the directory (so an unwritable place fails before any oracle is asked) and take its
+        exclusive lock; another live process holding it -> ``ValueError`` with its pid. The lock is the
+        kernel's (``flock``): it goes with the process, so a killed run leaves no stale lock behind."""
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path / "LOCK", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as e:
+            raise ValueError(f"checkpoint_dir={str(self.path)!r} cannot be created or written: {e}") from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise ValueError(f"checkpoint_dir={str(self.path)!r} is in use by another run (pid {holder}); "
+                             "wait for it to end or use another checkpoint_dir") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._lock_fd = fd
+
+    def unlock(self) -> None:
+        if self._lock_fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._lock_fd, 0)
+            os.close(self._lock_fd)  # closing releases the flock
+            self._lock_fd = None
 
     # ------------------------------------------------------------------ committed state
     def exists(self) -> bool:
-        return (self.path / "LATEST").exists()
+        return (self.path / "LATEST").exists() or (self.path / "LATEST").is_symlink()
 
     def commit(self, iteration: int, buffer: PartitionedReplayBuffer, records: list[dict], loop_state: dict,
                rng: dict[str, torch.Tensor]) -> Path:
@@ -49,6 +89,8 @@ class Checkpoint:
         self.path.mkdir(parents=True, exist_ok=True)
         name = f"iteration_{iteration:04d}"
         d = self.path / name
+        if d.is_symlink():
+            raise ValueError(f"{d} is a symlink: a checkpoint writes its own directories (remove it)")
         if d.exists():
             shutil.rmtree(d)
         tmp = self.path / f".{name}.tmp"
@@ -66,18 +108,26 @@ class Checkpoint:
         _atomic_write(name.encode(), self.path / "LATEST")
         for old in self.path.glob("iteration_*"):
             if old.name != name:
-                shutil.rmtree(old)
+                if old.is_symlink():
+                    old.unlink()
+                else:
+                    shutil.rmtree(old)
         shutil.rmtree(self.pending_dir(iteration), ignore_errors=True)
         return d
 
     def load(self, device=None) -> tuple[dict, PartitionedReplayBuffer, dict]:
         """``(state, buffer, rng)`` of the last commit, every file verified; the fingerprint must match."""
-        name = (self.path / "LATEST").read_text().strip()
+        name = read_regular(self.path / "LATEST", 64).decode(errors="replace").strip()
         d = self.path / name
-        if not name.startswith("iteration_") or "/" in name or not d.is_dir():
+        if not name.startswith("iteration_") or "/" in name or d.is_symlink() or not d.is_dir():
             raise ValueError(f"{self.path / 'LATEST'} names {name!r}, which is not a committed iteration here")
-        verify_manifest(d)
-        state = json.loads((d / "state.json").read_text())
+        manifest = verify_manifest(d)
+        try:
+            state = json.loads(read_verified(d, "state.json", manifest).decode())
+            if not isinstance(state, dict) or not isinstance(state.get("fingerprint"), dict) or not isinstance(state.get("records"), list):
+                raise ValueError("no fingerprint and records")
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
+            raise ValueError(f"{d / 'state.json'} is malformed: {e}") from e
         if state.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{d}: checkpoint format {state.get('format_version')!r}, this version reads {FORMAT_VERSION}")
         saved = state["fingerprint"]
@@ -87,19 +137,23 @@ class Checkpoint:
             lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diff.items())
             raise ValueError(f"{self.path} was written by a loop with other arguments ({lines}); "
                              "use a new checkpoint_dir or the same arguments")
-        rng = torch.load(d / "rng.pt", weights_only=True)
+        rng = _load_tensors(d, "rng.pt", manifest, None)
+        if not (isinstance(rng, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in rng.items())):
+            raise ValueError(f"{d / 'rng.pt'} is not a dict of generator states")
         return state, PartitionedReplayBuffer.loads(d / "data", device=device), rng
 
     # ------------------------------------------------------------------ labels in flight
     def pending_dir(self, iteration: int) -> Path:
         return self.path / "pending" / f"iteration_{iteration:04d}"
 
-    def pending_writer(self, iteration: int, observation_key: NestedKey, action_key: NestedKey) -> Callable:
-        """A sink ``(observations [n, d], actions [n, k]) -> None`` that writes each answer to disk at once."""
+    def pending_writer(self, iteration: int, observation_key: NestedKey, action_key: NestedKey, keep: bool = False) -> Callable:
+        """A sink ``(observations [n, d], actions [n, k]) -> None`` that writes each answer to disk at once
+        (``keep``: after the chunks already there, which are kept)."""
         d = self.pending_dir(iteration)
-        shutil.rmtree(d, ignore_errors=True)
-        d.mkdir(parents=True)
-        count = [0]
+        if not keep:
+            shutil.rmtree(d, ignore_errors=True)
+        d.mkdir(parents=True, exist_ok=True)
+        count = [len(list(d.glob("*.pt")))]
 
         def sink(observations: torch.Tensor, actions: torch.Tensor) -> None:
             _atomic_save({"observation": observations.detach().cpu().clone(), "action": actions.detach().cpu().clone()},
@@ -111,13 +165,22 @@ class Checkpoint:
     def pending(self, iteration: int, observation_key: NestedKey, action_key: NestedKey) -> TensorDict | None:
         """The labels written for ``iteration`` before it was interrupted (None if there are none)."""
         d = self.pending_dir(iteration)
-        chunks = sorted(d.glob("*.pt")) if d.is_dir() else []
+        chunks = sorted(d.glob("*.pt")) if d.is_dir() and not d.is_symlink() else []
         if not chunks:
             return None
         obs, act = [], []
         for f in chunks:
-            raw = torch.load(f, weights_only=True)
-            obs.append(raw["observation"].reshape(-1, raw["observation"].shape[-1]))
-            act.append(raw["action"].reshape(-1, raw["action"].shape[-1]))
+            try:
+                raw = torch.load(io.BytesIO(read_regular(f, 1 << 28)), weights_only=True)
+                if not (isinstance(raw, dict) and set(raw) == {"observation", "action"}):
+                    raise ValueError("not {observation, action}")
+                o, a = raw["observation"], raw["action"]
+                o, a = o.reshape(-1, o.shape[-1]), a.reshape(-1, a.shape[-1])
+                if o.shape[0] != a.shape[0] or (obs and (o.shape[1:], a.shape[1:]) != (obs[0].shape[1:], act[0].shape[1:])):
+                    raise ValueError(f"observations {tuple(o.shape)} and actions {tuple(a.shape)} do not pair with the other chunks'")
+            except Exception as e:  # a damaged chunk: torch's reader raises many kinds
+                raise ValueError(f"{f} (a pending label chunk) cannot be read: {type(e).__name__}: {e}") from e
+            obs.append(o)
+            act.append(a)
         obs, act = torch.cat(obs), torch.cat(act)
         return TensorDict({observation_key: obs, action_key: act}, batch_size=[obs.shape[0]])

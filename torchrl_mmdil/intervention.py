@@ -168,10 +168,10 @@ class OracleGate(DryRun, Transform):
                 self._oracle_fn = tensor_function(self.oracle, self.observation_key, self.action_key)
                 self._oracle_fn_of = self.oracle
             obs = obs.reshape(-1, obs.shape[-1])
-            a_star = self._oracle_fn(obs if every else obs[rows])
+            a_star = self._oracle_fn(obs.clone() if every else obs[rows])  # a copy: the batch's states are not the oracle's to change
         else:
             sub = tensordict.reshape(-1)
-            sub = (sub if every else sub[rows]).exclude(self.action_key, "mmdil")
+            sub = (sub.clone() if every else sub[rows]).exclude(self.action_key, "mmdil")  # a copy, as above
             proposal = learner.reshape(-1, width)
             sub.set(LEARNER_ACTION, proposal if every else proposal[rows])  # the proposal, to show or use
             a_star = self.oracle(sub).get(self.action_key)
@@ -497,10 +497,12 @@ def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> tor
                           f"{tuple(shape)} (one row per queried state, no broadcasting)")
     if answer.dtype == torch.bool or answer.is_complex():
         raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
+    answer = answer.to(dtype)  # then checked: a float64 1e39 is inf in float32
     if answer.is_floating_point() and not _all_finite(answer):
         bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
-        raise OracleError(f"oracle {name} returned non-finite actions (NaN or inf), rows {bad}")
-    return answer.to(dtype)
+        raise OracleError(f"oracle {name} returned actions that are not finite as {dtype} (NaN, inf or out of "
+                          f"range), rows {bad}")
+    return answer
 
 
 def _all_finite(x: torch.Tensor) -> bool:

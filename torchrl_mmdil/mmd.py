@@ -16,11 +16,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ._checks import is_integer, is_real
+from ._checks import check_int, is_integer, is_real
 
 __all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic"]
 
 _METHODS = ("exact", "nystrom", "rff")
+#: the usable bandwidths (the units of the scaled states): outside, the float32 rows x / sigma overflow or every kernel is 1
+MIN_BANDWIDTH, MAX_BANDWIDTH = 1e-12, 1e12
 # A kernel block holds at most this many entries (16 MiB float32, 32 MiB for its float64 prefix sum): memory stays bounded for any m and B.
 _BLOCK_ELEMS = 1 << 22
 _MEDIAN_MAX_PAIRS = 20_000
@@ -137,8 +139,9 @@ class MMDIndex:
         self_term_max_rows: int | None = None,
         self_term_pairs: int = 1_000_000,
     ) -> None:
-        if bandwidth is not None and not (is_real(bandwidth) and math.isfinite(bandwidth) and bandwidth > 0):
-            raise ValueError(f"bandwidth must be a positive finite number or None, got {bandwidth!r}")
+        if bandwidth is not None and not (is_real(bandwidth) and math.isfinite(bandwidth) and MIN_BANDWIDTH <= bandwidth <= MAX_BANDWIDTH):
+            raise ValueError(f"bandwidth must be None or a number in [{MIN_BANDWIDTH:g}, {MAX_BANDWIDTH:g}] (in the units "
+                             f"of the scaled states; outside it the float32 kernel rows overflow and MMDs are NaN), got {bandwidth!r}")
         if not (is_real(bandwidth_scale) and math.isfinite(bandwidth_scale) and bandwidth_scale > 0):
             raise ValueError(f"bandwidth_scale must be positive, got {bandwidth_scale!r}")
         if method not in _METHODS:
@@ -160,7 +163,7 @@ class MMDIndex:
         self.num_landmarks = int(num_landmarks)
         self.num_features = int(num_features)
         self.standardize = bool(standardize)
-        self.seed = int(seed)
+        self.seed = check_int("seed", seed)
         self.device = None if device is None else torch.device(device)
         self.bandwidth: float | None = None  # effective sigma, set at the first partition
         self.mean: torch.Tensor | None = None
@@ -252,6 +255,10 @@ class MMDIndex:
             sigma = median_heuristic((x - mean) / std, generator=g)
         else:
             sigma = self.requested_bandwidth
+        if not (math.isfinite(sigma * self.bandwidth_scale) and MIN_BANDWIDTH <= sigma * self.bandwidth_scale <= MAX_BANDWIDTH):
+            raise ValueError(f"the bandwidth would be {sigma:g} x bandwidth_scale {self.bandwidth_scale:g} = "
+                             f"{sigma * self.bandwidth_scale:g}, outside [{MIN_BANDWIDTH:g}, {MAX_BANDWIDTH:g}]: pass bandwidth= "
+                             "(the median heuristic fails on a dataset whose states are all equal)")
         self.mean, self.std = mean.float(), std.float()
         self.bandwidth = sigma * self.bandwidth_scale
 

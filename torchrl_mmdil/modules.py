@@ -9,7 +9,7 @@ from tensordict import NestedKey, TensorDict, unravel_key
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["as_module", "tensor_function", "callable_name"]
+__all__ = ["as_module", "tensor_function", "callable_name", "identity"]
 
 
 class _Callable(nn.Module):
@@ -31,6 +31,43 @@ def callable_name(fn) -> str:
     while isinstance(fn, (TensorDictModule, _Callable)):
         fn = fn.module if isinstance(fn, TensorDictModule) else fn.fn
     return getattr(fn, "__name__", type(fn).__name__)
+
+
+_PLAIN = (int, float, str, bool, type(None), bytes)
+
+
+def _value_identity(v, depth: int) -> str:
+    if isinstance(v, _PLAIN):
+        return repr(v)
+    if isinstance(v, (tuple, list)):
+        inner = ", ".join(_value_identity(x, depth) for x in v)
+        return f"({inner})" if isinstance(v, tuple) else f"[{inner}]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k!r}: {_value_identity(x, depth)}" for k, x in sorted(v.items(), key=lambda kv: repr(kv[0]))) + "}"
+    return identity(v, depth + 1) if depth < 4 else type(v).__qualname__
+
+
+def identity(obj, _depth: int = 0) -> str:
+    """What an object *is*, for a checkpoint's fingerprint: its class or function name plus a digest of what
+    makes it behave as it does: a function's code and constants (so two lambdas differ), a ``partial``'s
+    function and arguments, an object's attributes (a learner's hyper-parameters)."""
+    import functools
+    import hashlib
+    import marshal
+
+    while isinstance(obj, (TensorDictModule, _Callable)):
+        obj = obj.module if isinstance(obj, TensorDictModule) else obj.fn
+    if isinstance(obj, functools.partial):
+        return f"partial({identity(obj.func, _depth + 1)}, {_value_identity(obj.args, _depth)}, {_value_identity(obj.keywords, _depth)})"
+    code = getattr(obj, "__code__", None)
+    if code is not None:
+        digest = hashlib.sha256(marshal.dumps(code)).hexdigest()[:16]
+        return f"{getattr(obj, '__qualname__', callable_name(obj))}@{digest}"
+    attrs = getattr(obj, "__dict__", None)
+    if attrs is None:
+        return type(obj).__qualname__
+    fields = {k: v for k, v in sorted(attrs.items()) if not k.startswith("_") and not isinstance(v, (torch.Tensor, nn.Module))}
+    return f"{type(obj).__qualname__}({', '.join(f'{k}={_value_identity(v, _depth)}' for k, v in fields.items())})"
 
 
 def as_module(fn, observation_key: NestedKey = "observation", action_key: NestedKey = "action",

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
-import logging
 import io
 import json
+import logging
 import os
+import shutil
+import stat
+import tempfile
 from pathlib import Path
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer, ReplayBufferEnsemble
 
+from ._checks import is_integer
 from .mmd import MMDIndex
 
 __all__ = ["PartitionedReplayBuffer"]
@@ -68,6 +73,9 @@ class PartitionedReplayBuffer:
         # everything is checked before anything is written: a refused write leaves buffer and index unchanged
         for name, key in (("observations", self.observation_key), ("actions", self.action_key)):
             value = data[key]
+            if value.ndim != 2:
+                raise ValueError(f"data {name} have shape {tuple(value.shape)} for {data.shape[0]} pairs: each needs a "
+                                 f"feature dimension ([n, d]; a scalar becomes [n, 1] with .unsqueeze(-1))")
             if not value.is_floating_point():
                 raise ValueError(f"data {name} have dtype {value.dtype}; expected floating point")
             if not torch.isfinite(value).all():
@@ -153,10 +161,29 @@ class PartitionedReplayBuffer:
 
         Partitions are plain tensors (``torch.save`` of ``{"observation", "action"}``, read back with
         ``weights_only=True``); ``manifest.json`` holds the format version and the sha256 and size of every
-        file. Each file is written to a temporary name and renamed, the manifest last.
+        file. Everything is written into a fresh directory beside ``path`` (created exclusively, so nothing
+        there is followed or overwritten), which then replaces ``path`` by renames: a dump killed part-way
+        leaves the previous dump (or none) at ``path``, never a mix.
         """
         path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
+        if path.is_symlink() or (path.exists() and not path.is_dir()):
+            raise ValueError(f"{path} is not a directory (or is a symlink): dumps writes a directory there")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fresh = Path(tempfile.mkdtemp(prefix=f".{path.name}.new-", dir=path.parent))
+        try:
+            self._dump_into(fresh)
+            if path.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+                os.replace(path, old / "dump")  # the old dump aside, the new one in, the old one removed
+                os.replace(fresh, path)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(fresh, path)
+        except BaseException:
+            shutil.rmtree(fresh, ignore_errors=True)
+            raise
+
+    def _dump_into(self, path: Path) -> None:
         files = {}
         for k in range(len(self.buffers)):
             data = self[k]
@@ -185,21 +212,33 @@ class PartitionedReplayBuffer:
         partitions and its saved self terms are checked against them."""
         path = Path(path)
         manifest = verify_manifest(path)
-        meta = json.loads((path / "meta.json").read_text())
-        key = lambda k: tuple(k) if isinstance(k, list) else k  # noqa: E731
-        new = cls(observation_key=key(meta["observation_key"]), action_key=key(meta["action_key"]), min_capacity=meta["min_capacity"])
+        try:
+            meta = json.loads(read_verified(path, "meta.json", manifest).decode())
+            key = lambda k: tuple(k) if isinstance(k, list) else k  # noqa: E731
+            sizes, cap = meta["sizes"], meta["min_capacity"]
+            if not (isinstance(sizes, list) and all(is_integer(n) and n >= 1 for n in sizes) and len(sizes) == meta["num_partitions"]):
+                raise ValueError(f"sizes {sizes!r} are not {meta['num_partitions']!r} positive counts")
+            if not (is_integer(cap) and 1 <= cap <= MAX_MIN_CAPACITY):
+                raise ValueError(f"min_capacity {cap!r} is not an int in [1, {MAX_MIN_CAPACITY}]")
+            new = cls(observation_key=key(meta["observation_key"]), action_key=key(meta["action_key"]), min_capacity=cap)
+        except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{path / 'meta.json'} is malformed: {e}") from e
         names = sorted(n for n in manifest["files"] if n.startswith("partition_"))
         if len(names) != meta["num_partitions"]:
             raise ValueError(f"{path}: {len(names)} partition files for {meta['num_partitions']} partitions")
         parts = []
-        for name in names:
-            raw = torch.load(path / name, weights_only=True, map_location=device or "cpu")
-            if not (isinstance(raw, dict) and set(raw) == {"observation", "action"}):
-                raise ValueError(f"{path / name}: not a partition file")
+        for name, n in zip(names, meta["sizes"]):
+            raw = _load_tensors(path, name, manifest, device)
+            if not (isinstance(raw, dict) and set(raw) == {"observation", "action"}
+                    and all(isinstance(v, torch.Tensor) and v.ndim == 2 and v.shape[0] == n for v in raw.values())):
+                raise ValueError(f"{path / name}: not a partition file of {n} [n, d] observations and actions")
             parts.append(TensorDict({new.observation_key: raw["observation"], new.action_key: raw["action"]},
                                     batch_size=raw["observation"].shape[:1]))
-        state = torch.load(path / "index.pt", weights_only=True)
-        new.index = MMDIndex.from_state_dict(state, device=device, states=[p[new.observation_key] for p in parts])
+        state = _load_tensors(path, "index.pt", manifest, None)
+        try:
+            new.index = MMDIndex.from_state_dict(state, device=device, states=[p[new.observation_key] for p in parts])
+        except (KeyError, TypeError, AttributeError, IndexError, RuntimeError, RecursionError) as e:
+            raise ValueError(f"{path / 'index.pt'} is malformed: {type(e).__name__}: {e}") from e
         for p in parts:
             p = new._check(p)
             rb = new._new_buffer(2 * p.shape[0])
@@ -228,13 +267,19 @@ def _sha256(data: bytes) -> str:
 
 
 def _atomic_write(data: bytes, path: Path) -> dict:
-    """Write ``data`` to ``path`` through a temporary file and a rename; returns its manifest entry."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """Write ``data`` to ``path`` through a temporary file and a rename; returns its manifest entry. The
+    temporary file is created exclusively under an unpredictable name (``mkstemp``: no symlink followed)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     return {"sha256": _sha256(data), "size": len(data)}
 
 
@@ -244,28 +289,68 @@ def _atomic_save(obj, path: Path) -> dict:
     return _atomic_write(buf.getvalue(), path)
 
 
+#: the largest min_capacity a dump may ask for (a partition's first allocation)
+MAX_MIN_CAPACITY = 1 << 20
+#: the largest manifest (bytes) read
+MAX_MANIFEST_BYTES = 1 << 20
+
+
+def read_regular(f: Path, max_bytes: int | None = None) -> bytes:
+    """The bytes of ``f``, which must be a regular file (no symlink, FIFO or device) of at most ``max_bytes``."""
+    try:
+        st = os.lstat(f)
+    except FileNotFoundError:
+        raise ValueError(f"{f} is missing") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{f} is not a regular file (a symlink, FIFO or device is never read)")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise ValueError(f"{f} has {st.st_size} bytes, more than the {max_bytes} expected")
+    return f.read_bytes()
+
+
+def read_verified(path: Path, name: str, manifest: dict) -> bytes:
+    """The bytes of ``path/name`` after checking them against the manifest entry (size first, then sha256)."""
+    entry = manifest["files"].get(name)
+    if entry is None:
+        raise ValueError(f"{path / name} is not listed in {path / 'manifest.json'}: it is not read")
+    data = read_regular(path / name, entry["size"])
+    if len(data) != entry["size"]:
+        raise ValueError(f"{path / name} has {len(data)} bytes, the manifest says {entry['size']} (truncated or replaced)")
+    if _sha256(data) != entry["sha256"]:
+        raise ValueError(f"{path / name} does not match its sha256 in the manifest (altered or zeroed)")
+    return data
+
+
+def _load_tensors(path: Path, name: str, manifest: dict, device):
+    """``torch.load(weights_only=True)`` of the verified bytes of ``path/name`` (what was checked is what is read)."""
+    data = read_verified(path, name, manifest)
+    try:
+        return torch.load(io.BytesIO(data), weights_only=True, map_location=device or "cpu")
+    except Exception as e:  # torch's unpickler raises many kinds for a damaged file
+        raise ValueError(f"{path / name} cannot be read as tensors: {type(e).__name__}: {e}") from e
+
+
 def verify_manifest(path: str | Path) -> dict:
-    """Check every file listed in ``path/manifest.json`` (present, size, sha256); returns the manifest."""
+    """Check every file listed in ``path/manifest.json`` (a regular file in the directory, its size before it
+    is read, sha256); returns the manifest."""
     path = Path(path)
     mf = path / "manifest.json"
-    if not mf.exists():
+    if path.is_symlink() or not path.is_dir():
+        raise ValueError(f"{path} is not a directory (a symlinked one is refused)")
+    if not mf.exists() and not mf.is_symlink():
         raise ValueError(f"{mf} is missing: not a directory written by dumps (or a checkpoint)")
     try:
-        manifest = json.loads(mf.read_text())
+        manifest = json.loads(read_regular(mf, MAX_MANIFEST_BYTES).decode())
         files = manifest["files"]
-    except (ValueError, KeyError, TypeError) as e:
+        if not isinstance(files, dict) or not all(isinstance(e, dict) and is_integer(e.get("size")) and e["size"] >= 0
+                                                  and isinstance(e.get("sha256"), str) for e in files.values()):
+            raise ValueError("its entries are not {name: {sha256, size}}")
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
         raise ValueError(f"{mf} is not a valid manifest: {e}") from e
-    for name, entry in files.items():
-        f = path / name
-        if "/" in name or name.startswith("."):
+    for name in files:
+        if not isinstance(name, str) or "/" in name or "\\" in name or name.startswith(".") or not name:
             raise ValueError(f"{mf} names a file outside the directory: {name!r}")
-        if not f.exists():
-            raise ValueError(f"{f} is missing (listed in the manifest)")
-        data = f.read_bytes()
-        if len(data) != entry["size"]:
-            raise ValueError(f"{f} has {len(data)} bytes, the manifest says {entry['size']} (truncated or replaced)")
-        if _sha256(data) != entry["sha256"]:
-            raise ValueError(f"{f} does not match its sha256 in the manifest (altered or zeroed)")
+        read_verified(path, name, manifest)
     return manifest
 
 

@@ -97,6 +97,8 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def __init__(self, experts: Sequence[Callable], index: MMDIndex, observation_key: NestedKey = "observation",
                  action_key: NestedKey = "action", routing: str = "min", temperature: float = 0.05) -> None:
         super().__init__()
+        if not isinstance(index, MMDIndex):
+            raise ValueError(f"index must be the MMDIndex over the experts' datasets, got {index!r}")
         experts = list(experts)
         if not experts:
             raise ValueError("experts is empty: the mixture needs at least one expert")

@@ -15,10 +15,10 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from .._checks import is_integer
+from .._checks import check_int, is_integer
 from ..intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OperatorStop, OracleError,
                             OracleIntervention, _first, check_oracle_answer)
-from ..modules import as_module, callable_name
+from ..modules import as_module, callable_name, identity
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate", "context_switches",
            "safety_events", "SUCCESS_KEYS"]
@@ -103,10 +103,9 @@ def _env(env) -> EnvBase:
 
 def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
     """One batch of ``frames`` steps from a fresh ``torchrl.collectors.Collector`` (env reset first)."""
-    if int(frames) < 1:
-        raise ValueError(f"frames must be >= 1, got {frames!r}")
+    frames, seed = check_int("frames", frames, 1), check_int("seed", seed, allow_none=True)
     if seed is not None:
-        env.set_seed(int(seed))
+        env.set_seed(seed)
     gates = [m for m in policy.modules() if isinstance(m, DryRun)] if isinstance(policy, torch.nn.Module) else []
     with contextlib.ExitStack() as stack:  # the collector's own policy call at construction asks no oracle
         for g in gates:
@@ -253,11 +252,12 @@ class OracleDriver(DryRun, TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.dry or self._dry_call():
             return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
-        out = self.module(tensordict)
+        obs = tensordict.get(self.observation_key)
+        out = self.module(tensordict.copy().set(self.observation_key, obs.clone()))  # the oracle gets a copy of the states
+        out = tensordict.set(self.action_key, out.get(self.action_key))
         shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
         answer = check_oracle_answer(self.oracle_name, out.get(self.action_key), shape, self.action_spec.dtype)
         if self.label_sink is not None:
-            obs = tensordict.get(self.observation_key)
             self.label_sink(obs.reshape(-1, obs.shape[-1]), answer.reshape(-1, answer.shape[-1]))
         return out.set(self.action_key, answer)
 
@@ -271,9 +271,11 @@ def oracle_driver(env: EnvBase, oracle: Callable, observation_key: NestedKey = "
 
 
 def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int | None = None,
-                          observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> TensorDict:
-    """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs."""
-    batch = collect(env, oracle_driver(env, oracle, observation_key, action_key), frames, seed).reshape(-1)
+                          observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+                          label_sink: Callable | None = None) -> TensorDict:
+    """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs (``label_sink``: called with
+    each step's pairs as the oracle gives them, e.g. to stream them to disk)."""
+    batch = collect(env, oracle_driver(env, oracle, observation_key, action_key, label_sink), frames, seed).reshape(-1)
     return TensorDict({observation_key: batch.get(observation_key), action_key: batch.get(action_key)},
                       batch_size=[batch.shape[0]])
 
@@ -303,8 +305,8 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
     to the first done; NaN where the env reports none) and, for each of ``failure_keys`` (the env's boolean
     keys, e.g. ``"collision"``), whether it was set in the episode.
     """
-    if int(episodes) < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    episodes, max_steps = check_int("episodes", episodes, 1), check_int("max_steps", max_steps, 1)
+    seed = check_int("seed", seed, allow_none=True)
     if seeding not in SEEDINGS:
         raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
     if isinstance(failure_keys, str):
@@ -343,6 +345,23 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
     return result if details else result["return"]
 
 
+def _check_records(metas, buffer) -> None:
+    """A checkpoint's records agree with its data: iterations 0..n in order, non-negative integer counts whose
+    labels sum to the cumulative ones, and the last cumulative count is the number of stored pairs."""
+    if not (isinstance(metas, list) and metas):
+        raise ValueError("no records")
+    total = 0
+    for j, m in enumerate(metas):
+        counts = [m[k] for k in (*IterationRecord.COUNTS, "cumulative_labels", "num_experts")]
+        if not all(is_integer(c) and c >= 0 for c in counts) or m["iteration"] != j:
+            raise ValueError(f"record {j} is not iteration {j} with counts >= 0: {m!r}")
+        total += m["labels"]
+        if m["cumulative_labels"] != total:
+            raise ValueError(f"record {j}'s cumulative_labels {m['cumulative_labels']} is not the sum of the labels, {total}")
+    if total != sum(buffer.sizes):
+        raise ValueError(f"the records count {total} labels, the data hold {sum(buffer.sizes)} pairs")
+
+
 class InteractiveLoop:
     """What every loop shares: its arguments, D_0, the label budget, one record per iteration, a progress bar.
 
@@ -356,8 +375,8 @@ class InteractiveLoop:
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
                  progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
-        if isinstance(frames_per_iteration, bool) or int(frames_per_iteration) < 1:
-            raise ValueError(f"frames_per_iteration must be >= 1, got {frames_per_iteration!r}")
+        frames_per_iteration = check_int("frames_per_iteration", frames_per_iteration, 1)
+        seed = check_int("seed", seed)
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
         from ..distributed import RayWorkers
@@ -504,15 +523,20 @@ class InteractiveLoop:
         return self.policy
 
     def _check_env_keys(self) -> None:
-        """The env has the loop's observation and action keys (checked when ``train`` starts)."""
+        """The env has the loop's observation and action keys, each with a feature dimension (checked when
+        ``train`` starts)."""
         for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
                                 ("action", self.action_key, self.env.full_action_spec)):
             if key not in spec.keys(include_nested=True):
                 raise ValueError(f"the env has no {name} key {key!r} ({name}_key); its {name} keys: "
                                  f"{list(spec.keys(True, True))}")
+            if len(spec[key].shape) <= len(self.env.batch_size):
+                raise ValueError(f"the env's {name} {key!r} has shape {tuple(spec[key].shape)}: no feature dimension "
+                                 f"(a scalar {name}); give it one, e.g. torchrl's UnsqueezeTransform(-1)")
 
-    def _check_demonstrations(self, demo: TensorDictBase) -> None:
-        """Demonstrations and env agree on the observation and action widths, with one clear message."""
+    def _check_demonstrations(self, demo: TensorDictBase) -> TensorDictBase:
+        """Demonstrations and env agree on the observation and action widths, with one clear message; returns
+        them with the env's floating dtypes (a float64 numpy demonstration for a float32 env is cast)."""
         if not isinstance(demo, TensorDictBase):
             raise ValueError(f"demonstrations must be a TensorDict of (observation, action) pairs, got {type(demo).__name__}")
         for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
@@ -525,6 +549,16 @@ class InteractiveLoop:
                 raise ValueError(f"demonstrations' {name} {key!r} has width {tuple(got)}, the env's is {tuple(want)}")
             if not demo.get(key).is_floating_point():
                 raise ValueError(f"demonstrations' {name} {key!r} has dtype {demo.get(key).dtype}; expected floating point")
+            if not torch.isfinite(demo.get(key)).all():
+                raise ValueError(f"demonstrations' {name} {key!r} contain NaN or infinite values")
+        if demo.batch_size.numel() == 0:
+            raise ValueError("demonstrations are empty: D_0 needs at least one (observation, action) pair")
+        out = demo.select(self.observation_key, self.action_key).reshape(-1)
+        for key, spec in ((self.observation_key, self.env.full_observation_spec), (self.action_key, self.env.full_action_spec)):
+            dtype = spec[key].dtype
+            if dtype.is_floating_point and out.get(key).dtype != dtype:
+                out.set(key, out.get(key).to(dtype))
+        return out
 
     # ---------------------------------------------------------------- checkpoints
     def _fingerprint(self) -> dict:
@@ -536,6 +570,7 @@ class InteractiveLoop:
         env_id = getattr(self.env, "env_name", None) or getattr(getattr(self.env, "_env", None), "spec", None)
         env_id = getattr(env_id, "id", env_id)
         return {"loop": type(self).__name__, "env": str(env_id) if env_id is not None else type(self.env).__name__,
+                "learner": identity(self.learner),
                 "frames_per_iteration": self.frames_per_iteration, "seed": self.seed,
                 "observation_key": str(self.observation_key), "action_key": str(self.action_key), **widths}
 
@@ -583,15 +618,23 @@ class InteractiveLoop:
 
     def _resume(self, ckpt, keep_partial: bool) -> list[IterationRecord]:
         state, buffer, rng = ckpt.load()
-        metas = state["records"]
-        policies = self._restore(buffer, state["loop_state"], rng, metas)
-        self._load_gate_state(rng)
-        records = [IterationRecord(**{k: m[k] for k in IterationRecord.COUNTS}, cumulative_labels=m["cumulative_labels"],
-                                   num_experts=m["num_experts"], policy=pol, **{k: m[k] for k in self._META if k in m})
-                   for m, pol in zip(metas, policies)]
+        where = ckpt.path / (ckpt.path / "LATEST").read_text().strip() / "state.json"
+        try:
+            metas = state["records"]
+            try:
+                _check_records(metas, buffer)
+            except ValueError as e:
+                raise ValueError(f"{where} disagrees with its data: {e}") from e
+            policies = self._restore(buffer, state["loop_state"], rng, metas)
+            self._load_gate_state(rng)
+            records = [IterationRecord(**{k: m[k] for k in IterationRecord.COUNTS}, cumulative_labels=m["cumulative_labels"],
+                                       num_experts=m["num_experts"], policy=pol, **{k: m[k] for k in self._META if k in m})
+                       for m, pol in zip(metas, policies)]
+        except (KeyError, TypeError, AttributeError, IndexError, RecursionError) as e:
+            raise ValueError(f"{where} does not describe this loop's state: {type(e).__name__}: {e}") from e
         i = records[-1].iteration + 1
-        pending = ckpt.pending(i, self.observation_key, self.action_key)
-        if pending is not None and keep_partial:  # the interrupted iteration's labels become its data
+        pending = ckpt.pending(i, self.observation_key, self.action_key) if keep_partial else None  # not read otherwise
+        if pending is not None:  # the interrupted iteration's labels become its data
             records.append(self._partial_record(i, records[-1], pending))
             self._commit(ckpt, records)
         return records
@@ -627,30 +670,46 @@ class InteractiveLoop:
         """
         if on_iteration is not None and not callable(on_iteration):
             raise ValueError(f"on_iteration must be a callable or None, got {on_iteration!r}")
-        if isinstance(iterations, bool) or int(iterations) < 0:
-            raise ValueError(f"iterations must be >= 0, got {iterations!r}")
-        if label_budget is not None and not (is_integer(label_budget) and label_budget >= 1):
-            raise ValueError(f"label_budget must be None or an int >= 1, got {label_budget!r}")
-        label_budget = None if label_budget is None else int(label_budget)
+        iterations = check_int("iterations", iterations, 0)
+        label_budget = check_int("label_budget", label_budget, 1, allow_none=True)
+        if not isinstance(keep_partial, bool):
+            raise ValueError(f"keep_partial must be True or False, got {keep_partial!r}")
         self._check_env_keys()
+        demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
+        if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
+            demonstrations = self._check_demonstrations(demonstrations)
         ckpt = None
         if checkpoint_dir is not None:
             from ..checkpoint import Checkpoint
 
             ckpt = Checkpoint(checkpoint_dir, {**self._fingerprint(), "label_budget": label_budget})
+            ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked anything
+        try:
+            return self._train(int(iterations), demonstrations, demonstration_frames, label_budget, ckpt,
+                               keep_partial, on_iteration)
+        finally:
+            if ckpt is not None:
+                ckpt.unlock()
+
+    def _train(self, iterations: int, demonstrations, demonstration_frames, label_budget, ckpt, keep_partial,
+               on_iteration) -> list[IterationRecord]:
         if ckpt is not None and ckpt.exists():
             records = self._resume(ckpt, keep_partial)
-            return self._run(records, int(iterations), label_budget, ckpt, on_iteration)
+            if records[-1].iteration > iterations:
+                raise ValueError(f"{ckpt.path} already holds iterations 0-{records[-1].iteration}, more than "
+                                 f"iterations={iterations}: ask for at least {records[-1].iteration}")
+            if self.progress:
+                print(f"{self.name}: resumed {ckpt.path} after iteration {records[-1].iteration} "
+                      f"({records[-1].cumulative_labels} labels kept)")
+            return self._run(records, iterations, label_budget, ckpt, on_iteration)
         if demonstrations is None:
             frames = demonstration_frames or self.frames_per_iteration
             if label_budget is not None:
                 frames = min(frames, label_budget)
-            demonstrations = oracle_demonstrations(self.env, self.oracle, frames, self.seed,
-                                                   self.observation_key, self.action_key)
+            demonstrations = self._check_demonstrations(self._drive_demonstration(frames, ckpt, keep_partial))
         n0 = demonstrations.batch_size.numel()
         if label_budget is not None and n0 > label_budget:
             raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
-        self._check_demonstrations(demonstrations)
         self.policy = self._start(demonstrations)
         self._last_states = demonstrations.get(self.observation_key).reshape(-1, demonstrations.get(self.observation_key).shape[-1]).clone()
         records = [IterationRecord(iteration=0, queries=n0, labels=n0, interventions=n0, steps=n0,
@@ -659,7 +718,44 @@ class InteractiveLoop:
                                    cumulative_interventions=n0, safety=self._no_events())]
         if ckpt is not None:
             self._commit(ckpt, records)
-        return self._run(records, int(iterations), label_budget, ckpt, on_iteration)
+        return self._run(records, iterations, label_budget, ckpt, on_iteration)
+
+    def _drive_demonstration(self, frames: int, ckpt, keep_partial: bool) -> TensorDictBase:
+        """D_0 driven by the oracle, every answer streamed to ``pending/iteration_0000`` as it is given.
+
+        Interrupted (Ctrl-C, a crash), the answers stay there: ``keep_partial=True`` keeps them and the oracle
+        drives only the frames still missing (from a fresh reset, env seed ``seed_generator(seed)``). An
+        ``OperatorStop`` ends the demonstration with the answers given so far."""
+        from torchrl._utils import seed_generator
+
+        kept = ckpt.pending(0, self.observation_key, self.action_key) if ckpt is not None and keep_partial else None
+        parts = [] if kept is None else [kept]
+        left = frames - (0 if kept is None else kept.shape[0])
+        if left <= 0:
+            return kept[:frames]
+        given, writer = [], None if ckpt is None else ckpt.pending_writer(0, self.observation_key, self.action_key,
+                                                                          keep=kept is not None)
+
+        def sink(obs, act):
+            given.append((obs.clone(), act.clone()))
+            if writer is not None:
+                writer(obs, act)
+
+        seed = self.seed if kept is None else seed_generator(self.seed)
+        try:
+            parts.append(oracle_demonstrations(self.env, self.oracle, left, seed, self.observation_key,
+                                               self.action_key, label_sink=sink))
+        except OperatorStop:
+            if given:
+                parts.append(_pairs(given, self.observation_key, self.action_key))
+            if not parts:
+                raise ValueError("the operator stopped the demonstration before it had a single label") from None
+        except BaseException as e:
+            if ckpt is not None:
+                e.add_note(f"the demonstration's labels so far are in {ckpt.pending_dir(0)}; train again with the same "
+                           "checkpoint_dir and keep_partial=True to keep them")
+            raise
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     def _run(self, records: list[IterationRecord], iterations: int, label_budget: int | None, ckpt,
              on_iteration: Callable | None) -> list[IterationRecord]:

@@ -17,6 +17,7 @@ from tensordict import NestedKey, TensorDictBase
 
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
 from ..partition import PartitionedReplayBuffer
+from ..modules import identity
 from .common import InteractiveLoop, oracle_driver
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
@@ -126,7 +127,7 @@ class HGDAgger(_Aggregate):
     def _fingerprint(self) -> dict:
         g = self.intervention
         return {**super()._fingerprint(), "gamma": g.gamma, "norm": g.norm,
-                "mistake": g.mistake_name}
+                "mistake": None if g.mistake is None else identity(g.mistake)}
 
     def _iterate(self, i: int, label_budget: int | None):
         return self._gated_iteration(i, label_budget)

@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 from tensordict import NestedKey, TensorDictBase
 
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
+from ..modules import identity
 from .dagger import _Aggregate
 
 __all__ = ["RobotGatedDAgger"]
@@ -89,5 +90,5 @@ class RobotGatedDAgger(_Aggregate):
     def _fingerprint(self) -> dict:
         g = self.intervention
         return {**super()._fingerprint(), "alpha": g.alpha, "query_rate": g.query_rate, "gamma": g.gamma,
-                "norm": g.norm, "mistake": g.mistake_name, "labels": g.labels, "novelty": repr(g.novelty),
+                "norm": g.norm, "mistake": None if g.mistake is None else identity(g.mistake), "labels": g.labels, "novelty": repr(g.novelty),
                 "calibration": g.calibration}

@@ -8,16 +8,19 @@ label-efficiency benchmark found best across all its tasks (``benchmarks/label_e
 
 from __future__ import annotations
 
+import json
+import math
 from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
 
-from .._checks import is_integer
+from .._checks import is_integer, is_real
 from ..intervention import LABEL_RULES, OracleIntervention
 from ..mmd import MMDIndex
 from ..partition import PartitionedReplayBuffer
 from ..policy import ROUTINGS, MMDMixturePolicy
+from ..modules import identity
 from .common import InteractiveLoop
 
 __all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
@@ -86,6 +89,8 @@ class MMDIL(InteractiveLoop):
         for k, v in dict(routing=routing, min_expert_size=min_expert_size, expert_data=expert_data, labels=labels).items():
             if v is not None:
                 opts[k] = v
+        if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
+            raise ValueError(f"temperature must be a positive number, got {temperature!r}")
         if opts["routing"] not in ROUTINGS:
             raise ValueError(f"routing must be one of {ROUTINGS}, got {opts['routing']!r}")
         n_min = opts["min_expert_size"]
@@ -157,7 +162,7 @@ class MMDIL(InteractiveLoop):
         g = self.intervention
         return {**super()._fingerprint(), "alpha": g.alpha, **({"query_rate": g.query_rate} if g.query_rate else {}),
                 "gamma": g.gamma, "norm": g.norm,
-                "mistake": g.mistake_name,
+                "mistake": None if g.mistake is None else identity(g.mistake),
                 "variant": self.variant, **self.options, "temperature": self.temperature,
                 "index": self.buffer.index.state_dict()["config"]}
 
@@ -165,6 +170,11 @@ class MMDIL(InteractiveLoop):
         return {"num_experts": self.policy.num_experts}
 
     def _restore(self, buffer, loop_state, rng, records):
+        saved, ours = buffer.index.state_dict()["config"], self.buffer.index.state_dict()["config"]
+        if json.loads(json.dumps(saved)) != json.loads(json.dumps(ours)):
+            raise ValueError(f"the checkpoint's MMD index was built with {saved}, this loop's with {ours}")
+        if not (is_integer(loop_state["num_experts"]) and 1 <= loop_state["num_experts"] <= len(buffer)):
+            raise ValueError(f"loop_state num_experts {loop_state['num_experts']!r} does not fit {len(buffer)} partitions")
         self.buffer = buffer
         experts = [self._train_expert(k) for k in range(loop_state["num_experts"])]
         self.policy = MMDMixturePolicy(experts, buffer.index, self.observation_key, self.action_key,

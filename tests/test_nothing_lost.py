@@ -1,0 +1,245 @@
+"""Nothing lost, nothing silently wrong: the defects a fault-injection and bad-input probe found, one test each."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from conftest import make_point_env, point_oracle
+from torchrl_mmdil import (MMDIL, DecisionTreeLearner, HGDAgger, MMDIndex, OperatorStop, OracleError,
+                           OracleIntervention, PartitionedReplayBuffer)
+
+
+class Oracle:
+    """point_oracle counting its calls; raises ``error`` at call ``fail_at``."""
+
+    def __init__(self, fail_at=None, error=KeyboardInterrupt):
+        self.calls, self.fail_at, self.error = 0, fail_at, error
+
+    def __call__(self, obs):
+        self.calls += 1
+        if self.calls == self.fail_at:
+            raise self.error()
+        return point_oracle(obs)
+
+
+def mmdil(oracle, **kw):
+    return MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), alpha=0.0, gamma=0.05,
+                 frames_per_iteration=40, progress=False, **kw)
+
+
+# ---------------------------------------------------------------------------- 1. D_0 streamed
+def test_the_demonstration_is_streamed_and_resumed(tmp_path):
+    ck = tmp_path / "ck"
+    with pytest.raises(KeyboardInterrupt) as info:
+        mmdil(Oracle(fail_at=25)).train(1, checkpoint_dir=ck)
+    assert any("pending" in n and "keep_partial" in n for n in info.value.__notes__)
+    chunks = sorted((ck / "pending" / "iteration_0000").glob("*.pt"))
+    assert len(chunks) == 24  # one per answer given before the interrupt
+    kept = torch.cat([torch.load(c)["observation"] for c in chunks])
+    again = Oracle()
+    algo = mmdil(again)
+    records = algo.train(0, checkpoint_dir=ck, keep_partial=True)
+    assert records[0].labels == 40 and again.calls == 16  # only the frames still missing were driven
+    assert torch.equal(algo.buffer[0]["observation"][:24], kept)
+    assert not (ck / "pending" / "iteration_0000").exists()  # committed
+
+
+def test_operator_stop_during_the_demonstration_keeps_its_answers(tmp_path):
+    records = mmdil(Oracle(fail_at=11, error=OperatorStop)).train(0)
+    assert records[0].labels == 10
+    with pytest.raises(ValueError, match="before it had a single label"):
+        mmdil(Oracle(fail_at=1, error=OperatorStop)).train(0)
+
+
+# ---------------------------------------------------------------------------- 2. checked before the oracle is asked
+def test_bad_arguments_found_before_any_oracle_call(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    oracle = Oracle()
+    with pytest.raises(ValueError, match="checkpoint_dir"):
+        mmdil(oracle).train(1, checkpoint_dir=blocker / "ck")
+    assert oracle.calls == 0
+    for t in (0, float("nan"), -1.0):
+        with pytest.raises(ValueError, match="temperature"):
+            mmdil(oracle, temperature=t)
+    demo = TensorDict(observation=torch.rand(30, 2, dtype=torch.float64), action=torch.rand(30, 2, dtype=torch.float64),
+                      batch_size=[30])  # numpy's default dtype
+    algo = mmdil(oracle)
+    records = algo.train(2, demonstrations=demo)
+    assert len(records) == 3 and algo.buffer[0]["observation"].dtype == torch.float32
+
+
+# ---------------------------------------------------------------------------- 3. one run per checkpoint_dir
+def test_a_second_run_on_the_same_checkpoint_dir_is_refused(tmp_path):
+    from torchrl_mmdil import Checkpoint
+
+    first = Checkpoint(tmp_path / "ck", {})
+    first.lock()
+    oracle = Oracle()
+    with pytest.raises(ValueError, match=f"in use by another run \\(pid {os.getpid()}\\)"):
+        mmdil(oracle).train(1, checkpoint_dir=tmp_path / "ck")
+    assert oracle.calls == 0
+    first.unlock()
+    # a lock held by a process that was killed is free again
+    code = ("import sys; from torchrl_mmdil import Checkpoint; c = Checkpoint(sys.argv[1], {}); c.lock(); "
+            "print('locked', flush=True); import time; time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "ck2")], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    with pytest.raises(ValueError, match=f"pid {proc.pid}"):
+        mmdil(Oracle()).train(0, checkpoint_dir=tmp_path / "ck2")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert mmdil(Oracle()).train(0, checkpoint_dir=tmp_path / "ck2")[0].labels == 40
+
+
+# ---------------------------------------------------------------------------- 4. dumps never leaves a broken dump
+def test_dumps_killed_part_way_leaves_the_previous_dump(tmp_path, monkeypatch):
+    rb = PartitionedReplayBuffer()
+    rb.add_partition(TensorDict(observation=torch.randn(10, 3), action=torch.randn(10, 1), batch_size=[10]))
+    rb.dumps(tmp_path / "d")
+    outside = tmp_path / "outside.txt"
+    outside.write_text("keep me")
+    for name in ("meta.json", "index.pt", "partition_0001.pt"):  # the old code's predictable temp names
+        os.symlink(outside, tmp_path / "d" / f".{name}.tmp-{os.getpid()}")
+    rb.add_partition(TensorDict(observation=torch.randn(5, 3), action=torch.randn(5, 1), batch_size=[5]))
+    real = PartitionedReplayBuffer._dump_into
+
+    def dies_half_way(self, path):
+        real(self, path)
+        (path / "manifest.json").unlink()
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(PartitionedReplayBuffer, "_dump_into", dies_half_way)
+    with pytest.raises(KeyboardInterrupt):
+        rb.dumps(tmp_path / "d")
+    assert PartitionedReplayBuffer.loads(tmp_path / "d").sizes == [10]  # the previous dump, whole
+    monkeypatch.setattr(PartitionedReplayBuffer, "_dump_into", real)
+    rb.dumps(tmp_path / "d")
+    assert PartitionedReplayBuffer.loads(tmp_path / "d").sizes == [10, 5] and outside.read_text() == "keep me"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary left behind
+
+
+# ---------------------------------------------------------------------------- 5. the oracle's answers and its input
+def test_an_answer_out_of_float32_range_is_refused():
+    gate = OracleIntervention(lambda o: torch.full((o.shape[0], 1), 1e39, dtype=torch.float64), alpha=0.0)
+    td = TensorDict(observation=torch.zeros(2, 2), action=torch.zeros(2, 1), batch_size=[2])
+    with pytest.raises(OracleError, match="not finite as torch.float32"):
+        gate(td)
+
+
+def test_an_oracle_that_writes_into_its_input_changes_no_stored_state():
+    def vandal(obs):
+        answer = point_oracle(obs)
+        obs.zero_()  # in place
+        return answer
+
+    algo = mmdil(vandal)
+    records = algo.train(2)
+    obs = algo.buffer.all()["observation"]
+    assert records[-1].cumulative_labels == obs.shape[0] and (obs.abs().sum(-1) > 0).all()
+
+
+# ---------------------------------------------------------------------------- 6. the fingerprint
+def test_resume_refuses_another_learner_or_mistake_rule(tmp_path):
+    def make(learner, mistake):
+        return HGDAgger(make_point_env(), point_oracle, learner, gamma=0.05, frames_per_iteration=20, mistake=mistake,
+                        progress=False)
+
+    rule_a = lambda td, a, b: (a - b).abs().sum(-1) > 0.05  # noqa: E731
+    rule_b = lambda td, a, b: (a - b).abs().sum(-1) > 0.5  # noqa: E731
+    make(DecisionTreeLearner(max_depth=6), rule_a).train(1, checkpoint_dir=tmp_path / "ck")
+    with pytest.raises(ValueError, match="learner"):
+        make(DecisionTreeLearner(max_depth=1), rule_a).train(2, checkpoint_dir=tmp_path / "ck")
+    with pytest.raises(ValueError, match="mistake"):
+        make(DecisionTreeLearner(max_depth=6), rule_b).train(2, checkpoint_dir=tmp_path / "ck")
+    assert len(make(DecisionTreeLearner(max_depth=6), rule_a).train(2, checkpoint_dir=tmp_path / "ck")) == 3
+
+
+# ---------------------------------------------------------------------------- 7. every file read is verified
+def _rewrite(d, name, data: bytes):
+    """Replace ``d/name`` and make the manifest match (what a careful hand-edit does)."""
+    import hashlib
+
+    (d / name).write_bytes(data)
+    mf = json.loads((d / "manifest.json").read_text())
+    mf["files"][name] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+    (d / "manifest.json").write_text(json.dumps(mf))
+
+
+def test_malformed_content_with_a_matching_manifest_is_named(tmp_path):
+    ck = tmp_path / "ck"
+    mmdil(Oracle()).train(1, checkpoint_dir=ck)
+    it = ck / (ck / "LATEST").read_text()
+    state = json.loads((it / "state.json").read_text())
+    state["records"][-1]["cumulative_labels"] = 999
+    _rewrite(it, "state.json", json.dumps(state).encode())
+    with pytest.raises(ValueError, match="state.json.*cumulative_labels"):
+        mmdil(Oracle()).train(2, checkpoint_dir=ck)
+
+    ck2 = tmp_path / "ck2"
+    mmdil(Oracle()).train(1, checkpoint_dir=ck2)
+    data = ck2 / (ck2 / "LATEST").read_text() / "data"
+    meta = json.loads((data / "meta.json").read_text())
+    meta["min_capacity"] = 2 ** 44
+    _rewrite(data, "meta.json", json.dumps(meta).encode())
+    with pytest.raises(ValueError, match="meta.json.*min_capacity"):
+        mmdil(Oracle()).train(2, checkpoint_dir=ck2)
+
+    ck3 = tmp_path / "ck3"
+    mmdil(Oracle()).train(1, checkpoint_dir=ck3)
+    data = ck3 / (ck3 / "LATEST").read_text() / "data"
+    index = torch.load(data / "index.pt")
+    index["config"]["method"] = "rff"
+    import io
+
+    buf = io.BytesIO()
+    torch.save(index, buf)
+    _rewrite(data, "index.pt", buf.getvalue())
+    with pytest.raises(ValueError, match="index"):
+        mmdil(Oracle()).train(2, checkpoint_dir=ck3)
+
+
+def test_only_regular_files_inside_the_directory_are_read(tmp_path):
+    ck = tmp_path / "ck"
+    mmdil(Oracle()).train(1, checkpoint_dir=ck)
+    it = ck / (ck / "LATEST").read_text()
+    outside = tmp_path / "state_copy.json"
+    outside.write_bytes((it / "state.json").read_bytes())
+    (it / "state.json").unlink()
+    os.symlink(outside, it / "state.json")
+    with pytest.raises(ValueError, match="not a regular file"):
+        mmdil(Oracle()).train(2, checkpoint_dir=ck)
+    # a damaged pending chunk is named, and not even read without keep_partial
+    ck2 = tmp_path / "ck2"
+    with pytest.raises(KeyboardInterrupt):
+        mmdil(Oracle(fail_at=40 + 5)).train(2, checkpoint_dir=ck2)
+    chunk = sorted((ck2 / "pending" / "iteration_0001").glob("*.pt"))[0]
+    chunk.write_bytes(b"\0" * 64)
+    assert len(mmdil(Oracle()).train(1, checkpoint_dir=ck2)) == 2
+    with pytest.raises(KeyboardInterrupt):
+        mmdil(Oracle(fail_at=5)).train(2, checkpoint_dir=ck2)
+    sorted((ck2 / "pending" / "iteration_0002").glob("*.pt"))[0].write_bytes(b"\0" * 64)
+    with pytest.raises(ValueError, match="pending label chunk"):
+        mmdil(Oracle()).train(2, checkpoint_dir=ck2, keep_partial=True)
+
+
+# ---------------------------------------------------------------------------- 9. unusable bandwidths, scalar states
+def test_unusable_bandwidths_and_scalar_observations_are_refused():
+    for bw in (1e-300, 1e300, 0.0, float("nan")):
+        with pytest.raises(ValueError, match="bandwidth"):
+            MMDIndex(bandwidth=bw)
+    index = MMDIndex(bandwidth_scale=1e-15)
+    with pytest.raises(ValueError, match="bandwidth"):
+        index.add_partition(torch.randn(10, 2))
+    rb = PartitionedReplayBuffer()  # a 1-D tensor of states has no feature dimension: refused, nothing written
+    with pytest.raises(ValueError, match="feature dimension"):
+        rb.add_partition(TensorDict(observation=torch.randn(3), action=torch.randn(3, 1), batch_size=[3]))
+    assert len(rb) == 0 and rb.index.num_partitions == 0
