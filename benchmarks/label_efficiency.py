@@ -23,19 +23,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from mmdil_harness.experiment import write_csv
 from mmdil_harness.label_efficiency import Task, attention_markdown, curves, run_benchmark, summarise, summary_markdown
-from mmdil_harness.navigation import StateRule
+from mmdil_harness.navigation import danger_rule
 from mmdil_harness.plots import plot_label_curves
 from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 
 
 def build_task(name: str, c: DictConfig, cfg: DictConfig) -> Task:
-    mistake = None
-    if c.test == "assisted":
-        from mmdil_envs import ImminentDanger
-        from mmdil_envs.wheelchair import DT
-
-        mistake = StateRule(ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin), c.oracle_key,
-                            hold_steps=int(round(cfg.danger.hold_s / DT)))
+    mistake = danger_rule(cfg.danger, c.oracle_key) if c.test == "assisted" else None
     return Task(name=name, make_env=lambda method: make_env(c, method), make_test_env=lambda: make_test_env(c, c.test_episodes),
                 oracle=make_oracle(c), alpha=float(c.alpha), gamma=float(c.gamma),
                 frames_per_iteration=int(c.frames_per_iteration), iterations=int(cfg.iterations or c.iterations),

@@ -19,6 +19,7 @@ from tensordict import TensorDict
 
 from torchrl_mmdil import RayWorkers
 from mmdil_harness.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
+from mmdil_harness.navigation import assisted_metrics, danger_rule
 from mmdil_harness.wiring import (make_env, make_human, make_learner, make_logger, make_oracle, make_test_env,
                                   print_table, setup)
 
@@ -58,16 +59,32 @@ def main(cfg: DictConfig) -> None:
         algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
 
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
+    if cfg.resume and not (Path(cfg.resume) / "LATEST").exists():  # a typo would start a fresh run silently
+        raise ValueError(f"resume={cfg.resume!r} holds no checkpoint (no LATEST there): give an earlier run's "
+                         "checkpoint_dir (<its out_dir>/checkpoint)")
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
     records = algo.train(cfg.iterations, demonstrations=demonstrations,
                          demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
                          checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=bool(cfg.keep_partial))
 
-    # test every iteration's policy on the same seeded episodes; one row per iteration
-    test = TestProtocol(test_env, episodes=cfg.test_episodes,
-                        max_steps=cfg.env.get("max_steps") or cfg.frames_per_iteration)
+    # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
+    # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
+    max_steps = cfg.env.get("max_steps") or cfg.frames_per_iteration
+    assisted = cfg.env.get("test", "return") == "assisted"
+    test = None if assisted else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
     rows = score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=cfg.seed,
-                         logger=logger, progress=True)
+                         logger=None if assisted else logger, progress=True)
+    if assisted:
+        mistake = danger_rule(cfg.danger, cfg.env.oracle_key)
+        for row, rec in zip(rows, records):
+            metrics, _ = assisted_metrics(rec.policy, test_env, make_oracle(cfg.env), cfg.gamma, cfg.test_episodes,
+                                          max_steps, seed=10_000, mistake=mistake)
+            row.pop("test_reward_mean"), row.pop("test_reward_std")
+            row.update(metrics)
+            if logger is not None:
+                for k, v in row.items():
+                    if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and math.isfinite(v):
+                        logger.log_scalar(k, float(v), step=int(rec.iteration))
     # the oracle's burden (queries, take-overs, context switches, the alpha in effect, safety events) beside them
     rows = [{**r, **rec.burden(), "env": cfg.env.id} for r, rec in zip(rows, records)]  # env: a sweep's runs told apart
     if logger is not None:

@@ -102,12 +102,16 @@ def test_bad_input():
     with pytest.raises(ValueError, match="finite"):
         HumanOracle([0, -np.inf], [1, np.inf])
     spec = GymEnv("Pendulum-v1").action_spec
-    assert HumanOracle(action_spec=spec, keymap={"keys": {"left": (0, -1.0), "right": (0, 1.0)}}, realtime=False).high[0] == 2.0
-    h = HumanOracle(CAR_LOW, CAR_HIGH, render=lambda: np.zeros((10, 10), np.uint8), realtime=False)
+    assert HumanOracle(action_spec=spec, keymap={"keys": {"left": (0, -1.0), "right": (0, 1.0)}}, realtime=False,
+                       events=Script()).high[0] == 2.0
+    h = HumanOracle(CAR_LOW, CAR_HIGH, render=lambda: np.zeros((10, 10), np.uint8), realtime=False, events=Script())
     with pytest.raises(ValueError, match="render must return"):
         ask(h)
     with pytest.raises(RuntimeError, match="keyboard"):  # no joystick in CI
         HumanOracle(CAR_LOW, CAR_HIGH, input="gamepad")
+    # keyboard input where no key can arrive (SDL's dummy driver: CI) would drive the rest action silently
+    with pytest.raises(RuntimeError, match="cannot receive a key.*human.input=scripted"):
+        HumanOracle(CAR_LOW, CAR_HIGH, input="keyboard")
 
 
 def car_env():

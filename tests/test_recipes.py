@@ -35,6 +35,8 @@ SMOKE = {
     "wandb": ("mmdil.py", ["logger.backend=wandb"], "mmdil.csv", "logs/wandb/offline-run-*/run-*.wandb"),
     "no_logger": ("mmdil.py", ["logger.backend="], "mmdil.csv", None),
     "multisync": ("mmdil.py", ["collector=multisync"], "mmdil.csv", "logs/mmdil/scalars/labels.csv"),
+    "query_rate": ("mmdil.py", ["query_rate=0.2"], "mmdil.csv", "logs/mmdil/scalars/burden/alpha.csv"),
+    "gated_knn": ("mmdil.py", ["method=gated_knn", "query_rate=0.2"], "gated_knn.csv", "logs/gated_knn/scalars/labels.csv"),
 }
 
 
@@ -51,6 +53,25 @@ def test_recipe_smoke(tmp_path, name):
         assert not (out / "logs").exists()
     else:
         assert list(out.glob(logged)), f"{logged} not written under {out}"
+
+
+def test_the_env_group_sets_iterations_and_the_test(tmp_path):
+    # the wheelchair's own iterations and test protocol: assisted runs, reported as the intervention ratio
+    out, _ = run("dagger.py", tmp_path, "env=wheelchair_static", "env.iterations=1", "env.test_episodes=1",
+                 "env.frames_per_iteration=40", "env.demo_frames=40", "env.max_steps=60", "logger.backend=")
+    cols, n = header(out / "dagger.csv")
+    assert n == 2 and "intervention_ratio_mean" in cols and "test_reward_mean" not in cols
+    with open(out / "dagger.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert all(0 <= float(r["intervention_ratio_mean"]) <= 1 for r in rows)
+
+
+def test_resume_from_nowhere_is_refused(tmp_path):
+    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), f"out_dir={tmp_path}/o", f"hydra.run.dir={tmp_path}/h",
+           f"resume={tmp_path}/no_such_run", "iterations=1"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "holds no checkpoint" in proc.stderr
+    assert not (tmp_path / "no_such_run").exists()
 
 
 def test_collector_ray_gives_the_multisync_run(tmp_path):

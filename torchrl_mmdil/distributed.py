@@ -91,6 +91,10 @@ class RayWorkers:
         for name in ("ray_init", "actor_options"):
             if getattr(self, name) is not None and not isinstance(getattr(self, name), Mapping):
                 raise ValueError(f"RayWorkers {name} must be a dict or None, got {getattr(self, name)!r}")
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:  # found here, before any demonstration is driven
+            raise ImportError("RayWorkers needs Ray: pip install 'torchrl-mmdil[distributed]'")
 
 
 class RayRounds:

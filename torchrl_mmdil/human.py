@@ -250,6 +250,8 @@ class HumanOracle(TensorDictModuleBase):
             raise ValueError(f"control_hz must be a positive number, got {control_hz!r}")
         if isinstance(input, str):
             if input == "keyboard":
+                if events is None:  # key presses from the real window (injected events need none)
+                    _check_keys_can_arrive()
                 input = KeyboardInput(keymap, self.low, self.high)
             elif input == "gamepad":
                 input = GamepadInput(self.low, self.high)
@@ -426,6 +428,18 @@ class HumanMonitor(DryRun, TensorDictModuleBase):
         if not bool(queried.any()):  # watched step: the person sees it at the control rate
             h._period(None, driving=False)
         return tensordict
+
+
+def _check_keys_can_arrive() -> None:
+    """Keyboard input needs a window that can get key presses: refused under SDL's dummy video driver or,
+    on Linux, with no display at all (every action would be the rest action, silently)."""
+    driver = os.environ.get("SDL_VIDEODRIVER", "")
+    no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if driver == "dummy" or (no_display and driver not in ("kmsdrm", "fbcon", "directfb")):
+        why = "SDL_VIDEODRIVER=dummy" if driver == "dummy" else "no DISPLAY or WAYLAND_DISPLAY is set"
+        raise RuntimeError(f"keyboard input cannot receive a key here ({why}): run where a window can open, or "
+                           "choose another input: HumanOracle(input='gamepad' | a scripted input) "
+                           "(recipes: human.input=gamepad | human.input=scripted)")
 
 
 def headless() -> None:

@@ -88,6 +88,15 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
     return out
 
 
+def danger_rule(danger, oracle_key) -> "StateRule":
+    """The navigation tasks' test-time mistake: a collision imminent within ``danger.horizon_s`` at ``danger.margin``,
+    the oracle then holding control for ``danger.hold_s`` (``recipes/config``'s ``danger`` group)."""
+    from mmdil_envs import ImminentDanger
+    from mmdil_envs.wheelchair import DT
+
+    return StateRule(ImminentDanger(danger.horizon_s, danger.margin), oracle_key, hold_steps=int(round(danger.hold_s / DT)))
+
+
 def assisted_metrics(policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int,
                      mistake: Callable | None = None) -> tuple[dict, list[dict]]:
     """Summary of :func:`assisted_runs` (intervention ratio mean/std, successes, collisions, take-overs

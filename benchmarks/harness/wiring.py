@@ -88,9 +88,12 @@ def setup(cfg: DictConfig) -> None:
 
 def print_table(rows, columns=("iteration", "queries", "labels", "interventions", "cumulative_labels",
                                "num_experts", "test_reward_mean", "test_reward_std")) -> None:
+    if rows and "test_reward_mean" not in rows[0]:  # assisted test runs: the intervention ratio instead
+        columns = tuple(c for c in columns if not c.startswith("test_reward")) + ("intervention_ratio_mean", "test_collision")
     print(" ".join(f"{c:>17}" for c in columns))
     for r in rows:
-        print(" ".join(f"{r[c]:>17.1f}" if isinstance(r[c], float) else f"{r[c]!s:>17}" for c in columns))
+        print(" ".join(f"{r[c]:>17.3f}" if isinstance(r[c], float) and c.startswith("intervention") else
+                       f"{r[c]:>17.1f}" if isinstance(r[c], float) else f"{r[c]!s:>17}" for c in columns))
 
 
 def make_human(cfg: DictConfig, env):

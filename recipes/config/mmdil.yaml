@@ -33,8 +33,12 @@ human:
   cue: true              # a bell when the gate asks after watching
 
 # loop
-iterations: 10
-test_episodes: 15
+iterations: ${env.iterations}         # the env group's (the car: 10; the wheelchair: 8)
+test_episodes: ${env.test_episodes}   # the env group's; test=assisted (the wheelchair): assisted runs, intervention ratio
+danger:                  # test=assisted: the test-time mistake (as recipes/paper_wheelchair.py and the benchmark)
+  horizon_s: 0.8
+  margin: 0.05
+  hold_s: 1.0
 seed: 0
 threads: 1
 logger:
