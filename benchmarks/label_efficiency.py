@@ -18,6 +18,7 @@ mixture options: ``--config-name label_efficiency_ablation`` (and ``label_effici
 import time
 from pathlib import Path
 
+import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 import hydra
 from omegaconf import DictConfig, OmegaConf
 

@@ -7,7 +7,10 @@ Scripted oracles for gymnasium's ``Pendulum-v1``, ``MountainCarContinuous-v0`` a
 imported only when a wheelchair env is built.
 """
 
-import gymnasium as gym
+try:
+    import gymnasium as gym
+except ImportError as e:  # the envs are an extra of the plugin
+    raise ImportError(f"mmdil_envs needs gymnasium (and pybullet for the wheelchair): pip install 'torchrl-mmdil[envs]' ({e})") from e
 
 from .car_pedal import CarPedalEnv, car_oracle
 from .classic_control import lunar_lander_oracle, mountain_car_oracle, pendulum_oracle

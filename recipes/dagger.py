@@ -3,6 +3,7 @@
     python recipes/dagger.py env=wheelchair_static beta_schedule=0.5
 """
 
+import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 import hydra
 from omegaconf import DictConfig
 

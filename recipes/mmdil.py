@@ -13,6 +13,7 @@ import functools
 import math
 from pathlib import Path
 
+import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict

@@ -9,6 +9,7 @@ fig2_labels.png, fig3_depth.png and claims.md (the paper's claims next to ours).
 import time
 from pathlib import Path
 
+import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 import hydra
 from omegaconf import DictConfig, OmegaConf
 

@@ -14,6 +14,7 @@ fig8_pedestrian_ratio.png, fig6_static_paths.png, fig7_pedestrian_paths.png, saf
 import time
 from pathlib import Path
 
+import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 import hydra
 from omegaconf import DictConfig, OmegaConf
 

@@ -243,3 +243,29 @@ def test_unusable_bandwidths_and_scalar_observations_are_refused():
     with pytest.raises(ValueError, match="feature dimension"):
         rb.add_partition(TensorDict(observation=torch.randn(3), action=torch.randn(3, 1), batch_size=[3]))
     assert len(rb) == 0 and rb.index.num_partitions == 0
+
+
+# ---------------------------------------------------------------------------- 16, 17. notes and extras
+def test_a_failed_commit_says_where_the_labels_are(tmp_path, monkeypatch):
+    from torchrl_mmdil import Checkpoint
+
+    real = Checkpoint.commit
+
+    def disk_full(self, iteration, *a, **k):
+        if iteration == 1:
+            raise OSError(28, "No space left on device")
+        return real(self, iteration, *a, **k)
+
+    monkeypatch.setattr(Checkpoint, "commit", disk_full)
+    with pytest.raises(OSError) as info:
+        mmdil(Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    note = " ".join(info.value.__notes__)
+    assert "committing iteration 1 failed" in note and "label chunks" in note and "iteration_0001" in note
+    assert len(list((tmp_path / "ck" / "pending" / "iteration_0001").glob("*.pt"))) > 0
+
+
+@pytest.mark.parametrize("module, blocked, extra", [("mmdil_envs", "gymnasium", "[envs]"), ("mmdil_harness", "hydra", "[recipes]")])
+def test_a_missing_extra_is_named(module, blocked, extra):
+    code = f"import sys; sys.modules[{blocked!r}] = None; import {module}"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and f"torchrl-mmdil{extra}" in proc.stderr

@@ -588,6 +588,18 @@ class InteractiveLoop:
         """Add an iteration's labelled pairs to the data and update the policy."""
         raise NotImplementedError
 
+    def _pending_note(self, ckpt, i: int) -> str:
+        """Where iteration i's labels in flight are, as far as they reached the disk."""
+        d = ckpt.pending_dir(i)
+        chunks = len(list(d.glob("*.pt"))) if d.is_dir() else 0
+        if chunks:
+            return (f"the {chunks} label chunks given in iteration {i} so far are in {d}; train again with the same "
+                    "checkpoint_dir to resume (keep_partial=True keeps them)")
+        if self.workers > 1:
+            return (f"no label of iteration {i} reached {d}: with workers > 1 an iteration's labels are written when "
+                    "its batch is back, so that iteration is run again on resume")
+        return f"no label of iteration {i} had been given yet; train again with the same checkpoint_dir to resume"
+
     def _gate_state(self) -> dict:
         """The tracked threshold and the states it is re-estimated on (tensors, saved beside the generators)."""
         threshold = self._threshold()
@@ -791,12 +803,11 @@ class InteractiveLoop:
             except OracleError as e:
                 err = OracleError(f"iteration {i} of {self.name}: {e}")
                 if ckpt is not None:
-                    err.add_note(f"the labels given in iteration {i} so far are in {ckpt.pending_dir(i)}")
+                    err.add_note(self._pending_note(ckpt, i))
                 raise err from e
             except BaseException as e:  # KeyboardInterrupt too: say where the labels in flight are
                 if ckpt is not None:
-                    e.add_note(f"the labels given in iteration {i} so far are in {ckpt.pending_dir(i)}; "
-                               "train again with the same checkpoint_dir to resume (keep_partial=True keeps them)")
+                    e.add_note(self._pending_note(ckpt, i))
                 raise
             finally:
                 self.label_sink = None
@@ -810,7 +821,11 @@ class InteractiveLoop:
                                          ).follows(records[-1])
             records.append(record)
             if ckpt is not None:
-                self._commit(ckpt, records)
+                try:
+                    self._commit(ckpt, records)
+                except OSError as e:  # disk full, a read-only directory: the labels are still in pending/
+                    e.add_note(f"committing iteration {i} failed; {self._pending_note(ckpt, i)}")
+                    raise
             bar.set_postfix(labels=record.cumulative_labels, experts=record.num_experts)
             if on_iteration is not None:
                 on_iteration(record)
