@@ -3,7 +3,8 @@
 Registered ids: ``mmdil/CarPedal-v0``, ``mmdil/WheelchairStatic-v0``, ``mmdil/WheelchairPedestrian-v0``.
 Scripted oracles for gymnasium's ``Pendulum-v1``, ``MountainCarContinuous-v0`` and
 ``LunarLanderContinuous-v3`` (benchmark tasks not in the paper): ``pendulum_oracle``,
-``mountain_car_oracle``, ``lunar_lander_oracle``. Reach the ids from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
+``mountain_car_oracle``, ``lunar_lander_oracle``. Meta-World tasks with their own scripted experts:
+``mmdil/MetaWorld-v0`` (``task="reach-v3"``, ...) and ``MetaWorldOracle(task)`` (the ``[metaworld]`` extra). Reach the ids from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
 imported only when a wheelchair env is built.
 """
 
@@ -15,15 +16,18 @@ except ImportError as e:  # the envs are an extra of the plugin
 from .car_pedal import CarPedalEnv, car_oracle
 from .classic_control import lunar_lander_oracle, mountain_car_oracle, pendulum_oracle
 from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger, navigation_oracle
+from .metaworld import MetaWorldOracle, make_metaworld
 from .wheelchair import WheelchairEnv
 
 __all__ = ["CarPedalEnv", "car_oracle", "pendulum_oracle", "mountain_car_oracle", "lunar_lander_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
-           "ImminentDanger", "imminent_danger"]
+           "ImminentDanger", "imminent_danger", "MetaWorldOracle", "make_metaworld"]
 
 _IDS = {
     "mmdil/CarPedal-v0": ("mmdil_envs.car_pedal:CarPedalEnv", {}),
     "mmdil/WheelchairStatic-v0": ("mmdil_envs.wheelchair:WheelchairEnv", {"variant": "static"}),
     "mmdil/WheelchairPedestrian-v0": ("mmdil_envs.wheelchair:WheelchairEnv", {"variant": "pedestrian"}),
+    # Meta-World's MT1 task (task=...), cut at 150 steps, ending at success; needs the [metaworld] extra
+    "mmdil/MetaWorld-v0": ("mmdil_envs.metaworld:make_metaworld", {}),
 }
 for _id, (_entry, _kwargs) in _IDS.items():
     if _id not in gym.registry:

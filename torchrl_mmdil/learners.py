@@ -193,6 +193,7 @@ class _Standardised(nn.Module):
             self.register_buffer(name, v)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        observation = observation.to(self.x_mean.dtype)  # float64 observations (Meta-World) meet float32 weights
         return self.net((observation - self.x_mean) / self.x_std) * self.y_std + self.y_mean
 
 
