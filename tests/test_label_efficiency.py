@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmdil_harness.label_efficiency import summarise, within
+from mmdil_harness.label_efficiency import area_vs_queries, normalised, summarise, within
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -20,11 +20,31 @@ def test_within_both_ways():
     assert not within(float("nan"), -100.0, 0.5, "return")
 
 
-def rows(method, seed, metrics, labels, queries):
+def rows(method, seed, metrics, labels, queries, steps=100):
     return [{"task": "t", "learner": "tree", "method": method, "seed": seed, "iteration": i, "metric": m,
-             "cumulative_labels": l, "cumulative_queries": q, "num_experts": 1, "train_collision": 0,
-             "train_out_of_track": 0, "train_cut": 0, "train_wall_s": 1.0}
+             "cumulative_labels": l, "cumulative_queries": q, "queries": q - (queries[i - 1] if i else 0),
+             "steps": steps, "num_experts": 1, "train_collision": 0, "train_out_of_track": 0, "train_cut": 0,
+             "train_wall_s": 1.0}
             for i, (m, l, q) in enumerate(zip(metrics, labels, queries))]
+
+
+def test_attention_summary_hand_worked():
+    # normalised metric: 0 at pi_0 (-200), 1 at the oracle (-100), clipped to [-1, 1]
+    assert normalised(-150, -200, -100) == 0.5 and normalised(-400, -200, -100) == -1 and normalised(-90, -200, -100) == 1
+    # queries 100 (D_0, metric 0), 150 (0.5), 250 (1); over [0, 300]: 0 * 150 + 0.5 * 100 + 1 * 50 = 100 -> 1/3
+    run = rows("mmdil@0.2", 0, [-200, -150, -100], [100, 120, 140], [100, 150, 250])
+    assert math.isclose(area_vs_queries(run, -200, -100, 300), 1 / 3)
+    assert area_vs_queries(run, -200, -100, 120) == 0.0  # what comes after the horizon does not count
+    data = run + rows("mmdil@0.2", 1, [-200, -100, -100], [100, 110, 120], [100, 120, 140], steps=50)
+    data += rows("gated_knn@0.2", 0, [-200, -200, -120], [100, 130, 160], [100, 130, 300])
+    out = {r["method"]: r for r in summarise({"rows": data, "oracle": {"t": (-100.0, 1.0)}}, {"t": "return"})}
+    m, k = out["mmdil@0.2"], out["gated_knn@0.2"]
+    # the realised rate after iteration 1 (iteration 2 only here), per seed: 100 / 100 and 20 / 50; mean, min, max
+    assert math.isclose(m["query_rate_after_1"], (1.0 + 0.4) / 2) and (m["query_rate_after_1_min"], m["query_rate_after_1_max"]) == (0.4, 1.0)
+    # the horizon at r = 0.2: the most queries of any robot-gated run (300, the k-NN run's)
+    seed1 = (0 * 120 + 1 * 180) / 300  # pi_0 until 120 queries, then the oracle's metric
+    assert math.isclose(m["auc_queries"], ((0 * 150 + 0.5 * 100 + 1 * 50) / 300 + seed1) / 2)
+    assert k["auc_queries"] == 0.0  # it reaches 0.8 only at the horizon
 
 
 def test_summary_hand_worked():

@@ -208,8 +208,8 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         row["final_experts"] = _mean_std([r["num_experts"] for r in last])[0]
         for k in ("train_collision", "train_out_of_track", "train_cut"):
             row[k] = sum(r.get(k, 0) for r in sel)
-        rates = [sum(r["queries"] for r in runs if r["iteration"] >= 2) / max(1, sum(r["steps"] for r in runs if r["iteration"] >= 2))
-                 for runs in per_seed.values()]
+        rates = [sum(r.get("queries", 0) for r in runs if r["iteration"] >= 2)
+                 / max(1, sum(r.get("steps", 0) for r in runs if r["iteration"] >= 2)) for runs in per_seed.values()]
         row["query_rate_after_1"] = _mean_std(rates)[0]
         row["query_rate_after_1_min"], row["query_rate_after_1_max"] = (min(rates), max(rates)) if rates else (float("nan"),) * 2
         row["final_context_switches"] = _mean_std([r.get("cumulative_context_switches", float("nan")) for r in last])[0]
