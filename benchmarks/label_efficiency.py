@@ -61,13 +61,15 @@ def main(cfg: DictConfig) -> None:
     write_csv(summary, out / "summary.csv")
     for t in tasks:
         assisted = t.test == "assisted"
+        ylabel = {"assisted": "oracle intervention ratio (assisted test runs)", "return": "test return",
+                  "success": "test success rate"}[t.test]
         plot_label_curves({ln: curves(results["rows"], t.name, ln) for ln in cfg.learner_names}, out / f"{t.name}.png",
                           title=t.name, oracle=results["oracle"][t.name][0],
-                          ylabel="oracle intervention ratio (assisted test runs)" if assisted else "test return",
+                          ylabel=ylabel,
                           higher_is_better=not assisted)
         plot_label_curves({ln: curves(results["rows"], t.name, ln, "cumulative_queries") for ln in cfg.learner_names},
                           out / f"{t.name}_queries.png", title=t.name, oracle=results["oracle"][t.name][0],
-                          ylabel="oracle intervention ratio (assisted test runs)" if assisted else "test return",
+                          ylabel=ylabel,
                           higher_is_better=not assisted, xlabel="cumulative oracle queries (answers asked for)")
     wall = time.perf_counter() - start
     head = (f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
@@ -83,8 +85,9 @@ def main(cfg: DictConfig) -> None:
         "counts are the final cumulative ones, means over seeds; collisions summed over seeds.\n\n"
         + attention_markdown(summary, tests))
     orc = ["| task | oracle test metric (mean ± std over test episodes) | test episodes |", "|---|---|---|"]
-    orc += [f"| {t.name} | {results['oracle'][t.name][0]:.2f} ± {results['oracle'][t.name][1]:.2f} | {t.test_episodes} |"
-            for t in tasks if t.test == "return"]
+    orc += [f"| {t.name} | {results['oracle'][t.name][0]:.2f} ± {results['oracle'][t.name][1]:.2f}"
+            f"{' (success rate)' if t.test == 'success' else ''} | {t.test_episodes} |"
+            for t in tasks if t.test in ("return", "success")]
     (out / "oracles.md").write_text("\n".join(orc) + "\n")
     print(summary_markdown(summary, tests))
     print(f"wrote {out}/ in {wall:.0f} s")

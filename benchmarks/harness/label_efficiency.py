@@ -25,6 +25,8 @@ __all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "attention_
            "area_vs_queries", "SAFETY_KEYS"]
 
 BUDGETS = (200, 400, 800)
+#: test metrics: the test return (higher is better), the assisted runs' intervention ratio (lower), the success rate
+TESTS = ("return", "assisted", "success")
 #: the envs' boolean info keys counted per iteration by who was driving (0 where a task has none)
 SAFETY_KEYS = ("collision", "out_of_track")
 TOLERANCES = (0.05, 0.10)
@@ -43,24 +45,26 @@ class Task:
     gamma: float
     frames_per_iteration: int
     iterations: int
-    test: str = "return"  # "return" | "assisted"
+    test: str = "return"  # "return" | "assisted" | "success"
     test_episodes: int = 10
     test_max_steps: int = 100
     demo_frames: int | None = None
     mistake: Callable | None = field(default=None, repr=False)  # assisted runs: the test-time mistake rule
 
     def __post_init__(self):
-        if self.test not in ("return", "assisted"):
-            raise ValueError(f"test must be 'return' or 'assisted', got {self.test!r}")
+        if self.test not in TESTS:
+            raise ValueError(f"test must be one of {TESTS}, got {self.test!r}")
 
 
 def within(metric: float, oracle: float, tol: float, test: str) -> bool:
     """Whether a test metric is within ``tol`` of the oracle: a return at most ``tol * |oracle|`` below it,
-    or an intervention ratio of at most ``tol``."""
+    an intervention ratio of at most ``tol``, or a success rate at most ``tol`` below the oracle's."""
     if metric is None or (isinstance(metric, float) and math.isnan(metric)):
         return False
     if test == "assisted":
         return metric <= tol
+    if test == "success":
+        return oracle - metric <= tol + 1e-9
     return oracle - metric <= tol * abs(oracle)
 
 
@@ -74,6 +78,10 @@ def _test(task: Task, policy) -> dict:
                                       task.test_max_steps, _CTX["test_seed"], mistake=task.mistake)
         return {"metric": metrics["intervention_ratio_mean"], "metric_std": metrics["intervention_ratio_std"],
                 "test_collision": metrics["test_collision"], "test_success": metrics["test_success"]}
+    if task.test == "success":  # episode j from reset(seed=test_seed + j), as a gymnasium loop would
+        out = evaluate(policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"], details=True)
+        return {"metric": out["success"].mean().item(), "metric_std": out["success"].std(correction=0).item(),
+                "test_return": out["return"].mean().item(), "test_length": out["length"].float().mean().item()}
     ret = evaluate(policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"],
                    seeding="set_seed")  # the committed results' protocol
     return {"metric": ret.mean().item(), "metric_std": ret.std(correction=0).item()}
@@ -114,7 +122,11 @@ def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: d
     clear_process_envs()
     oracle = {}
     for t in tasks:
-        if t.test == "return":
+        if t.test == "success":
+            out = evaluate(t.oracle, process_env(f"{t.name}/test", t.make_test_env), t.test_episodes, t.test_max_steps,
+                           seed=int(test_seed), details=True)
+            oracle[t.name] = (out["success"].mean().item(), out["success"].std(correction=0).item())
+        elif t.test == "return":
             ret = evaluate(t.oracle, process_env(f"{t.name}/test", t.make_test_env), t.test_episodes, t.test_max_steps,
                            seed=int(test_seed), seeding="set_seed")
             oracle[t.name] = (ret.mean().item(), ret.std(correction=0).item())
@@ -241,7 +253,7 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
                   + " | final metric | final labels | final queries | experts | train collisions / departures / cuts | train s/run |",
                   "|" + "---|" * (11 + len(BUDGETS))]
         for r in (x for x in summary if x["learner"] == learner):
-            d = 3 if tests[r["task"]] == "assisted" else 1
+            d = 3 if tests[r["task"]] == "assisted" else 2 if tests[r["task"]] == "success" else 1
             n = r["seeds"]
             lines.append(
                 f"| {r['task']} (oracle {_fmt(r['oracle'], d)}) | {method_label(r['method'])} | "
@@ -266,7 +278,7 @@ def attention_markdown(summary: list[dict], tests: dict[str, str]) -> str:
                   "| task | method | query rate after it. 1 [seeds] | AUC vs queries | final metric | queries | labels | "
                   "take-overs | context switches | train collisions (learner / oracle driving) |", "|" + "---|" * 10]
         for r in (x for x in summary if x["learner"] == learner):
-            d = 3 if tests[r["task"]] == "assisted" else 1
+            d = 3 if tests[r["task"]] == "assisted" else 2 if tests[r["task"]] == "success" else 1
             lines.append(
                 f"| {r['task']} | {method_label(r['method'])} | {_fmt(r['query_rate_after_1'], 3)} "
                 f"[{_fmt(r['query_rate_after_1_min'], 3)}, {_fmt(r['query_rate_after_1_max'], 3)}] | {_fmt(r['auc_queries'], 3)} | "

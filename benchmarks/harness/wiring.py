@@ -55,7 +55,10 @@ def make_test_env(env_cfg: DictConfig, episodes: int):
 def make_oracle(env_cfg: DictConfig):
     """The oracle: a function of the observation, or (``oracle_key`` set) a TensorDictModule reading
     that key, e.g. the wheelchair's privileged ``oracle_state``."""
-    fn = hydra.utils.get_method(env_cfg.oracle)
+    if env_cfg.get("oracle_kwargs") is not None:  # a class: built with them (Meta-World's MetaWorldOracle(task))
+        fn = hydra.utils.get_class(env_cfg.oracle)(**_kwargs(env_cfg.oracle_kwargs))
+    else:
+        fn = hydra.utils.get_method(env_cfg.oracle)
     key = env_cfg.get("oracle_key")
     return as_module(fn, observation_key=key) if key else fn
 

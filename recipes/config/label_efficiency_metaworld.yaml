@@ -1,0 +1,15 @@
+# python benchmarks/label_efficiency.py --config-name label_efficiency_metaworld
+# Tasks no one here wrote: five Meta-World manipulation tasks with their own scripted experts (the [metaworld]
+# extra), every method of label_efficiency (the query-rate axis included), trees and MLPs, 3 seeds; the metric is
+# the success rate on the same 10 test episodes for every method (reset(seed=10000 + j)).
+defaults:
+  - label_efficiency
+  - env@tasks.mw_reach: mw_reach
+  - env@tasks.mw_push: mw_push
+  - env@tasks.mw_drawer_close: mw_drawer_close
+  - env@tasks.mw_button_press: mw_button_press
+  - env@tasks.mw_window_open: mw_window_open
+  - _self_
+
+task_names: [mw_reach, mw_push, mw_drawer_close, mw_button_press, mw_window_open]
+out_dir: outputs/label_efficiency_metaworld   # the committed results: out_dir=benchmarks/results/label_efficiency_metaworld
