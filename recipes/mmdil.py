@@ -18,7 +18,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from torchrl_mmdil import RayWorkers
+from torchrl_mmdil import RayWorkers, evaluate
 from mmdil_harness.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
 from mmdil_harness.navigation import assisted_metrics, danger_rule
 from mmdil_harness.wiring import (make_env, make_human, make_learner, make_logger, make_oracle, make_test_env,
@@ -71,10 +71,16 @@ def main(cfg: DictConfig) -> None:
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
     # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
     max_steps = cfg.env.get("max_steps") or cfg.frames_per_iteration
-    assisted = cfg.env.get("test", "return") == "assisted"
-    test = None if assisted else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
+    kind = cfg.env.get("test", "return")  # return | assisted (the wheelchair) | success (Meta-World)
+    assisted = kind == "assisted"
+    test = None if kind != "return" else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
     rows = score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=cfg.seed,
-                         logger=None if assisted else logger, progress=True)
+                         logger=logger if kind == "return" else None, progress=True)
+    if kind == "success":  # episode j from reset(seed=10000 + j): the success rate, and the return beside it
+        for row, rec in zip(rows, records):
+            out = evaluate(rec.policy, test_env, cfg.test_episodes, max_steps, seed=10_000, details=True)
+            row.update(test_reward_mean=out["return"].mean().item(), test_reward_std=out["return"].std(correction=0).item(),
+                       test_success_rate=out["success"].mean().item())
     if assisted:
         mistake = danger_rule(cfg.danger, cfg.env.oracle_key)
         for row, rec in zip(rows, records):
@@ -82,10 +88,11 @@ def main(cfg: DictConfig) -> None:
                                           max_steps, seed=10_000, mistake=mistake)
             row.pop("test_reward_mean"), row.pop("test_reward_std")
             row.update(metrics)
-            if logger is not None:
-                for k, v in row.items():
-                    if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and math.isfinite(v):
-                        logger.log_scalar(k, float(v), step=int(rec.iteration))
+    if kind != "return" and logger is not None:  # (score_records logged the return tests' rows)
+        for row, rec in zip(rows, records):
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and math.isfinite(v):
+                    logger.log_scalar(k, float(v), step=int(rec.iteration))
     # the oracle's burden (queries, take-overs, context switches, the alpha in effect, safety events) beside them
     rows = [{**r, **rec.burden(), "env": cfg.env.id} for r, rec in zip(rows, records)]  # env: a sweep's runs told apart
     if logger is not None:

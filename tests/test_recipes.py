@@ -37,6 +37,9 @@ SMOKE = {
     "multisync": ("mmdil.py", ["collector=multisync"], "mmdil.csv", "logs/mmdil/scalars/labels.csv"),
     "query_rate": ("mmdil.py", ["query_rate=0.2"], "mmdil.csv", "logs/mmdil/scalars/burden/alpha.csv"),
     "gated_knn": ("mmdil.py", ["method=gated_knn", "query_rate=0.2"], "gated_knn.csv", "logs/gated_knn/scalars/labels.csv"),
+    # a task no one here wrote: Meta-World with its own scripted expert, the success rate as the test
+    "metaworld": ("mmdil.py", ["env=mw_reach", "env.frames_per_iteration=30", "env.max_steps=40", "query_rate=0.2"],
+                  "mmdil.csv", "logs/mmdil/scalars/test_success_rate.csv"),
 }
 
 
