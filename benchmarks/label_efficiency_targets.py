@@ -25,7 +25,7 @@ def main(out: Path) -> str:
     rows, summary = _read(out / "iterations.csv"), _read(out / "summary.csv")
     s = {(r["task"], r["learner"], r["method"]): r for r in summary}
     assisted = {r["task"] for r in rows if "wheelchair" in r["task"]}
-    test = lambda t: "assisted" if t in assisted else "return"  # noqa: E731
+    test = lambda t: "assisted" if t in assisted else "success" if t.startswith("mw_") else "return"  # noqa: E731
     lines = ["| task | learner | MMD-IL (default) final | within 5 %? | its labels | ≤ 50 % of DAgger's? | ≤ HG-DAgger's? | all three |",
              "|---|---|---|---|---|---|---|---|"]
     hits = 0
@@ -79,10 +79,84 @@ def main(out: Path) -> str:
                     line += (f"; mean static ratio ≤ 0.05 first at iteration {first}" if first is not None else
                              f"; mean static ratio by iteration 4: {mean4.get(4, float('nan')):.3f} (target ≤ 0.05: missed)")
                 text.append(line)
+    text += attention_targets(summary, test, rows)
     out_text = "\n".join(text) + "\n"
     (out / "targets.md").write_text(out_text)
     (out / "compact.md").write_text(compact(summary, test))
     return out_text
+
+
+PEERS = ("gated_mmd", "gated_ensemble", "gated_knn")
+
+
+def attention_targets(summary, test, rows=()) -> list[str]:
+    """The query-rate targets: the realised rate within 20 % of r after iteration 1 on every task; at r = 0.2 MMD-IL
+    (default) within 5 % of the oracle with <= HG-DAgger's labels and <= 25 % of its queries; MMD-IL's AUC vs
+    queries >= every robot-gated peer's at the same r; no training collision on the wheelchair at alpha = 0 and
+    r = 0.2. Every miss is listed. Queries are compared past D_0 (the demonstration's are the same for both methods,
+    and would alone put r = 0.2 above 25 % of HG-DAgger's on a task with 10 iterations of D_0's length)."""
+    d0 = {(r["task"], r["learner"]): float(r["queries"]) for r in rows if int(r["iteration"]) == 0}
+    s = {(r["task"], r["learner"], r["method"]): r for r in summary}
+    rated = sorted({m for _, _, m in s if "@" in m})
+    if not rated:
+        return []
+    cells = sorted({(t, ln) for t, ln, _ in s})
+    out = ["## The oracle's attention (query-rate targets)", ""]
+    misses = []
+    for t, ln in cells:
+        for m in rated:
+            r = s.get((t, ln, m))
+            if r is None:
+                continue
+            rate, target = float(r["query_rate_after_1"]), float(m.split("@")[1])
+            if not abs(rate - target) <= 0.2 * target:
+                misses.append(f"{t}/{ln}/{m}: {rate:.3f}")
+    n = sum(1 for t, ln in cells for m in rated if (t, ln, m) in s)
+    out += [f"- Realised query rate after iteration 1 within ±20 % of r: {n - len(misses)} of {n} task × learner × method "
+            f"cells" + (f"; misses: {', '.join(misses)}" if misses else " (every one)"), ""]
+    hits, rows = 0, []
+    for t, ln in cells:
+        m, h = s.get((t, ln, "mmdil@0.2")), s.get((t, ln, "hgdagger"))
+        if m is None or h is None:
+            continue
+        ok = within(float(m["final_metric"]), float(m["oracle"]), 0.05, test(t))
+        base = d0.get((t, ln), 0.0)
+        mq, hq = float(m["final_queries"]) - base, float(h["final_queries"]) - base
+        lab, q = float(m["final_labels"]) <= float(h["final_labels"]), mq <= 0.25 * hq
+        hits += ok and lab and q
+        rows.append(f"| {t} | {ln} | {float(m['final_metric']):.3f} (oracle {float(m['oracle']):.3f}) | {'yes' if ok else 'no'} | "
+                    f"{float(m['final_labels']):.0f} vs {float(h['final_labels']):.0f}: {'yes' if lab else 'no'} | "
+                    f"{mq:.0f} vs {hq:.0f} ({mq / hq:.0%}): {'yes' if q else 'no'} | "
+                    f"{'**yes**' if ok and lab and q else 'no'} |")
+    out += [f"At r = 0.2, MMD-IL (default) within 5 % of the oracle with ≤ HG-DAgger's labels and ≤ 25 % of its queries "
+            f"(past D_0): "
+            f"{hits} of {len(rows)} cells (target ≥ 11 of 14).", "",
+            "| task | learner | final metric | within 5 %? | labels ≤ HG-DAgger's? | queries past D_0 ≤ 25 % of HG-DAgger's? | all |",
+            "|---|---|---|---|---|---|---|", *rows, ""]
+    for rate in sorted({m.split("@")[1] for m in rated}):
+        wins, lines = defaultdict(int), []
+        for t, ln in cells:
+            auc = {p: float(s[(t, ln, f"{p}@{rate}")]["auc_queries"]) for p in ("mmdil", *PEERS) if (t, ln, f"{p}@{rate}") in s}
+            if "mmdil" not in auc or len(auc) < 2:
+                continue
+            best = max(auc, key=auc.get)
+            win = all(auc["mmdil"] >= v for v in auc.values())
+            wins[t] += win
+            lines.append(f"{t}/{ln}: " + ", ".join(f"{p} {v:.3f}" for p, v in auc.items()) + ("" if win else f" (best: {best})"))
+        tasks_won = sum(1 for t in wins if wins[t] == len([c for c in cells if c[0] == t]))
+        out += [f"AUC vs queries at r = {rate}: MMD-IL (default) ≥ every peer in {sum(wins.values())} of {len(lines)} "
+                f"task × learner cells; on {tasks_won} of {len(wins)} tasks in every learner (target ≥ 5 of 7).", "",
+                *[f"- {x}" for x in lines], ""]
+    wc = [(t, ln, m) for t, ln, m in s if test(t) == "assisted" and m in ("mmdil", "mmdil@0.2")]
+    if wc:
+        out += ["Wheelchair training collisions (target 0 at alpha = 0, i.e. MMD-IL (default) at its fixed alpha, "
+                "and at r = 0.2), summed over seeds, by who drove:", ""]
+        for t, ln, m in sorted(wc):
+            r = s[(t, ln, m)]
+            out.append(f"- {t}, {ln}, {m}: {r['train_collision']} (learner {r.get('train_collision_learner', '?')}, "
+                       f"oracle {r.get('train_collision_oracle', '?')})")
+        out.append("")
+    return out
 
 
 METHODS = [("mmdil", "MMD-IL (default)"), ("mmdil_paper", "MMD-IL (paper)"), ("hgdagger", "HG-DAgger"),
