@@ -16,9 +16,11 @@ recent ``window`` of them; :meth:`refresh` replaces it by the scores of given st
 data make every state more familiar: ThriftyDAgger re-estimates its novelty quantile the same way).
 
 The quantile alone gives about r when the scores of the coming steps look like the window's; the level
-update corrects what it does not: over T rows, ``|queried - r T| = |l_T - l_0| / step_size``, and l stays in
-``[-step_size r n, 1 + step_size n]`` (below 0 every row is asked, above 1 almost none), so the realised rate
-is within ``(1 / step_size + n) / T`` of r whatever the scores do.
+update corrects what it does not: over T rows, ``|queried - r T| = |l_T - l_0| / step_size``. Below l = 0
+every row is asked, so l never falls under ``-step_size r n``; above l = 1 the threshold is the window's
+largest score, so only a state more novel than every score in the window is asked — always, whatever the
+rate (a safety choice). Unless such states keep coming, l stays under ``1 + step_size n`` and the realised
+rate is within ``(1 / step_size + n) / T`` of r whatever else the scores do.
 
 Example:
     >>> import torch
