@@ -126,7 +126,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
         hits += ok and lab and q
         rows.append(f"| {t} | {ln} | {float(m['final_metric']):.3f} (oracle {float(m['oracle']):.3f}) | {'yes' if ok else 'no'} | "
                     f"{float(m['final_labels']):.0f} vs {float(h['final_labels']):.0f}: {'yes' if lab else 'no'} | "
-                    f"{mq:.0f} vs {hq:.0f} ({mq / hq:.0%}): {'yes' if q else 'no'} | "
+                    f"{mq:.0f} vs {hq:.0f} ({mq / hq if hq else float('nan'):.0%}): {'yes' if q else 'no'} | "
                     f"{'**yes**' if ok and lab and q else 'no'} |")
     out += [f"At r = 0.2, MMD-IL (default) within 5 % of the oracle with ≤ HG-DAgger's labels and ≤ 25 % of its queries "
             f"(past D_0): "
@@ -134,7 +134,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
             "| task | learner | final metric | within 5 %? | labels ≤ HG-DAgger's? | queries past D_0 ≤ 25 % of HG-DAgger's? | all |",
             "|---|---|---|---|---|---|---|", *rows, ""]
     for rate in sorted({m.split("@")[1] for m in rated}):
-        wins, lines = defaultdict(int), []
+        wins, compared, lines = defaultdict(int), defaultdict(int), []
         for t, ln in cells:
             auc = {p: float(s[(t, ln, f"{p}@{rate}")]["auc_queries"]) for p in ("mmdil", *PEERS) if (t, ln, f"{p}@{rate}") in s}
             if "mmdil" not in auc or len(auc) < 2:
@@ -142,10 +142,11 @@ def attention_targets(summary, test, rows=()) -> list[str]:
             best = max(auc, key=auc.get)
             win = all(auc["mmdil"] >= v for v in auc.values())
             wins[t] += win
+            compared[t] += 1
             lines.append(f"{t}/{ln}: " + ", ".join(f"{p} {v:.3f}" for p, v in auc.items()) + ("" if win else f" (best: {best})"))
-        tasks_won = sum(1 for t in wins if wins[t] == len([c for c in cells if c[0] == t]))
+        tasks_won = sum(1 for t in compared if wins[t] == compared[t])
         out += [f"AUC vs queries at r = {rate}: MMD-IL (default) ≥ every peer in {sum(wins.values())} of {len(lines)} "
-                f"task × learner cells; on {tasks_won} of {len(wins)} tasks in every learner (target ≥ 5 of 7).", "",
+                f"task × learner cells; on {tasks_won} of {len(compared)} tasks in every learner compared (target ≥ 5 of 7).", "",
                 *[f"- {x}" for x in lines], ""]
     wc = [(t, ln, m) for t, ln, m in s if test(t) == "assisted" and m in ("mmdil", "mmdil@0.2")]
     if wc:

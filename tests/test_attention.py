@@ -40,7 +40,7 @@ def test_threshold_steps_by_the_stated_rule():
     assert t.threshold() == pytest.approx(0.3) and t.level == 0.75
     q = t(torch.tensor([0.35, 0.05, float("nan")]))
     assert q.tolist() == [True, False, True]  # score > theta; NaN counts as unfamiliar
-    assert t.level == pytest.approx(0.75 + 0.1 * (2 - 0.25 * 3))
+    assert t.level == pytest.approx(0.75 + 0.1 * (1 - 0.25 * 2))  # over the scored rows: the NaN one is left out
     assert t.scores.tolist() == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.35, 0.05])  # finite scores join W
     assert (t.asked, t.seen) == (2, 3)
     u = QueryRateThreshold(0.25, step_size=0.1)
@@ -59,6 +59,18 @@ def test_realised_rate_on_a_known_stream(rate):
     t, n = QueryRateThreshold(rate), 3000
     asked = sum(int(t(torch.tensor([1.0 - k / n])).sum()) for k in range(n))
     assert abs(asked - rate * n) <= 1 / t.step_size + 1
+    # scores that rise above the whole window are always asked; the clip keeps the level from starving what follows
+    t = QueryRateThreshold(rate)
+    t.refresh(torch.rand(100, generator=gen))
+    for k in range(300):
+        assert bool(t(torch.tensor([2.0 + k])))  # more novel than anything seen: asked
+    assert t.level <= 1 + t.step_size
+    asked = sum(int(t(torch.rand(1, generator=gen)).sum()) for _ in range(2000))
+    assert abs(asked / 2000 - rate) <= 0.2 * rate + 20 / 2000
+    # NaN rows are asked but move neither the level nor the window
+    t = QueryRateThreshold(rate)
+    level = t.level
+    assert t(torch.full((50,), float("nan"))).all() and t.level == level and t.scores.size == 0
 
 
 def test_bad_threshold_arguments_are_named():
@@ -99,7 +111,7 @@ def test_knn_novelty_against_brute_force():
     held, rest = z[perm[:6]], z[perm[6:]]
     dist = sorted(sorted(float(torch.linalg.vector_norm(h - r)) for r in rest)[2] for h in held)
     assert thr == pytest.approx(dist[math.ceil(7 * 0.8) - 1])
-    assert nov.conformal_threshold(0.01) == math.inf  # too few held out for that rate
+    assert nov.conformal_threshold(0.01) == -math.inf  # too few held out for that rate: ask every state
 
 
 def test_ensemble_novelty_is_the_variance_of_bootstrap_members():
@@ -268,3 +280,33 @@ def test_evaluate_flags_and_early_stop_match_a_gymnasium_loop():
     assert out["success"].sum() + out["crash"].sum() == 6  # each episode either reached the goal or crashed
     assert torch.equal(evaluate(policy, env, 6, 30, seed=3), out["return"])  # the plain call: the returns
     assert evaluate(point_oracle, make_point_env(), 2, 5, seed=0, details=True)["success"].isnan().all()  # no flag
+
+
+def test_a_stopped_iteration_counts_what_the_gate_counted():
+    from torchrl_mmdil import OperatorStop
+
+    class StopsAt:
+        def __init__(self, at):
+            self.calls, self.at = 0, at
+
+        def __call__(self, obs):
+            self.calls += 1
+            if self.calls == self.at:
+                raise OperatorStop()
+            return point_oracle(obs)
+
+    oracle = StopsAt(60 + 25)  # D_0 takes 60 calls (one per frame); iteration 1 is stopped at its 25th query
+    algo = MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=3), alpha=0.0, gamma=0.5,
+                 frames_per_iteration=60, progress=False)
+    records = algo.train(1)
+    r = records[1]
+    assert r.partial and r.queries == 24 and r.steps == 24 and r.labels == r.interventions <= 24
+
+
+def test_a_given_mmd_novelty_is_the_index_the_buffer_fills():
+    novelty = MMDNovelty(MMDIndex())
+    algo = RobotGatedDAgger(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=3), gamma=0.05,
+                            frames_per_iteration=30, novelty=novelty, query_rate=0.3, progress=False)
+    records = algo.train(2)
+    assert algo.buffer.index is novelty.index and novelty.index.num_partitions == len(algo.buffer)
+    assert records[-1].rollout[NOVELTY].isfinite().all()

@@ -122,6 +122,9 @@ class OracleGate(DryRun, Transform):
         self.observation_key, self.action_key = observation_key, action_key
         self.label_budget = label_budget
         self.label_sink = None
+        #: rows asked, taken over and seen since the counters were last zeroed (the loops zero them every iteration;
+        #: an iteration the operator stops is counted from them)
+        self.asked = self.took_over = self.steps = 0
 
     @property
     def label_budget(self) -> int | None:
@@ -209,6 +212,10 @@ class OracleGate(DryRun, Transform):
             intervened = labelled = torch.zeros_like(queried)
             executed = learner.clone()
         tensordict.set(self.action_key, executed)
+        if not self.dry:
+            self.asked, self.steps = self.asked + n, self.steps + queried.numel()
+            if n or self._decides_every_step:
+                self.took_over += int(intervened.sum())
         entries = {LEARNER_ACTION[1]: learner, ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried,
                    INTERVENED[1]: intervened, LABELLED[1]: labelled}
         entries[ALPHA[1]] = torch.full(batch, alpha, dtype=torch.float32, device=device)
@@ -316,8 +323,14 @@ class OracleIntervention(OracleGate):
             return torch.ones(batch, dtype=torch.bool, device=device)
         score = self.score(td)
         if self.threshold is not None:
-            return self.threshold(score)
+            return self.threshold.decide(score)
         return ~(score <= self.alpha)  # score > alpha, and a NaN score (nothing known) counts as unfamiliar
+
+    def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        queried = super()._query_mask(td, batch, device)
+        if self.threshold is not None and not self.dry and self.label_budget != 0:  # the rows finally asked
+            self.threshold.observe(td.get(self.score_key), queried)
+        return queried
 
     def _decide(self, tensordict, queried, oracle_action, learner):
         batch = queried.shape  # called only with some row asked (a dry run asks none)
@@ -497,7 +510,10 @@ def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> tor
                           f"{tuple(shape)} (one row per queried state, no broadcasting)")
     if answer.dtype == torch.bool or answer.is_complex():
         raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
-    answer = answer.to(dtype)  # then checked: a float64 1e39 is inf in float32
+    if answer.is_floating_point() and not _all_finite(answer):  # before the cast (an int dtype hides a NaN) ...
+        bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
+        raise OracleError(f"oracle {name} returned non-finite actions (NaN or inf), rows {bad}")
+    answer = answer.to(dtype)  # ... and after it: a float64 1e39 is inf in float32
     if answer.is_floating_point() and not _all_finite(answer):
         bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
         raise OracleError(f"oracle {name} returned actions that are not finite as {dtype} (NaN, inf or out of "

@@ -47,21 +47,30 @@ def _value_identity(v, depth: int) -> str:
     return identity(v, depth + 1) if depth < 4 else type(v).__qualname__
 
 
+def _code_signature(code) -> tuple:
+    """A code object without where it was written (file, line numbers): its bytecode, names and constants
+    (nested code objects likewise), so the same function moved in its file or to another path is the same."""
+    consts = tuple(_code_signature(c) if hasattr(c, "co_code") else repr(c) for c in code.co_consts)
+    return (code.co_code.hex(), code.co_names, code.co_varnames, consts)
+
+
 def identity(obj, _depth: int = 0) -> str:
     """What an object *is*, for a checkpoint's fingerprint: its class or function name plus a digest of what
     makes it behave as it does: a function's code and constants (so two lambdas differ), a ``partial``'s
     function and arguments, an object's attributes (a learner's hyper-parameters)."""
     import functools
     import hashlib
-    import marshal
 
     while isinstance(obj, (TensorDictModule, _Callable)):
         obj = obj.module if isinstance(obj, TensorDictModule) else obj.fn
     if isinstance(obj, functools.partial):
         return f"partial({identity(obj.func, _depth + 1)}, {_value_identity(obj.args, _depth)}, {_value_identity(obj.keywords, _depth)})"
     code = getattr(obj, "__code__", None)
-    if code is not None:
-        digest = hashlib.sha256(marshal.dumps(code)).hexdigest()[:16]
+    if code is not None:  # what the function computes: its code, constants and names, defaults and closure values
+        cells = tuple(c.cell_contents if c.cell_contents is not obj else "<self>" for c in (obj.__closure__ or ()))
+        what = (_code_signature(code), _value_identity(obj.__defaults__, _depth), _value_identity(obj.__kwdefaults__, _depth),
+                _value_identity(cells, _depth))
+        digest = hashlib.sha256(repr(what).encode()).hexdigest()[:16]
         return f"{getattr(obj, '__qualname__', callable_name(obj))}@{digest}"
     attrs = getattr(obj, "__dict__", None)
     if attrs is None:

@@ -29,7 +29,7 @@ from tensordict import NestedKey, TensorDictBase
 from ._checks import is_integer, is_real
 from .intervention import OracleIntervention
 from .mmd import MMDIndex
-from .modules import tensor_function
+from .modules import identity, tensor_function
 
 __all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
 
@@ -58,6 +58,10 @@ class MMDNovelty:
         if self.index.num_partitions == 0:
             return torch.full(x.shape[:1], float("nan"))
         return self.index.index(x).min(-1).values
+
+    def config(self) -> dict:
+        """What a checkpoint's fingerprint holds of it (the index's own configuration is fingerprinted with it)."""
+        return {"type": type(self).__name__}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -95,12 +99,15 @@ class EnsembleNovelty:
             self.modules.append(tensor_function(member, *key))
 
     def score(self, states: torch.Tensor) -> torch.Tensor:
-        x = _states(states)
+        x = _states(states).cpu()  # the members were fit on the host (sklearn trees; MLPs on the data's device)
         if not self.modules:
             return torch.full(x.shape[:1], float("nan"))
         with torch.no_grad():
             actions = torch.stack([torch.as_tensor(m(x)).reshape(x.shape[0], -1).float() for m in self.modules])
         return actions.var(0, correction=0).mean(-1)
+
+    def config(self) -> dict:
+        return {"type": type(self).__name__, "members": self.members, "seed": self.seed, "learner": identity(self.learner)}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(members={self.members}, learner={type(self.learner).__name__})"
@@ -138,24 +145,28 @@ class KNNNovelty:
         return d.topk(k, dim=-1, largest=False).values[:, -1]
 
     def score(self, states: torch.Tensor) -> torch.Tensor:
-        x = _states(states)
+        x = _states(states).cpu()  # the labelled states are kept on the host
         if self.data.shape[0] == 0:
             return torch.full(x.shape[:1], float("nan"))
         return self._kth((x.double() - self.mean) / self.std, self.data).float()
 
     def conformal_threshold(self, rate: float) -> float:
         """Split conformal: hold out ``calibration_fraction`` of the data, score it against the rest, and return
-        the ``ceil((m + 1)(1 - rate))``-th smallest of its ``m`` distances (``inf`` when m is too small):
-        a new state drawn like the data exceeds it with probability at most ``rate``."""
+        the ``ceil((m + 1)(1 - rate))``-th smallest of its ``m`` distances: a new state drawn like the data
+        exceeds it with probability at most ``rate``. With too few held out for that (``ceil(...) > m``) there is
+        no such threshold: ``-inf``, every state is asked until the data are enough."""
         n = self.data.shape[0]
         m = int(math.floor(self.calibration_fraction * n))
         if m < 1 or n - m < 1:
-            return math.inf
+            return -math.inf
         perm = torch.randperm(n, generator=torch.Generator().manual_seed(self.seed))
         held, rest = self.data[perm[:m]], self.data[perm[m:]]
         dist = self._kth(held, rest).sort().values
         j = math.ceil((m + 1) * (1 - rate))
-        return math.inf if j > m else float(dist[j - 1])
+        return -math.inf if j > m else float(dist[j - 1])
+
+    def config(self) -> dict:
+        return {"type": type(self).__name__, "k": self.k, "calibration_fraction": self.calibration_fraction, "seed": self.seed}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(k={self.k})"

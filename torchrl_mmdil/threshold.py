@@ -7,7 +7,8 @@ themselves, for a target fraction ``rate`` of queried steps:
 
     theta_t = Q_{l_t}(W_t)                  the l_t-quantile of the window W_t of recent scores
     queried = score > theta_t               (a NaN score is unfamiliar: queried)
-    l_{t+1} = l_t + step_size * (q_t - r n_t)    q_t of the step's n_t rows queried (adaptive conformal update)
+    l_{t+1} = clip(l_t + step_size * (q_t - r n_t), -step_size n_t, 1 + step_size n_t)
+                                            q_t of the step's n_t scored rows queried (adaptive conformal update)
 
 ``l_0 = 1 - r``. ``Q_l(W)`` is the empirical quantile: the ``ceil(l |W|)``-th smallest score of W (the largest
 when ``l >= 1``, ``-inf`` when ``l <= 0`` or W is empty). W holds the scores this threshold saw, the most
@@ -16,11 +17,13 @@ recent ``window`` of them; :meth:`refresh` replaces it by the scores of given st
 data make every state more familiar: ThriftyDAgger re-estimates its novelty quantile the same way).
 
 The quantile alone gives about r when the scores of the coming steps look like the window's; the level
-update corrects what it does not: over T rows, ``|queried - r T| = |l_T - l_0| / step_size``. Below l = 0
-every row is asked, so l never falls under ``-step_size r n``; above l = 1 the threshold is the window's
-largest score, so only a state more novel than every score in the window is asked — always, whatever the
-rate (a safety choice). Unless such states keep coming, l stays under ``1 + step_size n`` and the realised
-rate is within ``(1 / step_size + n) / T`` of r whatever else the scores do.
+update corrects what it does not: over T rows, ``|queried - r T| = |l_T - l_0| / step_size`` as long as the
+clip does not act. Below l = 0 every row is asked, so l never falls under ``-step_size r n`` by itself; above
+l = 1 the threshold is the window's largest score, so only a state more novel than every score in the window
+is asked — always, whatever the rate (a safety choice). Such states, and NaN scores (queried, but left out
+of ``q`` and ``n``: they say nothing about the rate the threshold sets), are the only way past 1 + step_size n;
+the clip stops the level there, so a run of them cannot starve the steps after it. Unless they keep coming,
+the realised rate is within ``(1 / step_size + n) / T`` of r whatever else the scores do.
 
 Example:
     >>> import torch
@@ -88,24 +91,30 @@ class QueryRateThreshold:
         s = np.asarray(torch.as_tensor(scores).detach().cpu().double().reshape(-1))
         self.scores = s[np.isfinite(s)][-self.window :].copy()
 
+    def decide(self, scores: torch.Tensor) -> torch.Tensor:
+        """The queried mask of one step's scores under the threshold in effect (``score > theta``, NaN queried);
+        nothing moves (:meth:`observe` does, with the rows finally asked)."""
+        return ~(scores <= self.threshold())  # NaN: not <= anything, so queried
+
     def __call__(self, scores: torch.Tensor) -> torch.Tensor:
-        """The queried mask of one step's scores (``score > theta``, NaN queried); then W and the level move on."""
-        theta = self.threshold()
-        queried = ~(scores <= theta)  # NaN: not <= anything, so queried
+        """:meth:`decide`, then :meth:`observe` the step."""
+        queried = self.decide(scores)
         self.observe(scores, queried)
         return queried
 
     def observe(self, scores: torch.Tensor, queried: torch.Tensor) -> None:
-        """Account for one step decided elsewhere (a collector worker's copy): append its finite scores to W and
-        move the level by ``step_size * (queried - rate * rows)``."""
+        """Account for one step (decided here, or by a collector worker's copy): append its finite scores to W and
+        move the level by ``step_size * (queried - rate * rows)`` over its scored rows, clipped (module docstring)."""
         s = np.asarray(scores.detach().cpu().double().reshape(-1))
-        n, q = s.size, int(queried.sum())
-        self.level += self.step_size * (q - self.rate * n)
-        self.asked += q
-        self.seen += n
-        s = s[np.isfinite(s)]
-        if s.size:
-            self.scores = np.concatenate([self.scores, s])[-self.window :]
+        q_all = np.asarray(queried.detach().cpu().reshape(-1), dtype=bool)
+        finite = np.isfinite(s)
+        n, q = int(finite.sum()), int(q_all[finite].sum())
+        level = self.level + self.step_size * (q - self.rate * n)
+        self.level = min(max(level, -self.step_size * n), 1.0 + self.step_size * n) if n else self.level
+        self.asked += int(q_all.sum())
+        self.seen += s.size
+        if n:
+            self.scores = np.concatenate([self.scores, s[finite]])[-self.window :]
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

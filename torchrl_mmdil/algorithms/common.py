@@ -416,6 +416,7 @@ class InteractiveLoop:
         """Run ``self.policy`` with ``self.intervention`` (and the monitor) after it for one iteration
         (env seed ``seed + i``) and absorb its labelled pairs; returns the batch and its counts."""
         self.intervention.label_budget = label_budget
+        self.intervention.asked = self.intervention.took_over = self.intervention.steps = 0  # this iteration's counts
         self._refresh_threshold()
         chain = TensorDictSequential(self.policy, self.intervention, *([self.monitor] if self.monitor is not None else []))
         batch = self._collect(chain, self.intervention, self.frames_per_iteration, i, label_budget)
@@ -651,11 +652,15 @@ class InteractiveLoop:
             self._commit(ckpt, records)
         return records
 
-    def _partial_record(self, i: int, last: IterationRecord, pairs: TensorDictBase) -> IterationRecord:
-        """Iteration i cut short (resumed, or stopped by the operator): its labelled pairs become its data."""
+    def _partial_record(self, i: int, last: IterationRecord, pairs: TensorDictBase, queries: int | None = None,
+                        interventions: int | None = None, steps: int = 0) -> IterationRecord:
+        """Iteration i cut short (resumed, or stopped by the operator): its labelled pairs become its data. The
+        gate's own counts where it kept them (an operator stop in this process); otherwise (a resumed iteration,
+        whose batch was lost with the crash) each label counts as one query and one take-over: a lower bound."""
         self._absorb(pairs)
         n = pairs.shape[0]
-        return IterationRecord(iteration=i, queries=n, labels=n, interventions=n, steps=0,
+        queries, interventions = (n if queries is None else queries), (n if interventions is None else interventions)
+        return IterationRecord(iteration=i, queries=queries, labels=n, interventions=interventions, steps=steps,
                                cumulative_labels=last.cumulative_labels + n, num_experts=self._num_experts(),
                                policy=self._snapshot(), partial=True, num_partitions=len(self.buffer),
                                alpha=self._alpha(), safety=self._no_events()).follows(last)
@@ -812,7 +817,9 @@ class InteractiveLoop:
             finally:
                 self.label_sink = None
             if stopped:
-                record = self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key))
+                gate = self.intervention if self.workers == 1 and self.intervention is not None else None  # its counts
+                counted = dict(queries=gate.asked, interventions=gate.took_over, steps=gate.steps) if gate is not None else {}
+                record = self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key), **counted)
             else:
                 record = IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
                                          num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch,

@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 from tensordict import NestedKey, TensorDictBase
 
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
+from ..partition import PartitionedReplayBuffer
 from ..modules import identity
 from .dagger import _Aggregate
 
@@ -52,6 +53,8 @@ class RobotGatedDAgger(_Aggregate):
                  safety_keys: Sequence[str] = ()) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
                          workers=workers, safety_keys=safety_keys)
+        if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
+            self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)
         if isinstance(novelty, str):
             if novelty not in NOVELTIES:
                 raise ValueError(f"novelty must be one of {tuple(NOVELTIES)} or a novelty object, got {novelty!r}")
@@ -89,6 +92,7 @@ class RobotGatedDAgger(_Aggregate):
 
     def _fingerprint(self) -> dict:
         g = self.intervention
+        novelty = g.novelty.config() if hasattr(g.novelty, "config") else identity(g.novelty)
         return {**super()._fingerprint(), "alpha": g.alpha, "query_rate": g.query_rate, "gamma": g.gamma,
-                "norm": g.norm, "mistake": None if g.mistake is None else identity(g.mistake), "labels": g.labels, "novelty": repr(g.novelty),
-                "calibration": g.calibration}
+                "norm": g.norm, "mistake": None if g.mistake is None else identity(g.mistake), "labels": g.labels,
+                "novelty": novelty, "calibration": g.calibration, "index": self.buffer.index.state_dict()["config"]}
