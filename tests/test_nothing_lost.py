@@ -174,37 +174,38 @@ def _rewrite(d, name, data: bytes):
     (d / "manifest.json").write_text(json.dumps(mf))
 
 
-def test_malformed_content_with_a_matching_manifest_is_named(tmp_path):
+def _records_999(it):
+    state = json.loads((it / "state.json").read_text())
+    state["records"][-1]["cumulative_labels"] = 999
+    return "state.json", json.dumps(state).encode()
+
+
+def _huge_capacity(it):
+    meta = json.loads((it / "data" / "meta.json").read_text())
+    meta["min_capacity"] = 2 ** 44  # a 120 TB allocation
+    return "data/meta.json", json.dumps(meta).encode()
+
+
+def _index_rff(it):
+    import io
+
+    index = torch.load(it / "data" / "index.pt")
+    index["config"]["method"] = "rff"  # the fingerprint says exact
+    buf = io.BytesIO()
+    torch.save(index, buf)
+    return "data/index.pt", buf.getvalue()
+
+
+@pytest.mark.parametrize("edit, match", [(_records_999, "state.json.*cumulative_labels"),
+                                         (_huge_capacity, "meta.json.*min_capacity"), (_index_rff, "index")])
+def test_malformed_content_with_a_matching_manifest_is_named(tmp_path, edit, match):
     ck = tmp_path / "ck"
     mmdil(Oracle()).train(1, checkpoint_dir=ck)
     it = ck / (ck / "LATEST").read_text()
-    state = json.loads((it / "state.json").read_text())
-    state["records"][-1]["cumulative_labels"] = 999
-    _rewrite(it, "state.json", json.dumps(state).encode())
-    with pytest.raises(ValueError, match="state.json.*cumulative_labels"):
+    name, data = edit(it)
+    _rewrite((it / name).parent, (it / name).name, data)
+    with pytest.raises(ValueError, match=match):
         mmdil(Oracle()).train(2, checkpoint_dir=ck)
-
-    ck2 = tmp_path / "ck2"
-    mmdil(Oracle()).train(1, checkpoint_dir=ck2)
-    data = ck2 / (ck2 / "LATEST").read_text() / "data"
-    meta = json.loads((data / "meta.json").read_text())
-    meta["min_capacity"] = 2 ** 44
-    _rewrite(data, "meta.json", json.dumps(meta).encode())
-    with pytest.raises(ValueError, match="meta.json.*min_capacity"):
-        mmdil(Oracle()).train(2, checkpoint_dir=ck2)
-
-    ck3 = tmp_path / "ck3"
-    mmdil(Oracle()).train(1, checkpoint_dir=ck3)
-    data = ck3 / (ck3 / "LATEST").read_text() / "data"
-    index = torch.load(data / "index.pt")
-    index["config"]["method"] = "rff"
-    import io
-
-    buf = io.BytesIO()
-    torch.save(index, buf)
-    _rewrite(data, "index.pt", buf.getvalue())
-    with pytest.raises(ValueError, match="index"):
-        mmdil(Oracle()).train(2, checkpoint_dir=ck3)
 
 
 def test_only_regular_files_inside_the_directory_are_read(tmp_path):
