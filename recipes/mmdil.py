@@ -2,7 +2,7 @@
 
     python recipes/mmdil.py env=car_pedal                       # MMD-IL (default variant)
     python recipes/mmdil.py method=dagger env=wheelchair_static # DAgger; also mmdil_paper, hgdagger, bc
-    python recipes/mmdil.py oracle=human demonstrations=demo    # a person as the oracle (recipes/teleop.py)
+    python recipes/mmdil.py oracle=human demonstrations=outputs/demo    # a person as the oracle (recipes/teleop.py)
     python recipes/mmdil.py query_rate=0.1                      # ask the oracle at 1 step in 10, not at alpha
     python recipes/mmdil.py method=gated_knn query_rate=0.1     # a robot-gated peer: one learner, k-NN novelty
 
@@ -64,9 +64,9 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"resume={cfg.resume!r} holds no checkpoint (no LATEST there): give an earlier run's "
                          "checkpoint_dir (<its out_dir>/checkpoint)")
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
-    records = algo.train(cfg.iterations, demonstrations=demonstrations,
+    records = algo.train(cfg.iterations, demonstrations=outputs/demonstrations,
                          demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
-                         checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=bool(cfg.keep_partial))
+                         checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=cfg.keep_partial)  # true | false, nothing else
 
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
     # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it

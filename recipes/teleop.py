@@ -1,7 +1,7 @@
 """Record a demonstration D* by tele-operation: a person drives the env in a pygame window.
 
-    python recipes/teleop.py env=wheelchair_static out=demo        # keyboard (the env's keymap)
-    python recipes/mmdil.py oracle=human demonstrations=demo        # then an interactive MMD-IL session
+    python recipes/teleop.py env=wheelchair_static out=outputs/demo        # keyboard (the env's keymap)
+    python recipes/mmdil.py oracle=human demonstrations=outputs/demo        # then an interactive MMD-IL session
 
 Writes the (observation, action) pairs as a memory-mapped TensorDict to ``out`` (``TensorDict.load_memmap``).
 ``human.input=scripted`` lets the env's scripted oracle play the person (a dry run of the set-up);

@@ -270,3 +270,40 @@ def test_a_missing_extra_is_named(module, blocked, extra):
     code = f"import sys; sys.modules[{blocked!r}] = None; import {module}"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and f"torchrl-mmdil{extra}" in proc.stderr
+
+
+# ---------------------------------------------------------------------------- 15. one validation style
+@pytest.mark.parametrize("kw, name", [(dict(frames_per_iteration=2.5), "frames_per_iteration"),
+                                      (dict(frames_per_iteration="20"), "frames_per_iteration"),
+                                      (dict(frames_per_iteration=None), "frames_per_iteration"),
+                                      (dict(seed=1.7), "seed"), (dict(seed="x"), "seed")])
+def test_loop_parameters_are_integers_or_refused(kw, name):
+    args = {**dict(alpha=0.0, gamma=0.05, frames_per_iteration=40, progress=False), **kw}
+    with pytest.raises(ValueError, match=name):
+        MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(), **args)
+
+
+@pytest.mark.parametrize("kw, name", [(dict(iterations=1.5), "iterations"), (dict(iterations=float("nan")), "iterations"),
+                                      (dict(iterations=1, label_budget=10.0), "label_budget"),
+                                      (dict(iterations=1, keep_partial="maybe"), "keep_partial"),
+                                      (dict(iterations=1, demonstration_frames=2.5), "demonstration_frames")])
+def test_train_arguments_are_checked_before_the_oracle_is_asked(kw, name):
+    oracle = Oracle()
+    with pytest.raises(ValueError, match=name):
+        mmdil(oracle).train(**kw)
+    assert oracle.calls == 0
+
+
+def test_other_bad_arguments_name_themselves(tmp_path):
+    from torchrl_mmdil import MMDMixturePolicy
+
+    with pytest.raises(ValueError, match="seed"):
+        MMDIndex(seed=None)
+    with pytest.raises(ValueError, match="index"):
+        MMDMixturePolicy([point_oracle], index=None)
+    with pytest.raises(ValueError, match="demonstrations"):
+        mmdil(Oracle()).train(1, demonstrations={"observation": torch.zeros(3, 2)})
+    algo = mmdil(Oracle())
+    algo.train(3, checkpoint_dir=tmp_path / "ck")
+    with pytest.raises(ValueError, match="already holds iterations 0-3"):
+        mmdil(Oracle()).train(2, checkpoint_dir=tmp_path / "ck")

@@ -1,9 +1,9 @@
-# python recipes/teleop.py env=wheelchair_static out=demo
+# python recipes/teleop.py env=wheelchair_static out=outputs/demo
 defaults:
   - env: car_pedal
   - _self_
 
-out: demo                # where the demonstration TensorDict is written (memmap)
+out: outputs/demo        # where the demonstration TensorDict is written (memmap; outputs/ is git-ignored)
 frames: null             # steps to drive; null: the env's demo_frames or frames_per_iteration
 seed: 0
 threads: 1
