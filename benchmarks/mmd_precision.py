@@ -1,0 +1,67 @@
+"""How far each exact MMD path is from a float64 brute force: python benchmarks/mmd_precision.py
+
+The exact index answers a policy step's few states in float64 numpy ("few-states" path) and a batch in one
+float32 GEMM with float64 accumulation ("batched" path; also a single state once rows x width > 2^16). This
+script measures, for each path, the largest |MMD - MMD_float64| over states placed where float32 loses the
+most (next to a one-point partition several bandwidths from D_0's centre, and ordinary states), at the
+default bandwidth and at small ones, for d = 4 and d = 63, and whether a state's MMD depends on its batch.
+Writes benchmarks/results/mmd_precision.md (``out=...``).
+"""
+
+import sys
+from pathlib import Path
+
+import torch
+
+from torchrl_mmdil import MMDIndex
+
+
+def brute(index: MMDIndex, parts: list, q: torch.Tensor) -> torch.Tensor:
+    """MMD of every state to every partition in float64, with the index's own scaling (its float32 mean/std/sigma)."""
+    mean, std, sigma = index.mean.double(), index.std.double(), float(index.bandwidth)
+    z = lambda x: (x.double() - mean) / std  # noqa: E731
+    k = lambda a, b: torch.exp(-torch.cdist(z(a), z(b)).pow(2) / (2 * sigma**2))  # noqa: E731
+    cols = []
+    for p in parts:
+        sq = 1 - 2 * k(q, p).mean(-1) + k(p, p).mean()
+        cols.append(sq.clamp(min=0).sqrt())
+    return torch.stack(cols, -1)
+
+
+def case(d: int, bandwidth, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    d0 = torch.randn(200, d, generator=g, dtype=torch.float64).float()
+    index = MMDIndex(bandwidth=bandwidth)
+    index.add_partition(d0)
+    sigma = float(index.bandwidth) * float(index.std.mean())
+    far = (torch.zeros(1, d) + 4 * sigma)  # a one-point partition 4 bandwidths out
+    index.add_partition(far)
+    near = far + 0.05 * sigma * torch.randn(40, d, generator=g)  # right next to it: MMD small, cancellation large
+    ordinary = torch.randn(40, d, generator=g)
+    q = torch.cat([near, ordinary])
+    want = brute(index, [d0, far], q)
+    few = torch.cat([index.index(q[i : i + 1]) for i in range(q.shape[0])])  # one state per call: few-states path
+    batched = index.index(q.repeat(2, 1))[: q.shape[0]]  # 160 states: the batched GEMM path
+    return {"d": d, "bandwidth": "median heuristic" if bandwidth is None else f"{bandwidth:g}",
+            "sigma": float(index.bandwidth), "few": float((few.double() - want).abs().max()),
+            "batched": float((batched.double() - want).abs().max()),
+            "batch_dependence": float((few - batched).abs().max())}
+
+
+def main(out: str = "benchmarks/results/mmd_precision.md") -> str:
+    rows = [case(d, bw) for d in (4, 63) for bw in (None, 0.1, 1e-3)]
+    lines = ["Largest |MMD − float64 brute force| per exact path (80 states: 40 next to a one-point partition 4σ from "
+             "D_0's centre, 40 ordinary; D_0 = 200 standard-normal points).", "",
+             "| d | bandwidth (standardised units) | σ | few-states path (float64, ≤ 64 states) | batched path (float32 GEMM) | "
+             "same state, batch of 1 vs batch of 160 |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['d']} | {r['bandwidth']} | {r['sigma']:.3g} | {r['few']:.1e} | {r['batched']:.1e} | {r['batch_dependence']:.1e} |")
+    text = "\n".join(lines) + "\n"
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(text)
+    return text
+
+
+if __name__ == "__main__":
+    kw = dict(a.split("=", 1) for a in sys.argv[1:])
+    print(main(kw.get("out", "benchmarks/results/mmd_precision.md")))
