@@ -83,6 +83,8 @@ def main(out: Path) -> str:
     out_text = "\n".join(text) + "\n"
     (out / "targets.md").write_text(out_text)
     (out / "compact.md").write_text(compact(summary, test))
+    if any("@" in r["method"] for r in summary):
+        (out / "attention_compact.md").write_text(attention_compact(summary, test))
     return out_text
 
 
@@ -162,6 +164,35 @@ def attention_targets(summary, test, rows=()) -> list[str]:
 
 METHODS = [("mmdil", "MMD-IL (default)"), ("mmdil_paper", "MMD-IL (paper)"), ("hgdagger", "HG-DAgger"),
            ("dagger", "DAgger"), ("bc", "BC")]
+
+
+def attention_compact(summary, test) -> str:
+    """One row per task, learner and query rate: each robot-gated method's final metric, its area under the
+    normalised-metric-vs-queries curve and realised rate; HG-DAgger's final metric and queries beside them."""
+    s = {(r["task"], r["learner"], r["method"]): r for r in summary}
+    names = [("mmdil", "MMD-IL (default)"), ("gated_mmd", "MMD gate, one learner"), ("gated_ensemble", "ensemble gate"),
+             ("gated_knn", "k-NN gate")]
+    lines = ["| task (oracle) | learner | r | " + " | ".join(n for _, n in names) + " | HG-DAgger (all steps) |",
+             "|" + "---|" * (4 + len(names))]
+    rates = sorted({m.split("@")[1] for _, _, m in s if "@" in m}, key=float)
+    for t, ln in sorted({(t, ln) for t, ln, _ in s}):
+        d = 3 if test(t) == "assisted" else 2 if test(t) == "success" else 0
+        for rate in rates:
+            cells, best = [], max((float(s[(t, ln, f"{m}@{rate}")]["auc_queries"]) for m, _ in names if (t, ln, f"{m}@{rate}") in s),
+                                  default=float("nan"))
+            for m, _ in names:
+                r = s.get((t, ln, f"{m}@{rate}"))
+                if r is None:
+                    cells.append("–")
+                    continue
+                auc = float(r["auc_queries"])
+                mark = "**" if auc == best else ""
+                cells.append(f"{float(r['final_metric']):.{d}f}, AUC {mark}{auc:.2f}{mark}, rate {float(r['query_rate_after_1']):.2f}")
+            h = s.get((t, ln, "hgdagger"))
+            hg = "–" if h is None else f"{float(h['final_metric']):.{d}f} ({float(h['final_queries']):,.0f} queries)"
+            oracle = float(next(iter(r for (a, b, _), r in s.items() if (a, b) == (t, ln)))["oracle"])
+            lines.append(f"| {t} ({oracle:.{d}f}) | {ln} | {rate} | " + " | ".join(cells) + f" | {hg} |")
+    return "\n".join(lines) + "\n"
 
 
 def compact(summary, test) -> str:

@@ -78,3 +78,15 @@ def test_workers_bad_input():
               workers=2)
     with pytest.raises(ValueError, match="workers"):
         make("bc", make_point_env, point_oracle, workers=0)
+
+
+def test_workers_with_a_query_rate_account_on_the_driver():
+    # each worker decides on a copy of the threshold taken at the iteration's start; the driver's own one then
+    # accounts for every step of the batch (its counts are the batch's), so the next iteration starts from it
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    algo = MMDIL(make_point_env, point_oracle, DecisionTreeLearner(max_depth=4), alpha=None, query_rate=0.3, gamma=0.2,
+                 frames_per_iteration=40, seed=3, progress=False, workers=2)
+    records = algo.train(2, demonstrations=demo)
+    t = algo.intervention.threshold
+    assert t.seen == sum(r.steps for r in records[1:]) and t.asked == sum(r.queries for r in records[1:])
+    assert all(r.rollout.shape == (2, 20) and 0 < r.queries < r.steps for r in records[1:])
