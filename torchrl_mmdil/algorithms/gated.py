@@ -31,8 +31,9 @@ class RobotGatedDAgger(_Aggregate):
         gamma, norm, mistake, labels: the take-over and label rules, as for ``OracleIntervention``.
         alpha / query_rate: the query threshold on the novelty score: fixed, or tracked for a target rate
             (give one).
-        novelty: ``"mmd"``, ``"ensemble"``, ``"knn"`` or an object with ``fit(observations, actions)`` and
-            ``score(states) -> [N]`` (``torchrl_mmdil.novelty``).
+        novelty: ``"ensemble"`` (default: the peer with the largest area under metric-vs-queries in most cells of
+            the label-efficiency benchmark at r = 0.05 and 0.2), ``"mmd"``, ``"knn"`` or an object with
+            ``fit(observations, actions)`` and ``score(states) -> [N]`` (``torchrl_mmdil.novelty``).
         calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
 
     Example:
@@ -48,7 +49,7 @@ class RobotGatedDAgger(_Aggregate):
     def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
                  mistake: Callable | None = None, observation_key: NestedKey = "observation",
                  action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
-                 novelty="mmd", alpha: float | None = None, query_rate: float | None = None,
+                 novelty="ensemble", alpha: float | None = None, query_rate: float | None = None,
                  calibration: str = "online", labels: str = "intervened", workers=1,
                  safety_keys: Sequence[str] = ()) -> None:
         super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
