@@ -64,7 +64,7 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"resume={cfg.resume!r} holds no checkpoint (no LATEST there): give an earlier run's "
                          "checkpoint_dir (<its out_dir>/checkpoint)")
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
-    records = algo.train(cfg.iterations, demonstrations=outputs/demonstrations,
+    records = algo.train(cfg.iterations, demonstrations=demonstrations,
                          demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
                          checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=cfg.keep_partial)  # true | false, nothing else
 
