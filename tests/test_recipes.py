@@ -156,7 +156,7 @@ def test_single_method_recipes_on_the_wheelchair(tmp_path, script, env):
     out, stdout = run(script, tmp_path, f"env={env}", "iterations=1", "test_episodes=1",
                       "env.frames_per_iteration=60")
     cols, n = header(out / script.replace(".py", ".csv"))
-    assert {"iteration", "labels", "interventions", "test_reward_mean"} <= set(cols)
+    assert {"iteration", "labels", "interventions", "intervention_ratio_mean"} <= set(cols)  # the env's test: assisted
     assert n == 2  # iterations 0, 1
 
 
