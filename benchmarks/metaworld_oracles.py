@@ -9,12 +9,12 @@ or at 150 steps) and the env steps per second, and writes them to ``benchmarks/r
 
 import sys
 import time
-from pathlib import Path
 
 from torchrl.envs import GymEnv
 from torchrl.envs.libs.gym import default_info_dict_reader
 
 from mmdil_envs.metaworld import HORIZON, TASKS, MetaWorldOracle
+from mmdil_harness.experiment import write_markdown
 from torchrl_mmdil import evaluate
 
 
@@ -31,10 +31,7 @@ def main(episodes: int = 10, seed: int = 10_000, out: str = "benchmarks/results/
         steps = int(res["length"].sum())
         lines.append(f"| {task} | {res['success'].mean().item():.2f} | {res['length'].float().mean().item():.1f} | "
                      f"{steps / wall:,.0f} |")
-    text = "\n".join(lines) + "\n"
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(text)
-    return text
+    return write_markdown(lines, out)
 
 
 if __name__ == "__main__":

@@ -9,10 +9,10 @@ Writes benchmarks/results/mmd_precision.md (``out=...``).
 """
 
 import sys
-from pathlib import Path
 
 import torch
 
+from mmdil_harness.experiment import write_markdown
 from torchrl_mmdil import MMDIndex
 
 
@@ -56,10 +56,7 @@ def main(out: str = "benchmarks/results/mmd_precision.md") -> str:
              "same state, batch of 1 vs batch of 160 |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['d']} | {r['bandwidth']} | {r['sigma']:.3g} | {r['few']:.1e} | {r['batched']:.1e} | {r['batch_dependence']:.1e} |")
-    text = "\n".join(lines) + "\n"
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(text)
-    return text
+    return write_markdown(lines, out)
 
 
 if __name__ == "__main__":

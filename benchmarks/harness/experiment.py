@@ -19,7 +19,7 @@ import torch
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["METHODS", "LABELS", "ROBOT_GATED", "method_label", "MethodSpec", "TestProtocol", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "iteration_done", "BACKENDS"]
+__all__ = ["METHODS", "LABELS", "ROBOT_GATED", "method_label", "MethodSpec", "TestProtocol", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "iteration_done", "BACKENDS", "write_markdown"]
 
 COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
            "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
@@ -170,6 +170,14 @@ def score_records(records, spec: MethodSpec, test: TestProtocol | None = None, *
                 if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
                     logger.log_scalar(k, float(v), step=int(r.iteration))
     return rows
+
+
+def write_markdown(lines: Sequence[str], out) -> str:
+    """Write ``lines`` (a markdown table and its caption) to ``out`` (its folder made) and return the text."""
+    text = "\n".join(lines) + "\n"
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(text)
+    return text
 
 
 def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
