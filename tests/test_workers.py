@@ -90,3 +90,16 @@ def test_workers_with_a_query_rate_account_on_the_driver():
     t = algo.intervention.threshold
     assert t.seen == sum(r.steps for r in records[1:]) and t.asked == sum(r.queries for r in records[1:])
     assert all(r.rollout.shape == (2, 20) and 0 < r.queries < r.steps for r in records[1:])
+
+
+def test_workers_batch_labels_reach_the_disk_before_the_threshold_replay(tmp_path, monkeypatch):
+    def broken(self, batch):
+        raise RuntimeError("replay failed")
+
+    monkeypatch.setattr(MMDIL, "_replay_threshold", broken)
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    algo = MMDIL(make_point_env, point_oracle, DecisionTreeLearner(max_depth=4), alpha=None, query_rate=0.3, gamma=0.0,
+                 frames_per_iteration=40, seed=3, progress=False, workers=2)
+    with pytest.raises(RuntimeError, match="replay failed"):
+        algo.train(1, demonstrations=demo, checkpoint_dir=tmp_path / "ck")
+    assert list((tmp_path / "ck" / "pending" / "iteration_0001").glob("*.pt"))  # the batch's labels are kept

@@ -476,15 +476,15 @@ class InteractiveLoop:
                 e.add_note("a worker process failed: its own traceback (e.g. an OracleError) is printed above "
                            "(with workers=RayWorkers(n) the worker's exception itself is raised here)")
                 raise
-        if LABELLED in batch.keys(True):  # a gate ran (not the oracle driving)
-            self._replay_threshold(batch)
         if label_budget is not None:
             batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
-        if self.label_sink is not None:
+        if self.label_sink is not None:  # the labels reach the disk before anything else is done with the batch
             pairs = (labelled_pairs(batch, self.observation_key, self.action_key) if LABELLED in batch.keys(True)
                      else batch.reshape(-1).select(self.observation_key, self.action_key))  # the oracle drove
             if pairs.shape[0]:
                 self.label_sink(pairs[self.observation_key], pairs[self.action_key])
+        if LABELLED in batch.keys(True):  # a gate ran (not the oracle driving)
+            self._replay_threshold(batch)
         return batch
 
     def _fit(self, data: TensorDictBase):
