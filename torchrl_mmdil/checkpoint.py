@@ -115,12 +115,17 @@ class Checkpoint:
         shutil.rmtree(self.pending_dir(iteration), ignore_errors=True)
         return d
 
-    def load(self, device=None) -> tuple[dict, PartitionedReplayBuffer, dict]:
-        """``(state, buffer, rng)`` of the last commit, every file verified; the fingerprint must match."""
+    def latest(self) -> Path:
+        """The directory ``LATEST`` names (a committed iteration here, checked)."""
         name = read_regular(self.path / "LATEST", 64).decode(errors="replace").strip()
         d = self.path / name
         if not name.startswith("iteration_") or "/" in name or d.is_symlink() or not d.is_dir():
             raise ValueError(f"{self.path / 'LATEST'} names {name!r}, which is not a committed iteration here")
+        return d
+
+    def load(self, device=None) -> tuple[dict, PartitionedReplayBuffer, dict]:
+        """``(state, buffer, rng)`` of the last commit, every file verified; the fingerprint must match."""
+        d = self.latest()
         manifest = verify_manifest(d)
         try:
             state = json.loads(read_verified(d, "state.json", manifest).decode())

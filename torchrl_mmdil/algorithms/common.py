@@ -631,7 +631,7 @@ class InteractiveLoop:
 
     def _resume(self, ckpt, keep_partial: bool) -> list[IterationRecord]:
         state, buffer, rng = ckpt.load()
-        where = ckpt.path / (ckpt.path / "LATEST").read_text().strip() / "state.json"
+        where = ckpt.latest() / "state.json"
         try:
             metas = state["records"]
             try:
