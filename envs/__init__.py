@@ -4,7 +4,9 @@ Registered ids: ``mmdil/CarPedal-v0``, ``mmdil/WheelchairStatic-v0``, ``mmdil/Wh
 Scripted oracles for gymnasium's ``Pendulum-v1``, ``MountainCarContinuous-v0`` and
 ``LunarLanderContinuous-v3`` (benchmark tasks not in the paper): ``pendulum_oracle``,
 ``mountain_car_oracle``, ``lunar_lander_oracle``. Meta-World tasks with their own scripted experts:
-``mmdil/MetaWorld-v0`` (``task="reach-v3"``, ...) and ``MetaWorldOracle(task)`` (the ``[metaworld]`` extra). Reach the ids from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
+``mmdil/MetaWorld-v0`` (``task="reach-v3"``, ...) and ``MetaWorldOracle(task)`` (the ``[metaworld]`` extra).
+``panda_reach_oracle`` for panda-gym's ``PandaReach-v3`` (flattened), and ``SeedEveryReset``: a wrapper that seeds
+every reset, for envs (panda-gym) whose unseeded resets draw fresh entropy. Reach the ids from TorchRL with ``GymEnv("mmdil/CarPedal-v0")`` after ``import mmdil_envs``. pybullet is
 imported only when a wheelchair env is built.
 """
 
@@ -14,13 +16,15 @@ except ImportError as e:  # the envs are an extra of the plugin
     raise ImportError(f"mmdil_envs needs gymnasium (and pybullet for the wheelchair): pip install 'torchrl-mmdil[envs]' ({e})") from e
 
 from .car_pedal import CarPedalEnv, car_oracle
-from .classic_control import lunar_lander_oracle, mountain_car_oracle, pendulum_oracle
+from .classic_control import lunar_lander_oracle, mountain_car_oracle, panda_reach_oracle, pendulum_oracle
 from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger, navigation_oracle
 from .metaworld import MetaWorldOracle, make_metaworld
+from .wrappers import NumpyInfo, SeedEveryReset
 from .wheelchair import WheelchairEnv
 
 __all__ = ["CarPedalEnv", "car_oracle", "pendulum_oracle", "mountain_car_oracle", "lunar_lander_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
-           "ImminentDanger", "imminent_danger", "MetaWorldOracle", "make_metaworld"]
+           "ImminentDanger", "imminent_danger", "MetaWorldOracle", "make_metaworld",
+           "panda_reach_oracle", "SeedEveryReset", "NumpyInfo"]
 
 _IDS = {
     "mmdil/CarPedal-v0": ("mmdil_envs.car_pedal:CarPedalEnv", {}),

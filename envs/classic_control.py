@@ -72,3 +72,13 @@ def lunar_lander_oracle(observation):
     lift = np.where(legs, -0.5 * vy, 0.5 * (0.55 * np.abs(x) - y) - 0.5 * vy)
     action = np.stack([20.0 * lift - 1.0, -20.0 * turn], axis=-1)
     return back(np.clip(action, -1.0, 1.0))
+
+
+def panda_reach_oracle(observation, gain: float = 10.0):
+    """panda-gym's ``PandaReach-v3`` behind gymnasium's ``FlattenObservation`` (keys in sorted order:
+    achieved_goal 0:3, desired_goal 3:6, observation 6:12): move the end effector straight at the goal,
+    ``a = clip(gain (desired - achieved), -1, 1)`` (the env moves it 0.05 per unit of action)."""
+    obs, back = _as_numpy(observation)
+    if obs.shape[-1] != 12:
+        raise ValueError(f"panda_reach_oracle expects PandaReach-v3's 12 flattened features, got {obs.shape[-1]}")
+    return back(np.clip(gain * (obs[..., 3:6] - obs[..., 0:3]), -1.0, 1.0))

@@ -21,6 +21,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from .wrappers import numpy_info
+
 __all__ = ["make_metaworld", "MetaWorldOracle", "SuccessEnds", "TASKS", "HORIZON"]
 
 #: the benchmark's tasks (each expert succeeds from reset(seed=s) within ~50-100 steps)
@@ -38,11 +40,6 @@ def _metaworld():
     return ENV_POLICY_MAP
 
 
-def _numpy_info(info: dict) -> dict:
-    """Meta-World reports its info as Python floats; torchrl's info reader wants numpy values."""
-    return {k: np.asarray(v) if isinstance(v, (bool, int, float)) else v for k, v in info.items()}
-
-
 class SuccessEnds(gym.Wrapper):
     """Terminate an episode at its first step with ``info["success"]``, and give the info values as numpy
     scalars (what ``torchrl``'s ``default_info_dict_reader(["success"])`` reads)."""
@@ -53,12 +50,12 @@ class SuccessEnds(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        return obs, _numpy_info(info)
+        return obs, numpy_info(info)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         done = bool(terminated or (self.ends and float(info.get("success", 0.0)) >= 1.0))
-        return obs, reward, done, truncated, _numpy_info(info)
+        return obs, reward, done, truncated, numpy_info(info)
 
 
 def make_metaworld(task: str = "reach-v3", seed: int = 0, horizon: int = HORIZON, success_ends: bool = True,

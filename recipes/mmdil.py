@@ -53,7 +53,7 @@ def main(cfg: DictConfig) -> None:
     method = cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"  # a target query rate, not alpha
     spec = MethodSpec(method, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
                       index_kwargs=OmegaConf.to_container(cfg.index, resolve=True))
-    safety_keys = [k for k in cfg.env.get("info_keys", []) if k != "success"]  # counted per iteration, by who drove
+    safety_keys = [k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")]  # counted per iteration, by who drove
     algo = make_algorithm(spec, train_env, oracle, learner, cfg.frames_per_iteration, seed=cfg.seed, progress=True,
                           workers=workers, safety_keys=safety_keys)
     if cfg.oracle == "human":

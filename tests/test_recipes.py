@@ -241,3 +241,15 @@ def test_map_jobs_keeps_order_and_counts_the_iterations_inside_runs(workers):
     assert max(n for _, n in out) == 12  # one counter shared by the forked workers
     with pytest.raises(ValueError, match="backend"):
         map_jobs(_two_iterations, [0], backend="dask")
+
+
+def test_panda_reach_recipe_runs_repeat_exactly(tmp_path):
+    # panda-gym draws fresh entropy at every unseeded reset; the env group seeds every reset (seed_every_reset)
+    pytest.importorskip("panda_gym")
+    runs = []
+    for k in range(2):
+        (tmp_path / str(k)).mkdir()
+        out, _ = run("mmdil.py", tmp_path / str(k), "env=panda_reach", "iterations=2", "env.test_episodes=3",
+                     "logger.backend=")
+        runs.append((out / "mmdil.csv").read_text())
+    assert runs[0] == runs[1] and "test_success_rate" in runs[0].splitlines()[0]

@@ -11,7 +11,7 @@ import hydra
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.envs import GymEnv, SerialEnv
+from torchrl.envs import GymEnv, GymWrapper, SerialEnv
 from torchrl.envs.libs.gym import default_info_dict_reader
 from torchrl.record.loggers import get_logger
 
@@ -26,8 +26,28 @@ def _kwargs(node) -> dict:
     return OmegaConf.to_container(node, resolve=True) if node is not None else {}
 
 
-def _gym(env_id: str, info_keys=(), **kwargs):
-    env = GymEnv(env_id, **kwargs)
+def _wrappers(env_cfg: DictConfig) -> dict:
+    out = {k: env_cfg.get(k, False) for k in ("flatten", "seed_every_reset")}
+    for k, v in out.items():
+        if not isinstance(v, bool):
+            raise ValueError(f"env.{k} must be true or false, got {v!r}")
+    return out
+
+
+def _gym(env_id: str, info_keys=(), flatten: bool = False, seed_every_reset: bool = False, **kwargs):
+    """``GymEnv(env_id, **kwargs)``; ``flatten``: a dict observation as one vector (gymnasium's
+    ``FlattenObservation``, keys in sorted order); ``seed_every_reset``: every reset seeded from the run's seed
+    (``mmdil_envs.SeedEveryReset``, for envs whose unseeded resets draw fresh entropy, e.g. panda-gym)."""
+    if flatten or seed_every_reset:
+        import gymnasium as gym
+        from gymnasium.wrappers import FlattenObservation
+        from mmdil_envs import NumpyInfo, SeedEveryReset
+
+        base = NumpyInfo(gym.make(env_id, **kwargs))
+        base = FlattenObservation(base) if flatten else base
+        env = GymWrapper(SeedEveryReset(base) if seed_every_reset else base)
+    else:
+        env = GymEnv(env_id, **kwargs)
     if info_keys:  # e.g. collision / success flags of the wheelchair, into the collected batches
         env.set_info_dict_reader(default_info_dict_reader(list(info_keys)))
     return env
@@ -42,12 +62,13 @@ def make_env(env_cfg: DictConfig, method: str | None = None, render: bool = Fals
         kwargs.update(_kwargs(env_cfg.get("dagger_kwargs")))
     if render:
         kwargs["render_mode"] = "rgb_array"
-    return _gym(env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **kwargs)
+    return _gym(env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_wrappers(env_cfg), **kwargs)
 
 
 def make_test_env(env_cfg: DictConfig, episodes: int):
     """Test episodes run side by side in a ``SerialEnv`` of ``test_batch`` envs (noise on), or one by one."""
-    make = functools.partial(_gym, env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_kwargs(env_cfg.get("test_kwargs")))
+    make = functools.partial(_gym, env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_wrappers(env_cfg),
+                             **_kwargs(env_cfg.get("test_kwargs")))
     n = max(1, min(int(episodes), int(env_cfg.get("test_batch", 15))))
     return make() if n == 1 else SerialEnv(n, make)
 
