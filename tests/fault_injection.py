@@ -1,0 +1,140 @@
+"""Kill a checkpointed training run at its K-th file-system operation, then resume it.
+
+A run of MMD-IL (the oracle drives D_0, then 3 gated iterations) checkpoints into a directory. In a child
+process, a Python audit hook counts every file-system operation on that directory (``open``, ``os.rename``,
+``os.replace``, ``os.remove``, ``os.mkdir``, ``os.rmdir``, ``shutil.rmtree``, ...) and SIGKILLs the process at
+the K-th one, as a power cut or the OOM killer would. A second child resumes from the same directory. With
+``keep_partial=False`` the resumed run must equal an uninterrupted one (records and data, bit for bit); with
+``keep_partial=True`` it must finish, keep every committed iteration, and its records must add up.
+
+    python tests/fault_injection.py            # every K, both keep_partial settings (the full sweep)
+    python tests/fault_injection.py --sample 6 # six K's drawn with a fixed seed (what CI runs)
+
+``tests/test_fault_injection.py`` runs the sample; the sweep is marked slow there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+EVENTS = {"open", "os.rename", "os.replace", "os.remove", "os.unlink", "os.rmdir", "os.mkdir", "shutil.rmtree",
+          "os.truncate", "os.link", "os.symlink", "os.chmod", "shutil.move", "shutil.copyfile"}
+ITERATIONS = 3
+
+
+def _under(arg, root: str) -> bool:
+    if isinstance(arg, (str, bytes, os.PathLike)):
+        path = os.fsdecode(os.fspath(arg))
+        return os.path.abspath(path).startswith(root)
+    return False
+
+
+def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
+    """Train with a checkpoint in ``ckpt``; SIGKILL at the ``kill_at``-th file operation on it (0: never);
+    write the records, a hash of the data and the number of operations to ``out`` (JSON)."""
+    root = os.path.abspath(ckpt)
+    count = 0
+
+    def hook(event, args):
+        nonlocal count
+        if event in EVENTS and args and _under(args[0], root):
+            count += 1
+            if count == kill_at:
+                os.kill(os.getpid(), signal.SIGKILL)
+
+    sys.path.insert(0, str(HERE))
+    from conftest import make_point_env, point_oracle
+    from torchrl_mmdil import MMDIL, DecisionTreeLearner
+
+    loop = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), alpha=0.2, gamma=0.2,
+                 frames_per_iteration=20, seed=1, progress=False)
+    sys.addaudithook(hook)  # after the imports: only the run's own operations count
+    records = loop.train(ITERATIONS, demonstration_frames=30, checkpoint_dir=ckpt, keep_partial=keep_partial)
+    data = loop.buffer.all()
+    digest = hashlib.sha256(data["observation"].numpy().tobytes() + data["action"].numpy().tobytes()).hexdigest()
+    Path(out).write_text(json.dumps({"records": [r.as_dict() for r in records],
+                                     "partial": [bool(getattr(r, "partial", False)) for r in records],
+                                     "data": digest, "operations": count}))
+
+
+def _spawn(ckpt: Path, kill_at: int, keep_partial: bool, out: Path) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, __file__, "--child", str(ckpt), str(kill_at), str(int(keep_partial)), str(out)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+def reference(tmp: Path) -> dict:
+    """An uninterrupted run: its records, data hash and number of file operations."""
+    proc = _spawn(tmp / "ref", 0, False, tmp / "ref.json")
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr[-3000:])
+    return json.loads((tmp / "ref.json").read_text())
+
+
+def kill_and_resume(tmp: Path, kill_at: int, keep_partial: bool, ref: dict) -> str | None:
+    """Kill at the ``kill_at``-th operation, resume; None if the resumed run is as it must be, else why not."""
+    ckpt, out = tmp / f"k{kill_at}_{int(keep_partial)}", tmp / f"k{kill_at}_{int(keep_partial)}.json"
+    killed = _spawn(ckpt, kill_at, keep_partial, out)
+    if killed.returncode != -signal.SIGKILL:
+        return f"K={kill_at}: the first run was not killed (exit {killed.returncode}): {killed.stderr[-800:]}"
+    resumed = _spawn(ckpt, 0, keep_partial, out)
+    if resumed.returncode != 0:
+        return f"K={kill_at} keep_partial={keep_partial}: resume failed: {resumed.stderr[-1500:]}"
+    got = json.loads(out.read_text())
+    recs = got["records"]
+    if [r["iteration"] for r in recs] != list(range(ITERATIONS + 1)):
+        return f"K={kill_at}: resumed records are iterations {[r['iteration'] for r in recs]}"
+    total = 0
+    for r in recs:
+        total += r["labels"]
+        if r["cumulative_labels"] != total:
+            return f"K={kill_at}: record {r['iteration']} counts {r['cumulative_labels']} labels, the sum is {total}"
+    if not keep_partial or not any(got["partial"]):
+        if recs != ref["records"] or got["data"] != ref["data"]:
+            return f"K={kill_at} keep_partial={keep_partial}: the resumed run differs from an uninterrupted one"
+    return None
+
+
+def sweep(tmp: Path, sample: int | None = None, seed: int = 0) -> tuple[int, list[str]]:
+    """Kill at every operation (or ``sample`` of them, drawn with ``seed``), both keep_partial settings for
+    the full sweep, alternating for a sample; returns (cases run, failures)."""
+    ref = reference(tmp)
+    n = ref["operations"]
+    if sample is None:
+        cases = [(k, kp) for k in range(1, n + 1) for kp in (False, True)]
+    else:
+        ks = sorted(random.Random(seed).sample(range(1, n + 1), min(sample, n)))
+        cases = [(k, bool(j % 2)) for j, k in enumerate(ks)]
+    failures = [f for k, kp in cases if (f := kill_and_resume(tmp, k, kp, ref)) is not None]
+    return len(cases), failures
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        ckpt, kill_at, keep_partial, out = sys.argv[2:6]
+        child(ckpt, int(kill_at), bool(int(keep_partial)), out)
+        return
+    import tempfile
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sample", type=int, default=None, help="kill at this many operations only (default: every one)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        cases, failures = sweep(Path(tmp), args.sample, args.seed)
+    print(f"{cases} kill points, {len(failures)} failures")
+    for f in failures:
+        print(" -", f)
+    sys.exit(1 if failures else 0)
+
+
+if __name__ == "__main__":
+    main()
