@@ -83,10 +83,11 @@ def test_collector_ray_gives_the_multisync_run(tmp_path):
     runs = {}
     for kind in ("multisync", "ray"):
         (tmp_path / kind).mkdir()
-        out, _ = run("mmdil.py", tmp_path / kind, "iterations=2", "test_episodes=2", f"collector={kind}",
-                     "logger.backend=")
+        out, stdout = run("mmdil.py", tmp_path / kind, "iterations=2", "test_episodes=2", f"collector={kind}",
+                          "logger.backend=")
         runs[kind] = (out / "mmdil.csv").read_text()
     assert runs["ray"] == runs["multisync"]
+    assert "policy=_Slot" not in stdout  # Ray printed each worker's multi-line collector repr (39 lines a run)
 
 
 def test_teleop_then_an_interactive_session(tmp_path):

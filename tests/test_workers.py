@@ -103,3 +103,33 @@ def test_workers_batch_labels_reach_the_disk_before_the_threshold_replay(tmp_pat
     with pytest.raises(RuntimeError, match="replay failed"):
         algo.train(1, demonstrations=demo, checkpoint_dir=tmp_path / "ck")
     assert list((tmp_path / "ck" / "pending" / "iteration_0001").glob("*.pt"))  # the batch's labels are kept
+
+
+def test_a_worker_that_cannot_start_is_found_before_the_oracle_is_asked(tmp_path):
+    # code piped to `python -`: a spawned worker cannot import that __main__ (seen: the driver hung, or the
+    # demonstration was driven first and then lost); the loop probes one worker when train starts
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+from conftest import make_point_env, point_oracle
+from torchrl_mmdil import MMDIL, DecisionTreeLearner
+calls = []
+def oracle(obs):
+    calls.append(1)
+    return point_oracle(obs)
+def make():
+    return make_point_env()
+if __name__ == "__main__":
+    loop = MMDIL(make, oracle, DecisionTreeLearner(max_depth=3), alpha=0.2, gamma=0.2, frames_per_iteration=20,
+                 progress=False, workers=2)
+    try:
+        loop.train(1, demonstration_frames=20)
+    except ValueError as e:
+        print("REFUSED", len(calls), str(e).splitlines()[0][:80])
+"""
+    proc = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert "REFUSED 0 workers > 1: a worker process" in proc.stdout, proc.stdout + proc.stderr[-2000:]

@@ -58,6 +58,9 @@ class RoundCollector(Collector):
     def __bool__(self) -> bool:  # Ray tests the actor's truth when storing a task's error; len() is inf here
         return True
 
+    def __repr__(self) -> str:  # Ray prints an actor's repr when it starts (its log prefix): one short line
+        return f"RoundCollector(env={type(self.env).__name__})"
+
     def start_round(self, chain: TensorDictModuleBase, seed: int | None) -> None:
         """This round's chain; the env seeded with ``seed`` (if given) and reset, as a fresh collector's."""
         if list(chain.out_keys) != self._round_slot.out_keys or list(chain.in_keys) != self._round_slot.in_keys:

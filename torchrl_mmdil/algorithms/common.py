@@ -164,6 +164,55 @@ def first_call_dry(policy: TensorDictModuleBase):
             g.dry_calls = 0
 
 
+def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) -> None:
+    """Start one process the way the collector starts its workers (torchrl's start method, ``spawn`` by
+    default), unpickle ``make_env`` and ``oracle`` there and build one env; raise ``ValueError`` with the
+    child's error if it cannot (e.g. functions defined in a ``__main__`` that a spawned process cannot import,
+    such as code piped to ``python -``), or if it has not answered in ``timeout`` seconds (the child is
+    killed: a worker that cannot start never hangs the driver)."""
+    import pickle
+
+    from torchrl._utils import _get_mp_ctx
+
+    try:
+        payload = pickle.dumps((make_env, oracle))
+    except Exception as e:  # noqa: BLE001 - any pickling error means the workers cannot get them
+        raise ValueError(f"workers > 1: make_env and the oracle must be picklable for the worker processes: {e!r}") from e
+    ctx = _get_mp_ctx()
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_probe_worker, args=(payload, child), daemon=True)
+    proc.start()
+    child.close()
+    try:
+        answer = parent.recv() if parent.poll(timeout) else f"no answer in {timeout:.0f} s"
+    except EOFError:
+        answer = f"the process died while starting (exit code {proc.exitcode}; its error is printed above)"
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join(5)
+        parent.close()
+    if answer is not None:
+        raise ValueError(f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {answer}. Each worker rebuilds "
+                         "make_env and the oracle from a pickle: define them in an importable module (or a script "
+                         "file run with python, under `if __name__ == '__main__':`), not in code piped to python "
+                         "or typed at a prompt; or use workers=1. Nothing was asked of the oracle.")
+
+
+def _probe_worker(payload: bytes, conn) -> None:
+    import pickle
+
+    try:
+        make_env, _ = pickle.loads(payload)
+        env = make_env()
+        env.close()
+        conn.send(None)
+    except BaseException as e:  # noqa: BLE001 - reported to the driver
+        conn.send(f"{type(e).__name__}: {e}")
+    finally:
+        conn.close()
+
+
 def worker_seeds(seed: int | None, workers: int) -> list:
     """Worker k's env seed: env k's of ``SerialEnv(workers)`` after ``set_seed(seed)`` (torchrl's
     ``seed_generator`` chain from ``seed``); ``None`` for every worker when ``seed`` is None."""
@@ -692,6 +741,8 @@ class InteractiveLoop:
         if not isinstance(keep_partial, bool):
             raise ValueError(f"keep_partial must be True or False, got {keep_partial!r}")
         self._check_env_keys()
+        if self.workers > 1 and self.ray is None:  # a worker that cannot start is found before D_0 is driven
+            probe_workers(self.make_env, self.oracle)
         demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
             demonstrations = self._check_demonstrations(demonstrations)
