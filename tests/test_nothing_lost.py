@@ -5,6 +5,7 @@ import math
 import os
 import signal
 import subprocess
+from pathlib import Path
 import sys
 import time
 
@@ -271,6 +272,17 @@ def test_a_missing_extra_is_named(module, blocked, extra):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and f"torchrl-mmdil{extra}" in proc.stderr
 
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "ray"])
+def test_a_missing_launcher_plugin_names_its_extra(tmp_path, launcher):
+    # the recipe run as a user would, with the plugin hidden: our message, before Hydra's (which names no extra)
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "mmdil.py"
+    code = (f"import sys; sys.modules['hydra_plugins.hydra_{launcher}_launcher'] = None; "
+            f"sys.argv = [{str(recipe)!r}, '-m', 'hydra/launcher={launcher}', 'seed=0,1']; "
+            f"import runpy; runpy.run_path({str(recipe)!r}, run_name='__main__')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode != 0 and "torchrl-mmdil[distributed]" in proc.stderr, proc.stderr[-2000:]
 
 # ---------------------------------------------------------------------------- 15. one validation style
 @pytest.mark.parametrize("kw, name", [(dict(frames_per_iteration=2.5), "frames_per_iteration"),

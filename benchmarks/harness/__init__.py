@@ -5,8 +5,31 @@ It sits outside the plugin on purpose: ``torchrl_mmdil`` holds components and lo
 neither matplotlib, hydra nor pybullet; recipes and benchmarks import this package.
 """
 
+import sys
+
 try:  # what every recipe and benchmark needs: say which extra brings it
     import hydra  # noqa: F401
     import matplotlib  # noqa: F401
 except ImportError as e:
     raise ImportError(f"the recipes and benchmarks need hydra-core and matplotlib: pip install 'torchrl-mmdil[recipes]' ({e})") from e
+
+
+def _check_launcher(argv: list[str]) -> None:
+    """``hydra/launcher=joblib|ray`` on the command line needs a Hydra plugin: name its extra before Hydra
+    composes the config (Hydra's own error lists the launchers it found and names no package)."""
+    import importlib.util
+
+    plugins = {"joblib": "hydra_plugins.hydra_joblib_launcher", "ray": "hydra_plugins.hydra_ray_launcher"}
+    for arg in argv:
+        key, _, value = arg.lstrip("+").partition("=")
+        if key == "hydra/launcher" and value in plugins:
+            try:
+                found = importlib.util.find_spec(plugins[value]) is not None
+            except (ModuleNotFoundError, ValueError):  # a parent package missing, or a blocked module
+                found = False
+            if not found:
+                raise SystemExit(f"hydra/launcher={value} needs Hydra's {value} launcher plugin: "
+                                 "pip install 'torchrl-mmdil[distributed]'")
+
+
+_check_launcher(sys.argv[1:])  # the recipes and benchmarks import this package before Hydra parses argv
