@@ -8,7 +8,8 @@ policy is about to hit something or leave the track (``test_rule=danger``, the p
 lab); ``layout_seed=null`` draws a new layout for every episode.
 Writes to ``out_dir`` (default outputs/paper_wheelchair; the committed results:
 ``out_dir=benchmarks/results/wheelchair``): iterations.csv, fig5_static_ratio.png,
-fig8_pedestrian_ratio.png, fig6_static_paths.png, fig7_pedestrian_paths.png, safety.md.
+fig8_pedestrian_ratio.png, fig6_static_paths.png, fig7_pedestrian_paths.png, safety.md, claims.md (the
+paper's claims next to the run's numbers).
 """
 
 import time
@@ -22,7 +23,7 @@ from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_
 from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import DT, layout_from_oracle_state
 from mmdil_harness.experiment import LABELS, aggregate, write_csv
-from mmdil_harness.navigation import StateRule, navigation_comparison
+from mmdil_harness.navigation import StateRule, claims_markdown, navigation_comparison
 from mmdil_harness.plots import plot_image_grid, plot_intervention_ratio
 
 FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
@@ -100,6 +101,7 @@ def main(cfg: DictConfig) -> None:
     ratios = aggregate(rows, ["variant", "method", "iteration"], "intervention_ratio_mean")
     lines = [f"{a['variant']:>10} {a['method']:>11} it {a['iteration']:>2}: ratio {a['mean']:.3f}" for a in ratios]
     (out / "safety.md").write_text(f"wall time {wall:.0f} s\n\n" + table)
+    (out / "claims.md").write_text(claims_markdown(rows))
     print("\n".join(lines))
     print(table)
     print(f"wrote {out}/ in {wall:.0f} s")

@@ -30,3 +30,22 @@ def test_state_rule_holds_control_per_row_and_resets():
         StateRule(lambda s, a: s, hold_steps=-1)
     with pytest.raises(ValueError, match="predicate"):
         StateRule(None)
+
+
+def test_the_claims_table_applies_its_rules_to_hand_made_rows():
+    from mmdil_harness.navigation import claims_markdown
+
+    def row(method, it, ratio, labels, collision=0):
+        return {"variant": "static", "method": method, "iteration": it, "intervention_ratio_mean": ratio,
+                "cumulative_labels": labels, "train_collision": collision, "train_out_of_track": 0, "train_cut": 0}
+
+    rows = [row("mmdil", 0, 0.3, 100), row("mmdil", 1, 0.1, 120), row("mmdil", 2, 0.0, 130), row("mmdil", 3, 0.0, 130),
+            row("dagger", 0, 0.3, 100), row("dagger", 1, 0.2, 200), row("dagger", 2, 0.1, 300), row("dagger", 3, 0.05, 400)]
+    text = claims_markdown(rows)
+    lines = {line.split(" | ")[0]: line for line in text.splitlines()}
+    assert "MMD-IL (default): yes" in lines["| MMD-IL's training is safe: the oracle takes over before a mistake; DAgger's runs must be stopped"]
+    assert "MMD-IL (default) 130; DAgger 400" in lines["| MMD-IL needs far fewer oracle labels"]
+    static = next(v for k, v in lines.items() if k.startswith("| static"))
+    assert "0 from iteration 2" in static and "MMD-IL (default): yes" in static
+    rows[1]["train_collision"] = 1  # one collision in training: not safe
+    assert "MMD-IL (default): no" in claims_markdown(rows).splitlines()[2]

@@ -178,6 +178,12 @@ def test_paper_wheelchair_recipe(tmp_path):
     assert it0[("static", "mmdil")] == it0[("static", "dagger")] == it0[("static", "mmdil_paper")]
     table = (out / "safety.md").read_text()
     assert "| static | MMD-IL (paper) |" in table and "| static | MMD-IL (default) |" in table
+    # the claims table: written by the recipe, and the same from the CSV alone
+    claims = (out / "claims.md").read_text()
+    assert "MMD-IL needs far fewer oracle labels" in claims
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "wheelchair_claims.py"), str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and (out / "claims.md").read_text() == claims
     assert "| pedestrian | DAgger |" in table
 
 

@@ -20,7 +20,7 @@ from torchrl_mmdil.algorithms.common import as_module
 from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
 from torchrl_mmdil.policy import EXPERT
 
-from .experiment import MethodSpec, adopt_context, clear_process_envs, iteration_done, make_algorithm, map_jobs, process_env
+from .experiment import LABELS, MethodSpec, adopt_context, clear_process_envs, iteration_done, make_algorithm, map_jobs, process_env
 
 __all__ = ["assisted_runs", "assisted_metrics", "navigation_comparison", "StateRule"]
 
@@ -164,3 +164,78 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
     jobs = [(v, m, s) for v in variants for s in seeds for m in methods]
     results = map_jobs(_run, jobs, workers, progress, backend=backend, context=_CTX)
     return {"rows": [r for res in results for r in res["rows"]], "paths": [p for res in results for p in res["paths"]]}
+
+
+def _mean(rows, key) -> float:
+    return sum(r[key] for r in rows) / len(rows)
+
+
+def _curve(rows, variant, method) -> dict[int, float]:
+    """Iteration -> the intervention ratio's mean over the seeds."""
+    its = sorted({r["iteration"] for r in rows if (r["variant"], r["method"]) == (variant, method)})
+    return {i: _mean([r for r in rows if (r["variant"], r["method"], r["iteration"]) == (variant, method, i)],
+                     "intervention_ratio_mean") for i in its}
+
+
+def claims_markdown(rows) -> str:
+    """The paper's navigation claims next to this run's numbers, with the rule that decides each verdict
+    (from ``iterations.csv`` alone; ``python benchmarks/wheelchair_claims.py <dir>`` rewrites it from a finished run)."""
+    def train(v, m, key):
+        return sum(r[key] for r in rows if (r["variant"], r["method"]) == (v, m) and r["iteration"] > 0)
+
+    def labels(v, m):
+        sel = [r for r in rows if (r["variant"], r["method"]) == (v, m)]
+        last = max(r["iteration"] for r in sel)
+        return _mean([r for r in sel if r["iteration"] == last], "cumulative_labels")
+
+    variants = [v for v in ("static", "pedestrian") if any(r["variant"] == v for r in rows)]
+    mmdil = [m for m in ("mmdil_paper", "mmdil") if any(r["method"] == m for r in rows)]
+    has_dagger = any(r["method"] == "dagger" for r in rows)
+    out = ["| claim (paper) | ours | holds here? (rule) |", "|---|---|---|"]
+    # 1. safe training
+    parts, safe = [], {}
+    for m in mmdil:
+        c, d, k = (sum(train(v, m, key) for v in variants) for key in ("train_collision", "train_out_of_track", "train_cut"))
+        safe[m] = c + d == 0
+        parts.append(f"{LABELS[m]}: {c} collisions, {d} departures, {k} runs cut")
+    if has_dagger:
+        parts.append("DAgger: " + ", ".join(f"{train(v, 'dagger', 'train_collision')} collisions and "
+                                            f"{train(v, 'dagger', 'train_cut')} runs cut ({v})" for v in variants))
+    verdict = ", ".join(f"{LABELS[m]}: {'yes' if safe[m] else 'no'}" for m in mmdil)
+    out.append(f"| MMD-IL's training is safe: the oracle takes over before a mistake; DAgger's runs must be stopped | "
+               f"{'; '.join(parts)} | {verdict} (no collision and no departure in training) |")
+    if has_dagger:
+        # 2. fewer labels
+        few = {m: all(labels(v, m) < labels(v, "dagger") for v in variants) for m in mmdil}
+        nums = "; ".join(f"{LABELS[m]} " + " / ".join(f"{labels(v, m):.0f}" for v in variants) for m in mmdil)
+        dnums = " / ".join(f"{labels(v, 'dagger'):.0f}" for v in variants)
+        out.append(f"| MMD-IL needs far fewer oracle labels | labels per run ({' / '.join(variants)}): {nums}; DAgger "
+                   f"{dnums} | "
+                   f"{', '.join(f'{LABELS[m]}: ' + ('yes' if few[m] else 'no') for m in mmdil)} (fewer than DAgger's in every variant) |")
+    for v, it_paper, claim in (("static", 3, "static: MMD-IL drives without help after iteration 3, DAgger only after iteration 7 (Fig. 5)"),
+                               ("pedestrian", None, "pedestrian: MMD-IL learns with fewer labels than DAgger (Figs. 7, 8)")):
+        if v not in variants or not has_dagger:
+            continue
+        dag = _curve(rows, v, "dagger")
+        parts, verdicts = [], []
+        for m in mmdil:
+            cur = _curve(rows, v, m)
+            zero = next((i for i, x in cur.items() if i > 0 and x == 0.0), None)
+            fin, dfin = cur[max(cur)], dag[max(dag)]
+            parts.append(f"{LABELS[m]}: {cur[0]:.2f} -> {cur.get(3, float('nan')):.3f} at iteration 3 -> {fin:.3f} at "
+                         f"{max(cur)}" + (f", 0 from iteration {zero}" if zero is not None else ", never 0"))
+            if v == "static":
+                ok = zero is not None and zero <= it_paper
+                verdicts.append(f"{LABELS[m]}: " + ("yes" if ok else "partly" if fin < dfin else "no"))
+            else:
+                ok = labels(v, m) < labels(v, "dagger") and fin <= dfin
+                verdicts.append(f"{LABELS[m]}: " + ("yes" if ok else "partly" if labels(v, m) < labels(v, "dagger") else "no"))
+        dzero = next((i for i, x in dag.items() if i > 0 and x == 0.0), None)
+        parts.append(f"DAgger: {dag.get(3, float('nan')):.3f} at iteration 3 -> {dag[max(dag)]:.3f} at {max(dag)}"
+                     + (f", 0 from iteration {dzero}" if dzero is not None else ", never 0"))
+        rule = ("yes: ratio 0 (no help) by iteration 3; partly: not, but ending below DAgger" if v == "static" else
+                "yes: fewer labels and a final ratio no higher than DAgger's; partly: fewer labels only")
+        out.append(f"| {claim} | {'; '.join(parts)} | {', '.join(verdicts)} ({rule}) |")
+    out.append("| DAgger's final static policy \"wiggles\" | not a number: compare the paths in fig6_static_paths.png | "
+               "judged by eye (README) |")
+    return "\n".join(out) + "\n"

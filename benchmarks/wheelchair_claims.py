@@ -1,0 +1,34 @@
+"""The wheelchair's claims table from a finished run: python benchmarks/wheelchair_claims.py [run_dir]
+
+Reads ``<run_dir>/iterations.csv`` (default ``benchmarks/results/wheelchair``, written by
+``python recipes/paper_wheelchair.py``) and writes ``<run_dir>/claims.md``: the paper's navigation claims next to
+the run's numbers, with the rule behind each verdict (the recipe writes the same file at the end of a run).
+"""
+
+import csv
+import sys
+from pathlib import Path
+
+from mmdil_harness.navigation import claims_markdown
+
+
+def _num(v: str):
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return None if v == "" else v
+
+
+def main() -> None:
+    run = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parent / "results" / "wheelchair")
+    with (run / "iterations.csv").open() as f:
+        rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    text = claims_markdown(rows)
+    (run / "claims.md").write_text(text)
+    print(text, end="")
+
+
+if __name__ == "__main__":
+    main()
