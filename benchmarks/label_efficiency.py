@@ -23,7 +23,9 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mmdil_harness.experiment import write_csv
-from mmdil_harness.label_efficiency import Task, attention_markdown, curves, run_benchmark, summarise, summary_markdown
+from mmdil_harness.label_efficiency import (Task, attention_markdown, curves, differing_rows, read_runs, run_benchmark, summarise,
+                                            summary_markdown)
+from torchrl_mmdil._checks import check_int
 from mmdil_harness.navigation import danger_rule
 from mmdil_harness.plots import plot_label_curves
 from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
@@ -36,6 +38,44 @@ def build_task(name: str, c: DictConfig, cfg: DictConfig) -> Task:
                 frames_per_iteration=int(c.frames_per_iteration), iterations=int(cfg.iterations or c.iterations),
                 test=c.test, test_episodes=int(c.test_episodes), test_max_steps=int(c.max_steps),
                 demo_frames=c.get("demo_frames"), mistake=mistake)
+
+
+#: the settings that choose which runs to make (and where, how fast): not part of what a reused run must match
+SELECTION = ("task_names", "learner_names", "methods", "seeds", "seed", "workers", "parallel", "out_dir", "reuse",
+             "reuse_check", "threads", "hydra")
+
+
+def settings(cfg: DictConfig) -> dict:
+    """What a run's rows depend on: the resolved config without :data:`SELECTION` (written to config.yaml)."""
+    return {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in SELECTION}
+
+
+def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
+    """The runs of ``cfg.reuse`` directories that stand in for jobs of this run, and those of them rerun as a
+    check (the first ``reuse_check`` of each directory's, in job order). A directory's ``config.yaml`` (written by every
+    run) must equal this run's settings outside :data:`SELECTION`; without one, only the check vouches."""
+    done: dict = {}
+    n = check_int("reuse_check", cfg.reuse_check, 0)
+    check: dict = {}
+    mine = settings(cfg)
+    for d in cfg.reuse:
+        saved = Path(d) / "config.yaml"
+        if saved.is_file():
+            theirs = OmegaConf.to_container(OmegaConf.load(saved), resolve=True)
+            if theirs != mine:
+                keys = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
+                raise SystemExit(f"reuse: {d} was run with other settings ({', '.join(keys)})")
+        else:
+            print(f"reuse: {d} has no config.yaml; its runs are vouched for by the {cfg.reuse_check} rerun as a check")
+            if n < 1:
+                raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
+        runs = read_runs(d)
+        mine_there = [j for j in jobs if j in runs]
+        check.update({j: runs[j] for j in mine_there[:n]})  # the first n of each directory's runs are rerun
+        done.update(runs)
+    reuse = {j: done[j] for j in jobs if j in done and j not in check}
+    print(f"reuse: {len(reuse)} of {len(jobs)} runs read from {list(cfg.reuse)}; {len(check)} rerun as a check")
+    return reuse, check
 
 
 @hydra.main(version_base="1.3", config_path="../recipes/config", config_name="label_efficiency")
@@ -51,11 +91,22 @@ def main(cfg: DictConfig) -> None:
             raise ValueError(f"learner_names: unknown learner {name!r}; known: {sorted(cfg.learners)}")
     tasks = [build_task(n, cfg.tasks[n], cfg) for n in cfg.task_names]
     tests = {t.name: t.test for t in tasks}
+    seeds = range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds))
+    jobs = [(t.name, m, ln, s) for t in tasks for ln in cfg.learner_names for m in cfg.methods for s in seeds]
+    reuse, check = reused_runs(cfg, jobs)
     results = run_benchmark(
         tasks, list(cfg.methods), {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
-        seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)), test_seed=int(cfg.test_seed),
+        seeds=seeds, test_seed=int(cfg.test_seed),
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
-        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True), workers=int(cfg.workers), backend=cfg.parallel)
+        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True), workers=int(cfg.workers), backend=cfg.parallel,
+        reuse=reuse)
+    for job, want in check.items():  # reused runs rerun here: they must give the very rows they stand for
+        got = [r for r in results["rows"] if (r["task"], r["method"], r["learner"], r["seed"]) == job]
+        if diff := differing_rows(got, want):
+            raise SystemExit(f"reuse: run {job} gives other rows than the reused ones (other settings or code?): "
+                             + "; ".join(diff[:5]))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(settings(cfg)))
     write_csv(results["rows"], out / "iterations.csv")
     summary = summarise(results, tests)
     write_csv(summary, out / "summary.csv")
@@ -72,8 +123,10 @@ def main(cfg: DictConfig) -> None:
                           ylabel=ylabel,
                           higher_is_better=not assisted, xlabel="cumulative oracle queries (answers asked for)")
     wall = time.perf_counter() - start
+    reused = (f" for the runs made here; {len(reuse)} runs were read from {list(cfg.reuse)} (their own times: train_wall_s)"
+              if reuse else "")
     head = (f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
-            f"wall time {wall:.0f} s with {cfg.workers} workers. 'labels to 5 %': mean cumulative labels (answers "
+            f"wall time {wall:.0f} s with {cfg.workers} workers{reused}. 'labels to 5 %': mean cumulative labels (answers "
             "trained on, D_0 included) at the first iteration whose test metric is within 5 % of the oracle's "
             "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair), over the seeds that got there; "
             "'metric @ B labels': the policy of the last iteration with at most B labels.\n\n")

@@ -105,3 +105,32 @@ def test_the_plugin_imports_no_harness_dependencies():
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
+    # a second run with one more method reads the first run's rows instead of rerunning them (one rerun as a
+    # check); other settings, or rows the check cannot reproduce, are refused
+    def bench(out, *overrides):
+        cmd = [sys.executable, str(ROOT / "benchmarks" / "label_efficiency.py"), f"out_dir={out}",
+               f"hydra.run.dir={out}/hydra", "task_names=[car]", "learner_names=[tree]", "iterations=1", "workers=1",
+               "tasks.car.test_episodes=2", *overrides]
+        return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+
+    def rows(out):
+        with open(out / "iterations.csv") as f:
+            return [{k: v for k, v in r.items() if k != "train_wall_s"} for r in csv.DictReader(f)]
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert bench(a, "methods=[bc,hgdagger]", "seeds=2").returncode == 0
+    proc = bench(b, "methods=[bc,hgdagger,dagger]", "seeds=2", f"reuse=[{a}]")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "reuse: 3 of 6 runs read" in proc.stdout and "1 rerun as a check" in proc.stdout  # bc, seed 0
+    assert [r for r in rows(b) if r["method"] != "dagger"] == rows(a)
+    other = bench(tmp_path / "c", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "tasks.car.gamma=0.5")
+    assert other.returncode != 0 and "other settings (tasks)" in other.stderr
+    (a / "config.yaml").unlink()  # no settings to compare: the check alone vouches, and finds a tampered row
+    text = (a / "iterations.csv").read_text().splitlines()
+    text[1] = text[1].replace(",0,0,", ",0,1,", 1)
+    (a / "iterations.csv").write_text("\n".join(text) + "\n")
+    tampered = bench(tmp_path / "d", "methods=[bc]", "seeds=1", f"reuse=[{a}]")
+    assert tampered.returncode != 0 and "gives other rows" in tampered.stderr

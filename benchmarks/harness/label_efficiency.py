@@ -111,11 +111,13 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
 
 def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: dict, seeds: Sequence[int], *,
                   test_seed: int = 10_000, index_kwargs: dict | None = None, mmdil_options: dict | None = None,
-                  workers: int = 1, backend: str = "fork", progress: bool = True) -> dict:
+                  workers: int = 1, backend: str = "fork", progress: bool = True, reuse: dict | None = None) -> dict:
     """Every (task, method, learner, seed) run; returns ``{"rows": [...], "oracle": {task: (mean, std)}}``.
 
     ``make_learner``: name -> factory. ``mmdil_options``: per method name, overrides of MMD-IL's mixture
     options (ablations); ``backend``: as ``experiment.map_jobs``'s. Results do not depend on ``workers`` (every run seeds its envs and learner).
+    ``reuse``: ``(task, method, learner, seed) -> rows`` of runs done before with the same settings
+    (:func:`read_runs`); those jobs are not run again and their rows take their place in the job order.
     """
     _CTX.update(tasks={t.name: t for t in tasks}, make_learner=dict(make_learner), test_seed=int(test_seed),
                 index_kwargs=index_kwargs, mmdil_options=dict(mmdil_options or {}))
@@ -134,8 +136,49 @@ def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: d
             oracle[t.name] = (0.0, 0.0)  # the oracle never needs itself
     clear_process_envs()  # workers build their own
     jobs = [(t.name, m, ln, s) for t in tasks for ln in make_learner for m in methods for s in seeds]
-    results = map_jobs(_run, jobs, workers, progress, desc="label efficiency", backend=backend, context=_CTX)
-    return {"rows": [r for rows in results for r in rows], "oracle": oracle}
+    reuse = reuse or {}
+    todo = [j for j in jobs if j not in reuse]
+    results = dict(zip(todo, map_jobs(_run, todo, workers, progress, desc="label efficiency", backend=backend, context=_CTX)))
+    return {"rows": [r for j in jobs for r in (reuse[j] if j in reuse else results[j])], "oracle": oracle}
+
+
+def _cell(v: str):
+    """A CSV cell back to the value ``write_csv`` wrote (``str`` of an int or a float round-trips exactly)."""
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return v
+
+
+def read_runs(run_dir) -> dict:
+    """``(task, method, learner, seed) -> rows`` from a finished run's ``iterations.csv`` (empty cells left out,
+    as the keys a run did not write)."""
+    import csv
+    from pathlib import Path
+
+    path = Path(run_dir) / "iterations.csv"
+    if not path.is_file():
+        raise ValueError(f"reuse: {run_dir} has no iterations.csv")
+    runs: dict = {}
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            row = {k: _cell(v) for k, v in r.items() if v != ""}
+            runs.setdefault((row["task"], row["method"], row["learner"], row["seed"]), []).append(row)
+    return runs
+
+
+def differing_rows(got: list[dict], want: list[dict], ignore: Sequence[str] = ("train_wall_s",)) -> list[str]:
+    """Where two runs' rows differ as ``write_csv`` would write them (the wall time aside)."""
+    def text(rows):
+        return [{k: str(v) for k, v in r.items() if v is not None and k not in ignore} for r in rows]
+
+    a, b = text(got), text(want)
+    if len(a) != len(b):
+        return [f"{len(a)} rows, reused {len(b)}"]
+    return [f"iteration {x.get('iteration')}: {k} {x.get(k)!r} vs {y.get(k)!r}"
+            for x, y in zip(a, b) for k in sorted(set(x) | set(y)) if x.get(k) != y.get(k)]
 
 
 def _mean_std(vals: list[float]) -> tuple[float, float]:
