@@ -6,7 +6,7 @@ import contextlib
 import copy
 import functools
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
@@ -19,6 +19,9 @@ from .._checks import check_int, is_integer
 from ..intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OperatorStop, OracleError,
                             OracleIntervention, _first, check_oracle_answer)
 from ..modules import as_module, callable_name, identity
+
+if TYPE_CHECKING:  # for annotations only: distributed imports the loop
+    from ..distributed import RayWorkers
 
 __all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate", "context_switches",
            "safety_events", "SUCCESS_KEYS"]
