@@ -27,6 +27,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
+from .collection import _seeded, first_call_dry
+
 __all__ = ["RayWorkers", "RoundCollector", "RayRounds"]
 
 #: ``ray.init`` arguments used when no Ray runtime is running (``address=None`` honours ``RAY_ADDRESS``)
@@ -131,7 +133,6 @@ class RayRounds:
         import ray
         from torchrl.collectors.distributed import RayCollector
 
-        from .algorithms.common import _seeded, first_call_dry
 
         if int(frames) < 1 or int(frames) % self.workers:
             raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")

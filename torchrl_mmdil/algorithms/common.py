@@ -1,78 +1,31 @@
-"""What the MMD-IL and DAgger loops share: collecting one iteration, oracle demonstrations, records, tests."""
+"""What every interactive loop shares (``InteractiveLoop``): its arguments, D_0, the label budget, one record
+per iteration, checkpoint commit and resume. Collection is in ``torchrl_mmdil.collection``, the oracle driver
+and demonstrations in ``torchrl_mmdil.oracle``, records in ``records``, tests in ``evaluation``; their names are
+re-exported here for code that imported them from this module."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import functools
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
 from .._checks import check_int, is_integer
-from ..intervention import (INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, DryRun, OperatorStop, OracleError,
-                            OracleIntervention, _first, check_oracle_answer)
-from ..modules import as_module, callable_name, identity
+from ..collection import collect, collect_workers, first_call_dry, probe_workers, worker_seeds
+from ..distributed import RayRounds, RayWorkers
+from ..intervention import LABELLED, QUERIED, OperatorStop, OracleError, OracleIntervention, _first
+from ..modules import as_module, identity
+from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver
+from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
+from .records import IterationRecord, _check_records, context_switches, counts, labelled_pairs, safety_events
 
-if TYPE_CHECKING:  # for annotations only: distributed imports the loop
-    from ..distributed import RayWorkers
-
-__all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "oracle_demonstrations", "evaluate", "context_switches",
-           "safety_events", "SUCCESS_KEYS"]
-
-
-@dataclass
-class IterationRecord:
-    """What one iteration cost and produced. Iteration 0 is the initial oracle demonstration."""
-
-    iteration: int
-    queries: int  # calls to the oracle (one per queried state)
-    labels: int  # (s, a*) pairs added to the data
-    interventions: int  # steps where the oracle's action was executed
-    steps: int  # environment steps taken
-    cumulative_labels: int
-    num_experts: int
-    policy: TensorDictModuleBase = field(repr=False)  # the policy after this iteration
-    rollout: TensorDictBase | None = field(default=None, repr=False)  # the collected batch (None when resumed)
-    partial: bool = False  # an interrupted iteration whose labels were kept (train(keep_partial=True))
-    num_partitions: int = field(default=0, repr=False)  # datasets stored after this iteration
-    # the oracle's burden beyond the counts above, and the training safety events (see ``burden()``)
-    context_switches: int = 0  # robot -> oracle hand-overs: taken-over steps whose previous step was not
-    alpha: float | None = None  # the query threshold in effect at the iteration's end (None: no threshold)
-    safety: dict = field(default_factory=dict)  # {info key: {"learner": n, "oracle": m}} events by who drove
-    cumulative_queries: int = 0
-    cumulative_interventions: int = 0
-    cumulative_context_switches: int = 0
-
-    COUNTS = ("iteration", "queries", "labels", "interventions", "steps")
-    BURDEN = ("context_switches", "cumulative_queries", "cumulative_interventions", "cumulative_context_switches")
-
-    def as_dict(self) -> dict:
-        return {k: getattr(self, k) for k in (*self.COUNTS, "cumulative_labels", "num_experts")}
-
-    def burden(self) -> dict:
-        """The oracle's burden and the training safety events: queries, take-over steps (interventions),
-        context switches and labels with their cumulative sums, the realised query rate, the threshold in
-        effect, and ``<key>_learner`` / ``<key>_oracle`` for every safety key (who was driving)."""
-        out = {"queries": self.queries, "interventions": self.interventions, "labels": self.labels,
-               **{k: getattr(self, k) for k in self.BURDEN}, "cumulative_labels": self.cumulative_labels,
-               "query_rate": self.queries / self.steps if self.steps else None, "alpha": self.alpha}
-        for key, by in self.safety.items():
-            out[f"{key}_learner"], out[f"{key}_oracle"] = by["learner"], by["oracle"]
-        return out
-
-    def follows(self, last: "IterationRecord") -> "IterationRecord":
-        """This record with its cumulative counts continued from ``last``'s."""
-        self.cumulative_queries = last.cumulative_queries + self.queries
-        self.cumulative_interventions = last.cumulative_interventions + self.interventions
-        self.cumulative_context_switches = last.cumulative_context_switches + self.context_switches
-        return self
+__all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "collect_workers", "oracle_demonstrations",
+           "oracle_driver", "OracleDriver", "evaluate", "context_switches", "safety_events", "worker_seeds",
+           "first_call_dry", "probe_workers", "SEEDINGS", "SUCCESS_KEYS"]
 
 
 def _pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
@@ -104,316 +57,6 @@ def _env(env) -> EnvBase:
     raise ValueError(f"env must be a torchrl EnvBase or a callable returning one, got {env!r}")
 
 
-def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
-    """One batch of ``frames`` steps from a fresh ``torchrl.collectors.Collector`` (env reset first)."""
-    frames, seed = check_int("frames", frames, 1), check_int("seed", seed, allow_none=True)
-    if seed is not None:
-        env.set_seed(seed)
-    gates = [m for m in policy.modules() if isinstance(m, DryRun)] if isinstance(policy, torch.nn.Module) else []
-    with contextlib.ExitStack() as stack:  # the collector's own policy call at construction asks no oracle
-        for g in gates:
-            stack.enter_context(g.dry_run())
-        # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
-        collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=-1,
-                              auto_register_policy_transforms=False)
-    try:
-        batch = next(iter(collector)).clone()
-    finally:
-        collector.shutdown(close_env=False)
-    return batch
-
-
-def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: int, seed: int | None,
-                    workers: int) -> TensorDictBase:
-    """One batch of ``frames`` steps from a ``torchrl.collectors.MultiSyncCollector`` of ``workers``
-    processes, each with its own env from ``make_env`` and a copy of ``policy`` (mixture, gate and oracle
-    rebuilt in the worker from the pickled policy: the experts and index of this iteration).
-
-    Worker k's env is seeded as env k of ``SerialEnv(workers, make_env)`` with ``set_seed(seed)`` would be
-    (seed, then torchrl's ``seed_generator`` chain), before the worker's first reset; the batch is
-    ``[workers, frames // workers]``, in the same order as that SerialEnv's. The gates' construction-time
-    call in each worker asks no oracle (``DryRun.dry_calls``).
-    """
-    from torchrl.collectors import MultiSyncCollector
-    from torchrl.weight_update import SharedMemWeightSyncScheme
-
-    if int(frames) < 1 or int(frames) % int(workers):
-        raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
-    seeds = worker_seeds(seed, workers)
-    with first_call_dry(policy):
-        # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
-        collector = MultiSyncCollector([functools.partial(_seeded, make_env, s) for s in seeds], policy,
-                                       frames_per_batch=int(frames), total_frames=-1,
-                                       auto_register_policy_transforms=False,
-                                       weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
-    try:
-        batch = next(iter(collector)).clone()
-    finally:
-        collector.shutdown()
-    return batch
-
-
-@contextlib.contextmanager
-def first_call_dry(policy: TensorDictModuleBase):
-    """While a policy is pickled to collector workers: every gate and oracle driver in it runs its first
-    call dry (``DryRun.dry_calls``), so each worker's own construction-time call asks no oracle."""
-    gates = [m for m in policy.modules() if isinstance(m, DryRun)]
-    for g in gates:
-        g.dry_calls = 1
-    try:
-        yield
-    finally:
-        for g in gates:
-            g.dry_calls = 0
-
-
-def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) -> None:
-    """Start one process the way the collector starts its workers (torchrl's start method, ``spawn`` by
-    default), unpickle ``make_env`` and ``oracle`` there and build one env; raise ``ValueError`` with the
-    child's error if it cannot (e.g. functions defined in a ``__main__`` that a spawned process cannot import,
-    such as code piped to ``python -``), or if it has not answered in ``timeout`` seconds (the child is
-    killed: a worker that cannot start never hangs the driver)."""
-    import pickle
-
-    from torchrl._utils import _get_mp_ctx
-
-    try:
-        payload = pickle.dumps((make_env, oracle))
-    except Exception as e:  # noqa: BLE001 - any pickling error means the workers cannot get them
-        raise ValueError(f"workers > 1: make_env and the oracle must be picklable for the worker processes: {e!r}") from e
-    ctx = _get_mp_ctx()
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_probe_worker, args=(payload, child), daemon=True)
-    proc.start()
-    child.close()
-    try:
-        answer = parent.recv() if parent.poll(timeout) else f"no answer in {timeout:.0f} s"
-    except EOFError:
-        answer = f"the process died while starting (exit code {proc.exitcode}; its error is printed above)"
-    finally:
-        if proc.is_alive():
-            proc.kill()
-        proc.join(5)
-        parent.close()
-    if answer is not None:
-        raise ValueError(f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {answer}. Each worker rebuilds "
-                         "make_env and the oracle from a pickle: define them in an importable module (or a script "
-                         "file run with python, under `if __name__ == '__main__':`), not in code piped to python "
-                         "or typed at a prompt; or use workers=1. Nothing was asked of the oracle.")
-
-
-def _probe_worker(payload: bytes, conn) -> None:
-    import pickle
-
-    try:
-        make_env, _ = pickle.loads(payload)
-        env = make_env()
-        env.close()
-        conn.send(None)
-    except BaseException as e:  # noqa: BLE001 - reported to the driver
-        conn.send(f"{type(e).__name__}: {e}")
-    finally:
-        conn.close()
-
-
-def worker_seeds(seed: int | None, workers: int) -> list:
-    """Worker k's env seed: env k's of ``SerialEnv(workers)`` after ``set_seed(seed)`` (torchrl's
-    ``seed_generator`` chain from ``seed``); ``None`` for every worker when ``seed`` is None."""
-    from torchrl._utils import seed_generator
-
-    seeds = [None] * int(workers)
-    if seed is not None:
-        seeds[0] = int(seed)
-        for k in range(1, int(workers)):
-            seeds[k] = seed_generator(seeds[k - 1])
-    return seeds
-
-
-def _seeded(make_env: Callable, seed: int | None) -> EnvBase:
-    env = make_env()
-    if seed is not None:
-        env.set_seed(seed)
-    return env
-
-
-def labelled_pairs(batch: TensorDictBase, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
-    """The (s, a*) pairs of a collected batch that the intervention marked as labels."""
-    flat = batch.reshape(-1)
-    mask = flat.get(LABELLED)
-    return TensorDict({observation_key: flat.get(observation_key)[mask], action_key: flat.get(ORACLE_ACTION)[mask]},
-                      batch_size=[int(mask.sum())])
-
-
-def counts(batch: TensorDictBase) -> dict:
-    return {"queries": int(batch.get(QUERIED).sum()), "labels": int(batch.get(LABELLED).sum()),
-            "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.batch_size.numel()}
-
-
-def _step_done(batch: TensorDictBase) -> torch.Tensor:
-    """``[*B, T]``: the step ended its episode (False where the batch has no done flag)."""
-    done = batch.get(("next", "done"), None)
-    if done is None:
-        return torch.zeros(batch.batch_size, dtype=torch.bool)
-    return done.reshape(batch.batch_size).bool()
-
-
-def context_switches(batch: TensorDictBase) -> int:
-    """Robot -> oracle hand-overs in a collected batch ``[*B, T]`` (time last): taken-over steps whose
-    previous step in the same episode was not taken over (an episode's first step counts when taken over)."""
-    if INTERVENED not in batch.keys(True):
-        return 0
-    iv = batch.get(INTERVENED).bool()
-    if iv.ndim == 0 or iv.numel() == 0:
-        return int(iv.sum())
-    before = torch.zeros_like(iv)
-    before[..., 1:] = iv[..., :-1] & ~_step_done(batch)[..., :-1]  # the previous step, if it was this episode's
-    return int((iv & ~before).sum())
-
-
-def safety_events(batch: TensorDictBase, keys) -> dict:
-    """``{key: {"learner": n, "oracle": m}}``: the steps of ``batch`` whose ``("next", key)`` flag is set,
-    split by who was driving (the oracle where the step was taken over, or where no gate ran: an oracle
-    drive). A key the batch does not have counts 0."""
-    if not keys:
-        return {}
-    oracle = batch.get(INTERVENED).bool() if INTERVENED in batch.keys(True) else torch.ones(batch.batch_size, dtype=torch.bool)
-    out = {}
-    for key in keys:
-        flag = batch.get(("next", key), None)
-        if flag is None:
-            out[key] = {"learner": 0, "oracle": 0}
-            continue
-        flag = flag.reshape(batch.batch_size).bool()
-        out[key] = {"learner": int((flag & ~oracle).sum()), "oracle": int((flag & oracle).sum())}
-    return out
-
-
-class OracleDriver(DryRun, TensorDictModuleBase):
-    """The oracle as the acting policy (demonstrations, BC), with a :meth:`dry_run` in which it writes the
-    action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
-
-    def __init__(self, oracle: Callable, action_spec, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", label_sink: Callable | None = None) -> None:
-        super().__init__()
-        self.oracle_name = callable_name(oracle)
-        self.module = as_module(oracle, observation_key, action_key, name="oracle")
-        self.action_spec, self.action_key, self.observation_key = action_spec, action_key, observation_key
-        self.label_sink = label_sink
-        self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.dry or self._dry_call():
-            return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
-        obs = tensordict.get(self.observation_key)
-        out = self.module(tensordict.copy().set(self.observation_key, obs.clone()))  # the oracle gets a copy of the states
-        out = tensordict.set(self.action_key, out.get(self.action_key))
-        shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
-        answer = check_oracle_answer(self.oracle_name, out.get(self.action_key), shape, self.action_spec.dtype)
-        if self.label_sink is not None:
-            self.label_sink(obs.reshape(-1, obs.shape[-1]), answer.reshape(-1, answer.shape[-1]))
-        return out.set(self.action_key, answer)
-
-
-def oracle_driver(env: EnvBase, oracle: Callable, observation_key: NestedKey = "observation",
-                  action_key: NestedKey = "action", label_sink: Callable | None = None) -> OracleDriver:
-    spec = env.full_action_spec[action_key]
-    if env.batch_size and spec.shape[: len(env.batch_size)] == env.batch_size:
-        spec = spec[(0,) * len(env.batch_size)]  # one env's spec; the driver is called on any batch
-    return OracleDriver(oracle, spec, observation_key, action_key, label_sink)
-
-
-def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int | None = None,
-                          observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                          label_sink: Callable | None = None) -> TensorDict:
-    """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs (``label_sink``: called with
-    each step's pairs as the oracle gives them, e.g. to stream them to disk)."""
-    batch = collect(env, oracle_driver(env, oracle, observation_key, action_key, label_sink), frames, seed).reshape(-1)
-    return TensorDict({observation_key: batch.get(observation_key), action_key: batch.get(action_key)},
-                      batch_size=[batch.shape[0]])
-
-
-SEEDINGS = ("reset", "set_seed")
-
-
-#: info keys read as an episode's success flag (the first the rollout has), as gymnasium envs report it
-SUCCESS_KEYS = ("is_success", "success")
-
-
-@torch.no_grad()
-def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed: int | None = None,
-             observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-             seeding: str = "reset", details: bool = False, failure_keys: Sequence[str] = ()):
-    """Undiscounted return of ``episodes`` episodes of at most ``max_steps`` steps -> ``[episodes]``.
-
-    ``seeding="reset"`` (default): episode j starts from the env's own ``reset(seed=seed + j)`` (for a
-    gymnasium env: the same initial states as ``gym.make(id).reset(seed=seed + j)``, so the numbers compare
-    with another library's on the same seeds). ``seeding="set_seed"``: ``env.set_seed(seed + r * n)`` before
-    rollout r of a batched env of n copies (one seeded reset stream; what a ``SerialEnv``/``ParallelEnv``
-    supports, and the protocol of the committed benchmark results). An episode ends at its first ``done``:
-    nothing after it is counted, and a rollout stops once every env of it is done.
-
-    ``details=True`` returns a dict of ``[episodes]`` tensors instead: ``"return"``, ``"length"`` (steps up to
-    and including the first done), ``"success"`` (the env's ``is_success`` / ``success`` flag at any step up
-    to the first done; NaN where the env reports none) and, for each of ``failure_keys`` (the env's boolean
-    keys, e.g. ``"collision"``), whether it was set in the episode.
-    """
-    episodes, max_steps = check_int("episodes", episodes, 1), check_int("max_steps", max_steps, 1)
-    seed = check_int("seed", seed, allow_none=True)
-    if seeding not in SEEDINGS:
-        raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
-    if isinstance(failure_keys, str):
-        raise ValueError(f"failure_keys must be a sequence of key names, got {failure_keys!r}")
-    policy = as_module(policy, observation_key, action_key)
-    per = max(1, env.batch_size.numel())
-    if seeding == "reset" and seed is not None and per > 1:
-        raise ValueError("seeding='reset' runs one env's reset(seed=...) per episode; for a batched env "
-                         f"(batch_size={tuple(env.batch_size)}) pass seeding='set_seed'")
-    out = {"return": [], "length": [], "success": [], **{k: [] for k in failure_keys}}
-    for r in range((int(episodes) + per - 1) // per):
-        start = None
-        if seed is not None and seeding == "set_seed":
-            env.set_seed(int(seed) + r * per)
-        elif seed is not None:
-            try:
-                start = env.reset(seed=int(seed) + r)
-            except TypeError as e:
-                raise ValueError(f"the env's reset does not take a seed ({e}); pass seeding='set_seed'") from e
-        td = env.rollout(int(max_steps), policy, break_when_any_done=False, break_when_all_done=True,
-                         auto_cast_to_device=True, auto_reset=start is None, tensordict=start)
-        td = td.reshape(per, -1) if env.batch_size.numel() else td.reshape(1, -1)
-        reward = td.get(("next", "reward")).reshape(per, -1)
-        done = td.get(("next", "done")).reshape(per, -1)
-        alive = torch.ones_like(done)
-        alive[:, 1:] = ~(done.cumsum(-1)[:, :-1].bool())  # steps up to and including the first done
-        out["return"].append((reward * alive).sum(-1))
-        out["length"].append(alive.sum(-1))
-        key = next((("next", k) for k in SUCCESS_KEYS if ("next", k) in td.keys(True)), None)
-        out["success"].append(torch.full((per,), float("nan")) if key is None
-                              else (td.get(key).reshape(per, -1).bool() & alive).any(-1).float())
-        for k in failure_keys:
-            flag = td.get(("next", k), None)
-            out[k].append(torch.zeros(per, dtype=torch.bool) if flag is None else (flag.reshape(per, -1).bool() & alive).any(-1))
-    result = {k: torch.cat(v)[: int(episodes)] for k, v in out.items()}
-    return result if details else result["return"]
-
-
-def _check_records(metas, buffer) -> None:
-    """A checkpoint's records agree with its data: iterations 0..n in order, non-negative integer counts whose
-    labels sum to the cumulative ones, and the last cumulative count is the number of stored pairs."""
-    if not (isinstance(metas, list) and metas):
-        raise ValueError("no records")
-    total = 0
-    for j, m in enumerate(metas):
-        counts = [m[k] for k in (*IterationRecord.COUNTS, "cumulative_labels", "num_experts")]
-        if not all(is_integer(c) and c >= 0 for c in counts) or m["iteration"] != j:
-            raise ValueError(f"record {j} is not iteration {j} with counts >= 0: {m!r}")
-        total += m["labels"]
-        if m["cumulative_labels"] != total:
-            raise ValueError(f"record {j}'s cumulative_labels {m['cumulative_labels']} is not the sum of the labels, {total}")
-    if total != sum(buffer.sizes):
-        raise ValueError(f"the records count {total} labels, the data hold {sum(buffer.sizes)} pairs")
-
-
 class InteractiveLoop:
     """What every loop shares: its arguments, D_0, the label budget, one record per iteration, a progress bar.
 
@@ -426,13 +69,11 @@ class InteractiveLoop:
 
     def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
                  observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
+                 progress: bool = True, *, workers: int | RayWorkers = 1, safety_keys: Sequence[str] = ()) -> None:
         frames_per_iteration = check_int("frames_per_iteration", frames_per_iteration, 1)
         seed = check_int("seed", seed)
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
-        from ..distributed import RayWorkers
-
         self.ray = workers if isinstance(workers, RayWorkers) else None  # None: local processes (MultiSync)
         workers = workers.n if self.ray is not None else workers
         if not (is_integer(workers) and workers >= 1):
@@ -517,8 +158,6 @@ class InteractiveLoop:
         sink_holder.label_sink = None
         if self.ray is not None:
             if self._rounds is None:
-                from ..distributed import RayRounds
-
                 self._rounds = RayRounds(self.make_env, self.ray)
             batch = self._rounds.batch(policy, frames, worker_seeds(self.seed + i, self.workers))
         else:

@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
@@ -20,8 +20,7 @@ from ..partition import PartitionedReplayBuffer
 from ..modules import identity
 from .common import InteractiveLoop, oracle_driver
 
-if TYPE_CHECKING:  # for annotations only: distributed imports the loop
-    from ..distributed import RayWorkers
+from ..distributed import RayWorkers
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
@@ -23,8 +23,7 @@ from ..policy import ROUTINGS, MMDMixturePolicy
 from ..modules import identity
 from .common import InteractiveLoop
 
-if TYPE_CHECKING:  # for annotations only: distributed imports the loop
-    from ..distributed import RayWorkers
+from ..distributed import RayWorkers
 
 __all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
 

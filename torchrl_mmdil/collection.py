@@ -1,0 +1,152 @@
+"""Collecting one iteration's batch: in this process (a torchrl ``Collector``), over worker processes
+(``MultiSyncCollector``), with the workers' seeds and a probe that finds a worker that cannot start; Ray workers
+are in ``distributed`` (which imports this module, not the loops)."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+
+from ._checks import check_int
+from .intervention import DryRun
+
+__all__ = ["collect", "collect_workers", "first_call_dry", "probe_workers", "worker_seeds"]
+
+
+def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
+    """One batch of ``frames`` steps from a fresh ``torchrl.collectors.Collector`` (env reset first)."""
+    frames, seed = check_int("frames", frames, 1), check_int("seed", seed, allow_none=True)
+    if seed is not None:
+        env.set_seed(seed)
+    gates = [m for m in policy.modules() if isinstance(m, DryRun)] if isinstance(policy, torch.nn.Module) else []
+    with contextlib.ExitStack() as stack:  # the collector's own policy call at construction asks no oracle
+        for g in gates:
+            stack.enter_context(g.dry_run())
+        # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
+        collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=-1,
+                              auto_register_policy_transforms=False)
+    try:
+        batch = next(iter(collector)).clone()
+    finally:
+        collector.shutdown(close_env=False)
+    return batch
+
+
+def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: int, seed: int | None,
+                    workers: int) -> TensorDictBase:
+    """One batch of ``frames`` steps from a ``torchrl.collectors.MultiSyncCollector`` of ``workers``
+    processes, each with its own env from ``make_env`` and a copy of ``policy`` (mixture, gate and oracle
+    rebuilt in the worker from the pickled policy: the experts and index of this iteration).
+
+    Worker k's env is seeded as env k of ``SerialEnv(workers, make_env)`` with ``set_seed(seed)`` would be
+    (seed, then torchrl's ``seed_generator`` chain), before the worker's first reset; the batch is
+    ``[workers, frames // workers]``, in the same order as that SerialEnv's. The gates' construction-time
+    call in each worker asks no oracle (``DryRun.dry_calls``).
+    """
+    from torchrl.collectors import MultiSyncCollector
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    if int(frames) < 1 or int(frames) % int(workers):
+        raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
+    seeds = worker_seeds(seed, workers)
+    with first_call_dry(policy):
+        # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
+        collector = MultiSyncCollector([functools.partial(_seeded, make_env, s) for s in seeds], policy,
+                                       frames_per_batch=int(frames), total_frames=-1,
+                                       auto_register_policy_transforms=False,
+                                       weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+    try:
+        batch = next(iter(collector)).clone()
+    finally:
+        collector.shutdown()
+    return batch
+
+
+@contextlib.contextmanager
+def first_call_dry(policy: TensorDictModuleBase):
+    """While a policy is pickled to collector workers: every gate and oracle driver in it runs its first
+    call dry (``DryRun.dry_calls``), so each worker's own construction-time call asks no oracle."""
+    gates = [m for m in policy.modules() if isinstance(m, DryRun)]
+    for g in gates:
+        g.dry_calls = 1
+    try:
+        yield
+    finally:
+        for g in gates:
+            g.dry_calls = 0
+
+
+def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) -> None:
+    """Start one process the way the collector starts its workers (torchrl's start method, ``spawn`` by
+    default), unpickle ``make_env`` and ``oracle`` there and build one env; raise ``ValueError`` with the
+    child's error if it cannot (e.g. functions defined in a ``__main__`` that a spawned process cannot import,
+    such as code piped to ``python -``), or if it has not answered in ``timeout`` seconds (the child is
+    killed: a worker that cannot start never hangs the driver)."""
+    import pickle
+
+    from torchrl._utils import _get_mp_ctx
+
+    try:
+        payload = pickle.dumps((make_env, oracle))
+    except Exception as e:  # noqa: BLE001 - any pickling error means the workers cannot get them
+        raise ValueError(f"workers > 1: make_env and the oracle must be picklable for the worker processes: {e!r}") from e
+    ctx = _get_mp_ctx()
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_probe_worker, args=(payload, child), daemon=True)
+    proc.start()
+    child.close()
+    try:
+        answer = parent.recv() if parent.poll(timeout) else f"no answer in {timeout:.0f} s"
+    except EOFError:
+        answer = f"the process died while starting (exit code {proc.exitcode}; its error is printed above)"
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join(5)
+        parent.close()
+    if answer is not None:
+        raise ValueError(f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {answer}. Each worker rebuilds "
+                         "make_env and the oracle from a pickle: define them in an importable module (or a script "
+                         "file run with python, under `if __name__ == '__main__':`), not in code piped to python "
+                         "or typed at a prompt; or use workers=1. Nothing was asked of the oracle.")
+
+
+def _probe_worker(payload: bytes, conn) -> None:
+    import pickle
+
+    try:
+        make_env, _ = pickle.loads(payload)
+        env = make_env()
+        env.close()
+        conn.send(None)
+    except BaseException as e:  # noqa: BLE001 - reported to the driver
+        conn.send(f"{type(e).__name__}: {e}")
+    finally:
+        conn.close()
+
+
+def worker_seeds(seed: int | None, workers: int) -> list:
+    """Worker k's env seed: env k's of ``SerialEnv(workers)`` after ``set_seed(seed)`` (torchrl's
+    ``seed_generator`` chain from ``seed``); ``None`` for every worker when ``seed`` is None."""
+    from torchrl._utils import seed_generator
+
+    seeds = [None] * int(workers)
+    if seed is not None:
+        seeds[0] = int(seed)
+        for k in range(1, int(workers)):
+            seeds[k] = seed_generator(seeds[k - 1])
+    return seeds
+
+
+def _seeded(make_env: Callable, seed: int | None) -> EnvBase:
+    env = make_env()
+    if seed is not None:
+        env.set_seed(seed)
+    return env
