@@ -38,7 +38,7 @@ def main(out: Path) -> str:
         lab = float(m["final_labels"])
         half, hg = lab <= 0.5 * float(d["final_labels"]), lab <= float(h["final_labels"])
         hits += ok5 and half and hg
-        fmt = "{:.3f}" if test(t) == "assisted" else "{:.1f}"
+        fmt = "{:.3f}" if test(t) == "assisted" else "{:.2f}" if test(t) == "success" else "{:.1f}"
         lines.append(f"| {t} | {ln} | {fmt.format(float(m['final_metric']))} (oracle {fmt.format(float(m['oracle']))}) | "
                      f"{'yes' if ok5 else 'no'} | {lab:.0f} | {'yes' if half else 'no'} ({float(d['final_labels']):.0f}) | "
                      f"{'yes' if hg else 'no'} ({float(h['final_labels']):.0f}) | {'**yes**' if ok5 and half and hg else 'no'} |")
@@ -203,7 +203,7 @@ def compact(summary, test) -> str:
             + " / ".join(n.replace("MMD-IL (default)", "default").replace("MMD-IL (paper)", "paper") for _, n in METHODS) + " |")
     lines = [head, "|" + "---|" * (3 + len(METHODS))]
     for t, ln in sorted({(t, ln) for t, ln, _ in s}):
-        d = 3 if test(t) == "assisted" else 0
+        d = {"assisted": 3, "success": 2}.get(test(t), 0)  # a success rate to 2 places, a return to units
         cells, to5 = [], []
         oracle = None
         for m, _ in METHODS:
