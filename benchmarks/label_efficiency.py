@@ -19,16 +19,26 @@ import time
 from pathlib import Path
 
 import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+
+# isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mmdil_harness.experiment import write_csv
-from mmdil_harness.label_efficiency import (Task, attention_markdown, curves, differing_rows, read_runs, run_benchmark, summarise,
-                                            summary_markdown)
-from torchrl_mmdil._checks import check_int
+from mmdil_harness.label_efficiency import (
+    Task,
+    attention_markdown,
+    curves,
+    differing_rows,
+    read_runs,
+    run_benchmark,
+    summarise,
+    summary_markdown,
+)
 from mmdil_harness.navigation import danger_rule
 from mmdil_harness.plots import plot_label_curves
 from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from torchrl_mmdil._checks import check_int
 
 
 def build_task(name: str, c: DictConfig, cfg: DictConfig) -> Task:

@@ -24,7 +24,7 @@ def main() -> None:
         for seed in range(args.seeds):
             obs, info = env.reset(seed=seed)
             turns, cmin = [], np.inf
-            for t in range(env.max_steps):
+            for t in range(env.max_steps):  # noqa: B007 - t is the episode length after the loop
                 a = navigation_oracle(obs["oracle_state"])
                 turns.append(a[1])
                 obs, _, term, trunc, info = env.step(a)

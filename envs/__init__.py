@@ -17,10 +17,10 @@ except ImportError as e:  # the envs are an extra of the plugin
 
 from .car_pedal import CarPedalEnv, car_oracle
 from .classic_control import lunar_lander_oracle, mountain_car_oracle, panda_reach_oracle, pendulum_oracle
-from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger, navigation_oracle
 from .metaworld import MetaWorldOracle, make_metaworld
-from .wrappers import NumpyInfo, SeedEveryReset
+from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger, navigation_oracle
 from .wheelchair import WheelchairEnv
+from .wrappers import NumpyInfo, SeedEveryReset
 
 __all__ = ["CarPedalEnv", "car_oracle", "pendulum_oracle", "mountain_car_oracle", "lunar_lander_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
            "ImminentDanger", "imminent_danger", "MetaWorldOracle", "make_metaworld",

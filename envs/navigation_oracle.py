@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .wheelchair import (DT, GOAL_X, LENGTH, V_MAX, W_MAX, predicted_clearance, trajectory_clearance,
-                         unpack_oracle_state)
+from .wheelchair import DT, GOAL_X, LENGTH, V_MAX, W_MAX, predicted_clearance, trajectory_clearance, unpack_oracle_state
 
 __all__ = ["NavigationOracle", "navigation_oracle", "ImminentDanger", "imminent_danger"]
 
@@ -75,7 +74,7 @@ class NavigationOracle:
         st = unpack_oracle_state(s)
         x0, y0, th0 = (st["robot"][:, i : i + 1] for i in range(3))  # [N, 1]
         v0, w0 = st["vel"][:, 0:1], st["vel"][:, 1:2]
-        K, T = self.v_cmd.size, self.T
+        T = self.T
         t = np.arange(1, T + 1)[None, None, :]  # [1, 1, T]
         # commands ramp from (v0, w0) to the candidate under the acceleration limits
         v = v0[:, :, None] + np.clip(self.v_cmd[None, :, None] - v0[:, :, None], -self.dv * t, self.dv * t)

@@ -4,10 +4,11 @@
 """
 
 import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
-import hydra
-from omegaconf import DictConfig
 
+# isort: split
+import hydra
 from mmdil import main as mmdil_main
+from omegaconf import DictConfig
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="dagger")

@@ -14,15 +14,25 @@ import math
 from pathlib import Path
 
 import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+
+# isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from torchrl_mmdil import RayWorkers, evaluate
 from mmdil_harness.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
 from mmdil_harness.navigation import assisted_metrics, danger_rule
-from mmdil_harness.wiring import (make_env, make_human, make_learner, make_logger, make_oracle, make_test_env,
-                                  print_table, setup)
+from mmdil_harness.wiring import (
+    make_env,
+    make_human,
+    make_learner,
+    make_logger,
+    make_oracle,
+    make_test_env,
+    print_table,
+    setup,
+)
+from torchrl_mmdil import RayWorkers, evaluate
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="mmdil")

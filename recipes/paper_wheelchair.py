@@ -16,15 +16,17 @@ import time
 from pathlib import Path
 
 import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+
+# isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import DT, layout_from_oracle_state
 from mmdil_harness.experiment import LABELS, aggregate, write_csv
 from mmdil_harness.navigation import StateRule, claims_markdown, navigation_comparison
 from mmdil_harness.plots import plot_image_grid, plot_intervention_ratio
+from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 
 FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
        "pedestrian": ("fig8_pedestrian_ratio.png", "fig7_pedestrian_paths.png", "Pedestrian (Figs. 7, 8)")}

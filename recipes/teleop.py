@@ -11,6 +11,8 @@ Writes the (observation, action) pairs as a memory-mapped TensorDict to ``out`` 
 from pathlib import Path
 
 import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+
+# isort: split
 import hydra
 from omegaconf import DictConfig
 

@@ -53,6 +53,7 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
 
     sys.path.insert(0, str(HERE))
     from conftest import make_point_env, point_oracle
+
     from torchrl_mmdil import MMDIL, DecisionTreeLearner
 
     loop = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), alpha=0.2, gamma=0.2,

@@ -6,15 +6,31 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import make_point_env, point_oracle
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs import GymWrapper
 
-from conftest import make_point_env, point_oracle
-from torchrl_mmdil import (ALPHA, INTERVENED, LABELLED, MMD, NOVELTY, QUERIED, DecisionTreeLearner, EnsembleNovelty,
-                           KNNNovelty, MMDIL, MMDIndex, MMDNovelty, NoveltyGate, OracleIntervention, QueryRateThreshold,
-                           RobotGatedDAgger, evaluate)
+from torchrl_mmdil import (
+    ALPHA,
+    INTERVENED,
+    LABELLED,
+    MMD,
+    MMDIL,
+    NOVELTY,
+    QUERIED,
+    DecisionTreeLearner,
+    EnsembleNovelty,
+    KNNNovelty,
+    MMDIndex,
+    MMDNovelty,
+    NoveltyGate,
+    OracleIntervention,
+    QueryRateThreshold,
+    RobotGatedDAgger,
+    evaluate,
+)
 from torchrl_mmdil.algorithms.common import context_switches, safety_events
 from torchrl_mmdil.threshold import empirical_quantile
 

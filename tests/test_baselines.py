@@ -2,11 +2,22 @@
 
 import pytest
 import torch
+from conftest import make_point_env, point_oracle
 from tensordict import TensorDict
 
-from conftest import make_point_env, point_oracle
-from torchrl_mmdil import (BC, DAggerMixture, INTERVENED, LABELLED, MMD, MMDIL, QUERIED, DAgger, DecisionTreeLearner, HGDAgger,
-                           OracleIntervention)
+from torchrl_mmdil import (
+    BC,
+    INTERVENED,
+    LABELLED,
+    MMD,
+    MMDIL,
+    QUERIED,
+    DAgger,
+    DAggerMixture,
+    DecisionTreeLearner,
+    HGDAgger,
+    OracleIntervention,
+)
 
 
 class CountingOracle:
@@ -141,7 +152,7 @@ def test_the_oracle_is_asked_exactly_the_counted_queries(make):
 def test_numpy_scalars_are_numbers_everywhere():
     import numpy as np
 
-    from torchrl_mmdil import MMDIndex, MMDMixturePolicy
+    from torchrl_mmdil import MMDIndex
 
     algo = MMDIL(make_point_env(), point_oracle, tree(), alpha=np.float32(0.1), gamma=np.float64(0.2),
                  frames_per_iteration=np.int64(30), seed=np.int64(1), min_expert_size=np.int64(5), progress=False,

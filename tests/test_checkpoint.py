@@ -2,8 +2,8 @@
 
 import pytest
 import torch
-
 from conftest import make_point_env, point_oracle
+
 from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, HGDAgger, RobotGatedDAgger
 
 

@@ -14,11 +14,9 @@ from tensordict import TensorDict  # noqa: E402
 from torchrl.envs import GymEnv  # noqa: E402
 
 import mmdil_envs  # noqa: E402
-from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, OracleIntervention  # noqa: E402
-from torchrl_mmdil.human import (GamepadInput, HumanOracle, KeyboardInput, OperatorQuit, OperatorStop,  # noqa: E402
-                                 ScriptedInput)
-
 from mmdil_envs.car_pedal import MAX_BRAKE, MAX_THROTTLE  # noqa: E402
+from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, OracleIntervention  # noqa: E402
+from torchrl_mmdil.human import GamepadInput, HumanOracle, KeyboardInput, OperatorQuit, OperatorStop, ScriptedInput  # noqa: E402
 
 CAR_LOW, CAR_HIGH = [0.0, 0.0], [MAX_THROTTLE, MAX_BRAKE]
 
@@ -138,6 +136,7 @@ def test_mmdil_iteration_with_a_scripted_person_on_the_car():
 
 def test_wheelchair_session_with_the_monitor_and_a_screenshot(tmp_path):
     from tensordict.nn import TensorDictSequential
+
     from torchrl_mmdil.algorithms.common import collect
 
     env = GymEnv("mmdil/WheelchairStatic-v0", render_mode="rgb_array")

@@ -2,15 +2,28 @@ import math
 
 import pytest
 import torch
+from conftest import make_point_env, point_oracle
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import SerialEnv
 
-from conftest import make_point_env, point_oracle
-from torchrl_mmdil import (ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED,
-                           BetaSchedule, DAggerMixture, DecisionTreeLearner, MMDIndex, MMDMixturePolicy,
-                           OracleIntervention)
+from torchrl_mmdil import (
+    ALPHA,
+    EXPERT,
+    INTERVENED,
+    LABELLED,
+    LEARNER_ACTION,
+    MMD,
+    ORACLE_ACTION,
+    QUERIED,
+    BetaSchedule,
+    DAggerMixture,
+    DecisionTreeLearner,
+    MMDIndex,
+    MMDMixturePolicy,
+    OracleIntervention,
+)
 
 
 class CountingOracle:
@@ -109,7 +122,7 @@ def test_beta_schedule_steps_like_torchrl_annealing():
     s.load_state_dict(mix.schedule.state_dict())
     assert s.value == 0.5 ** 4
     with pytest.raises(ValueError, match="beta_schedule returned"):
-        BetaSchedule(lambda i: 2.0).value
+        _ = BetaSchedule(lambda i: 2.0).value
     with pytest.raises(ValueError, match="beta_schedule"):
         DAggerMixture(ones, schedule=1.5)
 

@@ -4,10 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import make_point_env, point_oracle
 from tensordict.nn import TensorDictModule
 from torchrl.envs import GymEnv, RenameTransform, SerialEnv, TransformedEnv
 
-from conftest import make_point_env, point_oracle
 from mmdil_envs.classic_control import pendulum_oracle
 from torchrl_mmdil import MMDIL, DAgger, DAggerMixture, DecisionTreeLearner, HGDAgger, OracleIntervention, evaluate
 
@@ -151,7 +151,7 @@ def test_same_seed_same_records_and_data_on_an_env_with_a_task_rng(loop):
         records = algo.train(3)
         return [r.as_dict() for r in records], algo.buffer.all(), evaluate(records[-1].policy, env, 3, 15, seed=50)
 
-    (ra, da, ea), (rb, db, eb), (rc, dc, _) = run(7), run(7), run(8)
+    (ra, da, ea), (rb, db, eb), (_, dc, _) = run(7), run(7), run(8)
     assert ra == rb and torch.equal(da["observation"], db["observation"]) and torch.equal(da["action"], db["action"])
     assert torch.equal(ea, eb)
     # the goals (task RNG) and starts follow the seed: another seed sees other states

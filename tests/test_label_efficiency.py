@@ -6,8 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from mmdil_harness.label_efficiency import area_vs_queries, normalised, summarise, within
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,9 +1,8 @@
-import math
 
 import pytest
 import torch
-
 from conftest import make_point_env, point_oracle
+
 from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, beta_schedule, evaluate, oracle_demonstrations
 
 

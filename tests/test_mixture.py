@@ -1,15 +1,24 @@
 """The mixture options: self levels, calibrated and soft routing, pending datasets, expert support, queried labels."""
 
-import math
 
 import pytest
 import torch
-from tensordict import TensorDict
-
 from conftest import make_point_env, point_oracle
+from tensordict import TensorDict
 from test_policy import CountingExpert
-from torchrl_mmdil import (EXPERT, INTERVENED, LABELLED, MMD, QUERIED, DecisionTreeLearner, MMDIndex, MMDIL,
-                           MMDMixturePolicy, OracleIntervention)
+
+from torchrl_mmdil import (
+    EXPERT,
+    INTERVENED,
+    LABELLED,
+    MMD,
+    MMDIL,
+    QUERIED,
+    DecisionTreeLearner,
+    MMDIndex,
+    MMDMixturePolicy,
+    OracleIntervention,
+)
 
 
 def brute_mmd(s, parts, sigma):

@@ -1,10 +1,10 @@
 """Property tests of MMDIndex (hypothesis): exact == float64 brute force on any data, incremental == rebuilt,
 Nystrom routes like exact."""
 
-import math
 
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from torchrl_mmdil import MMDIndex
 

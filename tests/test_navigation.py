@@ -4,8 +4,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_mmdil import INTERVENED, OracleIntervention
 from mmdil_harness.navigation import StateRule
+from torchrl_mmdil import INTERVENED, OracleIntervention
 
 
 def batch(fire):

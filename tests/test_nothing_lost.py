@@ -1,21 +1,27 @@
 """Nothing lost, nothing silently wrong: the defects a fault-injection and bad-input probe found, one test each."""
 
 import json
-import math
 import os
 import signal
 import subprocess
-from pathlib import Path
 import sys
-import time
+from pathlib import Path
 
 import pytest
 import torch
+from conftest import make_point_env, point_oracle
 from tensordict import TensorDict
 
-from conftest import make_point_env, point_oracle
-from torchrl_mmdil import (MMDIL, DecisionTreeLearner, HGDAgger, MMDIndex, OperatorStop, OracleError,
-                           OracleIntervention, PartitionedReplayBuffer)
+from torchrl_mmdil import (
+    MMDIL,
+    DecisionTreeLearner,
+    HGDAgger,
+    MMDIndex,
+    OperatorStop,
+    OracleError,
+    OracleIntervention,
+    PartitionedReplayBuffer,
+)
 
 
 class Oracle:

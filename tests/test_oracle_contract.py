@@ -2,11 +2,11 @@
 
 import pytest
 import torch
-
 from conftest import make_point_env, point_oracle
+from tensordict import TensorDict
+
 from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, HGDAgger, OracleIntervention, oracle_demonstrations
 from torchrl_mmdil.intervention import OracleError
-from tensordict import TensorDict
 
 
 def batch(n=3):

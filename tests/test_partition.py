@@ -109,7 +109,7 @@ def test_a_pickle_payload_is_refused_even_with_a_matching_manifest(tmp_path, nam
     manifest = json.loads((path / "manifest.json").read_text())  # an attacker rewrites the manifest too
     manifest["files"][name] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
     (path / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 - any refusal will do; the point is that nothing ran
         PartitionedReplayBuffer.loads(path)
     assert not (tmp_path / "PWNED").exists()
 

@@ -1,10 +1,10 @@
-import pytest
 import numpy as np
+import pytest
 import torch
 from tensordict import TensorDict
+from test_mmd import brute_mmd
 
 from torchrl_mmdil import EXPERT, LEARNER_ACTION, MMD, MMDIndex, MMDMixturePolicy
-from test_mmd import brute_mmd
 
 
 class CountingExpert:
@@ -134,7 +134,9 @@ def test_a_used_mixture_pickles_without_its_caches():
     """A mixture keeps per-expert call paths and a tree bank once used; pickling (to collector workers,
     torch.save) leaves them out, and the copy rebuilds them and acts the same."""
     import pickle
+
     from tensordict.nn import TensorDictModule
+
     from torchrl_mmdil import DecisionTreeLearner
 
     index = MMDIndex()
@@ -157,9 +159,10 @@ def test_overhead_benchmark_floor_writes_exactly_the_chains_keys():
     import importlib.util
     import pathlib
 
-    import mmdil_envs
     from tensordict.nn import TensorDictSequential
     from torchrl.envs import GymEnv
+
+    import mmdil_envs
     from torchrl_mmdil import OracleIntervention
 
     path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "collector_overhead.py"

@@ -11,8 +11,8 @@ ray = pytest.importorskip("ray")
 
 from conftest import make_point_env, point_oracle  # noqa: E402
 from test_workers import FileCountingOracle, make  # noqa: E402
-from torchrl_mmdil import oracle_demonstrations  # noqa: E402
-from torchrl_mmdil import RayWorkers  # noqa: E402
+
+from torchrl_mmdil import RayWorkers, oracle_demonstrations  # noqa: E402
 from torchrl_mmdil.distributed import RayRounds  # noqa: E402
 
 

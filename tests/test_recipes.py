@@ -134,8 +134,8 @@ def test_paper_comparison_does_not_depend_on_workers_or_backend():
     from torchrl.envs import GymEnv, SerialEnv
 
     import mmdil_envs
-    from torchrl_mmdil import DecisionTreeLearner
     from mmdil_harness.paper import paper_comparison
+    from torchrl_mmdil import DecisionTreeLearner
 
     def go(workers, backend="fork"):
         test_env = lambda: SerialEnv(2, functools.partial(GymEnv, "mmdil/CarPedal-v0", velocity_noise_std=0.1))  # noqa: E731

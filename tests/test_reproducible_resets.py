@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_mmdil import MMDIL, DecisionTreeLearner
 from mmdil_envs import SeedEveryReset, panda_reach_oracle
+from torchrl_mmdil import MMDIL, DecisionTreeLearner
 
 
 class SeedLog(gym.Env):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mmdil_envs import ImminentDanger, WheelchairEnv, navigation_oracle
-from mmdil_envs.wheelchair import HALF_WIDTH, PED_RADIUS, ROBOT_RADIUS, layout_from_oracle_state
+from mmdil_envs.wheelchair import HALF_WIDTH, ROBOT_RADIUS, layout_from_oracle_state
 
 
 @pytest.fixture(scope="module")

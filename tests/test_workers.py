@@ -2,9 +2,9 @@
 
 import pytest
 import torch
+from conftest import make_point_env, point_oracle
 from torchrl.envs import SerialEnv
 
-from conftest import make_point_env, point_oracle
 from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, oracle_demonstrations
 
 

@@ -1,17 +1,39 @@
 """torchrl-mmdil: MMD imitation learning (Kim & Pineau, RSS 2013) as TorchRL components."""
 
-from .algorithms import BC, MMDIL, RobotGatedDAgger, DAgger, HGDAgger, InteractiveLoop, IterationRecord, beta_schedule, evaluate, oracle_demonstrations
+from .algorithms import (
+                           BC,
+                           MMDIL,
+                           DAgger,
+                           HGDAgger,
+                           InteractiveLoop,
+                           IterationRecord,
+                           RobotGatedDAgger,
+                           beta_schedule,
+                           evaluate,
+                           oracle_demonstrations,
+)
 from .checkpoint import Checkpoint
 from .distributed import RayWorkers
-from .intervention import (ALPHA, INTERVENED, LABELLED, ORACLE_ACTION, QUERIED, BetaSchedule, DAggerMixture, OperatorStop, OracleError,
-                           OracleGate, OracleIntervention)
-from .modules import as_module
+from .intervention import (
+                           ALPHA,
+                           INTERVENED,
+                           LABELLED,
+                           ORACLE_ACTION,
+                           QUERIED,
+                           BetaSchedule,
+                           DAggerMixture,
+                           OperatorStop,
+                           OracleError,
+                           OracleGate,
+                           OracleIntervention,
+)
 from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
-from .partition import PartitionedReplayBuffer, as_pairs
-from .threshold import QueryRateThreshold
+from .modules import as_module
 from .novelty import NOVELTY, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
+from .partition import PartitionedReplayBuffer, as_pairs
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
+from .threshold import QueryRateThreshold
 
 __all__ = [
     "Checkpoint", "RayWorkers", "MMDIndex", "gaussian_kernel", "median_heuristic", "PartitionedReplayBuffer", "as_pairs",

@@ -34,8 +34,15 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDict
 
-from .partition import (PartitionedReplayBuffer, _atomic_save, _atomic_write, _load_tensors, read_regular, read_verified,
-                        verify_manifest)
+from .partition import (
+    PartitionedReplayBuffer,
+    _atomic_save,
+    _atomic_write,
+    _load_tensors,
+    read_regular,
+    read_verified,
+    verify_manifest,
+)
 
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 

@@ -12,8 +12,8 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from ._checks import is_real
-from .mmd import MMDIndex
 from .learners import TreeBank
+from .mmd import MMDIndex
 from .modules import as_module, tensor_function, tensor_module
 
 __all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]

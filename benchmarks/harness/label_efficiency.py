@@ -18,7 +18,19 @@ import torch
 
 from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
-from .experiment import LABELS, ROBOT_GATED, MethodSpec, method_label, adopt_context, iteration_done, aggregate, clear_process_envs, make_algorithm, map_jobs, process_env
+from .experiment import (
+    LABELS,
+    ROBOT_GATED,
+    MethodSpec,
+    adopt_context,
+    aggregate,
+    clear_process_envs,
+    iteration_done,
+    make_algorithm,
+    map_jobs,
+    method_label,
+    process_env,
+)
 from .navigation import assisted_metrics, training_safety
 
 __all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "attention_markdown", "within", "normalised",

@@ -20,7 +20,16 @@ from torchrl_mmdil.algorithms.common import as_module
 from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
 from torchrl_mmdil.policy import EXPERT
 
-from .experiment import LABELS, MethodSpec, adopt_context, clear_process_envs, iteration_done, make_algorithm, map_jobs, process_env
+from .experiment import (
+    LABELS,
+    MethodSpec,
+    adopt_context,
+    clear_process_envs,
+    iteration_done,
+    make_algorithm,
+    map_jobs,
+    process_env,
+)
 
 __all__ = ["assisted_runs", "assisted_metrics", "navigation_comparison", "StateRule"]
 

@@ -5,7 +5,17 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from torchrl_mmdil.algorithms import evaluate
-from .experiment import MethodSpec, TestProtocol, adopt_context, aggregate, clear_process_envs, map_jobs, process_env, run_method
+
+from .experiment import (
+    MethodSpec,
+    TestProtocol,
+    adopt_context,
+    aggregate,
+    clear_process_envs,
+    map_jobs,
+    process_env,
+    run_method,
+)
 
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
 

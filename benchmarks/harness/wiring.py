@@ -15,9 +15,8 @@ from torchrl.envs import GymEnv, GymWrapper, SerialEnv
 from torchrl.envs.libs.gym import default_info_dict_reader
 from torchrl.record.loggers import get_logger
 
-from torchrl_mmdil.algorithms.common import as_module
-
 import mmdil_envs  # noqa: F401  (registers the gymnasium ids)
+from torchrl_mmdil.algorithms.common import as_module
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
@@ -41,6 +40,7 @@ def _gym(env_id: str, info_keys=(), flatten: bool = False, seed_every_reset: boo
     if flatten or seed_every_reset:
         import gymnasium as gym
         from gymnasium.wrappers import FlattenObservation
+
         from mmdil_envs import NumpyInfo, SeedEveryReset
 
         base = NumpyInfo(gym.make(env_id, **kwargs))

@@ -1,5 +1,5 @@
-from .common import InteractiveLoop, IterationRecord, evaluate, oracle_demonstrations
 from ..intervention import beta_schedule
+from .common import InteractiveLoop, IterationRecord, evaluate, oracle_demonstrations
 from .dagger import BC, DAgger, HGDAgger
 from .gated import RobotGatedDAgger
 from .mmdil import EXPERT_DATA, MMDIL, VARIANTS

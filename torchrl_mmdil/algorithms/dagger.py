@@ -15,12 +15,11 @@ from typing import Callable, Sequence
 import torch
 from tensordict import NestedKey, TensorDictBase
 
-from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
-from ..partition import PartitionedReplayBuffer
-from ..modules import identity
-from .common import InteractiveLoop, oracle_driver
-
 from ..distributed import RayWorkers
+from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
+from ..modules import identity
+from ..partition import PartitionedReplayBuffer
+from .common import InteractiveLoop, oracle_driver
 
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 

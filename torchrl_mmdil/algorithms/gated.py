@@ -14,9 +14,9 @@ from typing import Callable, Sequence
 
 from tensordict import NestedKey, TensorDictBase
 
+from ..modules import identity
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
 from ..partition import PartitionedReplayBuffer
-from ..modules import identity
 from .dagger import _Aggregate
 
 __all__ = ["RobotGatedDAgger"]

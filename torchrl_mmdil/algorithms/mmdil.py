@@ -16,14 +16,13 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 
 from .._checks import is_integer, is_real
+from ..distributed import RayWorkers
 from ..intervention import LABEL_RULES, OracleIntervention
 from ..mmd import MMDIndex
+from ..modules import identity
 from ..partition import PartitionedReplayBuffer
 from ..policy import ROUTINGS, MMDMixturePolicy
-from ..modules import identity
 from .common import InteractiveLoop
-
-from ..distributed import RayWorkers
 
 __all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
 
