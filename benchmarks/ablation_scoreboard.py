@@ -38,11 +38,15 @@ def main(dirs: list[Path]) -> str:
         s["queries"] += float(r["final_queries"])
         s["cells"] += 1
     ranked = sorted(score.items(), key=lambda kv: (-kv[1]["w10"], -kv[1]["w5"], sum(kv[1]["gap"]) / len(kv[1]["gap"])))
-    lines = ["| rank | method | cells within 10 % | within 5 % | mean gap to the oracle | labels (sum over cells) | queries (sum) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| rank | method | cells within 10 % | within 5 % | mean gap to the oracle | labels (sum over cells) | queries (sum) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for k, (m, s) in enumerate(ranked, 1):
-        lines.append(f"| {k} | {LABELS.get(m, m)} | {s['w10']}/{s['cells']} | {s['w5']}/{s['cells']} | "
-                     f"{sum(s['gap']) / len(s['gap']):.3f} | {s['labels']:,.0f} | {s['queries']:,.0f} |")
+        lines.append(
+            f"| {k} | {LABELS.get(m, m)} | {s['w10']}/{s['cells']} | {s['w5']}/{s['cells']} | "
+            f"{sum(s['gap']) / len(s['gap']):.3f} | {s['labels']:,.0f} | {s['queries']:,.0f} |"
+        )
     # per cell: each method's final metric and, in brackets, its labels
     cells = sorted({(r["task"], r["learner"]) for r in rows})
     by = {(r["task"], r["learner"], r["method"]): r for r in rows}

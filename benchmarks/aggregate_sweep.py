@@ -30,7 +30,9 @@ def read_runs(sweep: Path) -> list[dict]:
     for path in sorted(sweep.glob("*/*.csv")):
         if path.parent.name.isdigit():  # one folder per job (hydra.sweep.subdir)
             with path.open() as f:
-                rows += [{**{k: _num(v) for k, v in r.items()}, "job": int(path.parent.name)} for r in csv.DictReader(f)]
+                rows += [
+                    {**{k: _num(v) for k, v in r.items()}, "job": int(path.parent.name)} for r in csv.DictReader(f)
+                ]
     if not rows:
         raise SystemExit(f"no job CSVs under {sweep}/<job number>/")
     return rows
@@ -65,12 +67,21 @@ def plot(rows: list[dict], sweep: Path) -> list[Path]:
         sel = [r for r in rows if r["env"] == env]
         for method in sorted({r["method"] for r in sel}):
             x = aggregate([r for r in sel if r["method"] == method], ["iteration"], "cumulative_labels")
-            y = {a["iteration"]: a for a in aggregate([r for r in sel if r["method"] == method], ["iteration"],
-                                                      "test_reward_mean")}
+            y = {
+                a["iteration"]: a
+                for a in aggregate([r for r in sel if r["method"] == method], ["iteration"], "test_reward_mean")
+            }
             x.sort(key=lambda a: a["iteration"])
             pts = [(a["mean"], y[a["iteration"]]["mean"], y[a["iteration"]]["std"]) for a in x if a["iteration"] in y]
-            ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts], marker="o", ms=3,
-                        capsize=2, label=method)
+            ax.errorbar(
+                [p[0] for p in pts],
+                [p[1] for p in pts],
+                yerr=[p[2] for p in pts],
+                marker="o",
+                ms=3,
+                capsize=2,
+                label=method,
+            )
         ax.set_xscale("symlog", linthresh=100)
         ax.set_xlabel("cumulative oracle labels")
         ax.set_ylabel("test return")

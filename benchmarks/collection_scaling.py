@@ -41,8 +41,9 @@ def build():
     index = MMDIndex()
     index.add_partition(demo["observation"])
     expert = DecisionTreeLearner().fit(demo["observation"], demo["action"])
-    chain = TensorDictSequential(MMDMixturePolicy([expert], index, routing="soft"),
-                                 OracleIntervention(oracle, alpha=0.0, gamma=0.2))
+    chain = TensorDictSequential(
+        MMDMixturePolicy([expert], index, routing="soft"), OracleIntervention(oracle, alpha=0.0, gamma=0.2)
+    )
     return env, chain
 
 
@@ -51,9 +52,14 @@ def warm_batch(chain, frames: int, n: int):
     from torchrl.collectors import MultiSyncCollector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
-    col = MultiSyncCollector([make_env] * n, chain, frames_per_batch=frames, total_frames=-1,
-                             auto_register_policy_transforms=False,
-                             weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+    col = MultiSyncCollector(
+        [make_env] * n,
+        chain,
+        frames_per_batch=frames,
+        total_frames=-1,
+        auto_register_policy_transforms=False,
+        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+    )
     try:
         it = iter(col)
         next(it)
@@ -92,8 +98,9 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     env, chain = build()
-    print(f"wheelchair (static), {args.frames} frames per iteration, {os.cpu_count()} CPU cores, "
-          f"median of {args.repeats}")
+    print(
+        f"wheelchair (static), {args.frames} frames per iteration, {os.cpu_count()} CPU cores, median of {args.repeats}"
+    )
     print(f"{'collection':>16} {'s/iteration':>12} {'steps/s':>9} {'vs single':>10}")
     runs = {"single": lambda: collect(env, chain, args.frames, seed=1)}
     for n in (2, 4):
@@ -116,8 +123,13 @@ def main() -> None:
             t = time.perf_counter()
             batch = run()
             elapsed = time.perf_counter() - t
-            times.append(warm_batch.elapsed if name.startswith("warm") else ray_batch.elapsed if name.startswith("ray")
-                         else elapsed)
+            times.append(
+                warm_batch.elapsed
+                if name.startswith("warm")
+                else ray_batch.elapsed
+                if name.startswith("ray")
+                else elapsed
+            )
             assert batch.batch_size.numel() == args.frames
         t = statistics.median(times)
         base = base or t

@@ -89,17 +89,25 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=9)
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {args.repeats} back-to-back runs, medians")
-    print(f"{'env':>10} {'experts':>8} {'routing':>8} {'plain ms/step':>14} {'chain ms/step':>14} {'ratio':>6} {'target':>7}"
-          f" {'keys only':>10}")
-    for env_name, make in (("car", lambda: GymEnv("mmdil/CarPedal-v0")),
-                           ("serial x8", lambda: SerialEnv(8, lambda: GymEnv("mmdil/CarPedal-v0")))):
+    print(
+        f"{'env':>10} {'experts':>8} {'routing':>8} {'plain ms/step':>14} {'chain ms/step':>14} {'ratio':>6} {'target':>7}"
+        f" {'keys only':>10}"
+    )
+    for env_name, make in (
+        ("car", lambda: GymEnv("mmdil/CarPedal-v0")),
+        ("serial x8", lambda: SerialEnv(8, lambda: GymEnv("mmdil/CarPedal-v0"))),
+    ):
         env = make()
         for k, target, routing in ((1, 1.5, "soft"), (100, 2.0, "soft"), (100, 2.0, "min")):
             experts, index = build(k)
-            plain = TensorDictSequential(experts[0], TensorDictModule(_OracleCall(), ["observation"], [("oracle", "action")]))
+            plain = TensorDictSequential(
+                experts[0], TensorDictModule(_OracleCall(), ["observation"], [("oracle", "action")])
+            )
             keys = TensorDictSequential(*plain, _ContractKeys())
-            chain = TensorDictSequential(MMDMixturePolicy(experts, index, routing=routing),
-                                         OracleIntervention(mmdil_envs.car_oracle, alpha=0.3, gamma=0.1))
+            chain = TensorDictSequential(
+                MMDMixturePolicy(experts, index, routing=routing),
+                OracleIntervention(mmdil_envs.car_oracle, alpha=0.3, gamma=0.1),
+            )
             for policy in (plain, chain, keys):  # warm-up
                 time_rollout(env, policy, 20)
             tp, tc, tk = [], [], []
@@ -110,8 +118,10 @@ def main() -> None:
             ratio = statistics.median(c / p for c, p in zip(tc, tp))
             floor = statistics.median(c / p for c, p in zip(tk, tp))
             p, c = statistics.median(tp), statistics.median(tc)
-            print(f"{env_name:>10} {k:>8} {routing:>8} {1e3 * p:>14.3f} {1e3 * c:>14.3f} {ratio:>6.2f} {'<= ' + str(target):>7}"
-                  f" {floor:>10.2f}")
+            print(
+                f"{env_name:>10} {k:>8} {routing:>8} {1e3 * p:>14.3f} {1e3 * c:>14.3f} {ratio:>6.2f} {'<= ' + str(target):>7}"
+                f" {floor:>10.2f}"
+            )
         env.close()
 
 

@@ -19,7 +19,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2000)
     args = ap.parse_args()
-    print(f"{'variant':>11} {'step/s':>8} {'vs 500':>7} {'oracle us/call':>15} {'oracle us/state (B=64)':>23} {'danger us/call':>15} {'step+oracle/s':>14}")
+    print(
+        f"{'variant':>11} {'step/s':>8} {'vs 500':>7} {'oracle us/call':>15} {'oracle us/state (B=64)':>23} {'danger us/call':>15} {'step+oracle/s':>14}"
+    )
     for variant in ("static", "pedestrian"):
         env = WheelchairEnv(variant)
         rng = np.random.default_rng(0)
@@ -57,7 +59,9 @@ def main() -> None:
             if term or trunc:
                 obs, _ = env.reset(seed=m)
         t_both = (time.perf_counter() - t) / m
-        print(f"{variant:>11} {n / t_step:8.0f} {n / t_step / 500:6.2f}x {t_or * 1e6:15.0f} {t_or64 * 1e6:23.1f} {t_danger * 1e6:15.0f} {1 / t_both:14.0f}")
+        print(
+            f"{variant:>11} {n / t_step:8.0f} {n / t_step / 500:6.2f}x {t_or * 1e6:15.0f} {t_or64 * 1e6:23.1f} {t_danger * 1e6:15.0f} {1 / t_both:14.0f}"
+        )
         env.close()
 
 

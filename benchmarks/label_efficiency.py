@@ -43,16 +43,38 @@ from torchrl_mmdil._checks import check_int
 
 def build_task(name: str, c: DictConfig, cfg: DictConfig) -> Task:
     mistake = danger_rule(cfg.danger, c.oracle_key) if c.test == "assisted" else None
-    return Task(name=name, make_env=lambda method: make_env(c, method), make_test_env=lambda: make_test_env(c, c.test_episodes),
-                oracle=make_oracle(c), alpha=float(c.alpha), gamma=float(c.gamma),
-                frames_per_iteration=int(c.frames_per_iteration), iterations=int(cfg.iterations or c.iterations),
-                test=c.test, test_episodes=int(c.test_episodes), test_max_steps=int(c.max_steps),
-                demo_frames=c.get("demo_frames"), mistake=mistake)
+    return Task(
+        name=name,
+        make_env=lambda method: make_env(c, method),
+        make_test_env=lambda: make_test_env(c, c.test_episodes),
+        oracle=make_oracle(c),
+        alpha=float(c.alpha),
+        gamma=float(c.gamma),
+        frames_per_iteration=int(c.frames_per_iteration),
+        iterations=int(cfg.iterations or c.iterations),
+        test=c.test,
+        test_episodes=int(c.test_episodes),
+        test_max_steps=int(c.max_steps),
+        demo_frames=c.get("demo_frames"),
+        mistake=mistake,
+    )
 
 
 #: the settings that choose which runs to make (and where, how fast): not part of what a reused run must match
-SELECTION = ("task_names", "learner_names", "methods", "seeds", "seed", "workers", "parallel", "out_dir", "reuse",
-             "reuse_check", "threads", "hydra")
+SELECTION = (
+    "task_names",
+    "learner_names",
+    "methods",
+    "seeds",
+    "seed",
+    "workers",
+    "parallel",
+    "out_dir",
+    "reuse",
+    "reuse_check",
+    "threads",
+    "hydra",
+)
 
 
 def settings(cfg: DictConfig) -> dict:
@@ -105,16 +127,24 @@ def main(cfg: DictConfig) -> None:
     jobs = [(t.name, m, ln, s) for t in tasks for ln in cfg.learner_names for m in cfg.methods for s in seeds]
     reuse, check = reused_runs(cfg, jobs)
     results = run_benchmark(
-        tasks, list(cfg.methods), {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
-        seeds=seeds, test_seed=int(cfg.test_seed),
+        tasks,
+        list(cfg.methods),
+        {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
+        seeds=seeds,
+        test_seed=int(cfg.test_seed),
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
-        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True), workers=int(cfg.workers), backend=cfg.parallel,
-        reuse=reuse)
+        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True),
+        workers=int(cfg.workers),
+        backend=cfg.parallel,
+        reuse=reuse,
+    )
     for job, want in check.items():  # reused runs rerun here: they must give the very rows they stand for
         got = [r for r in results["rows"] if (r["task"], r["method"], r["learner"], r["seed"]) == job]
         if diff := differing_rows(got, want):
-            raise SystemExit(f"reuse: run {job} gives other rows than the reused ones (other settings or code?): "
-                             + "; ".join(diff[:5]))
+            raise SystemExit(
+                f"reuse: run {job} gives other rows than the reused ones (other settings or code?): "
+                + "; ".join(diff[:5])
+            )
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(settings(cfg)))
     write_csv(results["rows"], out / "iterations.csv")
@@ -122,35 +152,56 @@ def main(cfg: DictConfig) -> None:
     write_csv(summary, out / "summary.csv")
     for t in tasks:
         assisted = t.test == "assisted"
-        ylabel = {"assisted": "oracle intervention ratio (assisted test runs)", "return": "test return",
-                  "success": "test success rate"}[t.test]
-        plot_label_curves({ln: curves(results["rows"], t.name, ln) for ln in cfg.learner_names}, out / f"{t.name}.png",
-                          title=t.name, oracle=results["oracle"][t.name][0],
-                          ylabel=ylabel,
-                          higher_is_better=not assisted)
-        plot_label_curves({ln: curves(results["rows"], t.name, ln, "cumulative_queries") for ln in cfg.learner_names},
-                          out / f"{t.name}_queries.png", title=t.name, oracle=results["oracle"][t.name][0],
-                          ylabel=ylabel,
-                          higher_is_better=not assisted, xlabel="cumulative oracle queries (answers asked for)")
+        ylabel = {
+            "assisted": "oracle intervention ratio (assisted test runs)",
+            "return": "test return",
+            "success": "test success rate",
+        }[t.test]
+        plot_label_curves(
+            {ln: curves(results["rows"], t.name, ln) for ln in cfg.learner_names},
+            out / f"{t.name}.png",
+            title=t.name,
+            oracle=results["oracle"][t.name][0],
+            ylabel=ylabel,
+            higher_is_better=not assisted,
+        )
+        plot_label_curves(
+            {ln: curves(results["rows"], t.name, ln, "cumulative_queries") for ln in cfg.learner_names},
+            out / f"{t.name}_queries.png",
+            title=t.name,
+            oracle=results["oracle"][t.name][0],
+            ylabel=ylabel,
+            higher_is_better=not assisted,
+            xlabel="cumulative oracle queries (answers asked for)",
+        )
     wall = time.perf_counter() - start
-    reused = (f" for the runs made here; {len(reuse)} runs were read from {list(cfg.reuse)} (their own times: train_wall_s)"
-              if reuse else "")
-    head = (f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
-            f"wall time {wall:.0f} s with {cfg.workers} workers{reused}. 'labels to 5 %': mean cumulative labels (answers "
-            "trained on, D_0 included) at the first iteration whose test metric is within 5 % of the oracle's "
-            "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair), over the seeds that got there; "
-            "'metric @ B labels': the policy of the last iteration with at most B labels.\n\n")
+    reused = (
+        f" for the runs made here; {len(reuse)} runs were read from {list(cfg.reuse)} (their own times: train_wall_s)"
+        if reuse
+        else ""
+    )
+    head = (
+        f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
+        f"wall time {wall:.0f} s with {cfg.workers} workers{reused}. 'labels to 5 %': mean cumulative labels (answers "
+        "trained on, D_0 included) at the first iteration whose test metric is within 5 % of the oracle's "
+        "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair), over the seeds that got there; "
+        "'metric @ B labels': the policy of the last iteration with at most B labels.\n\n"
+    )
     (out / "summary.md").write_text(head + summary_markdown(summary, tests))
     (out / "attention.md").write_text(
         f"The oracle's burden ({cfg.seeds} seeds). 'query rate after it. 1': queries / steps over iterations 2 on, mean "
         "over seeds [min, max]; 'AUC vs queries': the normalised test metric (0 = pi_0, 1 = the oracle) averaged over "
         "0 .. Q oracle queries, Q the most queries any robot-gated run at that rate made on that task and learner; "
         "counts are the final cumulative ones, means over seeds; collisions summed over seeds.\n\n"
-        + attention_markdown(summary, tests))
+        + attention_markdown(summary, tests)
+    )
     orc = ["| task | oracle test metric (mean ± std over test episodes) | test episodes |", "|---|---|---|"]
-    orc += [f"| {t.name} | {results['oracle'][t.name][0]:.2f} ± {results['oracle'][t.name][1]:.2f}"
-            f"{' (success rate)' if t.test == 'success' else ''} | {t.test_episodes} |"
-            for t in tasks if t.test in ("return", "success")]
+    orc += [
+        f"| {t.name} | {results['oracle'][t.name][0]:.2f} ± {results['oracle'][t.name][1]:.2f}"
+        f"{' (success rate)' if t.test == 'success' else ''} | {t.test_episodes} |"
+        for t in tasks
+        if t.test in ("return", "success")
+    ]
     (out / "oracles.md").write_text("\n".join(orc) + "\n")
     print(summary_markdown(summary, tests))
     print(f"wrote {out}/ in {wall:.0f} s")

@@ -26,8 +26,10 @@ def main(out: Path) -> str:
     s = {(r["task"], r["learner"], r["method"]): r for r in summary}
     assisted = {r["task"] for r in rows if "wheelchair" in r["task"]}
     test = lambda t: "assisted" if t in assisted else "success" if t.startswith("mw_") else "return"  # noqa: E731
-    lines = ["| task | learner | MMD-IL (default) final | within 5 %? | its labels | ≤ 50 % of DAgger's? | ≤ HG-DAgger's? | all three |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| task | learner | MMD-IL (default) final | within 5 %? | its labels | ≤ 50 % of DAgger's? | ≤ HG-DAgger's? | all three |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     hits = 0
     cells = sorted({(t, ln) for t, ln, _ in s})
     for t, ln in cells:
@@ -39,10 +41,17 @@ def main(out: Path) -> str:
         half, hg = lab <= 0.5 * float(d["final_labels"]), lab <= float(h["final_labels"])
         hits += ok5 and half and hg
         fmt = "{:.3f}" if test(t) == "assisted" else "{:.2f}" if test(t) == "success" else "{:.1f}"
-        lines.append(f"| {t} | {ln} | {fmt.format(float(m['final_metric']))} (oracle {fmt.format(float(m['oracle']))}) | "
-                     f"{'yes' if ok5 else 'no'} | {lab:.0f} | {'yes' if half else 'no'} ({float(d['final_labels']):.0f}) | "
-                     f"{'yes' if hg else 'no'} ({float(h['final_labels']):.0f}) | {'**yes**' if ok5 and half and hg else 'no'} |")
-    text = [f"MMD-IL (default) meets the main target in {hits} of {len(lines) - 2} task × learner cells.", "", *lines, ""]
+        lines.append(
+            f"| {t} | {ln} | {fmt.format(float(m['final_metric']))} (oracle {fmt.format(float(m['oracle']))}) | "
+            f"{'yes' if ok5 else 'no'} | {lab:.0f} | {'yes' if half else 'no'} ({float(d['final_labels']):.0f}) | "
+            f"{'yes' if hg else 'no'} ({float(h['final_labels']):.0f}) | {'**yes**' if ok5 and half and hg else 'no'} |"
+        )
+    text = [
+        f"MMD-IL (default) meets the main target in {hits} of {len(lines) - 2} task × learner cells.",
+        "",
+        *lines,
+        "",
+    ]
     # car with training noise: within 5 % at every iteration 1..5 with <= 250 labels (per seed)
     per = defaultdict(list)
     for r in rows:
@@ -50,14 +59,18 @@ def main(out: Path) -> str:
             per[(r["learner"], r["seed"])].append(r)
     if per:
         oracle = float(next(x for x in summary if x["task"] == "car_train_noise")["oracle"])
-        text.append("Car with training noise, MMD-IL (default), iterations 1–5 (target: within 5 % at every one, ≤ 250 labels):")
+        text.append(
+            "Car with training noise, MMD-IL (default), iterations 1–5 (target: within 5 % at every one, ≤ 250 labels):"
+        )
         text.append("")
         for (ln, seed), rs in sorted(per.items()):
             ok = all(within(float(r["metric"]), oracle, 0.05, "return") for r in rs)
             lab = max(int(r["cumulative_labels"]) for r in rs)
             worst = min(float(r["metric"]) for r in rs)
-            text.append(f"- {ln}, seed {seed}: worst {worst:.1f} (oracle {oracle:.1f}), {lab} labels by iteration 5: "
-                        f"{'**met**' if ok and lab <= 250 else 'missed'}")
+            text.append(
+                f"- {ln}, seed {seed}: worst {worst:.1f} (oracle {oracle:.1f}), {lab} labels by iteration 5: "
+                f"{'**met**' if ok and lab <= 250 else 'missed'}"
+            )
         text.append("")
     # wheelchair: no training collision at alpha = 0; static ratio <= 0.05 by iteration 4
     wc = [r for r in rows if r["task"] in assisted and r["method"] == "mmdil"]
@@ -73,11 +86,16 @@ def main(out: Path) -> str:
                     by4 = defaultdict(list)
                     for r in sel:
                         if int(r["iteration"]) <= 4:
-                            by4[int(r["iteration"])].append(float(r["intervention_ratio_mean"] if "intervention_ratio_mean" in r else r["metric"]))
+                            by4[int(r["iteration"])].append(
+                                float(r["intervention_ratio_mean"] if "intervention_ratio_mean" in r else r["metric"])
+                            )
                     mean4 = {i: sum(v) / len(v) for i, v in by4.items()}
                     first = next((i for i in sorted(mean4) if mean4[i] <= 0.05), None)
-                    line += (f"; mean static ratio ≤ 0.05 first at iteration {first}" if first is not None else
-                             f"; mean static ratio by iteration 4: {mean4.get(4, float('nan')):.3f} (target ≤ 0.05: missed)")
+                    line += (
+                        f"; mean static ratio ≤ 0.05 first at iteration {first}"
+                        if first is not None
+                        else f"; mean static ratio by iteration 4: {mean4.get(4, float('nan')):.3f} (target ≤ 0.05: missed)"
+                    )
                 text.append(line)
     text += attention_targets(summary, test, rows)
     out_text = "\n".join(text) + "\n"
@@ -114,8 +132,11 @@ def attention_targets(summary, test, rows=()) -> list[str]:
             if not abs(rate - target) <= 0.2 * target:
                 misses.append(f"{t}/{ln}/{m}: {rate:.3f}")
     n = sum(1 for t, ln in cells for m in rated if (t, ln, m) in s)
-    out += [f"- Realised query rate after iteration 1 within ±20 % of r: {n - len(misses)} of {n} task × learner × method "
-            f"cells" + (f"; misses: {', '.join(misses)}" if misses else " (every one)"), ""]
+    out += [
+        f"- Realised query rate after iteration 1 within ±20 % of r: {n - len(misses)} of {n} task × learner × method "
+        f"cells" + (f"; misses: {', '.join(misses)}" if misses else " (every one)"),
+        "",
+    ]
     hits, rows = 0, []
     for t, ln in cells:
         m, h = s.get((t, ln, "mmdil@0.2")), s.get((t, ln, "hgdagger"))
@@ -126,60 +147,98 @@ def attention_targets(summary, test, rows=()) -> list[str]:
         mq, hq = float(m["final_queries"]) - base, float(h["final_queries"]) - base
         lab, q = float(m["final_labels"]) <= float(h["final_labels"]), mq <= 0.25 * hq
         hits += ok and lab and q
-        rows.append(f"| {t} | {ln} | {float(m['final_metric']):.3f} (oracle {float(m['oracle']):.3f}) | {'yes' if ok else 'no'} | "
-                    f"{float(m['final_labels']):.0f} vs {float(h['final_labels']):.0f}: {'yes' if lab else 'no'} | "
-                    f"{mq:.0f} vs {hq:.0f} ({mq / hq if hq else float('nan'):.0%}): {'yes' if q else 'no'} | "
-                    f"{'**yes**' if ok and lab and q else 'no'} |")
-    out += [f"At r = 0.2, MMD-IL (default) within 5 % of the oracle with ≤ HG-DAgger's labels and ≤ 25 % of its queries "
-            f"(past D_0): "
-            f"{hits} of {len(rows)} cells (target ≥ 11 of 14).", "",
-            "| task | learner | final metric | within 5 %? | labels ≤ HG-DAgger's? | queries past D_0 ≤ 25 % of HG-DAgger's? | all |",
-            "|---|---|---|---|---|---|---|", *rows, ""]
+        rows.append(
+            f"| {t} | {ln} | {float(m['final_metric']):.3f} (oracle {float(m['oracle']):.3f}) | {'yes' if ok else 'no'} | "
+            f"{float(m['final_labels']):.0f} vs {float(h['final_labels']):.0f}: {'yes' if lab else 'no'} | "
+            f"{mq:.0f} vs {hq:.0f} ({mq / hq if hq else float('nan'):.0%}): {'yes' if q else 'no'} | "
+            f"{'**yes**' if ok and lab and q else 'no'} |"
+        )
+    out += [
+        f"At r = 0.2, MMD-IL (default) within 5 % of the oracle with ≤ HG-DAgger's labels and ≤ 25 % of its queries "
+        f"(past D_0): "
+        f"{hits} of {len(rows)} cells (target ≥ 11 of 14).",
+        "",
+        "| task | learner | final metric | within 5 %? | labels ≤ HG-DAgger's? | queries past D_0 ≤ 25 % of HG-DAgger's? | all |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
     for rate in sorted({m.split("@")[1] for m in rated}):
         wins, compared, lines = defaultdict(int), defaultdict(int), []
         for t, ln in cells:
-            auc = {p: float(s[(t, ln, f"{p}@{rate}")]["auc_queries"]) for p in ("mmdil", *PEERS) if (t, ln, f"{p}@{rate}") in s}
+            auc = {
+                p: float(s[(t, ln, f"{p}@{rate}")]["auc_queries"])
+                for p in ("mmdil", *PEERS)
+                if (t, ln, f"{p}@{rate}") in s
+            }
             if "mmdil" not in auc or len(auc) < 2:
                 continue
             best = max(auc, key=auc.get)
             win = all(auc["mmdil"] >= v for v in auc.values())
             wins[t] += win
             compared[t] += 1
-            lines.append(f"{t}/{ln}: " + ", ".join(f"{p} {v:.3f}" for p, v in auc.items()) + ("" if win else f" (best: {best})"))
+            lines.append(
+                f"{t}/{ln}: " + ", ".join(f"{p} {v:.3f}" for p, v in auc.items()) + ("" if win else f" (best: {best})")
+            )
         tasks_won = sum(1 for t in compared if wins[t] == compared[t])
-        out += [f"AUC vs queries at r = {rate}: MMD-IL (default) ≥ every peer in {sum(wins.values())} of {len(lines)} "
-                f"task × learner cells; on {tasks_won} of {len(compared)} tasks in every learner compared (target ≥ 5 of 7).", "",
-                *[f"- {x}" for x in lines], ""]
+        out += [
+            f"AUC vs queries at r = {rate}: MMD-IL (default) ≥ every peer in {sum(wins.values())} of {len(lines)} "
+            f"task × learner cells; on {tasks_won} of {len(compared)} tasks in every learner compared (target ≥ 5 of 7).",
+            "",
+            *[f"- {x}" for x in lines],
+            "",
+        ]
     wc = [(t, ln, m) for t, ln, m in s if test(t) == "assisted" and m in ("mmdil", "mmdil@0.2")]
     if wc:
-        out += ["Wheelchair training collisions (target 0 at alpha = 0, i.e. MMD-IL (default) at its fixed alpha, "
-                "and at r = 0.2), summed over seeds, by who drove:", ""]
+        out += [
+            "Wheelchair training collisions (target 0 at alpha = 0, i.e. MMD-IL (default) at its fixed alpha, "
+            "and at r = 0.2), summed over seeds, by who drove:",
+            "",
+        ]
         for t, ln, m in sorted(wc):
             r = s[(t, ln, m)]
-            out.append(f"- {t}, {ln}, {m}: {r['train_collision']} (learner {r.get('train_collision_learner', '?')}, "
-                       f"oracle {r.get('train_collision_oracle', '?')})")
+            out.append(
+                f"- {t}, {ln}, {m}: {r['train_collision']} (learner {r.get('train_collision_learner', '?')}, "
+                f"oracle {r.get('train_collision_oracle', '?')})"
+            )
         out.append("")
     return out
 
 
-METHODS = [("mmdil", "MMD-IL (default)"), ("mmdil_paper", "MMD-IL (paper)"), ("hgdagger", "HG-DAgger"),
-           ("dagger", "DAgger"), ("bc", "BC")]
+METHODS = [
+    ("mmdil", "MMD-IL (default)"),
+    ("mmdil_paper", "MMD-IL (paper)"),
+    ("hgdagger", "HG-DAgger"),
+    ("dagger", "DAgger"),
+    ("bc", "BC"),
+]
 
 
 def attention_compact(summary, test) -> str:
     """One row per task, learner and query rate: each robot-gated method's final metric, its area under the
     normalised-metric-vs-queries curve and realised rate; HG-DAgger's final metric and queries beside them."""
     s = {(r["task"], r["learner"], r["method"]): r for r in summary}
-    names = [("mmdil", "MMD-IL (default)"), ("gated_mmd", "MMD gate, one learner"), ("gated_ensemble", "ensemble gate"),
-             ("gated_knn", "k-NN gate")]
-    lines = ["| task (oracle) | learner | r | " + " | ".join(n for _, n in names) + " | HG-DAgger (all steps) |",
-             "|" + "---|" * (4 + len(names))]
+    names = [
+        ("mmdil", "MMD-IL (default)"),
+        ("gated_mmd", "MMD gate, one learner"),
+        ("gated_ensemble", "ensemble gate"),
+        ("gated_knn", "k-NN gate"),
+    ]
+    lines = [
+        "| task (oracle) | learner | r | " + " | ".join(n for _, n in names) + " | HG-DAgger (all steps) |",
+        "|" + "---|" * (4 + len(names)),
+    ]
     rates = sorted({m.split("@")[1] for _, _, m in s if "@" in m}, key=float)
     for t, ln in sorted({(t, ln) for t, ln, _ in s}):
         d = 3 if test(t) == "assisted" else 2 if test(t) == "success" else 0
         for rate in rates:
-            cells, best = [], max((float(s[(t, ln, f"{m}@{rate}")]["auc_queries"]) for m, _ in names if (t, ln, f"{m}@{rate}") in s),
-                                  default=float("nan"))
+            cells, best = (
+                [],
+                max(
+                    (float(s[(t, ln, f"{m}@{rate}")]["auc_queries"]) for m, _ in names if (t, ln, f"{m}@{rate}") in s),
+                    default=float("nan"),
+                ),
+            )
             for m, _ in names:
                 r = s.get((t, ln, f"{m}@{rate}"))
                 if r is None:
@@ -187,7 +246,9 @@ def attention_compact(summary, test) -> str:
                     continue
                 auc = float(r["auc_queries"])
                 mark = "**" if auc == best else ""
-                cells.append(f"{float(r['final_metric']):.{d}f}, AUC {mark}{auc:.2f}{mark}, rate {float(r['query_rate_after_1']):.2f}")
+                cells.append(
+                    f"{float(r['final_metric']):.{d}f}, AUC {mark}{auc:.2f}{mark}, rate {float(r['query_rate_after_1']):.2f}"
+                )
             h = s.get((t, ln, "hgdagger"))
             hg = "–" if h is None else f"{float(h['final_metric']):.{d}f} ({float(h['final_queries']):,.0f} queries)"
             oracle = float(next(iter(r for (a, b, _), r in s.items() if (a, b) == (t, ln)))["oracle"])
@@ -199,8 +260,13 @@ def compact(summary, test) -> str:
     """One row per task and learner: each method's final metric (mean over seeds) with its labels, and the
     labels each needed to come within 5 % (seeds that got there)."""
     s = {(r["task"], r["learner"], r["method"]): r for r in summary}
-    head = ("| task (oracle) | learner | " + " | ".join(n for _, n in METHODS) + " | labels to 5 %: "
-            + " / ".join(n.replace("MMD-IL (default)", "default").replace("MMD-IL (paper)", "paper") for _, n in METHODS) + " |")
+    head = (
+        "| task (oracle) | learner | "
+        + " | ".join(n for _, n in METHODS)
+        + " | labels to 5 %: "
+        + " / ".join(n.replace("MMD-IL (default)", "default").replace("MMD-IL (paper)", "paper") for _, n in METHODS)
+        + " |"
+    )
     lines = [head, "|" + "---|" * (3 + len(METHODS))]
     for t, ln in sorted({(t, ln) for t, ln, _ in s}):
         d = {"assisted": 3, "success": 2}.get(test(t), 0)  # a success rate to 2 places, a return to units
@@ -215,7 +281,12 @@ def compact(summary, test) -> str:
             oracle = float(r["oracle"])
             cells.append(f"{float(r['final_metric']):.{d}f} ({float(r['final_labels']):,.0f})")
             v = float(r["labels_to_5%"])
-            to5.append("–" if v != v else f"{v:,.0f}" + ("" if r["reached_5%"] == r["seeds"] else f"<sup>{r['reached_5%']}/{r['seeds']}</sup>"))
+            to5.append(
+                "–"
+                if v != v
+                else f"{v:,.0f}"
+                + ("" if r["reached_5%"] == r["seeds"] else f"<sup>{r['reached_5%']}/{r['seeds']}</sup>")
+            )
         lines.append(f"| {t} ({oracle:.{d}f}) | {ln} | " + " | ".join(cells) + " | " + " / ".join(to5) + " |")
     return "\n".join(lines) + "\n"
 

@@ -19,9 +19,13 @@ from torchrl_mmdil import evaluate
 
 
 def main(episodes: int = 10, seed: int = 10_000, out: str = "benchmarks/results/metaworld_oracles.md") -> str:
-    lines = [f"Meta-World experts on {episodes} test episodes (reset(seed={seed} + j)), horizon {HORIZON}, "
-             "an episode ending at success.", "",
-             "| task | expert success rate | mean episode length | env steps / s (expert driving) |", "|---|---|---|---|"]
+    lines = [
+        f"Meta-World experts on {episodes} test episodes (reset(seed={seed} + j)), horizon {HORIZON}, "
+        "an episode ending at success.",
+        "",
+        "| task | expert success rate | mean episode length | env steps / s (expert driving) |",
+        "|---|---|---|---|",
+    ]
     for task in TASKS:
         env = GymEnv("mmdil/MetaWorld-v0", task=task)
         env.set_info_dict_reader(default_info_dict_reader(["success"]))
@@ -29,11 +33,19 @@ def main(episodes: int = 10, seed: int = 10_000, out: str = "benchmarks/results/
         res = evaluate(MetaWorldOracle(task), env, episodes, HORIZON, seed=seed, details=True)
         wall = time.perf_counter() - start
         steps = int(res["length"].sum())
-        lines.append(f"| {task} | {res['success'].mean().item():.2f} | {res['length'].float().mean().item():.1f} | "
-                     f"{steps / wall:,.0f} |")
+        lines.append(
+            f"| {task} | {res['success'].mean().item():.2f} | {res['length'].float().mean().item():.1f} | "
+            f"{steps / wall:,.0f} |"
+        )
     return write_markdown(lines, out)
 
 
 if __name__ == "__main__":
     kw = dict(a.split("=", 1) for a in sys.argv[1:])
-    print(main(int(kw.get("episodes", 10)), int(kw.get("seed", 10_000)), kw.get("out", "benchmarks/results/metaworld_oracles.md")))
+    print(
+        main(
+            int(kw.get("episodes", 10)),
+            int(kw.get("seed", 10_000)),
+            kw.get("out", "benchmarks/results/metaworld_oracles.md"),
+        )
+    )

@@ -34,7 +34,7 @@ def case(d: int, bandwidth, seed: int = 0):
     index = MMDIndex(bandwidth=bandwidth)
     index.add_partition(d0)
     sigma = float(index.bandwidth) * float(index.std.mean())
-    far = (torch.zeros(1, d) + 4 * sigma)  # a one-point partition 4 bandwidths out
+    far = torch.zeros(1, d) + 4 * sigma  # a one-point partition 4 bandwidths out
     index.add_partition(far)
     near = far + 0.05 * sigma * torch.randn(40, d, generator=g)  # right next to it: MMD small, cancellation large
     ordinary = torch.randn(40, d, generator=g)
@@ -42,20 +42,30 @@ def case(d: int, bandwidth, seed: int = 0):
     want = brute(index, [d0, far], q)
     few = torch.cat([index.index(q[i : i + 1]) for i in range(q.shape[0])])  # one state per call: few-states path
     batched = index.index(q.repeat(2, 1))[: q.shape[0]]  # 160 states: the batched GEMM path
-    return {"d": d, "bandwidth": "median heuristic" if bandwidth is None else f"{bandwidth:g}",
-            "sigma": float(index.bandwidth), "few": float((few.double() - want).abs().max()),
-            "batched": float((batched.double() - want).abs().max()),
-            "batch_dependence": float((few - batched).abs().max())}
+    return {
+        "d": d,
+        "bandwidth": "median heuristic" if bandwidth is None else f"{bandwidth:g}",
+        "sigma": float(index.bandwidth),
+        "few": float((few.double() - want).abs().max()),
+        "batched": float((batched.double() - want).abs().max()),
+        "batch_dependence": float((few - batched).abs().max()),
+    }
 
 
 def main(out: str = "benchmarks/results/mmd_precision.md") -> str:
     rows = [case(d, bw) for d in (4, 63) for bw in (None, 0.1, 1e-3)]
-    lines = ["Largest |MMD − float64 brute force| per exact path (80 states: 40 next to a one-point partition 4σ from "
-             "D_0's centre, 40 ordinary; D_0 = 200 standard-normal points).", "",
-             "| d | bandwidth (standardised units) | σ | few-states path (float64, ≤ 64 states) | batched path (float32 GEMM) | "
-             "same state, batch of 1 vs batch of 160 |", "|---|---|---|---|---|---|"]
+    lines = [
+        "Largest |MMD − float64 brute force| per exact path (80 states: 40 next to a one-point partition 4σ from "
+        "D_0's centre, 40 ordinary; D_0 = 200 standard-normal points).",
+        "",
+        "| d | bandwidth (standardised units) | σ | few-states path (float64, ≤ 64 states) | batched path (float32 GEMM) | "
+        "same state, batch of 1 vs batch of 160 |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['d']} | {r['bandwidth']} | {r['sigma']:.3g} | {r['few']:.1e} | {r['batched']:.1e} | {r['batch_dependence']:.1e} |")
+        lines.append(
+            f"| {r['d']} | {r['bandwidth']} | {r['sigma']:.3g} | {r['few']:.1e} | {r['batched']:.1e} | {r['batch_dependence']:.1e} |"
+        )
     return write_markdown(lines, out)
 
 

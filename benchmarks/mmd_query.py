@@ -76,8 +76,10 @@ def main() -> None:
     args = ap.parse_args()
     sizes = [int(m) for m in (args.sizes or ([1e3, 1e4] if args.quick else [1e3, 1e4, 1e5, 1e6]))]
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
-    print(f"{'m':>8} {'d':>3} {'B':>5} {'naive q/s':>11} {'exact q/s':>11} {'nystrom q/s':>12} {'nys/exact':>9} "
-          f"{'exact GB/s':>10} {'GEMV GB/s':>9} {'roofline':>8}")
+    print(
+        f"{'m':>8} {'d':>3} {'B':>5} {'naive q/s':>11} {'exact q/s':>11} {'nystrom q/s':>12} {'nys/exact':>9} "
+        f"{'exact GB/s':>10} {'GEMV GB/s':>9} {'roofline':>8}"
+    )
     summary = []
     for d in args.dims:
         for m in sizes:
@@ -105,15 +107,20 @@ def main() -> None:
                 cost_one = sum(n * n for n in exact.sizes) * d
                 if cost_one <= 1e10:
                     qs = ((q[: min(B, 3)] - exact.mean) / exact.std).numpy().astype(np.float64)
-                    t_n = timeit(lambda: [naive_query(s, np_parts, gamma) for s in qs], min_time=0.2, max_reps=5) / len(qs)
+                    t_n = timeit(lambda: [naive_query(s, np_parts, gamma) for s in qs], min_time=0.2, max_reps=5) / len(
+                        qs
+                    )
                     naive = f"{1.0 / t_n:11.1f}"
                 else:
                     naive = f"{'skipped':>11}"
                 bw = f"{m * d * 4 / t_exact / 1e9:10.2f}" if B == 1 else f"{'':>10}"
                 gb = f"{gemv_bw / 1e9:9.2f}" if B == 1 else f"{'':>9}"
                 roof = f"{(m * d * 4 / t_exact) / gemv_bw:8.0%}" if B == 1 else f"{'':>8}"
-                print(f"{m:>8} {d:>3} {B:>5} {naive} {B / t_exact:11.1f} {B / t_nys:12.1f} {t_exact / t_nys:9.1f} "
-                      f"{bw} {gb} {roof}", flush=True)
+                print(
+                    f"{m:>8} {d:>3} {B:>5} {naive} {B / t_exact:11.1f} {B / t_nys:12.1f} {t_exact / t_nys:9.1f} "
+                    f"{bw} {gb} {roof}",
+                    flush=True,
+                )
                 if B == 1:
                     summary.append((m, d, t_exact, t_nys, (m * d * 4 / t_exact) / gemv_bw))
             if m == sizes[-1]:
@@ -121,13 +128,18 @@ def main() -> None:
                 e, a = exact.index(q), nys.index(q)
                 agree = (e.argmin(-1) == a.argmin(-1)).float().mean().item()
                 p99 = (e - a).abs().quantile(0.99).item()
-                print(f"   nystrom accuracy at m={m}, d={d} (2000 clustered queries, {exact.num_partitions} partitions): "
-                      f"argmin agreement {agree:.2%}, p99 |dMMD| {p99:.2e}; build exact {build_exact:.1f}s, "
-                      f"nystrom {build_nys:.1f}s", flush=True)
+                print(
+                    f"   nystrom accuracy at m={m}, d={d} (2000 clustered queries, {exact.num_partitions} partitions): "
+                    f"argmin agreement {agree:.2%}, p99 |dMMD| {p99:.2e}; build exact {build_exact:.1f}s, "
+                    f"nystrom {build_nys:.1f}s",
+                    flush=True,
+                )
     big = [s for s in summary if s[0] == sizes[-1]]
     for m, d, te, tn, roof in big:
-        print(f"m={m} d={d} B=1: exact {te * 1e3:.2f} ms/query ({roof:.0%} of GEMV roofline), "
-              f"nystrom {tn * 1e6:.0f} us/query, {te / tn:.0f}x faster")
+        print(
+            f"m={m} d={d} B=1: exact {te * 1e3:.2f} ms/query ({roof:.0%} of GEMV roofline), "
+            f"nystrom {tn * 1e6:.0f} us/query, {te / tn:.0f}x faster"
+        )
     if not args.no_build:  # building a partition: its O(n^2) self term (benchmarks/partition_build.py)
         from partition_build import main as build_rows  # this script's folder is on sys.path
 

@@ -41,10 +41,13 @@ def main() -> None:
                 failed.append(seed)
             clear.append(cmin)
             dturn.append(np.abs(np.diff(turns)).mean())
-        print(f"{variant}: success {res['success']}/{args.seeds} ({res['success'] / args.seeds:.1%}), "
-              f"collisions {res['collision']}, track departures {res['out_of_track']}, timeouts {res['timeout']}; "
-              f"mean steps to goal {np.mean(steps):.0f}, mean min clearance {np.mean(clear):.2f} m, "
-              f"mean |d turn| {np.mean(dturn):.3f}/step; failed seeds {failed[:10]}", flush=True)
+        print(
+            f"{variant}: success {res['success']}/{args.seeds} ({res['success'] / args.seeds:.1%}), "
+            f"collisions {res['collision']}, track departures {res['out_of_track']}, timeouts {res['timeout']}; "
+            f"mean steps to goal {np.mean(steps):.0f}, mean min clearance {np.mean(clear):.2f} m, "
+            f"mean |d turn| {np.mean(dturn):.3f}/step; failed seeds {failed[:10]}",
+            flush=True,
+        )
         env.close()
 
 

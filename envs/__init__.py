@@ -13,7 +13,9 @@ imported only when a wheelchair env is built.
 try:
     import gymnasium as gym
 except ImportError as e:  # the envs are an extra of the plugin
-    raise ImportError(f"mmdil_envs needs gymnasium (and pybullet for the wheelchair): pip install 'torchrl-mmdil[envs]' ({e})") from e
+    raise ImportError(
+        f"mmdil_envs needs gymnasium (and pybullet for the wheelchair): pip install 'torchrl-mmdil[envs]' ({e})"
+    ) from e
 
 from .car_pedal import CarPedalEnv, car_oracle
 from .classic_control import lunar_lander_oracle, mountain_car_oracle, panda_reach_oracle, pendulum_oracle
@@ -22,9 +24,23 @@ from .navigation_oracle import ImminentDanger, NavigationOracle, imminent_danger
 from .wheelchair import WheelchairEnv
 from .wrappers import NumpyInfo, SeedEveryReset
 
-__all__ = ["CarPedalEnv", "car_oracle", "pendulum_oracle", "mountain_car_oracle", "lunar_lander_oracle", "WheelchairEnv", "NavigationOracle", "navigation_oracle",
-           "ImminentDanger", "imminent_danger", "MetaWorldOracle", "make_metaworld",
-           "panda_reach_oracle", "SeedEveryReset", "NumpyInfo"]
+__all__ = [
+    "CarPedalEnv",
+    "car_oracle",
+    "pendulum_oracle",
+    "mountain_car_oracle",
+    "lunar_lander_oracle",
+    "WheelchairEnv",
+    "NavigationOracle",
+    "navigation_oracle",
+    "ImminentDanger",
+    "imminent_danger",
+    "MetaWorldOracle",
+    "make_metaworld",
+    "panda_reach_oracle",
+    "SeedEveryReset",
+    "NumpyInfo",
+]
 
 _IDS = {
     "mmdil/CarPedal-v0": ("mmdil_envs.car_pedal:CarPedalEnv", {}),

@@ -52,9 +52,17 @@ class CarPedalEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, lag: bool = False, velocity_noise_std: float = 0.0, gain_noise: float = 0.0,
-                 source_order: bool = True, horizon: int = 100, initial_velocity: float = 2.0,
-                 target_velocity: float = 7.0, render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        lag: bool = False,
+        velocity_noise_std: float = 0.0,
+        gain_noise: float = 0.0,
+        source_order: bool = True,
+        horizon: int = 100,
+        initial_velocity: float = 2.0,
+        target_velocity: float = 7.0,
+        render_mode: str | None = None,
+    ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -71,8 +79,9 @@ class CarPedalEnv(gym.Env):
         self.velocity_noise_std, self.gain_noise = float(velocity_noise_std), float(gain_noise)
         self.horizon = int(horizon)
         self.initial_velocity, self.target_velocity = float(initial_velocity), float(target_velocity)
-        self.observation_space = spaces.Box(np.zeros(4, np.float32),
-                                            np.array([MAX_VELOCITY, MAX_VELOCITY, MAX_THROTTLE, MAX_BRAKE], np.float32))
+        self.observation_space = spaces.Box(
+            np.zeros(4, np.float32), np.array([MAX_VELOCITY, MAX_VELOCITY, MAX_THROTTLE, MAX_BRAKE], np.float32)
+        )
         self.action_space = spaces.Box(np.zeros(2, np.float32), np.array([MAX_THROTTLE, MAX_BRAKE], np.float32))
         self._state_ready = False
 
@@ -138,15 +147,15 @@ class CarPedalEnv(gym.Env):
 
         def bar(y0, y1, frac, colour):  # a horizontal gauge: frame, then the filled fraction
             img[y0:y1, 20:300] = 215
-            img[y0:y1, 20:20 + int(round(280 * min(max(frac, 0.0), 1.0)))] = colour
+            img[y0:y1, 20 : 20 + int(round(280 * min(max(frac, 0.0), 1.0)))] = colour
 
         v = getattr(self, "v", self.initial_velocity)
         bar(30, 90, v / MAX_VELOCITY, (70, 110, 200))
         xt = 20 + int(round(280 * self.target_velocity / MAX_VELOCITY))
-        img[22:98, max(xt - 2, 0):xt + 2] = (220, 40, 40)  # the target speed
+        img[22:98, max(xt - 2, 0) : xt + 2] = (220, 40, 40)  # the target speed
         for k in range(0, int(MAX_VELOCITY) + 1, 2):  # ticks every 2 m/s
             x = 20 + int(round(280 * k / MAX_VELOCITY))
-            img[90:100, x:x + 1] = 60
+            img[90:100, x : x + 1] = 60
         bar(130, 165, getattr(self, "throttle_target", 0.0) / MAX_THROTTLE, (60, 170, 80))
         bar(185, 220, getattr(self, "brake_target", 0.0) / MAX_BRAKE, (200, 60, 60))
         return img
@@ -166,8 +175,9 @@ def car_oracle(observation):
     vt, v, thr, brk = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3]
     v1 = np.clip(v + _accel(v, thr, brk) / HZ, 0.0, MAX_VELOCITY)
     p = ((vt - v1) * HZ - 0.01 * (3.1**2 - v1 * v1)) / G
-    action = np.stack([np.where(p >= 0, np.minimum(p, MAX_THROTTLE), 0.0),
-                       np.where(p < 0, np.minimum(-p, MAX_BRAKE), 0.0)], axis=-1)
+    action = np.stack(
+        [np.where(p >= 0, np.minimum(p, MAX_THROTTLE), 0.0), np.where(p < 0, np.minimum(-p, MAX_BRAKE), 0.0)], axis=-1
+    )
     if is_torch:
         return torch.as_tensor(action, dtype=observation.dtype, device=observation.device)
     return action.astype(np.float32)

@@ -36,7 +36,9 @@ def _metaworld():
         import metaworld  # noqa: F401  (registers Meta-World/MT1 with gymnasium)
         from metaworld.policies import ENV_POLICY_MAP
     except ImportError as e:
-        raise ImportError(f"the Meta-World tasks need metaworld and mujoco: pip install 'torchrl-mmdil[metaworld]' ({e})") from e
+        raise ImportError(
+            f"the Meta-World tasks need metaworld and mujoco: pip install 'torchrl-mmdil[metaworld]' ({e})"
+        ) from e
     return ENV_POLICY_MAP
 
 
@@ -58,8 +60,9 @@ class SuccessEnds(gym.Wrapper):
         return obs, reward, done, truncated, numpy_info(info)
 
 
-def make_metaworld(task: str = "reach-v3", seed: int = 0, horizon: int = HORIZON, success_ends: bool = True,
-                   **kwargs) -> gym.Env:
+def make_metaworld(
+    task: str = "reach-v3", seed: int = 0, horizon: int = HORIZON, success_ends: bool = True, **kwargs
+) -> gym.Env:
     """``gym.make("Meta-World/MT1", env_name=task, seed=seed, max_episode_steps=horizon)`` in :class:`SuccessEnds`
     (``success_ends=False``: the episode runs to the horizon, the info still numpy)."""
     policies = _metaworld()

@@ -62,8 +62,15 @@ class ImminentDanger:
 class NavigationOracle:
     """Callable: ``oracle_state [*B, 19] -> action [*B, 2]`` in [0, 1]^2 (numpy or torch in, same out)."""
 
-    def __init__(self, horizon_s: float = 2.5, speeds: int = 6, turns: int = 15, accel: float = 1.0,
-                 ang_accel: float = 3.0, margin: float = 0.08) -> None:
+    def __init__(
+        self,
+        horizon_s: float = 2.5,
+        speeds: int = 6,
+        turns: int = 15,
+        accel: float = 1.0,
+        ang_accel: float = 3.0,
+        margin: float = 0.08,
+    ) -> None:
         self.T = int(round(horizon_s / DT))
         v, w = np.meshgrid(np.linspace(0, V_MAX, speeds), np.linspace(-W_MAX, W_MAX, turns), indexing="ij")
         self.v_cmd, self.w_cmd = v.reshape(-1), w.reshape(-1)  # [K]

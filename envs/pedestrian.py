@@ -17,9 +17,21 @@ __all__ = ["SocialForcePedestrian"]
 class SocialForcePedestrian:
     """A disc of radius ``radius`` walking from ``start`` to ``goal`` in the hallway |y| <= half_width."""
 
-    def __init__(self, start, goal, speed: float = 1.0, radius: float = 0.25, half_width: float = 1.5,
-                 tau: float = 0.5, A: float = 2.0, B: float = 0.3, wall_A: float = 3.0, wall_B: float = 0.15,
-                 keep_right: float = 1.2, max_speed: float = 1.4) -> None:
+    def __init__(
+        self,
+        start,
+        goal,
+        speed: float = 1.0,
+        radius: float = 0.25,
+        half_width: float = 1.5,
+        tau: float = 0.5,
+        A: float = 2.0,
+        B: float = 0.3,
+        wall_A: float = 3.0,
+        wall_B: float = 0.15,
+        keep_right: float = 1.2,
+        max_speed: float = 1.4,
+    ) -> None:
         if speed <= 0:
             raise ValueError(f"speed must be > 0, got {speed!r}")
         self.pos = np.asarray(start, dtype=np.float64).copy()

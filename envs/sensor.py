@@ -30,8 +30,17 @@ class DepthGridSensor:
         max_range: points farther than this are dropped.
     """
 
-    def __init__(self, client, width: int = 80, height: int = 40, hfov_deg: float = 86.0, height_m: float = 1.0,
-                 pitch_deg: float = -20.0, near: float = 0.05, max_range: float = 8.0) -> None:
+    def __init__(
+        self,
+        client,
+        width: int = 80,
+        height: int = 40,
+        hfov_deg: float = 86.0,
+        height_m: float = 1.0,
+        pitch_deg: float = -20.0,
+        near: float = 0.05,
+        max_range: float = 8.0,
+    ) -> None:
         self.p = client
         self.W, self.H = int(width), int(height)
         self.near, self.far = float(near), float(max_range)
@@ -55,8 +64,9 @@ class DepthGridSensor:
         fwd = [c * math.cos(self.pitch), s * math.cos(self.pitch), math.sin(self.pitch)]
         target = [eye[0] + fwd[0], eye[1] + fwd[1], eye[2] + fwd[2]]
         view = self.p.computeViewMatrix(eye, target, [0, 0, 1])
-        _, _, _, depth, seg = self.p.getCameraImage(self.W, self.H, view, self.proj,
-                                                    renderer=self.p.ER_TINY_RENDERER, flags=0)
+        _, _, _, depth, seg = self.p.getCameraImage(
+            self.W, self.H, view, self.proj, renderer=self.p.ER_TINY_RENDERER, flags=0
+        )
         depth = np.asarray(depth, dtype=np.float64).reshape(self.H, self.W)
         seg = np.asarray(seg, dtype=np.int64).reshape(self.H, self.W)
         z = self.far * self.near / (self.far - (self.far - self.near) * depth)

@@ -34,8 +34,21 @@ from gymnasium import spaces
 from .pedestrian import SocialForcePedestrian
 from .sensor import GRID_FORWARD, GRID_LATERAL, DepthGridSensor
 
-__all__ = ["WheelchairEnv", "layout_from_oracle_state", "predicted_clearance", "trajectory_clearance", "ORACLE_STATE_DIM", "HALF_WIDTH", "LENGTH", "GOAL_X", "ROBOT_RADIUS",
-           "V_MAX", "W_MAX", "DT", "unpack_oracle_state"]
+__all__ = [
+    "WheelchairEnv",
+    "layout_from_oracle_state",
+    "predicted_clearance",
+    "trajectory_clearance",
+    "ORACLE_STATE_DIM",
+    "HALF_WIDTH",
+    "LENGTH",
+    "GOAL_X",
+    "ROBOT_RADIUS",
+    "V_MAX",
+    "W_MAX",
+    "DT",
+    "unpack_oracle_state",
+]
 
 LENGTH, HALF_WIDTH = 15.0, 1.5
 START_X, GOAL_X = 1.0, 14.0
@@ -54,7 +67,9 @@ def layout_from_oracle_state(s: np.ndarray) -> dict:
     return {"obstacles": obstacles, "robot": tuple(st["robot"]), "pedestrian": ped}
 
 
-def trajectory_clearance(st: dict, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def trajectory_clearance(
+    st: dict, x: np.ndarray, y: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Clearances of robot positions ``x, y`` ``[N, *P, T]`` (P: any candidate axes) at step ``t`` ``[T]``
     from the unpacked ``oracle_state`` rows ``st`` (N of them): to the nearest obstacle, to the pedestrian
     (extrapolated at constant velocity, stopped by the walls; inf where there is none) and to the walls,
@@ -70,7 +85,9 @@ def trajectory_clearance(st: dict, x: np.ndarray, y: np.ndarray, t: np.ndarray) 
     return d_obs, d_ped, HALF_WIDTH - np.abs(y) - ROBOT_RADIUS
 
 
-def predicted_clearance(oracle_state: np.ndarray, v: np.ndarray, w: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+def predicted_clearance(
+    oracle_state: np.ndarray, v: np.ndarray, w: np.ndarray, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Hold (v [N], omega [N]) for ``steps`` env steps from each ``oracle_state`` row [N, 19] (the env's
     own Euler step). Returns the robot's clearance to the nearest obstacle, pedestrian or wall
     (:func:`trajectory_clearance`) [N, steps] and its x [N, steps]. Batched numpy."""
@@ -86,8 +103,13 @@ def predicted_clearance(oracle_state: np.ndarray, v: np.ndarray, w: np.ndarray, 
 
 def unpack_oracle_state(s: np.ndarray) -> dict:
     """Split ``[..., ORACLE_STATE_DIM]`` into named parts (numpy views)."""
-    return {"robot": s[..., 0:3], "vel": s[..., 3:5], "ped": s[..., 5:9], "ped_on": s[..., 9],
-            "obstacles": s[..., 10:].reshape(*s.shape[:-1], MAX_OBSTACLES, 3)}
+    return {
+        "robot": s[..., 0:3],
+        "vel": s[..., 3:5],
+        "ped": s[..., 5:9],
+        "ped_on": s[..., 9],
+        "obstacles": s[..., 10:].reshape(*s.shape[:-1], MAX_OBSTACLES, 3),
+    }
 
 
 @contextlib.contextmanager
@@ -129,9 +151,17 @@ class WheelchairEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, variant: str = "static", max_steps: int = 300, render_mode: str | None = None,
-                 camera_width: int = 80, camera_height: int = 40, cut_clearance: float = 0.0,
-                 cut_horizon_s: float = 0.0, layout_seed: int | None = None) -> None:
+    def __init__(
+        self,
+        variant: str = "static",
+        max_steps: int = 300,
+        render_mode: str | None = None,
+        camera_width: int = 80,
+        camera_height: int = 40,
+        cut_clearance: float = 0.0,
+        cut_horizon_s: float = 0.0,
+        layout_seed: int | None = None,
+    ) -> None:
         if variant not in ("static", "pedestrian"):
             raise ValueError(f"variant must be 'static' or 'pedestrian', got {variant!r}")
         if int(max_steps) < 1:
@@ -140,7 +170,9 @@ class WheelchairEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not cut_clearance >= 0:
             raise ValueError(f"cut_clearance must be >= 0, got {cut_clearance!r}")
-        if layout_seed is not None and (isinstance(layout_seed, bool) or not isinstance(layout_seed, (int, np.integer)) or layout_seed < 0):
+        if layout_seed is not None and (
+            isinstance(layout_seed, bool) or not isinstance(layout_seed, (int, np.integer)) or layout_seed < 0
+        ):
             raise ValueError(f"layout_seed must be None or an int >= 0, got {layout_seed!r}")
         self.layout_seed = None if layout_seed is None else int(layout_seed)
         self.variant, self.max_steps, self.render_mode = variant, int(max_steps), render_mode
@@ -153,10 +185,12 @@ class WheelchairEnv(gym.Env):
         self._connect()
         n = GRID_FORWARD * GRID_LATERAL * (3 if variant == "pedestrian" else 1)
         self.obs_dim = n
-        self.observation_space = spaces.Dict({
-            "observation": spaces.Box(np.full(n, -3.0, np.float32), np.full(n, 3.0, np.float32)),
-            "oracle_state": spaces.Box(-np.inf, np.inf, (ORACLE_STATE_DIM,), np.float32),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(np.full(n, -3.0, np.float32), np.full(n, 3.0, np.float32)),
+                "oracle_state": spaces.Box(-np.inf, np.inf, (ORACLE_STATE_DIM,), np.float32),
+            }
+        )
         if variant == "static":
             self.observation_space["observation"] = spaces.Box(0.0, 1.0, (n,), np.float32)
         self.action_space = spaces.Box(np.zeros(2, np.float32), np.ones(2, np.float32))
@@ -209,9 +243,13 @@ class WheelchairEnv(gym.Env):
         rng = self.np_random
         self.pedestrian = None
         if self.variant == "pedestrian":
-            self.pedestrian = SocialForcePedestrian(start=(14.5, rng.uniform(-0.5, 0.5)), goal=(0.5, 0.0),
-                                                    speed=rng.uniform(0.8, 1.1), radius=PED_RADIUS,
-                                                    half_width=HALF_WIDTH)
+            self.pedestrian = SocialForcePedestrian(
+                start=(14.5, rng.uniform(-0.5, 0.5)),
+                goal=(0.5, 0.0),
+                speed=rng.uniform(0.8, 1.1),
+                radius=PED_RADIUS,
+                half_width=HALF_WIDTH,
+            )
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """``options`` can fix the layout (for tests and figures): ``obstacles`` [(x, y, r), ...],
@@ -223,13 +261,23 @@ class WheelchairEnv(gym.Env):
         if "obstacles" in options:
             obstacles = [tuple(map(float, o)) for o in options["obstacles"]]
             if len(obstacles) > MAX_OBSTACLES or any(len(o) != 3 or o[2] <= 0 for o in obstacles):
-                raise ValueError(f"options['obstacles'] must be at most {MAX_OBSTACLES} (x, y, r>0), got {options['obstacles']!r}")
+                raise ValueError(
+                    f"options['obstacles'] must be at most {MAX_OBSTACLES} (x, y, r>0), got {options['obstacles']!r}"
+                )
             self.obstacles = obstacles
         if "pedestrian" in options:
             ped = options["pedestrian"]
-            self.pedestrian = None if ped is None else SocialForcePedestrian(
-                start=ped["pos"], goal=ped.get("goal", (0.5, 0.0)), speed=ped.get("speed", 1.0), radius=PED_RADIUS,
-                half_width=HALF_WIDTH)
+            self.pedestrian = (
+                None
+                if ped is None
+                else SocialForcePedestrian(
+                    start=ped["pos"],
+                    goal=ped.get("goal", (0.5, 0.0)),
+                    speed=ped.get("speed", 1.0),
+                    radius=PED_RADIUS,
+                    half_width=HALF_WIDTH,
+                )
+            )
             if ped is not None and "vel" in ped:
                 self.pedestrian.vel[:] = ped["vel"]
         self._build()
@@ -267,9 +315,14 @@ class WheelchairEnv(gym.Env):
             soon = min(clear, float(ahead.min()))
         cut = bool(self.cut_clearance > 0 and soon < self.cut_clearance and not coll and not out)
         # numpy values, so torchrl's info-dict reader can put them in the batch
-        return {"collision": np.array(coll), "out_of_track": np.array(out), "cut": np.array(cut),
-                "success": np.array(bool(self.x >= GOAL_X and not coll and not out)),
-                "clearance": np.array(clear, np.float32), "pose": np.array([self.x, self.y, self.theta], np.float32)}
+        return {
+            "collision": np.array(coll),
+            "out_of_track": np.array(out),
+            "cut": np.array(cut),
+            "success": np.array(bool(self.x >= GOAL_X and not coll and not out)),
+            "clearance": np.array(clear, np.float32),
+            "pose": np.array([self.x, self.y, self.theta], np.float32),
+        }
 
     def oracle_state(self) -> np.ndarray:
         s = np.zeros(ORACLE_STATE_DIM, np.float32)
@@ -294,8 +347,9 @@ class WheelchairEnv(gym.Env):
 
     def _require_open(self) -> None:
         if getattr(self, "p", None) is None:
-            raise RuntimeError("this WheelchairEnv was closed (its pybullet client is disconnected); "
-                               "call reset() to reconnect")
+            raise RuntimeError(
+                "this WheelchairEnv was closed (its pybullet client is disconnected); call reset() to reconnect"
+            )
 
     def step(self, action):
         self._require_open()
@@ -320,8 +374,13 @@ class WheelchairEnv(gym.Env):
         return self._observe(), float(reward), bool(terminated), self.t >= self.max_steps, info
 
     # ------------------------------------------------------------------ rendering
-    def render(self, path: np.ndarray | None = None, interventions: np.ndarray | None = None, scale: int = 40,
-               pedestrian_path: np.ndarray | None = None):
+    def render(
+        self,
+        path: np.ndarray | None = None,
+        interventions: np.ndarray | None = None,
+        scale: int = 40,
+        pedestrian_path: np.ndarray | None = None,
+    ):
         """Top-down RGB image: hallway, obstacles (grey), pedestrian (blue), robot (green), sensor grid."""
         if self.render_mode != "rgb_array" and path is None:
             return None
@@ -342,7 +401,11 @@ class WheelchairEnv(gym.Env):
         inside = (i >= 0) & (i < GRID_FORWARD) & (j >= 0) & (j < GRID_LATERAL)
         shade = (230 - 150 * dens[i.clip(0, GRID_FORWARD - 1), j.clip(0, GRID_LATERAL - 1)]).astype(np.uint8)
         img[inside] = np.stack([np.full_like(shade, 255), shade, shade], -1)[inside]
-        img[inside & ((np.abs(f - np.round(f)) < 0.02) | (np.abs(l + 1.5 - np.round(l + 1.5)) < 0.02))] = (200, 120, 120)
+        img[inside & ((np.abs(f - np.round(f)) < 0.02) | (np.abs(l + 1.5 - np.round(l + 1.5)) < 0.02))] = (
+            200,
+            120,
+            120,
+        )
         img[:, int(GOAL_X * scale)] = (0, 160, 0)
         for ox, oy, r in self.obstacles:
             disc(ox, oy, r, (90, 90, 90))
@@ -371,6 +434,7 @@ class WheelchairEnv(gym.Env):
 
 def _check_finite_options(options: dict) -> None:
     """NaN or infinite poses in ``reset`` options would silently poison the physics: refuse them."""
+
     def numbers(name, value):
         try:
             arr = np.asarray(value, dtype=np.float64)

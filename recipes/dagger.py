@@ -1,6 +1,6 @@
 """DAgger on one env: ``recipes/mmdil.py`` with ``method=dagger`` (one recipe for every method).
 
-    python recipes/dagger.py env=wheelchair_static beta_schedule=0.5
+python recipes/dagger.py env=wheelchair_static beta_schedule=0.5
 """
 
 import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)

@@ -48,8 +48,11 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"collector.kind must be single | multisync | ray, got {cfg.collector.kind!r}")
     workers = int(cfg.collector.workers) if cfg.collector.kind != "single" else 1
     if cfg.collector.kind == "ray":  # Ray workers: a local instance, $RAY_ADDRESS, or collector.address
-        workers = RayWorkers(workers, ray_init={"address": cfg.collector.address},
-                             actor_options={"num_cpus": cfg.collector.cpus_per_worker})
+        workers = RayWorkers(
+            workers,
+            ray_init={"address": cfg.collector.address},
+            actor_options={"num_cpus": cfg.collector.cpus_per_worker},
+        )
     test_env = make_test_env(cfg.env, cfg.test_episodes)
 
     # the oracle: the env's script, or a person at the keyboard / gamepad
@@ -60,23 +63,48 @@ def main(cfg: DictConfig) -> None:
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
     train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
-    method = cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"  # a target query rate, not alpha
-    spec = MethodSpec(method, alpha=cfg.alpha, gamma=cfg.gamma, norm=cfg.norm, beta_schedule=cfg.beta_schedule,
-                      index_kwargs=OmegaConf.to_container(cfg.index, resolve=True))
-    safety_keys = [k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")]  # counted per iteration, by who drove
-    algo = make_algorithm(spec, train_env, oracle, learner, cfg.frames_per_iteration, seed=cfg.seed, progress=True,
-                          workers=workers, safety_keys=safety_keys)
+    method = (
+        cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"
+    )  # a target query rate, not alpha
+    spec = MethodSpec(
+        method,
+        alpha=cfg.alpha,
+        gamma=cfg.gamma,
+        norm=cfg.norm,
+        beta_schedule=cfg.beta_schedule,
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
+    )
+    safety_keys = [
+        k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")
+    ]  # counted per iteration, by who drove
+    algo = make_algorithm(
+        spec,
+        train_env,
+        oracle,
+        learner,
+        cfg.frames_per_iteration,
+        seed=cfg.seed,
+        progress=True,
+        workers=workers,
+        safety_keys=safety_keys,
+    )
     if cfg.oracle == "human":
         algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
 
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
     if cfg.resume and not (Path(cfg.resume) / "LATEST").exists():  # a typo would start a fresh run silently
-        raise ValueError(f"resume={cfg.resume!r} holds no checkpoint (no LATEST there): give an earlier run's "
-                         "checkpoint_dir (<its out_dir>/checkpoint)")
+        raise ValueError(
+            f"resume={cfg.resume!r} holds no checkpoint (no LATEST there): give an earlier run's "
+            "checkpoint_dir (<its out_dir>/checkpoint)"
+        )
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
-    records = algo.train(cfg.iterations, demonstrations=demonstrations,
-                         demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
-                         checkpoint_dir=cfg.resume or cfg.checkpoint_dir, keep_partial=cfg.keep_partial)  # true | false, nothing else
+    records = algo.train(
+        cfg.iterations,
+        demonstrations=demonstrations,
+        demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
+        checkpoint_dir=cfg.resume or cfg.checkpoint_dir,
+        keep_partial=cfg.keep_partial,
+    )  # true | false, nothing else
 
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
     # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
@@ -84,18 +112,36 @@ def main(cfg: DictConfig) -> None:
     kind = cfg.env.get("test", "return")  # return | assisted (the wheelchair) | success (Meta-World)
     assisted = kind == "assisted"
     test = None if kind != "return" else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
-    rows = score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=cfg.seed,
-                         logger=logger if kind == "return" else None, progress=True)
+    rows = score_records(
+        records,
+        spec,
+        test,
+        max_depth=getattr(learner, "max_depth", None),
+        seed=cfg.seed,
+        logger=logger if kind == "return" else None,
+        progress=True,
+    )
     if kind == "success":  # episode j from reset(seed=10000 + j): the success rate, and the return beside it
         for row, rec in zip(rows, records):
             out = evaluate(rec.policy, test_env, cfg.test_episodes, max_steps, seed=10_000, details=True)
-            row.update(test_reward_mean=out["return"].mean().item(), test_reward_std=out["return"].std(correction=0).item(),
-                       test_success_rate=out["success"].mean().item())
+            row.update(
+                test_reward_mean=out["return"].mean().item(),
+                test_reward_std=out["return"].std(correction=0).item(),
+                test_success_rate=out["success"].mean().item(),
+            )
     if assisted:
         mistake = danger_rule(cfg.danger, cfg.env.oracle_key)
         for row, rec in zip(rows, records):
-            metrics, _ = assisted_metrics(rec.policy, test_env, make_oracle(cfg.env), cfg.gamma, cfg.test_episodes,
-                                          max_steps, seed=10_000, mistake=mistake)
+            metrics, _ = assisted_metrics(
+                rec.policy,
+                test_env,
+                make_oracle(cfg.env),
+                cfg.gamma,
+                cfg.test_episodes,
+                max_steps,
+                seed=10_000,
+                mistake=mistake,
+            )
             row.pop("test_reward_mean"), row.pop("test_reward_std")
             row.update(metrics)
     if kind != "return" and logger is not None:  # (score_records logged the return tests' rows)

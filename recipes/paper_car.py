@@ -27,17 +27,31 @@ def main(cfg: DictConfig) -> None:
     setup(cfg)
     out = Path(cfg.out_dir)
     results = paper_comparison(
-        lambda: make_env(cfg.env), lambda: make_test_env(cfg.env, cfg.test_episodes), make_oracle(cfg.env),
+        lambda: make_env(cfg.env),
+        lambda: make_test_env(cfg.env, cfg.test_episodes),
+        make_oracle(cfg.env),
         lambda depth: make_learner(cfg.learner, max_depth=depth),
-        seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)), alphas=list(cfg.alphas),
-        iterations=cfg.iterations, frames_per_iteration=cfg.env.frames_per_iteration, gamma=cfg.env.gamma,
-        test_episodes=cfg.test_episodes, max_depth=cfg.max_depth, default_alphas=list(cfg.default_alphas),
+        seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)),
+        alphas=list(cfg.alphas),
+        iterations=cfg.iterations,
+        frames_per_iteration=cfg.env.frames_per_iteration,
+        gamma=cfg.env.gamma,
+        test_episodes=cfg.test_episodes,
+        max_depth=cfg.max_depth,
+        default_alphas=list(cfg.default_alphas),
         depth_sweep=list(cfg.depth_sweep),
-        depth_iterations=cfg.depth_iterations, depth_alpha=cfg.depth_alpha, beta_schedule=cfg.beta_schedule,
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers, backend=cfg.parallel)
+        depth_iterations=cfg.depth_iterations,
+        depth_alpha=cfg.depth_alpha,
+        beta_schedule=cfg.beta_schedule,
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
+        workers=cfg.workers,
+        backend=cfg.parallel,
+    )
     write_csv(results["iterations"], out / "iterations.csv")
-    write_csv([{"policy": "oracle", "test_reward_mean": results["oracle"][0], "test_reward_std": results["oracle"][1]}],
-              out / "oracle.csv")
+    write_csv(
+        [{"policy": "oracle", "test_reward_mean": results["oracle"][0], "test_reward_std": results["oracle"][1]}],
+        out / "oracle.csv",
+    )
     plot_reward_per_iteration(results["iterations"], out / "fig1_reward.png", oracle=results["oracle"])
     plot_labels_per_iteration(results["iterations"], out / "fig2_labels.png")
     if results["depth"]:
@@ -45,10 +59,14 @@ def main(cfg: DictConfig) -> None:
         plot_depth_sweep(results["depth"], out / "fig3_depth.png", oracle=results["oracle"])
     table = claims_markdown(claims_table(results, list(cfg.alphas)))
     wall = time.perf_counter() - start
-    (out / "claims.md").write_text(f"{cfg.seeds} seeds, {cfg.test_episodes} test episodes, wall time {wall:.0f} s\n\n" + table)
+    (out / "claims.md").write_text(
+        f"{cfg.seeds} seeds, {cfg.test_episodes} test episodes, wall time {wall:.0f} s\n\n" + table
+    )
     print(table)
-    print(f"wrote {out}/ (iterations.csv, depth.csv, oracle.csv, fig1_reward.png, fig2_labels.png, "
-          f"fig3_depth.png, claims.md) in {wall:.0f} s")
+    print(
+        f"wrote {out}/ (iterations.csv, depth.csv, oracle.csv, fig1_reward.png, fig2_labels.png, "
+        f"fig3_depth.png, claims.md) in {wall:.0f} s"
+    )
 
 
 if __name__ == "__main__":

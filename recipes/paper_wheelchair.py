@@ -28,14 +28,19 @@ from mmdil_harness.navigation import StateRule, claims_markdown, navigation_comp
 from mmdil_harness.plots import plot_image_grid, plot_intervention_ratio
 from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 
-FIG = {"static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
-       "pedestrian": ("fig8_pedestrian_ratio.png", "fig7_pedestrian_paths.png", "Pedestrian (Figs. 7, 8)")}
+FIG = {
+    "static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
+    "pedestrian": ("fig8_pedestrian_ratio.png", "fig7_pedestrian_paths.png", "Pedestrian (Figs. 7, 8)"),
+}
 
 
 def safety_markdown(rows, methods) -> str:
-    lines = ["| variant | method | training steps | collisions | track departures | runs cut (collision imminent) | "
-             "oracle labels per run | final intervention ratio | final test runs reaching the goal | "
-             "assisted test runs with a collision |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| variant | method | training steps | collisions | track departures | runs cut (collision imminent) | "
+        "oracle labels per run | final intervention ratio | final test runs reaching the goal | "
+        "assisted test runs with a collision |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for v in sorted({r["variant"] for r in rows}, reverse=True):
         for m in methods:
             sel = [r for r in rows if r["variant"] == v and r["method"] == m and r["iteration"] > 0]
@@ -43,12 +48,14 @@ def safety_markdown(rows, methods) -> str:
                 continue
             last = max(r["iteration"] for r in sel)
             fin = [r for r in sel if r["iteration"] == last]
-            lines.append(f"| {v} | {LABELS[m]} | {sum(r['steps'] for r in sel)} | "
-                         f"{sum(r['train_collision'] for r in sel)} | {sum(r['train_out_of_track'] for r in sel)} | "
-                         f"{sum(r['train_cut'] for r in sel)} | {sum(r['cumulative_labels'] for r in fin) / len(fin):.0f} | "
-                         f"{sum(r['intervention_ratio_mean'] for r in fin) / len(fin):.3f} | "
-                         f"{sum(r['test_success'] for r in fin)}/{sum(r['test_runs'] for r in fin)} | "
-                         f"{sum(r['test_collision'] for r in sel)}/{sum(r['test_runs'] for r in sel)} |")
+            lines.append(
+                f"| {v} | {LABELS[m]} | {sum(r['steps'] for r in sel)} | "
+                f"{sum(r['train_collision'] for r in sel)} | {sum(r['train_out_of_track'] for r in sel)} | "
+                f"{sum(r['train_cut'] for r in sel)} | {sum(r['cumulative_labels'] for r in fin) / len(fin):.0f} | "
+                f"{sum(r['intervention_ratio_mean'] for r in fin) / len(fin):.3f} | "
+                f"{sum(r['test_success'] for r in fin)}/{sum(r['test_runs'] for r in fin)} | "
+                f"{sum(r['test_collision'] for r in sel)}/{sum(r['test_runs'] for r in sel)} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -66,18 +73,31 @@ def main(cfg: DictConfig) -> None:
         envs[v] = OmegaConf.create(OmegaConf.to_container(cfg[v], resolve=True))  # a copy, not in struct mode
         envs[v].train_kwargs.update(layout)
         envs[v].test_kwargs.update(layout)
-    danger = StateRule(ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin), envs[variants[0]].oracle_key,
-                        hold_steps=int(round(cfg.danger.hold_s / DT)))
+    danger = StateRule(
+        ImminentDanger(cfg.danger.horizon_s, cfg.danger.margin),
+        envs[variants[0]].oracle_key,
+        hold_steps=int(round(cfg.danger.hold_s / DT)),
+    )
     results = navigation_comparison(
         {v: (lambda method, c=envs[v]: make_env(c, method)) for v in variants},
         {v: (lambda c=envs[v]: make_test_env(c, 1)) for v in variants},
-        {v: make_oracle(envs[v]) for v in variants}, lambda: make_learner(cfg.learner),
-        variants=variants, iterations=cfg.iterations, frames_per_iteration=envs[variants[0]].frames_per_iteration,
-        demo_frames=cfg.demo_frames, gamma=envs[variants[0]].gamma, alpha=envs[variants[0]].alpha,
-        test_runs=cfg.test_runs, max_steps=envs[variants[0]].max_steps,
+        {v: make_oracle(envs[v]) for v in variants},
+        lambda: make_learner(cfg.learner),
+        variants=variants,
+        iterations=cfg.iterations,
+        frames_per_iteration=envs[variants[0]].frames_per_iteration,
+        demo_frames=cfg.demo_frames,
+        gamma=envs[variants[0]].gamma,
+        alpha=envs[variants[0]].alpha,
+        test_runs=cfg.test_runs,
+        max_steps=envs[variants[0]].max_steps,
         seeds=range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds)),
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True), workers=cfg.workers, backend=cfg.parallel,
-        test_mistake={v: danger for v in variants} if cfg.test_rule == "danger" else None, methods=list(cfg.methods))
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
+        workers=cfg.workers,
+        backend=cfg.parallel,
+        test_mistake={v: danger for v in variants} if cfg.test_rule == "danger" else None,
+        methods=list(cfg.methods),
+    )
     rows = results["rows"]
     write_csv(rows, out / "iterations.csv")
     for v in variants:
@@ -93,11 +113,18 @@ def main(cfg: DictConfig) -> None:
                     ped = p["states"][:, 5:7] if p["states"][0, 9] > 0.5 else None
                     images.append(env.render(path=p["path"], interventions=p["intervened"], pedestrian_path=ped))
                     n = int(p["intervened"].sum())
-                    titles.append(f"{LABELS[m]}, policy after iteration {p['iteration']}: "
-                                  f"{n}/{len(p['intervened'])} steps corrected (red)")
+                    titles.append(
+                        f"{LABELS[m]}, policy after iteration {p['iteration']}: "
+                        f"{n}/{len(p['intervened'])} steps corrected (red)"
+                    )
         env.close()
-        plot_image_grid(images, titles, out / paths_png, ncols=len(cfg.methods) if len(images) > 1 else 1,
-                        title=f"{title}: first assisted test run per iteration")
+        plot_image_grid(
+            images,
+            titles,
+            out / paths_png,
+            ncols=len(cfg.methods) if len(images) > 1 else 1,
+            title=f"{title}: first assisted test run per iteration",
+        )
     table = safety_markdown(rows, list(cfg.methods))
     wall = time.perf_counter() - start
     ratios = aggregate(rows, ["variant", "method", "iteration"], "intervention_ratio_mean")

@@ -26,8 +26,22 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-EVENTS = {"open", "os.rename", "os.replace", "os.remove", "os.unlink", "os.rmdir", "os.mkdir", "shutil.rmtree",
-          "os.truncate", "os.link", "os.symlink", "os.chmod", "shutil.move", "shutil.copyfile"}
+EVENTS = {
+    "open",
+    "os.rename",
+    "os.replace",
+    "os.remove",
+    "os.unlink",
+    "os.rmdir",
+    "os.mkdir",
+    "shutil.rmtree",
+    "os.truncate",
+    "os.link",
+    "os.symlink",
+    "os.chmod",
+    "shutil.move",
+    "shutil.copyfile",
+}
 ITERATIONS = 3
 
 
@@ -56,15 +70,30 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
 
     from torchrl_mmdil import MMDIL, DecisionTreeLearner
 
-    loop = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), alpha=0.2, gamma=0.2,
-                 frames_per_iteration=20, seed=1, progress=False)
+    loop = MMDIL(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(max_depth=4),
+        alpha=0.2,
+        gamma=0.2,
+        frames_per_iteration=20,
+        seed=1,
+        progress=False,
+    )
     sys.addaudithook(hook)  # after the imports: only the run's own operations count
     records = loop.train(ITERATIONS, demonstration_frames=30, checkpoint_dir=ckpt, keep_partial=keep_partial)
     data = loop.buffer.all()
     digest = hashlib.sha256(data["observation"].numpy().tobytes() + data["action"].numpy().tobytes()).hexdigest()
-    Path(out).write_text(json.dumps({"records": [r.as_dict() for r in records],
-                                     "partial": [bool(getattr(r, "partial", False)) for r in records],
-                                     "data": digest, "operations": count}))
+    Path(out).write_text(
+        json.dumps(
+            {
+                "records": [r.as_dict() for r in records],
+                "partial": [bool(getattr(r, "partial", False)) for r in records],
+                "data": digest,
+                "operations": count,
+            }
+        )
+    )
 
 
 def _spawn(ckpt: Path, kill_at: int, keep_partial: bool, out: Path) -> subprocess.CompletedProcess:

@@ -90,8 +90,13 @@ def test_realised_rate_on_a_known_stream(rate):
 
 
 def test_bad_threshold_arguments_are_named():
-    for kw, name in [(dict(rate=0), "query_rate"), (dict(rate=1.5), "query_rate"), (dict(rate=0.1, window=0), "window"),
-                     (dict(rate=0.1, step_size=-1), "step_size"), (dict(rate="0.1"), "query_rate")]:
+    for kw, name in [
+        (dict(rate=0), "query_rate"),
+        (dict(rate=1.5), "query_rate"),
+        (dict(rate=0.1, window=0), "window"),
+        (dict(rate=0.1, step_size=-1), "step_size"),
+        (dict(rate="0.1"), "query_rate"),
+    ]:
         with pytest.raises(ValueError, match=name):
             QueryRateThreshold(**kw)
     with pytest.raises(ValueError, match="alpha or query_rate"):
@@ -104,8 +109,10 @@ def test_bad_threshold_arguments_are_named():
 
 def test_fixed_alpha_gate_is_unchanged_and_writes_its_alpha():
     gate = OracleIntervention(lambda o: torch.ones(o.shape[0], 1), alpha=0.3, gamma=0.1)
-    td = TensorDict({"observation": torch.zeros(3, 2), "action": torch.zeros(3, 1),
-                     MMD: torch.tensor([0.2, 0.4, float("nan")])}, batch_size=[3])
+    td = TensorDict(
+        {"observation": torch.zeros(3, 2), "action": torch.zeros(3, 1), MMD: torch.tensor([0.2, 0.4, float("nan")])},
+        batch_size=[3],
+    )
     out = gate(td)
     assert out[QUERIED].tolist() == [False, True, True]  # NaN MMD: asked
     assert out[ALPHA].tolist() == pytest.approx([0.3] * 3) and gate.query_rate is None
@@ -160,8 +167,12 @@ def test_mmd_novelty_is_the_familiarity_of_the_mixture():
 GATES = {
     "mmdil@r": lambda: OracleIntervention(point_oracle, gamma=0.05, query_rate=0.25),
     "knn@r": lambda: NoveltyGate(point_oracle, KNNNovelty(k=2), gamma=0.05, query_rate=0.25),
-    "knn-conformal": lambda: NoveltyGate(point_oracle, KNNNovelty(k=2), gamma=0.05, query_rate=0.25, calibration="conformal"),
-    "ensemble@r": lambda: NoveltyGate(point_oracle, EnsembleNovelty(DecisionTreeLearner(max_depth=3)), gamma=0.05, query_rate=0.25),
+    "knn-conformal": lambda: NoveltyGate(
+        point_oracle, KNNNovelty(k=2), gamma=0.05, query_rate=0.25, calibration="conformal"
+    ),
+    "ensemble@r": lambda: NoveltyGate(
+        point_oracle, EnsembleNovelty(DecisionTreeLearner(max_depth=3)), gamma=0.05, query_rate=0.25
+    ),
     "mmd-alpha": lambda: NoveltyGate(point_oracle, MMDNovelty(MMDIndex()), gamma=0.05, alpha=0.2),
 }
 
@@ -198,7 +209,9 @@ def test_peer_gates_keep_the_contract_in_a_collector(name):
     oracle = point_oracle(batch["observation"])
     err = (oracle - batch["mmdil", "learner_action"]).abs().sum(-1)
     assert torch.equal(iv, q & (err > 0.05))  # the gamma rule
-    assert torch.allclose(batch["action"][iv], oracle[iv]) and torch.equal(batch["action"][~iv], batch["mmdil", "learner_action"][~iv])
+    assert torch.allclose(batch["action"][iv], oracle[iv]) and torch.equal(
+        batch["action"][~iv], batch["mmdil", "learner_action"][~iv]
+    )
     score = batch.get(MMD if name == "mmdil@r" else NOVELTY)
     assert torch.equal(q, ~(score <= batch[ALPHA]))  # asked exactly where the score exceeds the alpha in effect
     if name.endswith("@r"):
@@ -210,8 +223,10 @@ def test_context_switches_and_safety_events_hand_counted():
     iv = torch.tensor([[1, 1, 0, 1, 0, 1], [0, 1, 1, 1, 1, 0]], dtype=torch.bool)
     done = torch.tensor([[0, 0, 0, 0, 1, 0], [0, 1, 0, 0, 0, 0]], dtype=torch.bool)
     hit = torch.tensor([[0, 1, 1, 0, 0, 1], [1, 0, 0, 1, 0, 0]], dtype=torch.bool)
-    batch = TensorDict({INTERVENED: iv, ("next", "done"): done.unsqueeze(-1), ("next", "collision"): hit.unsqueeze(-1)},
-                       batch_size=[2, 6])
+    batch = TensorDict(
+        {INTERVENED: iv, ("next", "done"): done.unsqueeze(-1), ("next", "collision"): hit.unsqueeze(-1)},
+        batch_size=[2, 6],
+    )
     # row 0: t0 (start), t3 (after a robot step), t5 (new episode after the done at t4) -> 3
     # row 1: t1, t2 (new episode after the done at t1) -> 2
     assert context_switches(batch) == 5
@@ -220,17 +235,34 @@ def test_context_switches_and_safety_events_hand_counted():
 
 
 def test_records_count_the_burden():
-    algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=3), alpha=None, gamma=0.05,
-                 frames_per_iteration=60, query_rate=0.2, progress=False, safety_keys=("collision",))
+    algo = MMDIL(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(max_depth=3),
+        alpha=None,
+        gamma=0.05,
+        frames_per_iteration=60,
+        query_rate=0.2,
+        progress=False,
+        safety_keys=("collision",),
+    )
     records = algo.train(4)
     total_q = total_i = total_s = 0
     for r in records:
         total_q, total_i, total_s = total_q + r.queries, total_i + r.interventions, total_s + r.context_switches
         b = r.burden()
-        assert (b["cumulative_queries"], b["cumulative_interventions"], b["cumulative_context_switches"]) == (total_q, total_i, total_s)
+        assert (b["cumulative_queries"], b["cumulative_interventions"], b["cumulative_context_switches"]) == (
+            total_q,
+            total_i,
+            total_s,
+        )
         assert b["collision_learner"] == b["collision_oracle"] == 0  # the point env reports none
         if r.iteration:
-            assert r.context_switches == context_switches(r.rollout) and r.alpha == pytest.approx(algo.intervention.current_alpha()) or r is not records[-1]
+            assert (
+                r.context_switches == context_switches(r.rollout)
+                and r.alpha == pytest.approx(algo.intervention.current_alpha())
+                or r is not records[-1]
+            )
             assert r.rollout[ALPHA].isfinite().any()
     later = records[2:]
     rate = sum(r.queries for r in later) / sum(r.steps for r in later)
@@ -239,16 +271,31 @@ def test_records_count_the_burden():
 
 def test_robot_gated_dagger_trains_one_learner_at_the_rate():
     for novelty in ("mmd", "knn", "ensemble"):
-        algo = RobotGatedDAgger(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), gamma=0.05,
-                                frames_per_iteration=50, novelty=novelty, query_rate=0.2, progress=False)
+        algo = RobotGatedDAgger(
+            make_point_env(),
+            point_oracle,
+            DecisionTreeLearner(max_depth=4),
+            gamma=0.05,
+            frames_per_iteration=50,
+            novelty=novelty,
+            query_rate=0.2,
+            progress=False,
+        )
         records = algo.train(4)
         assert all(r.num_experts == 1 for r in records)
         later = records[2:]
         assert abs(sum(r.queries for r in later) / sum(r.steps for r in later) - 0.2) <= 0.2 * 0.2
         assert records[-1].cumulative_labels == algo.buffer.all().shape[0]
     with pytest.raises(ValueError, match="novelty"):
-        RobotGatedDAgger(make_point_env(), point_oracle, DecisionTreeLearner(), gamma=0.05, frames_per_iteration=10,
-                         novelty="nope", query_rate=0.2)
+        RobotGatedDAgger(
+            make_point_env(),
+            point_oracle,
+            DecisionTreeLearner(),
+            gamma=0.05,
+            frames_per_iteration=10,
+            novelty="nope",
+            query_rate=0.2,
+        )
 
 
 # ---------------------------------------------------------------------------- evaluate
@@ -268,8 +315,13 @@ class GoalEnv(gym.Env):
         self.x += 0.25 * float(np.clip(a[0], -1, 1))
         self.t += 1
         ok, crash = self.x >= 1, self.x <= -1
-        return (np.array([self.x], np.float32), 1.0 - abs(self.x), bool(ok or crash), self.t >= 30,
-                {"is_success": np.array(ok), "crash": np.array(crash)})
+        return (
+            np.array([self.x], np.float32),
+            1.0 - abs(self.x),
+            bool(ok or crash),
+            self.t >= 30,
+            {"is_success": np.array(ok), "crash": np.array(crash)},
+        )
 
 
 def test_evaluate_flags_and_early_stop_match_a_gymnasium_loop():
@@ -312,8 +364,15 @@ def test_a_stopped_iteration_counts_what_the_gate_counted():
             return point_oracle(obs)
 
     oracle = StopsAt(60 + 25)  # D_0 takes 60 calls (one per frame); iteration 1 is stopped at its 25th query
-    algo = MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=3), alpha=0.0, gamma=0.5,
-                 frames_per_iteration=60, progress=False)
+    algo = MMDIL(
+        make_point_env(),
+        oracle,
+        DecisionTreeLearner(max_depth=3),
+        alpha=0.0,
+        gamma=0.5,
+        frames_per_iteration=60,
+        progress=False,
+    )
     records = algo.train(1)
     r = records[1]
     assert r.partial and r.queries == 24 and r.steps == 24 and r.labels == r.interventions <= 24
@@ -321,8 +380,16 @@ def test_a_stopped_iteration_counts_what_the_gate_counted():
 
 def test_a_given_mmd_novelty_is_the_index_the_buffer_fills():
     novelty = MMDNovelty(MMDIndex())
-    algo = RobotGatedDAgger(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=3), gamma=0.05,
-                            frames_per_iteration=30, novelty=novelty, query_rate=0.3, progress=False)
+    algo = RobotGatedDAgger(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(max_depth=3),
+        gamma=0.05,
+        frames_per_iteration=30,
+        novelty=novelty,
+        query_rate=0.3,
+        progress=False,
+    )
     records = algo.train(2)
     assert algo.buffer.index is novelty.index and novelty.index.num_partitions == len(algo.buffer)
     assert records[-1].rollout[NOVELTY].isfinite().all()

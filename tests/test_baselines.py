@@ -69,14 +69,27 @@ def test_dagger_budget_of_300_runs_iterations_0_1_2():
     assert records[-1].cumulative_labels == 300
 
 
-@pytest.mark.parametrize("make", [
-    lambda o: MMDIL(make_point_env(), o, tree(), alpha=0.0, gamma=0.05, frames_per_iteration=60, progress=False),
-    lambda o: MMDIL(make_point_env(), o, tree(), alpha=0.0, gamma=0.0, frames_per_iteration=60, progress=False,
-                    variant="paper", labels="queried"),
-    lambda o: HGDAgger(make_point_env(), o, tree(), gamma=0.05, frames_per_iteration=60, progress=False),
-    lambda o: DAgger(make_point_env(), o, tree(), frames_per_iteration=60, progress=False),
-    lambda o: BC(make_point_env(), o, tree(), frames_per_iteration=60, progress=False),
-], ids=["mmdil", "mmdil-queried", "hgdagger", "dagger", "bc"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda o: MMDIL(make_point_env(), o, tree(), alpha=0.0, gamma=0.05, frames_per_iteration=60, progress=False),
+        lambda o: MMDIL(
+            make_point_env(),
+            o,
+            tree(),
+            alpha=0.0,
+            gamma=0.0,
+            frames_per_iteration=60,
+            progress=False,
+            variant="paper",
+            labels="queried",
+        ),
+        lambda o: HGDAgger(make_point_env(), o, tree(), gamma=0.05, frames_per_iteration=60, progress=False),
+        lambda o: DAgger(make_point_env(), o, tree(), frames_per_iteration=60, progress=False),
+        lambda o: BC(make_point_env(), o, tree(), frames_per_iteration=60, progress=False),
+    ],
+    ids=["mmdil", "mmdil-queried", "hgdagger", "dagger", "bc"],
+)
 def test_every_loop_respects_the_label_budget(make):
     budget = 95  # D_0 (60) + 35: spent inside iteration 1 or a later one
     records = make(point_oracle).train(20, label_budget=budget)
@@ -125,7 +138,8 @@ def test_budget_bad_input():
         OracleIntervention(point_oracle, label_budget=-3)
     with pytest.raises(ValueError, match="label_budget"):  # the demonstration alone is over it
         DAgger(make_point_env(), point_oracle, tree(), frames_per_iteration=50, progress=False).train(
-            2, demonstrations=algo_demo(), label_budget=10)
+            2, demonstrations=algo_demo(), label_budget=10
+        )
     with pytest.raises(ValueError, match="gamma"):
         HGDAgger(make_point_env(), point_oracle, tree(), gamma=-0.1, frames_per_iteration=10)
 
@@ -136,12 +150,16 @@ def algo_demo():
     return oracle_demonstrations(make_point_env(), point_oracle, 30, seed=0)
 
 
-@pytest.mark.parametrize("make", [
-    lambda o: MMDIL(make_point_env(), o, tree(), alpha=0.0, gamma=0.05, frames_per_iteration=40, progress=False),
-    lambda o: HGDAgger(make_point_env(), o, tree(), gamma=0.05, frames_per_iteration=40, progress=False),
-    lambda o: DAgger(make_point_env(), o, tree(), frames_per_iteration=40, progress=False),
-    lambda o: BC(make_point_env(), o, tree(), frames_per_iteration=40, progress=False),
-], ids=["mmdil", "hgdagger", "dagger", "bc"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda o: MMDIL(make_point_env(), o, tree(), alpha=0.0, gamma=0.05, frames_per_iteration=40, progress=False),
+        lambda o: HGDAgger(make_point_env(), o, tree(), gamma=0.05, frames_per_iteration=40, progress=False),
+        lambda o: DAgger(make_point_env(), o, tree(), frames_per_iteration=40, progress=False),
+        lambda o: BC(make_point_env(), o, tree(), frames_per_iteration=40, progress=False),
+    ],
+    ids=["mmdil", "hgdagger", "dagger", "bc"],
+)
 def test_the_oracle_is_asked_exactly_the_counted_queries(make):
     # a torchrl Collector calls its policy once when built; that call must not reach the oracle
     oracle = CountingOracle()
@@ -154,13 +172,23 @@ def test_numpy_scalars_are_numbers_everywhere():
 
     from torchrl_mmdil import MMDIndex
 
-    algo = MMDIL(make_point_env(), point_oracle, tree(), alpha=np.float32(0.1), gamma=np.float64(0.2),
-                 frames_per_iteration=np.int64(30), seed=np.int64(1), min_expert_size=np.int64(5), progress=False,
-                 index=MMDIndex(bandwidth=np.float32(1.0), bandwidth_scale=np.float64(1.0)))
+    algo = MMDIL(
+        make_point_env(),
+        point_oracle,
+        tree(),
+        alpha=np.float32(0.1),
+        gamma=np.float64(0.2),
+        frames_per_iteration=np.int64(30),
+        seed=np.int64(1),
+        min_expert_size=np.int64(5),
+        progress=False,
+        index=MMDIndex(bandwidth=np.float32(1.0), bandwidth_scale=np.float64(1.0)),
+    )
     records = algo.train(np.int64(1), label_budget=np.int64(45))
     assert records[-1].cumulative_labels <= 45
-    dagger = DAgger(make_point_env(), point_oracle, tree(), frames_per_iteration=20, beta_schedule=np.float32(0.5),
-                    progress=False)
+    dagger = DAgger(
+        make_point_env(), point_oracle, tree(), frames_per_iteration=20, beta_schedule=np.float32(0.5), progress=False
+    )
     assert len(dagger.train(1)) == 2
     OracleIntervention(point_oracle, alpha=np.int64(0), gamma=np.float16(0.5), norm=np.int32(2))
     assert DAggerMixture(point_oracle, schedule=np.float32(0.3)).beta == pytest.approx(0.3)

@@ -33,9 +33,16 @@ def test_one_step_by_hand_and_one_step_delay():
     assert o2b[1] == pytest.approx(max(v1 + accel(v1, 0.0, 1.0) / HZ, 0.0), abs=1e-5)
 
 
-@pytest.mark.parametrize("action,expected", [((0.2, 0.3), (0.2, 0.0)), ((0.1, 0.5), (0.0, 0.5)),
-                                             ((0.4, 1.0), (0.4, 0.0)), ((0.0, 0.7), (0.0, 0.7)),
-                                             ((0.9, -1.0), (0.4, 0.0))])
+@pytest.mark.parametrize(
+    "action,expected",
+    [
+        ((0.2, 0.3), (0.2, 0.0)),
+        ((0.1, 0.5), (0.0, 0.5)),
+        ((0.4, 1.0), (0.4, 0.0)),
+        ((0.0, 0.7), (0.0, 0.7)),
+        ((0.9, -1.0), (0.4, 0.0)),
+    ],
+)
 def test_never_both_pedals(action, expected):
     env = CarPedalEnv()
     env.reset(seed=0)

@@ -26,24 +26,76 @@ class Oracle:
 
 
 LOOPS = {
-    "mmdil": lambda o, **kw: MMDIL(make_point_env(), o, DecisionTreeLearner(max_depth=4), alpha=0.0, gamma=0.05,
-                                   frames_per_iteration=40, progress=False, **kw),
-    "mmdil-paper": lambda o, **kw: MMDIL(make_point_env(), o, DecisionTreeLearner(max_depth=4), alpha=0.2, gamma=0.1,
-                                         frames_per_iteration=40, progress=False, variant="paper", **kw),
-    "hgdagger": lambda o, **kw: HGDAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05,
-                                         frames_per_iteration=40, progress=False, **kw),
-    "dagger": lambda o, **kw: DAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), frames_per_iteration=40,
-                                     beta_schedule=0.5, progress=False, **kw),
-    "bc": lambda o, **kw: BC(make_point_env(), o, DecisionTreeLearner(max_depth=4), frames_per_iteration=40,
-                             progress=False, **kw),
+    "mmdil": lambda o, **kw: MMDIL(
+        make_point_env(),
+        o,
+        DecisionTreeLearner(max_depth=4),
+        alpha=0.0,
+        gamma=0.05,
+        frames_per_iteration=40,
+        progress=False,
+        **kw,
+    ),
+    "mmdil-paper": lambda o, **kw: MMDIL(
+        make_point_env(),
+        o,
+        DecisionTreeLearner(max_depth=4),
+        alpha=0.2,
+        gamma=0.1,
+        frames_per_iteration=40,
+        progress=False,
+        variant="paper",
+        **kw,
+    ),
+    "hgdagger": lambda o, **kw: HGDAgger(
+        make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05, frames_per_iteration=40, progress=False, **kw
+    ),
+    "dagger": lambda o, **kw: DAgger(
+        make_point_env(),
+        o,
+        DecisionTreeLearner(max_depth=4),
+        frames_per_iteration=40,
+        beta_schedule=0.5,
+        progress=False,
+        **kw,
+    ),
+    "bc": lambda o, **kw: BC(
+        make_point_env(), o, DecisionTreeLearner(max_depth=4), frames_per_iteration=40, progress=False, **kw
+    ),
     # a tracked query threshold and a novelty refit on the data: both must come back as they were
-    "mmdil-rate": lambda o, **kw: MMDIL(make_point_env(), o, DecisionTreeLearner(max_depth=4), alpha=None, gamma=0.05,
-                                        query_rate=0.3, frames_per_iteration=40, progress=False, **kw),
-    "gated-ensemble": lambda o, **kw: RobotGatedDAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05,
-                                                       frames_per_iteration=40, novelty="ensemble", query_rate=0.3,
-                                                       progress=False, **kw),
-    "gated-knn": lambda o, **kw: RobotGatedDAgger(make_point_env(), o, DecisionTreeLearner(max_depth=4), gamma=0.05,
-                                                  frames_per_iteration=40, novelty="knn", query_rate=0.3, progress=False, **kw),
+    "mmdil-rate": lambda o, **kw: MMDIL(
+        make_point_env(),
+        o,
+        DecisionTreeLearner(max_depth=4),
+        alpha=None,
+        gamma=0.05,
+        query_rate=0.3,
+        frames_per_iteration=40,
+        progress=False,
+        **kw,
+    ),
+    "gated-ensemble": lambda o, **kw: RobotGatedDAgger(
+        make_point_env(),
+        o,
+        DecisionTreeLearner(max_depth=4),
+        gamma=0.05,
+        frames_per_iteration=40,
+        novelty="ensemble",
+        query_rate=0.3,
+        progress=False,
+        **kw,
+    ),
+    "gated-knn": lambda o, **kw: RobotGatedDAgger(
+        make_point_env(),
+        o,
+        DecisionTreeLearner(max_depth=4),
+        gamma=0.05,
+        frames_per_iteration=40,
+        novelty="knn",
+        query_rate=0.3,
+        progress=False,
+        **kw,
+    ),
 }
 
 
@@ -106,8 +158,15 @@ def test_keep_partial_commits_the_labels_in_flight(tmp_path):
 def test_other_arguments_are_refused(tmp_path):
     LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck")
     with pytest.raises(ValueError, match="gamma"):
-        MMDIL(make_point_env(), Oracle(), DecisionTreeLearner(max_depth=4), alpha=0.0, gamma=0.3,
-              frames_per_iteration=40, progress=False).train(2, checkpoint_dir=tmp_path / "ck")
+        MMDIL(
+            make_point_env(),
+            Oracle(),
+            DecisionTreeLearner(max_depth=4),
+            alpha=0.0,
+            gamma=0.3,
+            frames_per_iteration=40,
+            progress=False,
+        ).train(2, checkpoint_dir=tmp_path / "ck")
     with pytest.raises(ValueError, match="loop"):
         LOOPS["dagger"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
 

@@ -16,7 +16,9 @@ def test_pendulum_laws_hand_worked():
     assert u[1] == pytest.approx(0.5 * (15 - (0.005 - 15)) * -0.1, rel=1e-5)
     assert u[2] == pytest.approx(-10 * 0.1 - 2 * 0.5, rel=1e-5)  # near upright: PD
     t = pendulum_oracle(torch.tensor(obs, dtype=torch.float32))
-    assert isinstance(t, torch.Tensor) and t.shape == (3, 1) and torch.allclose(t[:, 0].double(), torch.tensor(u).double())
+    assert (
+        isinstance(t, torch.Tensor) and t.shape == (3, 1) and torch.allclose(t[:, 0].double(), torch.tensor(u).double())
+    )
 
 
 def run(env_id, oracle, seeds, steps):

@@ -44,7 +44,9 @@ def test_car_keymap_rates_bounds_and_return_to_rest():
     pygame.init()
     # up held for 3 periods of 0.1 s at rate 1 (x range 0.4 per s): throttle 0.04, 0.08, 0.12; released:
     # back to 0 at 2 x 0.4 per s = 0.08 per period -> 0.04, 0.0
-    h = HumanOracle(CAR_LOW, CAR_HIGH, keymap="car", realtime=False, events=Script([key("up")], [], [], [key("up", False)], []))
+    h = HumanOracle(
+        CAR_LOW, CAR_HIGH, keymap="car", realtime=False, events=Script([key("up")], [], [], [key("up", False)], [])
+    )
     got = [ask(h)[0].tolist() for _ in range(5)]
     np.testing.assert_allclose([g[0] for g in got], [0.04, 0.08, 0.12, 0.04, 0.0], atol=1e-6)
     assert all(g[1] == 0.0 for g in got)
@@ -56,8 +58,13 @@ def test_car_keymap_rates_bounds_and_return_to_rest():
 
 def test_wheelchair_keymap_turns_and_recentres():
     pygame.init()
-    h = HumanOracle([0, 0], [1, 1], keymap="wheelchair", realtime=False,
-                    events=Script([key("up"), key("left")], [key("up", False)], [key("left", False)], []))
+    h = HumanOracle(
+        [0, 0],
+        [1, 1],
+        keymap="wheelchair",
+        realtime=False,
+        events=Script([key("up"), key("left")], [key("up", False)], [key("left", False)], []),
+    )
     a = [ask(h)[0].tolist() for _ in range(4)]
     # speed rests where left (no rest value): 0 -> 0.1 then held; turn from 0.5: 0.6, 0.7, then back 0.5 (rate 2)
     np.testing.assert_allclose(a, [[0.1, 0.6], [0.1, 0.7], [0.1, 0.5], [0.1, 0.5]], atol=1e-6)
@@ -100,8 +107,12 @@ def test_bad_input():
     with pytest.raises(ValueError, match="finite"):
         HumanOracle([0, -np.inf], [1, np.inf])
     spec = GymEnv("Pendulum-v1").action_spec
-    assert HumanOracle(action_spec=spec, keymap={"keys": {"left": (0, -1.0), "right": (0, 1.0)}}, realtime=False,
-                       events=Script()).high[0] == 2.0
+    assert (
+        HumanOracle(
+            action_spec=spec, keymap={"keys": {"left": (0, -1.0), "right": (0, 1.0)}}, realtime=False, events=Script()
+        ).high[0]
+        == 2.0
+    )
     h = HumanOracle(CAR_LOW, CAR_HIGH, render=lambda: np.zeros((10, 10), np.uint8), realtime=False, events=Script())
     with pytest.raises(ValueError, match="render must return"):
         ask(h)
@@ -118,10 +129,23 @@ def car_env():
 
 def test_mmdil_iteration_with_a_scripted_person_on_the_car():
     env = car_env()
-    h = HumanOracle(CAR_LOW, CAR_HIGH, render=env._env.render, realtime=False,
-                    input=ScriptedInput(mmdil_envs.car_oracle, CAR_LOW, CAR_HIGH))
-    algo = MMDIL(env, h, DecisionTreeLearner(max_depth=3), alpha=0.0, gamma=0.05, frames_per_iteration=40,
-                 progress=False, variant="paper")
+    h = HumanOracle(
+        CAR_LOW,
+        CAR_HIGH,
+        render=env._env.render,
+        realtime=False,
+        input=ScriptedInput(mmdil_envs.car_oracle, CAR_LOW, CAR_HIGH),
+    )
+    algo = MMDIL(
+        env,
+        h,
+        DecisionTreeLearner(max_depth=3),
+        alpha=0.0,
+        gamma=0.05,
+        frames_per_iteration=40,
+        progress=False,
+        variant="paper",
+    )
     algo.monitor = h.monitor()  # the window at every step, after the gate
     records = algo.train(1)
     assert h.steps == 40 + 40 and h.iteration == 1  # 40 driven (D*), 40 watched by the monitor
@@ -129,7 +153,9 @@ def test_mmdil_iteration_with_a_scripted_person_on_the_car():
     q = batch["mmdil", "queried"]
     assert q.all() and h.queries == 40 + 40  # the demonstration and the iteration: every step asked at alpha = 0
     # the labels are the scripted person's actions at the queried steps
-    want = torch.as_tensor(np.clip(mmdil_envs.car_oracle(batch["observation"].numpy()), CAR_LOW, CAR_HIGH), dtype=torch.float32)
+    want = torch.as_tensor(
+        np.clip(mmdil_envs.car_oracle(batch["observation"].numpy()), CAR_LOW, CAR_HIGH), dtype=torch.float32
+    )
     torch.testing.assert_close(batch["mmdil", "oracle_action"], want)
     assert records[1].labels == int(batch["mmdil", "intervened"].sum())
 
@@ -141,10 +167,18 @@ def test_wheelchair_session_with_the_monitor_and_a_screenshot(tmp_path):
 
     env = GymEnv("mmdil/WheelchairStatic-v0", render_mode="rgb_array")
     oracle = lambda obs: np.full((2,), 0.5)  # noqa: E731  straight ahead at half speed
-    h = HumanOracle([0, 0], [1, 1], render=env._env.render, keymap="wheelchair", realtime=False,
-                    input=ScriptedInput(oracle, [0, 0], [1, 1]), control_hz=10)
-    learner = DecisionTreeLearner(max_depth=2).fit(torch.zeros(4, env.observation_spec["observation"].shape[-1]),
-                                                   torch.full((4, 2), 0.5))
+    h = HumanOracle(
+        [0, 0],
+        [1, 1],
+        render=env._env.render,
+        keymap="wheelchair",
+        realtime=False,
+        input=ScriptedInput(oracle, [0, 0], [1, 1]),
+        control_hz=10,
+    )
+    learner = DecisionTreeLearner(max_depth=2).fit(
+        torch.zeros(4, env.observation_spec["observation"].shape[-1]), torch.full((4, 2), 0.5)
+    )
     gate = OracleIntervention(h, alpha=0.0, gamma=0.1)
     collect(env, TensorDictSequential(learner, gate, h.monitor()), 5, seed=0)
     assert h.steps == 5 and h.queries == 5 and h.status == "watching"  # the learner agreed: never took over
@@ -174,7 +208,8 @@ def test_quit_keeps_the_labels_given_so_far(tmp_path):
     assert "keep_partial" in "".join(getattr(e.value, "__notes__", []))
     # 40 demonstration labels committed, then 19 labels of iteration 1 on disk: resumed, they become its data
     records = DAgger(car_env(), mmdil_envs.car_oracle, DecisionTreeLearner(max_depth=3), **kw).train(
-        1, checkpoint_dir=tmp_path / "ck", keep_partial=True)
+        1, checkpoint_dir=tmp_path / "ck", keep_partial=True
+    )
     assert [r.labels for r in records] == [40, 19] and records[1].partial
 
 

@@ -120,7 +120,7 @@ def test_beta_schedule_steps_like_torchrl_annealing():
     assert seen == [0.5, 0.25, 0.125] and mix.schedule.iteration == 4
     s = BetaSchedule(0.5)
     s.load_state_dict(mix.schedule.state_dict())
-    assert s.value == 0.5 ** 4
+    assert s.value == 0.5**4
     with pytest.raises(ValueError, match="beta_schedule returned"):
         _ = BetaSchedule(lambda i: 2.0).value
     with pytest.raises(ValueError, match="beta_schedule"):
@@ -166,8 +166,10 @@ def test_custom_mistake_rule_replaces_the_norm():
         OracleIntervention(ones, beta=0.5, mistake=low_first)
 
 
-@pytest.mark.parametrize("kwargs,name", [({"alpha": -0.1}, "alpha"), ({"gamma": -1}, "gamma"),
-                                         ({"alpha": float("nan")}, "alpha"), ({"norm": 0}, "norm")])
+@pytest.mark.parametrize(
+    "kwargs,name",
+    [({"alpha": -0.1}, "alpha"), ({"gamma": -1}, "gamma"), ({"alpha": float("nan")}, "alpha"), ({"norm": 0}, "norm")],
+)
 def test_invalid_parameters(kwargs, name):
     with pytest.raises(ValueError, match=name):
         OracleIntervention(ones, **kwargs)
@@ -233,8 +235,13 @@ def _make_gated_policy():
 
 
 def test_in_a_multisync_collector():
-    col = MultiSyncCollector([make_point_env, make_point_env], _make_gated_policy(), frames_per_batch=40,
-                             total_frames=40, auto_register_policy_transforms=False)
+    col = MultiSyncCollector(
+        [make_point_env, make_point_env],
+        _make_gated_policy(),
+        frames_per_batch=40,
+        total_frames=40,
+        auto_register_policy_transforms=False,
+    )
     try:
         batch = next(iter(col))
     finally:

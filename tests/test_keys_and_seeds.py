@@ -17,14 +17,27 @@ def renamed_point_env():
     return TransformedEnv(make_point_env(), RenameTransform(["observation"], ["obs_goal"], create_copy=False))
 
 
-@pytest.mark.parametrize("make", [
-    lambda env, learner: MMDIL(env, point_oracle, learner, alpha=0.0, gamma=0.2, frames_per_iteration=20,
-                               observation_key="obs_goal", progress=False),
-    lambda env, learner: DAgger(env, point_oracle, learner, frames_per_iteration=20, observation_key="obs_goal",
-                                progress=False),
-    lambda env, learner: HGDAgger(env, point_oracle, learner, gamma=0.2, frames_per_iteration=20,
-                                  observation_key="obs_goal", progress=False),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda env, learner: MMDIL(
+            env,
+            point_oracle,
+            learner,
+            alpha=0.0,
+            gamma=0.2,
+            frames_per_iteration=20,
+            observation_key="obs_goal",
+            progress=False,
+        ),
+        lambda env, learner: DAgger(
+            env, point_oracle, learner, frames_per_iteration=20, observation_key="obs_goal", progress=False
+        ),
+        lambda env, learner: HGDAgger(
+            env, point_oracle, learner, gamma=0.2, frames_per_iteration=20, observation_key="obs_goal", progress=False
+        ),
+    ],
+)
 def test_loop_keys_reach_the_default_learner(make):
     learner = DecisionTreeLearner()  # default keys: "observation" / "action"
     algo = make(renamed_point_env(), learner)
@@ -43,8 +56,16 @@ def test_key_mismatches_are_reported_when_train_starts():
         calls.append(obs.shape[0])
         return point_oracle(obs)
 
-    algo = MMDIL(make_point_env(), oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.2, frames_per_iteration=20,
-                 observation_key="obs_goal", progress=False)
+    algo = MMDIL(
+        make_point_env(),
+        oracle,
+        DecisionTreeLearner(),
+        alpha=0.0,
+        gamma=0.2,
+        frames_per_iteration=20,
+        observation_key="obs_goal",
+        progress=False,
+    )
     with pytest.raises(ValueError, match="observation_key"):
         algo.train(1)
     assert not calls  # reported before the oracle was asked anything
@@ -130,7 +151,13 @@ class GoalEnv(gym.Env):
     def step(self, action):
         self.pos = np.clip(self.pos + 0.2 * np.clip(np.asarray(action, np.float32), -1, 1), -5, 5).astype(np.float32)
         self.t += 1
-        return np.concatenate([self.pos, self.goal]), -float(np.abs(self.pos - self.goal).sum()), False, self.t >= 15, {}
+        return (
+            np.concatenate([self.pos, self.goal]),
+            -float(np.abs(self.pos - self.goal).sum()),
+            False,
+            self.t >= 15,
+            {},
+        )
 
 
 def goal_oracle(obs):
@@ -145,9 +172,11 @@ def test_same_seed_same_records_and_data_on_an_env_with_a_task_rng(loop):
     def run(seed):
         env = GymWrapper(GoalEnv())
         kw = dict(frames_per_iteration=30, seed=seed, progress=False)
-        algo = {"mmdil": lambda: MMDIL(env, goal_oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.2, **kw),
-                "dagger": lambda: DAgger(env, goal_oracle, DecisionTreeLearner(), beta_schedule=0.5, **kw),
-                "hgdagger": lambda: HGDAgger(env, goal_oracle, DecisionTreeLearner(), gamma=0.2, **kw)}[loop]()
+        algo = {
+            "mmdil": lambda: MMDIL(env, goal_oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.2, **kw),
+            "dagger": lambda: DAgger(env, goal_oracle, DecisionTreeLearner(), beta_schedule=0.5, **kw),
+            "hgdagger": lambda: HGDAgger(env, goal_oracle, DecisionTreeLearner(), gamma=0.2, **kw),
+        }[loop]()
         records = algo.train(3)
         return [r.as_dict() for r in records], algo.buffer.all(), evaluate(records[-1].policy, env, 3, 15, seed=50)
 

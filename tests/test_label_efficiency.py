@@ -19,16 +19,33 @@ def test_within_both_ways():
 
 
 def rows(method, seed, metrics, labels, queries, steps=100):
-    return [{"task": "t", "learner": "tree", "method": method, "seed": seed, "iteration": i, "metric": m,
-             "cumulative_labels": l, "cumulative_queries": q, "queries": q - (queries[i - 1] if i else 0),
-             "steps": steps, "num_experts": 1, "train_collision": 0, "train_out_of_track": 0, "train_cut": 0,
-             "train_wall_s": 1.0}
-            for i, (m, l, q) in enumerate(zip(metrics, labels, queries))]
+    return [
+        {
+            "task": "t",
+            "learner": "tree",
+            "method": method,
+            "seed": seed,
+            "iteration": i,
+            "metric": m,
+            "cumulative_labels": l,
+            "cumulative_queries": q,
+            "queries": q - (queries[i - 1] if i else 0),
+            "steps": steps,
+            "num_experts": 1,
+            "train_collision": 0,
+            "train_out_of_track": 0,
+            "train_cut": 0,
+            "train_wall_s": 1.0,
+        }
+        for i, (m, l, q) in enumerate(zip(metrics, labels, queries))
+    ]
 
 
 def test_attention_summary_hand_worked():
     # normalised metric: 0 at pi_0 (-200), 1 at the oracle (-100), clipped to [-1, 1]
-    assert normalised(-150, -200, -100) == 0.5 and normalised(-400, -200, -100) == -1 and normalised(-90, -200, -100) == 1
+    assert (
+        normalised(-150, -200, -100) == 0.5 and normalised(-400, -200, -100) == -1 and normalised(-90, -200, -100) == 1
+    )
     # queries 100 (D_0, metric 0), 150 (0.5), 250 (1); over [0, 300]: 0 * 150 + 0.5 * 100 + 1 * 50 = 100 -> 1/3
     run = rows("mmdil@0.2", 0, [-200, -150, -100], [100, 120, 140], [100, 150, 250])
     assert math.isclose(area_vs_queries(run, -200, -100, 300), 1 / 3)
@@ -38,7 +55,10 @@ def test_attention_summary_hand_worked():
     out = {r["method"]: r for r in summarise({"rows": data, "oracle": {"t": (-100.0, 1.0)}}, {"t": "return"})}
     m, k = out["mmdil@0.2"], out["gated_knn@0.2"]
     # the realised rate after iteration 1 (iteration 2 only here), per seed: 100 / 100 and 20 / 50; mean, min, max
-    assert math.isclose(m["query_rate_after_1"], (1.0 + 0.4) / 2) and (m["query_rate_after_1_min"], m["query_rate_after_1_max"]) == (0.4, 1.0)
+    assert math.isclose(m["query_rate_after_1"], (1.0 + 0.4) / 2) and (
+        m["query_rate_after_1_min"],
+        m["query_rate_after_1_max"],
+    ) == (0.4, 1.0)
     # the horizon at r = 0.2: the most queries of any robot-gated run (300, the k-NN run's)
     seed1 = (0 * 120 + 1 * 180) / 300  # pi_0 until 120 queries, then the oracle's metric
     assert math.isclose(m["auc_queries"], ((0 * 150 + 0.5 * 100 + 1 * 50) / 300 + seed1) / 2)
@@ -47,10 +67,12 @@ def test_attention_summary_hand_worked():
 
 def test_summary_hand_worked():
     # oracle -100: within 5 % means >= -105, within 10 % >= -110
-    data = (rows("dagger", 0, [-200, -108, -104], [100, 300, 500], [100, 300, 500])
-            + rows("dagger", 1, [-200, -150, -109], [100, 300, 500], [100, 300, 500])
-            + rows("mmdil", 0, [-200, -103, -101], [100, 150, 160], [100, 400, 450])
-            + rows("mmdil", 1, [-200, -104, -102], [100, 170, 190], [100, 420, 470]))
+    data = (
+        rows("dagger", 0, [-200, -108, -104], [100, 300, 500], [100, 300, 500])
+        + rows("dagger", 1, [-200, -150, -109], [100, 300, 500], [100, 300, 500])
+        + rows("mmdil", 0, [-200, -103, -101], [100, 150, 160], [100, 400, 450])
+        + rows("mmdil", 1, [-200, -104, -102], [100, 170, 190], [100, 420, 470])
+    )
     out = {r["method"]: r for r in summarise({"rows": data, "oracle": {"t": (-100.0, 1.0)}}, {"t": "return"})}
     d, m = out["dagger"], out["mmdil"]
     assert d["reached_5%"] == 1 and d["labels_to_5%"] == 500  # seed 0 only, at iteration 2
@@ -65,9 +87,20 @@ def test_summary_hand_worked():
 
 def test_benchmark_script_end_to_end(tmp_path):
     out = tmp_path / "le"
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "label_efficiency.py"), f"out_dir={out}", f"hydra.run.dir={out}/hydra",
-           "task_names=[car,pendulum]", "learner_names=[tree]", "seeds=1", "iterations=1", "workers=1",
-           "methods=[mmdil,mmdil_paper,hgdagger,dagger,bc]", "tasks.car.test_episodes=2", "tasks.pendulum.test_episodes=2"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "label_efficiency.py"),
+        f"out_dir={out}",
+        f"hydra.run.dir={out}/hydra",
+        "task_names=[car,pendulum]",
+        "learner_names=[tree]",
+        "seeds=1",
+        "iterations=1",
+        "workers=1",
+        "methods=[mmdil,mmdil_paper,hgdagger,dagger,bc]",
+        "tasks.car.test_episodes=2",
+        "tasks.pendulum.test_episodes=2",
+    ]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for f in ("car.png", "pendulum.png"):
@@ -88,19 +121,30 @@ def test_benchmark_script_end_to_end(tmp_path):
     md = (out / "summary.md").read_text()
     assert "labels to 5 %" in md and "MMD-IL (default)" in md and "HG-DAgger" in md
     assert "| pendulum |" in (out / "oracles.md").read_text()
-    targets = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "label_efficiency_targets.py"), str(out)],
-                             capture_output=True, text=True, timeout=120)
+    targets = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "label_efficiency_targets.py"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert targets.returncode == 0, targets.stderr[-2000:]
     text = (out / "targets.md").read_text()
     assert "meets the main target in" in text and "| car | tree |" in text and "| pendulum | tree |" in text
-    bad = subprocess.run(cmd[:2] + [f"out_dir={out}2", f"hydra.run.dir={out}2/hydra", "task_names=[moon]"], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        cmd[:2] + [f"out_dir={out}2", f"hydra.run.dir={out}2/hydra", "task_names=[moon]"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode != 0 and "task_names" in bad.stderr
 
 
 def test_the_plugin_imports_no_harness_dependencies():
-    code = ("import sys, torchrl_mmdil; bad = [m for m in ('matplotlib', 'hydra', 'pybullet', 'mmdil_harness') "
-            "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        "import sys, torchrl_mmdil; bad = [m for m in ('matplotlib', 'hydra', 'pybullet', 'mmdil_harness') "
+        "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
@@ -109,9 +153,18 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
     # a second run with one more method reads the first run's rows instead of rerunning them (one rerun as a
     # check); other settings, or rows the check cannot reproduce, are refused
     def bench(out, *overrides):
-        cmd = [sys.executable, str(ROOT / "benchmarks" / "label_efficiency.py"), f"out_dir={out}",
-               f"hydra.run.dir={out}/hydra", "task_names=[car]", "learner_names=[tree]", "iterations=1", "workers=1",
-               "tasks.car.test_episodes=2", *overrides]
+        cmd = [
+            sys.executable,
+            str(ROOT / "benchmarks" / "label_efficiency.py"),
+            f"out_dir={out}",
+            f"hydra.run.dir={out}/hydra",
+            "task_names=[car]",
+            "learner_names=[tree]",
+            "iterations=1",
+            "workers=1",
+            "tasks.car.test_episodes=2",
+            *overrides,
+        ]
         return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
 
     def rows(out):

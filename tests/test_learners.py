@@ -58,4 +58,6 @@ def test_fast_tree_path_equals_sklearn_predict():
         ref = expert.module.estimator.predict(q.numpy())
         assert torch.equal(expert.module(q), torch.as_tensor(ref, dtype=torch.float32))
     one_out = DecisionTreeLearner().fit(x, y[:, :1])
-    assert torch.allclose(one_out.module(q)[:, 0], torch.as_tensor(one_out.module.estimator.predict(q.numpy()), dtype=torch.float32))
+    assert torch.allclose(
+        one_out.module(q)[:, 0], torch.as_tensor(one_out.module.estimator.predict(q.numpy()), dtype=torch.float32)
+    )

@@ -1,4 +1,3 @@
-
 import pytest
 import torch
 from conftest import make_point_env, point_oracle
@@ -7,8 +6,17 @@ from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, beta_schedule, eva
 
 
 def run_mmdil(seed=0, iterations=8, alpha=0.2, variant="paper"):
-    algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), alpha=alpha, gamma=0.2,
-                 frames_per_iteration=60, seed=seed, progress=False, variant=variant)
+    algo = MMDIL(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(max_depth=4),
+        alpha=alpha,
+        gamma=0.2,
+        frames_per_iteration=60,
+        seed=seed,
+        progress=False,
+        variant=variant,
+    )
     return algo, algo.train(iterations)
 
 
@@ -48,8 +56,9 @@ def test_empty_iteration_adds_no_expert():
 
 
 def test_dagger_labels_every_state_and_trains_on_the_aggregate():
-    algo = DAgger(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), frames_per_iteration=60,
-                  progress=False)
+    algo = DAgger(
+        make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), frames_per_iteration=60, progress=False
+    )
     records = algo.train(3)
     assert [r.labels for r in records] == [60, 60, 60, 60]
     assert [r.cumulative_labels for r in records] == [60, 120, 180, 240]
@@ -62,8 +71,14 @@ def test_dagger_labels_every_state_and_trains_on_the_aggregate():
 
 def test_dagger_beta_schedule():
     assert beta_schedule(0.5)(2) == 0.25 and beta_schedule("zero")(1) == 0.0
-    algo = DAgger(make_point_env(), point_oracle, DecisionTreeLearner(), frames_per_iteration=40,
-                  beta_schedule=lambda i: 1.0, progress=False)
+    algo = DAgger(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(),
+        frames_per_iteration=40,
+        beta_schedule=lambda i: 1.0,
+        progress=False,
+    )
     records = algo.train(1)
     assert records[1].interventions == 40
     with pytest.raises(ValueError, match="beta_schedule"):
@@ -87,8 +102,16 @@ def test_demonstrations_are_oracle_actions():
 
 def test_on_iteration_sees_every_new_record_and_can_stop_the_loop():
     seen = []
-    algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=3), alpha=0.1, gamma=0.2,
-                 frames_per_iteration=30, seed=1, progress=False)
+    algo = MMDIL(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(max_depth=3),
+        alpha=0.1,
+        gamma=0.2,
+        frames_per_iteration=30,
+        seed=1,
+        progress=False,
+    )
     records = algo.train(3, on_iteration=seen.append)
     assert [r.iteration for r in seen] == [1, 2, 3] and all(a is b for a, b in zip(seen, records[1:]))
 
@@ -100,7 +123,8 @@ def test_on_iteration_sees_every_new_record_and_can_stop_the_loop():
             raise Enough
 
     with pytest.raises(Enough):
-        DAgger(make_point_env(), point_oracle, DecisionTreeLearner(), frames_per_iteration=30,
-               progress=False).train(5, on_iteration=stop_at_two)
+        DAgger(make_point_env(), point_oracle, DecisionTreeLearner(), frames_per_iteration=30, progress=False).train(
+            5, on_iteration=stop_at_two
+        )
     with pytest.raises(ValueError, match="on_iteration"):
         algo.train(1, on_iteration="print")

@@ -60,6 +60,7 @@ def test_float64_observations_train_with_both_learners():
     assert env.observation_spec["observation"].dtype == torch.float64
     oracle = mmdil_envs.MetaWorldOracle("reach-v3")
     for learner in (DecisionTreeLearner(max_depth=6), MLPLearner(epochs=5)):
-        records = MMDIL(env, oracle, learner, alpha=None, query_rate=0.2, gamma=0.8, frames_per_iteration=40,
-                        progress=False).train(1)
+        records = MMDIL(
+            env, oracle, learner, alpha=None, query_rate=0.2, gamma=0.8, frames_per_iteration=40, progress=False
+        ).train(1)
         assert len(records) == 2 and records[1].steps == 40

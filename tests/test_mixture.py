@@ -1,6 +1,5 @@
 """The mixture options: self levels, calibrated and soft routing, pending datasets, expert support, queried labels."""
 
-
 import pytest
 import torch
 from conftest import make_point_env, point_oracle
@@ -46,8 +45,11 @@ def spread_and_point(sigma=1.0):
 
 def test_self_levels_match_the_double_loop_and_follow_growth():
     g = torch.Generator().manual_seed(1)
-    parts = [torch.randn(30, 3, generator=g, dtype=torch.float64), torch.randn(1, 3, generator=g, dtype=torch.float64),
-             torch.randn(12, 3, generator=g, dtype=torch.float64) * 0.2 + 3]
+    parts = [
+        torch.randn(30, 3, generator=g, dtype=torch.float64),
+        torch.randn(1, 3, generator=g, dtype=torch.float64),
+        torch.randn(12, 3, generator=g, dtype=torch.float64) * 0.2 + 3,
+    ]
     index = MMDIndex(bandwidth=1.3, standardize=False)
     for p in parts:
         index.add_partition(p.float())
@@ -76,7 +78,9 @@ def test_one_point_dataset_captures_d0s_region_under_min_but_not_calibrated():
     mmd = brute_mmd(states, parts, 1.0)
     experts = [CountingExpert(0), CountingExpert(1)]
     by_min = MMDMixturePolicy(experts, index, routing="min")(TensorDict(observation=states.float(), batch_size=[400]))
-    by_cal = MMDMixturePolicy(experts, index, routing="calibrated")(TensorDict(observation=states.float(), batch_size=[400]))
+    by_cal = MMDMixturePolicy(experts, index, routing="calibrated")(
+        TensorDict(observation=states.float(), batch_size=[400])
+    )
     assert torch.equal(by_min[EXPERT], mmd.argmin(-1))
     assert torch.equal(by_cal[EXPERT], (mmd - brute_levels(parts, 1.0)).argmin(-1))
     # min routing hands a sizeable share of D_0's own region to the one-point expert; calibrated very little
@@ -170,12 +174,21 @@ def test_queried_labels_keep_every_answer_and_execute_by_the_gamma_rule():
 def test_default_variant_options_and_bad_input():
     algo = mmdil()
     assert algo.options == dict(MMDIL.VARIANTS["default"])
-    assert mmdil(variant="paper").options == {"routing": "min", "min_expert_size": 1, "expert_data": "own",
-                                              "labels": "intervened"}
+    assert mmdil(variant="paper").options == {
+        "routing": "min",
+        "min_expert_size": 1,
+        "expert_data": "own",
+        "labels": "intervened",
+    }
     assert mmdil(variant="paper", routing="soft").options["routing"] == "soft"
-    for kwargs, name in [({"min_expert_size": 0}, "min_expert_size"), ({"routing": "nearest"}, "routing"),
-                         ({"variant": "best"}, "variant"), ({"expert_data": "all"}, "expert_data"),
-                         ({"labels": "all"}, "labels"), ({"temperature": 0.0}, "temperature")]:
+    for kwargs, name in [
+        ({"min_expert_size": 0}, "min_expert_size"),
+        ({"routing": "nearest"}, "routing"),
+        ({"variant": "best"}, "variant"),
+        ({"expert_data": "all"}, "expert_data"),
+        ({"labels": "all"}, "labels"),
+        ({"temperature": 0.0}, "temperature"),
+    ]:
         with pytest.raises(ValueError, match=name):
             mmdil(**kwargs).train(0)
     index, _ = spread_and_point()

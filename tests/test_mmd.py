@@ -173,9 +173,14 @@ def test_approximations_track_exact_on_clustered_data(method, tol, agree):
 
 @pytest.mark.parametrize(
     "kwargs,name",
-    [({"bandwidth": 0.0}, "bandwidth"), ({"bandwidth": -1.0}, "bandwidth"), ({"bandwidth": float("nan")}, "bandwidth"),
-     ({"bandwidth_scale": 0.0}, "bandwidth_scale"), ({"method": "kdtree"}, "method"),
-     ({"num_landmarks": 0}, "num_landmarks")],
+    [
+        ({"bandwidth": 0.0}, "bandwidth"),
+        ({"bandwidth": -1.0}, "bandwidth"),
+        ({"bandwidth": float("nan")}, "bandwidth"),
+        ({"bandwidth_scale": 0.0}, "bandwidth_scale"),
+        ({"method": "kdtree"}, "method"),
+        ({"num_landmarks": 0}, "num_landmarks"),
+    ],
 )
 def test_invalid_parameters_raise(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -280,7 +285,10 @@ def test_exact_far_from_the_origin_matches_float64(query_path):
     worst = 0.0
     for t in range(40):
         g = torch.Generator().manual_seed(t)
-        off, scale = 10 ** (torch.rand(1, generator=g).item() * 8 - 4), 10 ** (torch.rand(1, generator=g).item() * 8 - 4)
+        off, scale = (
+            10 ** (torch.rand(1, generator=g).item() * 8 - 4),
+            10 ** (torch.rand(1, generator=g).item() * 8 - 4),
+        )
         d, n = int(torch.randint(1, 8, (1,), generator=g)), int(torch.randint(1, 40, (1,), generator=g))
         x = (off + scale * torch.randn(n, d, generator=g, dtype=torch.float64)).float().double()
         q = (off + scale * torch.randn(6, d, generator=g, dtype=torch.float64)).float().double()

@@ -1,7 +1,6 @@
 """Property tests of MMDIndex (hypothesis): exact == float64 brute force on any data, incremental == rebuilt,
 Nystrom routes like exact."""
 
-
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st

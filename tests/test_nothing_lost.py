@@ -38,8 +38,16 @@ class Oracle:
 
 
 def mmdil(oracle, **kw):
-    return MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), alpha=0.0, gamma=0.05,
-                 frames_per_iteration=40, progress=False, **kw)
+    return MMDIL(
+        make_point_env(),
+        oracle,
+        DecisionTreeLearner(max_depth=4),
+        alpha=0.0,
+        gamma=0.05,
+        frames_per_iteration=40,
+        progress=False,
+        **kw,
+    )
 
 
 # ---------------------------------------------------------------------------- 1. D_0 streamed
@@ -77,8 +85,11 @@ def test_bad_arguments_found_before_any_oracle_call(tmp_path):
     for t in (0, float("nan"), -1.0):
         with pytest.raises(ValueError, match="temperature"):
             mmdil(oracle, temperature=t)
-    demo = TensorDict(observation=torch.rand(30, 2, dtype=torch.float64), action=torch.rand(30, 2, dtype=torch.float64),
-                      batch_size=[30])  # numpy's default dtype
+    demo = TensorDict(
+        observation=torch.rand(30, 2, dtype=torch.float64),
+        action=torch.rand(30, 2, dtype=torch.float64),
+        batch_size=[30],
+    )  # numpy's default dtype
     algo = mmdil(oracle)
     records = algo.train(2, demonstrations=demo)
     assert len(records) == 3 and algo.buffer[0]["observation"].dtype == torch.float32
@@ -96,8 +107,10 @@ def test_a_second_run_on_the_same_checkpoint_dir_is_refused(tmp_path):
     assert oracle.calls == 0
     first.unlock()
     # a lock held by a process that was killed is free again
-    code = ("import sys; from torchrl_mmdil import Checkpoint; c = Checkpoint(sys.argv[1], {}); c.lock(); "
-            "print('locked', flush=True); import time; time.sleep(60)")
+    code = (
+        "import sys; from torchrl_mmdil import Checkpoint; c = Checkpoint(sys.argv[1], {}); c.lock(); "
+        "print('locked', flush=True); import time; time.sleep(60)"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "ck2")], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "locked"
     with pytest.raises(ValueError, match=f"pid {proc.pid}"):
@@ -157,8 +170,15 @@ def test_an_oracle_that_writes_into_its_input_changes_no_stored_state():
 # ---------------------------------------------------------------------------- 6. the fingerprint
 def test_resume_refuses_another_learner_or_mistake_rule(tmp_path):
     def make(learner, mistake):
-        return HGDAgger(make_point_env(), point_oracle, learner, gamma=0.05, frames_per_iteration=20, mistake=mistake,
-                        progress=False)
+        return HGDAgger(
+            make_point_env(),
+            point_oracle,
+            learner,
+            gamma=0.05,
+            frames_per_iteration=20,
+            mistake=mistake,
+            progress=False,
+        )
 
     rule_a = lambda td, a, b: (a - b).abs().sum(-1) > 0.05  # noqa: E731
     rule_b = lambda td, a, b: (a - b).abs().sum(-1) > 0.5  # noqa: E731
@@ -189,7 +209,7 @@ def _records_999(it):
 
 def _huge_capacity(it):
     meta = json.loads((it / "data" / "meta.json").read_text())
-    meta["min_capacity"] = 2 ** 44  # a 120 TB allocation
+    meta["min_capacity"] = 2**44  # a 120 TB allocation
     return "data/meta.json", json.dumps(meta).encode()
 
 
@@ -203,8 +223,14 @@ def _index_rff(it):
     return "data/index.pt", buf.getvalue()
 
 
-@pytest.mark.parametrize("edit, match", [(_records_999, "state.json.*cumulative_labels"),
-                                         (_huge_capacity, "meta.json.*min_capacity"), (_index_rff, "index")])
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (_records_999, "state.json.*cumulative_labels"),
+        (_huge_capacity, "meta.json.*min_capacity"),
+        (_index_rff, "index"),
+    ],
+)
 def test_malformed_content_with_a_matching_manifest_is_named(tmp_path, edit, match):
     ck = tmp_path / "ck"
     mmdil(Oracle()).train(1, checkpoint_dir=ck)
@@ -272,39 +298,55 @@ def test_a_failed_commit_says_where_the_labels_are(tmp_path, monkeypatch):
     assert len(list((tmp_path / "ck" / "pending" / "iteration_0001").glob("*.pt"))) > 0
 
 
-@pytest.mark.parametrize("module, blocked, extra", [("mmdil_envs", "gymnasium", "[envs]"), ("mmdil_harness", "hydra", "[recipes]")])
+@pytest.mark.parametrize(
+    "module, blocked, extra", [("mmdil_envs", "gymnasium", "[envs]"), ("mmdil_harness", "hydra", "[recipes]")]
+)
 def test_a_missing_extra_is_named(module, blocked, extra):
     code = f"import sys; sys.modules[{blocked!r}] = None; import {module}"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and f"torchrl-mmdil{extra}" in proc.stderr
 
 
-
 @pytest.mark.parametrize("launcher", ["joblib", "ray"])
 def test_a_missing_launcher_plugin_names_its_extra(tmp_path, launcher):
     # the recipe run as a user would, with the plugin hidden: our message, before Hydra's (which names no extra)
     recipe = Path(__file__).resolve().parents[1] / "recipes" / "mmdil.py"
-    code = (f"import sys; sys.modules['hydra_plugins.hydra_{launcher}_launcher'] = None; "
-            f"sys.argv = [{str(recipe)!r}, '-m', 'hydra/launcher={launcher}', 'seed=0,1']; "
-            f"import runpy; runpy.run_path({str(recipe)!r}, run_name='__main__')")
+    code = (
+        f"import sys; sys.modules['hydra_plugins.hydra_{launcher}_launcher'] = None; "
+        f"sys.argv = [{str(recipe)!r}, '-m', 'hydra/launcher={launcher}', 'seed=0,1']; "
+        f"import runpy; runpy.run_path({str(recipe)!r}, run_name='__main__')"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode != 0 and "torchrl-mmdil[distributed]" in proc.stderr, proc.stderr[-2000:]
 
+
 # ---------------------------------------------------------------------------- 15. one validation style
-@pytest.mark.parametrize("kw, name", [(dict(frames_per_iteration=2.5), "frames_per_iteration"),
-                                      (dict(frames_per_iteration="20"), "frames_per_iteration"),
-                                      (dict(frames_per_iteration=None), "frames_per_iteration"),
-                                      (dict(seed=1.7), "seed"), (dict(seed="x"), "seed")])
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(frames_per_iteration=2.5), "frames_per_iteration"),
+        (dict(frames_per_iteration="20"), "frames_per_iteration"),
+        (dict(frames_per_iteration=None), "frames_per_iteration"),
+        (dict(seed=1.7), "seed"),
+        (dict(seed="x"), "seed"),
+    ],
+)
 def test_loop_parameters_are_integers_or_refused(kw, name):
     args = {**dict(alpha=0.0, gamma=0.05, frames_per_iteration=40, progress=False), **kw}
     with pytest.raises(ValueError, match=name):
         MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(), **args)
 
 
-@pytest.mark.parametrize("kw, name", [(dict(iterations=1.5), "iterations"), (dict(iterations=float("nan")), "iterations"),
-                                      (dict(iterations=1, label_budget=10.0), "label_budget"),
-                                      (dict(iterations=1, keep_partial="maybe"), "keep_partial"),
-                                      (dict(iterations=1, demonstration_frames=2.5), "demonstration_frames")])
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(iterations=1.5), "iterations"),
+        (dict(iterations=float("nan")), "iterations"),
+        (dict(iterations=1, label_budget=10.0), "label_budget"),
+        (dict(iterations=1, keep_partial="maybe"), "keep_partial"),
+        (dict(iterations=1, demonstration_frames=2.5), "demonstration_frames"),
+    ],
+)
 def test_train_arguments_are_checked_before_the_oracle_is_asked(kw, name):
     oracle = Oracle()
     with pytest.raises(ValueError, match=name):

@@ -50,12 +50,20 @@ class FailsAt:
         return point_oracle(obs)
 
 
-@pytest.mark.parametrize("make", [
-    lambda o: MMDIL(make_point_env(), o, DecisionTreeLearner(), alpha=0.0, gamma=0.05, frames_per_iteration=20, progress=False),
-    lambda o: HGDAgger(make_point_env(), o, DecisionTreeLearner(), gamma=0.05, frames_per_iteration=20, progress=False),
-    lambda o: DAgger(make_point_env(), o, DecisionTreeLearner(), frames_per_iteration=20, progress=False),
-    lambda o: BC(make_point_env(), o, DecisionTreeLearner(), frames_per_iteration=20, progress=False),
-], ids=["mmdil", "hgdagger", "dagger", "bc"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda o: MMDIL(
+            make_point_env(), o, DecisionTreeLearner(), alpha=0.0, gamma=0.05, frames_per_iteration=20, progress=False
+        ),
+        lambda o: HGDAgger(
+            make_point_env(), o, DecisionTreeLearner(), gamma=0.05, frames_per_iteration=20, progress=False
+        ),
+        lambda o: DAgger(make_point_env(), o, DecisionTreeLearner(), frames_per_iteration=20, progress=False),
+        lambda o: BC(make_point_env(), o, DecisionTreeLearner(), frames_per_iteration=20, progress=False),
+    ],
+    ids=["mmdil", "hgdagger", "dagger", "bc"],
+)
 def test_loops_name_the_iteration_of_a_broken_answer(make):
     oracle = FailsAt(45, BAD["[n, 1] for a 2-D action"])  # demonstration: calls 1..20; iteration 2 holds call 45
     with pytest.raises(OracleError, match=r"iteration 2 of .*shape \([12], 1\)"):
@@ -66,8 +74,15 @@ def test_demonstrations_broken_answer_and_width_mismatch():
     with pytest.raises(OracleError, match="shape"):
         oracle_demonstrations(make_point_env(), BAD["[n, 1] for a 2-D action"], 10, seed=0)
     wide = TensorDict(observation=torch.zeros(10, 3), action=torch.zeros(10, 2), batch_size=[10])
-    algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(), alpha=0.1, gamma=0.1, frames_per_iteration=10,
-                 progress=False)
+    algo = MMDIL(
+        make_point_env(),
+        point_oracle,
+        DecisionTreeLearner(),
+        alpha=0.1,
+        gamma=0.1,
+        frames_per_iteration=10,
+        progress=False,
+    )
     with pytest.raises(ValueError, match=r"observation .*width \(3,\).*\(2,\)"):
         algo.train(1, demonstrations=wide)
     ints = TensorDict(observation=torch.zeros(10, 2), action=torch.zeros(10, 2, dtype=torch.long), batch_size=[10])

@@ -93,6 +93,7 @@ def _dump(tmp_path):
 class _Payload:  # unpickling this runs code
     def __reduce__(self):
         import os
+
         return (os.system, ("touch PWNED",))
 
 

@@ -102,8 +102,9 @@ def test_tree_bank_gives_the_per_expert_loop_bit_for_bit(routing, max_depth, sea
         one, k_one, _ = policy.act(few[i])
         assert torch.equal(one, few_a[i]) and int(k_one) == int(few_k[i])
     bank = TreeBank([e.module.estimator for e in experts], 2)
-    per_tree = torch.stack([torch.as_tensor(e.module.estimator.predict(obs.numpy()), dtype=torch.float32)
-                            for e in experts], 1)
+    per_tree = torch.stack(
+        [torch.as_tensor(e.module.estimator.predict(obs.numpy()), dtype=torch.float32) for e in experts], 1
+    )
     assert torch.equal(bank(obs), per_tree)
     x = obs.numpy()
     routed = np.arange(len(obs)) % len(experts)  # one tree per row
@@ -143,8 +144,12 @@ def test_a_used_mixture_pickles_without_its_caches():
     x = torch.randn(30, 2)
     index.add_partition(x)
     index.add_partition(x + 3)
-    odd = TensorDictModule(_TwoOutputs(), in_keys=["observation"], out_keys=["action", "extra"])  # not obs -> action only
-    policy = MMDMixturePolicy([DecisionTreeLearner(max_depth=2).fit(x, x[:, :1]), odd], index, routing="soft", temperature=1.0)
+    odd = TensorDictModule(
+        _TwoOutputs(), in_keys=["observation"], out_keys=["action", "extra"]
+    )  # not obs -> action only
+    policy = MMDMixturePolicy(
+        [DecisionTreeLearner(max_depth=2).fit(x, x[:, :1]), odd], index, routing="soft", temperature=1.0
+    )
     obs = torch.randn(5, 2) + 1.5
     before = policy.act(obs)
     copy = pickle.loads(pickle.dumps(policy))
@@ -170,8 +175,10 @@ def test_overhead_benchmark_floor_writes_exactly_the_chains_keys():
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     experts, index = bench.build(3)
-    chain = TensorDictSequential(MMDMixturePolicy(experts, index, routing="soft"),
-                                 OracleIntervention(mmdil_envs.car_oracle, alpha=0.3, gamma=0.1))
+    chain = TensorDictSequential(
+        MMDMixturePolicy(experts, index, routing="soft"),
+        OracleIntervention(mmdil_envs.car_oracle, alpha=0.3, gamma=0.1),
+    )
     keys = TensorDictSequential(experts[0], bench._ContractKeys())
     env = GymEnv("mmdil/CarPedal-v0")
     a, b = env.rollout(5, chain), env.rollout(5, keys)

@@ -21,8 +21,9 @@ def local_ray():
     """A 2-CPU local Ray cluster whose workers import the tests' helpers (conftest, test_workers)."""
     here = os.path.dirname(os.path.abspath(__file__))
     path = os.pathsep.join([here, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning",
-             runtime_env={"env_vars": {"PYTHONPATH": path}})
+    ray.init(
+        num_cpus=2, include_dashboard=False, logging_level="warning", runtime_env={"env_vars": {"PYTHONPATH": path}}
+    )
     yield
     ray.shutdown()
 

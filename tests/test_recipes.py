@@ -36,10 +36,19 @@ SMOKE = {
     "no_logger": ("mmdil.py", ["logger.backend="], "mmdil.csv", None),
     "multisync": ("mmdil.py", ["collector=multisync"], "mmdil.csv", "logs/mmdil/scalars/labels.csv"),
     "query_rate": ("mmdil.py", ["query_rate=0.2"], "mmdil.csv", "logs/mmdil/scalars/burden/alpha.csv"),
-    "gated_knn": ("mmdil.py", ["method=gated_knn", "query_rate=0.2"], "gated_knn.csv", "logs/gated_knn/scalars/labels.csv"),
+    "gated_knn": (
+        "mmdil.py",
+        ["method=gated_knn", "query_rate=0.2"],
+        "gated_knn.csv",
+        "logs/gated_knn/scalars/labels.csv",
+    ),
     # a task no one here wrote: Meta-World with its own scripted expert, the success rate as the test
-    "metaworld": ("mmdil.py", ["env=mw_reach", "env.frames_per_iteration=30", "env.max_steps=40", "query_rate=0.2"],
-                  "mmdil.csv", "logs/mmdil/scalars/test_success_rate.csv"),
+    "metaworld": (
+        "mmdil.py",
+        ["env=mw_reach", "env.frames_per_iteration=30", "env.max_steps=40", "query_rate=0.2"],
+        "mmdil.csv",
+        "logs/mmdil/scalars/test_success_rate.csv",
+    ),
 }
 
 
@@ -48,8 +57,15 @@ def test_recipe_smoke(tmp_path, name):
     script, overrides, csv_name, logged = SMOKE[name]
     out, stdout = run(script, tmp_path, "iterations=2", "test_episodes=2", *overrides)
     cols, n = header(out / csv_name)
-    for c in ("iteration", "queries", "labels", "interventions", "cumulative_labels", "test_reward_mean",
-              "test_reward_std"):
+    for c in (
+        "iteration",
+        "queries",
+        "labels",
+        "interventions",
+        "cumulative_labels",
+        "test_reward_mean",
+        "test_reward_std",
+    ):
         assert c in cols
     assert n == 3  # iterations 0, 1, 2
     if logged is None:
@@ -60,8 +76,17 @@ def test_recipe_smoke(tmp_path, name):
 
 def test_the_env_group_sets_iterations_and_the_test(tmp_path):
     # the wheelchair's own iterations and test protocol: assisted runs, reported as the intervention ratio
-    out, _ = run("dagger.py", tmp_path, "env=wheelchair_static", "env.iterations=1", "env.test_episodes=1",
-                 "env.frames_per_iteration=40", "env.demo_frames=40", "env.max_steps=60", "logger.backend=")
+    out, _ = run(
+        "dagger.py",
+        tmp_path,
+        "env=wheelchair_static",
+        "env.iterations=1",
+        "env.test_episodes=1",
+        "env.frames_per_iteration=40",
+        "env.demo_frames=40",
+        "env.max_steps=60",
+        "logger.backend=",
+    )
     cols, n = header(out / "dagger.csv")
     assert n == 2 and "intervention_ratio_mean" in cols and "test_reward_mean" not in cols
     with open(out / "dagger.csv") as f:
@@ -70,8 +95,14 @@ def test_the_env_group_sets_iterations_and_the_test(tmp_path):
 
 
 def test_resume_from_nowhere_is_refused(tmp_path):
-    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), f"out_dir={tmp_path}/o", f"hydra.run.dir={tmp_path}/h",
-           f"resume={tmp_path}/no_such_run", "iterations=1"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "mmdil.py"),
+        f"out_dir={tmp_path}/o",
+        f"hydra.run.dir={tmp_path}/h",
+        f"resume={tmp_path}/no_such_run",
+        "iterations=1",
+    ]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0 and "holds no checkpoint" in proc.stderr
     assert not (tmp_path / "no_such_run").exists()
@@ -83,8 +114,9 @@ def test_collector_ray_gives_the_multisync_run(tmp_path):
     runs = {}
     for kind in ("multisync", "ray"):
         (tmp_path / kind).mkdir()
-        out, stdout = run("mmdil.py", tmp_path / kind, "iterations=2", "test_episodes=2", f"collector={kind}",
-                          "logger.backend=")
+        out, stdout = run(
+            "mmdil.py", tmp_path / kind, "iterations=2", "test_episodes=2", f"collector={kind}", "logger.backend="
+        )
         runs[kind] = (out / "mmdil.csv").read_text()
     assert runs["ray"] == runs["multisync"]
     assert "policy=_Slot" not in stdout  # Ray printed each worker's multi-line collector repr (39 lines a run)
@@ -96,8 +128,15 @@ def test_teleop_then_an_interactive_session(tmp_path):
 
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
     demo = tmp_path / "demo"
-    cmd = [sys.executable, str(ROOT / "recipes" / "teleop.py"), f"out={demo}", "frames=40", "human.input=scripted",
-           "human.realtime=false", f"hydra.run.dir={tmp_path}/t"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "teleop.py"),
+        f"out={demo}",
+        "frames=40",
+        "human.input=scripted",
+        "human.realtime=false",
+        f"hydra.run.dir={tmp_path}/t",
+    ]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     from tensordict import TensorDict
@@ -105,9 +144,19 @@ def test_teleop_then_an_interactive_session(tmp_path):
     d = TensorDict.load_memmap(demo)
     assert d.shape == (40,) and d["action"].shape == (40, 2) and d["observation"].shape == (40, 4)
     out = tmp_path / "session"
-    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), "oracle=human", "human.input=scripted",
-           "human.realtime=false", f"demonstrations={demo}", "iterations=1", "test_episodes=2", "alpha=0.3",
-           f"out_dir={out}", f"hydra.run.dir={out}/hydra"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "mmdil.py"),
+        "oracle=human",
+        "human.input=scripted",
+        "human.realtime=false",
+        f"demonstrations={demo}",
+        "iterations=1",
+        "test_episodes=2",
+        "alpha=0.3",
+        f"out_dir={out}",
+        f"hydra.run.dir={out}/hydra",
+    ]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(out / "mmdil.csv") as f:
@@ -116,8 +165,16 @@ def test_teleop_then_an_interactive_session(tmp_path):
 
 
 def test_paper_car_recipe(tmp_path):
-    out, stdout = run("paper_car.py", tmp_path, "seeds=1", "iterations=2", "test_episodes=2",
-                      "depth_sweep=[3,7]", "depth_iterations=2", "alphas=[0.3]")
+    out, stdout = run(
+        "paper_car.py",
+        tmp_path,
+        "seeds=1",
+        "iterations=2",
+        "test_episodes=2",
+        "depth_sweep=[3,7]",
+        "depth_iterations=2",
+        "alphas=[0.3]",
+    )
     for f in ("iterations.csv", "depth.csv", "oracle.csv", "claims.md"):
         assert (out / f).stat().st_size > 0
     for f in ("fig1_reward.png", "fig2_labels.png", "fig3_depth.png"):
@@ -139,10 +196,23 @@ def test_paper_comparison_does_not_depend_on_workers_or_backend():
 
     def go(workers, backend="fork"):
         test_env = lambda: SerialEnv(2, functools.partial(GymEnv, "mmdil/CarPedal-v0", velocity_noise_std=0.1))  # noqa: E731
-        return paper_comparison(lambda: GymEnv("mmdil/CarPedal-v0"), test_env, mmdil_envs.car_oracle,
-                                lambda d: DecisionTreeLearner(max_depth=d), seeds=[0, 1], alphas=[0.3], iterations=2,
-                                frames_per_iteration=100, gamma=0.1, test_episodes=2, depth_sweep=[2],
-                                depth_iterations=1, workers=workers, backend=backend, progress=False)
+        return paper_comparison(
+            lambda: GymEnv("mmdil/CarPedal-v0"),
+            test_env,
+            mmdil_envs.car_oracle,
+            lambda d: DecisionTreeLearner(max_depth=d),
+            seeds=[0, 1],
+            alphas=[0.3],
+            iterations=2,
+            frames_per_iteration=100,
+            gamma=0.1,
+            test_episodes=2,
+            depth_sweep=[2],
+            depth_iterations=1,
+            workers=workers,
+            backend=backend,
+            progress=False,
+        )
 
     one = go(1)
     assert len(one["iterations"]) == 2 * 2 * 3
@@ -154,21 +224,39 @@ def test_paper_comparison_does_not_depend_on_workers_or_backend():
 
 @pytest.mark.parametrize("script,env", [("mmdil.py", "wheelchair_static"), ("dagger.py", "wheelchair_pedestrian")])
 def test_single_method_recipes_on_the_wheelchair(tmp_path, script, env):
-    out, stdout = run(script, tmp_path, f"env={env}", "iterations=1", "test_episodes=1",
-                      "env.frames_per_iteration=60")
+    out, stdout = run(script, tmp_path, f"env={env}", "iterations=1", "test_episodes=1", "env.frames_per_iteration=60")
     cols, n = header(out / script.replace(".py", ".csv"))
     assert {"iteration", "labels", "interventions", "intervention_ratio_mean"} <= set(cols)  # the env's test: assisted
     assert n == 2  # iterations 0, 1
 
 
 def test_paper_wheelchair_recipe(tmp_path):
-    out, stdout = run("paper_wheelchair.py", tmp_path, "iterations=1", "test_runs=1", "workers=1", "seeds=1",
-                      "trajectory_iterations=[0,1]")
-    for f in ("fig5_static_ratio.png", "fig6_static_paths.png", "fig7_pedestrian_paths.png",
-              "fig8_pedestrian_ratio.png"):
+    out, stdout = run(
+        "paper_wheelchair.py",
+        tmp_path,
+        "iterations=1",
+        "test_runs=1",
+        "workers=1",
+        "seeds=1",
+        "trajectory_iterations=[0,1]",
+    )
+    for f in (
+        "fig5_static_ratio.png",
+        "fig6_static_paths.png",
+        "fig7_pedestrian_paths.png",
+        "fig8_pedestrian_ratio.png",
+    ):
         assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cols, n = header(out / "iterations.csv")
-    assert {"variant", "method", "iteration", "intervention_ratio_mean", "intervention_ratio_std", "train_collision", "train_out_of_track"} <= set(cols)
+    assert {
+        "variant",
+        "method",
+        "iteration",
+        "intervention_ratio_mean",
+        "intervention_ratio_std",
+        "train_collision",
+        "train_out_of_track",
+    } <= set(cols)
     assert n == 2 * 3 * 2  # (static, pedestrian) x (MMD-IL paper, MMD-IL default, DAgger) x iterations 0..1
     with open(out / "iterations.csv") as f:
         rows = list(csv.DictReader(f))
@@ -181,8 +269,12 @@ def test_paper_wheelchair_recipe(tmp_path):
     # the claims table: written by the recipe, and the same from the CSV alone
     claims = (out / "claims.md").read_text()
     assert "MMD-IL needs far fewer oracle labels" in claims
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "wheelchair_claims.py"), str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "wheelchair_claims.py"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0 and (out / "claims.md").read_text() == claims
     assert "| pedestrian | DAgger |" in table
 
@@ -192,8 +284,17 @@ def test_mmdil_recipe_checkpoints_and_resumes(tmp_path):
     ckpt = out / "checkpoint"
     assert (ckpt / "LATEST").read_text() == "iteration_0001"
     out2 = tmp_path / "again"
-    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), f"out_dir={out2}", f"hydra.run.dir={out2}/hydra",
-           "iterations=2", "test_episodes=2", "env=pendulum", "env.frames_per_iteration=50", f"resume={ckpt}"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "mmdil.py"),
+        f"out_dir={out2}",
+        f"hydra.run.dir={out2}/hydra",
+        "iterations=2",
+        "test_episodes=2",
+        "env=pendulum",
+        "env.frames_per_iteration=50",
+        f"resume={ckpt}",
+    ]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     cols, n = header(out2 / "mmdil.csv")
@@ -201,7 +302,9 @@ def test_mmdil_recipe_checkpoints_and_resumes(tmp_path):
     with open(out / "mmdil.csv") as f, open(out2 / "mmdil.csv") as g:
         first, second = list(csv.DictReader(f)), list(csv.DictReader(g))
     assert [r["cumulative_labels"] for r in second[:2]] == [r["cumulative_labels"] for r in first]
-    bad = subprocess.run(cmd[:-1] + ["gamma=0.9", f"resume={ckpt}"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    bad = subprocess.run(
+        cmd[:-1] + ["gamma=0.9", f"resume={ckpt}"], cwd=tmp_path, capture_output=True, text=True, timeout=600
+    )
     assert bad.returncode != 0 and "gamma" in bad.stderr
 
 
@@ -210,20 +313,34 @@ def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
     # the runs' CSVs are identical, and the aggregation step reads them into one table
     grid = ["method=mmdil,dagger", "seed=3", "iterations=1", "test_episodes=2", "env.frames_per_iteration=50"]
     outs = {}
-    launch = {"joblib": ["hydra.launcher.n_jobs=2"], "basic": [],
-              "ray": ["+hydra.launcher.ray.init.num_cpus=2"]}  # hydra-ray-launcher: a local Ray instance
+    launch = {
+        "joblib": ["hydra.launcher.n_jobs=2"],
+        "basic": [],
+        "ray": ["+hydra.launcher.ray.init.num_cpus=2"],
+    }  # hydra-ray-launcher: a local Ray instance
     for launcher, extra in launch.items():
         sweep = tmp_path / launcher
-        cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), "--multirun", f"hydra/launcher={launcher}",
-               f"hydra.sweep.dir={sweep}", *grid, *extra]
+        cmd = [
+            sys.executable,
+            str(ROOT / "recipes" / "mmdil.py"),
+            "--multirun",
+            f"hydra/launcher={launcher}",
+            f"hydra.sweep.dir={sweep}",
+            *grid,
+            *extra,
+        ]
         proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs[launcher] = sweep
     for job, name in ((0, "mmdil.csv"), (1, "dagger.csv")):
         for launcher in ("joblib", "ray"):
             assert (outs[launcher] / str(job) / name).read_bytes() == (outs["basic"] / str(job) / name).read_bytes()
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "aggregate_sweep.py"), str(outs["joblib"])],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "aggregate_sweep.py"), str(outs["joblib"])],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (outs["joblib"] / "summary.md").read_text()
     assert "| mmdil/CarPedal-v0 | mmdil |" in table and "| mmdil/CarPedal-v0 | dagger |" in table
@@ -256,7 +373,8 @@ def test_panda_reach_recipe_runs_repeat_exactly(tmp_path):
     runs = []
     for k in range(2):
         (tmp_path / str(k)).mkdir()
-        out, _ = run("mmdil.py", tmp_path / str(k), "env=panda_reach", "iterations=2", "env.test_episodes=3",
-                     "logger.backend=")
+        out, _ = run(
+            "mmdil.py", tmp_path / str(k), "env=panda_reach", "iterations=2", "env.test_episodes=3", "logger.backend="
+        )
         runs.append((out / "mmdil.csv").read_text())
     assert runs[0] == runs[1] and "test_success_rate" in runs[0].splitlines()[0]

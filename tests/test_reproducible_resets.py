@@ -49,8 +49,16 @@ def _panda(wrap: bool):
 
 
 def _run(wrap: bool):
-    loop = MMDIL(_panda(wrap), panda_reach_oracle, DecisionTreeLearner(max_depth=3), alpha=0.0, gamma=0.1,
-                 frames_per_iteration=30, seed=7, progress=False)
+    loop = MMDIL(
+        _panda(wrap),
+        panda_reach_oracle,
+        DecisionTreeLearner(max_depth=3),
+        alpha=0.0,
+        gamma=0.1,
+        frames_per_iteration=30,
+        seed=7,
+        progress=False,
+    )
     loop.train(1, demonstration_frames=30)
     data = loop.buffer.all()
     return data["observation"], data["action"]

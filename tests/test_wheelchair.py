@@ -79,7 +79,9 @@ def test_collision_and_out_of_track_on_hand_placed_poses(static_env):
     assert info["collision"] and term and not info["success"]
     env.reset(seed=0, options=dict(obstacles=[], robot=(3.0, HALF_WIDTH - ROBOT_RADIUS - 0.01, 0.0), pedestrian=None))
     assert not env.step([0.0, 0.5])[4]["out_of_track"]
-    env.reset(seed=0, options=dict(obstacles=[], robot=(3.0, HALF_WIDTH - ROBOT_RADIUS - 0.01, math.pi / 2), pedestrian=None))
+    env.reset(
+        seed=0, options=dict(obstacles=[], robot=(3.0, HALF_WIDTH - ROBOT_RADIUS - 0.01, math.pi / 2), pedestrian=None)
+    )
     _, _, term, _, info = env.step([1.0, 0.5])  # 0.1 m towards the wall
     assert info["out_of_track"] and term
 
@@ -91,7 +93,9 @@ def test_same_seed_same_stream_across_clients():
     for _ in range(30):  # interleaved: the two pybullet clients do not share state
         act = rng.uniform(0, 1, 2)
         oa, ob = a.step(act)[0], b.step(act)[0]
-        assert np.array_equal(oa["observation"], ob["observation"]) and np.array_equal(oa["oracle_state"], ob["oracle_state"])
+        assert np.array_equal(oa["observation"], ob["observation"]) and np.array_equal(
+            oa["oracle_state"], ob["oracle_state"]
+        )
     a.close()
     b.close()
 
@@ -253,8 +257,12 @@ def test_bad_reset_options_and_step_after_close():
     from mmdil_envs import WheelchairEnv
 
     env = WheelchairEnv("pedestrian", layout_seed=0)
-    for options, name in [({"robot": (1.0, math.nan, 0.0)}, "robot"), ({"obstacles": [(3.0, 0.0, math.inf)]}, "obstacles"),
-                          ({"pedestrian": {"pos": (math.nan, 0.0)}}, "pedestrian.pos"), ({"robot": ("a", 0, 0)}, "robot")]:
+    for options, name in [
+        ({"robot": (1.0, math.nan, 0.0)}, "robot"),
+        ({"obstacles": [(3.0, 0.0, math.inf)]}, "obstacles"),
+        ({"pedestrian": {"pos": (math.nan, 0.0)}}, "pedestrian.pos"),
+        ({"robot": ("a", 0, 0)}, "robot"),
+    ]:
         with pytest.raises(ValueError, match=name):
             env.reset(seed=0, options=options)
     env.reset(seed=0)

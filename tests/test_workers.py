@@ -65,8 +65,9 @@ def test_workers_with_a_label_budget_and_a_checkpoint(tmp_path):
     algo = make("dagger", make_point_env, point_oracle, workers=2)
     records = algo.train(3, demonstrations=demo, label_budget=70, checkpoint_dir=tmp_path / "ck")
     assert records[-1].cumulative_labels == 70 and [r.labels for r in records] == [40, 30]
-    again = make("dagger", make_point_env, point_oracle, workers=2).train(3, demonstrations=demo, label_budget=70,
-                                                                         checkpoint_dir=tmp_path / "ck")
+    again = make("dagger", make_point_env, point_oracle, workers=2).train(
+        3, demonstrations=demo, label_budget=70, checkpoint_dir=tmp_path / "ck"
+    )
     assert [r.labels for r in again] == [40, 30]  # resumed from the checkpoint: nothing asked again
 
 
@@ -74,8 +75,15 @@ def test_workers_bad_input():
     with pytest.raises(ValueError, match="callable making one env"):
         make("mmdil", make_point_env(), point_oracle, workers=2)
     with pytest.raises(ValueError, match="multiple of workers"):
-        MMDIL(make_point_env, point_oracle, DecisionTreeLearner(), alpha=0.0, gamma=0.1, frames_per_iteration=41,
-              workers=2)
+        MMDIL(
+            make_point_env,
+            point_oracle,
+            DecisionTreeLearner(),
+            alpha=0.0,
+            gamma=0.1,
+            frames_per_iteration=41,
+            workers=2,
+        )
     with pytest.raises(ValueError, match="workers"):
         make("bc", make_point_env, point_oracle, workers=0)
 
@@ -84,8 +92,18 @@ def test_workers_with_a_query_rate_account_on_the_driver():
     # each worker decides on a copy of the threshold taken at the iteration's start; the driver's own one then
     # accounts for every step of the batch (its counts are the batch's), so the next iteration starts from it
     demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
-    algo = MMDIL(make_point_env, point_oracle, DecisionTreeLearner(max_depth=4), alpha=None, query_rate=0.3, gamma=0.2,
-                 frames_per_iteration=40, seed=3, progress=False, workers=2)
+    algo = MMDIL(
+        make_point_env,
+        point_oracle,
+        DecisionTreeLearner(max_depth=4),
+        alpha=None,
+        query_rate=0.3,
+        gamma=0.2,
+        frames_per_iteration=40,
+        seed=3,
+        progress=False,
+        workers=2,
+    )
     records = algo.train(2, demonstrations=demo)
     t = algo.intervention.threshold
     assert t.seen == sum(r.steps for r in records[1:]) and t.asked == sum(r.queries for r in records[1:])
@@ -98,8 +116,18 @@ def test_workers_batch_labels_reach_the_disk_before_the_threshold_replay(tmp_pat
 
     monkeypatch.setattr(MMDIL, "_replay_threshold", broken)
     demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
-    algo = MMDIL(make_point_env, point_oracle, DecisionTreeLearner(max_depth=4), alpha=None, query_rate=0.3, gamma=0.0,
-                 frames_per_iteration=40, seed=3, progress=False, workers=2)
+    algo = MMDIL(
+        make_point_env,
+        point_oracle,
+        DecisionTreeLearner(max_depth=4),
+        alpha=None,
+        query_rate=0.3,
+        gamma=0.0,
+        frames_per_iteration=40,
+        seed=3,
+        progress=False,
+        workers=2,
+    )
     with pytest.raises(RuntimeError, match="replay failed"):
         algo.train(1, demonstrations=demo, checkpoint_dir=tmp_path / "ck")
     assert list((tmp_path / "ck" / "pending" / "iteration_0001").glob("*.pt"))  # the batch's labels are kept
@@ -131,5 +159,7 @@ if __name__ == "__main__":
     except ValueError as e:
         print("REFUSED", len(calls), str(e).splitlines()[0][:80])
 """
-    proc = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-"], input=script, capture_output=True, text=True, cwd=tmp_path, timeout=300
+    )
     assert "REFUSED 0 workers > 1: a worker process" in proc.stdout, proc.stdout + proc.stderr[-2000:]

@@ -73,8 +73,10 @@ class Checkpoint:
         except BlockingIOError:
             holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
             os.close(fd)
-            raise ValueError(f"checkpoint_dir={str(self.path)!r} is in use by another run (pid {holder}); "
-                             "wait for it to end or use another checkpoint_dir") from None
+            raise ValueError(
+                f"checkpoint_dir={str(self.path)!r} is in use by another run (pid {holder}); "
+                "wait for it to end or use another checkpoint_dir"
+            ) from None
         os.ftruncate(fd, 0)
         os.write(fd, str(os.getpid()).encode())
         self._lock_fd = fd
@@ -90,8 +92,14 @@ class Checkpoint:
     def exists(self) -> bool:
         return (self.path / "LATEST").exists() or (self.path / "LATEST").is_symlink()
 
-    def commit(self, iteration: int, buffer: PartitionedReplayBuffer, records: list[dict], loop_state: dict,
-               rng: dict[str, torch.Tensor]) -> Path:
+    def commit(
+        self,
+        iteration: int,
+        buffer: PartitionedReplayBuffer,
+        records: list[dict],
+        loop_state: dict,
+        rng: dict[str, torch.Tensor],
+    ) -> Path:
         """Write everything after ``iteration`` and make it the one ``LATEST`` names."""
         self.path.mkdir(parents=True, exist_ok=True)
         name = f"iteration_{iteration:04d}"
@@ -105,12 +113,21 @@ class Checkpoint:
             shutil.rmtree(tmp)
         tmp.mkdir()
         buffer.dumps(tmp / "data")
-        state = {"format": "torchrl_mmdil.checkpoint", "format_version": FORMAT_VERSION, "iteration": iteration,
-                 "fingerprint": self.fingerprint, "records": records, "loop_state": loop_state}
-        files = {"state.json": _atomic_write(json.dumps(state, indent=1).encode(), tmp / "state.json"),
-                 "rng.pt": _atomic_save({k: v.clone() for k, v in rng.items()}, tmp / "rng.pt")}
-        _atomic_write(json.dumps({"format_version": FORMAT_VERSION, "files": files}, indent=1).encode(),
-                      tmp / "manifest.json")
+        state = {
+            "format": "torchrl_mmdil.checkpoint",
+            "format_version": FORMAT_VERSION,
+            "iteration": iteration,
+            "fingerprint": self.fingerprint,
+            "records": records,
+            "loop_state": loop_state,
+        }
+        files = {
+            "state.json": _atomic_write(json.dumps(state, indent=1).encode(), tmp / "state.json"),
+            "rng.pt": _atomic_save({k: v.clone() for k, v in rng.items()}, tmp / "rng.pt"),
+        }
+        _atomic_write(
+            json.dumps({"format_version": FORMAT_VERSION, "files": files}, indent=1).encode(), tmp / "manifest.json"
+        )
         tmp.rename(d)
         _atomic_write(name.encode(), self.path / "LATEST")
         for old in self.path.glob("iteration_*"):
@@ -136,21 +153,34 @@ class Checkpoint:
         manifest = verify_manifest(d)
         try:
             state = json.loads(read_verified(d, "state.json", manifest).decode())
-            if not isinstance(state, dict) or not isinstance(state.get("fingerprint"), dict) or not isinstance(state.get("records"), list):
+            if (
+                not isinstance(state, dict)
+                or not isinstance(state.get("fingerprint"), dict)
+                or not isinstance(state.get("records"), list)
+            ):
                 raise ValueError("no fingerprint and records")
         except (ValueError, UnicodeDecodeError, RecursionError) as e:
             raise ValueError(f"{d / 'state.json'} is malformed: {e}") from e
         if state.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{d}: checkpoint format {state.get('format_version')!r}, this version reads {FORMAT_VERSION}")
+            raise ValueError(
+                f"{d}: checkpoint format {state.get('format_version')!r}, this version reads {FORMAT_VERSION}"
+            )
         saved = state["fingerprint"]
-        diff = {k: (saved.get(k), self.fingerprint.get(k)) for k in sorted(set(saved) | set(self.fingerprint))
-                if saved.get(k) != self.fingerprint.get(k)}
+        diff = {
+            k: (saved.get(k), self.fingerprint.get(k))
+            for k in sorted(set(saved) | set(self.fingerprint))
+            if saved.get(k) != self.fingerprint.get(k)
+        }
         if diff:
             lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"{self.path} was written by a loop with other arguments ({lines}); "
-                             "use a new checkpoint_dir or the same arguments")
+            raise ValueError(
+                f"{self.path} was written by a loop with other arguments ({lines}); "
+                "use a new checkpoint_dir or the same arguments"
+            )
         rng = _load_tensors(d, "rng.pt", manifest, None)
-        if not (isinstance(rng, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in rng.items())):
+        if not (
+            isinstance(rng, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in rng.items())
+        ):
             raise ValueError(f"{d / 'rng.pt'} is not a dict of generator states")
         return state, PartitionedReplayBuffer.loads(d / "data", device=device), rng
 
@@ -158,7 +188,9 @@ class Checkpoint:
     def pending_dir(self, iteration: int) -> Path:
         return self.path / "pending" / f"iteration_{iteration:04d}"
 
-    def pending_writer(self, iteration: int, observation_key: NestedKey, action_key: NestedKey, keep: bool = False) -> Callable:
+    def pending_writer(
+        self, iteration: int, observation_key: NestedKey, action_key: NestedKey, keep: bool = False
+    ) -> Callable:
         """A sink ``(observations [n, d], actions [n, k]) -> None`` that writes each answer to disk at once
         (``keep``: after the chunks already there, which are kept)."""
         d = self.pending_dir(iteration)
@@ -168,8 +200,10 @@ class Checkpoint:
         count = [len(list(d.glob("*.pt")))]
 
         def sink(observations: torch.Tensor, actions: torch.Tensor) -> None:
-            _atomic_save({"observation": observations.detach().cpu().clone(), "action": actions.detach().cpu().clone()},
-                         d / f"{count[0]:07d}.pt")
+            _atomic_save(
+                {"observation": observations.detach().cpu().clone(), "action": actions.detach().cpu().clone()},
+                d / f"{count[0]:07d}.pt",
+            )
             count[0] += 1
 
         return sink
@@ -188,8 +222,12 @@ class Checkpoint:
                     raise ValueError("not {observation, action}")
                 o, a = raw["observation"], raw["action"]
                 o, a = o.reshape(-1, o.shape[-1]), a.reshape(-1, a.shape[-1])
-                if o.shape[0] != a.shape[0] or (obs and (o.shape[1:], a.shape[1:]) != (obs[0].shape[1:], act[0].shape[1:])):
-                    raise ValueError(f"observations {tuple(o.shape)} and actions {tuple(a.shape)} do not pair with the other chunks'")
+                if o.shape[0] != a.shape[0] or (
+                    obs and (o.shape[1:], a.shape[1:]) != (obs[0].shape[1:], act[0].shape[1:])
+                ):
+                    raise ValueError(
+                        f"observations {tuple(o.shape)} and actions {tuple(a.shape)} do not pair with the other chunks'"
+                    )
             except Exception as e:  # a damaged chunk: torch's reader raises many kinds
                 raise ValueError(f"{f} (a pending label chunk) cannot be read: {type(e).__name__}: {e}") from e
             obs.append(o)

@@ -30,8 +30,9 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
         for g in gates:
             stack.enter_context(g.dry_run())
         # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
-        collector = Collector(env, policy, frames_per_batch=int(frames), total_frames=-1,
-                              auto_register_policy_transforms=False)
+        collector = Collector(
+            env, policy, frames_per_batch=int(frames), total_frames=-1, auto_register_policy_transforms=False
+        )
     try:
         batch = next(iter(collector)).clone()
     finally:
@@ -39,8 +40,9 @@ def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int |
     return batch
 
 
-def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: int, seed: int | None,
-                    workers: int) -> TensorDictBase:
+def collect_workers(
+    make_env: Callable, policy: TensorDictModuleBase, frames: int, seed: int | None, workers: int
+) -> TensorDictBase:
     """One batch of ``frames`` steps from a ``torchrl.collectors.MultiSyncCollector`` of ``workers``
     processes, each with its own env from ``make_env`` and a copy of ``policy`` (mixture, gate and oracle
     rebuilt in the worker from the pickled policy: the experts and index of this iteration).
@@ -58,10 +60,14 @@ def collect_workers(make_env: Callable, policy: TensorDictModuleBase, frames: in
     seeds = worker_seeds(seed, workers)
     with first_call_dry(policy):
         # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
-        collector = MultiSyncCollector([functools.partial(_seeded, make_env, s) for s in seeds], policy,
-                                       frames_per_batch=int(frames), total_frames=-1,
-                                       auto_register_policy_transforms=False,
-                                       weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+        collector = MultiSyncCollector(
+            [functools.partial(_seeded, make_env, s) for s in seeds],
+            policy,
+            frames_per_batch=int(frames),
+            total_frames=-1,
+            auto_register_policy_transforms=False,
+            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+        )
     try:
         batch = next(iter(collector)).clone()
     finally:
@@ -96,7 +102,9 @@ def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) 
     try:
         payload = pickle.dumps((make_env, oracle))
     except Exception as e:  # noqa: BLE001 - any pickling error means the workers cannot get them
-        raise ValueError(f"workers > 1: make_env and the oracle must be picklable for the worker processes: {e!r}") from e
+        raise ValueError(
+            f"workers > 1: make_env and the oracle must be picklable for the worker processes: {e!r}"
+        ) from e
     ctx = _get_mp_ctx()
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_probe_worker, args=(payload, child), daemon=True)
@@ -112,10 +120,12 @@ def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) 
         proc.join(5)
         parent.close()
     if answer is not None:
-        raise ValueError(f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {answer}. Each worker rebuilds "
-                         "make_env and the oracle from a pickle: define them in an importable module (or a script "
-                         "file run with python, under `if __name__ == '__main__':`), not in code piped to python "
-                         "or typed at a prompt; or use workers=1. Nothing was asked of the oracle.")
+        raise ValueError(
+            f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {answer}. Each worker rebuilds "
+            "make_env and the oracle from a pickle: define them in an importable module (or a script "
+            "file run with python, under `if __name__ == '__main__':`), not in code piped to python "
+            "or typed at a prompt; or use workers=1. Nothing was asked of the oracle."
+        )
 
 
 def _probe_worker(payload: bytes, conn) -> None:

@@ -61,7 +61,7 @@ class RoundCollector(Collector):
         return True
 
     def __repr__(self) -> str:  # Ray prints an actor's repr when it starts (its log prefix): one short line
-        return f"RoundCollector(env={type(self.env).__name__})"
+        return "RoundCollector()"  # a constant: Ray also calls it while storing a task's error, mid-failure
 
     def start_round(self, chain: TensorDictModuleBase, seed: int | None) -> None:
         """This round's chain; the env seeded with ``seed`` (if given) and reset, as a fresh collector's."""
@@ -133,7 +133,6 @@ class RayRounds:
         import ray
         from torchrl.collectors.distributed import RayCollector
 
-
         if int(frames) < 1 or int(frames) % self.workers:
             raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")
         if len(seeds) != self.workers:
@@ -146,11 +145,18 @@ class RayRounds:
             with first_call_dry(policy), warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=".*weight")
                 self._collector = RayCollector(
-                    [functools.partial(_seeded, self.make_env, s) for s in seeds], policy,
-                    collector_class=RoundCollector, frames_per_batch=int(frames), total_frames=2**62,
-                    sync=True, num_collectors=self.workers, ray_init_config=self.ray_init,
-                    remote_configs=self.remote_config, weight_sync_schemes={},
-                    collector_kwargs={"auto_register_policy_transforms": False})
+                    [functools.partial(_seeded, self.make_env, s) for s in seeds],
+                    policy,
+                    collector_class=RoundCollector,
+                    frames_per_batch=int(frames),
+                    total_frames=2**62,
+                    sync=True,
+                    num_collectors=self.workers,
+                    ray_init_config=self.ray_init,
+                    remote_configs=self.remote_config,
+                    weight_sync_schemes={},
+                    collector_kwargs={"auto_register_policy_transforms": False},
+                )
             self._key = key
             self._iterator = iter(self._collector)
         chain = ray.put(policy)  # pickled once, fetched by every worker
@@ -170,9 +176,11 @@ class RayRounds:
         need = self.workers * float(self.remote_config.get("num_cpus", 1) or 0)
         have = float(ray.cluster_resources().get("CPU", 0))
         if need > have:
-            raise ValueError(f"RayWorkers({self.workers}) asks for {need:g} CPUs (actor_options num_cpus="
-                             f"{self.remote_config.get('num_cpus')} each) but the Ray cluster has {have:g}: "
-                             "lower n or actor_options['num_cpus'] (e.g. 0.5 for two workers per core)")
+            raise ValueError(
+                f"RayWorkers({self.workers}) asks for {need:g} CPUs (actor_options num_cpus="
+                f"{self.remote_config.get('num_cpus')} each) but the Ray cluster has {have:g}: "
+                "lower n or actor_options['num_cpus'] (e.g. 0.5 for two workers per core)"
+            )
 
     def close(self) -> None:
         if self._collector is not None:

@@ -34,8 +34,16 @@ from tensordict.nn import TensorDictModuleBase
 from .intervention import INTERVENED, LABELLED, QUERIED, DryRun, OperatorStop
 from .policy import LEARNER_ACTION
 
-__all__ = ["HumanOracle", "KeyboardInput", "GamepadInput", "ScriptedInput", "OperatorStop", "OperatorQuit",
-           "KEYMAPS", "CONTROL_KEYS"]
+__all__ = [
+    "HumanOracle",
+    "KeyboardInput",
+    "GamepadInput",
+    "ScriptedInput",
+    "OperatorStop",
+    "OperatorQuit",
+    "KEYMAPS",
+    "CONTROL_KEYS",
+]
 
 #: Default keymaps: key name (pygame's ``key.name``) -> (action axis, direction). Axis values move at
 #: ``rate`` x (high - low) per second while a key is held, and back to ``rest`` when none is.
@@ -43,11 +51,12 @@ KEYMAPS = {
     # car: [throttle, brake]; up presses the throttle, down the brake; both rest released (0)
     "car": {"keys": {"up": (0, 1.0), "down": (1, 1.0)}, "rest": [0.0, 0.0]},
     # wheelchair: [speed a0, turn a1] in [0, 1]; up/down speed (held where left), left/right turn (a1 = 0.5 straight)
-    "wheelchair": {"keys": {"up": (0, 1.0), "down": (0, -1.0), "left": (1, 1.0), "right": (1, -1.0)},
-                   "rest": [None, 0.5]},
+    "wheelchair": {
+        "keys": {"up": (0, 1.0), "down": (0, -1.0), "left": (1, 1.0), "right": (1, -1.0)},
+        "rest": [None, 0.5],
+    },
 }
-CONTROL_KEYS = {"p": "pause / resume", "s": "stop this run", "q": "quit (labels so far are kept)",
-                "escape": "quit"}
+CONTROL_KEYS = {"p": "pause / resume", "s": "stop this run", "q": "quit (labels so far are kept)", "escape": "quit"}
 
 
 class OperatorQuit(KeyboardInterrupt):
@@ -98,7 +107,9 @@ class KeyboardInput:
             try:
                 code = pg.key.key_code(name)
             except ValueError:
-                raise ValueError(f"keymap names an unknown key {name!r} (pygame key names: 'up', 'a', 'space', ...)") from None
+                raise ValueError(
+                    f"keymap names an unknown key {name!r} (pygame key names: 'up', 'a', 'space', ...)"
+                ) from None
             if name in CONTROL_KEYS:
                 raise ValueError(f"keymap key {name!r} is a control key ({CONTROL_KEYS[name]})")
             if not (0 <= int(axis) < self.low.size):
@@ -164,8 +175,10 @@ class GamepadInput:
             pg = _pygame()
             pg.joystick.init()
             if pg.joystick.get_count() == 0:
-                raise RuntimeError("no joystick found: plug one in, or use the keyboard: "
-                                   "HumanOracle(..., input='keyboard') (recipes: human.input=keyboard)")
+                raise RuntimeError(
+                    "no joystick found: plug one in, or use the keyboard: "
+                    "HumanOracle(..., input='keyboard') (recipes: human.input=keyboard)"
+                )
             joystick = pg.joystick.Joystick(0)
         self.joystick = joystick
 
@@ -234,11 +247,24 @@ class HumanOracle(TensorDictModuleBase):
         size: the window size in pixels.
     """
 
-    def __init__(self, low=None, high=None, *, action_spec=None, render: Callable | None = None,
-                 input="keyboard", keymap="car", control_hz: float = 10.0, realtime: bool = True,
-                 events: Callable | None = None, cue: bool = False, size: tuple[int, int] = (800, 480),
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                 title: str = "torchrl-mmdil: tele-operation") -> None:
+    def __init__(
+        self,
+        low=None,
+        high=None,
+        *,
+        action_spec=None,
+        render: Callable | None = None,
+        input="keyboard",
+        keymap="car",
+        control_hz: float = 10.0,
+        realtime: bool = True,
+        events: Callable | None = None,
+        cue: bool = False,
+        size: tuple[int, int] = (800, 480),
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        title: str = "torchrl-mmdil: tele-operation",
+    ) -> None:
         super().__init__()
         if action_spec is not None:
             low, high = action_spec.space.low, action_spec.space.high
@@ -308,16 +334,24 @@ class HumanOracle(TensorDictModuleBase):
         if img is not None:  # the env's frame, scaled to the window's width (aspect kept) in the top part
             surf = pg.surfarray.make_surface(np.ascontiguousarray(img.transpose(1, 0, 2)))
             scale = min(W / img.shape[1], (H - 170) / img.shape[0])
-            surf = pg.transform.smoothscale(surf, (max(1, int(img.shape[1] * scale)), max(1, int(img.shape[0] * scale))))
+            surf = pg.transform.smoothscale(
+                surf, (max(1, int(img.shape[1] * scale)), max(1, int(img.shape[0] * scale)))
+            )
             screen.blit(surf, ((W - surf.get_width()) // 2, 0))
             top = surf.get_height()
         status = "paused (p resumes)" if self.paused else self.status
         colour = {"you are driving": (240, 120, 60), "watching": (120, 200, 120), "asked": (240, 170, 60)}.get(
-            status, (230, 210, 80))
-        lines = [(status.upper(), colour),
-                 (f"step {self.steps}   iteration {self.iteration if self.iteration is not None else '-'}   "
-                  f"labels {self.labels}   queries {self.queries}", (220, 220, 220)),
-                 ("p pause   s stop this run   q quit   |   " + "   ".join(self.input.describe()), (160, 160, 170))]
+            status, (230, 210, 80)
+        )
+        lines = [
+            (status.upper(), colour),
+            (
+                f"step {self.steps}   iteration {self.iteration if self.iteration is not None else '-'}   "
+                f"labels {self.labels}   queries {self.queries}",
+                (220, 220, 220),
+            ),
+            ("p pause   s stop this run   q quit   |   " + "   ".join(self.input.describe()), (160, 160, 170)),
+        ]
         y = top + 8
         for text, c in lines:
             screen.blit(self._font.render(text, True, c), (12, y))
@@ -344,7 +378,7 @@ class HumanOracle(TensorDictModuleBase):
     # ------------------------------------------------------------------ input
     def _poll(self) -> None:
         pg = self._open()
-        for event in (self._events() if self._events is not None else pg.event.get()):
+        for event in self._events() if self._events is not None else pg.event.get():
             if event.type == pg.QUIT:
                 raise OperatorQuit("the window was closed")
             if event.type == pg.KEYDOWN:
@@ -434,12 +468,16 @@ def _check_keys_can_arrive() -> None:
     """Keyboard input needs a window that can get key presses: refused under SDL's dummy video driver or,
     on Linux, with no display at all (every action would be the rest action, silently)."""
     driver = os.environ.get("SDL_VIDEODRIVER", "")
-    no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    no_display = sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    )
     if driver == "dummy" or (no_display and driver not in ("kmsdrm", "fbcon", "directfb")):
         why = "SDL_VIDEODRIVER=dummy" if driver == "dummy" else "no DISPLAY or WAYLAND_DISPLAY is set"
-        raise RuntimeError(f"keyboard input cannot receive a key here ({why}): run where a window can open, or "
-                           "choose another input: HumanOracle(input='gamepad' | a scripted input) "
-                           "(recipes: human.input=gamepad | human.input=scripted)")
+        raise RuntimeError(
+            f"keyboard input cannot receive a key here ({why}): run where a window can open, or "
+            "choose another input: HumanOracle(input='gamepad' | a scripted input) "
+            "(recipes: human.input=gamepad | human.input=scripted)"
+        )
 
 
 def headless() -> None:

@@ -49,8 +49,23 @@ from .modules import as_module, callable_name, tensor_function
 from .policy import EXPERT, LEARNER_ACTION, MMD, update_entries
 from .threshold import QueryRateThreshold
 
-__all__ = ["OracleGate", "OracleIntervention", "DAggerMixture", "BetaSchedule", "beta_schedule", "DryRun", "OperatorStop", "OracleError", "check_oracle_answer", "ORACLE_ACTION", "QUERIED", "INTERVENED",
-           "LABELLED", "ALPHA", "LABEL_RULES"]
+__all__ = [
+    "OracleGate",
+    "OracleIntervention",
+    "DAggerMixture",
+    "BetaSchedule",
+    "beta_schedule",
+    "DryRun",
+    "OperatorStop",
+    "OracleError",
+    "check_oracle_answer",
+    "ORACLE_ACTION",
+    "QUERIED",
+    "INTERVENED",
+    "LABELLED",
+    "ALPHA",
+    "LABEL_RULES",
+]
 
 ORACLE_ACTION = ("mmdil", "oracle_action")
 QUERIED = ("mmdil", "queried")
@@ -113,8 +128,14 @@ class OracleGate(DryRun, Transform):
     ``(observations, actions)`` called with each step's new labels before the step goes on.
     """
 
-    def __init__(self, oracle, observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                 label_budget: int | None = None, extra_in_keys: tuple = ()) -> None:
+    def __init__(
+        self,
+        oracle,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        label_budget: int | None = None,
+        extra_in_keys: tuple = (),
+    ) -> None:
         super().__init__(in_keys=[observation_key, action_key, *extra_in_keys], out_keys=[action_key, *_WRITTEN])
         self.oracle_name = callable_name(oracle)
         self.oracle = as_module(oracle, observation_key, action_key, name="oracle")
@@ -160,8 +181,9 @@ class OracleGate(DryRun, Transform):
             queried = _first(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
         return queried
 
-    def _ask(self, tensordict: TensorDictBase, obs: torch.Tensor, queried: torch.Tensor, n: int,
-             learner: torch.Tensor) -> torch.Tensor:
+    def _ask(
+        self, tensordict: TensorDictBase, obs: torch.Tensor, queried: torch.Tensor, n: int, learner: torch.Tensor
+    ) -> torch.Tensor:
         """The oracle's actions at the ``n`` >= 1 queried rows (NaN elsewhere)."""
         every = n == queried.numel()  # the whole batch asked (alpha = 0, DAgger): no row gather or scatter
         rows = None if every else queried.reshape(-1).nonzero().squeeze(-1)
@@ -171,7 +193,9 @@ class OracleGate(DryRun, Transform):
                 self._oracle_fn = tensor_function(self.oracle, self.observation_key, self.action_key)
                 self._oracle_fn_of = self.oracle
             obs = obs.reshape(-1, obs.shape[-1])
-            a_star = self._oracle_fn(obs.clone() if every else obs[rows])  # a copy: the batch's states are not the oracle's to change
+            a_star = self._oracle_fn(
+                obs.clone() if every else obs[rows]
+            )  # a copy: the batch's states are not the oracle's to change
         else:
             sub = tensordict.reshape(-1)
             sub = (sub.clone() if every else sub[rows]).exclude(self.action_key, "mmdil")  # a copy, as above
@@ -196,7 +220,9 @@ class OracleGate(DryRun, Transform):
         queried = self._query_mask(tensordict, batch, device)
         n = int(np.count_nonzero(queried.numpy())) if queried.device.type == "cpu" else int(queried.sum())
         if n or self._decides_every_step:
-            oracle_action = self._ask(tensordict, obs, queried, n, learner) if n else torch.full_like(learner, float("nan"))
+            oracle_action = (
+                self._ask(tensordict, obs, queried, n, learner) if n else torch.full_like(learner, float("nan"))
+            )
             intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
             if self.label_budget is not None:
                 kept = _first(labelled, self.label_budget)
@@ -205,8 +231,12 @@ class OracleGate(DryRun, Transform):
                 self.label_budget -= int(labelled.sum())
             if self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
                 flat = labelled.reshape(-1)
-                self.label_sink(obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat])
-            executed = torch.where(intervened.unsqueeze(-1), oracle_action, learner)  # a new tensor: learner is not aliased
+                self.label_sink(
+                    obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat]
+                )
+            executed = torch.where(
+                intervened.unsqueeze(-1), oracle_action, learner
+            )  # a new tensor: learner is not aliased
         else:  # nobody asked: nothing to judge, label or spend; the learner's action (a copy) is executed
             oracle_action = torch.full_like(learner, float("nan"))
             intervened = labelled = torch.zeros_like(queried)
@@ -216,8 +246,13 @@ class OracleGate(DryRun, Transform):
             self.asked, self.steps = self.asked + n, self.steps + queried.numel()
             if n or self._decides_every_step:
                 self.took_over += int(intervened.sum())
-        entries = {LEARNER_ACTION[1]: learner, ORACLE_ACTION[1]: oracle_action, QUERIED[1]: queried,
-                   INTERVENED[1]: intervened, LABELLED[1]: labelled}
+        entries = {
+            LEARNER_ACTION[1]: learner,
+            ORACLE_ACTION[1]: oracle_action,
+            QUERIED[1]: queried,
+            INTERVENED[1]: intervened,
+            LABELLED[1]: labelled,
+        }
         entries[ALPHA[1]] = torch.full(batch, alpha, dtype=torch.float32, device=device)
         if tensordict.get(EXPERT, None) is None:  # no MMDMixturePolicy before this gate
             entries[EXPERT[1]] = torch.zeros(batch, dtype=torch.long, device=device)
@@ -227,8 +262,10 @@ class OracleGate(DryRun, Transform):
         return tensordict
 
     def _misplaced(self):
-        return RuntimeError(f"{type(self).__name__} belongs in the policy chain: "
-                            f"TensorDictSequential(policy, {type(self).__name__}(...)), not appended to an env")
+        return RuntimeError(
+            f"{type(self).__name__} belongs in the policy chain: "
+            f"TensorDictSequential(policy, {type(self).__name__}(...)), not appended to an env"
+        )
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:  # appended to an env: not its place
         raise self._misplaced()
@@ -270,11 +307,23 @@ class OracleIntervention(OracleGate):
         ([0.8999999761581421, 1.0], [False, True])
     """
 
-    def __init__(self, oracle: Callable, alpha: float | None = None, gamma: float = 0.0, norm: float = 1,
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None, *,
-                 query_rate: float | None = None, score_key: NestedKey = MMD, window: int = 2000,
-                 step_size: float = 0.05) -> None:
+    def __init__(
+        self,
+        oracle: Callable,
+        alpha: float | None = None,
+        gamma: float = 0.0,
+        norm: float = 1,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        mistake: Callable | None = None,
+        labels: str = "intervened",
+        label_budget: int | None = None,
+        *,
+        query_rate: float | None = None,
+        score_key: NestedKey = MMD,
+        window: int = 2000,
+        step_size: float = 0.05,
+    ) -> None:
         if alpha is not None and query_rate is not None:
             raise ValueError(f"give alpha or query_rate, not both (got alpha={alpha!r}, query_rate={query_rate!r})")
         threshold = None if query_rate is None else QueryRateThreshold(query_rate, window, step_size)
@@ -285,12 +334,15 @@ class OracleIntervention(OracleGate):
         if not (is_real(norm) and norm > 0):
             raise ValueError(f"norm must be a positive order (1, 2, math.inf, ...), got {norm!r}")
         if mistake is not None and not callable(mistake):
-            raise ValueError(f"mistake must be None or a callable (tensordict, oracle_action, learner_action) -> mask, got {mistake!r}")
+            raise ValueError(
+                f"mistake must be None or a callable (tensordict, oracle_action, learner_action) -> mask, got {mistake!r}"
+            )
         if labels not in LABEL_RULES:
             raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
         scored = threshold is not None or alpha > 0
-        super().__init__(oracle, observation_key, action_key, label_budget,
-                         extra_in_keys=(score_key,) if scored else ())
+        super().__init__(
+            oracle, observation_key, action_key, label_budget, extra_in_keys=(score_key,) if scored else ()
+        )
         self.alpha = None if threshold is not None else float(alpha)  # None: tracked (current_alpha())
         self.threshold = threshold
         self.score_key = score_key
@@ -315,7 +367,9 @@ class OracleIntervention(OracleGate):
         score = tensordict.get(self.score_key, None)
         if score is None:
             what = f"alpha={self.alpha} > 0" if self.threshold is None else f"query_rate={self.query_rate}"
-            raise KeyError(f"{what} needs the score {self.score_key} (for {MMD}: an MMDMixturePolicy placed before the transform)")
+            raise KeyError(
+                f"{what} needs the score {self.score_key} (for {MMD}: an MMDMixturePolicy placed before the transform)"
+            )
         return score
 
     def _queried(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
@@ -379,7 +433,7 @@ def _zero(i: int) -> float:
 
 
 def _power(p: float, i: int) -> float:
-    return p ** i
+    return p**i
 
 
 class BetaSchedule:
@@ -405,7 +459,9 @@ class BetaSchedule:
     def value(self) -> float:
         beta = self.fn(self.iteration)
         if not (is_real(beta) and 0.0 <= beta <= 1.0):
-            raise ValueError(f"beta_schedule returned {beta!r} for iteration {self.iteration}; expected a number in [0, 1]")
+            raise ValueError(
+                f"beta_schedule returned {beta!r} for iteration {self.iteration}; expected a number in [0, 1]"
+            )
         return float(beta)
 
     def step(self, iterations: int = 1) -> "BetaSchedule":
@@ -445,9 +501,15 @@ class DAggerMixture(OracleGate):
     _labels_every_query = True
     _decides_every_step = True
 
-    def __init__(self, oracle: Callable, schedule="zero", observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", generator: torch.Generator | None = None,
-                 label_budget: int | None = None) -> None:
+    def __init__(
+        self,
+        oracle: Callable,
+        schedule="zero",
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        generator: torch.Generator | None = None,
+        label_budget: int | None = None,
+    ) -> None:
         super().__init__(oracle, observation_key, action_key, label_budget)
         self.schedule = schedule if isinstance(schedule, BetaSchedule) else BetaSchedule(schedule)
         self.generator = generator
@@ -506,8 +568,10 @@ def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> tor
     except (TypeError, ValueError, RuntimeError) as e:
         raise OracleError(f"oracle {name} returned {type(answer).__name__}, not an array of actions: {e}") from e
     if tuple(answer.shape) != tuple(shape):
-        raise OracleError(f"oracle {name} returned an action of shape {tuple(answer.shape)}; expected exactly "
-                          f"{tuple(shape)} (one row per queried state, no broadcasting)")
+        raise OracleError(
+            f"oracle {name} returned an action of shape {tuple(answer.shape)}; expected exactly "
+            f"{tuple(shape)} (one row per queried state, no broadcasting)"
+        )
     if answer.dtype == torch.bool or answer.is_complex():
         raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
     if answer.is_floating_point() and not _all_finite(answer):  # before the cast (an int dtype hides a NaN) ...
@@ -516,8 +580,9 @@ def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> tor
     answer = answer.to(dtype)  # ... and after it: a float64 1e39 is inf in float32
     if answer.is_floating_point() and not _all_finite(answer):
         bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
-        raise OracleError(f"oracle {name} returned actions that are not finite as {dtype} (NaN, inf or out of "
-                          f"range), rows {bad}")
+        raise OracleError(
+            f"oracle {name} returned actions that are not finite as {dtype} (NaN, inf or out of range), rows {bad}"
+        )
     return answer
 
 

@@ -18,7 +18,9 @@ __all__ = ["DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule", "TreeB
 def _check_pairs(observations, actions) -> tuple[torch.Tensor, torch.Tensor]:
     obs, act = torch.as_tensor(observations, dtype=torch.float32), torch.as_tensor(actions, dtype=torch.float32)
     if obs.ndim != 2 or act.ndim != 2:
-        raise ValueError(f"observations and actions must be [n, d] and [n, k], got {tuple(obs.shape)} and {tuple(act.shape)}")
+        raise ValueError(
+            f"observations and actions must be [n, d] and [n, k], got {tuple(obs.shape)} and {tuple(act.shape)}"
+        )
     if obs.shape[0] != act.shape[0]:
         raise ValueError(f"observations ({obs.shape[0]}) and actions ({act.shape[0]}) differ in length")
     if obs.shape[0] == 0:
@@ -145,8 +147,10 @@ class TreeBank:
     def of(modules: Sequence) -> "TreeBank | None":
         """A bank of these expert modules if every one is a fitted tree of one input and output width."""
         est = [getattr(m, "estimator", None) for m in modules]
-        if not est or not all(isinstance(m, SklearnRegressorModule) and getattr(e, "tree_", None) is not None
-                              for m, e in zip(modules, est)):
+        if not est or not all(
+            isinstance(m, SklearnRegressorModule) and getattr(e, "tree_", None) is not None
+            for m, e in zip(modules, est)
+        ):
             return None
         if len({e.n_features_in_ for e in est}) != 1 or len({m.action_dim for m in modules}) != 1:
             return None
@@ -165,8 +169,14 @@ class DecisionTreeLearner:
         torch.Size([7, 2])
     """
 
-    def __init__(self, max_depth: int | None = None, min_samples_leaf: int = 1, random_state: int = 0,
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> None:
+    def __init__(
+        self,
+        max_depth: int | None = None,
+        min_samples_leaf: int = 1,
+        random_state: int = 0,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+    ) -> None:
         if max_depth is not None and int(max_depth) < 1:
             raise ValueError(f"max_depth must be >= 1 or None, got {max_depth!r}")
         if int(min_samples_leaf) < 1:
@@ -178,11 +188,13 @@ class DecisionTreeLearner:
 
     def fit(self, observations, actions) -> TensorDictModule:
         obs, act = _check_pairs(observations, actions)
-        tree = DecisionTreeRegressor(max_depth=self.max_depth, min_samples_leaf=self.min_samples_leaf,
-                                     random_state=self.random_state)
+        tree = DecisionTreeRegressor(
+            max_depth=self.max_depth, min_samples_leaf=self.min_samples_leaf, random_state=self.random_state
+        )
         tree.fit(obs.numpy(), act.numpy())
-        return TensorDictModule(SklearnRegressorModule(tree, act.shape[1]), in_keys=[self.observation_key],
-                                out_keys=[self.action_key])
+        return TensorDictModule(
+            SklearnRegressorModule(tree, act.shape[1]), in_keys=[self.observation_key], out_keys=[self.action_key]
+        )
 
 
 class _Standardised(nn.Module):
@@ -207,9 +219,17 @@ class MLPLearner:
         torch.Size([3, 2])
     """
 
-    def __init__(self, num_cells: tuple[int, ...] = (64, 64), epochs: int = 200, lr: float = 1e-3,
-                 batch_size: int = 256, weight_decay: float = 0.0, seed: int = 0,
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> None:
+    def __init__(
+        self,
+        num_cells: tuple[int, ...] = (64, 64),
+        epochs: int = 200,
+        lr: float = 1e-3,
+        batch_size: int = 256,
+        weight_decay: float = 0.0,
+        seed: int = 0,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+    ) -> None:
         for name, v in (("epochs", epochs), ("batch_size", batch_size)):
             if int(v) < 1:
                 raise ValueError(f"{name} must be >= 1, got {v!r}")
@@ -224,9 +244,15 @@ class MLPLearner:
         g = torch.Generator().manual_seed(self.seed)
         with torch.random.fork_rng():
             torch.manual_seed(self.seed)
-            net = MLP(in_features=obs.shape[1], out_features=act.shape[1], num_cells=list(self.num_cells),
-                      activation_class=nn.Tanh)
-        std = lambda x: torch.where(x.std(0) > 1e-8, x.std(0), torch.ones(x.shape[1])) if x.shape[0] > 1 else torch.ones(x.shape[1])  # noqa: E731
+            net = MLP(
+                in_features=obs.shape[1],
+                out_features=act.shape[1],
+                num_cells=list(self.num_cells),
+                activation_class=nn.Tanh,
+            )
+        std = lambda x: (
+            torch.where(x.std(0) > 1e-8, x.std(0), torch.ones(x.shape[1])) if x.shape[0] > 1 else torch.ones(x.shape[1])
+        )  # noqa: E731
         model = _Standardised(net, obs.mean(0), std(obs), act.mean(0), std(act))
         opt = torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
         xs, ys = (obs - model.x_mean) / model.x_std, (act - model.y_mean) / model.y_std

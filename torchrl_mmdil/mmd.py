@@ -45,7 +45,9 @@ def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch
 
 
 def median_heuristic(
-    x: torch.Tensor, max_pairs: int = _MEDIAN_MAX_PAIRS, generator: torch.Generator | None = None,
+    x: torch.Tensor,
+    max_pairs: int = _MEDIAN_MAX_PAIRS,
+    generator: torch.Generator | None = None,
     min_distance: float = 1e-3,
 ) -> float:
     """Median Euclidean distance between pairs of points of ``x`` ``[n, d]``, near-duplicates ignored.
@@ -139,9 +141,13 @@ class MMDIndex:
         self_term_max_rows: int | None = None,
         self_term_pairs: int = 1_000_000,
     ) -> None:
-        if bandwidth is not None and not (is_real(bandwidth) and math.isfinite(bandwidth) and MIN_BANDWIDTH <= bandwidth <= MAX_BANDWIDTH):
-            raise ValueError(f"bandwidth must be None or a number in [{MIN_BANDWIDTH:g}, {MAX_BANDWIDTH:g}] (in the units "
-                             f"of the scaled states; outside it the float32 kernel rows overflow and MMDs are NaN), got {bandwidth!r}")
+        if bandwidth is not None and not (
+            is_real(bandwidth) and math.isfinite(bandwidth) and MIN_BANDWIDTH <= bandwidth <= MAX_BANDWIDTH
+        ):
+            raise ValueError(
+                f"bandwidth must be None or a number in [{MIN_BANDWIDTH:g}, {MAX_BANDWIDTH:g}] (in the units "
+                f"of the scaled states; outside it the float32 kernel rows overflow and MMDs are NaN), got {bandwidth!r}"
+            )
         if not (is_real(bandwidth_scale) and math.isfinite(bandwidth_scale) and bandwidth_scale > 0):
             raise ValueError(f"bandwidth_scale must be positive, got {bandwidth_scale!r}")
         if method not in _METHODS:
@@ -218,7 +224,11 @@ class MMDIndex:
         lo, hi = self._bounds[k], self._bounds[k + 1]
         n = hi - lo
         g = torch.Generator().manual_seed(self.seed + 3 + k)
-        pick = torch.randperm(n, generator=g)[:_LEVEL_SAMPLE].to(self.device) if n > _LEVEL_SAMPLE else torch.arange(n, device=self.device)
+        pick = (
+            torch.randperm(n, generator=g)[:_LEVEL_SAMPLE].to(self.device)
+            if n > _LEVEL_SAMPLE
+            else torch.arange(n, device=self.device)
+        )
         cross = self._row_sums(self._store[lo + pick, : self.dim], self._store[lo:hi, : self.dim])
         sq = 1.0 - 2.0 * cross / n + self._self_sums[k] / n**2
         return sq.clamp_(min=0).sqrt_().mean().item()
@@ -255,10 +265,15 @@ class MMDIndex:
             sigma = median_heuristic((x - mean) / std, generator=g)
         else:
             sigma = self.requested_bandwidth
-        if not (math.isfinite(sigma * self.bandwidth_scale) and MIN_BANDWIDTH <= sigma * self.bandwidth_scale <= MAX_BANDWIDTH):
-            raise ValueError(f"the bandwidth would be {sigma:g} x bandwidth_scale {self.bandwidth_scale:g} = "
-                             f"{sigma * self.bandwidth_scale:g}, outside [{MIN_BANDWIDTH:g}, {MAX_BANDWIDTH:g}]: pass bandwidth= "
-                             "(the median heuristic fails on a dataset whose states are all equal)")
+        if not (
+            math.isfinite(sigma * self.bandwidth_scale)
+            and MIN_BANDWIDTH <= sigma * self.bandwidth_scale <= MAX_BANDWIDTH
+        ):
+            raise ValueError(
+                f"the bandwidth would be {sigma:g} x bandwidth_scale {self.bandwidth_scale:g} = "
+                f"{sigma * self.bandwidth_scale:g}, outside [{MIN_BANDWIDTH:g}, {MAX_BANDWIDTH:g}]: pass bandwidth= "
+                "(the median heuristic fails on a dataset whose states are all equal)"
+            )
         self.mean, self.std = mean.float(), std.float()
         self.bandwidth = sigma * self.bandwidth_scale
 
@@ -329,8 +344,12 @@ class MMDIndex:
             i = torch.randint(0, n, (m,), generator=g).to(x.device)
             j = torch.randint(0, n - 1, (m,), generator=g).to(x.device)
             j = j + (j >= i).long()  # i != j, uniform over the pairs
-            kv = torch.cat([torch.exp(-0.5 * (x[i[c : c + 65536]] - x[j[c : c + 65536]]).pow(2).sum(-1).double())
-                            for c in range(0, m, 65536)])  # chunks: bounded memory for any m and d
+            kv = torch.cat(
+                [
+                    torch.exp(-0.5 * (x[i[c : c + 65536]] - x[j[c : c + 65536]]).pow(2).sum(-1).double())
+                    for c in range(0, m, 65536)
+                ]
+            )  # chunks: bounded memory for any m and d
             # E[k(x_i, x_j)], i != j, estimated without bias; the diagonal is exactly n
             self._stderr[k] = (kv.std().item() / math.sqrt(m)) * (n - 1) / n
             return n + n * (n - 1) * kv.mean().item()
@@ -425,8 +444,9 @@ class MMDIndex:
         c = self._cache
         if "bounds" not in c:
             c["bounds"] = torch.tensor(self._bounds, device=self.device)
-            c["seg"] = torch.repeat_interleave(torch.arange(self.num_partitions, device=self.device),
-                                               torch.tensor(self.sizes, device=self.device))
+            c["seg"] = torch.repeat_interleave(
+                torch.arange(self.num_partitions, device=self.device), torch.tensor(self.sizes, device=self.device)
+            )
         bounds, seg = c["bounds"], c["seg"]
         out = torch.zeros(self.num_partitions, out_cols, dtype=torch.float64, device=self.device)
         rows = _BLOCK_ELEMS if out_cols == 1 else min(8192, max(1, _BLOCK_ELEMS // out_cols))
@@ -467,7 +487,9 @@ class MMDIndex:
                 e = min(r, max(1 if r else 0, (left * r) // tot), left)
                 quota[k] += e
                 left -= e
-        picks = [self._bounds[k] + torch.randperm(n, generator=g)[:q] for k, (n, q) in enumerate(zip(sizes, quota)) if q]
+        picks = [
+            self._bounds[k] + torch.randperm(n, generator=g)[:q] for k, (n, q) in enumerate(zip(sizes, quota)) if q
+        ]
         lm = self._store[torch.cat(picks).to(self.device), : self.dim]
         kll = torch.exp(-torch.cdist(lm.double(), lm.double()).pow(2) / 2)
         evals, evecs = torch.linalg.eigh(kll)
@@ -475,7 +497,9 @@ class MMDIndex:
         w = evecs[:, keep] / evals[keep].sqrt()  # phi(x) = k_L(x) @ w, so phi(x).phi(y) ~ k(x, y)
         lm_aug = self._augment_query(lm).T.contiguous()
         sums = self._segment_sums(lambda rows: self._kernel(rows, lm_aug), lm.shape[0])
-        mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[:, None]  # mean phi per partition
+        mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[
+            :, None
+        ]  # mean phi per partition
         # cross term of a query = k_L(q) @ (w @ mu^T): [L, K], float32 for one small GEMM per batch
         c["nys"] = {"landmarks_aug": self._augment(lm).T.contiguous(), "proj": (w @ mu.T).float()}
         return c["nys"]
@@ -500,9 +524,14 @@ class MMDIndex:
         """A few CPU states (a policy step) as a float64 ``[B, d]`` array for :meth:`_small_mean_kernel`,
         checked finite; None where the batched path answers (other methods or devices, larger problems)."""
         d, size = states.shape[-1], states.numel()
-        if not (0 < size <= _SMALL_BATCH * d and size * self._bounds[-1] <= _SMALL_ELEMS
-                and self.method == "exact" and states.device.type == "cpu" and self.device.type == "cpu"
-                and not states.requires_grad):
+        if not (
+            0 < size <= _SMALL_BATCH * d
+            and size * self._bounds[-1] <= _SMALL_ELEMS
+            and self.method == "exact"
+            and states.device.type == "cpu"
+            and self.device.type == "cpu"
+            and not states.requires_grad
+        ):
             return None
         q = states.numpy().astype(np.float64).reshape(-1, d)  # no grad (checked): numpy() needs no detach
         if not (math.isfinite(q.sum()) or np.isfinite(q).all()):  # a finite sum: every entry finite
@@ -522,10 +551,14 @@ class MMDIndex:
             n = self._bounds[-1]
             a, b = self._affine()
             # points and queries carry a factor 1/sqrt(2), so the kernel is exp(-|x - q|^2) of them
-            c["small"] = {"x": (self._store[:n, : self.dim].double().T * _RSQRT2).contiguous().numpy(),
-                          "a": (a * _RSQRT2).cpu().numpy(), "b": (b * _RSQRT2).cpu().numpy(),
-                          "bounds": np.asarray(self._bounds), "sizes": np.asarray(self.sizes, dtype=np.float64),
-                          "self_terms": self.self_terms.cpu().numpy()}
+            c["small"] = {
+                "x": (self._store[:n, : self.dim].double().T * _RSQRT2).contiguous().numpy(),
+                "a": (a * _RSQRT2).cpu().numpy(),
+                "b": (b * _RSQRT2).cpu().numpy(),
+                "bounds": np.asarray(self._bounds),
+                "sizes": np.asarray(self.sizes, dtype=np.float64),
+                "self_terms": self.self_terms.cpu().numpy(),
+            }
         st = c["small"]
         q = q * st["a"] - st["b"]
         x, bounds = st["x"], st["bounds"]
@@ -624,9 +657,14 @@ class MMDIndex:
     def state_dict(self) -> dict:
         return {
             "config": dict(
-                bandwidth=self.requested_bandwidth, bandwidth_scale=self.bandwidth_scale, method=self.method,
-                num_landmarks=self.num_landmarks, num_features=self.num_features,
-                standardize=self.standardize, seed=self.seed, self_term_max_rows=self.self_term_max_rows,
+                bandwidth=self.requested_bandwidth,
+                bandwidth_scale=self.bandwidth_scale,
+                method=self.method,
+                num_landmarks=self.num_landmarks,
+                num_features=self.num_features,
+                standardize=self.standardize,
+                seed=self.seed,
+                self_term_max_rows=self.self_term_max_rows,
                 self_term_pairs=self.self_term_pairs,
             ),
             "effective_bandwidth": self.bandwidth,
@@ -637,8 +675,9 @@ class MMDIndex:
         }
 
     @classmethod
-    def from_state_dict(cls, state: dict, device: torch.device | str | None = None,
-                        states: Sequence[torch.Tensor] | None = None) -> "MMDIndex":
+    def from_state_dict(
+        cls, state: dict, device: torch.device | str | None = None, states: Sequence[torch.Tensor] | None = None
+    ) -> "MMDIndex":
         """Rebuild an index from :meth:`state_dict`.
 
         ``states``: the raw states of every partition (e.g. from the replay buffer's own files). The stored
@@ -682,7 +721,4 @@ class MMDIndex:
         return new
 
     def __repr__(self) -> str:
-        return (
-            f"MMDIndex(method={self.method!r}, partitions={self.sizes}, dim={self.dim}, "
-            f"bandwidth={self.bandwidth})"
-        )
+        return f"MMDIndex(method={self.method!r}, partitions={self.sizes}, dim={self.dim}, bandwidth={self.bandwidth})"

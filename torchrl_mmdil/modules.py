@@ -43,7 +43,11 @@ def _value_identity(v, depth: int) -> str:
         inner = ", ".join(_value_identity(x, depth) for x in v)
         return f"({inner})" if isinstance(v, tuple) else f"[{inner}]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{k!r}: {_value_identity(x, depth)}" for k, x in sorted(v.items(), key=lambda kv: repr(kv[0]))) + "}"
+        return (
+            "{"
+            + ", ".join(f"{k!r}: {_value_identity(x, depth)}" for k, x in sorted(v.items(), key=lambda kv: repr(kv[0])))
+            + "}"
+        )
     return identity(v, depth + 1) if depth < 4 else type(v).__qualname__
 
 
@@ -68,19 +72,26 @@ def identity(obj, _depth: int = 0) -> str:
     code = getattr(obj, "__code__", None)
     if code is not None:  # what the function computes: its code, constants and names, defaults and closure values
         cells = tuple(c.cell_contents if c.cell_contents is not obj else "<self>" for c in (obj.__closure__ or ()))
-        what = (_code_signature(code), _value_identity(obj.__defaults__, _depth), _value_identity(obj.__kwdefaults__, _depth),
-                _value_identity(cells, _depth))
+        what = (
+            _code_signature(code),
+            _value_identity(obj.__defaults__, _depth),
+            _value_identity(obj.__kwdefaults__, _depth),
+            _value_identity(cells, _depth),
+        )
         digest = hashlib.sha256(repr(what).encode()).hexdigest()[:16]
         return f"{getattr(obj, '__qualname__', callable_name(obj))}@{digest}"
     attrs = getattr(obj, "__dict__", None)
     if attrs is None:
         return type(obj).__qualname__
-    fields = {k: v for k, v in sorted(attrs.items()) if not k.startswith("_") and not isinstance(v, (torch.Tensor, nn.Module))}
+    fields = {
+        k: v for k, v in sorted(attrs.items()) if not k.startswith("_") and not isinstance(v, (torch.Tensor, nn.Module))
+    }
     return f"{type(obj).__qualname__}({', '.join(f'{k}={_value_identity(v, _depth)}' for k, v in fields.items())})"
 
 
-def as_module(fn, observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-              name: str = "policy") -> TensorDictModuleBase:
+def as_module(
+    fn, observation_key: NestedKey = "observation", action_key: NestedKey = "action", name: str = "policy"
+) -> TensorDictModuleBase:
     """A TensorDictModule from a TensorDictModule (returned as is) or a callable ``observation -> action``
     (wrapped to read ``observation_key`` and write ``action_key``). ``name`` is the parameter named in the
     error for anything else."""
@@ -94,14 +105,19 @@ def as_module(fn, observation_key: NestedKey = "observation", action_key: Nested
 def tensor_module(module: TensorDictModuleBase, observation_key: NestedKey, action_key: NestedKey) -> nn.Module | None:
     """The ``nn.Module`` a ``TensorDictModule`` wraps when it reads exactly ``observation_key`` and writes
     exactly ``action_key`` (so it can be called on the tensor itself); None for any other module."""
-    if (isinstance(module, TensorDictModule) and list(module.in_keys) == [unravel_key(observation_key)]
-            and list(module.out_keys) == [unravel_key(action_key)] and isinstance(module.module, nn.Module)):
+    if (
+        isinstance(module, TensorDictModule)
+        and list(module.in_keys) == [unravel_key(observation_key)]
+        and list(module.out_keys) == [unravel_key(action_key)]
+        and isinstance(module.module, nn.Module)
+    ):
         return module.module
     return None
 
 
-def tensor_function(module: TensorDictModuleBase, observation_key: NestedKey,
-                    action_key: NestedKey) -> Callable[[torch.Tensor], torch.Tensor]:
+def tensor_function(
+    module: TensorDictModuleBase, observation_key: NestedKey, action_key: NestedKey
+) -> Callable[[torch.Tensor], torch.Tensor]:
     """``observation [N, d] -> action [N, k]`` for a module reading ``observation_key`` and writing
     ``action_key``. A ``TensorDictModule`` with exactly those keys is called on the tensor directly (no
     TensorDict built per call: the hot path of a mixture step); any other module gets a TensorDict."""

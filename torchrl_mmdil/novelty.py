@@ -88,7 +88,10 @@ class EnsembleNovelty:
         self.modules: list[Callable] = []
 
     def fit(self, observations, actions) -> None:
-        obs, act = _states(observations), torch.as_tensor(actions).reshape(-1, torch.as_tensor(actions).shape[-1]).float()
+        obs, act = (
+            _states(observations),
+            torch.as_tensor(actions).reshape(-1, torch.as_tensor(actions).shape[-1]).float(),
+        )
         n = obs.shape[0]
         gen = torch.Generator().manual_seed(self.seed + n)
         self.modules = []
@@ -107,7 +110,12 @@ class EnsembleNovelty:
         return actions.var(0, correction=0).mean(-1)
 
     def config(self) -> dict:
-        return {"type": type(self).__name__, "members": self.members, "seed": self.seed, "learner": identity(self.learner)}
+        return {
+            "type": type(self).__name__,
+            "members": self.members,
+            "seed": self.seed,
+            "learner": identity(self.learner),
+        }
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(members={self.members}, learner={type(self.learner).__name__})"
@@ -166,7 +174,12 @@ class KNNNovelty:
         return -math.inf if j > m else float(dist[j - 1])
 
     def config(self) -> dict:
-        return {"type": type(self).__name__, "k": self.k, "calibration_fraction": self.calibration_fraction, "seed": self.seed}
+        return {
+            "type": type(self).__name__,
+            "k": self.k,
+            "calibration_fraction": self.calibration_fraction,
+            "seed": self.seed,
+        }
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(k={self.k})"
@@ -195,23 +208,50 @@ class NoveltyGate(OracleIntervention):
         ([0.0, 3.0], [False, True], [0.0, 1.0])
     """
 
-    def __init__(self, oracle: Callable, novelty, alpha: float | None = None, gamma: float = 0.0, norm: float = 1,
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                 mistake: Callable | None = None, labels: str = "intervened", label_budget: int | None = None, *,
-                 query_rate: float | None = None, calibration: str = "online", window: int = 2000,
-                 step_size: float = 0.05) -> None:
+    def __init__(
+        self,
+        oracle: Callable,
+        novelty,
+        alpha: float | None = None,
+        gamma: float = 0.0,
+        norm: float = 1,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        mistake: Callable | None = None,
+        labels: str = "intervened",
+        label_budget: int | None = None,
+        *,
+        query_rate: float | None = None,
+        calibration: str = "online",
+        window: int = 2000,
+        step_size: float = 0.05,
+    ) -> None:
         if not (hasattr(novelty, "score") and hasattr(novelty, "fit")):
             raise ValueError(f"novelty must have fit(observations, actions) and score(states) methods, got {novelty!r}")
         if calibration not in ("online", "conformal"):
             raise ValueError(f"calibration must be 'online' or 'conformal', got {calibration!r}")
         if calibration == "conformal" and (query_rate is None or not hasattr(novelty, "conformal_threshold")):
-            raise ValueError("calibration='conformal' needs query_rate and a novelty with conformal_threshold "
-                             f"(KNNNovelty), got query_rate={query_rate!r}, novelty={novelty!r}")
+            raise ValueError(
+                "calibration='conformal' needs query_rate and a novelty with conformal_threshold "
+                f"(KNNNovelty), got query_rate={query_rate!r}, novelty={novelty!r}"
+            )
         if alpha is None and query_rate is None:
             raise ValueError("a NoveltyGate needs alpha (a fixed threshold on its novelty) or query_rate")
-        super().__init__(oracle, alpha=alpha, gamma=gamma, norm=norm, observation_key=observation_key,
-                         action_key=action_key, mistake=mistake, labels=labels, label_budget=label_budget,
-                         query_rate=query_rate, score_key=NOVELTY, window=window, step_size=step_size)
+        super().__init__(
+            oracle,
+            alpha=alpha,
+            gamma=gamma,
+            norm=norm,
+            observation_key=observation_key,
+            action_key=action_key,
+            mistake=mistake,
+            labels=labels,
+            label_budget=label_budget,
+            query_rate=query_rate,
+            score_key=NOVELTY,
+            window=window,
+            step_size=step_size,
+        )
         self.in_keys = [k for k in self.in_keys if k != NOVELTY]  # it computes its score itself
         self.out_keys = [*self.out_keys, NOVELTY]
         self.novelty, self.calibration = novelty, calibration
@@ -241,4 +281,6 @@ class NoveltyGate(OracleIntervention):
         return super().forward(tensordict)
 
     def _threshold_repr(self) -> str:
-        return f"{self.novelty!r}, {super()._threshold_repr()}" + (", conformal" if self.calibration == "conformal" else "")
+        return f"{self.novelty!r}, {super()._threshold_repr()}" + (
+            ", conformal" if self.calibration == "conformal" else ""
+        )

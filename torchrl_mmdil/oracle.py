@@ -20,8 +20,14 @@ class OracleDriver(DryRun, TensorDictModuleBase):
     """The oracle as the acting policy (demonstrations, BC), with a :meth:`dry_run` in which it writes the
     action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
 
-    def __init__(self, oracle: Callable, action_spec, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", label_sink: Callable | None = None) -> None:
+    def __init__(
+        self,
+        oracle: Callable,
+        action_spec,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        label_sink: Callable | None = None,
+    ) -> None:
         super().__init__()
         self.oracle_name = callable_name(oracle)
         self.module = as_module(oracle, observation_key, action_key, name="oracle")
@@ -33,7 +39,9 @@ class OracleDriver(DryRun, TensorDictModuleBase):
         if self.dry or self._dry_call():
             return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
         obs = tensordict.get(self.observation_key)
-        out = self.module(tensordict.copy().set(self.observation_key, obs.clone()))  # the oracle gets a copy of the states
+        out = self.module(
+            tensordict.copy().set(self.observation_key, obs.clone())
+        )  # the oracle gets a copy of the states
         out = tensordict.set(self.action_key, out.get(self.action_key))
         shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
         answer = check_oracle_answer(self.oracle_name, out.get(self.action_key), shape, self.action_spec.dtype)
@@ -42,19 +50,31 @@ class OracleDriver(DryRun, TensorDictModuleBase):
         return out.set(self.action_key, answer)
 
 
-def oracle_driver(env: EnvBase, oracle: Callable, observation_key: NestedKey = "observation",
-                  action_key: NestedKey = "action", label_sink: Callable | None = None) -> OracleDriver:
+def oracle_driver(
+    env: EnvBase,
+    oracle: Callable,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    label_sink: Callable | None = None,
+) -> OracleDriver:
     spec = env.full_action_spec[action_key]
     if env.batch_size and spec.shape[: len(env.batch_size)] == env.batch_size:
         spec = spec[(0,) * len(env.batch_size)]  # one env's spec; the driver is called on any batch
     return OracleDriver(oracle, spec, observation_key, action_key, label_sink)
 
 
-def oracle_demonstrations(env: EnvBase, oracle: Callable, frames: int, seed: int | None = None,
-                          observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-                          label_sink: Callable | None = None) -> TensorDict:
+def oracle_demonstrations(
+    env: EnvBase,
+    oracle: Callable,
+    frames: int,
+    seed: int | None = None,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    label_sink: Callable | None = None,
+) -> TensorDict:
     """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs (``label_sink``: called with
     each step's pairs as the oracle gives them, e.g. to stream them to disk)."""
     batch = collect(env, oracle_driver(env, oracle, observation_key, action_key, label_sink), frames, seed).reshape(-1)
-    return TensorDict({observation_key: batch.get(observation_key), action_key: batch.get(action_key)},
-                      batch_size=[batch.shape[0]])
+    return TensorDict(
+        {observation_key: batch.get(observation_key), action_key: batch.get(action_key)}, batch_size=[batch.shape[0]]
+    )

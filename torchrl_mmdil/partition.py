@@ -74,8 +74,10 @@ class PartitionedReplayBuffer:
         for name, key in (("observations", self.observation_key), ("actions", self.action_key)):
             value = data[key]
             if value.ndim != 2:
-                raise ValueError(f"data {name} have shape {tuple(value.shape)} for {data.shape[0]} pairs: each needs a "
-                                 f"feature dimension ([n, d]; a scalar becomes [n, 1] with .unsqueeze(-1))")
+                raise ValueError(
+                    f"data {name} have shape {tuple(value.shape)} for {data.shape[0]} pairs: each needs a "
+                    f"feature dimension ([n, d]; a scalar becomes [n, 1] with .unsqueeze(-1))"
+                )
             if not value.is_floating_point():
                 raise ValueError(f"data {name} have dtype {value.dtype}; expected floating point")
             if not torch.isfinite(value).all():
@@ -135,7 +137,9 @@ class PartitionedReplayBuffer:
             raise ValueError("the buffer has no partition")
         return torch.cat([rb[:] for rb in self.buffers])
 
-    def sample(self, batch_size: int, weighting: str = "size", generator: torch.Generator | None = None) -> TensorDictBase:
+    def sample(
+        self, batch_size: int, weighting: str = "size", generator: torch.Generator | None = None
+    ) -> TensorDictBase:
         """Sample ``batch_size`` pairs across partitions with ``ReplayBufferEnsemble``.
 
         ``weighting="size"``: every stored pair equally likely (partitions drawn in proportion to size);
@@ -149,7 +153,9 @@ class PartitionedReplayBuffer:
             raise ValueError("the buffer has no partition")
         p = torch.tensor(self.sizes, dtype=torch.float) if weighting == "size" else torch.ones(len(self))
         # one draw of a partition per sample, so the mixture over partitions is exactly p
-        ens = ReplayBufferEnsemble(*self.buffers, p=p, num_buffer_sampled=batch_size, batch_size=batch_size, generator=generator)
+        ens = ReplayBufferEnsemble(
+            *self.buffers, p=p, num_buffer_sampled=batch_size, batch_size=batch_size, generator=generator
+        )
         out = ens.sample().reshape(batch_size)
         return out.exclude("index", "buffer_ids")
 
@@ -189,19 +195,26 @@ class PartitionedReplayBuffer:
             data = self[k]
             files[f"partition_{k:04d}.pt"] = _atomic_save(
                 {"observation": data[self.observation_key].contiguous(), "action": data[self.action_key].contiguous()},
-                path / f"partition_{k:04d}.pt")
+                path / f"partition_{k:04d}.pt",
+            )
         state = self.index.state_dict()
         state.pop("parts")  # the rows are recomputed from the partitions' own files on load
         files["index.pt"] = _atomic_save(state, path / "index.pt")
         meta = {
             "num_partitions": len(self.buffers),
             "sizes": self.sizes,
-            "observation_key": list(self.observation_key) if isinstance(self.observation_key, tuple) else self.observation_key,
+            "observation_key": list(self.observation_key)
+            if isinstance(self.observation_key, tuple)
+            else self.observation_key,
             "action_key": list(self.action_key) if isinstance(self.action_key, tuple) else self.action_key,
             "min_capacity": self.min_capacity,
         }
         files["meta.json"] = _atomic_write(json.dumps(meta, indent=1).encode(), path / "meta.json")
-        manifest = {"format": "torchrl_mmdil.PartitionedReplayBuffer", "format_version": self.FORMAT_VERSION, "files": files}
+        manifest = {
+            "format": "torchrl_mmdil.PartitionedReplayBuffer",
+            "format_version": self.FORMAT_VERSION,
+            "files": files,
+        }
         _atomic_write(json.dumps(manifest, indent=1).encode(), path / "manifest.json")
 
     @classmethod
@@ -216,11 +229,17 @@ class PartitionedReplayBuffer:
             meta = json.loads(read_verified(path, "meta.json", manifest).decode())
             key = lambda k: tuple(k) if isinstance(k, list) else k  # noqa: E731
             sizes, cap = meta["sizes"], meta["min_capacity"]
-            if not (isinstance(sizes, list) and all(is_integer(n) and n >= 1 for n in sizes) and len(sizes) == meta["num_partitions"]):
+            if not (
+                isinstance(sizes, list)
+                and all(is_integer(n) and n >= 1 for n in sizes)
+                and len(sizes) == meta["num_partitions"]
+            ):
                 raise ValueError(f"sizes {sizes!r} are not {meta['num_partitions']!r} positive counts")
             if not (is_integer(cap) and 1 <= cap <= MAX_MIN_CAPACITY):
                 raise ValueError(f"min_capacity {cap!r} is not an int in [1, {MAX_MIN_CAPACITY}]")
-            new = cls(observation_key=key(meta["observation_key"]), action_key=key(meta["action_key"]), min_capacity=cap)
+            new = cls(
+                observation_key=key(meta["observation_key"]), action_key=key(meta["action_key"]), min_capacity=cap
+            )
         except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
             raise ValueError(f"{path / 'meta.json'} is malformed: {e}") from e
         names = sorted(n for n in manifest["files"] if n.startswith("partition_"))
@@ -229,11 +248,18 @@ class PartitionedReplayBuffer:
         parts = []
         for name, n in zip(names, meta["sizes"]):
             raw = _load_tensors(path, name, manifest, device)
-            if not (isinstance(raw, dict) and set(raw) == {"observation", "action"}
-                    and all(isinstance(v, torch.Tensor) and v.ndim == 2 and v.shape[0] == n for v in raw.values())):
+            if not (
+                isinstance(raw, dict)
+                and set(raw) == {"observation", "action"}
+                and all(isinstance(v, torch.Tensor) and v.ndim == 2 and v.shape[0] == n for v in raw.values())
+            ):
                 raise ValueError(f"{path / name}: not a partition file of {n} [n, d] observations and actions")
-            parts.append(TensorDict({new.observation_key: raw["observation"], new.action_key: raw["action"]},
-                                    batch_size=raw["observation"].shape[:1]))
+            parts.append(
+                TensorDict(
+                    {new.observation_key: raw["observation"], new.action_key: raw["action"]},
+                    batch_size=raw["observation"].shape[:1],
+                )
+            )
         state = _load_tensors(path, "index.pt", manifest, None)
         try:
             new.index = MMDIndex.from_state_dict(state, device=device, states=[p[new.observation_key] for p in parts])
@@ -252,14 +278,26 @@ class PartitionedReplayBuffer:
         return f"PartitionedReplayBuffer(sizes={self.sizes}, index={self.index!r})"
 
 
-def as_pairs(observations: torch.Tensor, actions: torch.Tensor, observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> TensorDict:
+def as_pairs(
+    observations: torch.Tensor,
+    actions: torch.Tensor,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> TensorDict:
     """A TensorDict of (observation, action) pairs with a flat batch dimension."""
     observations, actions = torch.as_tensor(observations), torch.as_tensor(actions)
     if observations.shape[:-1] != actions.shape[:-1]:
-        raise ValueError(f"observations {tuple(observations.shape)} and actions {tuple(actions.shape)} disagree on the batch shape")
+        raise ValueError(
+            f"observations {tuple(observations.shape)} and actions {tuple(actions.shape)} disagree on the batch shape"
+        )
     n = observations.shape[:-1].numel()
-    return TensorDict({observation_key: observations.reshape(n, observations.shape[-1]),
-                       action_key: actions.reshape(n, actions.shape[-1])}, batch_size=[n])
+    return TensorDict(
+        {
+            observation_key: observations.reshape(n, observations.shape[-1]),
+            action_key: actions.reshape(n, actions.shape[-1]),
+        },
+        batch_size=[n],
+    )
 
 
 def _sha256(data: bytes) -> str:
@@ -315,7 +353,9 @@ def read_verified(path: Path, name: str, manifest: dict) -> bytes:
         raise ValueError(f"{path / name} is not listed in {path / 'manifest.json'}: it is not read")
     data = read_regular(path / name, entry["size"])
     if len(data) != entry["size"]:
-        raise ValueError(f"{path / name} has {len(data)} bytes, the manifest says {entry['size']} (truncated or replaced)")
+        raise ValueError(
+            f"{path / name} has {len(data)} bytes, the manifest says {entry['size']} (truncated or replaced)"
+        )
     if _sha256(data) != entry["sha256"]:
         raise ValueError(f"{path / name} does not match its sha256 in the manifest (altered or zeroed)")
     return data
@@ -342,8 +382,10 @@ def verify_manifest(path: str | Path) -> dict:
     try:
         manifest = json.loads(read_regular(mf, MAX_MANIFEST_BYTES).decode())
         files = manifest["files"]
-        if not isinstance(files, dict) or not all(isinstance(e, dict) and is_integer(e.get("size")) and e["size"] >= 0
-                                                  and isinstance(e.get("sha256"), str) for e in files.values()):
+        if not isinstance(files, dict) or not all(
+            isinstance(e, dict) and is_integer(e.get("size")) and e["size"] >= 0 and isinstance(e.get("sha256"), str)
+            for e in files.values()
+        ):
             raise ValueError("its entries are not {name: {sha256, size}}")
     except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
         raise ValueError(f"{mf} is not a valid manifest: {e}") from e

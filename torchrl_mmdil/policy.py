@@ -94,8 +94,15 @@ class MMDMixturePolicy(TensorDictModuleBase):
         ([0, 1], [0.0, 1.0])
     """
 
-    def __init__(self, experts: Sequence[Callable], index: MMDIndex, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", routing: str = "min", temperature: float = 0.05) -> None:
+    def __init__(
+        self,
+        experts: Sequence[Callable],
+        index: MMDIndex,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        routing: str = "min",
+        temperature: float = 0.05,
+    ) -> None:
         super().__init__()
         if not isinstance(index, MMDIndex):
             raise ValueError(f"index must be the MMDIndex over the experts' datasets, got {index!r}")
@@ -103,8 +110,10 @@ class MMDMixturePolicy(TensorDictModuleBase):
         if not experts:
             raise ValueError("experts is empty: the mixture needs at least one expert")
         if index.num_partitions not in (len(experts), len(experts) + 1):
-            raise ValueError(f"experts has {len(experts)} entries but index has {index.num_partitions} partitions "
-                             "(one per expert, plus at most one pending partition)")
+            raise ValueError(
+                f"experts has {len(experts)} entries but index has {index.num_partitions} partitions "
+                "(one per expert, plus at most one pending partition)"
+            )
         if routing not in ROUTINGS:
             raise ValueError(f"routing must be one of {ROUTINGS}, got {routing!r}")
         if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
@@ -123,7 +132,9 @@ class MMDMixturePolicy(TensorDictModuleBase):
     def add_expert(self, expert: Callable) -> None:
         """Append the expert trained for the index's newest partition."""
         if self.index.num_partitions != len(self.experts) + 1:
-            raise ValueError(f"add the expert's partition to the index first ({self.index.num_partitions} partitions, {len(self.experts)} experts)")
+            raise ValueError(
+                f"add the expert's partition to the index first ({self.index.num_partitions} partitions, {len(self.experts)} experts)"
+            )
         self.experts.append(as_module(expert, self.observation_key, self.action_key, name="expert"))
 
     def scores(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -169,7 +180,11 @@ class MMDMixturePolicy(TensorDictModuleBase):
         m = self.index.index_array(flat)
         if len(self.experts) == 1:  # one expert: every row is its (any routing gives weight 1 to it)
             familiarity = _tensor(m.min(-1), batch, device)
-            return _unflatten(self._run(0, flat), batch), torch.zeros(batch, dtype=torch.long, device=device), familiarity
+            return (
+                _unflatten(self._run(0, flat), batch),
+                torch.zeros(batch, dtype=torch.long, device=device),
+                familiarity,
+            )
         scores, familiarity = self._scores(m)
         familiarity = _tensor(familiarity, batch, device)
         k = scores.argmin(-1)
@@ -249,5 +264,11 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def prefix(self, k: int) -> "MMDMixturePolicy":
         """The mixture of the first ``k`` experts (the policy as it was after they were trained)."""
-        return MMDMixturePolicy(list(self.experts[:k]), self.index.prefix(k), self.observation_key, self.action_key,
-                                self.routing, self.temperature)
+        return MMDMixturePolicy(
+            list(self.experts[:k]),
+            self.index.prefix(k),
+            self.observation_key,
+            self.action_key,
+            self.routing,
+            self.temperature,
+        )

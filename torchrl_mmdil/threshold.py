@@ -118,8 +118,11 @@ class QueryRateThreshold:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        return {"level": torch.tensor(self.level, dtype=torch.float64), "scores": torch.from_numpy(self.scores.copy()),
-                "counts": torch.tensor([self.asked, self.seen], dtype=torch.int64)}
+        return {
+            "level": torch.tensor(self.level, dtype=torch.float64),
+            "scores": torch.from_numpy(self.scores.copy()),
+            "counts": torch.tensor([self.asked, self.seen], dtype=torch.int64),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.level = float(state["level"])

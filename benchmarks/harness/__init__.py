@@ -11,7 +11,9 @@ try:  # what every recipe and benchmark needs: say which extra brings it
     import hydra  # noqa: F401
     import matplotlib  # noqa: F401
 except ImportError as e:
-    raise ImportError(f"the recipes and benchmarks need hydra-core and matplotlib: pip install 'torchrl-mmdil[recipes]' ({e})") from e
+    raise ImportError(
+        f"the recipes and benchmarks need hydra-core and matplotlib: pip install 'torchrl-mmdil[recipes]' ({e})"
+    ) from e
 
 
 def _check_launcher(argv: list[str]) -> None:
@@ -28,8 +30,10 @@ def _check_launcher(argv: list[str]) -> None:
             except (ModuleNotFoundError, ValueError):  # a parent package missing, or a blocked module
                 found = False
             if not found:
-                raise SystemExit(f"hydra/launcher={value} needs Hydra's {value} launcher plugin: "
-                                 "pip install 'torchrl-mmdil[distributed]'")
+                raise SystemExit(
+                    f"hydra/launcher={value} needs Hydra's {value} launcher plugin: "
+                    "pip install 'torchrl-mmdil[distributed]'"
+                )
 
 
 _check_launcher(sys.argv[1:])  # the recipes and benchmarks import this package before Hydra parses argv

@@ -19,16 +19,59 @@ import torch
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
 
-__all__ = ["METHODS", "LABELS", "ROBOT_GATED", "method_label", "MethodSpec", "TestProtocol", "make_algorithm", "run_method", "score_records", "write_csv", "aggregate", "COLUMNS", "process_env", "clear_process_envs", "map_jobs", "adopt_context", "iteration_done", "BACKENDS", "write_markdown"]
+__all__ = [
+    "METHODS",
+    "LABELS",
+    "ROBOT_GATED",
+    "method_label",
+    "MethodSpec",
+    "TestProtocol",
+    "make_algorithm",
+    "run_method",
+    "score_records",
+    "write_csv",
+    "aggregate",
+    "COLUMNS",
+    "process_env",
+    "clear_process_envs",
+    "map_jobs",
+    "adopt_context",
+    "iteration_done",
+    "BACKENDS",
+    "write_markdown",
+]
 
-COLUMNS = ["task", "method", "learner", "alpha", "max_depth", "seed", "iteration", "queries", "labels", "interventions", "steps",
-           "cumulative_labels", "cumulative_queries", "num_experts", "test_reward_mean", "test_reward_std"]
+COLUMNS = [
+    "task",
+    "method",
+    "learner",
+    "alpha",
+    "max_depth",
+    "seed",
+    "iteration",
+    "queries",
+    "labels",
+    "interventions",
+    "steps",
+    "cumulative_labels",
+    "cumulative_queries",
+    "num_experts",
+    "test_reward_mean",
+    "test_reward_std",
+]
 
 
 METHODS = ("mmdil", "mmdil_paper", "hgdagger", "dagger", "bc", "gated_mmd", "gated_ensemble", "gated_knn")
-LABELS = {"mmdil": "MMD-IL (default)", "mmdil_paper": "MMD-IL (paper)", "hgdagger": "HG-DAgger", "dagger": "DAgger",
-          "bc": "BC", "gated_mmd": "MMD gate, one learner", "gated_ensemble": "ensemble gate, one learner",
-          "gated_knn": "k-NN gate, one learner"}
+LABELS = {
+    "mmdil": "MMD-IL (default)",
+    "mmdil_paper": "MMD-IL (paper)",
+    "hgdagger": "HG-DAgger",
+    "dagger": "DAgger",
+    "bc": "BC",
+    "gated_mmd": "MMD gate, one learner",
+    "gated_ensemble": "ensemble gate, one learner",
+    "gated_knn": "k-NN gate, one learner",
+}
 #: the robot-gated methods: they take a target query rate, ``<method>@<r>`` (e.g. ``mmdil@0.2``)
 ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_knn")
 
@@ -61,7 +104,9 @@ class MethodSpec:
         name, _, rate = self.method.partition("@") if isinstance(self.method, str) else (None, "", "")
         base = name.split(":")[0] if name is not None else None
         if base not in METHODS or (base != name and base != "mmdil"):
-            raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {self.method!r}")
+            raise ValueError(
+                f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {self.method!r}"
+            )
         if rate:
             try:
                 r = float(rate)
@@ -83,7 +128,11 @@ class MethodSpec:
     @property
     def reported_alpha(self) -> float | None:
         """alpha as the result rows report it (None for the methods without a fixed query threshold)."""
-        return self.alpha if (self.base.startswith("mmdil") or self.base.startswith("gated")) and self.query_rate is None else None
+        return (
+            self.alpha
+            if (self.base.startswith("mmdil") or self.base.startswith("gated")) and self.query_rate is None
+            else None
+        )
 
 
 @dataclass(frozen=True)
@@ -105,23 +154,54 @@ class TestProtocol:
                 raise ValueError(f"TestProtocol {name} must be an int >= 1, got {v!r}")
 
 
-def make_algorithm(spec: MethodSpec, env, oracle: Callable, learner, frames_per_iteration: int, *, seed: int = 0,
-                   progress: bool = False, workers=1, safety_keys=()):
+def make_algorithm(
+    spec: MethodSpec,
+    env,
+    oracle: Callable,
+    learner,
+    frames_per_iteration: int,
+    *,
+    seed: int = 0,
+    progress: bool = False,
+    workers=1,
+    safety_keys=(),
+):
     """The loop ``spec`` names. ``workers``: an int > 1 collects over that many local processes, a
     ``RayWorkers`` over Ray workers (``env`` then a callable making one env)."""
     if not isinstance(spec, MethodSpec):
         raise ValueError(f"spec must be a MethodSpec, got {spec!r}")
-    common = dict(frames_per_iteration=frames_per_iteration, seed=seed, progress=progress, workers=workers,
-                  safety_keys=safety_keys)
+    common = dict(
+        frames_per_iteration=frames_per_iteration,
+        seed=seed,
+        progress=progress,
+        workers=workers,
+        safety_keys=safety_keys,
+    )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
     if spec.base.startswith("gated_"):
-        return RobotGatedDAgger(env, oracle, learner, gamma=spec.gamma, norm=spec.norm, novelty=spec.base[len("gated_"):],
-                                **threshold, **common)
+        return RobotGatedDAgger(
+            env,
+            oracle,
+            learner,
+            gamma=spec.gamma,
+            norm=spec.norm,
+            novelty=spec.base[len("gated_") :],
+            **threshold,
+            **common,
+        )
     if spec.base in ("mmdil", "mmdil_paper"):
-        return MMDIL(env, oracle, learner, **threshold, gamma=spec.gamma, norm=spec.norm,
-                     index=MMDIndex(**(spec.index_kwargs or {})),
-                     variant="paper" if spec.base == "mmdil_paper" else "default", **(spec.mmdil_options or {}),
-                     **common)
+        return MMDIL(
+            env,
+            oracle,
+            learner,
+            **threshold,
+            gamma=spec.gamma,
+            norm=spec.norm,
+            index=MMDIndex(**(spec.index_kwargs or {})),
+            variant="paper" if spec.base == "mmdil_paper" else "default",
+            **(spec.mmdil_options or {}),
+            **common,
+        )
     if spec.base == "hgdagger":
         return HGDAgger(env, oracle, learner, gamma=spec.gamma, norm=spec.norm, **common)
     if spec.base == "dagger":
@@ -129,24 +209,50 @@ def make_algorithm(spec: MethodSpec, env, oracle: Callable, learner, frames_per_
     return BC(env, oracle, learner, **common)
 
 
-def run_method(spec: MethodSpec, env, oracle: Callable, learner, iterations: int, frames_per_iteration: int, *,
-               test: TestProtocol | None = None, demonstration_frames: int | None = None, seed: int = 0,
-               label_budget: int | None = None, logger=None, progress: bool = False,
-               checkpoint_dir: str | None = None) -> list[dict]:
+def run_method(
+    spec: MethodSpec,
+    env,
+    oracle: Callable,
+    learner,
+    iterations: int,
+    frames_per_iteration: int,
+    *,
+    test: TestProtocol | None = None,
+    demonstration_frames: int | None = None,
+    seed: int = 0,
+    label_budget: int | None = None,
+    logger=None,
+    progress: bool = False,
+    checkpoint_dir: str | None = None,
+) -> list[dict]:
     """Train the loop ``spec`` names and return one row per iteration (0 = the demonstration), each
     policy tested as ``test`` says (:func:`score_records`). ``logger``: any
     ``torchrl.record.loggers.Logger`` (each numeric column per iteration); ``checkpoint_dir``: as
     ``train``'s (a run that finds one there resumes after its last iteration)."""
     algo = make_algorithm(spec, env, oracle, learner, frames_per_iteration, seed=seed, progress=progress)
     # the loop drives the demonstration itself (env seed ``seed``), so a resumed run asks the oracle for none
-    records = algo.train(iterations, demonstration_frames=demonstration_frames or frames_per_iteration,
-                         label_budget=label_budget, checkpoint_dir=checkpoint_dir, on_iteration=iteration_done)
-    return score_records(records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=seed,
-                         logger=logger, progress=progress)
+    records = algo.train(
+        iterations,
+        demonstration_frames=demonstration_frames or frames_per_iteration,
+        label_budget=label_budget,
+        checkpoint_dir=checkpoint_dir,
+        on_iteration=iteration_done,
+    )
+    return score_records(
+        records, spec, test, max_depth=getattr(learner, "max_depth", None), seed=seed, logger=logger, progress=progress
+    )
 
 
-def score_records(records, spec: MethodSpec, test: TestProtocol | None = None, *, max_depth=None, seed: int = 0,
-                  logger=None, progress: bool = False) -> list[dict]:
+def score_records(
+    records,
+    spec: MethodSpec,
+    test: TestProtocol | None = None,
+    *,
+    max_depth=None,
+    seed: int = 0,
+    logger=None,
+    progress: bool = False,
+) -> list[dict]:
     """One row per record: its counts, and (with a ``test``) the test return of its policy; each numeric
     column logged per iteration. ``progress``: a bar over the tested policies (the test phase can take
     longer than training)."""
@@ -157,17 +263,30 @@ def score_records(records, spec: MethodSpec, test: TestProtocol | None = None, *
     desc = f"test ({test.episodes} episodes per policy)" if test is not None else "records"
     for r in tqdm(records, desc=desc, disable=not (progress and test is not None)):
         queries += r.queries
-        row = {"method": spec.method, "alpha": spec.reported_alpha, "max_depth": max_depth, "seed": seed,
-               **r.as_dict(), "cumulative_queries": queries, "test_reward_mean": float("nan"),
-               "test_reward_std": float("nan")}
+        row = {
+            "method": spec.method,
+            "alpha": spec.reported_alpha,
+            "max_depth": max_depth,
+            "seed": seed,
+            **r.as_dict(),
+            "cumulative_queries": queries,
+            "test_reward_mean": float("nan"),
+            "test_reward_std": float("nan"),
+        }
         if test is not None and (r.iteration % test.every == 0 or r is records[-1]):
-            ret = evaluate(r.policy, test.env, test.episodes, test.max_steps, seed=test.seed,
-                           seeding="set_seed")  # the committed results' protocol
+            ret = evaluate(
+                r.policy, test.env, test.episodes, test.max_steps, seed=test.seed, seeding="set_seed"
+            )  # the committed results' protocol
             row["test_reward_mean"], row["test_reward_std"] = ret.mean().item(), ret.std(correction=0).item()
         rows.append(row)
         if logger is not None:
             for k, v in row.items():
-                if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
+                if (
+                    isinstance(v, (int, float))
+                    and not isinstance(v, bool)
+                    and k != "iteration"
+                    and not (isinstance(v, float) and math.isnan(v))
+                ):
                     logger.log_scalar(k, float(v), step=int(r.iteration))
     return rows
 
@@ -272,8 +391,16 @@ def adopt_context(module_ctx: dict, ctx: dict | None) -> None:
     module_ctx.update(ctx)
 
 
-def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = True, desc: str = "runs", *,
-             backend: str = "fork", context: dict | None = None) -> list:
+def map_jobs(
+    fn: Callable,
+    jobs: Sequence,
+    workers: int = 1,
+    progress: bool = True,
+    desc: str = "runs",
+    *,
+    backend: str = "fork",
+    context: dict | None = None,
+) -> list:
     """``[fn(job) for job in jobs]`` in order, with a tqdm bar; over ``workers`` processes when > 1.
 
     ``backend``: "fork" — processes forked from this one, which inherit ``fn`` and the module state it
@@ -320,8 +447,11 @@ def map_jobs(fn: Callable, jobs: Sequence, workers: int = 1, progress: bool = Tr
             with contextlib.ExitStack() as stack:
                 results = map(fn, jobs)
                 if int(workers) > 1:
-                    pool = stack.enter_context(multiprocessing.get_context("fork").Pool(
-                        int(workers), initializer=torch.set_num_threads, initargs=(1,)))
+                    pool = stack.enter_context(
+                        multiprocessing.get_context("fork").Pool(
+                            int(workers), initializer=torch.set_num_threads, initargs=(1,)
+                        )
+                    )
                     results = pool.imap(fn, jobs)
                 out = []
                 for r in results:

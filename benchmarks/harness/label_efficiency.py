@@ -33,8 +33,17 @@ from .experiment import (
 )
 from .navigation import assisted_metrics, training_safety
 
-__all__ = ["Task", "run_benchmark", "summarise", "summary_markdown", "attention_markdown", "within", "normalised",
-           "area_vs_queries", "SAFETY_KEYS"]
+__all__ = [
+    "Task",
+    "run_benchmark",
+    "summarise",
+    "summary_markdown",
+    "attention_markdown",
+    "within",
+    "normalised",
+    "area_vs_queries",
+    "SAFETY_KEYS",
+]
 
 BUDGETS = (200, 400, 800)
 #: test metrics: the test return (higher is better), the assisted runs' intervention ratio (lower), the success rate
@@ -86,16 +95,33 @@ _CTX: dict = {}  # inherited by forked workers
 def _test(task: Task, policy) -> dict:
     test_env = process_env(f"{task.name}/test", task.make_test_env)
     if task.test == "assisted":
-        metrics, _ = assisted_metrics(policy, test_env, task.oracle, task.gamma, task.test_episodes,
-                                      task.test_max_steps, _CTX["test_seed"], mistake=task.mistake)
-        return {"metric": metrics["intervention_ratio_mean"], "metric_std": metrics["intervention_ratio_std"],
-                "test_collision": metrics["test_collision"], "test_success": metrics["test_success"]}
+        metrics, _ = assisted_metrics(
+            policy,
+            test_env,
+            task.oracle,
+            task.gamma,
+            task.test_episodes,
+            task.test_max_steps,
+            _CTX["test_seed"],
+            mistake=task.mistake,
+        )
+        return {
+            "metric": metrics["intervention_ratio_mean"],
+            "metric_std": metrics["intervention_ratio_std"],
+            "test_collision": metrics["test_collision"],
+            "test_success": metrics["test_success"],
+        }
     if task.test == "success":  # episode j from reset(seed=test_seed + j), as a gymnasium loop would
         out = evaluate(policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"], details=True)
-        return {"metric": out["success"].mean().item(), "metric_std": out["success"].std(correction=0).item(),
-                "test_return": out["return"].mean().item(), "test_length": out["length"].float().mean().item()}
-    ret = evaluate(policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"],
-                   seeding="set_seed")  # the committed results' protocol
+        return {
+            "metric": out["success"].mean().item(),
+            "metric_std": out["success"].std(correction=0).item(),
+            "test_return": out["return"].mean().item(),
+            "test_length": out["length"].float().mean().item(),
+        }
+    ret = evaluate(
+        policy, test_env, task.test_episodes, task.test_max_steps, seed=_CTX["test_seed"], seeding="set_seed"
+    )  # the committed results' protocol
     return {"metric": ret.mean().item(), "metric_std": ret.std(correction=0).item()}
 
 
@@ -105,25 +131,58 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
     task: Task = _CTX["tasks"][task_name]
     env = process_env(f"{task_name}/train/{method}", lambda: task.make_env(method))
     start = time.perf_counter()
-    spec = MethodSpec(method, alpha=task.alpha, gamma=task.gamma, index_kwargs=_CTX["index_kwargs"],
-                      mmdil_options=_CTX["mmdil_options"].get(method))
-    algo = make_algorithm(spec, env, task.oracle, _CTX["make_learner"][learner_name](), task.frames_per_iteration,
-                          seed=seed, safety_keys=SAFETY_KEYS)
+    spec = MethodSpec(
+        method,
+        alpha=task.alpha,
+        gamma=task.gamma,
+        index_kwargs=_CTX["index_kwargs"],
+        mmdil_options=_CTX["mmdil_options"].get(method),
+    )
+    algo = make_algorithm(
+        spec,
+        env,
+        task.oracle,
+        _CTX["make_learner"][learner_name](),
+        task.frames_per_iteration,
+        seed=seed,
+        safety_keys=SAFETY_KEYS,
+    )
     demo = oracle_demonstrations(env, task.oracle, task.demo_frames or task.frames_per_iteration, seed)
     records = algo.train(task.iterations, demonstrations=demo, on_iteration=iteration_done)
     train_s = time.perf_counter() - start
     rows = []
     for r in records:
-        rows.append({"task": task_name, "method": method, "learner": learner_name, "seed": seed, **r.as_dict(),
-                     **r.burden(), **_test(task, r.policy), **training_safety(r.rollout)})
+        rows.append(
+            {
+                "task": task_name,
+                "method": method,
+                "learner": learner_name,
+                "seed": seed,
+                **r.as_dict(),
+                **r.burden(),
+                **_test(task, r.policy),
+                **training_safety(r.rollout),
+            }
+        )
     for row in rows:
         row["train_wall_s"] = train_s
     return rows
 
 
-def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: dict, seeds: Sequence[int], *,
-                  test_seed: int = 10_000, index_kwargs: dict | None = None, mmdil_options: dict | None = None,
-                  workers: int = 1, backend: str = "fork", progress: bool = True, reuse: dict | None = None) -> dict:
+def run_benchmark(
+    tasks: Sequence[Task],
+    methods: Sequence[str],
+    make_learner: dict,
+    seeds: Sequence[int],
+    *,
+    test_seed: int = 10_000,
+    index_kwargs: dict | None = None,
+    mmdil_options: dict | None = None,
+    workers: int = 1,
+    backend: str = "fork",
+    progress: bool = True,
+    reuse: dict | None = None,
+) -> dict:
     """Every (task, method, learner, seed) run; returns ``{"rows": [...], "oracle": {task: (mean, std)}}``.
 
     ``make_learner``: name -> factory. ``mmdil_options``: per method name, overrides of MMD-IL's mixture
@@ -131,18 +190,35 @@ def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: d
     ``reuse``: ``(task, method, learner, seed) -> rows`` of runs done before with the same settings
     (:func:`read_runs`); those jobs are not run again and their rows take their place in the job order.
     """
-    _CTX.update(tasks={t.name: t for t in tasks}, make_learner=dict(make_learner), test_seed=int(test_seed),
-                index_kwargs=index_kwargs, mmdil_options=dict(mmdil_options or {}))
+    _CTX.update(
+        tasks={t.name: t for t in tasks},
+        make_learner=dict(make_learner),
+        test_seed=int(test_seed),
+        index_kwargs=index_kwargs,
+        mmdil_options=dict(mmdil_options or {}),
+    )
     clear_process_envs()
     oracle = {}
     for t in tasks:
         if t.test == "success":
-            out = evaluate(t.oracle, process_env(f"{t.name}/test", t.make_test_env), t.test_episodes, t.test_max_steps,
-                           seed=int(test_seed), details=True)
+            out = evaluate(
+                t.oracle,
+                process_env(f"{t.name}/test", t.make_test_env),
+                t.test_episodes,
+                t.test_max_steps,
+                seed=int(test_seed),
+                details=True,
+            )
             oracle[t.name] = (out["success"].mean().item(), out["success"].std(correction=0).item())
         elif t.test == "return":
-            ret = evaluate(t.oracle, process_env(f"{t.name}/test", t.make_test_env), t.test_episodes, t.test_max_steps,
-                           seed=int(test_seed), seeding="set_seed")
+            ret = evaluate(
+                t.oracle,
+                process_env(f"{t.name}/test", t.make_test_env),
+                t.test_episodes,
+                t.test_max_steps,
+                seed=int(test_seed),
+                seeding="set_seed",
+            )
             oracle[t.name] = (ret.mean().item(), ret.std(correction=0).item())
         else:
             oracle[t.name] = (0.0, 0.0)  # the oracle never needs itself
@@ -150,7 +226,9 @@ def run_benchmark(tasks: Sequence[Task], methods: Sequence[str], make_learner: d
     jobs = [(t.name, m, ln, s) for t in tasks for ln in make_learner for m in methods for s in seeds]
     reuse = reuse or {}
     todo = [j for j in jobs if j not in reuse]
-    results = dict(zip(todo, map_jobs(_run, todo, workers, progress, desc="label efficiency", backend=backend, context=_CTX)))
+    results = dict(
+        zip(todo, map_jobs(_run, todo, workers, progress, desc="label efficiency", backend=backend, context=_CTX))
+    )
     return {"rows": [r for j in jobs for r in (reuse[j] if j in reuse else results[j])], "oracle": oracle}
 
 
@@ -183,14 +261,19 @@ def read_runs(run_dir) -> dict:
 
 def differing_rows(got: list[dict], want: list[dict], ignore: Sequence[str] = ("train_wall_s",)) -> list[str]:
     """Where two runs' rows differ as ``write_csv`` would write them (the wall time aside)."""
+
     def text(rows):
         return [{k: str(v) for k, v in r.items() if v is not None and k not in ignore} for r in rows]
 
     a, b = text(got), text(want)
     if len(a) != len(b):
         return [f"{len(a)} rows, reused {len(b)}"]
-    return [f"iteration {x.get('iteration')}: {k} {x.get(k)!r} vs {y.get(k)!r}"
-            for x, y in zip(a, b) for k in sorted(set(x) | set(y)) if x.get(k) != y.get(k)]
+    return [
+        f"iteration {x.get('iteration')}: {k} {x.get(k)!r} vs {y.get(k)!r}"
+        for x, y in zip(a, b)
+        for k in sorted(set(x) | set(y))
+        if x.get(k) != y.get(k)
+    ]
 
 
 def _mean_std(vals: list[float]) -> tuple[float, float]:
@@ -240,12 +323,19 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
     keys = sorted({(r["task"], r["learner"], r["method"]) for r in rows}, key=lambda k: (k[0], k[1], *_order(k[2])))
     start, horizon = {}, {}  # per (task, learner): pi_0's mean metric; per (task, learner, rate): the AUC's horizon
     for task, learner in {(k[0], k[1]) for k in keys}:
-        start[task, learner] = _mean_std([r["metric"] for r in rows if (r["task"], r["learner"], r["iteration"]) == (task, learner, 0)])[0]
+        start[task, learner] = _mean_std(
+            [r["metric"] for r in rows if (r["task"], r["learner"], r["iteration"]) == (task, learner, 0)]
+        )[0]
     finals: dict = {}  # (task, learner, method, seed) -> the run's final cumulative queries
     for r in rows:
         k = (r["task"], r["learner"], r["method"], r["seed"])
         finals[k] = max(finals.get(k, 0), r["cumulative_queries"])
-    for (task, learner, method, _), q in finals.items():  # the horizon: the most queries of a robot-gated run at that rate
+    for (
+        task,
+        learner,
+        method,
+        _,
+    ), q in finals.items():  # the horizon: the most queries of a robot-gated run at that rate
         base, _, rate = method.partition("@")
         if base in ROBOT_GATED and rate:
             horizon[task, learner, rate] = max(horizon.get((task, learner, rate), 0.0), q)
@@ -256,7 +346,9 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         om = oracle[task][0]
         row = {"task": task, "learner": learner, "method": method, "seeds": len(seeds), "oracle": om}
         for tol in TOLERANCES:
-            got = [next((r for r in runs if within(r["metric"], om, tol, tests[task])), None) for runs in per_seed.values()]
+            got = [
+                next((r for r in runs if within(r["metric"], om, tol, tests[task])), None) for runs in per_seed.values()
+            ]
             hit = [g for g in got if g is not None]
             row[f"labels_to_{tol:.0%}"] = _mean_std([g["cumulative_labels"] for g in hit])[0]
             row[f"queries_to_{tol:.0%}"] = _mean_std([g["cumulative_queries"] for g in hit])[0]
@@ -267,7 +359,9 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
                 fit = [r for r in runs if r["cumulative_labels"] <= b]
                 if fit:
                     vals.append(fit[-1]["metric"])
-            row[f"metric_at_{b}"], row[f"metric_at_{b}_std"] = _mean_std(vals) if len(vals) == len(seeds) else (float("nan"), float("nan"))
+            row[f"metric_at_{b}"], row[f"metric_at_{b}_std"] = (
+                _mean_std(vals) if len(vals) == len(seeds) else (float("nan"), float("nan"))
+            )
         last = [runs[-1] for runs in per_seed.values()]
         row["final_metric"], row["final_metric_std"] = _mean_std([r["metric"] for r in last])
         row["final_labels"] = _mean_std([r["cumulative_labels"] for r in last])[0]
@@ -275,15 +369,23 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         row["final_experts"] = _mean_std([r["num_experts"] for r in last])[0]
         for k in ("train_collision", "train_out_of_track", "train_cut"):
             row[k] = sum(r.get(k, 0) for r in sel)
-        rates = [sum(r.get("queries", 0) for r in runs if r["iteration"] >= 2)
-                 / max(1, sum(r.get("steps", 0) for r in runs if r["iteration"] >= 2)) for runs in per_seed.values()]
+        rates = [
+            sum(r.get("queries", 0) for r in runs if r["iteration"] >= 2)
+            / max(1, sum(r.get("steps", 0) for r in runs if r["iteration"] >= 2))
+            for runs in per_seed.values()
+        ]
         row["query_rate_after_1"] = _mean_std(rates)[0]
-        row["query_rate_after_1_min"], row["query_rate_after_1_max"] = (min(rates), max(rates)) if rates else (float("nan"),) * 2
+        row["query_rate_after_1_min"], row["query_rate_after_1_max"] = (
+            (min(rates), max(rates)) if rates else (float("nan"),) * 2
+        )
         row["final_context_switches"] = _mean_std([r.get("cumulative_context_switches", float("nan")) for r in last])[0]
         row["final_interventions"] = _mean_std([r.get("cumulative_interventions", float("nan")) for r in last])[0]
         h = horizon.get((task, learner, method.partition("@")[2]))
-        row["auc_queries"] = (_mean_std([area_vs_queries(runs, start[task, learner], om, h) for runs in per_seed.values()])[0]
-                              if h else float("nan"))
+        row["auc_queries"] = (
+            _mean_std([area_vs_queries(runs, start[task, learner], om, h) for runs in per_seed.values()])[0]
+            if h
+            else float("nan")
+        )
         for k in SAFETY_KEYS:
             for who in ("learner", "oracle"):
                 row[f"train_{k}_{who}"] = sum(r.get(f"{k}_{who}", 0) for r in sel)
@@ -302,11 +404,14 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
     """The summary as markdown, one table per learner."""
     lines = []
     for learner in sorted({r["learner"] for r in summary}):
-        lines += [f"### learner: {learner}", "",
-                  "| task | method | labels to 5 % (seeds) | labels to 10 % (seeds) | queries to 5 % | "
-                  + " | ".join(f"metric @ {b} labels" for b in BUDGETS)
-                  + " | final metric | final labels | final queries | experts | train collisions / departures / cuts | train s/run |",
-                  "|" + "---|" * (11 + len(BUDGETS))]
+        lines += [
+            f"### learner: {learner}",
+            "",
+            "| task | method | labels to 5 % (seeds) | labels to 10 % (seeds) | queries to 5 % | "
+            + " | ".join(f"metric @ {b} labels" for b in BUDGETS)
+            + " | final metric | final labels | final queries | experts | train collisions / departures / cuts | train s/run |",
+            "|" + "---|" * (11 + len(BUDGETS)),
+        ]
         for r in (x for x in summary if x["learner"] == learner):
             d = 3 if tests[r["task"]] == "assisted" else 2 if tests[r["task"]] == "success" else 1
             n = r["seeds"]
@@ -317,7 +422,8 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
                 + " | ".join(f"{_fmt(r[f'metric_at_{b}'], d)}" for b in BUDGETS)
                 + f" | {_fmt(r['final_metric'], d)} ± {_fmt(r['final_metric_std'], d)} | {_fmt(r['final_labels'])} | "
                 f"{_fmt(r['final_queries'])} | {_fmt(r['final_experts'], 1)} | "
-                f"{r['train_collision']} / {r['train_out_of_track']} / {r['train_cut']} | {_fmt(r['train_wall_s'], 1)} |")
+                f"{r['train_collision']} / {r['train_out_of_track']} / {r['train_cut']} | {_fmt(r['train_wall_s'], 1)} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -329,9 +435,13 @@ def attention_markdown(summary: list[dict], tests: dict[str, str]) -> str:
     collisions by who drove."""
     lines = []
     for learner in sorted({r["learner"] for r in summary}):
-        lines += [f"### learner: {learner}", "",
-                  "| task | method | query rate after it. 1 [seeds] | AUC vs queries | final metric | queries | labels | "
-                  "take-overs | context switches | train collisions (learner / oracle driving) |", "|" + "---|" * 10]
+        lines += [
+            f"### learner: {learner}",
+            "",
+            "| task | method | query rate after it. 1 [seeds] | AUC vs queries | final metric | queries | labels | "
+            "take-overs | context switches | train collisions (learner / oracle driving) |",
+            "|" + "---|" * 10,
+        ]
         for r in (x for x in summary if x["learner"] == learner):
             d = 3 if tests[r["task"]] == "assisted" else 2 if tests[r["task"]] == "success" else 1
             lines.append(
@@ -339,7 +449,8 @@ def attention_markdown(summary: list[dict], tests: dict[str, str]) -> str:
                 f"[{_fmt(r['query_rate_after_1_min'], 3)}, {_fmt(r['query_rate_after_1_max'], 3)}] | {_fmt(r['auc_queries'], 3)} | "
                 f"{_fmt(r['final_metric'], d)} ± {_fmt(r['final_metric_std'], d)} | {_fmt(r['final_queries'])} | "
                 f"{_fmt(r['final_labels'])} | {_fmt(r['final_interventions'])} | {_fmt(r['final_context_switches'])} | "
-                f"{r['train_collision_learner']} / {r['train_collision_oracle']} |")
+                f"{r['train_collision_learner']} / {r['train_collision_oracle']} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -350,7 +461,10 @@ def curves(rows: Sequence[dict], task: str, learner: str, x_key: str = "cumulati
     sel = [r for r in rows if r["task"] == task and r["learner"] == learner]
     for m in sorted({r["method"] for r in sel}, key=_order):
         x = {a["iteration"]: a["mean"] for a in aggregate([r for r in sel if r["method"] == m], ["iteration"], x_key)}
-        y = {a["iteration"]: (a["mean"], a["std"]) for a in aggregate([r for r in sel if r["method"] == m], ["iteration"], "metric")}
+        y = {
+            a["iteration"]: (a["mean"], a["std"])
+            for a in aggregate([r for r in sel if r["method"] == m], ["iteration"], "metric")
+        }
         its = sorted(x)
         out[m] = ([x[i] for i in its], [y[i][0] for i in its], [y[i][1] for i in its])
     return out

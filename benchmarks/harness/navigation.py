@@ -69,9 +69,18 @@ class StateRule:
 
 
 @torch.no_grad()
-def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int,
-                  pose_key: NestedKey = "oracle_state", info_keys: Sequence[str] = ("success",),
-                  mistake: Callable | None = None) -> list[dict]:
+def assisted_runs(
+    policy,
+    env,
+    oracle,
+    gamma: float,
+    episodes: int,
+    max_steps: int,
+    seed: int,
+    pose_key: NestedKey = "oracle_state",
+    info_keys: Sequence[str] = ("success",),
+    mistake: Callable | None = None,
+) -> list[dict]:
     """Run ``policy`` with the oracle correcting mistakes for ``episodes`` episodes (seeds ``seed + e``):
     ``mistake`` as in ``OracleIntervention`` (e.g. a ``StateRule``), or ||a* - a||_1 > gamma when None.
 
@@ -87,9 +96,16 @@ def assisted_runs(policy, env, oracle, gamma: float, episodes: int, max_steps: i
         env.set_seed(int(seed) + e)
         td = env.rollout(int(max_steps), chain, break_when_any_done=True)
         iv = td.get(INTERVENED).reshape(-1)
-        row = {"steps": iv.numel(), "interventions": int(iv.sum()), "ratio": iv.float().mean().item(),
-               "path": td.get(pose_key)[..., :2].reshape(-1, 2).numpy(), "intervened": iv.numpy(), "seed": int(seed) + e,
-               "states": td.get(pose_key).reshape(iv.numel(), -1).numpy(), "expert": td.get(EXPERT).reshape(-1).numpy()}
+        row = {
+            "steps": iv.numel(),
+            "interventions": int(iv.sum()),
+            "ratio": iv.float().mean().item(),
+            "path": td.get(pose_key)[..., :2].reshape(-1, 2).numpy(),
+            "intervened": iv.numpy(),
+            "seed": int(seed) + e,
+            "states": td.get(pose_key).reshape(iv.numel(), -1).numpy(),
+            "expert": td.get(EXPERT).reshape(-1).numpy(),
+        }
         for k in info_keys:
             if ("next", k) in td.keys(include_nested=True):
                 row[k] = bool(td.get(("next", k)).reshape(-1)[-1])
@@ -103,29 +119,49 @@ def danger_rule(danger, oracle_key) -> "StateRule":
     from mmdil_envs import ImminentDanger
     from mmdil_envs.wheelchair import DT
 
-    return StateRule(ImminentDanger(danger.horizon_s, danger.margin), oracle_key, hold_steps=int(round(danger.hold_s / DT)))
+    return StateRule(
+        ImminentDanger(danger.horizon_s, danger.margin), oracle_key, hold_steps=int(round(danger.hold_s / DT))
+    )
 
 
-def assisted_metrics(policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int,
-                     mistake: Callable | None = None) -> tuple[dict, list[dict]]:
+def assisted_metrics(
+    policy, env, oracle, gamma: float, episodes: int, max_steps: int, seed: int, mistake: Callable | None = None
+) -> tuple[dict, list[dict]]:
     """Summary of :func:`assisted_runs` (intervention ratio mean/std, successes, collisions, take-overs
     and those under expert 0) and the runs themselves."""
-    runs = assisted_runs(policy, env, oracle, gamma, episodes, max_steps, seed,
-                         info_keys=("success", "collision", "out_of_track"), mistake=mistake)
+    runs = assisted_runs(
+        policy,
+        env,
+        oracle,
+        gamma,
+        episodes,
+        max_steps,
+        seed,
+        info_keys=("success", "collision", "out_of_track"),
+        mistake=mistake,
+    )
     ratios = torch.tensor([x["ratio"] for x in runs], dtype=torch.float64)
-    return {"intervention_ratio_mean": ratios.mean().item(), "intervention_ratio_std": ratios.std(correction=0).item(),
-            "test_success": sum(x.get("success", False) for x in runs), "test_runs": len(runs),
-            "test_collision": sum(x.get("collision", False) for x in runs),
-            # which expert was routed where the oracle had to take over (0: the demonstration's)
-            "test_takeovers": sum(x["interventions"] for x in runs),
-            "test_takeovers_expert0": sum(int((x["expert"][x["intervened"]] == 0).sum()) for x in runs),
-            "test_out_of_track": sum(x.get("out_of_track", False) for x in runs)}, runs
+    return {
+        "intervention_ratio_mean": ratios.mean().item(),
+        "intervention_ratio_std": ratios.std(correction=0).item(),
+        "test_success": sum(x.get("success", False) for x in runs),
+        "test_runs": len(runs),
+        "test_collision": sum(x.get("collision", False) for x in runs),
+        # which expert was routed where the oracle had to take over (0: the demonstration's)
+        "test_takeovers": sum(x["interventions"] for x in runs),
+        "test_takeovers_expert0": sum(int((x["expert"][x["intervened"]] == 0).sum()) for x in runs),
+        "test_out_of_track": sum(x.get("out_of_track", False) for x in runs),
+    }, runs
 
 
 def training_safety(rollout) -> dict:
     """Collisions, track departures and operator cuts in a training batch (0 where the env has no such flag)."""
-    return {f"train_{k}": int(rollout.get(("next", k)).sum()) if rollout is not None and ("next", k) in rollout.keys(True) else 0
-            for k in ("collision", "out_of_track", "cut")}
+    return {
+        f"train_{k}": int(rollout.get(("next", k)).sum())
+        if rollout is not None and ("next", k) in rollout.keys(True)
+        else 0
+        for k in ("collision", "out_of_track", "cut")
+    }
 
 
 _CTX: dict = {}  # what every job needs; inherited by forked workers, so nothing has to be pickled
@@ -144,21 +180,57 @@ def _run(job: tuple, ctx: dict | None = None) -> dict:
     records = algo.train(c["iterations"], demonstrations=demo, on_iteration=iteration_done)
     rows, paths = [], []
     for r in records:
-        metrics, runs = assisted_metrics(r.policy, test_env, oracle, c["gamma"], c["test_runs"], c["max_steps"],
-                                         c["test_seed"], mistake=c["test_mistake"].get(variant))
-        rows.append({"variant": variant, "method": method, "seed": seed, **r.as_dict(), **metrics,
-                     **training_safety(r.rollout)})
-        paths.append({"variant": variant, "method": method, "iteration": r.iteration, "seed": runs[0]["seed"], "train_seed": seed,
-                      "path": runs[0]["path"], "intervened": runs[0]["intervened"], "states": runs[0]["states"]})
+        metrics, runs = assisted_metrics(
+            r.policy,
+            test_env,
+            oracle,
+            c["gamma"],
+            c["test_runs"],
+            c["max_steps"],
+            c["test_seed"],
+            mistake=c["test_mistake"].get(variant),
+        )
+        rows.append(
+            {"variant": variant, "method": method, "seed": seed, **r.as_dict(), **metrics, **training_safety(r.rollout)}
+        )
+        paths.append(
+            {
+                "variant": variant,
+                "method": method,
+                "iteration": r.iteration,
+                "seed": runs[0]["seed"],
+                "train_seed": seed,
+                "path": runs[0]["path"],
+                "intervened": runs[0]["intervened"],
+                "states": runs[0]["states"],
+            }
+        )
     return {"rows": rows, "paths": paths}
 
 
-def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, make_learner: Callable, *,
-                          variants: Sequence[str], iterations: int, frames_per_iteration: int, demo_frames: int,
-                          gamma: float, alpha: float = 0.0, test_runs: int = 4, max_steps: int = 300,
-                          seeds: Sequence[int] = (0,), test_seed: int = 10_000, index_kwargs: dict | None = None,
-                          test_mistake: dict | None = None, methods: Sequence[str] = ("mmdil_paper", "mmdil", "dagger"),
-                          workers: int = 1, backend: str = "fork", progress: bool = True) -> dict:
+def navigation_comparison(
+    make_env: dict,
+    make_test_env: dict,
+    oracle: dict,
+    make_learner: Callable,
+    *,
+    variants: Sequence[str],
+    iterations: int,
+    frames_per_iteration: int,
+    demo_frames: int,
+    gamma: float,
+    alpha: float = 0.0,
+    test_runs: int = 4,
+    max_steps: int = 300,
+    seeds: Sequence[int] = (0,),
+    test_seed: int = 10_000,
+    index_kwargs: dict | None = None,
+    test_mistake: dict | None = None,
+    methods: Sequence[str] = ("mmdil_paper", "mmdil", "dagger"),
+    workers: int = 1,
+    backend: str = "fork",
+    progress: bool = True,
+) -> dict:
     """Each of ``methods`` (``experiment.METHODS``) per variant and seed; per iteration the assisted test runs.
 
     ``make_env``: per variant name, ``factory(method) -> env`` (DAgger's training env may cut runs heading
@@ -166,9 +238,22 @@ def navigation_comparison(make_env: dict, make_test_env: dict, oracle: dict, mak
     oracle (a TensorDictModule reading the privileged state); ``test_mistake``: per variant, the test-time
     mistake rule of ``assisted_runs`` (missing: the gamma rule). Returns ``{"rows": [...], "paths": [...]}``.
     """
-    _CTX.update(make_env=make_env, make_test_env=make_test_env, oracle=oracle, make_learner=make_learner, iterations=iterations, frames=frames_per_iteration,
-                demo_frames=demo_frames, gamma=gamma, alpha=alpha, test_runs=test_runs, max_steps=max_steps,
-                test_seed=test_seed, index_kwargs=index_kwargs, test_mistake=dict(test_mistake or {}))
+    _CTX.update(
+        make_env=make_env,
+        make_test_env=make_test_env,
+        oracle=oracle,
+        make_learner=make_learner,
+        iterations=iterations,
+        frames=frames_per_iteration,
+        demo_frames=demo_frames,
+        gamma=gamma,
+        alpha=alpha,
+        test_runs=test_runs,
+        max_steps=max_steps,
+        test_seed=test_seed,
+        index_kwargs=index_kwargs,
+        test_mistake=dict(test_mistake or {}),
+    )
     clear_process_envs()
     jobs = [(v, m, s) for v in variants for s in seeds for m in methods]
     results = map_jobs(_run, jobs, workers, progress, backend=backend, context=_CTX)
@@ -182,13 +267,19 @@ def _mean(rows, key) -> float:
 def _curve(rows, variant, method) -> dict[int, float]:
     """Iteration -> the intervention ratio's mean over the seeds."""
     its = sorted({r["iteration"] for r in rows if (r["variant"], r["method"]) == (variant, method)})
-    return {i: _mean([r for r in rows if (r["variant"], r["method"], r["iteration"]) == (variant, method, i)],
-                     "intervention_ratio_mean") for i in its}
+    return {
+        i: _mean(
+            [r for r in rows if (r["variant"], r["method"], r["iteration"]) == (variant, method, i)],
+            "intervention_ratio_mean",
+        )
+        for i in its
+    }
 
 
 def claims_markdown(rows) -> str:
     """The paper's navigation claims next to this run's numbers, with the rule that decides each verdict
     (from ``iterations.csv`` alone; ``python benchmarks/wheelchair_claims.py <dir>`` rewrites it from a finished run)."""
+
     def train(v, m, key):
         return sum(r[key] for r in rows if (r["variant"], r["method"]) == (v, m) and r["iteration"] > 0)
 
@@ -204,25 +295,39 @@ def claims_markdown(rows) -> str:
     # 1. safe training
     parts, safe = [], {}
     for m in mmdil:
-        c, d, k = (sum(train(v, m, key) for v in variants) for key in ("train_collision", "train_out_of_track", "train_cut"))
+        c, d, k = (
+            sum(train(v, m, key) for v in variants) for key in ("train_collision", "train_out_of_track", "train_cut")
+        )
         safe[m] = c + d == 0
         parts.append(f"{LABELS[m]}: {c} collisions, {d} departures, {k} runs cut")
     if has_dagger:
-        parts.append("DAgger: " + ", ".join(f"{train(v, 'dagger', 'train_collision')} collisions and "
-                                            f"{train(v, 'dagger', 'train_cut')} runs cut ({v})" for v in variants))
+        parts.append(
+            "DAgger: "
+            + ", ".join(
+                f"{train(v, 'dagger', 'train_collision')} collisions and "
+                f"{train(v, 'dagger', 'train_cut')} runs cut ({v})"
+                for v in variants
+            )
+        )
     verdict = ", ".join(f"{LABELS[m]}: {'yes' if safe[m] else 'no'}" for m in mmdil)
-    out.append(f"| MMD-IL's training is safe: the oracle takes over before a mistake; DAgger's runs must be stopped | "
-               f"{'; '.join(parts)} | {verdict} (no collision and no departure in training) |")
+    out.append(
+        f"| MMD-IL's training is safe: the oracle takes over before a mistake; DAgger's runs must be stopped | "
+        f"{'; '.join(parts)} | {verdict} (no collision and no departure in training) |"
+    )
     if has_dagger:
         # 2. fewer labels
         few = {m: all(labels(v, m) < labels(v, "dagger") for v in variants) for m in mmdil}
         nums = "; ".join(f"{LABELS[m]} " + " / ".join(f"{labels(v, m):.0f}" for v in variants) for m in mmdil)
         dnums = " / ".join(f"{labels(v, 'dagger'):.0f}" for v in variants)
-        out.append(f"| MMD-IL needs far fewer oracle labels | labels per run ({' / '.join(variants)}): {nums}; DAgger "
-                   f"{dnums} | "
-                   f"{', '.join(f'{LABELS[m]}: ' + ('yes' if few[m] else 'no') for m in mmdil)} (fewer than DAgger's in every variant) |")
-    for v, it_paper, claim in (("static", 3, "static: MMD-IL drives without help after iteration 3, DAgger only after iteration 7 (Fig. 5)"),
-                               ("pedestrian", None, "pedestrian: MMD-IL learns with fewer labels than DAgger (Figs. 7, 8)")):
+        out.append(
+            f"| MMD-IL needs far fewer oracle labels | labels per run ({' / '.join(variants)}): {nums}; DAgger "
+            f"{dnums} | "
+            f"{', '.join(f'{LABELS[m]}: ' + ('yes' if few[m] else 'no') for m in mmdil)} (fewer than DAgger's in every variant) |"
+        )
+    for v, it_paper, claim in (
+        ("static", 3, "static: MMD-IL drives without help after iteration 3, DAgger only after iteration 7 (Fig. 5)"),
+        ("pedestrian", None, "pedestrian: MMD-IL learns with fewer labels than DAgger (Figs. 7, 8)"),
+    ):
         if v not in variants or not has_dagger:
             continue
         dag = _curve(rows, v, "dagger")
@@ -231,20 +336,31 @@ def claims_markdown(rows) -> str:
             cur = _curve(rows, v, m)
             zero = next((i for i, x in cur.items() if i > 0 and x == 0.0), None)
             fin, dfin = cur[max(cur)], dag[max(dag)]
-            parts.append(f"{LABELS[m]}: {cur[0]:.2f} -> {cur.get(3, float('nan')):.3f} at iteration 3 -> {fin:.3f} at "
-                         f"{max(cur)}" + (f", 0 from iteration {zero}" if zero is not None else ", never 0"))
+            parts.append(
+                f"{LABELS[m]}: {cur[0]:.2f} -> {cur.get(3, float('nan')):.3f} at iteration 3 -> {fin:.3f} at "
+                f"{max(cur)}" + (f", 0 from iteration {zero}" if zero is not None else ", never 0")
+            )
             if v == "static":
                 ok = zero is not None and zero <= it_paper
                 verdicts.append(f"{LABELS[m]}: " + ("yes" if ok else "partly" if fin < dfin else "no"))
             else:
                 ok = labels(v, m) < labels(v, "dagger") and fin <= dfin
-                verdicts.append(f"{LABELS[m]}: " + ("yes" if ok else "partly" if labels(v, m) < labels(v, "dagger") else "no"))
+                verdicts.append(
+                    f"{LABELS[m]}: " + ("yes" if ok else "partly" if labels(v, m) < labels(v, "dagger") else "no")
+                )
         dzero = next((i for i, x in dag.items() if i > 0 and x == 0.0), None)
-        parts.append(f"DAgger: {dag.get(3, float('nan')):.3f} at iteration 3 -> {dag[max(dag)]:.3f} at {max(dag)}"
-                     + (f", 0 from iteration {dzero}" if dzero is not None else ", never 0"))
-        rule = ("yes: ratio 0 (no help) by iteration 3; partly: not, but ending below DAgger" if v == "static" else
-                "yes: fewer labels and a final ratio no higher than DAgger's; partly: fewer labels only")
+        parts.append(
+            f"DAgger: {dag.get(3, float('nan')):.3f} at iteration 3 -> {dag[max(dag)]:.3f} at {max(dag)}"
+            + (f", 0 from iteration {dzero}" if dzero is not None else ", never 0")
+        )
+        rule = (
+            "yes: ratio 0 (no help) by iteration 3; partly: not, but ending below DAgger"
+            if v == "static"
+            else "yes: fewer labels and a final ratio no higher than DAgger's; partly: fewer labels only"
+        )
         out.append(f"| {claim} | {'; '.join(parts)} | {', '.join(verdicts)} ({rule}) |")
-    out.append("| DAgger's final static policy \"wiggles\" | not a number: compare the paths in fig6_static_paths.png | "
-               "judged by eye (README) |")
+    out.append(
+        '| DAgger\'s final static policy "wiggles" | not a number: compare the paths in fig6_static_paths.png | '
+        "judged by eye (README) |"
+    )
     return "\n".join(out) + "\n"

@@ -12,8 +12,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from .experiment import aggregate  # noqa: E402
 
-__all__ = ["plot_reward_per_iteration", "plot_labels_per_iteration", "plot_depth_sweep", "plot_intervention_ratio",
-           "plot_image_grid", "plot_label_curves", "label"]
+__all__ = [
+    "plot_reward_per_iteration",
+    "plot_labels_per_iteration",
+    "plot_depth_sweep",
+    "plot_intervention_ratio",
+    "plot_image_grid",
+    "plot_label_curves",
+    "label",
+]
 
 
 def label(method: str, alpha) -> str:
@@ -29,8 +36,13 @@ _MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 def _style(i: int, n: int, method: str) -> dict:
     """Series i of n: its own marker, dashed for DAgger, and a small x offset (``dodge``) so series that
     coincide (e.g. MMD-IL at several alpha with the same labels) stay distinguishable."""
-    return {"marker": _MARKERS[i % len(_MARKERS)], "ms": 4, "capsize": 2, "ls": "--" if method == "dagger" else "-",
-            "dodge": (i - (n - 1) / 2) * 0.06}
+    return {
+        "marker": _MARKERS[i % len(_MARKERS)],
+        "ms": 4,
+        "capsize": 2,
+        "ls": "--" if method == "dagger" else "-",
+        "dodge": (i - (n - 1) / 2) * 0.06,
+    }
 
 
 def _errorbar(ax, x, pts, i, n, method, label_text):
@@ -59,8 +71,12 @@ def _series(rows, value):
     return dict(sorted(series.items(), key=lambda kv: (kv[0][0] != "dagger", kv[0][1] or 0)))
 
 
-def plot_reward_per_iteration(rows: Sequence[dict], path, oracle: tuple[float, float] | None = None,
-                              title: str = "Test reward per iteration (Fig. 1)") -> Path:
+def plot_reward_per_iteration(
+    rows: Sequence[dict],
+    path,
+    oracle: tuple[float, float] | None = None,
+    title: str = "Test reward per iteration (Fig. 1)",
+) -> Path:
     """Mean test reward per iteration, error bars = std over seeds; the oracle as a horizontal band."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     series = _series(rows, "test_reward_mean")
@@ -74,8 +90,9 @@ def plot_reward_per_iteration(rows: Sequence[dict], path, oracle: tuple[float, f
     return _save(fig, path)
 
 
-def plot_labels_per_iteration(rows: Sequence[dict], path, cumulative: bool = True,
-                              title: str = "Oracle cost (Fig. 2)") -> Path:
+def plot_labels_per_iteration(
+    rows: Sequence[dict], path, cumulative: bool = True, title: str = "Oracle cost (Fig. 2)"
+) -> Path:
     """Oracle labels (answers trained on) and, where the rows have them, oracle queries (answers asked
     for), cumulative by default, per iteration; mean and std over seeds. The paper's "demonstration
     actions" may be either."""
@@ -95,8 +112,12 @@ def plot_labels_per_iteration(rows: Sequence[dict], path, cumulative: bool = Tru
     return _save(fig, path)
 
 
-def plot_depth_sweep(rows: Sequence[dict], path, oracle: tuple[float, float] | None = None,
-                     title: str = "Tree depth vs test reward after 5 iterations (Fig. 3)") -> Path:
+def plot_depth_sweep(
+    rows: Sequence[dict],
+    path,
+    oracle: tuple[float, float] | None = None,
+    title: str = "Tree depth vs test reward after 5 iterations (Fig. 3)",
+) -> Path:
     """Final-iteration test reward against the trees' ``max_depth``, per method."""
     last = {}
     for r in rows:
@@ -163,17 +184,28 @@ def plot_image_grid(images: Sequence, titles: Sequence[str], path, ncols: int = 
     return _save(fig, path)
 
 
-def plot_label_curves(curves_by_learner: dict, path, title: str, oracle: float | None = None,
-                      ylabel: str = "test return", higher_is_better: bool = True,
-                      xlabel: str = "cumulative oracle labels (answers trained on)") -> Path:
+def plot_label_curves(
+    curves_by_learner: dict,
+    path,
+    title: str,
+    oracle: float | None = None,
+    ylabel: str = "test return",
+    higher_is_better: bool = True,
+    xlabel: str = "cumulative oracle labels (answers trained on)",
+) -> Path:
     """Test metric vs cumulative oracle labels (or queries: ``xlabel``), one panel per learner, one line per
     method (mean over seeds, band: std over seeds). ``curves_by_learner``: learner -> ``label_efficiency.curves(...)``."""
     from .experiment import method_label
 
     n = len(curves_by_learner)
     fig, axes = plt.subplots(1, n, figsize=(6.0 * n, 4.2), squeeze=False)
-    styles = {"mmdil": ("C3", "-", "o"), "mmdil_paper": ("C1", "--", "s"), "hgdagger": ("C2", "-.", "^"),
-              "dagger": ("C0", "-", "D"), "bc": ("C7", ":", "v")}
+    styles = {
+        "mmdil": ("C3", "-", "o"),
+        "mmdil_paper": ("C1", "--", "s"),
+        "hgdagger": ("C2", "-.", "^"),
+        "dagger": ("C0", "-", "D"),
+        "bc": ("C7", ":", "v"),
+    }
     for ax, (learner, curves) in zip(axes[0], curves_by_learner.items()):
         for m, (x, y, s) in curves.items():
             c, ls, mk = styles.get(m, (None, ":" if m.endswith("@0.05") else "-", "."))
@@ -182,7 +214,9 @@ def plot_label_curves(curves_by_learner: dict, path, title: str, oracle: float |
             hi = [a + b for a, b in zip(y, s)]
             ax.fill_between(x, lo, hi, color=c, alpha=0.15, linewidth=0)
         if oracle is not None:
-            ax.axhline(oracle, color="k", linewidth=1, linestyle=":", label="oracle" if higher_is_better else "oracle (0)")
+            ax.axhline(
+                oracle, color="k", linewidth=1, linestyle=":", label="oracle" if higher_is_better else "oracle (0)"
+            )
         ax.set_xscale("symlog", linthresh=100)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)

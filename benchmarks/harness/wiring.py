@@ -67,8 +67,13 @@ def make_env(env_cfg: DictConfig, method: str | None = None, render: bool = Fals
 
 def make_test_env(env_cfg: DictConfig, episodes: int):
     """Test episodes run side by side in a ``SerialEnv`` of ``test_batch`` envs (noise on), or one by one."""
-    make = functools.partial(_gym, env_cfg.id, tuple(env_cfg.get("info_keys") or ()), **_wrappers(env_cfg),
-                             **_kwargs(env_cfg.get("test_kwargs")))
+    make = functools.partial(
+        _gym,
+        env_cfg.id,
+        tuple(env_cfg.get("info_keys") or ()),
+        **_wrappers(env_cfg),
+        **_kwargs(env_cfg.get("test_kwargs")),
+    )
     n = max(1, min(int(episodes), int(env_cfg.get("test_batch", 15))))
     return make() if n == 1 else SerialEnv(n, make)
 
@@ -95,14 +100,19 @@ def make_logger(cfg: DictConfig, name: str):
     if not cfg.logger.backend:
         return None
     kwargs = {}
-    if cfg.logger.backend == "wandb":  # offline unless WANDB_MODE says otherwise: no account needed; `wandb sync` uploads
+    if (
+        cfg.logger.backend == "wandb"
+    ):  # offline unless WANDB_MODE says otherwise: no account needed; `wandb sync` uploads
         os.environ.setdefault("WANDB_MODE", "offline")
         kwargs = {"project": "torchrl-mmdil"}
     try:
-        return get_logger(cfg.logger.backend, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name=name, **kwargs)
+        return get_logger(
+            cfg.logger.backend, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name=name, **kwargs
+        )
     except ImportError as e:
-        raise ImportError(f"logger.backend={cfg.logger.backend} needs its package: pip install "
-                          f"'torchrl-mmdil[loggers]' ({e})") from e
+        raise ImportError(
+            f"logger.backend={cfg.logger.backend} needs its package: pip install 'torchrl-mmdil[loggers]' ({e})"
+        ) from e
 
 
 def setup(cfg: DictConfig) -> None:
@@ -110,14 +120,36 @@ def setup(cfg: DictConfig) -> None:
     torch.set_num_threads(int(cfg.get("threads", 1)))  # tiny tensors: threads cost more than they give
 
 
-def print_table(rows, columns=("iteration", "queries", "labels", "interventions", "cumulative_labels",
-                               "num_experts", "test_reward_mean", "test_reward_std")) -> None:
+def print_table(
+    rows,
+    columns=(
+        "iteration",
+        "queries",
+        "labels",
+        "interventions",
+        "cumulative_labels",
+        "num_experts",
+        "test_reward_mean",
+        "test_reward_std",
+    ),
+) -> None:
     if rows and "test_reward_mean" not in rows[0]:  # assisted test runs: the intervention ratio instead
-        columns = tuple(c for c in columns if not c.startswith("test_reward")) + ("intervention_ratio_mean", "test_collision")
+        columns = tuple(c for c in columns if not c.startswith("test_reward")) + (
+            "intervention_ratio_mean",
+            "test_collision",
+        )
     print(" ".join(f"{c:>17}" for c in columns))
     for r in rows:
-        print(" ".join(f"{r[c]:>17.3f}" if isinstance(r[c], float) and c.startswith("intervention") else
-                       f"{r[c]:>17.1f}" if isinstance(r[c], float) else f"{r[c]!s:>17}" for c in columns))
+        print(
+            " ".join(
+                f"{r[c]:>17.3f}"
+                if isinstance(r[c], float) and c.startswith("intervention")
+                else f"{r[c]:>17.1f}"
+                if isinstance(r[c], float)
+                else f"{r[c]!s:>17}"
+                for c in columns
+            )
+        )
 
 
 def make_human(cfg: DictConfig, env):
@@ -134,9 +166,17 @@ def make_human(cfg: DictConfig, env):
         fn = hydra.utils.get_method(cfg.env.oracle)
         key = cfg.env.get("oracle_key") or key
         inp = ScriptedInput(lambda obs: np.asarray(fn(obs[None]))[0], low, high)
-    return HumanOracle(low, high, render=_live_render(env._env), input=inp, keymap=h.keymap or cfg.env.get("keymap", "car"),
-                       control_hz=float(cfg.env.get("control_hz", 10.0)), realtime=bool(h.realtime), cue=bool(h.cue),
-                       observation_key=key)
+    return HumanOracle(
+        low,
+        high,
+        render=_live_render(env._env),
+        input=inp,
+        keymap=h.keymap or cfg.env.get("keymap", "car"),
+        control_hz=float(cfg.env.get("control_hz", 10.0)),
+        realtime=bool(h.realtime),
+        cue=bool(h.cue),
+        observation_key=key,
+    )
 
 
 def _live_render(gym_env):

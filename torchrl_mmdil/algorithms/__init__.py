@@ -4,5 +4,17 @@ from .dagger import BC, DAgger, HGDAgger
 from .gated import RobotGatedDAgger
 from .mmdil import EXPERT_DATA, MMDIL, VARIANTS
 
-__all__ = ["MMDIL", "RobotGatedDAgger", "DAgger", "HGDAgger", "BC", "InteractiveLoop", "IterationRecord", "beta_schedule", "evaluate",
-           "oracle_demonstrations", "VARIANTS", "EXPERT_DATA"]
+__all__ = [
+    "MMDIL",
+    "RobotGatedDAgger",
+    "DAgger",
+    "HGDAgger",
+    "BC",
+    "InteractiveLoop",
+    "IterationRecord",
+    "beta_schedule",
+    "evaluate",
+    "oracle_demonstrations",
+    "VARIANTS",
+    "EXPERT_DATA",
+]

@@ -23,9 +23,24 @@ from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
 from .records import IterationRecord, _check_records, context_switches, counts, labelled_pairs, safety_events
 
-__all__ = ["IterationRecord", "InteractiveLoop", "as_module", "collect", "collect_workers", "oracle_demonstrations",
-           "oracle_driver", "OracleDriver", "evaluate", "context_switches", "safety_events", "worker_seeds",
-           "first_call_dry", "probe_workers", "SEEDINGS", "SUCCESS_KEYS"]
+__all__ = [
+    "IterationRecord",
+    "InteractiveLoop",
+    "as_module",
+    "collect",
+    "collect_workers",
+    "oracle_demonstrations",
+    "oracle_driver",
+    "OracleDriver",
+    "evaluate",
+    "context_switches",
+    "safety_events",
+    "worker_seeds",
+    "first_call_dry",
+    "probe_workers",
+    "SEEDINGS",
+    "SUCCESS_KEYS",
+]
 
 
 def _pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
@@ -42,7 +57,10 @@ def _with_keys(learner, observation_key: NestedKey, action_key: NestedKey):
         raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
     if not (hasattr(learner, "observation_key") and hasattr(learner, "action_key")):
         return learner
-    if (unravel_key(learner.observation_key), unravel_key(learner.action_key)) == (unravel_key(observation_key), unravel_key(action_key)):
+    if (unravel_key(learner.observation_key), unravel_key(learner.action_key)) == (
+        unravel_key(observation_key),
+        unravel_key(action_key),
+    ):
         return learner
     learner = copy.copy(learner)
     learner.observation_key, learner.action_key = observation_key, action_key
@@ -67,9 +85,20 @@ class InteractiveLoop:
 
     name = "loop"
 
-    def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: int | RayWorkers = 1, safety_keys: Sequence[str] = ()) -> None:
+    def __init__(
+        self,
+        env,
+        oracle: Callable,
+        learner,
+        frames_per_iteration: int,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        seed: int = 0,
+        progress: bool = True,
+        *,
+        workers: int | RayWorkers = 1,
+        safety_keys: Sequence[str] = (),
+    ) -> None:
         frames_per_iteration = check_int("frames_per_iteration", frames_per_iteration, 1)
         seed = check_int("seed", seed)
         if oracle is None or not callable(oracle):
@@ -82,10 +111,14 @@ class InteractiveLoop:
         self._rounds = None  # backend="ray": the Ray workers, kept for one train()
         if self.workers > 1:
             if isinstance(env, EnvBase) or not callable(env):
-                raise ValueError("workers > 1 needs env as a callable making one env (each worker builds its own), "
-                                 f"got {type(env).__name__}")
+                raise ValueError(
+                    "workers > 1 needs env as a callable making one env (each worker builds its own), "
+                    f"got {type(env).__name__}"
+                )
             if int(frames_per_iteration) % self.workers:
-                raise ValueError(f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({workers})")
+                raise ValueError(
+                    f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({workers})"
+                )
         self.make_env = None if isinstance(env, EnvBase) else env
         self.env = _env(env)
         self.oracle, self.learner = oracle, _with_keys(learner, observation_key, action_key)
@@ -98,7 +131,9 @@ class InteractiveLoop:
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor: TensorDictModuleBase | None = None
         if isinstance(safety_keys, str) or not all(isinstance(k, str) for k in safety_keys):
-            raise ValueError(f"safety_keys must be a sequence of info key names (e.g. ['collision']), got {safety_keys!r}")
+            raise ValueError(
+                f"safety_keys must be a sequence of info key names (e.g. ['collision']), got {safety_keys!r}"
+            )
         #: the env's boolean info keys counted per iteration as training safety events (``("next", key)``)
         self.safety_keys = tuple(safety_keys)
         self.intervention = None  # the gate (subclasses that run one set it)
@@ -111,10 +146,14 @@ class InteractiveLoop:
         self.intervention.label_budget = label_budget
         self.intervention.asked = self.intervention.took_over = self.intervention.steps = 0  # this iteration's counts
         self._refresh_threshold()
-        chain = TensorDictSequential(self.policy, self.intervention, *([self.monitor] if self.monitor is not None else []))
+        chain = TensorDictSequential(
+            self.policy, self.intervention, *([self.monitor] if self.monitor is not None else [])
+        )
         batch = self._collect(chain, self.intervention, self.frames_per_iteration, i, label_budget)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))
-        self._last_states = batch.get(self.observation_key).reshape(-1, batch.get(self.observation_key).shape[-1]).clone()
+        self._last_states = (
+            batch.get(self.observation_key).reshape(-1, batch.get(self.observation_key).shape[-1]).clone()
+        )
         return batch, counts(batch)
 
     def _threshold(self):
@@ -164,14 +203,19 @@ class InteractiveLoop:
             try:
                 batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
             except RuntimeError as e:  # torchrl reports a dead worker, not its exception
-                e.add_note("a worker process failed: its own traceback (e.g. an OracleError) is printed above "
-                           "(with workers=RayWorkers(n) the worker's exception itself is raised here)")
+                e.add_note(
+                    "a worker process failed: its own traceback (e.g. an OracleError) is printed above "
+                    "(with workers=RayWorkers(n) the worker's exception itself is raised here)"
+                )
                 raise
         if label_budget is not None:
             batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
         if self.label_sink is not None:  # the labels reach the disk before anything else is done with the batch
-            pairs = (labelled_pairs(batch, self.observation_key, self.action_key) if LABELLED in batch.keys(True)
-                     else batch.reshape(-1).select(self.observation_key, self.action_key))  # the oracle drove
+            pairs = (
+                labelled_pairs(batch, self.observation_key, self.action_key)
+                if LABELLED in batch.keys(True)
+                else batch.reshape(-1).select(self.observation_key, self.action_key)
+            )  # the oracle drove
             if pairs.shape[0]:
                 self.label_sink(pairs[self.observation_key], pairs[self.action_key])
         if LABELLED in batch.keys(True):  # a gate ran (not the oracle driving)
@@ -181,12 +225,17 @@ class InteractiveLoop:
     def _fit(self, data: TensorDictBase):
         module = self.learner.fit(data[self.observation_key], data[self.action_key])
         if isinstance(module, TensorDictModuleBase):
-            keys = (("observation_key", self.observation_key, module.in_keys), ("action_key", self.action_key, module.out_keys))
+            keys = (
+                ("observation_key", self.observation_key, module.in_keys),
+                ("action_key", self.action_key, module.out_keys),
+            )
             for name, key, have in keys:
                 if unravel_key(key) not in [unravel_key(k) for k in have]:
-                    raise ValueError(f"the learner {type(self.learner).__name__} returned a module with in_keys="
-                                     f"{list(module.in_keys)}, out_keys={list(module.out_keys)}: it does not use the "
-                                     f"loop's {name}={key!r}; give the learner the loop's keys")
+                    raise ValueError(
+                        f"the learner {type(self.learner).__name__} returned a module with in_keys="
+                        f"{list(module.in_keys)}, out_keys={list(module.out_keys)}: it does not use the "
+                        f"loop's {name}={key!r}; give the learner the loop's keys"
+                    )
         return module
 
     # ---------------------------------------------------------------- what a loop defines
@@ -217,22 +266,31 @@ class InteractiveLoop:
     def _check_env_keys(self) -> None:
         """The env has the loop's observation and action keys, each with a feature dimension (checked when
         ``train`` starts)."""
-        for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
-                                ("action", self.action_key, self.env.full_action_spec)):
+        for name, key, spec in (
+            ("observation", self.observation_key, self.env.full_observation_spec),
+            ("action", self.action_key, self.env.full_action_spec),
+        ):
             if key not in spec.keys(include_nested=True):
-                raise ValueError(f"the env has no {name} key {key!r} ({name}_key); its {name} keys: "
-                                 f"{list(spec.keys(True, True))}")
+                raise ValueError(
+                    f"the env has no {name} key {key!r} ({name}_key); its {name} keys: {list(spec.keys(True, True))}"
+                )
             if len(spec[key].shape) <= len(self.env.batch_size):
-                raise ValueError(f"the env's {name} {key!r} has shape {tuple(spec[key].shape)}: no feature dimension "
-                                 f"(a scalar {name}); give it one, e.g. torchrl's UnsqueezeTransform(-1)")
+                raise ValueError(
+                    f"the env's {name} {key!r} has shape {tuple(spec[key].shape)}: no feature dimension "
+                    f"(a scalar {name}); give it one, e.g. torchrl's UnsqueezeTransform(-1)"
+                )
 
     def _check_demonstrations(self, demo: TensorDictBase) -> TensorDictBase:
         """Demonstrations and env agree on the observation and action widths, with one clear message; returns
         them with the env's floating dtypes (a float64 numpy demonstration for a float32 env is cast)."""
         if not isinstance(demo, TensorDictBase):
-            raise ValueError(f"demonstrations must be a TensorDict of (observation, action) pairs, got {type(demo).__name__}")
-        for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
-                                ("action", self.action_key, self.env.full_action_spec)):
+            raise ValueError(
+                f"demonstrations must be a TensorDict of (observation, action) pairs, got {type(demo).__name__}"
+            )
+        for name, key, spec in (
+            ("observation", self.observation_key, self.env.full_observation_spec),
+            ("action", self.action_key, self.env.full_action_spec),
+        ):
             if key not in demo.keys(include_nested=True):
                 raise ValueError(f"demonstrations have no {name} key {key!r}; keys: {list(demo.keys(True, True))}")
             want = spec[key].shape[-1:]
@@ -240,13 +298,18 @@ class InteractiveLoop:
             if want != got:
                 raise ValueError(f"demonstrations' {name} {key!r} has width {tuple(got)}, the env's is {tuple(want)}")
             if not demo.get(key).is_floating_point():
-                raise ValueError(f"demonstrations' {name} {key!r} has dtype {demo.get(key).dtype}; expected floating point")
+                raise ValueError(
+                    f"demonstrations' {name} {key!r} has dtype {demo.get(key).dtype}; expected floating point"
+                )
             if not torch.isfinite(demo.get(key)).all():
                 raise ValueError(f"demonstrations' {name} {key!r} contain NaN or infinite values")
         if demo.batch_size.numel() == 0:
             raise ValueError("demonstrations are empty: D_0 needs at least one (observation, action) pair")
         out = demo.select(self.observation_key, self.action_key).reshape(-1)
-        for key, spec in ((self.observation_key, self.env.full_observation_spec), (self.action_key, self.env.full_action_spec)):
+        for key, spec in (
+            (self.observation_key, self.env.full_observation_spec),
+            (self.action_key, self.env.full_action_spec),
+        ):
             dtype = spec[key].dtype
             if dtype.is_floating_point and out.get(key).dtype != dtype:
                 out.set(key, out.get(key).to(dtype))
@@ -256,15 +319,23 @@ class InteractiveLoop:
     def _fingerprint(self) -> dict:
         """The arguments a checkpoint must have been written with (subclasses add theirs)."""
         widths = {}
-        for name, key, spec in (("observation", self.observation_key, self.env.full_observation_spec),
-                                ("action", self.action_key, self.env.full_action_spec)):
+        for name, key, spec in (
+            ("observation", self.observation_key, self.env.full_observation_spec),
+            ("action", self.action_key, self.env.full_action_spec),
+        ):
             widths[f"{name}_width"] = int(spec[key].shape[-1]) if key in spec.keys(True) else None
         env_id = getattr(self.env, "env_name", None) or getattr(getattr(self.env, "_env", None), "spec", None)
         env_id = getattr(env_id, "id", env_id)
-        return {"loop": type(self).__name__, "env": str(env_id) if env_id is not None else type(self.env).__name__,
-                "learner": identity(self.learner),
-                "frames_per_iteration": self.frames_per_iteration, "seed": self.seed,
-                "observation_key": str(self.observation_key), "action_key": str(self.action_key), **widths}
+        return {
+            "loop": type(self).__name__,
+            "env": str(env_id) if env_id is not None else type(self.env).__name__,
+            "learner": identity(self.learner),
+            "frames_per_iteration": self.frames_per_iteration,
+            "seed": self.seed,
+            "observation_key": str(self.observation_key),
+            "action_key": str(self.action_key),
+            **widths,
+        }
 
     def _loop_state(self) -> dict:
         return {}
@@ -285,11 +356,15 @@ class InteractiveLoop:
         d = ckpt.pending_dir(i)
         chunks = len(list(d.glob("*.pt"))) if d.is_dir() else 0
         if chunks:
-            return (f"the {chunks} label chunks given in iteration {i} so far are in {d}; train again with the same "
-                    "checkpoint_dir to resume (keep_partial=True keeps them)")
+            return (
+                f"the {chunks} label chunks given in iteration {i} so far are in {d}; train again with the same "
+                "checkpoint_dir to resume (keep_partial=True keeps them)"
+            )
         if self.workers > 1:
-            return (f"no label of iteration {i} reached {d}: with workers > 1 an iteration's labels are written when "
-                    "its batch is back, so that iteration is run again on resume")
+            return (
+                f"no label of iteration {i} reached {d}: with workers > 1 an iteration's labels are written when "
+                "its batch is back, so that iteration is run again on resume"
+            )
         return f"no label of iteration {i} had been given yet; train again with the same checkpoint_dir to resume"
 
     def _gate_state(self) -> dict:
@@ -308,17 +383,29 @@ class InteractiveLoop:
             return
         missing = [k for k in ("level", "scores", "counts") if f"threshold.{k}" not in rng]
         if missing:
-            raise ValueError(f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
-                             "loop with query_rate")
+            raise ValueError(
+                f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
+                "loop with query_rate"
+            )
         threshold.load_state_dict({k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")})
         self._last_states = rng.get("threshold.last_states")
 
-    _META = ("partial", "num_partitions", "context_switches", "alpha", "safety", "cumulative_queries",
-             "cumulative_interventions", "cumulative_context_switches")
+    _META = (
+        "partial",
+        "num_partitions",
+        "context_switches",
+        "alpha",
+        "safety",
+        "cumulative_queries",
+        "cumulative_interventions",
+        "cumulative_context_switches",
+    )
 
     def _commit(self, ckpt, records: list[IterationRecord]) -> None:
         metas = [{**r.as_dict(), **{k: getattr(r, k) for k in self._META}} for r in records]
-        ckpt.commit(records[-1].iteration, self.buffer, metas, self._loop_state(), {**self._rng_state(), **self._gate_state()})
+        ckpt.commit(
+            records[-1].iteration, self.buffer, metas, self._loop_state(), {**self._rng_state(), **self._gate_state()}
+        )
 
     def _resume(self, ckpt, keep_partial: bool) -> list[IterationRecord]:
         state, buffer, rng = ckpt.load()
@@ -331,9 +418,16 @@ class InteractiveLoop:
                 raise ValueError(f"{where} disagrees with its data: {e}") from e
             policies = self._restore(buffer, state["loop_state"], rng, metas)
             self._load_gate_state(rng)
-            records = [IterationRecord(**{k: m[k] for k in IterationRecord.COUNTS}, cumulative_labels=m["cumulative_labels"],
-                                       num_experts=m["num_experts"], policy=pol, **{k: m[k] for k in self._META if k in m})
-                       for m, pol in zip(metas, policies)]
+            records = [
+                IterationRecord(
+                    **{k: m[k] for k in IterationRecord.COUNTS},
+                    cumulative_labels=m["cumulative_labels"],
+                    num_experts=m["num_experts"],
+                    policy=pol,
+                    **{k: m[k] for k in self._META if k in m},
+                )
+                for m, pol in zip(metas, policies)
+            ]
         except (KeyError, TypeError, AttributeError, IndexError, RecursionError) as e:
             raise ValueError(f"{where} does not describe this loop's state: {type(e).__name__}: {e}") from e
         i = records[-1].iteration + 1
@@ -343,24 +437,47 @@ class InteractiveLoop:
             self._commit(ckpt, records)
         return records
 
-    def _partial_record(self, i: int, last: IterationRecord, pairs: TensorDictBase, queries: int | None = None,
-                        interventions: int | None = None, steps: int = 0) -> IterationRecord:
+    def _partial_record(
+        self,
+        i: int,
+        last: IterationRecord,
+        pairs: TensorDictBase,
+        queries: int | None = None,
+        interventions: int | None = None,
+        steps: int = 0,
+    ) -> IterationRecord:
         """Iteration i cut short (resumed, or stopped by the operator): its labelled pairs become its data. The
         gate's own counts where it kept them (an operator stop in this process); otherwise (a resumed iteration,
         whose batch was lost with the crash) each label counts as one query and one take-over: a lower bound."""
         self._absorb(pairs)
         n = pairs.shape[0]
         queries, interventions = (n if queries is None else queries), (n if interventions is None else interventions)
-        return IterationRecord(iteration=i, queries=queries, labels=n, interventions=interventions, steps=steps,
-                               cumulative_labels=last.cumulative_labels + n, num_experts=self._num_experts(),
-                               policy=self._snapshot(), partial=True, num_partitions=len(self.buffer),
-                               alpha=self._alpha(), safety=self._no_events()).follows(last)
+        return IterationRecord(
+            iteration=i,
+            queries=queries,
+            labels=n,
+            interventions=interventions,
+            steps=steps,
+            cumulative_labels=last.cumulative_labels + n,
+            num_experts=self._num_experts(),
+            policy=self._snapshot(),
+            partial=True,
+            num_partitions=len(self.buffer),
+            alpha=self._alpha(),
+            safety=self._no_events(),
+        ).follows(last)
 
     # ---------------------------------------------------------------- the loop
-    def train(self, iterations: int, demonstrations: TensorDictBase | None = None,
-              demonstration_frames: int | None = None, label_budget: int | None = None,
-              checkpoint_dir: str | None = None, keep_partial: bool = False,
-              on_iteration: Callable[[IterationRecord], None] | None = None) -> list[IterationRecord]:
+    def train(
+        self,
+        iterations: int,
+        demonstrations: TensorDictBase | None = None,
+        demonstration_frames: int | None = None,
+        label_budget: int | None = None,
+        checkpoint_dir: str | None = None,
+        keep_partial: bool = False,
+        on_iteration: Callable[[IterationRecord], None] | None = None,
+    ) -> list[IterationRecord]:
         """Run up to N iterations; returns one record per iteration run, record 0 being D_0 and pi_0.
 
         ``demonstrations``: D* as a TensorDict of (observation, action); if None, the oracle drives
@@ -395,22 +512,28 @@ class InteractiveLoop:
             ckpt = Checkpoint(checkpoint_dir, {**self._fingerprint(), "label_budget": label_budget})
             ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked anything
         try:
-            return self._train(int(iterations), demonstrations, demonstration_frames, label_budget, ckpt,
-                               keep_partial, on_iteration)
+            return self._train(
+                int(iterations), demonstrations, demonstration_frames, label_budget, ckpt, keep_partial, on_iteration
+            )
         finally:
             if ckpt is not None:
                 ckpt.unlock()
 
-    def _train(self, iterations: int, demonstrations, demonstration_frames, label_budget, ckpt, keep_partial,
-               on_iteration) -> list[IterationRecord]:
+    def _train(
+        self, iterations: int, demonstrations, demonstration_frames, label_budget, ckpt, keep_partial, on_iteration
+    ) -> list[IterationRecord]:
         if ckpt is not None and ckpt.exists():
             records = self._resume(ckpt, keep_partial)
             if records[-1].iteration > iterations:
-                raise ValueError(f"{ckpt.path} already holds iterations 0-{records[-1].iteration}, more than "
-                                 f"iterations={iterations}: ask for at least {records[-1].iteration}")
+                raise ValueError(
+                    f"{ckpt.path} already holds iterations 0-{records[-1].iteration}, more than "
+                    f"iterations={iterations}: ask for at least {records[-1].iteration}"
+                )
             if self.progress:
-                print(f"{self.name}: resumed {ckpt.path} after iteration {records[-1].iteration} "
-                      f"({records[-1].cumulative_labels} labels kept)")
+                print(
+                    f"{self.name}: resumed {ckpt.path} after iteration {records[-1].iteration} "
+                    f"({records[-1].cumulative_labels} labels kept)"
+                )
             return self._run(records, iterations, label_budget, ckpt, on_iteration)
         if demonstrations is None:
             frames = demonstration_frames or self.frames_per_iteration
@@ -421,11 +544,28 @@ class InteractiveLoop:
         if label_budget is not None and n0 > label_budget:
             raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
         self.policy = self._start(demonstrations)
-        self._last_states = demonstrations.get(self.observation_key).reshape(-1, demonstrations.get(self.observation_key).shape[-1]).clone()
-        records = [IterationRecord(iteration=0, queries=n0, labels=n0, interventions=n0, steps=n0,
-                                   cumulative_labels=n0, num_experts=self._num_experts(), policy=self._snapshot(),
-                                   num_partitions=len(self.buffer), alpha=self._alpha(), cumulative_queries=n0,
-                                   cumulative_interventions=n0, safety=self._no_events())]
+        self._last_states = (
+            demonstrations.get(self.observation_key)
+            .reshape(-1, demonstrations.get(self.observation_key).shape[-1])
+            .clone()
+        )
+        records = [
+            IterationRecord(
+                iteration=0,
+                queries=n0,
+                labels=n0,
+                interventions=n0,
+                steps=n0,
+                cumulative_labels=n0,
+                num_experts=self._num_experts(),
+                policy=self._snapshot(),
+                num_partitions=len(self.buffer),
+                alpha=self._alpha(),
+                cumulative_queries=n0,
+                cumulative_interventions=n0,
+                safety=self._no_events(),
+            )
+        ]
         if ckpt is not None:
             self._commit(ckpt, records)
         return self._run(records, iterations, label_budget, ckpt, on_iteration)
@@ -443,8 +583,12 @@ class InteractiveLoop:
         left = frames - (0 if kept is None else kept.shape[0])
         if left <= 0:
             return kept[:frames]
-        given, writer = [], None if ckpt is None else ckpt.pending_writer(0, self.observation_key, self.action_key,
-                                                                          keep=kept is not None)
+        given, writer = (
+            [],
+            None
+            if ckpt is None
+            else ckpt.pending_writer(0, self.observation_key, self.action_key, keep=kept is not None),
+        )
 
         def sink(obs, act):
             given.append((obs.clone(), act.clone()))
@@ -453,8 +597,11 @@ class InteractiveLoop:
 
         seed = self.seed if kept is None else seed_generator(self.seed)
         try:
-            parts.append(oracle_demonstrations(self.env, self.oracle, left, seed, self.observation_key,
-                                               self.action_key, label_sink=sink))
+            parts.append(
+                oracle_demonstrations(
+                    self.env, self.oracle, left, seed, self.observation_key, self.action_key, label_sink=sink
+                )
+            )
         except OperatorStop:
             if given:
                 parts.append(_pairs(given, self.observation_key, self.action_key))
@@ -462,13 +609,21 @@ class InteractiveLoop:
                 raise ValueError("the operator stopped the demonstration before it had a single label") from None
         except BaseException as e:
             if ckpt is not None:
-                e.add_note(f"the demonstration's labels so far are in {ckpt.pending_dir(0)}; train again with the same "
-                           "checkpoint_dir and keep_partial=True to keep them")
+                e.add_note(
+                    f"the demonstration's labels so far are in {ckpt.pending_dir(0)}; train again with the same "
+                    "checkpoint_dir and keep_partial=True to keep them"
+                )
             raise
         return torch.cat(parts) if len(parts) > 1 else parts[0]
 
-    def _run(self, records: list[IterationRecord], iterations: int, label_budget: int | None, ckpt,
-             on_iteration: Callable | None) -> list[IterationRecord]:
+    def _run(
+        self,
+        records: list[IterationRecord],
+        iterations: int,
+        label_budget: int | None,
+        ckpt,
+        on_iteration: Callable | None,
+    ) -> list[IterationRecord]:
         try:
             return self._run_iterations(records, iterations, label_budget, ckpt, on_iteration)
         finally:
@@ -476,8 +631,14 @@ class InteractiveLoop:
                 rounds, self._rounds = self._rounds, None
                 rounds.close()
 
-    def _run_iterations(self, records: list[IterationRecord], iterations: int, label_budget: int | None,
-                        ckpt, on_iteration: Callable | None) -> list[IterationRecord]:
+    def _run_iterations(
+        self,
+        records: list[IterationRecord],
+        iterations: int,
+        label_budget: int | None,
+        ckpt,
+        on_iteration: Callable | None,
+    ) -> list[IterationRecord]:
         bar = tqdm(range(records[-1].iteration + 1, iterations + 1), desc=self.name, disable=not self.progress)
         for i in bar:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
@@ -511,14 +672,25 @@ class InteractiveLoop:
                 self.label_sink = None
             if stopped:
                 gate = self.intervention if self.workers == 1 and self.intervention is not None else None  # its counts
-                counted = dict(queries=gate.asked, interventions=gate.took_over, steps=gate.steps) if gate is not None else {}
-                record = self._partial_record(i, records[-1], _pairs(given, self.observation_key, self.action_key), **counted)
+                counted = (
+                    dict(queries=gate.asked, interventions=gate.took_over, steps=gate.steps) if gate is not None else {}
+                )
+                record = self._partial_record(
+                    i, records[-1], _pairs(given, self.observation_key, self.action_key), **counted
+                )
             else:
-                record = IterationRecord(iteration=i, **c, cumulative_labels=records[-1].cumulative_labels + c["labels"],
-                                         num_experts=self._num_experts(), policy=self._snapshot(), rollout=batch,
-                                         num_partitions=len(self.buffer), context_switches=context_switches(batch),
-                                         alpha=self._alpha(), safety=safety_events(batch, self.safety_keys)
-                                         ).follows(records[-1])
+                record = IterationRecord(
+                    iteration=i,
+                    **c,
+                    cumulative_labels=records[-1].cumulative_labels + c["labels"],
+                    num_experts=self._num_experts(),
+                    policy=self._snapshot(),
+                    rollout=batch,
+                    num_partitions=len(self.buffer),
+                    context_switches=context_switches(batch),
+                    alpha=self._alpha(),
+                    safety=safety_events(batch, self.safety_keys),
+                ).follows(records[-1])
             records.append(record)
             if ckpt is not None:
                 try:

@@ -27,11 +27,32 @@ __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 class _Aggregate(InteractiveLoop):
     """One learner refit on every pair so far (each iteration's pairs kept as a partition, for inspection)."""
 
-    def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int,
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers, safety_keys=safety_keys)
+    def __init__(
+        self,
+        env,
+        oracle: Callable,
+        learner,
+        frames_per_iteration: int,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        seed: int = 0,
+        progress: bool = True,
+        *,
+        workers: "int | RayWorkers" = 1,
+        safety_keys: Sequence[str] = (),
+    ) -> None:
+        super().__init__(
+            env,
+            oracle,
+            learner,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+        )
         self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
 
     def _start(self, demonstrations: TensorDictBase):
@@ -70,13 +91,40 @@ class DAgger(_Aggregate):
 
     name = "DAgger"
 
-    def __init__(self, env, oracle: Callable, learner, frames_per_iteration: int, beta_schedule="zero",
-                 observation_key: NestedKey = "observation", action_key: NestedKey = "action", seed: int = 0,
-                 progress: bool = True, *, workers: "int | RayWorkers" = 1, safety_keys: Sequence[str] = ()) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers, safety_keys=safety_keys)
-        self.intervention = DAggerMixture(oracle, BetaSchedule(beta_schedule), observation_key=observation_key,
-                                          action_key=action_key, generator=torch.Generator().manual_seed(int(seed)))
+    def __init__(
+        self,
+        env,
+        oracle: Callable,
+        learner,
+        frames_per_iteration: int,
+        beta_schedule="zero",
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        seed: int = 0,
+        progress: bool = True,
+        *,
+        workers: "int | RayWorkers" = 1,
+        safety_keys: Sequence[str] = (),
+    ) -> None:
+        super().__init__(
+            env,
+            oracle,
+            learner,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+        )
+        self.intervention = DAggerMixture(
+            oracle,
+            BetaSchedule(beta_schedule),
+            observation_key=observation_key,
+            action_key=action_key,
+            generator=torch.Generator().manual_seed(int(seed)),
+        )
         self.schedule = self.intervention.schedule
 
     def _fingerprint(self) -> dict:
@@ -116,19 +164,53 @@ class HGDAgger(_Aggregate):
 
     name = "HG-DAgger"
 
-    def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
-                 mistake: Callable | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *, workers: "int | RayWorkers" = 1,
-                 safety_keys: Sequence[str] = ()) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers, safety_keys=safety_keys)
-        self.intervention = OracleIntervention(oracle, alpha=0.0, gamma=gamma, norm=norm, mistake=mistake,
-                                               observation_key=observation_key, action_key=action_key)
+    def __init__(
+        self,
+        env,
+        oracle: Callable,
+        learner,
+        gamma: float,
+        frames_per_iteration: int,
+        norm: float = 1,
+        mistake: Callable | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        seed: int = 0,
+        progress: bool = True,
+        *,
+        workers: "int | RayWorkers" = 1,
+        safety_keys: Sequence[str] = (),
+    ) -> None:
+        super().__init__(
+            env,
+            oracle,
+            learner,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+        )
+        self.intervention = OracleIntervention(
+            oracle,
+            alpha=0.0,
+            gamma=gamma,
+            norm=norm,
+            mistake=mistake,
+            observation_key=observation_key,
+            action_key=action_key,
+        )
 
     def _fingerprint(self) -> dict:
         g = self.intervention
-        return {**super()._fingerprint(), "gamma": g.gamma, "norm": g.norm,
-                "mistake": None if g.mistake is None else identity(g.mistake)}
+        return {
+            **super()._fingerprint(),
+            "gamma": g.gamma,
+            "norm": g.norm,
+            "mistake": None if g.mistake is None else identity(g.mistake),
+        }
 
     def _iterate(self, i: int, label_budget: int | None):
         return self._gated_iteration(i, label_budget)

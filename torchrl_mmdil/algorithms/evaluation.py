@@ -23,9 +23,18 @@ SUCCESS_KEYS = ("is_success", "success")
 
 
 @torch.no_grad()
-def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed: int | None = None,
-             observation_key: NestedKey = "observation", action_key: NestedKey = "action",
-             seeding: str = "reset", details: bool = False, failure_keys: Sequence[str] = ()):
+def evaluate(
+    policy: Callable,
+    env: EnvBase,
+    episodes: int,
+    max_steps: int,
+    seed: int | None = None,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    seeding: str = "reset",
+    details: bool = False,
+    failure_keys: Sequence[str] = (),
+):
     """Undiscounted return of ``episodes`` episodes of at most ``max_steps`` steps -> ``[episodes]``.
 
     ``seeding="reset"`` (default): episode j starts from the env's own ``reset(seed=seed + j)`` (for a
@@ -49,8 +58,10 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
     policy = as_module(policy, observation_key, action_key)
     per = max(1, env.batch_size.numel())
     if seeding == "reset" and seed is not None and per > 1:
-        raise ValueError("seeding='reset' runs one env's reset(seed=...) per episode; for a batched env "
-                         f"(batch_size={tuple(env.batch_size)}) pass seeding='set_seed'")
+        raise ValueError(
+            "seeding='reset' runs one env's reset(seed=...) per episode; for a batched env "
+            f"(batch_size={tuple(env.batch_size)}) pass seeding='set_seed'"
+        )
     out = {"return": [], "length": [], "success": [], **{k: [] for k in failure_keys}}
     for r in range((int(episodes) + per - 1) // per):
         start = None
@@ -61,8 +72,15 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
                 start = env.reset(seed=int(seed) + r)
             except TypeError as e:
                 raise ValueError(f"the env's reset does not take a seed ({e}); pass seeding='set_seed'") from e
-        td = env.rollout(int(max_steps), policy, break_when_any_done=False, break_when_all_done=True,
-                         auto_cast_to_device=True, auto_reset=start is None, tensordict=start)
+        td = env.rollout(
+            int(max_steps),
+            policy,
+            break_when_any_done=False,
+            break_when_all_done=True,
+            auto_cast_to_device=True,
+            auto_reset=start is None,
+            tensordict=start,
+        )
         td = td.reshape(per, -1) if env.batch_size.numel() else td.reshape(1, -1)
         reward = td.get(("next", "reward")).reshape(per, -1)
         done = td.get(("next", "done")).reshape(per, -1)
@@ -71,10 +89,15 @@ def evaluate(policy: Callable, env: EnvBase, episodes: int, max_steps: int, seed
         out["return"].append((reward * alive).sum(-1))
         out["length"].append(alive.sum(-1))
         key = next((("next", k) for k in SUCCESS_KEYS if ("next", k) in td.keys(True)), None)
-        out["success"].append(torch.full((per,), float("nan")) if key is None
-                              else (td.get(key).reshape(per, -1).bool() & alive).any(-1).float())
+        out["success"].append(
+            torch.full((per,), float("nan"))
+            if key is None
+            else (td.get(key).reshape(per, -1).bool() & alive).any(-1).float()
+        )
         for k in failure_keys:
             flag = td.get(("next", k), None)
-            out[k].append(torch.zeros(per, dtype=torch.bool) if flag is None else (flag.reshape(per, -1).bool() & alive).any(-1))
+            out[k].append(
+                torch.zeros(per, dtype=torch.bool) if flag is None else (flag.reshape(per, -1).bool() & alive).any(-1)
+            )
     result = {k: torch.cat(v)[: int(episodes)] for k, v in out.items()}
     return result if details else result["return"]

@@ -46,25 +46,63 @@ class RobotGatedDAgger(_Aggregate):
 
     name = "robot-gated DAgger"
 
-    def __init__(self, env, oracle: Callable, learner, gamma: float, frames_per_iteration: int, norm: float = 1,
-                 mistake: Callable | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
-                 novelty="ensemble", alpha: float | None = None, query_rate: float | None = None,
-                 calibration: str = "online", labels: str = "intervened", workers=1,
-                 safety_keys: Sequence[str] = ()) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers, safety_keys=safety_keys)
+    def __init__(
+        self,
+        env,
+        oracle: Callable,
+        learner,
+        gamma: float,
+        frames_per_iteration: int,
+        norm: float = 1,
+        mistake: Callable | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        seed: int = 0,
+        progress: bool = True,
+        *,
+        novelty="ensemble",
+        alpha: float | None = None,
+        query_rate: float | None = None,
+        calibration: str = "online",
+        labels: str = "intervened",
+        workers=1,
+        safety_keys: Sequence[str] = (),
+    ) -> None:
+        super().__init__(
+            env,
+            oracle,
+            learner,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+        )
         if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
             self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)
         if isinstance(novelty, str):
             if novelty not in NOVELTIES:
                 raise ValueError(f"novelty must be one of {tuple(NOVELTIES)} or a novelty object, got {novelty!r}")
-            novelty = {"mmd": lambda: MMDNovelty(self.buffer.index),
-                       "ensemble": lambda: EnsembleNovelty(self.learner, seed=self.seed),
-                       "knn": lambda: KNNNovelty(seed=self.seed)}[novelty]()
-        self.intervention = NoveltyGate(oracle, novelty, alpha=alpha, gamma=gamma, norm=norm, mistake=mistake,
-                                        labels=labels, observation_key=observation_key, action_key=action_key,
-                                        query_rate=query_rate, calibration=calibration)
+            novelty = {
+                "mmd": lambda: MMDNovelty(self.buffer.index),
+                "ensemble": lambda: EnsembleNovelty(self.learner, seed=self.seed),
+                "knn": lambda: KNNNovelty(seed=self.seed),
+            }[novelty]()
+        self.intervention = NoveltyGate(
+            oracle,
+            novelty,
+            alpha=alpha,
+            gamma=gamma,
+            norm=norm,
+            mistake=mistake,
+            labels=labels,
+            observation_key=observation_key,
+            action_key=action_key,
+            query_rate=query_rate,
+            calibration=calibration,
+        )
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
 
     def _refit_novelty(self) -> None:
@@ -94,6 +132,15 @@ class RobotGatedDAgger(_Aggregate):
     def _fingerprint(self) -> dict:
         g = self.intervention
         novelty = g.novelty.config() if hasattr(g.novelty, "config") else identity(g.novelty)
-        return {**super()._fingerprint(), "alpha": g.alpha, "query_rate": g.query_rate, "gamma": g.gamma,
-                "norm": g.norm, "mistake": None if g.mistake is None else identity(g.mistake), "labels": g.labels,
-                "novelty": novelty, "calibration": g.calibration, "index": self.buffer.index.state_dict()["config"]}
+        return {
+            **super()._fingerprint(),
+            "alpha": g.alpha,
+            "query_rate": g.query_rate,
+            "gamma": g.gamma,
+            "norm": g.norm,
+            "mistake": None if g.mistake is None else identity(g.mistake),
+            "labels": g.labels,
+            "novelty": novelty,
+            "calibration": g.calibration,
+            "index": self.buffer.index.state_dict()["config"],
+        }

@@ -75,19 +75,50 @@ class MMDIL(InteractiveLoop):
     name = "MMD-IL"
     VARIANTS = VARIANTS
 
-    def __init__(self, env, oracle: Callable, learner, alpha: float | None, gamma: float, frames_per_iteration: int,
-                 norm: float = 1, index: MMDIndex | None = None, observation_key: NestedKey = "observation",
-                 action_key: NestedKey = "action", seed: int = 0, progress: bool = True, *,
-                 variant: str = "default", routing: str | None = None, temperature: float = 0.05,
-                 min_expert_size: int | None = None, expert_data: str | None = None, labels: str | None = None,
-                 mistake: Callable | None = None, workers: "int | RayWorkers" = 1, query_rate: float | None = None,
-                 safety_keys: Sequence[str] = ()) -> None:
-        super().__init__(env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress,
-                         workers=workers, safety_keys=safety_keys)
+    def __init__(
+        self,
+        env,
+        oracle: Callable,
+        learner,
+        alpha: float | None,
+        gamma: float,
+        frames_per_iteration: int,
+        norm: float = 1,
+        index: MMDIndex | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        seed: int = 0,
+        progress: bool = True,
+        *,
+        variant: str = "default",
+        routing: str | None = None,
+        temperature: float = 0.05,
+        min_expert_size: int | None = None,
+        expert_data: str | None = None,
+        labels: str | None = None,
+        mistake: Callable | None = None,
+        workers: "int | RayWorkers" = 1,
+        query_rate: float | None = None,
+        safety_keys: Sequence[str] = (),
+    ) -> None:
+        super().__init__(
+            env,
+            oracle,
+            learner,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+        )
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
         opts = dict(VARIANTS[variant])
-        for k, v in dict(routing=routing, min_expert_size=min_expert_size, expert_data=expert_data, labels=labels).items():
+        for k, v in dict(
+            routing=routing, min_expert_size=min_expert_size, expert_data=expert_data, labels=labels
+        ).items():
             if v is not None:
                 opts[k] = v
         if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
@@ -105,17 +136,29 @@ class MMDIL(InteractiveLoop):
         self.variant = variant
         self.routing, self.temperature = opts["routing"], temperature
         self.min_expert_size, self.expert_data = n_min, opts["expert_data"]
-        self.intervention = OracleIntervention(oracle, alpha=alpha, gamma=gamma, norm=norm, mistake=mistake,
-                                               labels=opts["labels"], observation_key=observation_key,
-                                               action_key=action_key, query_rate=query_rate)
+        self.intervention = OracleIntervention(
+            oracle,
+            alpha=alpha,
+            gamma=gamma,
+            norm=norm,
+            mistake=mistake,
+            labels=opts["labels"],
+            observation_key=observation_key,
+            action_key=action_key,
+            query_rate=query_rate,
+        )
         self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
         self.name = f"MMD-IL ({variant})"
 
     @property
     def options(self) -> dict:
         """The mixture settings in effect (the variant's, with explicit overrides)."""
-        return dict(routing=self.routing, min_expert_size=self.min_expert_size, expert_data=self.expert_data,
-                    labels=self.intervention.labels)
+        return dict(
+            routing=self.routing,
+            min_expert_size=self.min_expert_size,
+            expert_data=self.expert_data,
+            labels=self.intervention.labels,
+        )
 
     def _train_expert(self, k: int):
         """Train(D) for partition k, on the data ``expert_data`` names."""
@@ -141,8 +184,14 @@ class MMDIL(InteractiveLoop):
     def _start(self, demonstrations: TensorDictBase):
         # D_0 <- D*;  pi_0 <- Train(D_0)
         self.buffer.add_partition(demonstrations)
-        policy = MMDMixturePolicy([self._fit(self.buffer[0])], self.buffer.index, self.observation_key,
-                                  self.action_key, routing=self.routing, temperature=self.temperature)
+        policy = MMDMixturePolicy(
+            [self._fit(self.buffer[0])],
+            self.buffer.index,
+            self.observation_key,
+            self.action_key,
+            routing=self.routing,
+            temperature=self.temperature,
+        )
         return policy
 
     def _iterate(self, i: int, label_budget: int | None):
@@ -161,11 +210,18 @@ class MMDIL(InteractiveLoop):
     # checkpoints: experts are refit from the stored partitions (deterministic learners), never unpickled
     def _fingerprint(self) -> dict:
         g = self.intervention
-        return {**super()._fingerprint(), "alpha": g.alpha, **({"query_rate": g.query_rate} if g.query_rate else {}),
-                "gamma": g.gamma, "norm": g.norm,
-                "mistake": None if g.mistake is None else identity(g.mistake),
-                "variant": self.variant, **self.options, "temperature": self.temperature,
-                "index": self.buffer.index.state_dict()["config"]}
+        return {
+            **super()._fingerprint(),
+            "alpha": g.alpha,
+            **({"query_rate": g.query_rate} if g.query_rate else {}),
+            "gamma": g.gamma,
+            "norm": g.norm,
+            "mistake": None if g.mistake is None else identity(g.mistake),
+            "variant": self.variant,
+            **self.options,
+            "temperature": self.temperature,
+            "index": self.buffer.index.state_dict()["config"],
+        }
 
     def _loop_state(self) -> dict:
         return {"num_experts": self.policy.num_experts}
@@ -175,9 +231,17 @@ class MMDIL(InteractiveLoop):
         if json.loads(json.dumps(saved)) != json.loads(json.dumps(ours)):
             raise ValueError(f"the checkpoint's MMD index was built with {saved}, this loop's with {ours}")
         if not (is_integer(loop_state["num_experts"]) and 1 <= loop_state["num_experts"] <= len(buffer)):
-            raise ValueError(f"loop_state num_experts {loop_state['num_experts']!r} does not fit {len(buffer)} partitions")
+            raise ValueError(
+                f"loop_state num_experts {loop_state['num_experts']!r} does not fit {len(buffer)} partitions"
+            )
         self.buffer = buffer
         experts = [self._train_expert(k) for k in range(loop_state["num_experts"])]
-        self.policy = MMDMixturePolicy(experts, buffer.index, self.observation_key, self.action_key,
-                                       routing=self.routing, temperature=self.temperature)
+        self.policy = MMDMixturePolicy(
+            experts,
+            buffer.index,
+            self.observation_key,
+            self.action_key,
+            routing=self.routing,
+            temperature=self.temperature,
+        )
         return [self.policy.prefix(r["num_experts"]) for r in records]

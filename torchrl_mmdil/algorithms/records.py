@@ -48,9 +48,15 @@ class IterationRecord:
         """The oracle's burden and the training safety events: queries, take-over steps (interventions),
         context switches and labels with their cumulative sums, the realised query rate, the threshold in
         effect, and ``<key>_learner`` / ``<key>_oracle`` for every safety key (who was driving)."""
-        out = {"queries": self.queries, "interventions": self.interventions, "labels": self.labels,
-               **{k: getattr(self, k) for k in self.BURDEN}, "cumulative_labels": self.cumulative_labels,
-               "query_rate": self.queries / self.steps if self.steps else None, "alpha": self.alpha}
+        out = {
+            "queries": self.queries,
+            "interventions": self.interventions,
+            "labels": self.labels,
+            **{k: getattr(self, k) for k in self.BURDEN},
+            "cumulative_labels": self.cumulative_labels,
+            "query_rate": self.queries / self.steps if self.steps else None,
+            "alpha": self.alpha,
+        }
         for key, by in self.safety.items():
             out[f"{key}_learner"], out[f"{key}_oracle"] = by["learner"], by["oracle"]
         return out
@@ -67,13 +73,19 @@ def labelled_pairs(batch: TensorDictBase, observation_key: NestedKey, action_key
     """The (s, a*) pairs of a collected batch that the intervention marked as labels."""
     flat = batch.reshape(-1)
     mask = flat.get(LABELLED)
-    return TensorDict({observation_key: flat.get(observation_key)[mask], action_key: flat.get(ORACLE_ACTION)[mask]},
-                      batch_size=[int(mask.sum())])
+    return TensorDict(
+        {observation_key: flat.get(observation_key)[mask], action_key: flat.get(ORACLE_ACTION)[mask]},
+        batch_size=[int(mask.sum())],
+    )
 
 
 def counts(batch: TensorDictBase) -> dict:
-    return {"queries": int(batch.get(QUERIED).sum()), "labels": int(batch.get(LABELLED).sum()),
-            "interventions": int(batch.get(INTERVENED).sum()), "steps": batch.batch_size.numel()}
+    return {
+        "queries": int(batch.get(QUERIED).sum()),
+        "labels": int(batch.get(LABELLED).sum()),
+        "interventions": int(batch.get(INTERVENED).sum()),
+        "steps": batch.batch_size.numel(),
+    }
 
 
 def _step_done(batch: TensorDictBase) -> torch.Tensor:
@@ -103,7 +115,11 @@ def safety_events(batch: TensorDictBase, keys) -> dict:
     drive). A key the batch does not have counts 0."""
     if not keys:
         return {}
-    oracle = batch.get(INTERVENED).bool() if INTERVENED in batch.keys(True) else torch.ones(batch.batch_size, dtype=torch.bool)
+    oracle = (
+        batch.get(INTERVENED).bool()
+        if INTERVENED in batch.keys(True)
+        else torch.ones(batch.batch_size, dtype=torch.bool)
+    )
     out = {}
     for key in keys:
         flag = batch.get(("next", key), None)
@@ -127,6 +143,8 @@ def _check_records(metas, buffer) -> None:
             raise ValueError(f"record {j} is not iteration {j} with counts >= 0: {m!r}")
         total += m["labels"]
         if m["cumulative_labels"] != total:
-            raise ValueError(f"record {j}'s cumulative_labels {m['cumulative_labels']} is not the sum of the labels, {total}")
+            raise ValueError(
+                f"record {j}'s cumulative_labels {m['cumulative_labels']} is not the sum of the labels, {total}"
+            )
     if total != sum(buffer.sizes):
         raise ValueError(f"the records count {total} labels, the data hold {sum(buffer.sizes)} pairs")
