@@ -14,6 +14,8 @@ run over the plain run just before it), which load that comes and goes on a shar
 A third policy shows the floor that no computation sets: the plain policy plus a module that only writes
 the chain's output keys (the ``("mmdil", ...)`` entries of the key contract, as constants). A rollout carries
 and stacks every key it is given, so on a step as cheap as the car's those entries alone cost a share of it.
+The last column is the chain with every fast path off (``torchrl_mmdil.set_fast_paths(False)``: the reference
+paths), over the same plain runs.
 """
 
 import argparse
@@ -25,7 +27,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequ
 from torchrl.envs import GymEnv, SerialEnv
 
 import mmdil_envs
-from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention
+from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention, fast_paths
 from torchrl_mmdil.intervention import ALPHA, INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
 from torchrl_mmdil.policy import EXPERT, LEARNER_ACTION, MMD
 
@@ -91,7 +93,7 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; {args.repeats} back-to-back runs, medians")
     print(
         f"{'env':>10} {'experts':>8} {'routing':>8} {'plain ms/step':>14} {'chain ms/step':>14} {'ratio':>6} {'target':>7}"
-        f" {'keys only':>10}"
+        f" {'keys only':>10} {'fast off':>9}"
     )
     for env_name, make in (
         ("car", lambda: GymEnv("mmdil/CarPedal-v0")),
@@ -110,17 +112,20 @@ def main() -> None:
             )
             for policy in (plain, chain, keys):  # warm-up
                 time_rollout(env, policy, 20)
-            tp, tc, tk = [], [], []
+            tp, tc, tk, ts = [], [], [], []
             for _ in range(args.repeats):
                 tp.append(time_rollout(env, plain, args.steps))
                 tc.append(time_rollout(env, chain, args.steps))
                 tk.append(time_rollout(env, keys, args.steps))
+                with fast_paths(False):  # the same chain on the reference paths (torchrl_mmdil.set_fast_paths)
+                    ts.append(time_rollout(env, chain, args.steps))
             ratio = statistics.median(c / p for c, p in zip(tc, tp))
             floor = statistics.median(c / p for c, p in zip(tk, tp))
+            slow = statistics.median(c / p for c, p in zip(ts, tp))
             p, c = statistics.median(tp), statistics.median(tc)
             print(
                 f"{env_name:>10} {k:>8} {routing:>8} {1e3 * p:>14.3f} {1e3 * c:>14.3f} {ratio:>6.2f} {'<= ' + str(target):>7}"
-                f" {floor:>10.2f}"
+                f" {floor:>10.2f} {slow:>9.2f}"
             )
         env.close()
 

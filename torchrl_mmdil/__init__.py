@@ -1,5 +1,6 @@
 """torchrl-mmdil: MMD imitation learning (Kim & Pineau, RSS 2013) as TorchRL components."""
 
+from ._accel import fast_paths, fast_paths_enabled, set_fast_paths
 from .algorithms import (
     BC,
     MMDIL,
@@ -36,6 +37,9 @@ from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 from .threshold import QueryRateThreshold
 
 __all__ = [
+    "fast_paths",
+    "fast_paths_enabled",
+    "set_fast_paths",
     "Checkpoint",
     "RayWorkers",
     "MMDIndex",

@@ -12,6 +12,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP
 
+from . import _accel
+
 __all__ = ["DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule", "TreeBank"]
 
 
@@ -44,7 +46,7 @@ class SklearnRegressorModule(nn.Module):
             return observation.new_zeros(*batch, self.action_dim)
         x = observation.detach().reshape(-1, observation.shape[-1]).cpu().numpy().astype(np.float32, copy=False)
         tree = getattr(self.estimator, "tree_", None)
-        if tree is not None and getattr(self.estimator, "n_features_in_", None) == x.shape[1]:
+        if tree is not None and _accel._ENABLED and getattr(self.estimator, "n_features_in_", None) == x.shape[1]:
             # a fitted tree: its Cython predict directly, skipping sklearn's per-call input validation
             # (a third of a policy step on the car); same numbers as estimator.predict
             y = tree.predict(np.ascontiguousarray(x)).astype(np.float32).reshape(-1, self.action_dim)

@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from . import _accel
 from ._checks import check_int, is_integer, is_real
 
 __all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic"]
@@ -525,7 +526,8 @@ class MMDIndex:
         checked finite; None where the batched path answers (other methods or devices, larger problems)."""
         d, size = states.shape[-1], states.numel()
         if not (
-            0 < size <= _SMALL_BATCH * d
+            _accel._ENABLED
+            and 0 < size <= _SMALL_BATCH * d
             and size * self._bounds[-1] <= _SMALL_ELEMS
             and self.method == "exact"
             and states.device.type == "cpu"

@@ -11,6 +11,7 @@ from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from . import _accel
 from ._checks import is_real
 from .learners import TreeBank
 from .mmd import MMDIndex
@@ -223,7 +224,10 @@ class MMDMixturePolicy(TensorDictModuleBase):
         return action
 
     def _tree_bank(self):
-        """The experts as one ``TreeBank`` when they are all fitted trees (built once per expert set)."""
+        """The experts as one ``TreeBank`` when they are all fitted trees (built once per expert set); None
+        with the fast paths off (the per-expert loop, :meth:`_loop`, is the reference)."""
+        if not _accel._ENABLED:
+            return None
         key = tuple(self.experts._modules.values())  # compared by identity first: cheap when nothing changed
         if getattr(self, "_bank_for", None) != key:
             inner = [tensor_module(m, self.observation_key, self.action_key) for m in self.experts]

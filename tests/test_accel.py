@@ -1,0 +1,71 @@
+"""The fast paths of a policy step against their reference paths (torchrl_mmdil.set_fast_paths)."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import torchrl_mmdil
+from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, fast_paths
+
+
+def _mixture(routing):
+    g = torch.Generator().manual_seed(0)
+    centres = torch.tensor([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
+    index, experts = MMDIndex(bandwidth=0.8), []
+    for c in centres:
+        x = c + 0.4 * torch.randn(60, 2, generator=g)
+        index.add_partition(x)
+        experts.append(DecisionTreeLearner(max_depth=4).fit(x, torch.tanh(x @ torch.tensor([[1.0, -0.5], [0.3, 0.8]]))))
+    return MMDMixturePolicy(experts, index, routing=routing)
+
+
+@pytest.mark.parametrize("routing", ["min", "soft"])
+def test_tree_bank_equals_the_per_expert_loop_bit_for_bit(routing):
+    policy = _mixture(routing)
+    states = torch.randn(200, 2, generator=torch.Generator().manual_seed(1)) * 1.5  # > 64 states: batched MMD in both
+    fast = policy.act(states)
+    with fast_paths(False):
+        assert policy._tree_bank() is None
+        slow = policy.act(states)
+    for a, b in zip(fast, slow):
+        assert torch.equal(a, b)
+
+
+def test_a_policy_step_agrees_to_float32_precision():
+    # a few states: the float64 numpy MMD (fast) against the batched float32 GEMM (reference)
+    policy = _mixture("soft")
+    states = torch.tensor([[0.1, 0.2], [1.9, -0.1], [0.3, 1.7]])
+    fast = policy.act(states)
+    with fast_paths(False):
+        slow = policy.act(states)
+        assert torch.equal(policy.index.index(states), policy.index._batched_index(states))
+    torch.testing.assert_close(fast[2], slow[2], rtol=1e-5, atol=1e-6)  # familiarity
+    assert torch.equal(fast[1], slow[1])  # the same routing
+    torch.testing.assert_close(fast[0], slow[0], rtol=1e-5, atol=1e-6)
+
+
+def test_sklearn_module_equals_estimator_predict_bit_for_bit():
+    x = torch.randn(100, 3, generator=torch.Generator().manual_seed(2))
+    module = DecisionTreeLearner(max_depth=5).fit(x, torch.sin(x[:, :2])).module
+    fast = module(x)
+    with fast_paths(False):
+        slow = module(x)
+    want = np.asarray(module.estimator.predict(x.numpy()), dtype=np.float32)
+    assert torch.equal(fast, slow) and np.array_equal(slow.numpy(), want)
+
+
+def test_the_switch_reaches_worker_processes_and_refuses_non_bools():
+    code = "import torchrl_mmdil; print(torchrl_mmdil.fast_paths_enabled())"
+    try:
+        torchrl_mmdil.set_fast_paths(False)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
+        assert out.stdout.strip() == "False"
+    finally:
+        torchrl_mmdil.set_fast_paths(True)
+    assert torchrl_mmdil.fast_paths_enabled()
+    with pytest.raises(ValueError, match="enabled"):
+        torchrl_mmdil.set_fast_paths("no")

@@ -1,0 +1,61 @@
+"""One switch for the fast paths of a policy step.
+
+The algorithm reads the same with or without them; they make a step on a CPU cheap enough to sit in a
+collector at every step (``python benchmarks/collector_overhead.py``). Each has a readable reference path
+beside it, taken when the switch is off:
+
+================================  ===========================================  ==============================
+fast path (on, the default)       reference (off)                              agreement (tests/test_accel.py)
+================================  ===========================================  ==============================
+``MMDIndex``: a few CPU states    the batched float32 GEMM of every query      MMD to float32 precision
+in float64 numpy, per state       (``MMDIndex._batched_index``)                (the fast path is the closer
+(``MMDIndex._small_index``)                                                    to a float64 brute force)
+``MMDMixturePolicy``: all-tree    each routed expert's own module on its rows  bit for bit
+experts as one ``TreeBank``       (``MMDMixturePolicy._loop``)
+``SklearnRegressorModule``: a     ``estimator.predict``                        bit for bit
+fitted tree's ``tree_.predict``
+================================  ===========================================  ==============================
+
+>>> import torchrl_mmdil
+>>> torchrl_mmdil.fast_paths_enabled()
+True
+>>> with torchrl_mmdil.fast_paths(False):
+...     torchrl_mmdil.fast_paths_enabled()
+False
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+__all__ = ["fast_paths", "fast_paths_enabled", "set_fast_paths"]
+
+#: read at import, so worker processes (spawned collectors, Ray actors) follow the driver's setting
+ENV_VAR = "TORCHRL_MMDIL_FAST_PATHS"
+_ENABLED = os.environ.get(ENV_VAR, "1") != "0"
+
+
+def set_fast_paths(enabled: bool) -> None:
+    """Turn every fast path on (the default) or off (the reference paths) for this process and the worker
+    processes it starts from now on (through the ``TORCHRL_MMDIL_FAST_PATHS`` environment variable)."""
+    global _ENABLED
+    if not isinstance(enabled, bool):
+        raise ValueError(f"enabled must be True or False, got {enabled!r}")
+    _ENABLED = enabled
+    os.environ[ENV_VAR] = "1" if enabled else "0"
+
+
+def fast_paths_enabled() -> bool:
+    return _ENABLED
+
+
+@contextlib.contextmanager
+def fast_paths(enabled: bool):
+    """``with fast_paths(False): ...`` runs the block on the reference paths, then restores the setting."""
+    before = _ENABLED
+    set_fast_paths(enabled)
+    try:
+        yield
+    finally:
+        set_fast_paths(before)
