@@ -84,7 +84,7 @@ def settings(cfg: DictConfig) -> dict:
 
 def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
     """The runs of ``cfg.reuse`` directories that stand in for jobs of this run, and those of them rerun as a
-    check (the first ``reuse_check`` of each directory's, in job order). A directory's ``config.yaml`` (written by every
+    check (``reuse_check`` of each directory's, spread evenly over the job order). A directory's ``config.yaml`` (written by every
     run) must equal this run's settings outside :data:`SELECTION`; without one, only the check vouches."""
     done: dict = {}
     n = check_int("reuse_check", cfg.reuse_check, 0)
@@ -103,7 +103,8 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
                 raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
         runs = read_runs(d)
         mine_there = [j for j in jobs if j in runs]
-        check.update({j: runs[j] for j in mine_there[:n]})  # the first n of each directory's runs are rerun
+        step = max(1, len(mine_there) // n) if n else 1  # n of each directory's runs, spread over the job order
+        check.update({j: runs[j] for j in mine_there[::step][:n]})
         done.update(runs)
     reuse = {j: done[j] for j in jobs if j in done and j not in check}
     print(f"reuse: {len(reuse)} of {len(jobs)} runs read from {list(cfg.reuse)}; {len(check)} rerun as a check")

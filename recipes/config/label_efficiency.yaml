@@ -45,7 +45,7 @@ index:
   bandwidth_scale: 1.0
 out_dir: outputs/label_efficiency   # the committed results: out_dir=benchmarks/results/label_efficiency
 reuse: []                        # finished runs' directories: their runs are read, not rerun (same settings: config.yaml)
-reuse_check: 1                   # of the reused runs, this many are rerun and must give the very same rows
+reuse_check: 1                   # of each reused directory, this many runs (spread over the job order) are rerun: the very same rows or refused
 hydra:
   run:
     dir: ${out_dir}/hydra
