@@ -326,3 +326,16 @@ def test_large_partition_self_term_symmetric_and_estimated(monkeypatch):
         MMDIndex(self_term_max_rows=0)
     with pytest.raises(ValueError, match="self_term_pairs"):
         MMDIndex(self_term_pairs=1)
+
+
+@pytest.mark.parametrize("copy", ["prefix", "with_method"])
+def test_copies_of_an_index_share_no_mutable_state(copy):
+    g = torch.Generator().manual_seed(3)
+    idx = MMDIndex(bandwidth=1.0, self_term_max_rows=50, self_term_pairs=500, seed=0)
+    idx.add_partition(torch.randn(80, 2, generator=g))  # estimated self term: a standard error is recorded
+    before = idx.self_term_stderr
+    new = idx.prefix(1) if copy == "prefix" else idx.with_method("exact")
+    new.add_partition(torch.randn(90, 2, generator=g) + 3.0)  # the copy's own estimate
+    assert idx.self_term_stderr == before and len(new.self_term_stderr) == 2 and new.self_term_stderr[1] > 0
+    idx.add_partition(torch.randn(10, 2, generator=g))  # small: an exact self term, no standard error
+    assert idx.self_term_stderr == [*before, 0.0]  # (a shared dict reported the copy's estimate here)

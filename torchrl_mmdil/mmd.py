@@ -411,6 +411,7 @@ class MMDIndex:
         new._store = self._store[: new._bounds[-1]]  # capacity == size: its own appends reallocate
         new._self_sums = list(self._self_sums[:k])
         new._levels = self._levels[:k]
+        new._stderr = {j: v for j, v in self._stderr.items() if j < k}  # its own: the copies never share state
         new._cache = {}
         return new
 
@@ -421,7 +422,7 @@ class MMDIndex:
         new = MMDIndex.__new__(MMDIndex)
         new.__dict__.update(self.__dict__)
         new._bounds, new._self_sums, new._cache = list(self._bounds), list(self._self_sums), {}
-        new._levels = list(self._levels)
+        new._levels, new._stderr = list(self._levels), dict(self._stderr)
         if self._store is not None:
             new._store = self._store[: self._bounds[-1]]
         new.method = method
