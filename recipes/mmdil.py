@@ -87,9 +87,8 @@ def main(cfg: DictConfig) -> None:
         progress=True,
         workers=workers,
         safety_keys=safety_keys,
+        monitor=oracle.monitor() if cfg.oracle == "human" else None,  # the person's window, after the gate
     )
-    if cfg.oracle == "human":
-        algo.monitor = oracle.monitor()  # the person's window redrawn at every step, after the gate
 
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
     if cfg.resume and not (Path(cfg.resume) / "LATEST").exists():  # a typo would start a fresh run silently

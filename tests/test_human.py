@@ -145,8 +145,8 @@ def test_mmdil_iteration_with_a_scripted_person_on_the_car():
         frames_per_iteration=40,
         progress=False,
         variant="paper",
+        monitor=h.monitor(),  # the window at every step, after the gate
     )
-    algo.monitor = h.monitor()  # the window at every step, after the gate
     records = algo.train(1)
     assert h.steps == 40 + 40 and h.iteration == 1  # 40 driven (D*), 40 watched by the monitor
     batch = records[1].rollout
@@ -246,3 +246,16 @@ def test_the_wheelchair_window_draws_the_path_so_far():
     env.reset(seed=1)  # a new run: the path starts again
     assert dark(render()) < dark(frame)
     env.close()
+
+
+def test_monitor_must_be_a_module():
+    with pytest.raises(ValueError, match="monitor"):
+        MMDIL(
+            GymEnv("mmdil/CarPedal-v0"),
+            mmdil_envs.car_oracle,
+            DecisionTreeLearner(),
+            alpha=0.0,
+            gamma=0.05,
+            frames_per_iteration=20,
+            monitor=lambda td: td,
+        )

@@ -165,9 +165,10 @@ def make_algorithm(
     progress: bool = False,
     workers=1,
     safety_keys=(),
+    monitor=None,
 ):
     """The loop ``spec`` names. ``workers``: an int > 1 collects over that many local processes, a
-    ``RayWorkers`` over Ray workers (``env`` then a callable making one env)."""
+    ``RayWorkers`` over Ray workers (``env`` then a callable making one env); ``monitor``: as the loops'."""
     if not isinstance(spec, MethodSpec):
         raise ValueError(f"spec must be a MethodSpec, got {spec!r}")
     common = dict(
@@ -176,6 +177,7 @@ def make_algorithm(
         progress=progress,
         workers=workers,
         safety_keys=safety_keys,
+        monitor=monitor,
     )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
     if spec.base.startswith("gated_"):

@@ -98,6 +98,7 @@ class InteractiveLoop:
         *,
         workers: int | RayWorkers = 1,
         safety_keys: Sequence[str] = (),
+        monitor: TensorDictModuleBase | None = None,
     ) -> None:
         frames_per_iteration = check_int("frames_per_iteration", frames_per_iteration, 1)
         seed = check_int("seed", seed)
@@ -128,8 +129,12 @@ class InteractiveLoop:
         self.progress = progress
         self.policy = None
         self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
+        if monitor is not None and not isinstance(monitor, TensorDictModuleBase):
+            raise ValueError(
+                f"monitor must be a TensorDictModule (e.g. HumanOracle.monitor()) or None, got {monitor!r}"
+            )
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
-        self.monitor: TensorDictModuleBase | None = None
+        self.monitor = monitor
         if isinstance(safety_keys, str) or not all(isinstance(k, str) for k in safety_keys):
             raise ValueError(
                 f"safety_keys must be a sequence of info key names (e.g. ['collision']), got {safety_keys!r}"

@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from ..distributed import RayWorkers
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
@@ -40,6 +41,7 @@ class _Aggregate(InteractiveLoop):
         *,
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
+        monitor: TensorDictModuleBase | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -52,6 +54,7 @@ class _Aggregate(InteractiveLoop):
             progress,
             workers=workers,
             safety_keys=safety_keys,
+            monitor=monitor,
         )
         self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
 
@@ -105,6 +108,7 @@ class DAgger(_Aggregate):
         *,
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
+        monitor: TensorDictModuleBase | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -117,6 +121,7 @@ class DAgger(_Aggregate):
             progress,
             workers=workers,
             safety_keys=safety_keys,
+            monitor=monitor,
         )
         self.intervention = DAggerMixture(
             oracle,
@@ -180,6 +185,7 @@ class HGDAgger(_Aggregate):
         *,
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
+        monitor: TensorDictModuleBase | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -192,6 +198,7 @@ class HGDAgger(_Aggregate):
             progress,
             workers=workers,
             safety_keys=safety_keys,
+            monitor=monitor,
         )
         self.intervention = OracleIntervention(
             oracle,

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from ..modules import identity
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
@@ -67,6 +68,7 @@ class RobotGatedDAgger(_Aggregate):
         labels: str = "intervened",
         workers=1,
         safety_keys: Sequence[str] = (),
+        monitor: TensorDictModuleBase | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -79,6 +81,7 @@ class RobotGatedDAgger(_Aggregate):
             progress,
             workers=workers,
             safety_keys=safety_keys,
+            monitor=monitor,
         )
         if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
             self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)

@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from .._checks import is_integer, is_real
 from ..distributed import RayWorkers
@@ -61,6 +62,7 @@ class MMDIL(InteractiveLoop):
         query_rate: the target query rate, instead of ``alpha`` (see ``torchrl_mmdil.threshold``).
         safety_keys: the env's boolean info keys (``("next", key)`` in the batch, e.g. ``["collision"]``) counted
             per iteration in the records, by who was driving (``IterationRecord.burden()``).
+        monitor: a module run after the gate at every step, e.g. ``HumanOracle.monitor()`` (a person's window).
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -100,6 +102,7 @@ class MMDIL(InteractiveLoop):
         workers: "int | RayWorkers" = 1,
         query_rate: float | None = None,
         safety_keys: Sequence[str] = (),
+        monitor: TensorDictModuleBase | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -112,6 +115,7 @@ class MMDIL(InteractiveLoop):
             progress,
             workers=workers,
             safety_keys=safety_keys,
+            monitor=monitor,
         )
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
