@@ -153,7 +153,7 @@ def test_a_used_mixture_pickles_without_its_caches():
     obs = torch.randn(5, 2) + 1.5
     before = policy.act(obs)
     copy = pickle.loads(pickle.dumps(policy))
-    assert not any(k in copy.__dict__ for k in MMDMixturePolicy._CACHES)
+    assert policy._fns and copy._fns == {} and copy._levels_of is None  # used caches stay behind, empty ones come
     after = copy.act(obs)
     assert all(torch.equal(a, b) for a, b in zip(before, after))
 

@@ -125,6 +125,14 @@ class MMDMixturePolicy(TensorDictModuleBase):
         self.observation_key, self.action_key = observation_key, action_key
         self.in_keys = [observation_key]
         self.out_keys = [action_key, LEARNER_ACTION, EXPERT, MMD]
+        self._clear_caches()
+
+    def _clear_caches(self) -> None:
+        """A step's caches, rebuilt on first use: each expert's tensor path (``_fns``), the experts as one
+        ``TreeBank`` and the expert set it was built for, the float32 self levels and the levels they copy."""
+        self._fns: dict = {}
+        self._bank, self._bank_for = None, None
+        self._levels32, self._levels_of = None, None
 
     @property
     def num_experts(self) -> int:
@@ -158,7 +166,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
         scores = m[:, :k]
         if self.routing != "min" and k > 1:  # one expert: nothing to compare
             levels = self.index.self_levels
-            if getattr(self, "_levels_of", None) is not levels:  # float32 copy, once per change of the index
+            if self._levels_of is not levels:  # float32 copy, once per change of the index
                 self._levels32, self._levels_of = levels[:k].cpu().numpy().astype(np.float32), levels
             scores = scores - self._levels32
         return scores, familiarity
@@ -229,7 +237,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
         if not _accel._ENABLED:
             return None
         key = tuple(self.experts._modules.values())  # compared by identity first: cheap when nothing changed
-        if getattr(self, "_bank_for", None) != key:
+        if self._bank_for != key:
             inner = [tensor_module(m, self.observation_key, self.action_key) for m in self.experts]
             self._bank = TreeBank.of(inner) if len(inner) > 1 and all(m is not None for m in inner) else None
             self._bank_for = key
@@ -247,7 +255,7 @@ class MMDMixturePolicy(TensorDictModuleBase):
 
     def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
         module = self.experts._modules[str(e)]  # a ModuleList's own keys (indexing it costs more)
-        cached = self.__dict__.setdefault("_fns", {}).get(e)
+        cached = self._fns.get(e)
         if cached is None or cached[0] is not module:  # the tensor path of each expert, found once
             cached = self._fns[e] = (module, tensor_function(module, self.observation_key, self.action_key))
         return torch.as_tensor(cached[1](observation), device=observation.device)
@@ -259,6 +267,10 @@ class MMDMixturePolicy(TensorDictModuleBase):
         for key in self._CACHES:
             state.pop(key, None)
         return state
+
+    def __setstate__(self, state) -> None:
+        super().__setstate__(state)
+        self._clear_caches()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action, k, best = self.act(tensordict.get(self.observation_key))

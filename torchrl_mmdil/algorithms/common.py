@@ -142,6 +142,7 @@ class InteractiveLoop:
         #: the env's boolean info keys counted per iteration as training safety events (``("next", key)``)
         self.safety_keys = tuple(safety_keys)
         self.intervention = None  # the gate (subclasses that run one set it)
+        self.buffer = None  # the labelled data, a PartitionedReplayBuffer (every subclass sets it)
         #: the states of the last iteration (D_0's first): a query_rate threshold is re-estimated on them
         self._last_states: torch.Tensor | None = None
 
