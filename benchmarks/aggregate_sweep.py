@@ -13,16 +13,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from mmdil_harness.experiment import aggregate, write_csv
-
-
-def _num(v: str):
-    for cast in (int, float):
-        try:
-            return cast(v)
-        except ValueError:
-            pass
-    return None if v == "" else v
+from mmdil_harness.experiment import aggregate, read_cell, write_csv
 
 
 def read_runs(sweep: Path) -> list[dict]:
@@ -31,7 +22,7 @@ def read_runs(sweep: Path) -> list[dict]:
         if path.parent.name.isdigit():  # one folder per job (hydra.sweep.subdir)
             with path.open() as f:
                 rows += [
-                    {**{k: _num(v) for k, v in r.items()}, "job": int(path.parent.name)} for r in csv.DictReader(f)
+                    {**{k: read_cell(v) for k, v in r.items()}, "job": int(path.parent.name)} for r in csv.DictReader(f)
                 ]
     if not rows:
         raise SystemExit(f"no job CSVs under {sweep}/<job number>/")

@@ -9,22 +9,14 @@ import csv
 import sys
 from pathlib import Path
 
+from mmdil_harness.experiment import read_cell
 from mmdil_harness.navigation import claims_markdown
-
-
-def _num(v: str):
-    for cast in (int, float):
-        try:
-            return cast(v)
-        except ValueError:
-            pass
-    return None if v == "" else v
 
 
 def main() -> None:
     run = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parent / "results" / "wheelchair")
     with (run / "iterations.csv").open() as f:
-        rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        rows = [{k: read_cell(v) for k, v in r.items()} for r in csv.DictReader(f)]
     text = claims_markdown(rows)
     (run / "claims.md").write_text(text)
     print(text, end="")

@@ -301,6 +301,17 @@ def write_markdown(lines: Sequence[str], out) -> str:
     return text
 
 
+def read_cell(v: str):
+    """A CSV cell back to the value :func:`write_csv` wrote: an int, a float (``str`` of either round-trips
+    exactly), None for an empty cell, else the text."""
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return None if v == "" else v
+
+
 def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
     """Write rows (dicts) to ``path`` with the union of their keys as the header (COLUMNS first)."""
     path = Path(path)

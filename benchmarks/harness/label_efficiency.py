@@ -30,6 +30,7 @@ from .experiment import (
     map_jobs,
     method_label,
     process_env,
+    read_cell,
 )
 from .navigation import assisted_metrics, training_safety
 
@@ -232,16 +233,6 @@ def run_benchmark(
     return {"rows": [r for j in jobs for r in (reuse[j] if j in reuse else results[j])], "oracle": oracle}
 
 
-def _cell(v: str):
-    """A CSV cell back to the value ``write_csv`` wrote (``str`` of an int or a float round-trips exactly)."""
-    for cast in (int, float):
-        try:
-            return cast(v)
-        except ValueError:
-            pass
-    return v
-
-
 def read_runs(run_dir) -> dict:
     """``(task, method, learner, seed) -> rows`` from a finished run's ``iterations.csv`` (empty cells left out,
     as the keys a run did not write)."""
@@ -254,7 +245,7 @@ def read_runs(run_dir) -> dict:
     runs: dict = {}
     with path.open(newline="") as f:
         for r in csv.DictReader(f):
-            row = {k: _cell(v) for k, v in r.items() if v != ""}
+            row = {k: read_cell(v) for k, v in r.items() if v != ""}
             runs.setdefault((row["task"], row["method"], row["learner"], row["seed"]), []).append(row)
     return runs
 
