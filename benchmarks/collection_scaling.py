@@ -25,7 +25,7 @@ from torchrl.envs import GymEnv
 
 import mmdil_envs
 from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention, oracle_demonstrations
-from torchrl_mmdil.algorithms.common import collect, collect_workers
+from torchrl_mmdil.collection import collect, collect_workers
 
 ENV_ID = "mmdil_envs:mmdil/WheelchairStatic-v0"  # importable by name in spawned workers
 
@@ -74,7 +74,7 @@ def warm_batch(chain, frames: int, n: int):
 def ray_batch(chain, frames: int, n: int, kept: bool):
     """One iteration over ``RayWorkers(n)``: the first round (actors started) or a later one (kept)."""
     from torchrl_mmdil import RayWorkers
-    from torchrl_mmdil.algorithms.common import worker_seeds
+    from torchrl_mmdil.collection import worker_seeds
     from torchrl_mmdil.distributed import RayRounds
 
     rounds = RayRounds(make_env, RayWorkers(n, actor_options={"num_cpus": min(1.0, os.cpu_count() / n)}))

@@ -97,11 +97,13 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
             if theirs != mine:
                 keys = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
                 raise SystemExit(f"reuse: {d} was run with other settings ({', '.join(keys)})")
+        elif n < 1:
+            raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
         else:
-            print(f"reuse: {d} has no config.yaml; its runs are vouched for by the {cfg.reuse_check} rerun as a check")
-            if n < 1:
-                raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
+            print(f"reuse: {d} has no config.yaml; its runs are vouched for by the {n} rerun as a check")
         runs = read_runs(d)
+        if twice := sorted(set(runs) & set(done)):
+            raise SystemExit(f"reuse: {d} holds runs another reuse directory holds too, e.g. {twice[0]}")
         mine_there = [j for j in jobs if j in runs]
         step = max(1, len(mine_there) // n) if n else 1  # n of each directory's runs, spread over the job order
         check.update({j: runs[j] for j in mine_there[::step][:n]})
@@ -127,25 +129,33 @@ def main(cfg: DictConfig) -> None:
     seeds = range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds))
     jobs = [(t.name, m, ln, s) for t in tasks for ln in cfg.learner_names for m in cfg.methods for s in seeds]
     reuse, check = reused_runs(cfg, jobs)
-    results = run_benchmark(
-        tasks,
-        list(cfg.methods),
-        {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
-        seeds=seeds,
-        test_seed=int(cfg.test_seed),
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
-        mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True),
-        workers=int(cfg.workers),
-        backend=cfg.parallel,
-        reuse=reuse,
-    )
-    for job, want in check.items():  # reused runs rerun here: they must give the very rows they stand for
-        got = [r for r in results["rows"] if (r["task"], r["method"], r["learner"], r["seed"]) == job]
-        if diff := differing_rows(got, want):
-            raise SystemExit(
-                f"reuse: run {job} gives other rows than the reused ones (other settings or code?): "
-                + "; ".join(diff[:5])
-            )
+
+    def run(skip: dict) -> dict:  # every job not in skip (whose rows stand in for it)
+        return run_benchmark(
+            tasks,
+            list(cfg.methods),
+            {n: (lambda n=n: make_learner(cfg.learners[n])) for n in cfg.learner_names},
+            seeds=seeds,
+            test_seed=int(cfg.test_seed),
+            index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
+            mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True),
+            workers=int(cfg.workers),
+            backend=cfg.parallel,
+            reuse=skip,
+        )
+
+    if check:  # the reused runs rerun as a check come first: a mismatch stops before the long part
+        placeholder = {j: [] for j in jobs if j not in check}
+        rows = run(placeholder)["rows"]
+        for job, want in check.items():
+            got = [r for r in rows if (r["task"], r["method"], r["learner"], r["seed"]) == job]
+            if diff := differing_rows(got, want):
+                raise SystemExit(
+                    f"reuse: run {job} gives other rows than the reused ones (other settings or code?): "
+                    + "; ".join(diff[:5])
+                )
+            reuse[job] = got
+    results = run(reuse)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(settings(cfg)))
     write_csv(results["rows"], out / "iterations.csv")

@@ -156,7 +156,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
     out += [
         f"At r = 0.2, MMD-IL (default) within 5 % of the oracle with ≤ HG-DAgger's labels and ≤ 25 % of its queries "
         f"(past D_0): "
-        f"{hits} of {len(rows)} cells (target ≥ 11 of 14).",
+        f"{hits} of {len(rows)} cells (the attention issue's target on the main benchmark: ≥ 11 of 14).",
         "",
         "| task | learner | final metric | within 5 %? | labels ≤ HG-DAgger's? | queries past D_0 ≤ 25 % of HG-DAgger's? | all |",
         "|---|---|---|---|---|---|---|",
@@ -183,7 +183,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
         tasks_won = sum(1 for t in compared if wins[t] == compared[t])
         out += [
             f"AUC vs queries at r = {rate}: MMD-IL (default) ≥ every peer in {sum(wins.values())} of {len(lines)} "
-            f"task × learner cells; on {tasks_won} of {len(compared)} tasks in every learner compared (target ≥ 5 of 7).",
+            f"task × learner cells; on {tasks_won} of {len(compared)} tasks in every learner compared (the target on the main benchmark: ≥ 5 of 7).",
             "",
             *[f"- {x}" for x in lines],
             "",

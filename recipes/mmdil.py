@@ -63,9 +63,8 @@ def main(cfg: DictConfig) -> None:
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
     train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
-    method = (
-        cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"
-    )  # a target query rate, not alpha
+    # with a target query rate, not alpha: "mmdil@0.2"
+    method = cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"
     spec = MethodSpec(
         method,
         alpha=cfg.alpha,
@@ -74,9 +73,8 @@ def main(cfg: DictConfig) -> None:
         beta_schedule=cfg.beta_schedule,
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
     )
-    safety_keys = [
-        k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")
-    ]  # counted per iteration, by who drove
+    # the env's flags counted per iteration, by who drove (success is the test's, not a safety event)
+    safety_keys = [k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")]
     algo = make_algorithm(
         spec,
         train_env,
@@ -102,8 +100,8 @@ def main(cfg: DictConfig) -> None:
         demonstrations=demonstrations,
         demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
         checkpoint_dir=cfg.resume or cfg.checkpoint_dir,
-        keep_partial=cfg.keep_partial,
-    )  # true | false, nothing else
+        keep_partial=cfg.keep_partial,  # true | false, nothing else
+    )
 
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
     # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it

@@ -26,12 +26,11 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+#: CPython's audit events of file-system operations (os.replace raises "os.rename", os.unlink "os.remove")
 EVENTS = {
     "open",
     "os.rename",
-    "os.replace",
     "os.remove",
-    "os.unlink",
     "os.rmdir",
     "os.mkdir",
     "shutil.rmtree",
@@ -48,7 +47,8 @@ ITERATIONS = 3
 def _under(arg, root: str) -> bool:
     if isinstance(arg, (str, bytes, os.PathLike)):
         path = os.fsdecode(os.fspath(arg))
-        return os.path.abspath(path).startswith(root)
+        path = os.path.abspath(path)
+        return os.path.commonpath([path, root]) == root
     return False
 
 
@@ -88,7 +88,7 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
         json.dumps(
             {
                 "records": [r.as_dict() for r in records],
-                "partial": [bool(getattr(r, "partial", False)) for r in records],
+                "partial": [bool(r.partial) for r in records],
                 "data": digest,
                 "operations": count,
             }

@@ -27,7 +27,9 @@ def _mixture(routing):
 def test_tree_bank_equals_the_per_expert_loop_bit_for_bit(routing):
     policy = _mixture(routing)
     states = torch.randn(200, 2, generator=torch.Generator().manual_seed(1)) * 1.5  # > 64 states: batched MMD in both
-    fast = policy.act(states)
+    with fast_paths(True):
+        assert policy._tree_bank() is not None  # the fast path is the one compared
+        fast = policy.act(states)
     with fast_paths(False):
         assert policy._tree_bank() is None
         slow = policy.act(states)
@@ -39,7 +41,9 @@ def test_a_policy_step_agrees_to_float32_precision():
     # a few states: the float64 numpy MMD (fast) against the batched float32 GEMM (reference)
     policy = _mixture("soft")
     states = torch.tensor([[0.1, 0.2], [1.9, -0.1], [0.3, 1.7]])
-    fast = policy.act(states)
+    with fast_paths(True):
+        assert policy.index._small(states) is not None  # the float64 few-states path answers
+        fast = policy.act(states)
     with fast_paths(False):
         slow = policy.act(states)
         assert torch.equal(policy.index.index(states), policy.index._batched_index(states))
@@ -51,7 +55,8 @@ def test_a_policy_step_agrees_to_float32_precision():
 def test_sklearn_module_equals_estimator_predict_bit_for_bit():
     x = torch.randn(100, 3, generator=torch.Generator().manual_seed(2))
     module = DecisionTreeLearner(max_depth=5).fit(x, torch.sin(x[:, :2])).module
-    fast = module(x)
+    with fast_paths(True):
+        fast = module(x)
     with fast_paths(False):
         slow = module(x)
     want = np.asarray(module.estimator.predict(x.numpy()), dtype=np.float32)
@@ -60,12 +65,11 @@ def test_sklearn_module_equals_estimator_predict_bit_for_bit():
 
 def test_the_switch_reaches_worker_processes_and_refuses_non_bools():
     code = "import torchrl_mmdil; print(torchrl_mmdil.fast_paths_enabled())"
-    try:
-        torchrl_mmdil.set_fast_paths(False)
+    with fast_paths(False):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
         assert out.stdout.strip() == "False"
-    finally:
-        torchrl_mmdil.set_fast_paths(True)
-    assert torchrl_mmdil.fast_paths_enabled()
+    with fast_paths(True):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
+        assert out.stdout.strip() == "True"
     with pytest.raises(ValueError, match="enabled"):
         torchrl_mmdil.set_fast_paths("no")

@@ -31,7 +31,7 @@ from torchrl_mmdil import (
     RobotGatedDAgger,
     evaluate,
 )
-from torchrl_mmdil.algorithms.common import context_switches, safety_events
+from torchrl_mmdil.algorithms.records import context_switches, safety_events
 from torchrl_mmdil.threshold import empirical_quantile
 
 

@@ -163,7 +163,7 @@ def test_mmdil_iteration_with_a_scripted_person_on_the_car():
 def test_wheelchair_session_with_the_monitor_and_a_screenshot(tmp_path):
     from tensordict.nn import TensorDictSequential
 
-    from torchrl_mmdil.algorithms.common import collect
+    from torchrl_mmdil.collection import collect
 
     env = GymEnv("mmdil/WheelchairStatic-v0", render_mode="rgb_array")
     oracle = lambda obs: np.full((2,), 0.5)  # noqa: E731  straight ahead at half speed
@@ -246,6 +246,26 @@ def test_the_wheelchair_window_draws_the_path_so_far():
     env.reset(seed=1)  # a new run: the path starts again
     assert dark(render()) < dark(frame)
     env.close()
+
+
+def test_a_monitor_is_refused_where_it_cannot_run_before_anything_is_driven():
+    from torchrl_mmdil import BC
+
+    car = lambda: GymEnv("mmdil/CarPedal-v0")  # noqa: E731
+    h = HumanOracle(CAR_LOW, CAR_HIGH, keymap="car", realtime=False, events=Script([]))
+    with pytest.raises(ValueError, match="workers=1"):  # the window runs in this process
+        MMDIL(
+            car,
+            h,
+            DecisionTreeLearner(),
+            alpha=0.0,
+            gamma=0.05,
+            frames_per_iteration=20,
+            workers=2,
+            monitor=h.monitor(),
+        )
+    with pytest.raises(ValueError, match="BC has the oracle drive every step"):
+        BC(car(), h, DecisionTreeLearner(), frames_per_iteration=20, monitor=h.monitor())
 
 
 def test_monitor_must_be_a_module():

@@ -180,8 +180,14 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
     other = bench(tmp_path / "c", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "tasks.car.gamma=0.5")
     assert other.returncode != 0 and "other settings (tasks)" in other.stderr
     (a / "config.yaml").unlink()  # no settings to compare: the check alone vouches, and finds a tampered row
-    text = (a / "iterations.csv").read_text().splitlines()
-    text[1] = text[1].replace(",0,0,", ",0,1,", 1)
-    (a / "iterations.csv").write_text("\n".join(text) + "\n")
+    with open(a / "iterations.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    table[0]["metric"] = str(float(table[0]["metric"]) + 1.0)  # one result of bc, seed 0 changed
+    with open(a / "iterations.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(table[0]))
+        w.writeheader()
+        w.writerows(table)
     tampered = bench(tmp_path / "d", "methods=[bc]", "seeds=1", f"reuse=[{a}]")
     assert tampered.returncode != 0 and "gives other rows" in tampered.stderr
+    twice = bench(tmp_path / "e", "methods=[bc]", "seeds=1", f"reuse=[{a},{a}]")
+    assert twice.returncode != 0 and "another reuse directory holds too" in twice.stderr

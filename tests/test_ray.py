@@ -51,7 +51,8 @@ def test_two_ray_workers_equal_a_serial_env_of_two(local_ray, tmp_path, loop):
 
 def test_ray_rounds_reseed_the_kept_workers(local_ray):
     """A round on kept workers gives the batch a fresh collector gives for the same seeds."""
-    from torchrl_mmdil.algorithms.common import collect_workers, oracle_driver, worker_seeds
+    from torchrl_mmdil.collection import collect_workers, worker_seeds
+    from torchrl_mmdil.oracle import oracle_driver
 
     env = make_point_env()
     policy = oracle_driver(env, point_oracle)

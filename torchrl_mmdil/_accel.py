@@ -31,7 +31,9 @@ import os
 
 __all__ = ["fast_paths", "fast_paths_enabled", "set_fast_paths"]
 
-#: read at import, so worker processes (spawned collectors, Ray actors) follow the driver's setting
+#: read at import, so spawned collector workers follow the driver's setting; Ray actors see the variable only if
+#: their Ray runtime started after it was set, on this machine — on a cluster pass it to them:
+#: ``RayWorkers(n, actor_options={"runtime_env": {"env_vars": {ENV_VAR: "0"}}})``
 ENV_VAR = "TORCHRL_MMDIL_FAST_PATHS"
 _ENABLED = os.environ.get(ENV_VAR, "1") != "0"
 

@@ -499,9 +499,8 @@ class MMDIndex:
         w = evecs[:, keep] / evals[keep].sqrt()  # phi(x) = k_L(x) @ w, so phi(x).phi(y) ~ k(x, y)
         lm_aug = self._augment_query(lm).T.contiguous()
         sums = self._segment_sums(lambda rows: self._kernel(rows, lm_aug), lm.shape[0])
-        mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[
-            :, None
-        ]  # mean phi per partition
+        # mean phi per partition
+        mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[:, None]
         # cross term of a query = k_L(q) @ (w @ mu^T): [L, K], float32 for one small GEMM per batch
         c["nys"] = {"landmarks_aug": self._augment(lm).T.contiguous(), "proj": (w @ mu.T).float()}
         return c["nys"]

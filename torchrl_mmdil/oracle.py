@@ -39,9 +39,8 @@ class OracleDriver(DryRun, TensorDictModuleBase):
         if self.dry or self._dry_call():
             return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
         obs = tensordict.get(self.observation_key)
-        out = self.module(
-            tensordict.copy().set(self.observation_key, obs.clone())
-        )  # the oracle gets a copy of the states
+        # the oracle gets a copy of the states
+        out = self.module(tensordict.copy().set(self.observation_key, obs.clone()))
         out = tensordict.set(self.action_key, out.get(self.action_key))
         shape = tuple(tensordict.batch_size) + tuple(self.action_spec.shape)
         answer = check_oracle_answer(self.oracle_name, out.get(self.action_key), shape, self.action_spec.dtype)

@@ -321,12 +321,8 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
     for r in rows:
         k = (r["task"], r["learner"], r["method"], r["seed"])
         finals[k] = max(finals.get(k, 0), r["cumulative_queries"])
-    for (
-        task,
-        learner,
-        method,
-        _,
-    ), q in finals.items():  # the horizon: the most queries of a robot-gated run at that rate
+    # the horizon: the most queries of a robot-gated run at that rate
+    for (task, learner, method, _), q in finals.items():
         base, _, rate = method.partition("@")
         if base in ROBOT_GATED and rate:
             horizon[task, learner, rate] = max(horizon.get((task, learner, rate), 0.0), q)

@@ -16,8 +16,8 @@ from tensordict import NestedKey
 from tensordict.nn import TensorDictSequential
 
 from torchrl_mmdil.algorithms import oracle_demonstrations
-from torchrl_mmdil.algorithms.common import as_module
 from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
+from torchrl_mmdil.modules import as_module
 from torchrl_mmdil.policy import EXPERT
 
 from .experiment import (
@@ -276,6 +276,10 @@ def _curve(rows, variant, method) -> dict[int, float]:
     }
 
 
+def _n(count: int, noun: str) -> str:
+    return f"{count} {noun}" + ("" if count == 1 else "s")
+
+
 def claims_markdown(rows) -> str:
     """The paper's navigation claims next to this run's numbers, with the rule that decides each verdict
     (from ``iterations.csv`` alone; ``python benchmarks/wheelchair_claims.py <dir>`` rewrites it from a finished run)."""
@@ -299,20 +303,20 @@ def claims_markdown(rows) -> str:
             sum(train(v, m, key) for v in variants) for key in ("train_collision", "train_out_of_track", "train_cut")
         )
         safe[m] = c + d == 0
-        parts.append(f"{LABELS[m]}: {c} collisions, {d} departures, {k} runs cut")
+        parts.append(f"{LABELS[m]}: {_n(c, 'collision')}, {_n(d, 'departure')}, {_n(k, 'run')} cut")
     if has_dagger:
         parts.append(
             "DAgger: "
             + ", ".join(
-                f"{train(v, 'dagger', 'train_collision')} collisions and "
-                f"{train(v, 'dagger', 'train_cut')} runs cut ({v})"
+                f"{_n(train(v, 'dagger', 'train_collision'), 'collision')} and "
+                f"{_n(train(v, 'dagger', 'train_cut'), 'run')} cut ({v})"
                 for v in variants
             )
         )
     verdict = ", ".join(f"{LABELS[m]}: {'yes' if safe[m] else 'no'}" for m in mmdil)
     out.append(
         f"| MMD-IL's training is safe: the oracle takes over before a mistake; DAgger's runs must be stopped | "
-        f"{'; '.join(parts)} | {verdict} (no collision and no departure in training) |"
+        f"{'; '.join(parts)} | {verdict} (rule: yes = no collision and no departure in training) |"
     )
     if has_dagger:
         # 2. fewer labels
@@ -322,11 +326,15 @@ def claims_markdown(rows) -> str:
         out.append(
             f"| MMD-IL needs far fewer oracle labels | labels per run ({' / '.join(variants)}): {nums}; DAgger "
             f"{dnums} | "
-            f"{', '.join(f'{LABELS[m]}: ' + ('yes' if few[m] else 'no') for m in mmdil)} (fewer than DAgger's in every variant) |"
+            f"{', '.join(f'{LABELS[m]}: ' + ('yes' if few[m] else 'no') for m in mmdil)} (rule: yes = fewer than DAgger's in every variant) |"
         )
     for v, it_paper, claim in (
         ("static", 3, "static: MMD-IL drives without help after iteration 3, DAgger only after iteration 7 (Fig. 5)"),
-        ("pedestrian", None, "pedestrian: MMD-IL learns with fewer labels than DAgger (Figs. 7, 8)"),
+        (
+            "pedestrian",
+            None,
+            "pedestrian: MMD-IL learns with fewer labels than DAgger and passes the pedestrian smoothly (Figs. 7, 8)",
+        ),
     ):
         if v not in variants or not has_dagger:
             continue
@@ -354,13 +362,14 @@ def claims_markdown(rows) -> str:
             + (f", 0 from iteration {dzero}" if dzero is not None else ", never 0")
         )
         rule = (
-            "yes: ratio 0 (no help) by iteration 3; partly: not, but ending below DAgger"
+            "rule: yes = ratio 0 (no help) by iteration 3; partly = never 0 by iteration 3, but ends below DAgger"
             if v == "static"
-            else "yes: fewer labels and a final ratio no higher than DAgger's; partly: fewer labels only"
+            else "rule: yes = fewer labels and a final ratio no higher than DAgger's; partly = fewer labels only; "
+            "the smoothness is in fig7_pedestrian_paths.png, by eye"
         )
         out.append(f"| {claim} | {'; '.join(parts)} | {', '.join(verdicts)} ({rule}) |")
     out.append(
         '| DAgger\'s final static policy "wiggles" | not a number: compare the paths in fig6_static_paths.png | '
-        "judged by eye (README) |"
+        "by eye (the README says what we see) |"
     )
     return "\n".join(out) + "\n"

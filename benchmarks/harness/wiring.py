@@ -16,7 +16,7 @@ from torchrl.envs.libs.gym import default_info_dict_reader
 from torchrl.record.loggers import get_logger
 
 import mmdil_envs  # noqa: F401  (registers the gymnasium ids)
-from torchrl_mmdil.algorithms.common import as_module
+from torchrl_mmdil.modules import as_module
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
@@ -26,24 +26,29 @@ def _kwargs(node) -> dict:
 
 
 def _wrappers(env_cfg: DictConfig) -> dict:
-    out = {k: env_cfg.get(k, False) for k in ("flatten", "seed_every_reset")}
+    out = {k: env_cfg.get(k, False) for k in ("flatten", "seed_every_reset", "numpy_info")}
     for k, v in out.items():
         if not isinstance(v, bool):
             raise ValueError(f"env.{k} must be true or false, got {v!r}")
     return out
 
 
-def _gym(env_id: str, info_keys=(), flatten: bool = False, seed_every_reset: bool = False, **kwargs):
+def _gym(
+    env_id: str, info_keys=(), flatten: bool = False, seed_every_reset: bool = False, numpy_info: bool = False, **kwargs
+):
     """``GymEnv(env_id, **kwargs)``; ``flatten``: a dict observation as one vector (gymnasium's
     ``FlattenObservation``, keys in sorted order); ``seed_every_reset``: every reset seeded from the run's seed
-    (``mmdil_envs.SeedEveryReset``, for envs whose unseeded resets draw fresh entropy, e.g. panda-gym)."""
-    if flatten or seed_every_reset:
+    (``mmdil_envs.SeedEveryReset``, for envs whose unseeded resets draw fresh entropy, e.g. panda-gym);
+    ``numpy_info``: Python info values as numpy scalars (``mmdil_envs.NumpyInfo``: torchrl's info reader reads
+    ``.dtype``). Any of the three builds ``GymWrapper(<wrappers>(gymnasium.make(env_id, **kwargs)))``."""
+    if flatten or seed_every_reset or numpy_info:
         import gymnasium as gym
         from gymnasium.wrappers import FlattenObservation
 
         from mmdil_envs import NumpyInfo, SeedEveryReset
 
-        base = NumpyInfo(gym.make(env_id, **kwargs))
+        base = gym.make(env_id, **kwargs)
+        base = NumpyInfo(base) if numpy_info else base
         base = FlattenObservation(base) if flatten else base
         env = GymWrapper(SeedEveryReset(base) if seed_every_reset else base)
     else:

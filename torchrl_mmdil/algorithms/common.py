@@ -84,6 +84,8 @@ class InteractiveLoop:
     """
 
     name = "loop"
+    #: whether the loop runs a gated learner's steps a ``monitor`` can watch (BC: the oracle drives them all)
+    watches = True
 
     def __init__(
         self,
@@ -133,6 +135,12 @@ class InteractiveLoop:
             raise ValueError(
                 f"monitor must be a TensorDictModule (e.g. HumanOracle.monitor()) or None, got {monitor!r}"
             )
+        if monitor is not None and not self.watches:
+            raise ValueError(
+                f"monitor: {self.name} has the oracle drive every step, there is no learner's step to watch"
+            )
+        if monitor is not None and self.workers > 1:  # refused here, not after a person has driven D_0
+            raise ValueError("monitor (a person's window) runs in this process: use workers=1 with a monitor")
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor = monitor
         if isinstance(safety_keys, str) or not all(isinstance(k, str) for k in safety_keys):
@@ -506,11 +514,11 @@ class InteractiveLoop:
         if not isinstance(keep_partial, bool):
             raise ValueError(f"keep_partial must be True or False, got {keep_partial!r}")
         self._check_env_keys()
-        if self.workers > 1 and self.ray is None:  # a worker that cannot start is found before D_0 is driven
-            probe_workers(self.make_env, self.oracle)
         demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
             demonstrations = self._check_demonstrations(demonstrations)
+        if self.workers > 1 and self.ray is None:  # a worker that cannot start is found before D_0 is driven
+            probe_workers(self.make_env, self.oracle)
         ckpt = None
         if checkpoint_dir is not None:
             from ..checkpoint import Checkpoint

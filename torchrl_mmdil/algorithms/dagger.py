@@ -236,6 +236,7 @@ class BC(_Aggregate):
     """
 
     name = "BC"
+    watches = False
 
     def _iterate(self, i: int, label_budget: int | None):
         frames = self.frames_per_iteration if label_budget is None else min(self.frames_per_iteration, label_budget)

@@ -6,6 +6,7 @@
 id: panda_gym:PandaReach-v3
 flatten: true
 seed_every_reset: true
+numpy_info: true            # panda-gym's info["is_success"] is a Python bool
 oracle: mmdil_envs.panda_reach_oracle
 frames_per_iteration: 50
 iterations: 5
