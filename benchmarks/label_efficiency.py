@@ -187,7 +187,8 @@ def main(cfg: DictConfig) -> None:
         )
     wall = time.perf_counter() - start
     reused = (
-        f" for the runs made here; {len(reuse)} runs were read from {list(cfg.reuse)} (their own times: train_wall_s)"
+        f" for the runs made here ({len(check)} of them reruns of reused runs, as a check); {len(reuse) - len(check)} "
+        f"runs were read from {list(cfg.reuse)} (their own times: train_wall_s)"
         if reuse
         else ""
     )
@@ -195,7 +196,13 @@ def main(cfg: DictConfig) -> None:
         f"{cfg.seeds} seeds, methods {list(cfg.methods)}, learners {list(cfg.learner_names)}; "
         f"wall time {wall:.0f} s with {cfg.workers} workers{reused}. 'labels to 5 %': mean cumulative labels (answers "
         "trained on, D_0 included) at the first iteration whose test metric is within 5 % of the oracle's "
-        "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair), over the seeds that got there; "
+        "(return tasks) or whose intervention ratio is <= 0.05 (wheelchair)"
+        + (
+            ", or whose success rate is at most 0.05 below the oracle's (success tasks)"
+            if "success" in tests.values()
+            else ""
+        )
+        + ", over the seeds that got there; "
         "'metric @ B labels': the policy of the last iteration with at most B labels.\n\n"
     )
     (out / "summary.md").write_text(head + summary_markdown(summary, tests))
@@ -219,4 +226,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

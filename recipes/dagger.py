@@ -17,4 +17,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

@@ -16,9 +16,11 @@ except ImportError as e:
     ) from e
 
 
-def _check_launcher(argv: list[str]) -> None:
+def check_launcher(argv: list[str] | None = None) -> None:
     """``hydra/launcher=joblib|ray`` on the command line needs a Hydra plugin: name its extra before Hydra
-    composes the config (Hydra's own error lists the launchers it found and names no package)."""
+    composes the config (Hydra's own error lists the launchers it found and names no package). The recipes and
+    benchmarks call it first thing under ``if __name__ == "__main__":``; ``argv`` defaults to ``sys.argv[1:]``."""
+    argv = sys.argv[1:] if argv is None else argv
     import importlib.util
 
     plugins = {"joblib": "hydra_plugins.hydra_joblib_launcher", "ray": "hydra_plugins.hydra_ray_launcher"}
@@ -34,6 +36,3 @@ def _check_launcher(argv: list[str]) -> None:
                     f"hydra/launcher={value} needs Hydra's {value} launcher plugin: "
                     "pip install 'torchrl-mmdil[distributed]'"
                 )
-
-
-_check_launcher(sys.argv[1:])  # the recipes and benchmarks import this package before Hydra parses argv
