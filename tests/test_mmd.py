@@ -339,3 +339,24 @@ def test_copies_of_an_index_share_no_mutable_state(copy):
     assert idx.self_term_stderr == before and len(new.self_term_stderr) == 2 and new.self_term_stderr[1] > 0
     idx.add_partition(torch.randn(10, 2, generator=g))  # small: an exact self term, no standard error
     assert idx.self_term_stderr == [*before, 0.0]  # (a shared dict reported the copy's estimate here)
+
+
+def test_pickling_to_spawned_workers_leaves_the_few_states_path_intact():
+    # torch's multiprocessing pickler moves a pickled tensor's storage into shared memory; a numpy view of a
+    # cached tensor then pointed at freed memory (the few-states path read garbage self terms: MultiSync runs
+    # differed from run to run)
+    import io
+
+    import torch.multiprocessing  # noqa: F401  (registers torch's reductions on ForkingPickler)
+    from multiprocessing.reduction import ForkingPickler
+
+    g = torch.Generator().manual_seed(4)
+    idx = MMDIndex(bandwidth=0.7)
+    idx.add_partition(torch.randn(50, 2, generator=g))
+    idx.add_partition(torch.randn(30, 2, generator=g) + 1.0)
+    states = torch.randn(3, 2, generator=g)
+    assert idx._small(states) is not None  # the few-states path answers
+    before = idx.index(states).clone()
+    ForkingPickler(io.BytesIO()).dump(idx)  # what sending it to a spawned collector worker does
+    torch.randn(10_000)  # reuse the freed memory
+    assert torch.equal(idx.index(states), before)

@@ -559,7 +559,9 @@ class MMDIndex:
                 "b": (b * _RSQRT2).cpu().numpy(),
                 "bounds": np.asarray(self._bounds),
                 "sizes": np.asarray(self.sizes, dtype=np.float64),
-                "self_terms": self.self_terms.cpu().numpy(),
+                # a copy, not a view: pickling the index to spawned workers moves the cached tensor's storage
+                # into shared memory, which would leave a view pointing at freed memory (garbage self terms)
+                "self_terms": self.self_terms.cpu().numpy().copy(),
             }
         st = c["small"]
         q = q * st["a"] - st["b"]
