@@ -346,9 +346,9 @@ def test_pickling_to_spawned_workers_leaves_the_few_states_path_intact():
     # cached tensor then pointed at freed memory (the few-states path read garbage self terms: MultiSync runs
     # differed from run to run)
     import io
+    from multiprocessing.reduction import ForkingPickler
 
     import torch.multiprocessing  # noqa: F401  (registers torch's reductions on ForkingPickler)
-    from multiprocessing.reduction import ForkingPickler
 
     g = torch.Generator().manual_seed(4)
     idx = MMDIndex(bandwidth=0.7)
