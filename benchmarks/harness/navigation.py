@@ -24,6 +24,7 @@ from .experiment import (
     LABELS,
     MethodSpec,
     adopt_context,
+    aggregate,
     clear_process_envs,
     iteration_done,
     make_algorithm,
@@ -260,19 +261,12 @@ def navigation_comparison(
     return {"rows": [r for res in results for r in res["rows"]], "paths": [p for res in results for p in res["paths"]]}
 
 
-def _mean(rows, key) -> float:
-    return sum(r[key] for r in rows) / len(rows)
-
-
 def _curve(rows, variant, method) -> dict[int, float]:
     """Iteration -> the intervention ratio's mean over the seeds."""
-    its = sorted({r["iteration"] for r in rows if (r["variant"], r["method"]) == (variant, method)})
+    sel = [r for r in rows if (r["variant"], r["method"]) == (variant, method)]
     return {
-        i: _mean(
-            [r for r in rows if (r["variant"], r["method"], r["iteration"]) == (variant, method, i)],
-            "intervention_ratio_mean",
-        )
-        for i in its
+        a["iteration"]: a["mean"]
+        for a in sorted(aggregate(sel, ["iteration"], "intervention_ratio_mean"), key=lambda a: a["iteration"])
     }
 
 
@@ -290,7 +284,7 @@ def claims_markdown(rows) -> str:
     def labels(v, m):
         sel = [r for r in rows if (r["variant"], r["method"]) == (v, m)]
         last = max(r["iteration"] for r in sel)
-        return _mean([r for r in sel if r["iteration"] == last], "cumulative_labels")
+        return aggregate([r for r in sel if r["iteration"] == last], [], "cumulative_labels")[0]["mean"]
 
     variants = [v for v in ("static", "pedestrian") if any(r["variant"] == v for r in rows)]
     mmdil = [m for m in ("mmdil_paper", "mmdil") if any(r["method"] == m for r in rows)]
