@@ -10,6 +10,7 @@ import torch
 
 import torchrl_mmdil
 from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, fast_paths
+from torchrl_mmdil._accel.small_mmd import small_states
 
 
 def _mixture(routing):
@@ -42,7 +43,7 @@ def test_a_policy_step_agrees_to_float32_precision():
     policy = _mixture("soft")
     states = torch.tensor([[0.1, 0.2], [1.9, -0.1], [0.3, 1.7]])
     with fast_paths(True):
-        assert policy.index._small(states) is not None  # the float64 few-states path answers
+        assert small_states(policy.index, states) is not None  # the float64 few-states path answers
         fast = policy.act(states)
     with fast_paths(False):
         slow = policy.act(states)

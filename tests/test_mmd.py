@@ -3,8 +3,10 @@ import math
 import pytest
 import torch
 
+import torchrl_mmdil._accel.small_mmd as small_mmd
 import torchrl_mmdil.mmd as mmd_mod
 from torchrl_mmdil import MMDIndex, median_heuristic
+from torchrl_mmdil._accel.small_mmd import small_kernel, small_states
 
 
 def brute_mmd(s, parts, sigma):
@@ -30,7 +32,7 @@ def query_path(request, monkeypatch):
     """Runs a test on both exact query paths: a few CPU states in float64 numpy, and the batched torch path
     (every query batched when the few-states limit is 0)."""
     if request.param == "batched":
-        monkeypatch.setattr(mmd_mod, "_SMALL_BATCH", 0)
+        monkeypatch.setattr(small_mmd, "SMALL_BATCH", 0)
     return request.param
 
 
@@ -123,17 +125,19 @@ def test_extend_partition_equals_rebuild():
     assert torch.allclose(inc.index(q), full.index(q), atol=1e-6)
 
 
-@pytest.mark.parametrize("block", ["_BLOCK_ELEMS", "_SMALL_BLOCK"])
+@pytest.mark.parametrize("block", ["_BLOCK_ELEMS", "SMALL_BLOCK"])
 def test_chunked_pass_equals_one_block(monkeypatch, block):
     if block == "_BLOCK_ELEMS":  # the batched path's blocks
-        monkeypatch.setattr(mmd_mod, "_SMALL_BATCH", 0)
+        monkeypatch.setattr(small_mmd, "SMALL_BATCH", 0)
     parts = make_parts(4, sizes=(300, 200, 100))
     index = MMDIndex()
     for p in parts:
         index.add_partition(p.float())
     q = torch.randn(20, 4) * 2  # 20 x 600 x 4 entries: within the few-states path's size
     one = index.index(q)
-    monkeypatch.setattr(mmd_mod, block, 97)  # many blocks straddling partition borders
+    monkeypatch.setattr(
+        mmd_mod if block == "_BLOCK_ELEMS" else small_mmd, block, 97
+    )  # many blocks straddling partition borders
     index._cache.clear()
     fresh = MMDIndex()
     for p in parts:
@@ -254,8 +258,9 @@ def test_few_states_agree_with_the_batched_path_and_do_not_depend_on_their_batch
         index.add_partition(p.float())
     q = torch.cat([torch.randn(20, 3, dtype=torch.float64) * 2, parts[2].double()]).float()
     few = index.index(q)  # 23 states: the numpy path
-    assert index._small(q) is not None and index._small(torch.zeros(mmd_mod._SMALL_ELEMS // 3 // 243 + 1, 3)) is None
-    batched = index.index(torch.cat([q, torch.zeros(mmd_mod._SMALL_BATCH, 3)]))[: len(q)]
+    assert small_states(index, q) is not None
+    assert small_states(index, torch.zeros(small_mmd.SMALL_ELEMS // 3 // 243 + 1, 3)) is None
+    batched = index.index(torch.cat([q, torch.zeros(small_mmd.SMALL_BATCH, 3)]))[: len(q)]
     assert (few - batched).abs().max() < 1e-5
     for i in range(len(q)):  # each state's answer is computed alone: the same bits in any batch
         assert torch.equal(index.index(q[i : i + 1]), few[i : i + 1])
@@ -277,7 +282,7 @@ def test_few_states_kernel_sums_the_features_in_order(d, b, n):
     running = np.zeros((b, n))
     for j in range(d):
         running += (x[j] - q[:, j : j + 1]) ** 2
-    assert np.array_equal(MMDIndex._small_kernel(x, q), np.exp(-running))
+    assert np.array_equal(small_kernel(x, q), np.exp(-running))
 
 
 def test_exact_far_from_the_origin_matches_float64(query_path):
@@ -355,7 +360,7 @@ def test_pickling_to_spawned_workers_leaves_the_few_states_path_intact():
     idx.add_partition(torch.randn(50, 2, generator=g))
     idx.add_partition(torch.randn(30, 2, generator=g) + 1.0)
     states = torch.randn(3, 2, generator=g)
-    assert idx._small(states) is not None  # the few-states path answers
+    assert small_states(idx, states) is not None  # the few-states path answers
     before = idx.index(states).clone()
     ForkingPickler(io.BytesIO()).dump(idx)  # what sending it to a spawned collector worker does
     torch.randn(10_000)  # reuse the freed memory

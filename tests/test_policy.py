@@ -74,7 +74,7 @@ def test_tree_bank_gives_the_per_expert_loop_bit_for_bit(routing, max_depth, sea
     the per-expert loop's (each tree's own predict, blended in expert order) exactly, on states near and
     far from the data."""
     from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy
-    from torchrl_mmdil.learners import TreeBank
+    from torchrl_mmdil._accel.trees import TreeBank
 
     monkeypatch.setattr(TreeBank, "box_elems", 1 << 40 if search == "boxes" else 0)
 

@@ -10,16 +10,18 @@ a constant per query with ``nystrom`` landmarks / random Fourier features (``rff
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 from typing import Sequence
 
 import numpy as np
 import torch
 
-from . import _accel
+from ._accel.small_mmd import SmallQuery, small_states
 from ._checks import check_int, is_integer, is_real
 
-__all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic"]
+__all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic", "mmd_from_terms"]
 
 _METHODS = ("exact", "nystrom", "rff")
 #: the usable bandwidths (the units of the scaled states): outside, the float32 rows x / sigma overflow or every kernel is 1
@@ -30,14 +32,6 @@ _MEDIAN_MAX_PAIRS = 20_000
 _LEVEL_SAMPLE = 1024
 _SYMMETRIC_MIN_ROWS = 8192  # self terms of larger partitions use the kernel's symmetry (half the work)
 _SYMMETRIC_BLOCK = 4096
-# A query of at most _SMALL_BATCH CPU states (a policy step: one state per env) against an index where
-# states x stored rows x width is at most _SMALL_ELEMS is answered in float64 numpy, state by state: a few
-# vector ops instead of the ~30 torch dispatches of the batched path, which cost more than the arithmetic at
-# that size (past it the batched GEMM wins). Rows of the store are visited in blocks of _SMALL_BLOCK.
-_SMALL_BATCH = 64
-_SMALL_ELEMS = 1 << 16
-_SMALL_BLOCK = 16384
-_RSQRT2 = 1.0 / math.sqrt(2.0)
 
 
 def gaussian_kernel(x: torch.Tensor, y: torch.Tensor, bandwidth: float) -> torch.Tensor:
@@ -93,6 +87,33 @@ def _check_states(states, name: str, dim: int | None) -> torch.Tensor:
     states = _as_states(states, name, dim)
     _check_finite(states, name)
     return states
+
+
+def mmd_from_terms(mean_kernel: torch.Tensor, self_term: torch.Tensor | float) -> torch.Tensor:
+    """``MMD(s, D) = sqrt(max(k(s,s) - 2 mean_x k(s,x) + self term, 0))`` with ``k(s,s) = 1``: the one formula
+    every exact answer of the index goes through (the few-states fast path computes it in place, in float64 numpy,
+    with the same operations in the same order)."""
+    sq = 1.0 - 2.0 * mean_kernel + self_term
+    return sq.clamp_(min=0).sqrt_()
+
+
+@dataclasses.dataclass
+class _Derived:
+    """What an index derives from its data, built on first use and dropped (``clear``) when the data change."""
+
+    self_terms: torch.Tensor | None = None  #: [K] float64, (1/n^2) sum k(x, x')
+    levels: torch.Tensor | None = None  #: [K] float64, ``self_levels``
+    affine: tuple[torch.Tensor, torch.Tensor] | None = None  #: ``(a, b)`` of ``_affine``
+    bounds: torch.Tensor | None = None  #: the partition bounds on the index's device
+    segment: torch.Tensor | None = None  #: each stored row's partition
+    sizes: torch.Tensor | None = None  #: [K] float64 partition sizes
+    nystrom: dict | None = None  #: landmarks and projection (``method="nystrom"``)
+    rff: dict | None = None  #: Fourier features and partition means (``method="rff"``)
+    small: SmallQuery | None = None  #: the float64 columns of the few-states fast path
+
+    def clear(self) -> None:
+        for field in dataclasses.fields(self):
+            setattr(self, field.name, None)
 
 
 class MMDIndex:
@@ -182,7 +203,7 @@ class MMDIndex:
         self._bounds: list[int] = [0]
         self._self_sums: list[float] = []  # sum_{x,x'} k(x,x') per partition, float64
         self._levels: list[float | None] = []  # mean MMD(x, D_k) over x in D_k, computed when first asked
-        self._cache: dict = {}
+        self._cache = _Derived()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -200,10 +221,10 @@ class MMDIndex:
     @property
     def self_terms(self) -> torch.Tensor:
         """``(1/n^2) sum k(x,x')`` per partition, float64."""
-        if "self_terms" not in self._cache:
+        if self._cache.self_terms is None:
             n = torch.tensor(self.sizes, dtype=torch.float64)
-            self._cache["self_terms"] = (torch.tensor(self._self_sums, dtype=torch.float64) / n.pow(2)).to(self.device)
-        return self._cache["self_terms"]
+            self._cache.self_terms = (torch.tensor(self._self_sums, dtype=torch.float64) / n.pow(2)).to(self.device)
+        return self._cache.self_terms
 
     @property
     def self_levels(self) -> torch.Tensor:
@@ -214,12 +235,12 @@ class MMDIndex:
         ``MMD(s, D_k) - level_k`` across partitions so a tiny or tight dataset does not win by construction.
         Computed once per partition (O(min(n_k, 1024) n_k d)) and again only after the partition grows.
         """
-        if "levels" not in self._cache:
+        if self._cache.levels is None:
             for k, level in enumerate(self._levels):
                 if level is None:
                     self._levels[k] = self._level(k)
-            self._cache["levels"] = torch.tensor(self._levels, dtype=torch.float64, device=self.device)
-        return self._cache["levels"]
+            self._cache.levels = torch.tensor(self._levels, dtype=torch.float64, device=self.device)
+        return self._cache.levels
 
     def _level(self, k: int) -> float:
         lo, hi = self._bounds[k], self._bounds[k + 1]
@@ -231,8 +252,7 @@ class MMDIndex:
             else torch.arange(n, device=self.device)
         )
         cross = self._row_sums(self._store[lo + pick, : self.dim], self._store[lo:hi, : self.dim])
-        sq = 1.0 - 2.0 * cross / n + self._self_sums[k] / n**2
-        return sq.clamp_(min=0).sqrt_().mean().item()
+        return mmd_from_terms(cross / n, self._self_sums[k] / n**2).mean().item()
 
     def partition(self, k: int) -> torch.Tensor:
         """The stored points of partition k, standardised and divided by the bandwidth ``[n_k, d]``."""
@@ -246,10 +266,10 @@ class MMDIndex:
 
     def _affine(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(a, b)`` float64 with ``(s - mean) / std / sigma == s * a - b``."""
-        if "affine" not in self._cache:
+        if self._cache.affine is None:
             a = 1.0 / (self.std.double() * self.bandwidth)
-            self._cache["affine"] = (a, self.mean.double() * a)
-        return self._cache["affine"]
+            self._cache.affine = (a, self.mean.double() * a)
+        return self._cache.affine
 
     def _fit_first(self, states: torch.Tensor) -> None:
         if self.device is None:
@@ -401,30 +421,34 @@ class MMDIndex:
         self._bounds[partition + 1 :] = [b + new.shape[0] for b in self._bounds[partition + 1 :]]
         self._cache.clear()
 
+    def _copy(self) -> "MMDIndex":
+        """A copy whose mutable state is its own (the lists, the standard errors, the derived values); the stored
+        rows are shared as a view of exactly the used rows (capacity == size: an append to either index
+        reallocates, so neither writes into the other's rows)."""
+        new = copy.copy(self)
+        new._bounds, new._self_sums, new._levels = list(self._bounds), list(self._self_sums), list(self._levels)
+        new._stderr = dict(self._stderr)
+        new._cache = _Derived()
+        if self._store is not None:
+            new._store = self._store[: self._bounds[-1]]
+        return new
+
     def prefix(self, k: int) -> "MMDIndex":
         """A new index over partitions ``0..k-1`` only (a view of the stored data, not a copy)."""
         if not (1 <= k <= self.num_partitions):
             raise ValueError(f"k must be in [1, {self.num_partitions}], got {k!r}")
-        new = MMDIndex.__new__(MMDIndex)
-        new.__dict__.update(self.__dict__)
-        new._bounds = list(self._bounds[: k + 1])
-        new._store = self._store[: new._bounds[-1]]  # capacity == size: its own appends reallocate
-        new._self_sums = list(self._self_sums[:k])
-        new._levels = self._levels[:k]
-        new._stderr = {j: v for j, v in self._stderr.items() if j < k}  # its own: the copies never share state
-        new._cache = {}
+        new = self._copy()
+        new._bounds = new._bounds[: k + 1]
+        new._store = self._store[: new._bounds[-1]]
+        new._self_sums, new._levels = new._self_sums[:k], new._levels[:k]
+        new._stderr = {j: v for j, v in new._stderr.items() if j < k}
         return new
 
     def with_method(self, method: str, num_landmarks: int | None = None, num_features: int | None = None) -> "MMDIndex":
         """The same data and self terms queried with another ``method`` (nothing recomputed)."""
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-        new = MMDIndex.__new__(MMDIndex)
-        new.__dict__.update(self.__dict__)
-        new._bounds, new._self_sums, new._cache = list(self._bounds), list(self._self_sums), {}
-        new._levels, new._stderr = list(self._levels), dict(self._stderr)
-        if self._store is not None:
-            new._store = self._store[: self._bounds[-1]]
+        new = self._copy()
         new.method = method
         if num_landmarks is not None:
             new.num_landmarks = int(num_landmarks)
@@ -444,12 +468,12 @@ class MMDIndex:
         """
         n = self._bounds[-1]
         c = self._cache
-        if "bounds" not in c:
-            c["bounds"] = torch.tensor(self._bounds, device=self.device)
-            c["seg"] = torch.repeat_interleave(
+        if c.bounds is None:
+            c.bounds = torch.tensor(self._bounds, device=self.device)
+            c.segment = torch.repeat_interleave(
                 torch.arange(self.num_partitions, device=self.device), torch.tensor(self.sizes, device=self.device)
             )
-        bounds, seg = c["bounds"], c["seg"]
+        bounds, seg = c.bounds, c.segment
         out = torch.zeros(self.num_partitions, out_cols, dtype=torch.float64, device=self.device)
         rows = _BLOCK_ELEMS if out_cols == 1 else min(8192, max(1, _BLOCK_ELEMS // out_cols))
         for s in range(0, n, rows):  # blocks of memory, not partitions
@@ -473,8 +497,8 @@ class MMDIndex:
 
     def _landmark_state(self) -> dict:
         c = self._cache
-        if "nys" in c:
-            return c["nys"]
+        if c.nystrom is not None:
+            return c.nystrom
         g = torch.Generator().manual_seed(self.seed + 1)
         sizes = self.sizes
         L = min(self.num_landmarks, sum(sizes))
@@ -502,102 +526,36 @@ class MMDIndex:
         # mean phi per partition
         mu = (sums @ w) / torch.tensor(sizes, dtype=torch.float64, device=self.device)[:, None]
         # cross term of a query = k_L(q) @ (w @ mu^T): [L, K], float32 for one small GEMM per batch
-        c["nys"] = {"landmarks_aug": self._augment(lm).T.contiguous(), "proj": (w @ mu.T).float()}
-        return c["nys"]
+        c.nystrom = {"landmarks_aug": self._augment(lm).T.contiguous(), "proj": (w @ mu.T).float()}
+        return c.nystrom
 
     def _rff_state(self) -> dict:
         c = self._cache
-        if "rff" not in c:
+        if c.rff is None:
             g = torch.Generator().manual_seed(self.seed + 2)
             D, d = self.num_features, self.dim
             omega = torch.randn(d, D, generator=g).to(self.device)  # kernel of unit bandwidth (scaled data)
             phase = (torch.rand(D, generator=g) * 2 * math.pi).to(self.device)
             sums = self._segment_sums(lambda rows: self._rff(rows[:, :d], omega, phase), D)
             mu = sums / torch.tensor(self.sizes, dtype=torch.float64, device=self.device)[:, None]
-            c["rff"] = {"omega": omega, "phase": phase, "mu": mu.float()}
-        return c["rff"]
+            c.rff = {"omega": omega, "phase": phase, "mu": mu.float()}
+        return c.rff
 
     @staticmethod
     def _rff(x: torch.Tensor, omega: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
         return torch.cos(x @ omega + phase) * math.sqrt(2.0 / omega.shape[1])
 
-    def _small(self, states: torch.Tensor) -> np.ndarray | None:
-        """A few CPU states (a policy step) as a float64 ``[B, d]`` array for :meth:`_small_mean_kernel`,
-        checked finite; None where the batched path answers (other methods or devices, larger problems)."""
-        d, size = states.shape[-1], states.numel()
-        if not (
-            _accel._ENABLED
-            and 0 < size <= _SMALL_BATCH * d
-            and size * self._bounds[-1] <= _SMALL_ELEMS
-            and self.method == "exact"
-            and states.device.type == "cpu"
-            and self.device.type == "cpu"
-            and not states.requires_grad
-        ):
-            return None
-        q = states.numpy().astype(np.float64).reshape(-1, d)  # no grad (checked): numpy() needs no detach
-        if not (math.isfinite(q.sum()) or np.isfinite(q).all()):  # a finite sum: every entry finite
-            raise ValueError("states contains NaN or infinite values")
-        return q
-
-    def _small_mean_kernel(self, q: np.ndarray) -> np.ndarray:
-        """``mean_kernel`` of at most ``_SMALL_BATCH`` states ``[B, d]`` (float64, unscaled) -> ``[B, K]``.
-
-        Exact like the batched path, in float64 throughout: the states scaled as the stored points were,
-        ``|x - q|^2`` summed feature by feature, the kernel, and a sum per partition (``np.add.reduceat``
-        over its contiguous rows). Each state's row is computed alone, so its answer does not depend on the
-        other states of the batch.
-        """
-        c = self._cache
-        if "small" not in c:  # the stored points as float64 feature columns, built once per data change
-            n = self._bounds[-1]
-            a, b = self._affine()
-            # points and queries carry a factor 1/sqrt(2), so the kernel is exp(-|x - q|^2) of them
-            c["small"] = {
-                "x": (self._store[:n, : self.dim].double().T * _RSQRT2).contiguous().numpy(),
-                "a": (a * _RSQRT2).cpu().numpy(),
-                "b": (b * _RSQRT2).cpu().numpy(),
-                "bounds": np.asarray(self._bounds),
-                "sizes": np.asarray(self.sizes, dtype=np.float64),
-                # a copy, not a view: pickling the index to spawned workers moves the cached tensor's storage
-                # into shared memory, which would leave a view pointing at freed memory (garbage self terms)
-                "self_terms": self.self_terms.cpu().numpy().copy(),
-            }
-        st = c["small"]
-        q = q * st["a"] - st["b"]
-        x, bounds = st["x"], st["bounds"]
-        n = bounds[-1]
-        if n <= _SMALL_BLOCK:  # the usual case: one block, every partition in it
-            return np.add.reduceat(self._small_kernel(x, q), bounds[:-1], axis=1) / st["sizes"]
-        sums = np.zeros((q.shape[0], self.num_partitions))
-        for s in range(0, n, _SMALL_BLOCK):
-            e = min(s + _SMALL_BLOCK, n)
-            k0 = int(np.searchsorted(bounds, s, side="right")) - 1  # the partitions this block overlaps
-            k1 = int(np.searchsorted(bounds, e, side="left"))
-            starts = np.maximum(bounds[k0:k1], s) - s
-            sums[:, k0:k1] += np.add.reduceat(self._small_kernel(x[:, s:e], q), starts, axis=1)
-        return sums / st["sizes"]
-
-    @staticmethod
-    def _small_kernel(x: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """``exp(-|x - q|^2)`` for feature columns ``x [d, n]`` and states ``q [B, d]`` -> ``[B, n]``.
-
-        The squared differences ``[B, d, n]`` (at most ``_SMALL_ELEMS`` entries) are summed over the
-        features by one reduction along a non-contiguous axis, which numpy accumulates feature by feature in
-        order (no pairwise split): the bits of ``sum_j (x_j - q_j)^2`` added left to right, for any B."""
-        if x.shape[1] == 1:  # one stored point: numpy drops the length-1 axis and would sum the features pairwise
-            return MMDIndex._small_kernel(np.repeat(x, 2, axis=1), q)[:, :1]
-        sq = np.subtract(x, q[:, :, None])
-        sq *= sq
-        s = np.add.reduce(sq, axis=1)
-        np.negative(s, out=s)
-        return np.exp(s, out=s)
+    def _small(self) -> SmallQuery:
+        """The few-states fast path's view of the data (``torchrl_mmdil._accel.small_mmd``), once per data change."""
+        if self._cache.small is None:
+            self._cache.small = SmallQuery(self)
+        return self._cache.small
 
     def _query(self, states) -> tuple[torch.Tensor, np.ndarray | None]:
         if self.num_partitions == 0:
             raise ValueError("the index has no partition: add_partition first")
         states = _as_states(states, "states", self.dim)
-        small = self._small(states)
+        small = small_states(self, states)
         if small is None:
             _check_finite(states, "states")
         return states, small
@@ -606,7 +564,7 @@ class MMDIndex:
         """``(1/n_k) sum_{x in D_k} k(s, x)`` for ``[*B, d]`` -> ``[*B, K]`` (float64)."""
         states, small = self._query(states)
         if small is not None:
-            return torch.from_numpy(self._small_mean_kernel(small)).reshape(*states.shape[:-1], self.num_partitions)
+            return torch.from_numpy(self._small().mean_kernel(small)).reshape(*states.shape[:-1], self.num_partitions)
         return self._batched_mean_kernel(states)
 
     def _batched_mean_kernel(self, states: torch.Tensor) -> torch.Tensor:
@@ -616,9 +574,9 @@ class MMDIndex:
             return torch.zeros(*batch, self.num_partitions, device=states.device)
         q = self._scale(states.reshape(-1, self.dim))
         if self.method == "exact":
-            if "sizes" not in self._cache:
-                self._cache["sizes"] = torch.tensor(self.sizes, dtype=torch.float64, device=self.device)
-            mk = self._cross_exact(q) / self._cache["sizes"]
+            if self._cache.sizes is None:
+                self._cache.sizes = torch.tensor(self.sizes, dtype=torch.float64, device=self.device)
+            mk = self._cross_exact(q) / self._cache.sizes
         elif self.method == "nystrom":
             st = self._landmark_state()
             mk = self._kernel(self._augment_query(q), st["landmarks_aug"]) @ st["proj"]
@@ -631,28 +589,19 @@ class MMDIndex:
         """MMD of every state ``[*B, d]`` to every partition -> ``[*B, K]`` (float32, in [0, sqrt 2])."""
         states, small = self._query(states)
         if small is not None:  # a policy step: numpy end to end
-            return torch.from_numpy(self._small_index(small)).reshape(*states.shape[:-1], self.num_partitions)
+            return torch.from_numpy(self._small().index(small)).reshape(*states.shape[:-1], self.num_partitions)
         return self._batched_index(states)
 
     def _batched_index(self, states: torch.Tensor) -> torch.Tensor:
         mk = self._batched_mean_kernel(states).double()
-        sq = 1.0 - 2.0 * mk + self.self_terms.to(mk.device)
-        return sq.clamp_(min=0).sqrt_().float()
-
-    def _small_index(self, q: np.ndarray) -> np.ndarray:
-        sq = self._small_mean_kernel(q)  # then 1 - 2 mk + self term, clamped at 0, sqrt: in place
-        sq *= 2.0
-        np.subtract(1.0, sq, out=sq)
-        sq += self._cache["small"]["self_terms"]
-        np.maximum(sq, 0.0, out=sq)
-        return np.sqrt(sq, out=sq).astype(np.float32)
+        return mmd_from_terms(mk, self.self_terms.to(mk.device)).float()
 
     def index_array(self, states: torch.Tensor) -> np.ndarray:
         """:meth:`index` of ``[N, d]`` states as a ``[N, K]`` float32 numpy array on the host (what routing
         decides on; a policy step's few states never become a tensor in between)."""
         states, small = self._query(states)
         if small is not None:
-            return self._small_index(small)
+            return self._small().index(small)
         return self._batched_index(states).reshape(-1, self.num_partitions).cpu().numpy()
 
     __call__ = index

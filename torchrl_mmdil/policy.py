@@ -12,8 +12,9 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from . import _accel
+from ._accel.trees import TreeBank, bank_actions
 from ._checks import is_real
-from .learners import TreeBank
+from .learners import SklearnRegressorModule
 from .mmd import MMDIndex
 from .modules import as_module, tensor_function, tensor_module
 
@@ -199,16 +200,8 @@ class MMDMixturePolicy(TensorDictModuleBase):
         k = scores.argmin(-1)
         weights = self._weights(scores) if self.routing == "soft" else None
         bank = self._tree_bank()
-        if bank is not None and flat.shape[0]:  # every expert a tree: one walk over the trees that are needed
-            x = flat.detach().cpu().numpy()
-            if weights is None:  # each row's routed tree only
-                action = bank.predict(x, k[:, None])[:, 0]
-            else:  # the trees with weight on some row (a zero-weight term adds nothing to the blend)
-                used = np.flatnonzero(weights.sum(0))  # weights >= 0: a column sums to 0 only if all are 0
-                if used.size == weights.shape[1]:
-                    action = self._blend(bank.predict(x), weights)
-                else:
-                    action = self._blend(bank.predict(x, used), weights[:, used])
+        if bank is not None and flat.shape[0]:  # fast path: every expert a tree, one walk over the trees needed
+            action = bank_actions(bank, flat.detach().cpu().numpy(), k, weights)
             return _tensor(action, (*batch, action.shape[-1]), device), _tensor(k, batch, device), familiarity
         return _unflatten(self._loop(flat, k, weights), batch), _tensor(k, batch, device), familiarity
 
@@ -239,19 +232,10 @@ class MMDMixturePolicy(TensorDictModuleBase):
         key = tuple(self.experts._modules.values())  # compared by identity first: cheap when nothing changed
         if self._bank_for != key:
             inner = [tensor_module(m, self.observation_key, self.action_key) for m in self.experts]
-            self._bank = TreeBank.of(inner) if len(inner) > 1 and all(m is not None for m in inner) else None
+            trees = len(inner) > 1 and all(isinstance(m, SklearnRegressorModule) for m in inner)
+            self._bank = TreeBank.of([m.estimator for m in inner], [m.action_dim for m in inner]) if trees else None
             self._bank_for = key
         return self._bank
-
-    @staticmethod
-    def _blend(actions: np.ndarray, weights: np.ndarray) -> np.ndarray:
-        """``[N, C, k]`` float32 expert actions and their ``[N, C]`` weights -> the soft-routed action, with
-        the very float operations of the per-expert loop: a float32 running sum over experts in index order,
-        each term ``float32(weight * action)`` in float64."""
-        terms = (weights[:, :, None] * actions.astype(np.float64)).astype(actions.dtype)
-        # the loop's sum starts at +0.0: starting at the first term instead changes at most the sign of an
-        # all-zero sum, which the final + 0.0 restores
-        return np.add.accumulate(terms, axis=1)[:, -1] + actions.dtype.type(0.0)
 
     def _run(self, e: int, observation: torch.Tensor) -> torch.Tensor:
         module = self.experts._modules[str(e)]  # a ModuleList's own keys (indexing it costs more)

@@ -20,8 +20,9 @@ from ..distributed import RayRounds, RayWorkers
 from ..intervention import LABELLED, QUERIED, OperatorStop, OracleError, OracleIntervention, _first
 from ..modules import as_module, identity
 from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver
+from .checkpointing import LoopCheckpoint
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
-from .records import IterationRecord, _check_records, context_switches, counts, labelled_pairs, safety_events
+from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
 
 __all__ = [
     "IterationRecord",
@@ -329,7 +330,7 @@ class InteractiveLoop:
                 out.set(key, out.get(key).to(dtype))
         return out
 
-    # ---------------------------------------------------------------- checkpoints
+    # ---------------------------------------------------------------- checkpoints (what LoopCheckpoint asks)
     def _fingerprint(self) -> dict:
         """The arguments a checkpoint must have been written with (subclasses add theirs)."""
         widths = {}
@@ -365,91 +366,8 @@ class InteractiveLoop:
         """Add an iteration's labelled pairs to the data and update the policy."""
         raise NotImplementedError
 
-    def _pending_note(self, ckpt, i: int) -> str:
-        """Where iteration i's labels in flight are, as far as they reached the disk."""
-        d = ckpt.pending_dir(i)
-        chunks = len(list(d.glob("*.pt"))) if d.is_dir() else 0
-        if chunks:
-            return (
-                f"the {chunks} label chunks given in iteration {i} so far are in {d}; train again with the same "
-                "checkpoint_dir to resume (keep_partial=True keeps them)"
-            )
-        if self.workers > 1:
-            return (
-                f"no label of iteration {i} reached {d}: with workers > 1 an iteration's labels are written when "
-                "its batch is back, so that iteration is run again on resume"
-            )
-        return f"no label of iteration {i} had been given yet; train again with the same checkpoint_dir to resume"
-
-    def _gate_state(self) -> dict:
-        """The tracked threshold and the states it is re-estimated on (tensors, saved beside the generators)."""
-        threshold = self._threshold()
-        if threshold is None:
-            return {}
-        state = {f"threshold.{k}": v for k, v in threshold.state_dict().items()}
-        if self._last_states is not None:
-            state["threshold.last_states"] = self._last_states
-        return state
-
-    def _load_gate_state(self, rng: dict) -> None:
-        threshold = self._threshold()
-        if threshold is None:
-            return
-        missing = [k for k in ("level", "scores", "counts") if f"threshold.{k}" not in rng]
-        if missing:
-            raise ValueError(
-                f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
-                "loop with query_rate"
-            )
-        threshold.load_state_dict({k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")})
-        self._last_states = rng.get("threshold.last_states")
-
-    _META = (
-        "partial",
-        "num_partitions",
-        "context_switches",
-        "alpha",
-        "safety",
-        "cumulative_queries",
-        "cumulative_interventions",
-        "cumulative_context_switches",
-    )
-
-    def _commit(self, ckpt, records: list[IterationRecord]) -> None:
-        metas = [{**r.as_dict(), **{k: getattr(r, k) for k in self._META}} for r in records]
-        ckpt.commit(
-            records[-1].iteration, self.buffer, metas, self._loop_state(), {**self._rng_state(), **self._gate_state()}
-        )
-
-    def _resume(self, ckpt, keep_partial: bool) -> list[IterationRecord]:
-        state, buffer, rng = ckpt.load()
-        where = ckpt.latest() / "state.json"
-        try:
-            metas = state["records"]
-            try:
-                _check_records(metas, buffer)
-            except ValueError as e:
-                raise ValueError(f"{where} disagrees with its data: {e}") from e
-            policies = self._restore(buffer, state["loop_state"], rng, metas)
-            self._load_gate_state(rng)
-            records = [
-                IterationRecord(
-                    **{k: m[k] for k in IterationRecord.COUNTS},
-                    cumulative_labels=m["cumulative_labels"],
-                    num_experts=m["num_experts"],
-                    policy=pol,
-                    **{k: m[k] for k in self._META if k in m},
-                )
-                for m, pol in zip(metas, policies)
-            ]
-        except (KeyError, TypeError, AttributeError, IndexError, RecursionError) as e:
-            raise ValueError(f"{where} does not describe this loop's state: {type(e).__name__}: {e}") from e
-        i = records[-1].iteration + 1
-        pending = ckpt.pending(i, self.observation_key, self.action_key) if keep_partial else None  # not read otherwise
-        if pending is not None:  # the interrupted iteration's labels become its data
-            records.append(self._partial_record(i, records[-1], pending))
-            self._commit(ckpt, records)
-        return records
+    def _after_resume(self, records: list[IterationRecord]) -> None:
+        """Called with the records a resume restored (e.g. DAgger's schedule moves to the next iteration)."""
 
     def _partial_record(
         self,
@@ -521,9 +439,7 @@ class InteractiveLoop:
             probe_workers(self.make_env, self.oracle)
         ckpt = None
         if checkpoint_dir is not None:
-            from ..checkpoint import Checkpoint
-
-            ckpt = Checkpoint(checkpoint_dir, {**self._fingerprint(), "label_budget": label_budget})
+            ckpt = LoopCheckpoint(self, checkpoint_dir, label_budget)
             ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked anything
         try:
             return self._train(
@@ -534,10 +450,17 @@ class InteractiveLoop:
                 ckpt.unlock()
 
     def _train(
-        self, iterations: int, demonstrations, demonstration_frames, label_budget, ckpt, keep_partial, on_iteration
+        self,
+        iterations: int,
+        demonstrations: TensorDictBase | None,
+        demonstration_frames: int | None,
+        label_budget: int | None,
+        ckpt: LoopCheckpoint | None,
+        keep_partial: bool,
+        on_iteration: Callable | None,
     ) -> list[IterationRecord]:
         if ckpt is not None and ckpt.exists():
-            records = self._resume(ckpt, keep_partial)
+            records = ckpt.resume(keep_partial)
             if records[-1].iteration > iterations:
                 raise ValueError(
                     f"{ckpt.path} already holds iterations 0-{records[-1].iteration}, more than "
@@ -581,10 +504,10 @@ class InteractiveLoop:
             )
         ]
         if ckpt is not None:
-            self._commit(ckpt, records)
+            ckpt.commit(records)
         return self._run(records, iterations, label_budget, ckpt, on_iteration)
 
-    def _drive_demonstration(self, frames: int, ckpt, keep_partial: bool) -> TensorDictBase:
+    def _drive_demonstration(self, frames: int, ckpt: LoopCheckpoint | None, keep_partial: bool) -> TensorDictBase:
         """D_0 driven by the oracle, every answer streamed to ``pending/iteration_0000`` as it is given.
 
         Interrupted (Ctrl-C, a crash), the answers stay there: ``keep_partial=True`` keeps them and the oracle
@@ -592,17 +515,12 @@ class InteractiveLoop:
         ``OperatorStop`` ends the demonstration with the answers given so far."""
         from torchrl._utils import seed_generator
 
-        kept = ckpt.pending(0, self.observation_key, self.action_key) if ckpt is not None and keep_partial else None
+        kept = ckpt.pending(0) if ckpt is not None and keep_partial else None
         parts = [] if kept is None else [kept]
         left = frames - (0 if kept is None else kept.shape[0])
         if left <= 0:
             return kept[:frames]
-        given, writer = (
-            [],
-            None
-            if ckpt is None
-            else ckpt.pending_writer(0, self.observation_key, self.action_key, keep=kept is not None),
-        )
+        given, writer = [], None if ckpt is None else ckpt.pending_writer(0, keep=kept is not None)
 
         def sink(obs, act):
             given.append((obs.clone(), act.clone()))
@@ -635,7 +553,7 @@ class InteractiveLoop:
         records: list[IterationRecord],
         iterations: int,
         label_budget: int | None,
-        ckpt,
+        ckpt: LoopCheckpoint | None,
         on_iteration: Callable | None,
     ) -> list[IterationRecord]:
         try:
@@ -650,7 +568,7 @@ class InteractiveLoop:
         records: list[IterationRecord],
         iterations: int,
         label_budget: int | None,
-        ckpt,
+        ckpt: LoopCheckpoint | None,
         on_iteration: Callable | None,
     ) -> list[IterationRecord]:
         bar = tqdm(range(records[-1].iteration + 1, iterations + 1), desc=self.name, disable=not self.progress)
@@ -658,7 +576,7 @@ class InteractiveLoop:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
             if left == 0:
                 break
-            given, writer = [], None if ckpt is None else ckpt.pending_writer(i, self.observation_key, self.action_key)
+            given, writer = [], None if ckpt is None else ckpt.pending_writer(i)
 
             def sink(obs, act, given=given, writer=writer):  # every label as it is given: memory (and disk)
                 given.append((obs.clone(), act.clone()))
@@ -676,11 +594,11 @@ class InteractiveLoop:
             except OracleError as e:
                 err = OracleError(f"iteration {i} of {self.name}: {e}")
                 if ckpt is not None:
-                    err.add_note(self._pending_note(ckpt, i))
+                    err.add_note(ckpt.pending_note(i))
                 raise err from e
             except BaseException as e:  # KeyboardInterrupt too: say where the labels in flight are
                 if ckpt is not None:
-                    e.add_note(self._pending_note(ckpt, i))
+                    e.add_note(ckpt.pending_note(i))
                 raise
             finally:
                 self.label_sink = None
@@ -708,9 +626,9 @@ class InteractiveLoop:
             records.append(record)
             if ckpt is not None:
                 try:
-                    self._commit(ckpt, records)
+                    ckpt.commit(records)
                 except OSError as e:  # disk full, a read-only directory: the labels are still in pending/
-                    e.add_note(f"committing iteration {i} failed; {self._pending_note(ckpt, i)}")
+                    e.add_note(f"committing iteration {i} failed; {ckpt.pending_note(i)}")
                     raise
             bar.set_postfix(labels=record.cumulative_labels, experts=record.num_experts)
             if on_iteration is not None:

@@ -147,10 +147,8 @@ class DAgger(_Aggregate):
         self.intervention.step()
         return out
 
-    def _resume(self, ckpt, keep_partial: bool):
-        records = super()._resume(ckpt, keep_partial)
+    def _after_resume(self, records) -> None:
         self.schedule.load_state_dict({"iteration": records[-1].iteration + 1})  # the next iteration's beta
-        return records
 
 
 class HGDAgger(_Aggregate):

@@ -1,0 +1,153 @@
+"""A loop's checkpoint: what a commit writes after every iteration, how a resume rebuilds the records, where
+the labels of an interrupted iteration are.
+
+The storage itself (atomic writes, manifests, verification, the lock) is ``torchrl_mmdil.checkpoint.Checkpoint``;
+:class:`LoopCheckpoint` is the loop's side of it. It asks the loop (``InteractiveLoop``) only for what differs
+between methods, through the loop's hooks: ``_fingerprint`` (the arguments a checkpoint must have been written
+with), ``_loop_state`` / ``_rng_state`` (its own state and generators), ``_restore`` (data and policies from a
+checkpoint), ``_partial_record`` (an interrupted iteration's labels as its data) and ``_after_resume``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable
+
+from tensordict import TensorDict
+
+from ..checkpoint import Checkpoint
+from .records import IterationRecord, _check_records
+
+if TYPE_CHECKING:  # annotations only: the loop imports this module
+    from .common import InteractiveLoop
+
+__all__ = ["LoopCheckpoint"]
+
+#: the record fields a commit stores beside the counts (``IterationRecord.COUNTS``)
+META = (
+    "partial",
+    "num_partitions",
+    "context_switches",
+    "alpha",
+    "safety",
+    "cumulative_queries",
+    "cumulative_interventions",
+    "cumulative_context_switches",
+)
+
+
+class LoopCheckpoint:
+    """The checkpoint directory ``path`` of one ``loop`` run with ``label_budget``: lock it before the oracle is
+    asked anything, :meth:`commit` after every iteration, :meth:`resume` a fresh loop after the last commit."""
+
+    def __init__(self, loop: InteractiveLoop, path: str | Path, label_budget: int | None) -> None:
+        self.loop = loop
+        self.store = Checkpoint(path, {**loop._fingerprint(), "label_budget": label_budget})
+
+    @property
+    def path(self) -> Path:
+        return self.store.path
+
+    def lock(self) -> None:
+        """An unwritable directory or another run in it: refused here, before the oracle is asked anything."""
+        self.store.lock()
+
+    def unlock(self) -> None:
+        self.store.unlock()
+
+    def exists(self) -> bool:
+        return self.store.exists()
+
+    # ------------------------------------------------------------------ labels in flight
+    def pending_dir(self, i: int) -> Path:
+        return self.store.pending_dir(i)
+
+    def pending_writer(self, i: int, keep: bool = False) -> Callable:
+        """A sink writing each of iteration i's labels to disk as it is given (``Checkpoint.pending_writer``)."""
+        return self.store.pending_writer(i, self.loop.observation_key, self.loop.action_key, keep=keep)
+
+    def pending(self, i: int) -> TensorDict | None:
+        """Iteration i's labels on disk from before an interruption (None if there are none)."""
+        return self.store.pending(i, self.loop.observation_key, self.loop.action_key)
+
+    def pending_note(self, i: int) -> str:
+        """Where iteration i's labels in flight are, as far as they reached the disk."""
+        d = self.pending_dir(i)
+        chunks = len(list(d.glob("*.pt"))) if d.is_dir() else 0
+        if chunks:
+            return (
+                f"the {chunks} label chunks given in iteration {i} so far are in {d}; train again with the same "
+                "checkpoint_dir to resume (keep_partial=True keeps them)"
+            )
+        if self.loop.workers > 1:
+            return (
+                f"no label of iteration {i} reached {d}: with workers > 1 an iteration's labels are written when "
+                "its batch is back, so that iteration is run again on resume"
+            )
+        return f"no label of iteration {i} had been given yet; train again with the same checkpoint_dir to resume"
+
+    # ------------------------------------------------------------------ commit and resume
+    def _gate_state(self) -> dict:
+        """The tracked threshold and the states it is re-estimated on (tensors, saved beside the generators)."""
+        threshold = self.loop._threshold()
+        if threshold is None:
+            return {}
+        state = {f"threshold.{k}": v for k, v in threshold.state_dict().items()}
+        if self.loop._last_states is not None:
+            state["threshold.last_states"] = self.loop._last_states
+        return state
+
+    def _load_gate_state(self, rng: dict) -> None:
+        threshold = self.loop._threshold()
+        if threshold is None:
+            return
+        missing = [k for k in ("level", "scores", "counts") if f"threshold.{k}" not in rng]
+        if missing:
+            raise ValueError(
+                f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
+                "loop with query_rate"
+            )
+        threshold.load_state_dict({k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")})
+        self.loop._last_states = rng.get("threshold.last_states")
+
+    def commit(self, records: list[IterationRecord]) -> None:
+        """The data, every record, the loop's state and its generators, as iteration ``records[-1]``'s commit."""
+        loop = self.loop
+        metas = [{**r.as_dict(), **{k: getattr(r, k) for k in META}} for r in records]
+        self.store.commit(
+            records[-1].iteration, loop.buffer, metas, loop._loop_state(), {**loop._rng_state(), **self._gate_state()}
+        )
+
+    def resume(self, keep_partial: bool) -> list[IterationRecord]:
+        """The records of the last commit, the loop's data, policies and state restored from it; with
+        ``keep_partial`` the interrupted iteration's labels on disk become that iteration's data (committed)."""
+        loop = self.loop
+        state, buffer, rng = self.store.load()
+        where = self.store.latest() / "state.json"
+        try:
+            metas = state["records"]
+            try:
+                _check_records(metas, buffer)
+            except ValueError as e:
+                raise ValueError(f"{where} disagrees with its data: {e}") from e
+            policies = loop._restore(buffer, state["loop_state"], rng, metas)
+            self._load_gate_state(rng)
+            records = [
+                IterationRecord(
+                    **{k: m[k] for k in IterationRecord.COUNTS},
+                    cumulative_labels=m["cumulative_labels"],
+                    num_experts=m["num_experts"],
+                    policy=pol,
+                    **{k: m[k] for k in META if k in m},
+                )
+                for m, pol in zip(metas, policies)
+            ]
+        except (KeyError, TypeError, AttributeError, IndexError, RecursionError) as e:
+            raise ValueError(f"{where} does not describe this loop's state: {type(e).__name__}: {e}") from e
+        i = records[-1].iteration + 1
+        pending = self.pending(i) if keep_partial else None  # not read otherwise
+        if pending is not None:  # the interrupted iteration's labels become its data
+            records.append(loop._partial_record(i, records[-1], pending))
+            self.commit(records)
+        loop._after_resume(records)
+        return records
