@@ -74,16 +74,15 @@ def warm_batch(chain, frames: int, n: int):
 def ray_batch(chain, frames: int, n: int, kept: bool):
     """One iteration over ``RayWorkers(n)``: the first round (actors started) or a later one (kept)."""
     from torchrl_mmdil import RayWorkers
-    from torchrl_mmdil.collection import worker_seeds
     from torchrl_mmdil.distributed import RayRounds
 
     rounds = RayRounds(make_env, RayWorkers(n, actor_options={"num_cpus": min(1.0, os.cpu_count() / n)}))
     try:
         t = time.perf_counter()
-        batch = rounds.batch(chain, frames, worker_seeds(1, n))
+        batch = rounds.batch(chain, frames, 1)
         if kept:
             t = time.perf_counter()
-            batch = rounds.batch(chain, frames, worker_seeds(2, n))
+            batch = rounds.batch(chain, frames, 2)
         ray_batch.elapsed = time.perf_counter() - t
     finally:
         rounds.close()

@@ -14,6 +14,9 @@ class Oracle:
         self.calls, self.rows, self.fail_at, self.error = 0, 0, fail_at, error
         self.fail_in, self.iteration, self.calls_in = fail_in, 0, {}  # fail_in: (iteration, its k-th call)
 
+    def start_iteration(self, i):  # the oracle contract's optional hook: the loop says which iteration runs
+        self.iteration = i
+
     def __call__(self, obs):
         self.calls += 1
         self.calls_in[self.iteration] = self.calls_in.get(self.iteration, 0) + 1

@@ -46,12 +46,12 @@ def test_two_ray_workers_equal_a_serial_env_of_two(local_ray, tmp_path, loop):
     assert got[1].rollout.shape == (2, 20) and got[2].rollout.shape == (2, 20)
     # iterations 2 and 3 ran on the same workers (new chain, new seeds), and asked only the counted queries
     assert oracle.rows() == sum(r.queries for r in got[1:])
-    assert pool._rounds is None  # the workers are stopped when train returns
+    assert pool.backend._collector is None  # the workers are stopped when train returns
 
 
 def test_ray_rounds_reseed_the_kept_workers(local_ray):
     """A round on kept workers gives the batch a fresh collector gives for the same seeds."""
-    from torchrl_mmdil.collection import collect_workers, worker_seeds
+    from torchrl_mmdil.collection import collect_workers
     from torchrl_mmdil.oracle import oracle_driver
 
     env = make_point_env()
@@ -59,7 +59,7 @@ def test_ray_rounds_reseed_the_kept_workers(local_ray):
     rounds = RayRounds(make_point_env, RayWorkers(2))
     try:
         for seed in (5, 9, 5):
-            got = rounds.batch(policy, 20, worker_seeds(seed, 2))
+            got = rounds.batch(policy, 20, seed)
             want = collect_workers(make_point_env, policy, 20, seed, 2)
             assert torch.equal(got["observation"], want["observation"])
             assert torch.equal(got["next", "observation"], want["next", "observation"])

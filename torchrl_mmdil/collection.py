@@ -1,12 +1,17 @@
-"""Collecting one iteration's batch: in this process (a torchrl ``Collector``), over worker processes
-(``MultiSyncCollector``), with the workers' seeds and a probe that finds a worker that cannot start; Ray workers
-are in ``distributed`` (which imports this module, not the loops)."""
+"""Collecting one iteration's batch, behind one protocol (:class:`Backend`) that a loop chooses once:
+
+- :class:`InProcess`: a torchrl ``Collector`` in this process; labels stream to the gate's sink as given;
+- :class:`ProcessWorkers`: a ``MultiSyncCollector`` over worker processes, the batch back whole;
+- ``distributed.RayRounds``: Ray workers kept for a whole ``train()`` (``distributed`` imports this module,
+  not the loops).
+
+Also here: the workers' seeds and a probe that finds a worker that cannot start."""
 
 from __future__ import annotations
 
 import contextlib
 import functools
-from typing import Callable
+from typing import Callable, Protocol
 
 import torch
 from tensordict import TensorDictBase
@@ -17,7 +22,67 @@ from torchrl.envs import EnvBase
 from ._checks import check_int
 from .intervention import DryRun
 
-__all__ = ["collect", "collect_workers", "first_call_dry", "probe_workers", "worker_seeds"]
+__all__ = [
+    "Backend",
+    "InProcess",
+    "ProcessWorkers",
+    "collect",
+    "collect_workers",
+    "first_call_dry",
+    "probe_workers",
+    "worker_seeds",
+]
+
+
+class Backend(Protocol):
+    """Where a loop's batches come from: ``batch(chain, frames, seed)`` runs ``chain`` (the policy, the gate, the
+    oracle) for ``frames`` steps from env seed ``seed``; ``close()`` ends what the backend kept (after each
+    ``train``). ``streams``: True if every label reaches the gate's ``label_sink`` the moment it is given (the
+    chain runs in this process); False if the batch comes back whole and the loop writes its labels."""
+
+    streams: bool
+
+    def batch(self, chain: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase: ...
+
+    def close(self) -> None: ...
+
+
+class InProcess:
+    """Collect with a torchrl ``Collector`` on ``env``, in this process (:func:`collect`)."""
+
+    streams = True
+
+    def __init__(self, env: EnvBase) -> None:
+        self.env = env
+
+    def batch(self, chain: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
+        return collect(self.env, chain, frames, seed)
+
+    def close(self) -> None:
+        pass
+
+
+class ProcessWorkers:
+    """Collect over ``workers`` local processes, each with its own env from ``make_env`` (:func:`collect_workers`:
+    a ``MultiSyncCollector`` built per batch)."""
+
+    streams = False
+
+    def __init__(self, make_env: Callable, workers: int) -> None:
+        self.make_env, self.workers = make_env, check_int("workers", workers, 1)
+
+    def batch(self, chain: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
+        try:
+            return collect_workers(self.make_env, chain, frames, seed, self.workers)
+        except RuntimeError as e:  # torchrl reports a dead worker, not its exception
+            e.add_note(
+                "a worker process failed: its own traceback (e.g. an OracleError) is printed above "
+                "(with workers=RayWorkers(n) the worker's exception itself is raised here)"
+            )
+            raise
+
+    def close(self) -> None:
+        pass
 
 
 def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:

@@ -27,7 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from .collection import _seeded, first_call_dry
+from .collection import _seeded, first_call_dry, worker_seeds
 
 __all__ = ["RayWorkers", "RoundCollector", "RayRounds"]
 
@@ -108,8 +108,11 @@ class RayRounds:
     The workers (a torchrl ``RayCollector`` of :class:`RoundCollector`) are made at the first call and
     again only when the frames per batch or the chain's keys change; :meth:`close` stops them (and the
     local Ray instance, if this collector started it). Workers asking for more CPUs than the Ray cluster
-    has are refused with a ``ValueError`` (they would wait forever to be placed).
+    has are refused with a ``ValueError`` (they would wait forever to be placed). The collection ``Backend``
+    (``torchrl_mmdil.collection``) of a loop with ``workers=RayWorkers(n)``.
     """
+
+    streams = False  # the batch comes back whole; the loop writes its labels
 
     def __init__(self, make_env: Callable, ray: RayWorkers) -> None:
         try:
@@ -128,15 +131,15 @@ class RayRounds:
         self._key = None
         self._owns_ray = False
 
-    def batch(self, policy: TensorDictModuleBase, frames: int, seeds: list) -> TensorDictBase:
-        """``frames`` steps of ``policy`` (``[workers, frames // workers]``); worker k's env seeded ``seeds[k]``."""
+    def batch(self, policy: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
+        """``frames`` steps of ``policy`` (``[workers, frames // workers]``); worker k's env seeded as env k of a
+        ``SerialEnv(workers)`` after ``set_seed(seed)`` (``collection.worker_seeds``), as ``collect_workers``."""
         import ray
         from torchrl.collectors.distributed import RayCollector
 
         if int(frames) < 1 or int(frames) % self.workers:
             raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")
-        if len(seeds) != self.workers:
-            raise ValueError(f"seeds must have one entry per worker ({self.workers}), got {len(seeds)}")
+        seeds = worker_seeds(seed, self.workers)
         key = (int(frames), tuple(map(str, policy.in_keys)), tuple(map(str, policy.out_keys)))
         if self._collector is None or key != self._key:
             self.close()

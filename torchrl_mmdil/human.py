@@ -294,7 +294,7 @@ class HumanOracle(TensorDictModuleBase):
         self._screen = None
         self.paused = False
         self.steps, self.labels, self.queries = 0, 0, 0
-        self.iteration = None  # set by whoever runs the session, shown in the window
+        self.iteration = None  # shown in the window; the loops set it (start_iteration)
         self.status = "waiting"
         self._watching = False
         self.last = {"person": None, "learner": None}
@@ -408,6 +408,10 @@ class HumanOracle(TensorDictModuleBase):
         return action
 
     # ------------------------------------------------------------------ oracle
+    def start_iteration(self, i: int) -> None:
+        """Called by the loops before iteration ``i`` (``oracle.start_iteration``): the window shows it."""
+        self.iteration = int(i)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.observation_key)
         flat = obs.reshape(-1, obs.shape[-1])

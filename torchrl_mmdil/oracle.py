@@ -13,7 +13,15 @@ from .collection import collect
 from .intervention import DryRun, OracleError, check_oracle_answer
 from .modules import as_module, callable_name
 
-__all__ = ["OracleDriver", "OracleError", "oracle_driver", "oracle_demonstrations"]
+__all__ = ["OracleDriver", "OracleError", "oracle_driver", "oracle_demonstrations", "start_iteration"]
+
+
+def start_iteration(oracle: Callable, i: int) -> None:
+    """Tell the oracle that iteration ``i`` starts, through the one optional method of the oracle contract,
+    ``oracle.start_iteration(i)`` (``HumanOracle``: the window shows it); an oracle without it is not told."""
+    hook = getattr(oracle, "start_iteration", None)
+    if hook is not None:
+        hook(i)
 
 
 class OracleDriver(DryRun, TensorDictModuleBase):

@@ -15,11 +15,20 @@ from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
 from .._checks import check_int, is_integer
-from ..collection import collect, collect_workers, first_call_dry, probe_workers, worker_seeds
+from ..collection import (
+    Backend,
+    InProcess,
+    ProcessWorkers,
+    collect,
+    collect_workers,
+    first_call_dry,
+    probe_workers,
+    worker_seeds,
+)
 from ..distributed import RayRounds, RayWorkers
 from ..intervention import LABELLED, QUERIED, OperatorStop, OracleError, OracleIntervention, _first
 from ..modules import as_module, identity
-from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver
+from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver, start_iteration
 from .checkpointing import LoopCheckpoint
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
 from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
@@ -112,7 +121,6 @@ class InteractiveLoop:
         if not (is_integer(workers) and workers >= 1):
             raise ValueError(f"workers must be an int >= 1 or a RayWorkers, got {workers!r}")
         self.workers = int(workers)
-        self._rounds = None  # backend="ray": the Ray workers, kept for one train()
         if self.workers > 1:
             if isinstance(env, EnvBase) or not callable(env):
                 raise ValueError(
@@ -125,6 +133,15 @@ class InteractiveLoop:
                 )
         self.make_env = None if isinstance(env, EnvBase) else env
         self.env = _env(env)
+        self._here = InProcess(self.env)
+        #: where every iteration's batch comes from, chosen once (``torchrl_mmdil.collection.Backend``)
+        self.backend: Backend = (
+            self._here
+            if self.workers == 1
+            else RayRounds(self.make_env, self.ray)
+            if self.ray is not None
+            else ProcessWorkers(self.make_env, self.workers)
+        )
         self.oracle, self.learner = oracle, _with_keys(learner, observation_key, action_key)
         self.frames_per_iteration = int(frames_per_iteration)
         self.observation_key, self.action_key = observation_key, action_key
@@ -195,34 +212,21 @@ class InteractiveLoop:
             threshold.observe(scores[..., t], queried[..., t])
 
     def _collect(self, policy, sink_holder, frames: int, i: int, label_budget: int | None) -> TensorDictBase:
-        """One iteration's batch, in this process or over ``workers`` processes (``collect_workers``).
+        """One iteration's batch from the loop's collection backend (env seed ``seed + i``).
 
-        In this process every label reaches ``self.label_sink`` as it is given. Over workers each worker's
-        gate holds a copy of the budget and no sink: the labels past the budget (in batch order) are dropped
-        here and the rest reach the sink when the batch is back (a crash mid-iteration loses that
-        iteration's labels)."""
-        if self.workers == 1 or frames % self.workers:  # (a last share smaller than the workers: here)
+        A backend that runs the chain here streams: every label reaches ``self.label_sink`` through the gate
+        (``sink_holder``) as it is given. Over workers each worker's gate holds a copy of the budget and no
+        sink: the labels past the budget (in batch order) are dropped here and the rest reach the sink when
+        the batch is back (a crash mid-iteration loses that iteration's labels)."""
+        backend = self.backend if frames % self.workers == 0 else self._here  # a last share smaller: here
+        if backend.streams:
             sink_holder.label_sink = self.label_sink
             try:
-                return collect(self.env, policy, frames, self.seed + i)
+                return backend.batch(policy, frames, self.seed + i)
             finally:
                 sink_holder.label_sink = None
-        if self.monitor is not None:
-            raise ValueError("a monitor (a person's window) runs in this process: use workers=1")
         sink_holder.label_sink = None
-        if self.ray is not None:
-            if self._rounds is None:
-                self._rounds = RayRounds(self.make_env, self.ray)
-            batch = self._rounds.batch(policy, frames, worker_seeds(self.seed + i, self.workers))
-        else:
-            try:
-                batch = collect_workers(self.make_env, policy, frames, self.seed + i, self.workers)
-            except RuntimeError as e:  # torchrl reports a dead worker, not its exception
-                e.add_note(
-                    "a worker process failed: its own traceback (e.g. an OracleError) is printed above "
-                    "(with workers=RayWorkers(n) the worker's exception itself is raised here)"
-                )
-                raise
+        batch = backend.batch(policy, frames, self.seed + i)
         if label_budget is not None:
             batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
         if self.label_sink is not None:  # the labels reach the disk before anything else is done with the batch
@@ -559,9 +563,7 @@ class InteractiveLoop:
         try:
             return self._run_iterations(records, iterations, label_budget, ckpt, on_iteration)
         finally:
-            if self._rounds is not None:  # the Ray workers live for one train()
-                rounds, self._rounds = self._rounds, None
-                rounds.close()
+            self.backend.close()  # e.g. the Ray workers, which live for one train()
 
     def _run_iterations(
         self,
@@ -584,8 +586,7 @@ class InteractiveLoop:
                     writer(obs, act)
 
             self.label_sink = sink
-            if hasattr(self.oracle, "iteration"):  # a person's window shows it
-                self.oracle.iteration = i
+            start_iteration(self.oracle, i)  # e.g. a person's window shows it
             stopped = False
             try:
                 batch, c = self._iterate(i, left)
