@@ -20,12 +20,12 @@ import statistics
 import time
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule
 from torchrl.envs import GymEnv
 
 import mmdil_envs
 from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention, oracle_demonstrations
-from torchrl_mmdil.collection import collect, collect_workers
+from torchrl_mmdil.collection import PolicyChain, collect, collect_workers
 
 ENV_ID = "mmdil_envs:mmdil/WheelchairStatic-v0"  # importable by name in spawned workers
 
@@ -41,8 +41,8 @@ def build():
     index = MMDIndex()
     index.add_partition(demo["observation"])
     expert = DecisionTreeLearner().fit(demo["observation"], demo["action"])
-    chain = TensorDictSequential(
-        MMDMixturePolicy([expert], index, routing="soft"), OracleIntervention(oracle, alpha=0.0, gamma=0.2)
+    chain = PolicyChain(  # declares its outputs: no collector calls it (asks the oracle) when it is built
+        env, MMDMixturePolicy([expert], index, routing="soft"), OracleIntervention(oracle, alpha=0.0, gamma=0.2)
     )
     return env, chain
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from conftest import make_point_env, point_oracle
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 from torchrl.envs import GymWrapper
 
@@ -27,6 +27,7 @@ from torchrl_mmdil import (
     MMDNovelty,
     NoveltyGate,
     OracleIntervention,
+    PolicyChain,
     QueryRateThreshold,
     RobotGatedDAgger,
     evaluate,
@@ -191,13 +192,13 @@ def test_peer_gates_keep_the_contract_in_a_collector(name):
         index = MMDIndex()
         index.add_partition(data)
         scorer = TensorDictModule(lambda o: index.index(o).min(-1).values, in_keys=["observation"], out_keys=[MMD])
-        policy = TensorDictSequential(learner, scorer, gate)
+        modules = (learner, scorer, gate)
     else:
-        policy = TensorDictSequential(learner, gate)
+        modules = (learner, gate)
     env = make_point_env()
+    policy = PolicyChain(env, *modules)  # declares its outputs: the collector does not call it when built
     env.set_seed(0)
-    with gate.dry_run():
-        collector = Collector(env, policy, frames_per_batch=120, total_frames=-1, auto_register_policy_transforms=False)
+    collector = Collector(env, policy, frames_per_batch=120, total_frames=-1, auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
     declared = set(gate.out_keys)

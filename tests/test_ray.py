@@ -51,11 +51,11 @@ def test_two_ray_workers_equal_a_serial_env_of_two(local_ray, tmp_path, loop):
 
 def test_ray_rounds_reseed_the_kept_workers(local_ray):
     """A round on kept workers gives the batch a fresh collector gives for the same seeds."""
-    from torchrl_mmdil.collection import collect_workers
+    from torchrl_mmdil.collection import PolicyChain, collect_workers
     from torchrl_mmdil.oracle import oracle_driver
 
     env = make_point_env()
-    policy = oracle_driver(env, point_oracle)
+    policy = PolicyChain(env, oracle_driver(env, point_oracle))
     rounds = RayRounds(make_point_env, RayWorkers(2))
     try:
         for seed in (5, 9, 5):

@@ -14,6 +14,7 @@ from .algorithms import (
     oracle_demonstrations,
 )
 from .checkpoint import Checkpoint
+from .collection import PolicyChain, collect
 from .distributed import RayWorkers
 from .intervention import (
     ALPHA,
@@ -41,6 +42,8 @@ __all__ = [
     "fast_paths_enabled",
     "set_fast_paths",
     "Checkpoint",
+    "PolicyChain",
+    "collect",
     "RayWorkers",
     "MMDIndex",
     "gaussian_kernel",

@@ -9,26 +9,27 @@ Also here: the workers' seeds and a probe that finds a worker that cannot start.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 from typing import Callable, Protocol
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict import TensorDictBase, unravel_key
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
+from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
 from ._checks import check_int
-from .intervention import DryRun
+from .keys import key_spec
 
 __all__ = [
     "Backend",
     "InProcess",
     "ProcessWorkers",
     "collect",
+    "PolicyChain",
+    "chain_spec",
     "collect_workers",
-    "first_call_dry",
+    "declares_outputs",
     "probe_workers",
     "worker_seeds",
 ]
@@ -85,19 +86,76 @@ class ProcessWorkers:
         pass
 
 
+class PolicyChain(TensorDictSequential):
+    """``TensorDictSequential(*modules)`` that declares what it writes: a complete ``spec`` for ``env``.
+
+    A torchrl ``Collector`` calls its policy once when it is built, to learn the keys it writes, unless the
+    policy has a ``spec`` covering all its ``out_keys``. In a chain with a gate that call would ask the oracle
+    (a person, with a human oracle) and count a query; a ``PolicyChain`` is never called at construction. Each
+    key's spec: a module's own ``spec`` if it has one, the env's action spec for the action key(s), else the
+    ``("mmdil", ...)`` key table (``torchrl_mmdil.keys``); a key found in none of them is refused here.
+
+    >>> collector = Collector(env, PolicyChain(env, policy, gate), frames_per_batch=100)  # doctest: +SKIP
+    """
+
+    def __init__(self, env: EnvBase, *modules: TensorDictModuleBase) -> None:
+        if not isinstance(env, EnvBase):
+            raise ValueError(f"env must be the torchrl EnvBase the chain runs on, got {env!r}")
+        super().__init__(*modules)
+        self.spec = chain_spec(env, self.out_keys, modules)
+
+
+def chain_spec(env: EnvBase, out_keys: list, modules=()) -> Composite:
+    """The spec of every key in ``out_keys`` (see :class:`PolicyChain`), batch size ``env.batch_size``."""
+    actions = env.full_action_spec
+    own = [m.spec for m in modules if isinstance(getattr(m, "spec", None), Composite)]
+    action_spec = next((actions[k] for k in out_keys if k in actions.keys(True)), None)
+    specs = {}
+    for key in out_keys:
+        spec = next((o[key] for o in own if key in o.keys(True) and o[key] is not None), None)
+        if spec is None and key in actions.keys(True):
+            spec = actions[key]
+        if spec is None and action_spec is not None:
+            spec = key_spec(key, action_spec, env.batch_size)
+        if spec is None:
+            raise ValueError(
+                f"the policy chain writes {key!r}, whose shape and dtype nobody declares: give the module that "
+                "writes it a spec (a torchrl Composite with that key)"
+            )
+        specs[unravel_key(key)] = spec
+    return Composite(specs, shape=env.batch_size)
+
+
+def declares_outputs(policy) -> bool:
+    """Whether a torchrl ``Collector`` will skip its construction-time call of ``policy`` (a complete spec)."""
+    spec = getattr(policy, "spec", None)
+    if not isinstance(spec, Composite) or any(v is None for v in spec.values(True, True)):
+        return False
+    keys = set(spec.keys(True, True))
+    return all(unravel_key(k) in keys for k in getattr(policy, "out_keys", ()))
+
+
+def _check_declared(policy) -> None:
+    if not declares_outputs(policy):
+        raise ValueError(
+            "policy must declare what it writes (a torchrl Collector would otherwise call it once at construction, "
+            "which asks the oracle): pass PolicyChain(env, *modules)"
+        )
+
+
 def collect(env: EnvBase, policy: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
-    """One batch of ``frames`` steps from a fresh ``torchrl.collectors.Collector`` (env reset first)."""
+    """One batch of ``frames`` steps from a fresh ``torchrl.collectors.Collector`` (env reset first); a policy
+    that does not declare its outputs runs as ``PolicyChain(env, policy)`` (the collector never calls it at
+    construction)."""
     frames, seed = check_int("frames", frames, 1), check_int("seed", seed, allow_none=True)
+    if not declares_outputs(policy):
+        policy = PolicyChain(env, policy)
     if seed is not None:
         env.set_seed(seed)
-    gates = [m for m in policy.modules() if isinstance(m, DryRun)] if isinstance(policy, torch.nn.Module) else []
-    with contextlib.ExitStack() as stack:  # the collector's own policy call at construction asks no oracle
-        for g in gates:
-            stack.enter_context(g.dry_run())
-        # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
-        collector = Collector(
-            env, policy, frames_per_batch=int(frames), total_frames=-1, auto_register_policy_transforms=False
-        )
+    # total_frames=-1: a collector that reaches total_frames closes the env, which we reuse next iteration
+    collector = Collector(
+        env, policy, frames_per_batch=int(frames), total_frames=-1, auto_register_policy_transforms=False
+    )
     try:
         batch = next(iter(collector)).clone()
     finally:
@@ -110,48 +168,34 @@ def collect_workers(
 ) -> TensorDictBase:
     """One batch of ``frames`` steps from a ``torchrl.collectors.MultiSyncCollector`` of ``workers``
     processes, each with its own env from ``make_env`` and a copy of ``policy`` (mixture, gate and oracle
-    rebuilt in the worker from the pickled policy: the experts and index of this iteration).
+    rebuilt in the worker from the pickled policy: the experts and index of this iteration). ``policy`` must
+    declare what it writes (a :class:`PolicyChain`), so that no worker calls it at construction.
 
     Worker k's env is seeded as env k of ``SerialEnv(workers, make_env)`` with ``set_seed(seed)`` would be
     (seed, then torchrl's ``seed_generator`` chain), before the worker's first reset; the batch is
-    ``[workers, frames // workers]``, in the same order as that SerialEnv's. The gates' construction-time
-    call in each worker asks no oracle (``DryRun.dry_calls``).
+    ``[workers, frames // workers]``, in the same order as that SerialEnv's.
     """
     from torchrl.collectors import MultiSyncCollector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
     if int(frames) < 1 or int(frames) % int(workers):
         raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
+    _check_declared(policy)
     seeds = worker_seeds(seed, workers)
-    with first_call_dry(policy):
-        # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
-        collector = MultiSyncCollector(
-            [functools.partial(_seeded, make_env, s) for s in seeds],
-            policy,
-            frames_per_batch=int(frames),
-            total_frames=-1,
-            auto_register_policy_transforms=False,
-            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
-        )
+    # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
+    collector = MultiSyncCollector(
+        [functools.partial(_seeded, make_env, s) for s in seeds],
+        policy,
+        frames_per_batch=int(frames),
+        total_frames=-1,
+        auto_register_policy_transforms=False,
+        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+    )
     try:
         batch = next(iter(collector)).clone()
     finally:
         collector.shutdown()
     return batch
-
-
-@contextlib.contextmanager
-def first_call_dry(policy: TensorDictModuleBase):
-    """While a policy is pickled to collector workers: every gate and oracle driver in it runs its first
-    call dry (``DryRun.dry_calls``), so each worker's own construction-time call asks no oracle."""
-    gates = [m for m in policy.modules() if isinstance(m, DryRun)]
-    for g in gates:
-        g.dry_calls = 1
-    try:
-        yield
-    finally:
-        for g in gates:
-            g.dry_calls = 0
 
 
 def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) -> None:

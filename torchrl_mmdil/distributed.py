@@ -27,7 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from .collection import _seeded, first_call_dry, worker_seeds
+from .collection import _check_declared, _seeded, worker_seeds
 
 __all__ = ["RayWorkers", "RoundCollector", "RayRounds"]
 
@@ -41,6 +41,7 @@ class _Slot(TensorDictModuleBase):
     def __init__(self, chain: TensorDictModuleBase) -> None:
         super().__init__()
         self.in_keys, self.out_keys = list(chain.in_keys), list(chain.out_keys)
+        self.spec = chain.spec  # declared (a PolicyChain): the collector never calls it at construction
         self.chain = chain
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -139,13 +140,14 @@ class RayRounds:
 
         if int(frames) < 1 or int(frames) % self.workers:
             raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")
+        _check_declared(policy)
         seeds = worker_seeds(seed, self.workers)
         key = (int(frames), tuple(map(str, policy.in_keys)), tuple(map(str, policy.out_keys)))
         if self._collector is None or key != self._key:
             self.close()
             self._check_resources()
             # no weight sync (the chain is sent whole each round), so torchrl's weight warnings do not apply
-            with first_call_dry(policy), warnings.catch_warnings():
+            with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=".*weight")
                 self._collector = RayCollector(
                     [functools.partial(_seeded, self.make_env, s) for s in seeds],

@@ -31,7 +31,7 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from .intervention import INTERVENED, LABELLED, QUERIED, DryRun, OperatorStop
+from .intervention import INTERVENED, LABELLED, QUERIED, OperatorStop
 from .policy import LEARNER_ACTION
 
 __all__ = [
@@ -440,7 +440,7 @@ class HumanOracle(TensorDictModuleBase):
         return HumanMonitor(self)
 
 
-class HumanMonitor(DryRun, TensorDictModuleBase):
+class HumanMonitor(TensorDictModuleBase):
     """Placed after the gate: redraws the person's window at every step with what the gate decided
     ("watching" where it did not ask, "you are driving" where the person's action was executed), counts
     the labels, and paces watched steps at the control rate. Writes nothing."""
@@ -453,7 +453,7 @@ class HumanMonitor(DryRun, TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         h = self.oracle
-        if self._dry_call() or self.dry or tensordict.get(QUERIED, None) is None:  # a collector's own call
+        if tensordict.get(QUERIED, None) is None:  # no gate ran before it: nothing to show
             return tensordict
         queried, intervened = tensordict.get(QUERIED).reshape(-1), tensordict.get(INTERVENED).reshape(-1)
         h.steps += queried.numel()

@@ -33,7 +33,6 @@ step for all envs), and inside each worker process for ``MultiSyncCollector`` / 
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
 from typing import Callable
@@ -45,8 +44,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.transforms import Transform
 
 from ._checks import is_integer, is_real
+from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED, update_entries
 from .modules import as_module, callable_name, tensor_function
-from .policy import EXPERT, LEARNER_ACTION, MMD, update_entries
 from .threshold import QueryRateThreshold
 
 __all__ = [
@@ -55,7 +54,6 @@ __all__ = [
     "DAggerMixture",
     "BetaSchedule",
     "beta_schedule",
-    "DryRun",
     "OperatorStop",
     "OracleError",
     "check_oracle_answer",
@@ -67,44 +65,13 @@ __all__ = [
     "LABEL_RULES",
 ]
 
-ORACLE_ACTION = ("mmdil", "oracle_action")
-QUERIED = ("mmdil", "queried")
-INTERVENED = ("mmdil", "intervened")
-LABELLED = ("mmdil", "labelled")
-ALPHA = ("mmdil", "alpha")
 LABEL_RULES = ("intervened", "queried")
-
-
-class DryRun:
-    """A module that can run *dry*: within ``dry_run()`` it writes its keys but asks no oracle, counts no
-    label and leaves its state alone. A torchrl ``Collector`` runs its policy once when it is built, to learn
-    the output keys, and that call must not cost an oracle query; ``collect`` enters every such module's
-    ``dry_run()`` around the collector's construction."""
-
-    dry = False
-    #: the next this-many calls run dry: set to 1 on a policy about to be sent to collector workers, whose
-    #: own construction-time call is the first call each worker makes
-    dry_calls = 0
-
-    def _dry_call(self) -> bool:
-        if self.dry_calls > 0 and not self.dry:
-            self.dry_calls -= 1
-            return True
-        return False
-
-    @contextlib.contextmanager
-    def dry_run(self):
-        self.dry = True
-        try:
-            yield self
-        finally:
-            self.dry = False
 
 
 _WRITTEN = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, ALPHA, EXPERT, MMD]
 
 
-class OracleGate(DryRun, Transform):
+class OracleGate(Transform):
     """What every oracle gate shares (subclasses say which rows are queried, intervened and labelled).
 
     The oracle becomes a TensorDictModule once, here: a callable ``observation [N, d] -> action [N, k]`` is
@@ -174,7 +141,7 @@ class OracleGate(DryRun, Transform):
 
     # ------------------------------------------------------------------ the shared step
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
-        if self.label_budget == 0 or self.dry:  # spent (or a dry run): the oracle is not asked
+        if self.label_budget == 0:  # spent: the oracle is not asked
             return torch.zeros(batch, dtype=torch.bool, device=device)
         queried = self._queried(td, batch, device)
         if self.label_budget is not None and self._labels_every_query:
@@ -210,9 +177,6 @@ class OracleGate(DryRun, Transform):
         return oracle_action
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._dry_call():
-            with self.dry_run():
-                return self.forward(tensordict)
         obs = tensordict.get(self.observation_key)
         learner = tensordict.get(self.action_key)
         batch, device = obs.shape[:-1], obs.device
@@ -229,7 +193,7 @@ class OracleGate(DryRun, Transform):
                 intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
                 labelled = kept
                 self.label_budget -= int(labelled.sum())
-            if self.label_sink is not None and not self.dry and labelled.any():  # on disk before the step goes on
+            if self.label_sink is not None and labelled.any():  # on disk before the step goes on
                 flat = labelled.reshape(-1)
                 self.label_sink(
                     obs.reshape(-1, obs.shape[-1])[flat], oracle_action.reshape(-1, learner.shape[-1])[flat]
@@ -242,10 +206,9 @@ class OracleGate(DryRun, Transform):
             intervened = labelled = torch.zeros_like(queried)
             executed = learner.clone()
         tensordict.set(self.action_key, executed)
-        if not self.dry:
-            self.asked, self.steps = self.asked + n, self.steps + queried.numel()
-            if n or self._decides_every_step:
-                self.took_over += int(intervened.sum())
+        self.asked, self.steps = self.asked + n, self.steps + queried.numel()
+        if n or self._decides_every_step:
+            self.took_over += int(intervened.sum())
         entries = {
             LEARNER_ACTION[1]: learner,
             ORACLE_ACTION[1]: oracle_action,
@@ -382,12 +345,12 @@ class OracleIntervention(OracleGate):
 
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
         queried = super()._query_mask(td, batch, device)
-        if self.threshold is not None and not self.dry and self.label_budget != 0:  # the rows finally asked
+        if self.threshold is not None and self.label_budget != 0:  # the rows finally asked
             self.threshold.observe(td.get(self.score_key), queried)
         return queried
 
     def _decide(self, tensordict, queried, oracle_action, learner):
-        batch = queried.shape  # called only with some row asked (a dry run asks none)
+        batch = queried.shape  # called only with some row asked
         if self.mistake is None:
             err = torch.linalg.vector_norm(oracle_action - learner, ord=self.norm, dim=-1)
             wrong = err > self.gamma  # NaN (not queried) compares False

@@ -28,12 +28,11 @@ from tensordict import NestedKey, TensorDictBase
 
 from ._checks import is_integer, is_real
 from .intervention import OracleIntervention
+from .keys import NOVELTY
 from .mmd import MMDIndex
 from .modules import identity, tensor_function
 
 __all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
-
-NOVELTY = ("mmdil", "novelty")
 
 
 def _states(x) -> torch.Tensor:

@@ -10,7 +10,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from .collection import collect
-from .intervention import DryRun, OracleError, check_oracle_answer
+from .intervention import OracleError, check_oracle_answer
+from .keys import ORACLE_ACTION
 from .modules import as_module, callable_name
 
 __all__ = ["OracleDriver", "OracleError", "oracle_driver", "oracle_demonstrations", "start_iteration"]
@@ -24,9 +25,9 @@ def start_iteration(oracle: Callable, i: int) -> None:
         hook(i)
 
 
-class OracleDriver(DryRun, TensorDictModuleBase):
-    """The oracle as the acting policy (demonstrations, BC), with a :meth:`dry_run` in which it writes the
-    action spec's zero instead of asking the oracle (a collector's construction-time call is no query)."""
+class OracleDriver(TensorDictModuleBase):
+    """The oracle as the acting policy (demonstrations, BC): asks it at every step, checks and streams its answer.
+    Run it as a ``PolicyChain`` (``collect`` does), so that a collector never calls it at construction."""
 
     def __init__(
         self,
@@ -41,11 +42,12 @@ class OracleDriver(DryRun, TensorDictModuleBase):
         self.module = as_module(oracle, observation_key, action_key, name="oracle")
         self.action_spec, self.action_key, self.observation_key = action_spec, action_key, observation_key
         self.label_sink = label_sink
-        self.in_keys, self.out_keys = list(self.module.in_keys), [action_key]
+        # the answer is also written under ("mmdil", "oracle_action"), as in every batch with oracle answers: a
+        # declared key the env does not have is what makes torchrl's Collector take the spec and skip its call
+        # at construction (with the action key alone it calls the policy, i.e. asks the oracle, once)
+        self.in_keys, self.out_keys = list(self.module.in_keys), [action_key, ORACLE_ACTION]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.dry or self._dry_call():
-            return tensordict.set(self.action_key, self.action_spec.zero(tensordict.batch_size))
         obs = tensordict.get(self.observation_key)
         # the oracle gets a copy of the states
         out = self.module(tensordict.copy().set(self.observation_key, obs.clone()))
@@ -54,7 +56,7 @@ class OracleDriver(DryRun, TensorDictModuleBase):
         answer = check_oracle_answer(self.oracle_name, out.get(self.action_key), shape, self.action_spec.dtype)
         if self.label_sink is not None:
             self.label_sink(obs.reshape(-1, obs.shape[-1]), answer.reshape(-1, answer.shape[-1]))
-        return out.set(self.action_key, answer)
+        return out.set(self.action_key, answer).set(ORACLE_ACTION, answer)
 
 
 def oracle_driver(

@@ -14,16 +14,12 @@ from torch import nn
 from . import _accel
 from ._accel.trees import TreeBank, bank_actions
 from ._checks import is_real
+from .keys import EXPERT, LEARNER_ACTION, MMD, update_entries
 from .learners import SklearnRegressorModule
 from .mmd import MMDIndex
 from .modules import as_module, tensor_function, tensor_module
 
 __all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]
-
-LEARNER_ACTION = ("mmdil", "learner_action")
-EXPERT = ("mmdil", "expert")
-MMD = ("mmdil", "mmd")
-
 
 ROUTINGS = ("min", "calibrated", "soft")
 
@@ -34,16 +30,6 @@ def _tensor(x: np.ndarray, shape: tuple, device: torch.device) -> torch.Tensor:
     """A host array as a tensor of ``shape`` on ``device``."""
     t = torch.from_numpy(x.reshape(shape))
     return t if device.type == "cpu" else t.to(device)
-
-
-def update_entries(tensordict: TensorDictBase, entries: dict) -> None:
-    """Writes ``{name: tensor}`` as the ``("mmdil", name)`` entries in one update of that sub-TensorDict (made
-    here when absent): a nested ``set`` per entry costs more than a policy step's arithmetic."""
-    sub = tensordict.get(LEARNER_ACTION[0], None)
-    if sub is None:
-        tensordict.set(LEARNER_ACTION[0], entries)
-    else:
-        sub.update(entries)
 
 
 def _unflatten(action: torch.Tensor, batch: torch.Size) -> torch.Tensor:

@@ -10,7 +10,7 @@ from typing import Callable, Sequence
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
@@ -18,10 +18,10 @@ from .._checks import check_int, is_integer
 from ..collection import (
     Backend,
     InProcess,
+    PolicyChain,
     ProcessWorkers,
     collect,
     collect_workers,
-    first_call_dry,
     probe_workers,
     worker_seeds,
 )
@@ -46,7 +46,6 @@ __all__ = [
     "context_switches",
     "safety_events",
     "worker_seeds",
-    "first_call_dry",
     "probe_workers",
     "SEEDINGS",
     "SUCCESS_KEYS",
@@ -178,8 +177,8 @@ class InteractiveLoop:
         self.intervention.label_budget = label_budget
         self.intervention.asked = self.intervention.took_over = self.intervention.steps = 0  # this iteration's counts
         self._refresh_threshold()
-        chain = TensorDictSequential(
-            self.policy, self.intervention, *([self.monitor] if self.monitor is not None else [])
+        chain = PolicyChain(
+            self.env, self.policy, self.intervention, *([self.monitor] if self.monitor is not None else [])
         )
         batch = self._collect(chain, self.intervention, self.frames_per_iteration, i, label_budget)
         self._absorb(labelled_pairs(batch, self.observation_key, self.action_key))

@@ -16,6 +16,7 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from ..collection import PolicyChain
 from ..distributed import RayWorkers
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
 from ..modules import identity
@@ -241,7 +242,7 @@ class BC(_Aggregate):
         if self.workers > 1 and frames >= self.workers:  # whole per-worker shares, never past the budget
             frames -= frames % self.workers
         oracle = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key)
-        batch = self._collect(oracle, oracle, frames, i, None)
+        batch = self._collect(PolicyChain(self.env, oracle), oracle, frames, i, None)
         self._absorb(batch.reshape(-1).select(self.observation_key, self.action_key))
         n = batch.batch_size.numel()
         return batch, {"queries": n, "labels": n, "interventions": n, "steps": n}
