@@ -14,8 +14,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from mmdil_harness.experiment import LABELS
 from mmdil_harness.label_efficiency import within
+from mmdil_recipes.experiment import LABELS
 
 DEFAULT = ["benchmarks/results/label_efficiency_ablation", "benchmarks/results/label_efficiency_ablation_wheelchair"]
 

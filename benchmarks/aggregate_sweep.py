@@ -13,7 +13,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from mmdil_harness.experiment import aggregate, read_cell, write_csv
+from mmdil_recipes.experiment import aggregate, read_cell, write_csv
 
 
 def read_runs(sweep: Path) -> list[dict]:

@@ -18,13 +18,12 @@ mixture options: ``--config-name label_efficiency_ablation`` (and ``label_effici
 import time
 from pathlib import Path
 
-import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 
 # isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from mmdil_harness.experiment import write_csv
 from mmdil_harness.label_efficiency import (
     Task,
     attention_markdown,
@@ -35,9 +34,10 @@ from mmdil_harness.label_efficiency import (
     summarise,
     summary_markdown,
 )
-from mmdil_harness.navigation import danger_rule
-from mmdil_harness.plots import plot_label_curves
-from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from mmdil_recipes.experiment import write_csv
+from mmdil_recipes.navigation import danger_rule
+from mmdil_recipes.plots import plot_label_curves
+from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 from torchrl_mmdil._checks import check_int
 
 
@@ -226,5 +226,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
+    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

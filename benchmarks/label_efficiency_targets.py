@@ -14,6 +14,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from mmdil_harness.label_efficiency import within
+from mmdil_recipes.experiment import MethodName
 
 
 def _read(path):
@@ -101,7 +102,7 @@ def main(out: Path) -> str:
     out_text = "\n".join(text) + "\n"
     (out / "targets.md").write_text(out_text)
     (out / "compact.md").write_text(compact(summary, test))
-    if any("@" in r["method"] for r in summary):
+    if any(MethodName.parse(r["method"]).rate for r in summary):
         (out / "attention_compact.md").write_text(attention_compact(summary, test))
     return out_text
 
@@ -117,7 +118,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
     and would alone put r = 0.2 above 25 % of HG-DAgger's on a task with 10 iterations of D_0's length)."""
     d0 = {(r["task"], r["learner"]): float(r["queries"]) for r in rows if int(r["iteration"]) == 0}
     s = {(r["task"], r["learner"], r["method"]): r for r in summary}
-    rated = sorted({m for _, _, m in s if "@" in m})
+    rated = sorted({m for _, _, m in s if MethodName.parse(m).rate})
     if not rated:
         return []
     cells = sorted({(t, ln) for t, ln, _ in s})
@@ -128,7 +129,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
             r = s.get((t, ln, m))
             if r is None:
                 continue
-            rate, target = float(r["query_rate_after_1"]), float(m.split("@")[1])
+            rate, target = float(r["query_rate_after_1"]), MethodName.parse(m).query_rate
             if not abs(rate - target) <= 0.2 * target:
                 misses.append(f"{t}/{ln}/{m}: {rate:.3f}")
     n = sum(1 for t, ln in cells for m in rated if (t, ln, m) in s)
@@ -163,7 +164,7 @@ def attention_targets(summary, test, rows=()) -> list[str]:
         *rows,
         "",
     ]
-    for rate in sorted({m.split("@")[1] for m in rated}):
+    for rate in sorted({MethodName.parse(m).rate for m in rated}):
         wins, compared, lines = defaultdict(int), defaultdict(int), []
         for t, ln in cells:
             auc = {
@@ -228,7 +229,7 @@ def attention_compact(summary, test) -> str:
         "| task (oracle) | learner | r | " + " | ".join(n for _, n in names) + " | HG-DAgger (all steps) |",
         "|" + "---|" * (4 + len(names)),
     ]
-    rates = sorted({m.split("@")[1] for _, _, m in s if "@" in m}, key=float)
+    rates = sorted({MethodName.parse(m).rate for _, _, m in s if MethodName.parse(m).rate}, key=float)
     for t, ln in sorted({(t, ln) for t, ln, _ in s}):
         d = 3 if test(t) == "assisted" else 2 if test(t) == "success" else 0
         for rate in rates:

@@ -14,7 +14,7 @@ from torchrl.envs import GymEnv
 from torchrl.envs.libs.gym import default_info_dict_reader
 
 from mmdil_envs.metaworld import HORIZON, TASKS, MetaWorldOracle
-from mmdil_harness.experiment import write_markdown
+from mmdil_recipes.experiment import write_markdown
 from torchrl_mmdil import evaluate
 
 

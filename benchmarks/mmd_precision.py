@@ -12,7 +12,7 @@ import sys
 
 import torch
 
-from mmdil_harness.experiment import write_markdown
+from mmdil_recipes.experiment import write_markdown
 from torchrl_mmdil import MMDIndex
 
 

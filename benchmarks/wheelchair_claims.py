@@ -9,8 +9,8 @@ import csv
 import sys
 from pathlib import Path
 
-from mmdil_harness.experiment import read_cell
-from mmdil_harness.navigation import claims_markdown
+from mmdil_recipes.experiment import read_cell
+from mmdil_recipes.navigation import claims_markdown
 
 
 def main() -> None:

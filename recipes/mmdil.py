@@ -13,16 +13,16 @@ import functools
 import math
 from pathlib import Path
 
-import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 
 # isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from mmdil_harness.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
-from mmdil_harness.navigation import assisted_metrics, danger_rule
-from mmdil_harness.wiring import (
+from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
+from mmdil_recipes.navigation import assisted_metrics, danger_rule
+from mmdil_recipes.wiring import (
     make_env,
     make_human,
     make_learner,
@@ -35,8 +35,8 @@ from mmdil_harness.wiring import (
 from torchrl_mmdil import RayWorkers, evaluate
 
 
-@hydra.main(version_base="1.3", config_path="config", config_name="mmdil")
-def main(cfg: DictConfig) -> None:
+def run(cfg: DictConfig) -> None:
+    """The recipe for a composed config (``main`` is it under Hydra; ``dagger.py`` runs it with its own config)."""
     # logger and seeds
     setup(cfg)
     logger = make_logger(cfg, cfg.method)
@@ -157,6 +157,11 @@ def main(cfg: DictConfig) -> None:
     print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))
 
 
+@hydra.main(version_base="1.3", config_path="config", config_name="mmdil")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
 if __name__ == "__main__":
-    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
+    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

@@ -9,16 +9,16 @@ fig2_labels.png, fig3_depth.png and claims.md (the paper's claims next to ours).
 import time
 from pathlib import Path
 
-import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 
 # isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from mmdil_harness.experiment import write_csv
-from mmdil_harness.paper import claims_markdown, claims_table, paper_comparison
-from mmdil_harness.plots import plot_depth_sweep, plot_labels_per_iteration, plot_reward_per_iteration
-from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from mmdil_recipes.experiment import write_csv
+from mmdil_recipes.paper import claims_markdown, claims_table, paper_comparison
+from mmdil_recipes.plots import plot_depth_sweep, plot_labels_per_iteration, plot_reward_per_iteration
+from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="paper_car")
@@ -70,5 +70,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
+    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

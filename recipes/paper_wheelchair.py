@@ -15,7 +15,7 @@ paper's claims next to the run's numbers).
 import time
 from pathlib import Path
 
-import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 
 # isort: split
 import hydra
@@ -23,10 +23,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import DT, layout_from_oracle_state
-from mmdil_harness.experiment import LABELS, aggregate, write_csv
-from mmdil_harness.navigation import StateRule, claims_markdown, navigation_comparison
-from mmdil_harness.plots import plot_image_grid, plot_intervention_ratio
-from mmdil_harness.wiring import make_env, make_learner, make_oracle, make_test_env, setup
+from mmdil_recipes.experiment import LABELS, aggregate, write_csv
+from mmdil_recipes.navigation import StateRule, claims_markdown, navigation_comparison
+from mmdil_recipes.plots import plot_image_grid, plot_intervention_ratio
+from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup
 
 FIG = {
     "static": ("fig5_static_ratio.png", "fig6_static_paths.png", "Static obstacles (Figs. 5, 6)"),
@@ -137,5 +137,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
+    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

@@ -10,13 +10,13 @@ Writes the (observation, action) pairs as a memory-mapped TensorDict to ``out`` 
 
 from pathlib import Path
 
-import mmdil_harness  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
 
 # isort: split
 import hydra
 from omegaconf import DictConfig
 
-from mmdil_harness.wiring import make_env, make_human, setup
+from mmdil_recipes.wiring import make_env, make_human, setup
 from torchrl_mmdil import oracle_demonstrations
 from torchrl_mmdil.human import OperatorQuit, OperatorStop
 
@@ -40,5 +40,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_harness.check_launcher()  # a missing launcher plugin named before Hydra runs
+    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

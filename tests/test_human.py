@@ -231,7 +231,7 @@ def test_stop_this_run_ends_the_iteration_and_keeps_its_labels():
 
 
 def test_the_wheelchair_window_draws_the_path_so_far():
-    from mmdil_harness.wiring import _live_render
+    from mmdil_recipes.wiring import _live_render
 
     env = gym.make("mmdil/WheelchairStatic-v0", render_mode="rgb_array")
     env.reset(seed=0)

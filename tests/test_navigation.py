@@ -4,7 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from mmdil_harness.navigation import StateRule
+from mmdil_recipes.navigation import StateRule
 from torchrl_mmdil import INTERVENED, OracleIntervention
 
 
@@ -42,7 +42,7 @@ def test_state_rule_holds_control_per_row_and_resets():
 
 
 def test_the_claims_table_applies_its_rules_to_hand_made_rows():
-    from mmdil_harness.navigation import claims_markdown
+    from mmdil_recipes.navigation import claims_markdown
 
     def row(method, it, ratio, labels, collision=0):
         return {

@@ -299,7 +299,7 @@ def test_a_failed_commit_says_where_the_labels_are(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize(
-    "module, blocked, extra", [("mmdil_envs", "gymnasium", "[envs]"), ("mmdil_harness", "hydra", "[recipes]")]
+    "module, blocked, extra", [("mmdil_envs", "gymnasium", "[envs]"), ("mmdil_recipes", "hydra", "[recipes]")]
 )
 def test_a_missing_extra_is_named(module, blocked, extra):
     code = f"import sys; sys.modules[{blocked!r}] = None; import {module}"

@@ -191,7 +191,7 @@ def test_paper_comparison_does_not_depend_on_workers_or_backend():
     from torchrl.envs import GymEnv, SerialEnv
 
     import mmdil_envs
-    from mmdil_harness.paper import paper_comparison
+    from mmdil_recipes.paper import paper_comparison
     from torchrl_mmdil import DecisionTreeLearner
 
     def go(workers, backend="fork"):
@@ -349,7 +349,7 @@ def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
 
 
 def _two_iterations(job):
-    from mmdil_harness import experiment
+    from mmdil_recipes import experiment
 
     experiment.iteration_done()
     experiment.iteration_done()
@@ -358,7 +358,7 @@ def _two_iterations(job):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_map_jobs_keeps_order_and_counts_the_iterations_inside_runs(workers):
-    from mmdil_harness.experiment import map_jobs
+    from mmdil_recipes.experiment import map_jobs
 
     out = map_jobs(_two_iterations, list(range(6)), workers=workers, progress=False)
     assert [j for j, _ in out] == list(range(6))  # job order, whatever finished first

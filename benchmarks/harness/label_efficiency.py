@@ -16,11 +16,10 @@ from typing import Callable, Sequence
 
 import torch
 
-from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
-
-from .experiment import (
+from mmdil_recipes.experiment import (
     LABELS,
     ROBOT_GATED,
+    MethodName,
     MethodSpec,
     adopt_context,
     aggregate,
@@ -32,7 +31,8 @@ from .experiment import (
     process_env,
     read_cell,
 )
-from .navigation import assisted_metrics, training_safety
+from mmdil_recipes.navigation import assisted_metrics, training_safety
+from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
 __all__ = [
     "Task",
@@ -275,8 +275,9 @@ def _mean_std(vals: list[float]) -> tuple[float, float]:
 
 
 def _order(method: str) -> tuple:
-    base, _, rate = method.partition("@")
-    return (list(LABELS).index(base) if base in LABELS else 99, float(rate) if rate else 0.0, method)
+    name = MethodName.parse(method)
+    base = str(MethodName(name.base, name.tag))  # the name without its rate
+    return (list(LABELS).index(base) if base in LABELS else 99, name.query_rate or 0.0, method)
 
 
 def normalised(metric: float, start: float, oracle: float) -> float:
@@ -323,9 +324,9 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         finals[k] = max(finals.get(k, 0), r["cumulative_queries"])
     # the horizon: the most queries of a robot-gated run at that rate
     for (task, learner, method, _), q in finals.items():
-        base, _, rate = method.partition("@")
-        if base in ROBOT_GATED and rate:
-            horizon[task, learner, rate] = max(horizon.get((task, learner, rate), 0.0), q)
+        name = MethodName.parse(method)
+        if str(MethodName(name.base, name.tag)) in ROBOT_GATED and name.rate:
+            horizon[task, learner, name.rate] = max(horizon.get((task, learner, name.rate), 0.0), q)
     for task, learner, method in keys:
         sel = [r for r in rows if (r["task"], r["learner"], r["method"]) == (task, learner, method)]
         seeds = sorted({r["seed"] for r in sel})
@@ -367,7 +368,7 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         )
         row["final_context_switches"] = _mean_std([r.get("cumulative_context_switches", float("nan")) for r in last])[0]
         row["final_interventions"] = _mean_std([r.get("cumulative_interventions", float("nan")) for r in last])[0]
-        h = horizon.get((task, learner, method.partition("@")[2]))
+        h = horizon.get((task, learner, MethodName.parse(method).rate or ""))
         row["auc_queries"] = (
             _mean_std([area_vs_queries(runs, start[task, learner], om, h) for runs in per_seed.values()])[0]
             if h

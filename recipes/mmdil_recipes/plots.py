@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .experiment import aggregate  # noqa: E402
+from .experiment import LABELS, MethodName, aggregate, method_label  # noqa: E402
 
 __all__ = [
     "plot_reward_per_iteration",
@@ -24,10 +24,8 @@ __all__ = [
 
 
 def label(method: str, alpha) -> str:
-    from .experiment import LABELS
-
     name = LABELS.get(method, method)
-    return f"{name} α={alpha:g}" if method.startswith("mmdil") and alpha else name
+    return f"{name} α={alpha:g}" if MethodName.parse(method).is_mmdil and alpha else name
 
 
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
@@ -195,7 +193,6 @@ def plot_label_curves(
 ) -> Path:
     """Test metric vs cumulative oracle labels (or queries: ``xlabel``), one panel per learner, one line per
     method (mean over seeds, band: std over seeds). ``curves_by_learner``: learner -> ``label_efficiency.curves(...)``."""
-    from .experiment import method_label
 
     n = len(curves_by_learner)
     fig, axes = plt.subplots(1, n, figsize=(6.0 * n, 4.2), squeeze=False)
@@ -208,7 +205,7 @@ def plot_label_curves(
     }
     for ax, (learner, curves) in zip(axes[0], curves_by_learner.items()):
         for m, (x, y, s) in curves.items():
-            c, ls, mk = styles.get(m, (None, ":" if m.endswith("@0.05") else "-", "."))
+            c, ls, mk = styles.get(m, (None, ":" if MethodName.parse(m).rate == "0.05" else "-", "."))
             ax.plot(x, y, color=c, linestyle=ls, marker=mk, markersize=4, label=method_label(m))
             lo = [a - b for a, b in zip(y, s)]
             hi = [a + b for a, b in zip(y, s)]

@@ -24,6 +24,7 @@ __all__ = [
     "LABELS",
     "ROBOT_GATED",
     "method_label",
+    "MethodName",
     "MethodSpec",
     "TestProtocol",
     "make_algorithm",
@@ -76,11 +77,63 @@ LABELS = {
 ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_knn")
 
 
+#: the robot-gated peers (``RobotGatedDAgger``) and the novelty each uses
+GATED_NOVELTY = {"gated_mmd": "mmd", "gated_ensemble": "ensemble", "gated_knn": "knn"}
+#: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
+MMDIL_METHODS = ("mmdil", "mmdil_paper")
+
+
+@dataclass(frozen=True)
+class MethodName:
+    """A method as configs and result rows name it, parsed once: ``"<base>[:<tag>][@<rate>]"``.
+
+    ``base``: one of ``METHODS``; ``tag``: an ablation of the default MMD-IL (``"mmdil:<tag>"``, MMD-IL only);
+    ``rate``: a target query rate as written (``"mmdil@0.2"``; robot-gated methods only, 0 < r <= 1).
+    ``str(MethodName.parse(m)) == m``.
+    """
+
+    base: str
+    tag: str | None = None
+    rate: str | None = None
+
+    @classmethod
+    def parse(cls, method: str) -> "MethodName":
+        name, _, rate = method.partition("@") if isinstance(method, str) else (None, "", "")
+        base, colon, tag = name.partition(":") if name is not None else (None, "", "")
+        if base not in METHODS or (colon and base != "mmdil"):
+            raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {method!r}")
+        if rate:
+            try:
+                r = float(rate)
+            except ValueError:
+                r = float("nan")
+            if base not in ROBOT_GATED or not 0 < r <= 1:
+                raise ValueError(f"method {method!r}: a query rate '@r' (0 < r <= 1) is for {ROBOT_GATED} only")
+        return cls(base, tag if colon else None, rate or None)
+
+    def __str__(self) -> str:
+        return self.base + (f":{self.tag}" if self.tag is not None else "") + (f"@{self.rate}" if self.rate else "")
+
+    @property
+    def query_rate(self) -> float | None:
+        """The target query rate (None: the fixed ``alpha``)."""
+        return float(self.rate) if self.rate else None
+
+    @property
+    def is_mmdil(self) -> bool:
+        return self.base in MMDIL_METHODS
+
+    @property
+    def has_alpha(self) -> bool:
+        """Whether the method gates on a query threshold (MMD-IL and the robot-gated peers)."""
+        return self.is_mmdil or self.base in GATED_NOVELTY
+
+
 def method_label(method: str) -> str:
     """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"``."""
-    base, _, rate = method.partition("@")
-    name = LABELS.get(base, base)
-    return f"{name} @ r={rate}" if rate else name
+    name = MethodName.parse(method)
+    label = LABELS.get(name.base, name.base) if name.tag is None else f"{name.base}:{name.tag}"
+    return f"{label} @ r={name.rate}" if name.rate else label
 
 
 @dataclass(frozen=True)
@@ -101,38 +154,21 @@ class MethodSpec:
     mmdil_options: dict | None = None
 
     def __post_init__(self) -> None:
-        name, _, rate = self.method.partition("@") if isinstance(self.method, str) else (None, "", "")
-        base = name.split(":")[0] if name is not None else None
-        if base not in METHODS or (base != name and base != "mmdil"):
-            raise ValueError(
-                f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {self.method!r}"
-            )
-        if rate:
-            try:
-                r = float(rate)
-            except ValueError:
-                r = float("nan")
-            if base not in ROBOT_GATED or not 0 < r <= 1:
-                raise ValueError(f"method {self.method!r}: a query rate '@r' (0 < r <= 1) is for {ROBOT_GATED} only")
+        object.__setattr__(self, "name", MethodName.parse(self.method))  # parsed once; bad names refused here
 
     @property
     def base(self) -> str:
-        return self.method.partition("@")[0].split(":")[0]
+        return self.name.base
 
     @property
     def query_rate(self) -> float | None:
         """The target query rate of ``"<method>@<r>"`` (None: the fixed ``alpha``)."""
-        rate = self.method.partition("@")[2]
-        return float(rate) if rate else None
+        return self.name.query_rate
 
     @property
     def reported_alpha(self) -> float | None:
         """alpha as the result rows report it (None for the methods without a fixed query threshold)."""
-        return (
-            self.alpha
-            if (self.base.startswith("mmdil") or self.base.startswith("gated")) and self.query_rate is None
-            else None
-        )
+        return self.alpha if self.name.has_alpha and self.query_rate is None else None
 
 
 @dataclass(frozen=True)
@@ -180,18 +216,18 @@ def make_algorithm(
         monitor=monitor,
     )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
-    if spec.base.startswith("gated_"):
+    if spec.base in GATED_NOVELTY:
         return RobotGatedDAgger(
             env,
             oracle,
             learner,
             gamma=spec.gamma,
             norm=spec.norm,
-            novelty=spec.base[len("gated_") :],
+            novelty=GATED_NOVELTY[spec.base],
             **threshold,
             **common,
         )
-    if spec.base in ("mmdil", "mmdil_paper"):
+    if spec.name.is_mmdil:
         return MMDIL(
             env,
             oracle,

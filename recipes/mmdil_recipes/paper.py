@@ -7,6 +7,7 @@ from typing import Callable, Sequence
 from torchrl_mmdil.algorithms import evaluate
 
 from .experiment import (
+    MethodName,
     MethodSpec,
     TestProtocol,
     adopt_context,
@@ -93,7 +94,7 @@ def paper_comparison(
     runs = [("mmdil_paper", a) for a in alphas] + [("mmdil", a) for a in default_alphas] + [("dagger", None)]
     jobs = [(s, m, a, max_depth, iterations, True) for s in seeds for m, a in runs]
     jobs += [
-        (s, m, depth_alpha if m.startswith("mmdil") else None, d, depth_iterations, False)
+        (s, m, depth_alpha if MethodName.parse(m).is_mmdil else None, d, depth_iterations, False)
         for s in seeds
         for d in depth_sweep
         for m in ("mmdil_paper", "dagger")
@@ -125,7 +126,7 @@ def _at(rows, method, alpha, iteration, value="test_reward_mean", depth="any"):
         r
         for r in rows
         if r["method"] == method
-        and (r.get("alpha") == alpha or not method.startswith("mmdil"))
+        and (r.get("alpha") == alpha or not MethodName.parse(method).is_mmdil)
         and r["iteration"] == iteration
         and (depth == "any" or r["max_depth"] == depth)
     ]
