@@ -34,6 +34,18 @@ def point_oracle(obs):
     return torch.clamp(-2.0 * torch.as_tensor(obs), -1.0, 1.0)
 
 
+class CountingOracle:
+    """point_oracle that counts its calls and the rows (states) it answered."""
+
+    def __init__(self):
+        self.calls = self.rows = 0
+
+    def __call__(self, obs):
+        self.calls += 1
+        self.rows += obs.reshape(-1, obs.shape[-1]).shape[0]  # one env: [d]; a batch: [n, d]
+        return point_oracle(obs)
+
+
 def make_point_env(horizon: int = 20):
     from torchrl.envs import GymWrapper
 

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import make_point_env, point_oracle
+from conftest import CountingOracle, make_point_env, point_oracle
 from tensordict import TensorDict
 
 from torchrl_mmdil import (
@@ -18,15 +18,6 @@ from torchrl_mmdil import (
     HGDAgger,
     OracleIntervention,
 )
-
-
-class CountingOracle:
-    def __init__(self):
-        self.rows = 0
-
-    def __call__(self, obs):
-        self.rows += obs.reshape(-1, obs.shape[-1]).shape[0]  # one env: [d]; a batch: [n, d]
-        return point_oracle(obs)
 
 
 def tree():

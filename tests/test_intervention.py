@@ -2,7 +2,7 @@ import math
 
 import pytest
 import torch
-from conftest import make_point_env, point_oracle
+from conftest import CountingOracle, make_point_env, point_oracle
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
@@ -24,15 +24,6 @@ from torchrl_mmdil import (
     MMDMixturePolicy,
     OracleIntervention,
 )
-
-
-class CountingOracle:
-    def __init__(self):
-        self.rows = 0
-
-    def __call__(self, obs):
-        self.rows += obs.shape[0]
-        return point_oracle(obs)
 
 
 def hand_batch():

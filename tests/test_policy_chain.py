@@ -3,34 +3,19 @@
 
 import pytest
 import torch
-from conftest import make_point_env, point_oracle
+from conftest import CountingOracle, make_point_env, point_oracle
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import SerialEnv
 
-from torchrl_mmdil import (
-    MMD,
-    QUERIED,
-    BetaSchedule,
-    DAggerMixture,
-    DecisionTreeLearner,
-    MMDIndex,
-    MMDMixturePolicy,
-    OracleIntervention,
-    PolicyChain,
-    oracle_demonstrations,
-)
-from torchrl_mmdil.collection import chain_spec, collect, collect_workers, declares_outputs
-
-
-class Counting:
-    def __init__(self):
-        self.calls = 0
-
-    def __call__(self, obs):
-        self.calls += 1
-        return point_oracle(obs)
+from torchrl_mmdil.collection import PolicyChain, chain_spec, collect, collect_workers, declares_outputs
+from torchrl_mmdil.intervention import BetaSchedule, DAggerMixture, OracleIntervention
+from torchrl_mmdil.keys import MMD, QUERIED
+from torchrl_mmdil.learners import DecisionTreeLearner
+from torchrl_mmdil.mmd import MMDIndex
+from torchrl_mmdil.oracle import oracle_demonstrations
+from torchrl_mmdil.policy import MMDMixturePolicy
 
 
 def mixture(env):
@@ -43,7 +28,7 @@ def mixture(env):
 @pytest.mark.parametrize("gate", ["mmdil", "dagger"])
 def test_a_collector_built_on_a_policy_chain_asks_the_oracle_only_at_its_steps(gate):
     env = make_point_env()
-    oracle = Counting()
+    oracle = CountingOracle()
     g = (
         OracleIntervention(oracle, alpha=0.0, gamma=0.1)
         if gate == "mmdil"
@@ -73,7 +58,7 @@ def test_a_collector_built_on_a_policy_chain_asks_the_oracle_only_at_its_steps(g
 
 
 def test_demonstrations_and_collect_ask_once_per_step():
-    env, oracle = make_point_env(), Counting()
+    env, oracle = make_point_env(), CountingOracle()
     oracle_demonstrations(env, oracle, 30, seed=0)
     assert oracle.calls == 30
     oracle.calls = 0
