@@ -10,7 +10,7 @@ Also here: the workers' seeds and a probe that finds a worker that cannot start.
 from __future__ import annotations
 
 import functools
-from typing import Callable, Protocol
+from typing import Callable, Protocol, Sequence
 
 from tensordict import TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
@@ -105,7 +105,7 @@ class PolicyChain(TensorDictSequential):
         self.spec = chain_spec(env, self.out_keys, modules)
 
 
-def chain_spec(env: EnvBase, out_keys: list, modules=()) -> Composite:
+def chain_spec(env: EnvBase, out_keys: Sequence, modules: Sequence[TensorDictModuleBase] = ()) -> Composite:
     """The spec of every key in ``out_keys`` (see :class:`PolicyChain`), batch size ``env.batch_size``."""
     actions = env.full_action_spec
     own = [m.spec for m in modules if isinstance(getattr(m, "spec", None), Composite)]
@@ -126,7 +126,7 @@ def chain_spec(env: EnvBase, out_keys: list, modules=()) -> Composite:
     return Composite(specs, shape=env.batch_size)
 
 
-def declares_outputs(policy) -> bool:
+def declares_outputs(policy: TensorDictModuleBase) -> bool:
     """Whether a torchrl ``Collector`` will skip its construction-time call of ``policy`` (a complete spec)."""
     spec = getattr(policy, "spec", None)
     if not isinstance(spec, Composite) or any(v is None for v in spec.values(True, True)):
@@ -135,7 +135,7 @@ def declares_outputs(policy) -> bool:
     return all(unravel_key(k) in keys for k in getattr(policy, "out_keys", ()))
 
 
-def _check_declared(policy) -> None:
+def _check_declared(policy: TensorDictModuleBase) -> None:
     if not declares_outputs(policy):
         raise ValueError(
             "policy must declare what it writes (a torchrl Collector would otherwise call it once at construction, "

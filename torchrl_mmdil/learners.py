@@ -2,17 +2,28 @@
 
 from __future__ import annotations
 
+from typing import Callable, Protocol
+
 import numpy as np
 import torch
 from sklearn.tree import DecisionTreeRegressor
 from tensordict import NestedKey
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
 from ._accel.trees import TreeBank, tree_predict
 
-__all__ = ["DecisionTreeLearner", "MLPLearner", "SklearnRegressorModule", "TreeBank"]
+__all__ = ["DecisionTreeLearner", "Learner", "MLPLearner", "SklearnRegressorModule", "TreeBank"]
+
+
+class Learner(Protocol):
+    """Train(D): what a loop needs of a learner. ``fit`` turns ``[n, d]`` observations and ``[n, k]`` actions into
+    an expert: a TensorDictModule reading the loop's ``observation_key`` and writing its ``action_key`` (or a
+    callable ``observation -> action``). A learner with ``observation_key`` / ``action_key`` attributes is given
+    the loop's keys (a copy)."""
+
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> TensorDictModuleBase | Callable: ...
 
 
 def _check_pairs(observations, actions) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,7 +88,7 @@ class DecisionTreeLearner:
         self.random_state = random_state
         self.observation_key, self.action_key = observation_key, action_key
 
-    def fit(self, observations, actions) -> TensorDictModule:
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> TensorDictModule:
         obs, act = _check_pairs(observations, actions)
         tree = DecisionTreeRegressor(
             max_depth=self.max_depth, min_samples_leaf=self.min_samples_leaf, random_state=self.random_state
@@ -130,7 +141,7 @@ class MLPLearner:
         self.batch_size, self.weight_decay, self.seed = int(batch_size), float(weight_decay), int(seed)
         self.observation_key, self.action_key = observation_key, action_key
 
-    def fit(self, observations, actions) -> TensorDictModule:
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> TensorDictModule:
         obs, act = _check_pairs(observations, actions)
         g = torch.Generator().manual_seed(self.seed)
         with torch.random.fork_rng():

@@ -49,7 +49,7 @@ class MMDNovelty:
             raise ValueError(f"index must be an MMDIndex, got {index!r}")
         self.index = index
 
-    def fit(self, observations, actions) -> None:  # the buffer fills the index
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:  # the buffer fills the index
         return None
 
     def score(self, states: torch.Tensor) -> torch.Tensor:
@@ -86,7 +86,7 @@ class EnsembleNovelty:
         self.learner, self.members, self.seed = learner, int(members), int(seed)
         self.modules: list[Callable] = []
 
-    def fit(self, observations, actions) -> None:
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
         obs, act = (
             _states(observations),
             torch.as_tensor(actions).reshape(-1, torch.as_tensor(actions).shape[-1]).float(),
@@ -256,7 +256,7 @@ class NoveltyGate(OracleIntervention):
         self.novelty, self.calibration = novelty, calibration
         self.conformal_alpha = math.inf  # calibration="conformal": the threshold of the last fit
 
-    def fit(self, observations, actions) -> None:
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
         """Refit the novelty on the data so far (and, for ``calibration="conformal"``, its threshold)."""
         self.novelty.fit(observations, actions)
         if self.calibration == "conformal":

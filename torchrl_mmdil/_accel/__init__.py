@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from typing import Iterator
 
 __all__ = ["fast_paths", "fast_paths_enabled", "set_fast_paths"]
 
@@ -55,7 +56,7 @@ def fast_paths_enabled() -> bool:
 
 
 @contextlib.contextmanager
-def fast_paths(enabled: bool):
+def fast_paths(enabled: bool) -> Iterator[None]:
     """``with fast_paths(False): ...`` runs the block on the reference paths, then restores the setting."""
     before = _ENABLED
     set_fast_paths(enabled)

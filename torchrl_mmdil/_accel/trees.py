@@ -20,7 +20,7 @@ from .. import _accel as switch
 __all__ = ["TreeBank", "bank_actions", "blend", "tree_predict"]
 
 
-def tree_predict(estimator, x: np.ndarray) -> np.ndarray | None:
+def tree_predict(estimator: object, x: np.ndarray) -> np.ndarray | None:
     """``estimator``'s prediction for float32 ``x [N, d]`` through its fitted tree's own predict; None where the
     reference (``estimator.predict``) answers: the switch off, not a fitted tree, or another input width."""
     tree = getattr(estimator, "tree_", None)

@@ -27,6 +27,7 @@ from ..collection import (
 )
 from ..distributed import RayRounds, RayWorkers
 from ..intervention import LABELLED, QUERIED, OperatorStop, OracleError, OracleIntervention, _first
+from ..learners import Learner
 from ..modules import as_module, identity
 from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver, start_iteration
 from .checkpointing import LoopCheckpoint
@@ -98,9 +99,9 @@ class InteractiveLoop:
 
     def __init__(
         self,
-        env,
+        env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
-        learner,
+        learner: Learner,
         frames_per_iteration: int,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",

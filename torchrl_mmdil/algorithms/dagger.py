@@ -15,10 +15,12 @@ from typing import Callable, Sequence
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
 
 from ..collection import PolicyChain
 from ..distributed import RayWorkers
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
+from ..learners import Learner
 from ..modules import identity
 from ..partition import PartitionedReplayBuffer
 from .common import InteractiveLoop, oracle_driver
@@ -31,9 +33,9 @@ class _Aggregate(InteractiveLoop):
 
     def __init__(
         self,
-        env,
+        env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
-        learner,
+        learner: Learner,
         frames_per_iteration: int,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
@@ -97,9 +99,9 @@ class DAgger(_Aggregate):
 
     def __init__(
         self,
-        env,
+        env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
-        learner,
+        learner: Learner,
         frames_per_iteration: int,
         beta_schedule="zero",
         observation_key: NestedKey = "observation",
@@ -170,9 +172,9 @@ class HGDAgger(_Aggregate):
 
     def __init__(
         self,
-        env,
+        env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
-        learner,
+        learner: Learner,
         gamma: float,
         frames_per_iteration: int,
         norm: float = 1,

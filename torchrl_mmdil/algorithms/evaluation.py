@@ -34,7 +34,7 @@ def evaluate(
     seeding: str = "reset",
     details: bool = False,
     failure_keys: Sequence[str] = (),
-):
+) -> torch.Tensor | dict[str, torch.Tensor]:
     """Undiscounted return of ``episodes`` episodes of at most ``max_steps`` steps -> ``[episodes]``.
 
     ``seeding="reset"`` (default): episode j starts from the env's own ``reset(seed=seed + j)`` (for a

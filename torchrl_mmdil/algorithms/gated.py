@@ -14,7 +14,9 @@ from typing import Callable, Sequence
 
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
 
+from ..learners import Learner
 from ..modules import identity
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
 from ..partition import PartitionedReplayBuffer
@@ -49,9 +51,9 @@ class RobotGatedDAgger(_Aggregate):
 
     def __init__(
         self,
-        env,
+        env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
-        learner,
+        learner: Learner,
         gamma: float,
         frames_per_iteration: int,
         norm: float = 1,

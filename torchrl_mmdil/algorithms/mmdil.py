@@ -15,10 +15,12 @@ from typing import Callable, Sequence
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
 
 from .._checks import is_integer, is_real
 from ..distributed import RayWorkers
 from ..intervention import LABEL_RULES, OracleIntervention
+from ..learners import Learner
 from ..mmd import MMDIndex
 from ..modules import identity
 from ..partition import PartitionedReplayBuffer
@@ -79,9 +81,9 @@ class MMDIL(InteractiveLoop):
 
     def __init__(
         self,
-        env,
+        env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
-        learner,
+        learner: Learner,
         alpha: float | None,
         gamma: float,
         frames_per_iteration: int,
