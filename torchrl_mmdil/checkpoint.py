@@ -34,15 +34,8 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDict
 
-from .partition import (
-    PartitionedReplayBuffer,
-    _atomic_save,
-    _atomic_write,
-    _load_tensors,
-    read_regular,
-    read_verified,
-    verify_manifest,
-)
+from .partition import PartitionedReplayBuffer
+from .storage import atomic_save, atomic_write, load_tensors, read_regular, read_verified, verify_manifest
 
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
@@ -122,14 +115,14 @@ class Checkpoint:
             "loop_state": loop_state,
         }
         files = {
-            "state.json": _atomic_write(json.dumps(state, indent=1).encode(), tmp / "state.json"),
-            "rng.pt": _atomic_save({k: v.clone() for k, v in rng.items()}, tmp / "rng.pt"),
+            "state.json": atomic_write(json.dumps(state, indent=1).encode(), tmp / "state.json"),
+            "rng.pt": atomic_save({k: v.clone() for k, v in rng.items()}, tmp / "rng.pt"),
         }
-        _atomic_write(
+        atomic_write(
             json.dumps({"format_version": FORMAT_VERSION, "files": files}, indent=1).encode(), tmp / "manifest.json"
         )
         tmp.rename(d)
-        _atomic_write(name.encode(), self.path / "LATEST")
+        atomic_write(name.encode(), self.path / "LATEST")
         for old in self.path.glob("iteration_*"):
             if old.name != name:
                 if old.is_symlink():
@@ -177,7 +170,7 @@ class Checkpoint:
                 f"{self.path} was written by a loop with other arguments ({lines}); "
                 "use a new checkpoint_dir or the same arguments"
             )
-        rng = _load_tensors(d, "rng.pt", manifest, None)
+        rng = load_tensors(d, "rng.pt", manifest, None)
         if not (
             isinstance(rng, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in rng.items())
         ):
@@ -200,7 +193,7 @@ class Checkpoint:
         count = [len(list(d.glob("*.pt")))]
 
         def sink(observations: torch.Tensor, actions: torch.Tensor) -> None:
-            _atomic_save(
+            atomic_save(
                 {"observation": observations.detach().cpu().clone(), "action": actions.detach().cpu().clone()},
                 d / f"{count[0]:07d}.pt",
             )

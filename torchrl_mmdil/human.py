@@ -31,7 +31,8 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from .intervention import INTERVENED, LABELLED, QUERIED, OperatorStop
+from .keys import INTERVENED, LABELLED, QUERIED
+from .oracle import OperatorStop
 from .policy import LEARNER_ACTION
 
 __all__ = [

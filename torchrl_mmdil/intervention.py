@@ -24,8 +24,9 @@ Both gates share one base, :class:`OracleGate`: it asks the oracle on the querie
 spends the label budget, streams labels to a sink and writes the keys below, which it declares in
 ``in_keys`` / ``out_keys``.
 
-Where it sits: after the policy, ``TensorDictSequential(policy, OracleIntervention(...))``, passed to a
-torchrl collector as its policy. The oracle therefore runs where the policy runs: in the collector's
+Where it sits: after the policy, ``PolicyChain(env, policy, OracleIntervention(...))`` (a
+``TensorDictSequential`` that declares what it writes, ``torchrl_mmdil.collection``), passed to a torchrl
+collector as its policy. The oracle therefore runs where the policy runs: in the collector's
 process for ``Collector`` (over one env or a batched ``SerialEnv``/``ParallelEnv``: one oracle call per
 step for all envs), and inside each worker process for ``MultiSyncCollector`` / ``MultiaSyncCollector``
 (the oracle must then be picklable, and the labels come back with the batch).
@@ -46,6 +47,7 @@ from torchrl.envs.transforms import Transform
 from ._checks import is_integer, is_real
 from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED, update_entries
 from .modules import as_module, callable_name, tensor_function
+from .oracle import OperatorStop, OracleError, check_oracle_answer
 from .threshold import QueryRateThreshold
 
 __all__ = [
@@ -510,50 +512,6 @@ class DAggerMixture(OracleGate):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.schedule!r}, oracle={self.oracle_name})"
-
-
-class OperatorStop(Exception):
-    """Raised by an oracle (a person pressing "stop this run") during an iteration: the loop ends the
-    iteration there and keeps the labels given so far as its data (a record with ``partial=True``)."""
-
-
-class OracleError(ValueError):
-    """The oracle's answer broke its contract (shape, finiteness, dtype)."""
-
-
-def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> torch.Tensor:
-    """The oracle's answer for ``shape[0]`` queried states as a tensor of exactly ``shape``: no broadcasting
-    of a scalar, an unbatched ``[k]`` or a ``[n, 1]`` answer, finite, castable to ``dtype``; otherwise an
-    :class:`OracleError` naming the oracle (or the name given) and what it returned."""
-    name = oracle if isinstance(oracle, str) else callable_name(oracle)
-    try:
-        answer = torch.as_tensor(answer)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise OracleError(f"oracle {name} returned {type(answer).__name__}, not an array of actions: {e}") from e
-    if tuple(answer.shape) != tuple(shape):
-        raise OracleError(
-            f"oracle {name} returned an action of shape {tuple(answer.shape)}; expected exactly "
-            f"{tuple(shape)} (one row per queried state, no broadcasting)"
-        )
-    if answer.dtype == torch.bool or answer.is_complex():
-        raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
-    if answer.is_floating_point() and not _all_finite(answer):  # before the cast (an int dtype hides a NaN) ...
-        bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
-        raise OracleError(f"oracle {name} returned non-finite actions (NaN or inf), rows {bad}")
-    answer = answer.to(dtype)  # ... and after it: a float64 1e39 is inf in float32
-    if answer.is_floating_point() and not _all_finite(answer):
-        bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
-        raise OracleError(
-            f"oracle {name} returned actions that are not finite as {dtype} (NaN, inf or out of range), rows {bad}"
-        )
-    return answer
-
-
-def _all_finite(x: torch.Tensor) -> bool:
-    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):  # a few actions: numpy is cheaper
-        total = float(x.detach().numpy().sum())  # finite unless some entry is not (or the sum overflows)
-        return math.isfinite(total) or bool(torch.isfinite(x).all())
-    return bool(torch.isfinite(x).all())
 
 
 def _first(mask: torch.Tensor, n: int) -> torch.Tensor:

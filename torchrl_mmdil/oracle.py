@@ -1,20 +1,74 @@
-"""The oracle as the acting policy: the driver that asks it at every step (demonstrations, BC) and D*, the
-oracle's demonstration. The answer contract (``OracleError``, ``check_oracle_answer``) is in ``intervention``."""
+"""The oracle: its contract (an answer of exactly ``[n, action_dim]`` finite actions for n states, else
+``OracleError``; ``OperatorStop`` to end an iteration; the optional ``start_iteration(i)``), and the oracle as the
+acting policy: the driver that asks it at every step (demonstrations, BC) and D*, the oracle's demonstration."""
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
+import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from .collection import collect
-from .intervention import OracleError, check_oracle_answer
 from .keys import ORACLE_ACTION
 from .modules import as_module, callable_name
 
-__all__ = ["OracleDriver", "OracleError", "oracle_driver", "oracle_demonstrations", "start_iteration"]
+__all__ = [
+    "OperatorStop",
+    "OracleDriver",
+    "OracleError",
+    "check_oracle_answer",
+    "oracle_driver",
+    "oracle_demonstrations",
+    "start_iteration",
+]
+
+
+class OperatorStop(Exception):
+    """Raised by an oracle (a person pressing "stop this run") during an iteration: the loop ends the
+    iteration there and keeps the labels given so far as its data (a record with ``partial=True``)."""
+
+
+class OracleError(ValueError):
+    """The oracle's answer broke its contract (shape, finiteness, dtype)."""
+
+
+def check_oracle_answer(oracle, answer, shape: tuple, dtype: torch.dtype) -> torch.Tensor:
+    """The oracle's answer for ``shape[0]`` queried states as a tensor of exactly ``shape``: no broadcasting
+    of a scalar, an unbatched ``[k]`` or a ``[n, 1]`` answer, finite, castable to ``dtype``; otherwise an
+    :class:`OracleError` naming the oracle (or the name given) and what it returned."""
+    name = oracle if isinstance(oracle, str) else callable_name(oracle)
+    try:
+        answer = torch.as_tensor(answer)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise OracleError(f"oracle {name} returned {type(answer).__name__}, not an array of actions: {e}") from e
+    if tuple(answer.shape) != tuple(shape):
+        raise OracleError(
+            f"oracle {name} returned an action of shape {tuple(answer.shape)}; expected exactly "
+            f"{tuple(shape)} (one row per queried state, no broadcasting)"
+        )
+    if answer.dtype == torch.bool or answer.is_complex():
+        raise OracleError(f"oracle {name} returned {answer.dtype} actions, expected numbers castable to {dtype}")
+    if answer.is_floating_point() and not _all_finite(answer):  # before the cast (an int dtype hides a NaN) ...
+        bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
+        raise OracleError(f"oracle {name} returned non-finite actions (NaN or inf), rows {bad}")
+    answer = answer.to(dtype)  # ... and after it: a float64 1e39 is inf in float32
+    if answer.is_floating_point() and not _all_finite(answer):
+        bad = (~torch.isfinite(answer)).reshape(-1, shape[-1]).any(-1).nonzero().squeeze(-1)[:5].tolist()
+        raise OracleError(
+            f"oracle {name} returned actions that are not finite as {dtype} (NaN, inf or out of range), rows {bad}"
+        )
+    return answer
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):  # a few actions: numpy is cheaper
+        total = float(x.detach().numpy().sum())  # finite unless some entry is not (or the sum overflows)
+        return math.isfinite(total) or bool(torch.isfinite(x).all())
+    return bool(torch.isfinite(x).all())
 
 
 def start_iteration(oracle: Callable, i: int) -> None:

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
-import io
 import json
 import logging
 import os
 import shutil
-import stat
 import tempfile
 from pathlib import Path
 
@@ -19,6 +15,13 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, ReplayBufferEnsemble
 
 from ._checks import is_integer
 from .mmd import MMDIndex
+from .storage import (
+    atomic_save,
+    atomic_write,
+    load_tensors,
+    read_verified,
+    verify_manifest,
+)
 
 __all__ = ["PartitionedReplayBuffer"]
 
@@ -193,13 +196,13 @@ class PartitionedReplayBuffer:
         files = {}
         for k in range(len(self.buffers)):
             data = self[k]
-            files[f"partition_{k:04d}.pt"] = _atomic_save(
+            files[f"partition_{k:04d}.pt"] = atomic_save(
                 {"observation": data[self.observation_key].contiguous(), "action": data[self.action_key].contiguous()},
                 path / f"partition_{k:04d}.pt",
             )
         state = self.index.state_dict()
         state.pop("parts")  # the rows are recomputed from the partitions' own files on load
-        files["index.pt"] = _atomic_save(state, path / "index.pt")
+        files["index.pt"] = atomic_save(state, path / "index.pt")
         meta = {
             "num_partitions": len(self.buffers),
             "sizes": self.sizes,
@@ -209,13 +212,13 @@ class PartitionedReplayBuffer:
             "action_key": list(self.action_key) if isinstance(self.action_key, tuple) else self.action_key,
             "min_capacity": self.min_capacity,
         }
-        files["meta.json"] = _atomic_write(json.dumps(meta, indent=1).encode(), path / "meta.json")
+        files["meta.json"] = atomic_write(json.dumps(meta, indent=1).encode(), path / "meta.json")
         manifest = {
             "format": "torchrl_mmdil.PartitionedReplayBuffer",
             "format_version": self.FORMAT_VERSION,
             "files": files,
         }
-        _atomic_write(json.dumps(manifest, indent=1).encode(), path / "manifest.json")
+        atomic_write(json.dumps(manifest, indent=1).encode(), path / "manifest.json")
 
     @classmethod
     def loads(cls, path: str | Path, device: torch.device | str | None = None) -> "PartitionedReplayBuffer":
@@ -247,7 +250,7 @@ class PartitionedReplayBuffer:
             raise ValueError(f"{path}: {len(names)} partition files for {meta['num_partitions']} partitions")
         parts = []
         for name, n in zip(names, meta["sizes"]):
-            raw = _load_tensors(path, name, manifest, device)
+            raw = load_tensors(path, name, manifest, device)
             if not (
                 isinstance(raw, dict)
                 and set(raw) == {"observation", "action"}
@@ -260,7 +263,7 @@ class PartitionedReplayBuffer:
                     batch_size=raw["observation"].shape[:1],
                 )
             )
-        state = _load_tensors(path, "index.pt", manifest, None)
+        state = load_tensors(path, "index.pt", manifest, None)
         try:
             new.index = MMDIndex.from_state_dict(state, device=device, states=[p[new.observation_key] for p in parts])
         except (KeyError, TypeError, AttributeError, IndexError, RuntimeError, RecursionError) as e:
@@ -300,100 +303,8 @@ def as_pairs(
     )
 
 
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _atomic_write(data: bytes, path: Path) -> dict:
-    """Write ``data`` to ``path`` through a temporary file and a rename; returns its manifest entry. The
-    temporary file is created exclusively under an unpredictable name (``mkstemp``: no symlink followed)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return {"sha256": _sha256(data), "size": len(data)}
-
-
-def _atomic_save(obj, path: Path) -> dict:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    return _atomic_write(buf.getvalue(), path)
-
-
 #: the largest min_capacity a dump may ask for (a partition's first allocation)
 MAX_MIN_CAPACITY = 1 << 20
-#: the largest manifest (bytes) read
-MAX_MANIFEST_BYTES = 1 << 20
-
-
-def read_regular(f: Path, max_bytes: int | None = None) -> bytes:
-    """The bytes of ``f``, which must be a regular file (no symlink, FIFO or device) of at most ``max_bytes``."""
-    try:
-        st = os.lstat(f)
-    except FileNotFoundError:
-        raise ValueError(f"{f} is missing") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise ValueError(f"{f} is not a regular file (a symlink, FIFO or device is never read)")
-    if max_bytes is not None and st.st_size > max_bytes:
-        raise ValueError(f"{f} has {st.st_size} bytes, more than the {max_bytes} expected")
-    return f.read_bytes()
-
-
-def read_verified(path: Path, name: str, manifest: dict) -> bytes:
-    """The bytes of ``path/name`` after checking them against the manifest entry (size first, then sha256)."""
-    entry = manifest["files"].get(name)
-    if entry is None:
-        raise ValueError(f"{path / name} is not listed in {path / 'manifest.json'}: it is not read")
-    data = read_regular(path / name, entry["size"])
-    if len(data) != entry["size"]:
-        raise ValueError(
-            f"{path / name} has {len(data)} bytes, the manifest says {entry['size']} (truncated or replaced)"
-        )
-    if _sha256(data) != entry["sha256"]:
-        raise ValueError(f"{path / name} does not match its sha256 in the manifest (altered or zeroed)")
-    return data
-
-
-def _load_tensors(path: Path, name: str, manifest: dict, device):
-    """``torch.load(weights_only=True)`` of the verified bytes of ``path/name`` (what was checked is what is read)."""
-    data = read_verified(path, name, manifest)
-    try:
-        return torch.load(io.BytesIO(data), weights_only=True, map_location=device or "cpu")
-    except Exception as e:  # torch's unpickler raises many kinds for a damaged file
-        raise ValueError(f"{path / name} cannot be read as tensors: {type(e).__name__}: {e}") from e
-
-
-def verify_manifest(path: str | Path) -> dict:
-    """Check every file listed in ``path/manifest.json`` (a regular file in the directory, its size before it
-    is read, sha256); returns the manifest."""
-    path = Path(path)
-    mf = path / "manifest.json"
-    if path.is_symlink() or not path.is_dir():
-        raise ValueError(f"{path} is not a directory (a symlinked one is refused)")
-    if not mf.exists() and not mf.is_symlink():
-        raise ValueError(f"{mf} is missing: not a directory written by dumps (or a checkpoint)")
-    try:
-        manifest = json.loads(read_regular(mf, MAX_MANIFEST_BYTES).decode())
-        files = manifest["files"]
-        if not isinstance(files, dict) or not all(
-            isinstance(e, dict) and is_integer(e.get("size")) and e["size"] >= 0 and isinstance(e.get("sha256"), str)
-            for e in files.values()
-        ):
-            raise ValueError("its entries are not {name: {sha256, size}}")
-    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{mf} is not a valid manifest: {e}") from e
-    for name in files:
-        if not isinstance(name, str) or "/" in name or "\\" in name or name.startswith(".") or not name:
-            raise ValueError(f"{mf} names a file outside the directory: {name!r}")
-        read_verified(path, name, manifest)
-    return manifest
 
 
 def _extend_quietly(rb: ReplayBuffer, data: TensorDictBase) -> None:

@@ -26,10 +26,11 @@ from ..collection import (
     worker_seeds,
 )
 from ..distributed import RayRounds, RayWorkers
-from ..intervention import LABELLED, QUERIED, OperatorStop, OracleError, OracleIntervention, _first
+from ..intervention import OracleIntervention, _first
+from ..keys import LABELLED, QUERIED
 from ..learners import Learner
 from ..modules import as_module, identity
-from ..oracle import OracleDriver, oracle_demonstrations, oracle_driver, start_iteration
+from ..oracle import OperatorStop, OracleDriver, OracleError, oracle_demonstrations, oracle_driver, start_iteration
 from .checkpointing import LoopCheckpoint
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
 from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
