@@ -6,7 +6,7 @@ Needs the ``[human]`` extra (pygame); ``import torchrl_mmdil`` does not import t
   the action): give it to ``OracleIntervention``, ``MMDIL``, ``DAgger``, ``HGDAgger`` or
   ``oracle_demonstrations``. Each time it is asked it shows the env's frame, runs one control period
   (``1 / control_hz`` seconds) of input and returns the person's action, inside the action bounds.
-- :meth:`HumanOracle.monitor` is a module to place after the gate, ``TensorDictSequential(policy, gate,
+- :meth:`HumanOracle.monitor` is a module to place after the gate, ``PolicyChain(env, policy, gate,
   human.monitor())``: it redraws the window at every step, so the person watches the learner drive where the
   gate does not ask ("watching"), and sees "you are driving" where their action was executed.
 - Input: :class:`KeyboardInput` (a keymap: keys push continuous axes at a rate limit, released axes return

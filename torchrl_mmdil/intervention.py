@@ -229,7 +229,7 @@ class OracleGate(Transform):
     def _misplaced(self):
         return RuntimeError(
             f"{type(self).__name__} belongs in the policy chain: "
-            f"TensorDictSequential(policy, {type(self).__name__}(...)), not appended to an env"
+            f"PolicyChain(env, policy, {type(self).__name__}(...)), not appended to an env"
         )
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:  # appended to an env: not its place
