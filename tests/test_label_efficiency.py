@@ -142,7 +142,8 @@ def test_benchmark_script_end_to_end(tmp_path):
 
 def test_the_plugin_imports_no_harness_dependencies():
     code = (
-        "import sys, torchrl_mmdil; bad = [m for m in ('matplotlib', 'hydra', 'pybullet', 'mmdil_recipes') "
+        "import sys, torchrl_mmdil; bad = [m for m in ('matplotlib', 'hydra', 'pybullet', 'mmdil_recipes', "
+        "'mmdil_harness') "
         "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -80,8 +80,10 @@ def test_the_spec_matches_what_the_chain_writes():
 def test_a_key_nobody_declares_is_refused_and_a_module_spec_is_used():
     env = make_point_env()
     extra = TensorDictModule(lambda o: o.sum(-1), in_keys=["observation"], out_keys=["total"])
-    with pytest.raises(ValueError, match="'total'"):
-        PolicyChain(env, mixture(env), extra)
+    oracle = CountingOracle()
+    with pytest.raises(ValueError, match="'total'"):  # written after the gate: not run to learn it
+        PolicyChain(env, mixture(env), OracleIntervention(oracle, alpha=0.0, gamma=0.1), extra)
+    assert oracle.calls == 0
     extra.spec = Composite(total=Unbounded(shape=(), dtype=torch.float32))
     assert chain_spec(env, ["total"], [extra])["total"].dtype == torch.float32
     with pytest.raises(ValueError, match="env must be"):
@@ -93,3 +95,45 @@ def test_workers_refuse_an_undeclared_chain():
     with pytest.raises(ValueError, match="PolicyChain"):
         collect_workers(make_point_env, TensorDictSequential(mixture(env)), 4, 0, 2)
     assert MMD in PolicyChain(env, mixture(env)).spec.keys(True)
+
+
+def test_daggers_coin_stream_starts_at_the_batch():
+    """Each step flips one coin from the gate's generator, the first at the batch's first step (the collector's
+    construction call, which a PolicyChain never gets, drew one coin before in this process and in MultiSync
+    workers but not on Ray)."""
+    env = make_point_env()
+    gate = DAggerMixture(point_oracle, schedule=BetaSchedule(0.5), generator=torch.Generator().manual_seed(3))
+    batch = collect(env, PolicyChain(env, mixture(env), gate), 20, seed=0)
+    g = torch.Generator().manual_seed(3)
+    expected = torch.stack([torch.rand((), generator=g) < 0.5 for _ in range(20)])
+    assert torch.equal(batch["mmdil", "intervened"], expected)
+
+
+def test_a_learners_extra_outputs_are_learned_from_the_modules_before_the_gate():
+    env, oracle = make_point_env(), CountingOracle()
+    policy = mixture(env)
+    extra = TensorDictModule(lambda o: o.sum(-1, keepdim=True).double(), in_keys=["observation"], out_keys=["total"])
+    chain = PolicyChain(env, policy, extra, OracleIntervention(oracle, alpha=0.0, gamma=0.1))
+    assert oracle.calls == 0  # the modules before the gate ran once on a fake state; the gate did not
+    assert chain.spec["total"].dtype == torch.float64 and chain.spec["total"].shape == (1,)
+    batch = collect(env, chain, 6, seed=0)
+    assert oracle.calls == 6 and batch["total"].shape == (6, 1)
+
+
+def test_a_monitor_that_writes_an_undeclared_key_is_refused_before_anything_is_asked():
+    from torchrl_mmdil import MMDIL
+
+    oracle = CountingOracle()
+    monitor = TensorDictModule(lambda o: o.sum(-1), in_keys=["observation"], out_keys=[("mon", "shown")])
+    with pytest.raises(ValueError, match="mon"):
+        MMDIL(
+            make_point_env(),
+            oracle,
+            DecisionTreeLearner(),
+            alpha=0.1,
+            gamma=0.1,
+            frames_per_iteration=10,
+            monitor=monitor,
+            progress=False,
+        )
+    assert oracle.calls == 0

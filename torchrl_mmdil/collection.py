@@ -12,10 +12,11 @@ from __future__ import annotations
 import functools
 from typing import Callable, Protocol, Sequence
 
+import torch
 from tensordict import TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.data import Composite
+from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 
 from ._checks import check_int
@@ -27,9 +28,11 @@ __all__ = [
     "ProcessWorkers",
     "collect",
     "PolicyChain",
+    "asks_oracle",
     "chain_spec",
     "collect_workers",
     "declares_outputs",
+    "undeclared_keys",
     "probe_workers",
     "worker_seeds",
 ]
@@ -89,11 +92,14 @@ class ProcessWorkers:
 class PolicyChain(TensorDictSequential):
     """``TensorDictSequential(*modules)`` that declares what it writes: a complete ``spec`` for ``env``.
 
-    A torchrl ``Collector`` calls its policy once when it is built, to learn the keys it writes, unless the
-    policy has a ``spec`` covering all its ``out_keys``. In a chain with a gate that call would ask the oracle
-    (a person, with a human oracle) and count a query; a ``PolicyChain`` is never called at construction. Each
-    key's spec: a module's own ``spec`` if it has one, the env's action spec for the action key(s), else the
-    ``("mmdil", ...)`` key table (``torchrl_mmdil.keys``); a key found in none of them is refused here.
+    A torchrl ``Collector`` (0.15) calls its policy once when it is built, to learn the keys it writes, unless the
+    policy has a ``spec`` covering all its ``out_keys`` of which at least one key is not the env's own. In a chain
+    with a gate that call would ask the oracle (a person, with a human oracle), count a query and spend the label
+    budget; a ``PolicyChain`` with a gate is never called at construction (every gate writes ``("mmdil", ...)``
+    keys; so does ``OracleDriver``). Each key's spec, in this order: a module's own ``spec``; the env's action
+    spec for the action key(s); the ``("mmdil", ...)`` key table (``torchrl_mmdil.keys``); else what the modules
+    before the first one that asks an oracle write on the env's fake tensordict (e.g. a learner's extra outputs:
+    those modules are run once here, the oracle is not). A key still undeclared is refused, naming it.
 
     >>> collector = Collector(env, PolicyChain(env, policy, gate), frames_per_batch=100)  # doctest: +SKIP
     """
@@ -105,24 +111,50 @@ class PolicyChain(TensorDictSequential):
         self.spec = chain_spec(env, self.out_keys, modules)
 
 
+def asks_oracle(module) -> bool:
+    """Whether ``module`` (or a module inside it) asks an oracle when called: a gate or an oracle driver."""
+    inner = module.modules() if isinstance(module, torch.nn.Module) else [module]
+    return any(getattr(m, "asks_oracle", False) for m in inner)
+
+
+def _declared(env: EnvBase, key, modules: Sequence) -> TensorSpec | None:
+    """A key's spec from a module's own spec, the env's action spec or the ``("mmdil", ...)`` table."""
+    for m in modules:
+        own = getattr(m, "spec", None)
+        if isinstance(own, Composite) and key in own.keys(True) and own[key] is not None:
+            return own[key]
+    actions = env.full_action_spec
+    if key in actions.keys(True):
+        return actions[key]
+    action_key = next(iter(actions.keys(True, True)), None)
+    return None if action_key is None else key_spec(key, actions[action_key], env.batch_size)
+
+
+def undeclared_keys(env: EnvBase, out_keys: Sequence, modules: Sequence = ()) -> list:
+    """The keys of ``out_keys`` whose spec no module, env action spec or key table declares."""
+    return [k for k in out_keys if _declared(env, k, modules) is None]
+
+
 def chain_spec(env: EnvBase, out_keys: Sequence, modules: Sequence[TensorDictModuleBase] = ()) -> Composite:
     """The spec of every key in ``out_keys`` (see :class:`PolicyChain`), batch size ``env.batch_size``."""
-    actions = env.full_action_spec
-    own = [m.spec for m in modules if isinstance(getattr(m, "spec", None), Composite)]
-    action_spec = next((actions[k] for k in out_keys if k in actions.keys(True)), None)
-    specs = {}
-    for key in out_keys:
-        spec = next((o[key] for o in own if key in o.keys(True) and o[key] is not None), None)
-        if spec is None and key in actions.keys(True):
-            spec = actions[key]
-        if spec is None and action_spec is not None:
-            spec = key_spec(key, action_spec, env.batch_size)
-        if spec is None:
-            raise ValueError(
-                f"the policy chain writes {key!r}, whose shape and dtype nobody declares: give the module that "
-                "writes it a spec (a torchrl Composite with that key)"
-            )
-        specs[unravel_key(key)] = spec
+    specs = {unravel_key(k): _declared(env, k, modules) for k in out_keys}
+    missing = [k for k, v in specs.items() if v is None]
+    if missing:  # what the modules before the first oracle write, run once on the env's fake tensordict
+        td = env.fake_tensordict()
+        with torch.no_grad():
+            for m in modules:
+                if asks_oracle(m):
+                    break
+                td = m(td)
+        for k in missing:
+            if k in td.keys(True):
+                specs[k] = Unbounded(shape=td.get(k).shape, dtype=td.get(k).dtype, device=td.get(k).device)
+    missing = [k for k, v in specs.items() if v is None]
+    if missing:
+        raise ValueError(
+            f"the policy chain writes {missing[0]!r}, whose shape and dtype nobody declares (it is written at or "
+            "after the gate): give the module that writes it a spec (a torchrl Composite with that key)"
+        )
     return Composite(specs, shape=env.batch_size)
 
 

@@ -55,6 +55,7 @@ class RoundCollector(Collector):
     def __init__(self, create_env_fn, policy: TensorDictModuleBase | None = None, **kwargs) -> None:
         if not isinstance(policy, TensorDictModuleBase):
             raise ValueError(f"policy must be a TensorDictModuleBase (the loop's chain), got {type(policy).__name__}")
+        _check_declared(policy)  # each worker's collector must not call it when built (it would ask the oracle)
         self._round_slot = _Slot(policy)
         super().__init__(create_env_fn, self._round_slot, **kwargs)
 

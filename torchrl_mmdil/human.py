@@ -31,9 +31,8 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from .keys import INTERVENED, LABELLED, QUERIED
+from .keys import INTERVENED, LABELLED, LEARNER_ACTION, QUERIED
 from .oracle import OperatorStop
-from .policy import LEARNER_ACTION
 
 __all__ = [
     "HumanOracle",

@@ -97,6 +97,9 @@ class OracleGate(Transform):
     ``(observations, actions)`` called with each step's new labels before the step goes on.
     """
 
+    #: it calls the oracle (``collection.PolicyChain`` runs no module from here on to learn shapes)
+    asks_oracle = True
+
     def __init__(
         self,
         oracle,

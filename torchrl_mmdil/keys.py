@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import NestedKey, TensorDictBase, unravel_key
-from torchrl.data import Composite, TensorSpec, Unbounded
+from torchrl.data import TensorSpec, Unbounded
 
 __all__ = [
     "ALPHA",
@@ -80,7 +80,3 @@ def update_entries(tensordict: TensorDictBase, entries: dict) -> None:
         tensordict.set(LEARNER_ACTION[0], entries)
     else:
         sub.update(entries)
-
-
-def _composite(specs: dict, batch_size: torch.Size) -> Composite:
-    return Composite(specs, shape=batch_size)

@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
-from ._accel.trees import TreeBank, tree_predict
+from ._accel.trees import TreeBank, tree_predict  # TreeBank: importable from here, as before
 
 __all__ = ["DecisionTreeLearner", "Learner", "MLPLearner", "SklearnRegressorModule", "TreeBank"]
 

@@ -83,6 +83,8 @@ class OracleDriver(TensorDictModuleBase):
     """The oracle as the acting policy (demonstrations, BC): asks it at every step, checks and streams its answer.
     Run it as a ``PolicyChain`` (``collect`` does), so that a collector never calls it at construction."""
 
+    asks_oracle = True  # (collection.PolicyChain runs no module from here on to learn shapes)
+
     def __init__(
         self,
         oracle: Callable,

@@ -276,7 +276,7 @@ def _mean_std(vals: list[float]) -> tuple[float, float]:
 
 def _order(method: str) -> tuple:
     name = MethodName.parse(method)
-    base = str(MethodName(name.base, name.tag))  # the name without its rate
+    base = str(name.without_rate)
     return (list(LABELS).index(base) if base in LABELS else 99, name.query_rate or 0.0, method)
 
 
@@ -325,7 +325,7 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
     # the horizon: the most queries of a robot-gated run at that rate
     for (task, learner, method, _), q in finals.items():
         name = MethodName.parse(method)
-        if str(MethodName(name.base, name.tag)) in ROBOT_GATED and name.rate:
+        if str(name.without_rate) in ROBOT_GATED and name.rate:
             horizon[task, learner, name.rate] = max(horizon.get((task, learner, name.rate), 0.0), q)
     for task, learner, method in keys:
         sel = [r for r in rows if (r["task"], r["learner"], r["method"]) == (task, learner, method)]

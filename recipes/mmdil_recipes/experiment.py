@@ -10,7 +10,7 @@ import contextlib
 import csv
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
@@ -89,7 +89,7 @@ class MethodName:
 
     ``base``: one of ``METHODS``; ``tag``: an ablation of the default MMD-IL (``"mmdil:<tag>"``, MMD-IL only);
     ``rate``: a target query rate as written (``"mmdil@0.2"``; robot-gated methods only, 0 < r <= 1).
-    ``str(MethodName.parse(m)) == m``.
+    ``str(MethodName.parse(m)) == m``; :func:`method_label` gives the name to show.
     """
 
     base: str
@@ -98,7 +98,7 @@ class MethodName:
 
     @classmethod
     def parse(cls, method: str) -> "MethodName":
-        name, _, rate = method.partition("@") if isinstance(method, str) else (None, "", "")
+        name, at, rate = method.partition("@") if isinstance(method, str) else (None, "", "")
         base, colon, tag = name.partition(":") if name is not None else (None, "", "")
         if base not in METHODS or (colon and base != "mmdil"):
             raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {method!r}")
@@ -109,10 +109,16 @@ class MethodName:
                 r = float("nan")
             if base not in ROBOT_GATED or not 0 < r <= 1:
                 raise ValueError(f"method {method!r}: a query rate '@r' (0 < r <= 1) is for {ROBOT_GATED} only")
-        return cls(base, tag if colon else None, rate or None)
+        return cls(base, tag if colon else None, rate if at else None)
 
     def __str__(self) -> str:
-        return self.base + (f":{self.tag}" if self.tag is not None else "") + (f"@{self.rate}" if self.rate else "")
+        name = self.base + (f":{self.tag}" if self.tag is not None else "")
+        return name + (f"@{self.rate}" if self.rate is not None else "")
+
+    @property
+    def without_rate(self) -> "MethodName":
+        """The method at a fixed alpha: ``"mmdil:tag@0.2"`` -> ``"mmdil:tag"``."""
+        return MethodName(self.base, self.tag) if self.rate is not None else self
 
     @property
     def query_rate(self) -> float | None:
@@ -130,8 +136,11 @@ class MethodName:
 
 
 def method_label(method: str) -> str:
-    """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"``."""
-    name = MethodName.parse(method)
+    """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"`` (a name that is no method, e.g. ``"oracle"``, as it is)."""
+    try:
+        name = MethodName.parse(method)
+    except ValueError:
+        return LABELS.get(method, method)
     label = LABELS.get(name.base, name.base) if name.tag is None else f"{name.base}:{name.tag}"
     return f"{label} @ r={name.rate}" if name.rate else label
 
@@ -153,8 +162,11 @@ class MethodSpec:
     index_kwargs: dict | None = None
     mmdil_options: dict | None = None
 
+    #: ``method`` parsed (set from it; bad names are refused when the spec is made)
+    name: MethodName = field(init=False, repr=False, compare=False)
+
     def __post_init__(self) -> None:
-        object.__setattr__(self, "name", MethodName.parse(self.method))  # parsed once; bad names refused here
+        object.__setattr__(self, "name", MethodName.parse(self.method))  # a frozen dataclass sets it this way
 
     @property
     def base(self) -> str:

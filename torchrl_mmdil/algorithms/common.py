@@ -23,6 +23,7 @@ from ..collection import (
     collect,
     collect_workers,
     probe_workers,
+    undeclared_keys,
     worker_seeds,
 )
 from ..distributed import RayRounds, RayWorkers
@@ -160,6 +161,11 @@ class InteractiveLoop:
             )
         if monitor is not None and self.workers > 1:  # refused here, not after a person has driven D_0
             raise ValueError("monitor (a person's window) runs in this process: use workers=1 with a monitor")
+        if monitor is not None and undeclared_keys(self.env, monitor.out_keys, [monitor]):  # found before D_0
+            raise ValueError(
+                f"monitor writes {undeclared_keys(self.env, monitor.out_keys, [monitor])}, whose shapes and dtypes "
+                "it does not declare: give it a spec (a torchrl Composite with those keys)"
+            )
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor = monitor
         if isinstance(safety_keys, str) or not all(isinstance(k, str) for k in safety_keys):

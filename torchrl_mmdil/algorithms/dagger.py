@@ -150,7 +150,7 @@ class DAgger(_Aggregate):
         self.intervention.step()
         return out
 
-    def _after_resume(self, records) -> None:
+    def _after_resume(self, records: list) -> None:
         self.schedule.load_state_dict({"iteration": records[-1].iteration + 1})  # the next iteration's beta
 
 
