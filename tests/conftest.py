@@ -1,6 +1,7 @@
 """Shared fixtures: a tiny 2-D point-mass task with a known oracle (written here, independent of the envs)."""
 
 import logging
+import os
 
 import gymnasium as gym
 import numpy as np
@@ -55,3 +56,14 @@ def make_point_env(horizon: int = 20):
 @pytest.fixture
 def point_env():
     return make_point_env()
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``slow`` (the longer duplicates of what the suite already covers, and the full sweeps) run
+    only with ``MMDIL_SLOW=1``: the default suite stays well under 10 minutes on 2 cores."""
+    if os.environ.get("MMDIL_SLOW"):
+        return
+    skip = pytest.mark.skip(reason="slow: set MMDIL_SLOW=1")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

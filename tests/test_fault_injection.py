@@ -12,8 +12,8 @@ import fault_injection  # noqa: E402
 
 
 def test_killed_at_sampled_file_operations_resumes_as_if_never_killed(tmp_path):
-    cases, failures = fault_injection.sweep(tmp_path, sample=6, seed=0)
-    assert cases == 6 and not failures, "\n".join(failures)
+    cases, failures = fault_injection.sweep(tmp_path, sample=4, seed=0)
+    assert cases == 4 and not failures, "\n".join(failures)
 
 
 @pytest.mark.slow

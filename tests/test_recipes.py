@@ -1,6 +1,7 @@
 """The recipes run end to end with tiny overrides and write what they promise."""
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -52,7 +53,9 @@ SMOKE = {
 }
 
 
-@pytest.mark.parametrize("name", list(SMOKE))
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in ("tensorboard", "wandb") else n for n in SMOKE]
+)
 def test_recipe_smoke(tmp_path, name):
     script, overrides, csv_name, logged = SMOKE[name]
     out, stdout = run(script, tmp_path, "iterations=2", "test_episodes=2", *overrides)
@@ -108,6 +111,7 @@ def test_resume_from_nowhere_is_refused(tmp_path):
     assert not (tmp_path / "no_such_run").exists()
 
 
+@pytest.mark.slow  # (Ray collection itself: tests/test_ray.py)
 def test_collector_ray_gives_the_multisync_run(tmp_path):
     # Ray workers (a local Ray instance started by the run) seeded as the MultiSyncCollector's processes
     pytest.importorskip("ray")
@@ -318,6 +322,8 @@ def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
         "basic": [],
         "ray": ["+hydra.launcher.ray.init.num_cpus=2"],
     }  # hydra-ray-launcher: a local Ray instance
+    if not os.environ.get("MMDIL_SLOW"):  # the Ray launcher with the slow tests (a Ray start costs half a minute)
+        del launch["ray"]
     for launcher, extra in launch.items():
         sweep = tmp_path / launcher
         cmd = [
@@ -333,7 +339,7 @@ def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs[launcher] = sweep
     for job, name in ((0, "mmdil.csv"), (1, "dagger.csv")):
-        for launcher in ("joblib", "ray"):
+        for launcher in set(launch) - {"basic"}:
             assert (outs[launcher] / str(job) / name).read_bytes() == (outs["basic"] / str(job) / name).read_bytes()
     proc = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "aggregate_sweep.py"), str(outs["joblib"])],

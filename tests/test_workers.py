@@ -36,7 +36,15 @@ def make(loop, env, oracle, workers=1):
     return BC(env, oracle, learner, **kw)
 
 
-@pytest.mark.parametrize("loop", ["mmdil", "mmdil_alpha", "dagger", "bc"])
+@pytest.mark.parametrize(
+    "loop",
+    [
+        "mmdil",
+        pytest.param("mmdil_alpha", marks=pytest.mark.slow),
+        "dagger",
+        pytest.param("bc", marks=pytest.mark.slow),
+    ],
+)
 def test_two_workers_equal_a_serial_env_of_two(tmp_path, loop):
     demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
     serial = make(loop, SerialEnv(2, make_point_env), point_oracle)
