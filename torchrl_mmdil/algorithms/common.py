@@ -161,10 +161,11 @@ class InteractiveLoop:
             )
         if monitor is not None and self.workers > 1:  # refused here, not after a person has driven D_0
             raise ValueError("monitor (a person's window) runs in this process: use workers=1 with a monitor")
-        if monitor is not None and undeclared_keys(self.env, monitor.out_keys, [monitor]):  # found before D_0
+        undeclared = [] if monitor is None else undeclared_keys(self.env, monitor.out_keys, [monitor])
+        if undeclared:  # found before D_0: the chain is built at iteration 1, after the oracle drove D_0
             raise ValueError(
-                f"monitor writes {undeclared_keys(self.env, monitor.out_keys, [monitor])}, whose shapes and dtypes "
-                "it does not declare: give it a spec (a torchrl Composite with those keys)"
+                f"monitor writes {undeclared}, whose shapes and dtypes it does not declare: give it a spec "
+                "(a torchrl Composite with those keys)"
             )
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor = monitor
