@@ -29,10 +29,10 @@ from .intervention import (
     OracleGate,
     OracleIntervention,
 )
-from .learners import DecisionTreeLearner, MLPLearner, SklearnRegressorModule
+from .learners import DecisionTreeLearner, EnsembleLearner, MLPLearner, SklearnRegressorModule, member_actions
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .modules import as_module
-from .novelty import NOVELTY, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
+from .novelty import NOVELTY, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
 from .partition import PartitionedReplayBuffer, as_pairs
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
 from .threshold import QueryRateThreshold
@@ -61,6 +61,8 @@ __all__ = [
     "as_module",
     "DecisionTreeLearner",
     "MLPLearner",
+    "EnsembleLearner",
+    "member_actions",
     "SklearnRegressorModule",
     "MMDIL",
     "DAgger",
@@ -83,6 +85,7 @@ __all__ = [
     "NOVELTY",
     "EnsembleNovelty",
     "KNNNovelty",
+    "MemberDisagreement",
     "MMDNovelty",
     "NoveltyGate",
     "RobotGatedDAgger",

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Callable, Protocol
 
+import copy
+
 import numpy as np
 import torch
 from sklearn.tree import DecisionTreeRegressor
@@ -12,9 +14,20 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
-from ._accel.trees import TreeBank, tree_predict  # TreeBank: importable from here, as before
+from ._accel.trees import TreeBank, tree_predict
+from ._checks import check_int, is_integer, is_real
+from .modules import tensor_function  # TreeBank: importable from here, as before
 
-__all__ = ["DecisionTreeLearner", "Learner", "MLPLearner", "SklearnRegressorModule", "TreeBank"]
+__all__ = [
+    "DecisionTreeLearner",
+    "EnsembleLearner",
+    "Learner",
+    "MLPLearner",
+    "SklearnRegressorModule",
+    "StackedMLP",
+    "TreeBank",
+    "member_actions",
+]
 
 
 class Learner(Protocol):
@@ -100,6 +113,9 @@ class DecisionTreeLearner:
 
 
 class _Standardised(nn.Module):
+    """One trained MLP behind its inputs' and targets' standardisation. It answers on the device it is called on:
+    the observation is moved to the weights' device and the action comes back on the observation's."""
+
     def __init__(self, net: nn.Module, x_mean, x_std, y_mean, y_std) -> None:
         super().__init__()
         self.net = net
@@ -107,16 +123,157 @@ class _Standardised(nn.Module):
             self.register_buffer(name, v)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        observation = observation.to(self.x_mean.dtype)  # float64 observations (Meta-World) meet float32 weights
-        return self.net((observation - self.x_mean) / self.x_std) * self.y_std + self.y_mean
+        device = observation.device
+        # float64 observations (Meta-World) meet float32 weights; a CPU collector meets CUDA weights
+        observation = observation.to(device=self.x_mean.device, dtype=self.x_mean.dtype)
+        return (self.net((observation - self.x_mean) / self.x_std) * self.y_std + self.y_mean).to(device)
+
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "gelu": nn.GELU, "silu": nn.SiLU}
+
+
+def check_device(device) -> torch.device:
+    """``device`` as a ``torch.device`` that is there, or a ``ValueError`` naming ``device``."""
+    if device is None:
+        return torch.device("cpu")
+    try:
+        d = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda:0', got {device!r}") from e
+    if d.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if (d.index or 0) >= n:
+            raise ValueError(f"device={device!r}: this machine has {n} CUDA device(s); use device='cpu'")
+    elif d.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ValueError(f"device={device!r}: MPS is not available here; use device='cpu'")
+    elif d.type != "cpu":
+        raise ValueError(f"device must be 'cpu', 'cuda[:i]' or 'mps', got {device!r}")
+    return d
+
+
+def _std(x: torch.Tensor) -> torch.Tensor:
+    """Per-feature std over dim -2 (1 where a feature does not vary, or for a single row)."""
+    if x.shape[-2] < 2:
+        return torch.ones_like(x[..., 0, :])
+    s = x.std(-2)
+    return torch.where(s > 1e-8, s, torch.ones_like(s))
+
+
+class StackedMLP(nn.Module):
+    """``K`` MLPs of one architecture with their weights stacked: ``[K, N, d] -> [K, N, k]``, one batched
+    matmul (``torch.baddbmm``) per layer for all members. ``weights[j]`` is ``[K, in, out]`` (an ``nn.Linear``'s
+    weight transposed), ``biases[j]`` ``[K, 1, out]``; the activation runs between layers, not after the last."""
+
+    def __init__(self, weights, biases, activation: type[nn.Module] = nn.Tanh) -> None:
+        super().__init__()
+        self.weights = nn.ParameterList([nn.Parameter(w) for w in weights])
+        self.biases = nn.ParameterList([nn.Parameter(b) for b in biases])
+        self.activation = activation()
+
+    @property
+    def members(self) -> int:
+        return self.weights[0].shape[0]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self.weights) - 1
+        for j, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b, x, w)
+            if j < last:
+                x = self.activation(x)
+        return x
+
+
+class _StandardisedStack(nn.Module):
+    """``K`` trained MLPs (a :class:`StackedMLP`), each behind its own data's standardisation. ``forward``
+    answers the members' mean action; :meth:`members` every member's, ``[K, *B, k]``."""
+
+    def __init__(self, net: StackedMLP, x_mean, x_std, y_mean, y_std) -> None:
+        super().__init__()
+        self.net = net
+        for name, v in (("x_mean", x_mean), ("x_std", x_std), ("y_mean", y_mean), ("y_std", y_std)):
+            self.register_buffer(name, v)  # [K, 1, d] / [K, 1, k]
+
+    def members(self, observation: torch.Tensor) -> torch.Tensor:
+        batch, device = observation.shape[:-1], observation.device
+        x = observation.to(device=self.x_mean.device, dtype=self.x_mean.dtype).reshape(1, -1, observation.shape[-1])
+        y = self.net(((x - self.x_mean) / self.x_std).expand(self.net.members, -1, -1)) * self.y_std + self.y_mean
+        return y.reshape(self.net.members, *batch, y.shape[-1]).to(device)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.members(observation).mean(0)
+
+
+def _minibatches(n: int, steps: int, batch_size: int, generator: torch.Generator) -> torch.Tensor:
+    """``[steps, b]`` row indices, ``b = min(batch_size, n)``: consecutive chunks of a stream of random
+    permutations of ``range(n)`` (epoch after epoch, so every row is seen equally often)."""
+    b = min(batch_size, n)
+    perms = -(-steps * b // n)  # ceil
+    order = torch.cat([torch.randperm(n, generator=generator) for _ in range(perms)])
+    return order[: steps * b].view(steps, b)
+
+
+def _train_stacked(
+    net: StackedMLP, xs: torch.Tensor, ys: torch.Tensor, batches: torch.Tensor, lr: float, weight_decay: float
+) -> None:
+    """Adam on every member at once: member k sees rows ``batches[k, s]`` of ``xs[k], ys[k]`` at step s and its
+    own mean squared error; the loss is the members' sum, so each member's gradient (and, Adam being
+    element-wise, its update) is exactly what training it alone would give."""
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+    rows = torch.arange(xs.shape[0], device=xs.device)[:, None]
+    for s in range(batches.shape[1]):
+        idx = batches[:, s]
+        loss = (net(xs[rows, idx]) - ys[rows, idx]).pow(2).mean(dim=(1, 2)).sum()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+
+def _linear_layers(net: nn.Module) -> list[nn.Linear]:
+    return [m for m in net.modules() if isinstance(m, nn.Linear)]
+
+
+def _stacked_state(module) -> tuple[list[torch.Tensor], list[torch.Tensor]] | None:
+    """The ``[K, in, out]`` weights and ``[K, 1, out]`` biases of a module this file's MLP learners made (a
+    warm start's initial point), or None for any other module."""
+    inner = getattr(module, "module", module)
+    if isinstance(inner, _StandardisedStack):
+        return [w.detach() for w in inner.net.weights], [b.detach() for b in inner.net.biases]
+    if isinstance(inner, _Standardised):
+        layers = _linear_layers(inner.net)
+        return [m.weight.detach().T[None] for m in layers], [m.bias.detach()[None, None] for m in layers]
+    return None
+
+
+#: MLPLearner's gradient steps per fit unless told otherwise (chosen by benchmarks/results/learner_defaults)
+DEFAULT_STEPS = 2000
 
 
 class MLPLearner:
     """An MLP (``torchrl.modules.MLP``) fitted with MSE and Adam on standardised inputs and targets.
 
+    By default it is trained for a fixed number of gradient ``steps`` whatever the number of pairs (minibatches
+    of ``batch_size`` drawn epoch after epoch from random permutations), so a fit on the few labels an
+    interactive method collects is trained as far as one on many. ``epochs=`` instead trains that many passes
+    over the data (the number of steps then grows with the data: the behaviour before 0.2, kept to reproduce
+    its results).
+
+    Args:
+        num_cells: the hidden layers' widths.
+        steps: gradient steps per fit (default ``DEFAULT_STEPS``, 2,000, when ``epochs`` is not given).
+        epochs: passes over the data instead of ``steps``.
+        lr, weight_decay: Adam's.
+        batch_size: the minibatch size (the whole data when it has fewer pairs).
+        activation: ``"tanh"``, ``"relu"``, ``"elu"``, ``"gelu"`` or ``"silu"``.
+        warm_start: a loop that refits one learner on growing data passes the previous fit as ``init``: the
+            next fit starts from its weights instead of a fresh initialisation (steps mode only).
+        device: where the MLP is trained and kept (``"cpu"``, ``"cuda"``, ...); the fitted module moves each
+            observation to it and answers on the observation's device.
+        seed: the initial weights and the minibatch order.
+
     Example:
         >>> import torch
-        >>> expert = MLPLearner(epochs=5).fit(torch.randn(64, 4), torch.rand(64, 2))
+        >>> expert = MLPLearner(steps=20).fit(torch.randn(64, 4), torch.rand(64, 2))
         >>> expert.module(torch.zeros(3, 4)).shape
         torch.Size([3, 2])
     """
@@ -124,48 +281,256 @@ class MLPLearner:
     def __init__(
         self,
         num_cells: tuple[int, ...] = (64, 64),
-        epochs: int = 200,
+        steps: int | None = None,
+        epochs: int | None = None,
         lr: float = 1e-3,
         batch_size: int = 256,
         weight_decay: float = 0.0,
         seed: int = 0,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
+        *,
+        activation: str = "tanh",
+        warm_start: bool = False,
+        device=None,
     ) -> None:
-        for name, v in (("epochs", epochs), ("batch_size", batch_size)):
-            if int(v) < 1:
-                raise ValueError(f"{name} must be >= 1, got {v!r}")
-        if not lr > 0:
+        if steps is not None and epochs is not None:
+            raise ValueError(
+                f"give steps (gradient steps per fit) or epochs (passes over the data), not both: got steps={steps!r}, "
+                f"epochs={epochs!r}"
+            )
+        if steps is None and epochs is None:
+            steps = DEFAULT_STEPS
+        self.steps = check_int("steps", steps, 1, allow_none=True)
+        self.epochs = check_int("epochs", epochs, 1, allow_none=True)
+        self.batch_size = check_int("batch_size", batch_size, 1)
+        if not (is_real(lr) and lr > 0):
             raise ValueError(f"lr must be > 0, got {lr!r}")
-        self.num_cells, self.epochs, self.lr = tuple(num_cells), int(epochs), float(lr)
-        self.batch_size, self.weight_decay, self.seed = int(batch_size), float(weight_decay), int(seed)
+        if not (is_real(weight_decay) and weight_decay >= 0):
+            raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
+        cells = (num_cells,) if isinstance(num_cells, (str, bytes)) or not hasattr(num_cells, "__iter__") else tuple(num_cells)
+        if not all(is_integer(c) and c >= 1 for c in cells):
+            raise ValueError(f"num_cells must be a sequence of ints >= 1, got {num_cells!r}")
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}")
+        if not isinstance(warm_start, bool):
+            raise ValueError(f"warm_start must be a bool, got {warm_start!r}")
+        if warm_start and self.steps is None:
+            raise ValueError("warm_start=True needs steps= (a warm start with epochs= is not supported)")
+        self.num_cells, self.lr, self.weight_decay = tuple(int(c) for c in cells), float(lr), float(weight_decay)
+        self.seed = check_int("seed", seed)
+        self.activation, self.warm_start = activation, warm_start
+        self.device = None if device is None else str(check_device(device))
         self.observation_key, self.action_key = observation_key, action_key
 
-    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> TensorDictModule:
-        obs, act = _check_pairs(observations, actions)
-        g = torch.Generator().manual_seed(self.seed)
+    def _net(self, in_features: int, out_features: int, seed: int) -> nn.Module:
         with torch.random.fork_rng():
-            torch.manual_seed(self.seed)
-            net = MLP(
-                in_features=obs.shape[1],
-                out_features=act.shape[1],
+            torch.manual_seed(seed)
+            return MLP(
+                in_features=in_features,
+                out_features=out_features,
                 num_cells=list(self.num_cells),
-                activation_class=nn.Tanh,
+                activation_class=ACTIVATIONS[self.activation],
             )
-        std = lambda x: (
-            torch.where(x.std(0) > 1e-8, x.std(0), torch.ones(x.shape[1])) if x.shape[0] > 1 else torch.ones(x.shape[1])
-        )  # noqa: E731
-        model = _Standardised(net, obs.mean(0), std(obs), act.mean(0), std(act))
+
+    def _module(self, model: nn.Module) -> TensorDictModule:
+        model.eval().requires_grad_(False)
+        return TensorDictModule(model, in_keys=[self.observation_key], out_keys=[self.action_key])
+
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor, *, init=None) -> TensorDictModule:
+        """Train on ``[n, d]`` observations and ``[n, k]`` actions; ``init`` (``warm_start=True``): a module a
+        previous fit returned, whose weights the training starts from (ignored when its shapes differ)."""
+        obs, act = _check_pairs(observations, actions)
+        if self.epochs is not None:
+            return self._fit_epochs(obs, act)
+        device = check_device(self.device)
+        obs, act = obs.to(device), act.to(device)
+        net = self._net(obs.shape[1], act.shape[1], self.seed)
+        start = _stacked_state(init) if self.warm_start and init is not None else None
+        if start is None or not _same_shapes(start, net) or start[0][0].shape[0] != 1:
+            start = _stacked_state(_Standardised(net, None, None, None, None))  # the fresh initial weights
+        weights, biases = start
+        stacked = StackedMLP(
+            [w.clone().to(device) for w in weights], [b.clone().to(device) for b in biases], ACTIVATIONS[self.activation]
+        )
+        x_mean, x_std, y_mean, y_std = obs.mean(0), _std(obs), act.mean(0), _std(act)
+        xs, ys = ((obs - x_mean) / x_std)[None], ((act - y_mean) / y_std)[None]
+        g = torch.Generator().manual_seed(self.seed)
+        batches = _minibatches(obs.shape[0], self.steps, self.batch_size, g).to(device)[None]
+        _train_stacked(stacked, xs, ys, batches, self.lr, self.weight_decay)
+        with torch.no_grad():  # the trained weights back into the torchrl MLP: an ordinary module to inspect
+            net.to(device)
+            for m, w, b in zip(_linear_layers(net), stacked.weights, stacked.biases):
+                m.weight.copy_(w[0].T)
+                m.bias.copy_(b[0, 0])
+        return self._module(_Standardised(net, x_mean, x_std, y_mean, y_std))
+
+    def _fit_epochs(self, obs: torch.Tensor, act: torch.Tensor) -> TensorDictModule:
+        """``epochs`` passes over the data in minibatches (the behaviour before 0.2, unchanged)."""
+        device = check_device(self.device)
+        obs, act = obs.to(device), act.to(device)
+        g = torch.Generator().manual_seed(self.seed)
+        net = self._net(obs.shape[1], act.shape[1], self.seed).to(device)
+        model = _Standardised(net, obs.mean(0), _std(obs), act.mean(0), _std(act))
         opt = torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
         xs, ys = (obs - model.x_mean) / model.x_std, (act - model.y_mean) / model.y_std
         n = obs.shape[0]
         for _ in range(self.epochs):
-            perm = torch.randperm(n, generator=g)
+            perm = torch.randperm(n, generator=g).to(device)
             for s in range(0, n, self.batch_size):
                 idx = perm[s : s + self.batch_size]
                 loss = nn.functional.mse_loss(net(xs[idx]), ys[idx])
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
+        return self._module(model)
+
+
+def _same_shapes(state, net: nn.Module) -> bool:
+    weights, _ = state
+    layers = _linear_layers(net)
+    return len(weights) == len(layers) and all(
+        tuple(w.shape[1:]) == tuple(m.weight.T.shape) for w, m in zip(weights, layers)
+    )
+
+
+class _MemberMean(nn.Module):
+    """``K`` fitted members called one by one (the reference path, and any non-MLP base): ``forward`` answers
+    their mean, :meth:`members` every member's action ``[K, *B, k]``."""
+
+    def __init__(self, modules, observation_key: NestedKey, action_key: NestedKey) -> None:
+        super().__init__()
+        self.experts = nn.ModuleList(modules)
+        self.observation_key, self.action_key = observation_key, action_key
+
+    def members(self, observation: torch.Tensor) -> torch.Tensor:
+        batch = observation.shape[:-1]
+        flat = observation.reshape(-1, observation.shape[-1])
+        outs = [
+            torch.as_tensor(tensor_function(m, self.observation_key, self.action_key)(flat)).to(observation.device)
+            for m in self.experts
+        ]
+        return torch.stack([o.reshape(*batch, -1).float() for o in outs])
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.members(observation).mean(0)
+
+
+class EnsembleLearner:
+    """``members`` copies of a base learner, each fit on a bootstrap resample of the pairs; the fitted module
+    answers the members' mean action, and :func:`member_actions` gives every member's (their variance is
+    ThriftyDAgger's novelty: ``RobotGatedDAgger(novelty="ensemble")`` with this learner uses these members, one
+    training for the policy and the gate).
+
+    With an :class:`MLPLearner` base in steps mode, ``batched=True`` (default) trains all members in one pass:
+    their weights stacked, one batched matmul per layer, one Adam (:class:`StackedMLP`). ``batched=False`` is
+    the readable reference: a Python loop of ``members`` fits, member k a copy of the base with seed
+    ``seed + k`` fit on its resample; the two agree to float32 rounding (``tests/test_ensemble_learner.py``).
+    Any other base (a :class:`DecisionTreeLearner`, a scikit-learn wrapper) needs ``batched=False``.
+
+    Args:
+        base: the member learner (default ``MLPLearner()``).
+        members: the ensemble's size (>= 2).
+        bootstrap: resample the pairs with replacement for each member (a fit on n pairs draws them from the
+            generator seeded ``seed + n``); False: every member sees all pairs (diversity from the seeds alone).
+        batched: train the members in one pass (MLP base) or one by one.
+        seed: member k is initialised (and its minibatches drawn) with ``seed + k``; default the base's seed.
+
+    Example:
+        >>> import torch
+        >>> ens = EnsembleLearner(MLPLearner(steps=20), members=3).fit(torch.randn(64, 4), torch.rand(64, 2))
+        >>> ens.module(torch.zeros(5, 4)).shape, member_actions(ens, torch.zeros(5, 4)).shape
+        (torch.Size([5, 2]), torch.Size([3, 5, 2]))
+    """
+
+    def __init__(
+        self,
+        base=None,
+        members: int = 5,
+        *,
+        bootstrap: bool = True,
+        batched: bool = True,
+        seed: int | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+    ) -> None:
+        base = MLPLearner() if base is None else base
+        if not hasattr(base, "fit"):
+            raise ValueError(f"base must be a learner with fit(observations, actions), got {base!r}")
+        if isinstance(base, EnsembleLearner):
+            raise ValueError("base must be a single learner, got an EnsembleLearner")
+        if not (is_integer(members) and members >= 2):
+            raise ValueError(f"members must be an int >= 2, got {members!r}")
+        for name, v in (("bootstrap", bootstrap), ("batched", batched)):
+            if not isinstance(v, bool):
+                raise ValueError(f"{name} must be a bool, got {v!r}")
+        if batched and not (isinstance(base, MLPLearner) and base.steps is not None):
+            raise ValueError(
+                f"batched=True trains the members in one pass and needs an MLPLearner base with steps= (got "
+                f"{type(base).__name__}{'' if not isinstance(base, MLPLearner) else ' with epochs='}): use "
+                "EnsembleLearner(MLPLearner(steps=...)), or batched=False for any other base (one fit per member)"
+            )
+        self.base, self.members, self.bootstrap, self.batched = base, int(members), bootstrap, batched
+        self.seed = int(getattr(base, "seed", 0)) if seed is None else check_int("seed", seed)
+        self.warm_start = bool(getattr(base, "warm_start", False))
+        self.observation_key, self.action_key = observation_key, action_key
+
+    def _resamples(self, n: int) -> torch.Tensor:
+        """``[K, n]`` the rows each member is fit on."""
+        if not self.bootstrap:
+            return torch.arange(n).expand(self.members, n)
+        gen = torch.Generator().manual_seed(self.seed + n)
+        return torch.randint(n, (self.members, n), generator=gen)
+
+    def _member(self, k: int):
+        member = copy.deepcopy(self.base)
+        for attr in ("seed", "random_state"):
+            if hasattr(member, attr):
+                setattr(member, attr, self.seed + k)
+        return member
+
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor, *, init=None) -> TensorDictModule:
+        obs, act = _check_pairs(observations, actions)
+        rows = self._resamples(obs.shape[0])
+        if not self.batched:
+            key = getattr(self.base, "observation_key", "observation"), getattr(self.base, "action_key", "action")
+            fits = [self._member(k).fit(obs[rows[k]], act[rows[k]]) for k in range(self.members)]
+            model = _MemberMean(fits, *key)
+        else:
+            model = self._fit_batched(obs, act, rows, init)
         model.eval().requires_grad_(False)
         return TensorDictModule(model, in_keys=[self.observation_key], out_keys=[self.action_key])
+
+    def _fit_batched(self, obs, act, rows, init) -> _StandardisedStack:
+        base, K = self.base, self.members
+        device = check_device(base.device)
+        nets = [base._net(obs.shape[1], act.shape[1], self.seed + k) for k in range(K)]
+        start = _stacked_state(init) if self.warm_start and init is not None else None
+        if start is not None and _same_shapes(start, nets[0]) and start[0][0].shape[0] == K:
+            weights, biases = start
+        else:
+            layers = [_linear_layers(n) for n in nets]
+            weights = [torch.stack([ls[j].weight.detach().T for ls in layers]) for j in range(len(layers[0]))]
+            biases = [torch.stack([ls[j].bias.detach()[None] for ls in layers]) for j in range(len(layers[0]))]
+        net = StackedMLP(
+            [w.clone().to(device) for w in weights], [b.clone().to(device) for b in biases], ACTIVATIONS[base.activation]
+        )
+        x, y = obs.to(device)[rows.to(device)], act.to(device)[rows.to(device)]  # [K, n, d], [K, n, k]
+        x_mean, x_std = x.mean(1, keepdim=True), _std(x)[:, None]
+        y_mean, y_std = y.mean(1, keepdim=True), _std(y)[:, None]
+        batches = torch.stack(
+            [
+                _minibatches(obs.shape[0], base.steps, base.batch_size, torch.Generator().manual_seed(self.seed + k))
+                for k in range(K)
+            ]
+        ).to(device)
+        _train_stacked(net, (x - x_mean) / x_std, (y - y_mean) / y_std, batches, base.lr, base.weight_decay)
+        return _StandardisedStack(net, x_mean, x_std, y_mean, y_std)
+
+
+def member_actions(module, observation: torch.Tensor) -> torch.Tensor:
+    """Every member's action ``[K, *B, k]`` of a module an :class:`EnsembleLearner` fitted."""
+    inner = getattr(module, "module", module)
+    if not hasattr(inner, "members") or not callable(inner.members):
+        raise ValueError(f"module must be one an EnsembleLearner fitted, got {type(inner).__name__}")
+    return inner.members(observation)

@@ -9,6 +9,9 @@ take-over rule (``gamma`` or ``mistake=``) and the same label rule as :class:`Or
 - :class:`EnsembleNovelty`: the disagreement of an ensemble of learners fit on bootstrap resamples of the
   data (EnsembleDAgger, Menda et al. 2019; the novelty half of ThriftyDAgger, Hoque et al. 2021): the
   variance of their actions, averaged over the action's dimensions.
+- :class:`MemberDisagreement`: the same variance, of the members of the policy an
+  :class:`~torchrl_mmdil.learners.EnsembleLearner` fitted (ThriftyDAgger's design: one training serves the policy
+  and the gate; ``RobotGatedDAgger(novelty="ensemble")`` uses it when its learner is an ``EnsembleLearner``).
 - :class:`KNNNovelty`: the distance from the state to its k-th nearest labelled state (standardised by the
   data's mean and std); :meth:`KNNNovelty.conformal_threshold` gives the split-conformal (1 - r) quantile of
   held-out distances, a threshold calibrated on the data instead of tracked online.
@@ -32,7 +35,7 @@ from .keys import NOVELTY
 from .mmd import MMDIndex
 from .modules import identity, tensor_function
 
-__all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
+__all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "MemberDisagreement", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
 
 
 def _states(x) -> torch.Tensor:
@@ -106,7 +109,7 @@ class EnsembleNovelty:
             return torch.full(x.shape[:1], float("nan"))
         with torch.no_grad():
             actions = torch.stack([torch.as_tensor(m(x)).reshape(x.shape[0], -1).float() for m in self.modules])
-        return actions.var(0, correction=0).mean(-1)
+        return disagreement(actions)
 
     def config(self) -> dict:
         return {
@@ -118,6 +121,45 @@ class EnsembleNovelty:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(members={self.members}, learner={type(self.learner).__name__})"
+
+
+def disagreement(actions: torch.Tensor) -> torch.Tensor:
+    """``[K, N, k]`` members' actions -> ``[N]``: their variance, averaged over the action's dimensions."""
+    return actions.var(0, correction=0).mean(-1)
+
+
+class MemberDisagreement:
+    """The variance of the members' actions of the policy an ``EnsembleLearner`` fitted (:meth:`attach`), averaged
+    over the action's dimensions: :class:`EnsembleNovelty`'s score without a second training. ``fit`` does
+    nothing; the loop attaches each new policy."""
+
+    def __init__(self) -> None:
+        self.policy = None
+
+    def attach(self, policy) -> None:
+        """Score with ``policy``'s members from now on (a module ``EnsembleLearner.fit`` returned)."""
+        inner = getattr(policy, "module", policy)
+        if not callable(getattr(inner, "members", None)):
+            raise ValueError(f"policy must be a module an EnsembleLearner fitted, got {type(inner).__name__}")
+        self.policy = policy
+
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
+        return None
+
+    def score(self, states: torch.Tensor) -> torch.Tensor:
+        from .learners import member_actions
+
+        x = _states(states)
+        if self.policy is None:
+            return torch.full(x.shape[:1], float("nan"))
+        with torch.no_grad():
+            return disagreement(member_actions(self.policy, x).float())
+
+    def config(self) -> dict:
+        return {"type": type(self).__name__}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
 
 
 class KNNNovelty:

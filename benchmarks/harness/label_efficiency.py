@@ -163,6 +163,7 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
                 **r.burden(),
                 **_test(task, r.policy),
                 **training_safety(r.rollout),
+                "fit_s": r.fit_s,
             }
         )
     for row in rows:
@@ -250,7 +251,7 @@ def read_runs(run_dir) -> dict:
     return runs
 
 
-def differing_rows(got: list[dict], want: list[dict], ignore: Sequence[str] = ("train_wall_s",)) -> list[str]:
+def differing_rows(got: list[dict], want: list[dict], ignore: Sequence[str] = ("train_wall_s", "fit_s")) -> list[str]:
     """Where two runs' rows differ as ``write_csv`` would write them (the wall time aside)."""
 
     def text(rows):
@@ -378,6 +379,8 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
             for who in ("learner", "oracle"):
                 row[f"train_{k}_{who}"] = sum(r.get(f"{k}_{who}", 0) for r in sel)
         row["train_wall_s"] = _mean_std([runs[0]["train_wall_s"] for runs in per_seed.values()])[0]
+        fits = [sum(r["fit_s"] for r in runs) for runs in per_seed.values() if all("fit_s" in r for r in runs)]
+        row["fit_s"] = _mean_std(fits)[0]  # seconds fitting per run (NaN for runs made before it was recorded)
         out.append(row)
     return out
 
@@ -397,8 +400,8 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
             "",
             "| task | method | labels to 5 % (seeds) | labels to 10 % (seeds) | queries to 5 % | "
             + " | ".join(f"metric @ {b} labels" for b in BUDGETS)
-            + " | final metric | final labels | final queries | experts | train collisions / departures / cuts | train s/run |",
-            "|" + "---|" * (11 + len(BUDGETS)),
+            + " | final metric | final labels | final queries | experts | train collisions / departures / cuts | train s/run | of it fitting |",
+            "|" + "---|" * (12 + len(BUDGETS)),
         ]
         for r in (x for x in summary if x["learner"] == learner):
             d = 3 if tests[r["task"]] == "assisted" else 2 if tests[r["task"]] == "success" else 1
@@ -410,7 +413,8 @@ def summary_markdown(summary: list[dict], tests: dict[str, str]) -> str:
                 + " | ".join(f"{_fmt(r[f'metric_at_{b}'], d)}" for b in BUDGETS)
                 + f" | {_fmt(r['final_metric'], d)} ± {_fmt(r['final_metric_std'], d)} | {_fmt(r['final_labels'])} | "
                 f"{_fmt(r['final_queries'])} | {_fmt(r['final_experts'], 1)} | "
-                f"{r['train_collision']} / {r['train_out_of_track']} / {r['train_cut']} | {_fmt(r['train_wall_s'], 1)} |"
+                f"{r['train_collision']} / {r['train_out_of_track']} / {r['train_cut']} | {_fmt(r['train_wall_s'], 1)} | "
+                f"{_fmt(r['fit_s'], 1)} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -18,6 +18,7 @@ import torch
 
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
 from torchrl_mmdil.mmd import MMDIndex
+from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
 
 __all__ = [
     "METHODS",
@@ -229,6 +230,10 @@ def make_algorithm(
     )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
     if spec.base in GATED_NOVELTY:
+        if spec.base == "gated_ensemble" and isinstance(learner, MLPLearner) and learner.steps is not None:
+            # ThriftyDAgger's design: the policy is the ensemble's mean, its members' variance the novelty, all
+            # members trained in one batched pass (one training per iteration instead of the learner + 5 copies)
+            learner = EnsembleLearner(learner, members=5)
         return RobotGatedDAgger(
             env,
             oracle,

@@ -6,6 +6,7 @@ re-exported here for code that imported them from this module."""
 from __future__ import annotations
 
 import copy
+import time
 from typing import Callable, Sequence
 
 import torch
@@ -179,6 +180,8 @@ class InteractiveLoop:
         self.buffer = None  # the labelled data, a PartitionedReplayBuffer (every subclass sets it)
         #: the states of the last iteration (D_0's first): a query_rate threshold is re-estimated on them
         self._last_states: torch.Tensor | None = None
+        #: seconds spent fitting (learners, and a gate's novelty) since the last record: its ``fit_s``
+        self.fit_seconds = 0.0
 
     def _gated_iteration(self, i: int, label_budget: int | None):
         """Run ``self.policy`` with ``self.intervention`` (and the monitor) after it for one iteration
@@ -249,8 +252,12 @@ class InteractiveLoop:
             self._replay_threshold(batch)
         return batch
 
-    def _fit(self, data: TensorDictBase):
-        module = self.learner.fit(data[self.observation_key], data[self.action_key])
+    def _fit(self, data: TensorDictBase, init: TensorDictModuleBase | None = None):
+        """Train(D) on ``data``; ``init``: the previous fit, which a ``warm_start`` learner starts from."""
+        start = time.perf_counter()
+        warm = init is not None and getattr(self.learner, "warm_start", False)
+        module = self.learner.fit(data[self.observation_key], data[self.action_key], **({"init": init} if warm else {}))
+        self.fit_seconds += time.perf_counter() - start
         if isinstance(module, TensorDictModuleBase):
             keys = (
                 ("observation_key", self.observation_key, module.in_keys),
@@ -264,6 +271,11 @@ class InteractiveLoop:
                         f"loop's {name}={key!r}; give the learner the loop's keys"
                     )
         return module
+
+    def _take_fit_seconds(self) -> float:
+        """The fitting time since the last record (and restart the count)."""
+        out, self.fit_seconds = self.fit_seconds, 0.0
+        return out
 
     # ---------------------------------------------------------------- what a loop defines
     def _start(self, demonstrations: TensorDictBase) -> TensorDictModuleBase:
@@ -409,6 +421,7 @@ class InteractiveLoop:
             num_partitions=len(self.buffer),
             alpha=self._alpha(),
             safety=self._no_events(),
+            fit_s=self._take_fit_seconds(),
         ).follows(last)
 
     # ---------------------------------------------------------------- the loop
@@ -513,6 +526,7 @@ class InteractiveLoop:
                 cumulative_queries=n0,
                 cumulative_interventions=n0,
                 safety=self._no_events(),
+                fit_s=self._take_fit_seconds(),
             )
         ]
         if ckpt is not None:
@@ -631,6 +645,7 @@ class InteractiveLoop:
                     context_switches=context_switches(batch),
                     alpha=self._alpha(),
                     safety=safety_events(batch, self.safety_keys),
+                    fit_s=self._take_fit_seconds(),
                 ).follows(records[-1])
             records.append(record)
             if ckpt is not None:

@@ -68,17 +68,18 @@ class _Aggregate(InteractiveLoop):
     def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:
             self.buffer.add_partition(new)
-            self.policy = self._fit(self.buffer.all())  # one policy on the aggregate D_0 u ... u D_i
+            # one policy on the aggregate D_0 u ... u D_i (a warm_start learner continues from the last one)
+            self.policy = self._fit(self.buffer.all(), init=self.policy)
 
     def _restore(self, buffer, loop_state, rng, records):
         # the one policy after each record's iteration, refit on the partitions stored by then
         self.buffer = buffer
-        fits = {}
-        for r in records:
+        fits, last = {}, None
+        for r in records:  # in the order they were made: a warm_start learner's chain of fits is made again
             n = r["num_partitions"]
             if n not in fits:
-                fits[n] = self._fit(torch.cat([buffer[k] for k in range(n)]))
-        self.policy = fits[len(buffer)] if len(buffer) in fits else self._fit(buffer.all())
+                fits[n] = last = self._fit(torch.cat([buffer[k] for k in range(n)]), init=last)
+        self.policy = fits[len(buffer)] if len(buffer) in fits else self._fit(buffer.all(), init=last)
         return [fits[r["num_partitions"]] for r in records]
 
 

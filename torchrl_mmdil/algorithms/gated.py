@@ -10,15 +10,16 @@ watches every step.
 
 from __future__ import annotations
 
+import time
 from typing import Callable, Sequence
 
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from ..learners import Learner
+from ..learners import EnsembleLearner, Learner
 from ..modules import identity
-from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MMDNovelty, NoveltyGate
+from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
 from ..partition import PartitionedReplayBuffer
 from .dagger import _Aggregate
 
@@ -36,7 +37,10 @@ class RobotGatedDAgger(_Aggregate):
             (give one).
         novelty: ``"ensemble"`` (default: the peer with the largest area under metric-vs-queries in most cells of
             the label-efficiency benchmark at r = 0.05 and 0.2), ``"mmd"``, ``"knn"`` or an object with
-            ``fit(observations, actions)`` and ``score(states) -> [N]`` (``torchrl_mmdil.novelty``).
+            ``fit(observations, actions)`` and ``score(states) -> [N]`` (``torchrl_mmdil.novelty``). With an
+            ``EnsembleLearner`` as the learner, ``"ensemble"`` is the variance of the policy's own members
+            (``MemberDisagreement``: ThriftyDAgger's design, one training per iteration); with any other learner
+            it fits 5 bootstrap copies of the learner beside it (``EnsembleNovelty``).
         calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
 
     Example:
@@ -92,7 +96,11 @@ class RobotGatedDAgger(_Aggregate):
                 raise ValueError(f"novelty must be one of {tuple(NOVELTIES)} or a novelty object, got {novelty!r}")
             novelty = {
                 "mmd": lambda: MMDNovelty(self.buffer.index),
-                "ensemble": lambda: EnsembleNovelty(self.learner, seed=self.seed),
+                "ensemble": lambda: (  # an EnsembleLearner's own members (one training), else 5 more fits
+                    MemberDisagreement()
+                    if isinstance(self.learner, EnsembleLearner)
+                    else EnsembleNovelty(self.learner, seed=self.seed)
+                ),
                 "knn": lambda: KNNNovelty(seed=self.seed),
             }[novelty]()
         self.intervention = NoveltyGate(
@@ -110,13 +118,18 @@ class RobotGatedDAgger(_Aggregate):
         )
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
 
-    def _refit_novelty(self) -> None:
+    def _refit_novelty(self, policy=None) -> None:
+        if isinstance(self.intervention.novelty, MemberDisagreement):  # the policy's members: nothing to fit
+            self.intervention.novelty.attach(self.policy if policy is None else policy)
+            return
+        start = time.perf_counter()
         data = self.buffer.all()
         self.intervention.fit(data[self.observation_key], data[self.action_key])
+        self.fit_seconds += time.perf_counter() - start
 
     def _start(self, demonstrations: TensorDictBase):
         policy = super()._start(demonstrations)
-        self._refit_novelty()
+        self._refit_novelty(policy)
         return policy
 
     def _absorb(self, new: TensorDictBase) -> None:

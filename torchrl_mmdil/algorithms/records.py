@@ -37,6 +37,7 @@ class IterationRecord:
     cumulative_queries: int = 0
     cumulative_interventions: int = 0
     cumulative_context_switches: int = 0
+    fit_s: float = 0.0  # seconds spent fitting in this iteration (learner, and a gate's novelty); 0 when resumed
 
     COUNTS = ("iteration", "queries", "labels", "interventions", "steps")
     BURDEN = ("context_switches", "cumulative_queries", "cumulative_interventions", "cumulative_context_switches")

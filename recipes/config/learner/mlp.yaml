@@ -1,5 +1,6 @@
+# An MLP trained for a fixed number of gradient steps whatever the number of labels (MLPLearner's defaults).
 _target_: torchrl_mmdil.MLPLearner
 num_cells: [64, 64]
-epochs: 200
+steps: 2000
 lr: 0.001
 seed: 0
