@@ -6,10 +6,10 @@ import torch
 from conftest import make_point_env, point_oracle
 
 from torchrl_mmdil import (
-    HGDAgger,
     DecisionTreeLearner,
     EnsembleLearner,
     EnsembleNovelty,
+    HGDAgger,
     MemberDisagreement,
     MLPLearner,
     RobotGatedDAgger,

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Callable, Protocol
-
 import copy
+from typing import Callable, Protocol
 
 import numpy as np
 import torch
@@ -14,9 +13,9 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
-from ._accel.trees import TreeBank, tree_predict
+from ._accel.trees import TreeBank, tree_predict  # TreeBank: importable from here, as before
 from ._checks import check_int, is_integer, is_real
-from .modules import tensor_function  # TreeBank: importable from here, as before
+from .modules import tensor_function
 
 __all__ = [
     "DecisionTreeLearner",
@@ -308,7 +307,11 @@ class MLPLearner:
             raise ValueError(f"lr must be > 0, got {lr!r}")
         if not (is_real(weight_decay) and weight_decay >= 0):
             raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
-        cells = (num_cells,) if isinstance(num_cells, (str, bytes)) or not hasattr(num_cells, "__iter__") else tuple(num_cells)
+        cells = (
+            (num_cells,)
+            if isinstance(num_cells, (str, bytes)) or not hasattr(num_cells, "__iter__")
+            else tuple(num_cells)
+        )
         if not all(is_integer(c) and c >= 1 for c in cells):
             raise ValueError(f"num_cells must be a sequence of ints >= 1, got {num_cells!r}")
         if activation not in ACTIVATIONS:
@@ -351,7 +354,9 @@ class MLPLearner:
             start = _stacked_state(_Standardised(net, None, None, None, None))  # the fresh initial weights
         weights, biases = start
         stacked = StackedMLP(
-            [w.clone().to(device) for w in weights], [b.clone().to(device) for b in biases], ACTIVATIONS[self.activation]
+            [w.clone().to(device) for w in weights],
+            [b.clone().to(device) for b in biases],
+            ACTIVATIONS[self.activation],
         )
         x_mean, x_std, y_mean, y_std = obs.mean(0), _std(obs), act.mean(0), _std(act)
         xs, ys = ((obs - x_mean) / x_std)[None], ((act - y_mean) / y_std)[None]
@@ -513,7 +518,9 @@ class EnsembleLearner:
             weights = [torch.stack([ls[j].weight.detach().T for ls in layers]) for j in range(len(layers[0]))]
             biases = [torch.stack([ls[j].bias.detach()[None] for ls in layers]) for j in range(len(layers[0]))]
         net = StackedMLP(
-            [w.clone().to(device) for w in weights], [b.clone().to(device) for b in biases], ACTIVATIONS[base.activation]
+            [w.clone().to(device) for w in weights],
+            [b.clone().to(device) for b in biases],
+            ACTIVATIONS[base.activation],
         )
         x, y = obs.to(device)[rows.to(device)], act.to(device)[rows.to(device)]  # [K, n, d], [K, n, k]
         x_mean, x_std = x.mean(1, keepdim=True), _std(x)[:, None]

@@ -17,8 +17,8 @@ from typing import Callable, Iterable, Sequence
 import torch
 
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
-from torchrl_mmdil.mmd import MMDIndex
 from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
+from torchrl_mmdil.mmd import MMDIndex
 
 __all__ = [
     "METHODS",
