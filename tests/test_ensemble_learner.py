@@ -247,3 +247,56 @@ def test_the_ensemble_gate_uses_an_ensemble_learners_own_members(tmp_path):
     assert torch.equal(resumed.intervention.novelty.score(q), algo.intervention.novelty.score(q))
     plain = make(learner=MLPLearner(steps=40))  # any other learner: bootstrap copies beside it, as before
     assert isinstance(plain.intervention.novelty, EnsembleNovelty)
+
+
+def test_intervention_weights_by_hand():
+    from torchrl_mmdil.learners import intervention_weights
+
+    g = torch.tensor([0, 0, 0, 1, 2])
+    assert torch.allclose(intervention_weights(g, "balanced"), torch.tensor([1 / 6] * 3 + [1 / 4] * 2).double())
+    assert intervention_weights(g, 3.0).tolist() == [1, 1, 1, 3, 3]
+    assert intervention_weights(torch.zeros(4, dtype=torch.long), "balanced") is None  # no corrections: uniform
+    draws = _minibatches(5, 4000, 5, torch.Generator().manual_seed(0), intervention_weights(g, "balanced"))
+    share = (draws >= 3).double().mean().item()  # rows 3, 4 are the corrections
+    assert abs(share - 0.5) < 0.02
+    with pytest.raises(ValueError, match="intervention_weight"):
+        MLPLearner(intervention_weight=0)
+    with pytest.raises(ValueError, match="intervention_weight"):
+        MLPLearner(intervention_weight="equal")
+    with pytest.raises(ValueError, match="groups"):
+        MLPLearner(steps=5, intervention_weight=2.0).fit(*_data(10), groups=torch.zeros(9, dtype=torch.long))
+
+
+def test_weighted_batched_ensemble_equals_one_fit_per_member():
+    x, y = _data(90)
+    groups = torch.repeat_interleave(torch.arange(3), torch.tensor([50, 25, 15]))
+    base = MLPLearner(steps=80, batch_size=32, intervention_weight="balanced")
+    fast = EnsembleLearner(base, members=3).fit(x, y, groups=groups)
+    ref = EnsembleLearner(base, members=3, batched=False).fit(x, y, groups=groups)
+    assert torch.allclose(member_actions(fast, x), member_actions(ref, x), atol=1e-5)
+    unweighted = EnsembleLearner(MLPLearner(steps=80, batch_size=32), members=3).fit(x, y, groups=groups)
+    assert not torch.allclose(member_actions(fast, x), member_actions(unweighted, x), atol=1e-3)
+
+
+class SpyLearner(MLPLearner):
+    def __init__(self, **kw):
+        super().__init__(steps=5, **kw)
+        self.seen = []
+
+    def fit(self, observations, actions, **kw):
+        self.seen.append(kw)
+        return super().fit(observations, actions, **kw)
+
+
+@pytest.mark.parametrize("weight", [None, "balanced"])
+def test_loops_give_each_pairs_partition_to_a_weighting_learner(weight):
+    learner = SpyLearner(intervention_weight=weight)
+    algo = HGDAgger(make_point_env(), point_oracle, learner, gamma=0.05, frames_per_iteration=30, progress=False)
+    algo.train(2)
+    if weight is None:  # a learner that weights nothing is called as any learner is: fit(observations, actions)
+        assert all("groups" not in kw for kw in algo.learner.seen)
+        return
+    sizes = algo.buffer.sizes
+    last = algo.learner.seen[-1]["groups"]
+    assert last.tolist() == torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes)).tolist()
+    assert algo.learner.seen[0]["groups"].tolist() == [0] * sizes[0]  # pi_0: D_0 alone

@@ -203,10 +203,15 @@ class _StandardisedStack(nn.Module):
         return self.members(observation).mean(0)
 
 
-def _minibatches(n: int, steps: int, batch_size: int, generator: torch.Generator) -> torch.Tensor:
+def _minibatches(
+    n: int, steps: int, batch_size: int, generator: torch.Generator, weight: torch.Tensor | None = None
+) -> torch.Tensor:
     """``[steps, b]`` row indices, ``b = min(batch_size, n)``: consecutive chunks of a stream of random
-    permutations of ``range(n)`` (epoch after epoch, so every row is seen equally often)."""
+    permutations of ``range(n)`` (epoch after epoch, so every row is seen equally often); with ``weight``
+    ``[n]``, rows drawn with replacement with probability proportional to it."""
     b = min(batch_size, n)
+    if weight is not None:
+        return torch.multinomial(weight.double(), steps * b, replacement=True, generator=generator).view(steps, b)
     perms = -(-steps * b // n)  # ceil
     order = torch.cat([torch.randperm(n, generator=generator) for _ in range(perms)])
     return order[: steps * b].view(steps, b)
@@ -226,6 +231,33 @@ def _train_stacked(
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+
+
+def intervention_weights(groups: torch.Tensor, weight) -> torch.Tensor | None:
+    """Each row's sampling weight from its group (0: the demonstration D_0; >= 1: an iteration's labels, the
+    oracle's corrections): ``"balanced"`` gives D_0 and the corrections half the draws each (IWR's balance,
+    Mandlekar et al. 2020); a number w gives each correction w times a demonstration row's weight. None where
+    there are no corrections or no demonstration rows (uniform)."""
+    corr = groups > 0
+    nc = int(corr.sum())
+    if nc == 0 or nc == groups.numel():
+        return None
+    if weight == "balanced":
+        return torch.where(corr, 0.5 / nc, 0.5 / (groups.numel() - nc)).double()
+    return torch.where(corr, float(weight), 1.0).double()
+
+
+def _check_intervention_weight(value):
+    if value is None or value == "balanced" or (is_real(value) and value > 0):
+        return value if value is None or value == "balanced" else float(value)
+    raise ValueError(f"intervention_weight must be None, 'balanced' or a number > 0, got {value!r}")
+
+
+def _check_groups(groups, n: int) -> torch.Tensor:
+    g = torch.as_tensor(groups)
+    if g.shape != (n,) or g.is_floating_point() or (g < 0).any():
+        raise ValueError(f"groups must be [n] non-negative integers (n = {n}), got shape {tuple(g.shape)}")
+    return g.long()
 
 
 def _linear_layers(net: nn.Module) -> list[nn.Linear]:
@@ -266,6 +298,10 @@ class MLPLearner:
         activation: ``"tanh"``, ``"relu"``, ``"elu"``, ``"gelu"`` or ``"silu"``.
         warm_start: a loop that refits one learner on growing data passes the previous fit as ``init``: the
             next fit starts from its weights instead of a fresh initialisation (steps mode only).
+        intervention_weight: a loop passes each pair's ``groups`` (0: the demonstration D_0, i >= 1: iteration
+            i's labels, the oracle's take-overs) and minibatches are drawn by weight: ``"balanced"`` half from D_0,
+            half from the corrections (IWR's balance); a number w: a correction is w times as likely as a
+            demonstration pair. None (default): every pair alike.
         device: where the MLP is trained and kept (``"cpu"``, ``"cuda"``, ...); the fitted module moves each
             observation to it and answers on the observation's device.
         seed: the initial weights and the minibatch order.
@@ -291,6 +327,7 @@ class MLPLearner:
         *,
         activation: str = "tanh",
         warm_start: bool = False,
+        intervention_weight: str | float | None = None,
         device=None,
     ) -> None:
         if steps is not None and epochs is not None:
@@ -320,6 +357,9 @@ class MLPLearner:
             raise ValueError(f"warm_start must be a bool, got {warm_start!r}")
         if warm_start and self.steps is None:
             raise ValueError("warm_start=True needs steps= (a warm start with epochs= is not supported)")
+        self.intervention_weight = _check_intervention_weight(intervention_weight)
+        if self.intervention_weight is not None and self.steps is None:
+            raise ValueError("intervention_weight needs steps= (minibatches drawn by weight), not epochs=")
         self.num_cells, self.lr, self.weight_decay = tuple(int(c) for c in cells), float(lr), float(weight_decay)
         self.seed = check_int("seed", seed)
         self.activation, self.warm_start = activation, warm_start
@@ -340,10 +380,14 @@ class MLPLearner:
         model.eval().requires_grad_(False)
         return TensorDictModule(model, in_keys=[self.observation_key], out_keys=[self.action_key])
 
-    def fit(self, observations: torch.Tensor, actions: torch.Tensor, *, init=None) -> TensorDictModule:
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor, *, init=None, groups=None) -> TensorDictModule:
         """Train on ``[n, d]`` observations and ``[n, k]`` actions; ``init`` (``warm_start=True``): a module a
-        previous fit returned, whose weights the training starts from (ignored when its shapes differ)."""
+        previous fit returned, whose weights the training starts from (ignored when its shapes differ);
+        ``groups`` (``intervention_weight``): ``[n]`` each pair's partition, 0 for D_0."""
         obs, act = _check_pairs(observations, actions)
+        weight = None
+        if groups is not None and self.intervention_weight is not None:
+            weight = intervention_weights(_check_groups(groups, obs.shape[0]), self.intervention_weight)
         if self.epochs is not None:
             return self._fit_epochs(obs, act)
         device = check_device(self.device)
@@ -361,7 +405,7 @@ class MLPLearner:
         x_mean, x_std, y_mean, y_std = obs.mean(0), _std(obs), act.mean(0), _std(act)
         xs, ys = ((obs - x_mean) / x_std)[None], ((act - y_mean) / y_std)[None]
         g = torch.Generator().manual_seed(self.seed)
-        batches = _minibatches(obs.shape[0], self.steps, self.batch_size, g).to(device)[None]
+        batches = _minibatches(obs.shape[0], self.steps, self.batch_size, g, weight).to(device)[None]
         _train_stacked(stacked, xs, ys, batches, self.lr, self.weight_decay)
         with torch.no_grad():  # the trained weights back into the torchrl MLP: an ordinary module to inspect
             net.to(device)
@@ -478,6 +522,7 @@ class EnsembleLearner:
         self.base, self.members, self.bootstrap, self.batched = base, int(members), bootstrap, batched
         self.seed = int(getattr(base, "seed", 0)) if seed is None else check_int("seed", seed)
         self.warm_start = bool(getattr(base, "warm_start", False))
+        self.intervention_weight = getattr(base, "intervention_weight", None)
         self.observation_key, self.action_key = observation_key, action_key
 
     def _resamples(self, n: int) -> torch.Tensor:
@@ -494,19 +539,27 @@ class EnsembleLearner:
                 setattr(member, attr, self.seed + k)
         return member
 
-    def fit(self, observations: torch.Tensor, actions: torch.Tensor, *, init=None) -> TensorDictModule:
+    def fit(self, observations: torch.Tensor, actions: torch.Tensor, *, init=None, groups=None) -> TensorDictModule:
+        """Fit the members (``init``, ``groups``: as :meth:`MLPLearner.fit`'s, for a base that uses them)."""
         obs, act = _check_pairs(observations, actions)
         rows = self._resamples(obs.shape[0])
+        if groups is not None:
+            groups = _check_groups(groups, obs.shape[0]) if self.intervention_weight is not None else None
         if not self.batched:
             key = getattr(self.base, "observation_key", "observation"), getattr(self.base, "action_key", "action")
-            fits = [self._member(k).fit(obs[rows[k]], act[rows[k]]) for k in range(self.members)]
+            fits = [
+                self._member(k).fit(
+                    obs[rows[k]], act[rows[k]], **({} if groups is None else {"groups": groups[rows[k]]})
+                )
+                for k in range(self.members)
+            ]
             model = _MemberMean(fits, *key)
         else:
-            model = self._fit_batched(obs, act, rows, init)
+            model = self._fit_batched(obs, act, rows, init, groups)
         model.eval().requires_grad_(False)
         return TensorDictModule(model, in_keys=[self.observation_key], out_keys=[self.action_key])
 
-    def _fit_batched(self, obs, act, rows, init) -> _StandardisedStack:
+    def _fit_batched(self, obs, act, rows, init, groups) -> _StandardisedStack:
         base, K = self.base, self.members
         device = check_device(base.device)
         nets = [base._net(obs.shape[1], act.shape[1], self.seed + k) for k in range(K)]
@@ -525,9 +578,15 @@ class EnsembleLearner:
         x, y = obs.to(device)[rows.to(device)], act.to(device)[rows.to(device)]  # [K, n, d], [K, n, k]
         x_mean, x_std = x.mean(1, keepdim=True), _std(x)[:, None]
         y_mean, y_std = y.mean(1, keepdim=True), _std(y)[:, None]
+        weights = [
+            None if groups is None else intervention_weights(groups[rows[k]], base.intervention_weight)
+            for k in range(K)
+        ]
         batches = torch.stack(
             [
-                _minibatches(obs.shape[0], base.steps, base.batch_size, torch.Generator().manual_seed(self.seed + k))
+                _minibatches(
+                    obs.shape[0], base.steps, base.batch_size, torch.Generator().manual_seed(self.seed + k), weights[k]
+                )
                 for k in range(K)
             ]
         ).to(device)

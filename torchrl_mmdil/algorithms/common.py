@@ -252,11 +252,21 @@ class InteractiveLoop:
             self._replay_threshold(batch)
         return batch
 
-    def _fit(self, data: TensorDictBase, init: TensorDictModuleBase | None = None):
-        """Train(D) on ``data``; ``init``: the previous fit, which a ``warm_start`` learner starts from."""
+    def _groups(self, parts) -> torch.Tensor:
+        """``[n]`` the partition each row of ``torch.cat([self.buffer[k] for k in parts])`` comes from (0: D_0)."""
+        sizes = self.buffer.sizes
+        return torch.cat([torch.full((sizes[k],), k, dtype=torch.long) for k in parts])
+
+    def _fit(self, data: TensorDictBase, init: TensorDictModuleBase | None = None, groups: torch.Tensor | None = None):
+        """Train(D) on ``data``. ``init``: the previous fit, which a ``warm_start`` learner starts from;
+        ``groups``: each row's partition (0 = D_0), given to a learner with an ``intervention_weight``."""
         start = time.perf_counter()
-        warm = init is not None and getattr(self.learner, "warm_start", False)
-        module = self.learner.fit(data[self.observation_key], data[self.action_key], **({"init": init} if warm else {}))
+        kwargs = {}
+        if init is not None and getattr(self.learner, "warm_start", False):
+            kwargs["init"] = init
+        if groups is not None and getattr(self.learner, "intervention_weight", None) is not None:
+            kwargs["groups"] = groups
+        module = self.learner.fit(data[self.observation_key], data[self.action_key], **kwargs)
         self.fit_seconds += time.perf_counter() - start
         if isinstance(module, TensorDictModuleBase):
             keys = (

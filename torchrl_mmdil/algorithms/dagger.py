@@ -63,13 +63,13 @@ class _Aggregate(InteractiveLoop):
 
     def _start(self, demonstrations: TensorDictBase):
         self.buffer.add_partition(demonstrations)
-        return self._fit(self.buffer.all())
+        return self._fit(self.buffer.all(), groups=self._groups([0]))
 
     def _absorb(self, new: TensorDictBase) -> None:
         if new.shape[0]:
             self.buffer.add_partition(new)
             # one policy on the aggregate D_0 u ... u D_i (a warm_start learner continues from the last one)
-            self.policy = self._fit(self.buffer.all(), init=self.policy)
+            self.policy = self._fit(self.buffer.all(), init=self.policy, groups=self._groups(range(len(self.buffer))))
 
     def _restore(self, buffer, loop_state, rng, records):
         # the one policy after each record's iteration, refit on the partitions stored by then
@@ -78,8 +78,10 @@ class _Aggregate(InteractiveLoop):
         for r in records:  # in the order they were made: a warm_start learner's chain of fits is made again
             n = r["num_partitions"]
             if n not in fits:
-                fits[n] = last = self._fit(torch.cat([buffer[k] for k in range(n)]), init=last)
-        self.policy = fits[len(buffer)] if len(buffer) in fits else self._fit(buffer.all(), init=last)
+                fits[n] = last = self._fit(torch.cat([buffer[k] for k in range(n)]), last, self._groups(range(n)))
+        if len(buffer) not in fits:
+            fits[len(buffer)] = self._fit(buffer.all(), last, self._groups(range(len(buffer))))
+        self.policy = fits[len(buffer)]
         return [fits[r["num_partitions"]] for r in records]
 
 

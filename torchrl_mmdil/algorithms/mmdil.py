@@ -169,12 +169,13 @@ class MMDIL(InteractiveLoop):
     def _train_expert(self, k: int):
         """Train(D) for partition k, on the data ``expert_data`` names."""
         if self.expert_data == "own" or k == 0:
-            data = self.buffer[k]
+            parts = [k]
         elif self.expert_data == "cumulative":
-            data = torch.cat([self.buffer[j] for j in range(k + 1)])
+            parts = list(range(k + 1))
         else:  # with_d0
-            data = torch.cat([self.buffer[0], self.buffer[k]])
-        return self._fit(data)
+            parts = [0, k]
+        data = self.buffer[k] if len(parts) == 1 else torch.cat([self.buffer[j] for j in parts])
+        return self._fit(data, groups=self._groups(parts))
 
     @property
     def pending(self) -> int:
@@ -191,7 +192,7 @@ class MMDIL(InteractiveLoop):
         # D_0 <- D*;  pi_0 <- Train(D_0)
         self.buffer.add_partition(demonstrations)
         policy = MMDMixturePolicy(
-            [self._fit(self.buffer[0])],
+            [self._fit(self.buffer[0], groups=self._groups([0]))],
             self.buffer.index,
             self.observation_key,
             self.action_key,

@@ -1,0 +1,131 @@
+"""Why on-policy labels teach less than the expert's own: the labels BC and DAgger collect, compared.
+
+    python benchmarks/label_quality.py                        # the five Meta-World tasks, seed 0
+    python benchmarks/label_quality.py --tasks mw_push --seeds 0 1
+
+For every task it runs BC (the scripted expert drives; its own states) and DAgger (beta = 0: the learner
+drives, the expert labels every state it visits) for the task's 10 iterations with the default MLP, and then
+asks of each data set (1,650 pairs each on Meta-World):
+  - goals: how many distinct goal positions the pairs come from (Meta-World's observation ends with the goal's
+    x, y, z): a learner that fails runs the whole 150-step horizon, the expert ends an episode at success in
+    40-100 steps, so the same number of labels holds fewer tasks;
+  - saturated: the share of action components the expert answers at the bound (|a| >= 0.999): far from its
+    own states a scripted expert's gains push every answer to the clip (bang-bang targets);
+  - R2 held out (64 x 64 / 256 x 256): 5-fold cross-validated R^2 of the default MLP and of a 4x wider one
+    on the pairs: how much of the answers is a function of the state the learner can learn (low: answers
+    inconsistent between near states or more than the net can hold; the wider net separates capacity);
+  - neighbour gap: the mean L1 distance between a pair's answer and that of its nearest other state
+    (standardised states), over the mean L1 distance between two random answers: 0 for answers that vary
+    smoothly with the state, 1 for answers unrelated to it;
+  - success of the policy the run ends with (10 test episodes, the benchmark's seeds).
+Prints one markdown table; ``--out`` writes it to a file too.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import OmegaConf
+
+from torchrl_mmdil import BC, DAgger, MLPLearner, evaluate
+
+HERE = Path(__file__).resolve().parent
+TASKS = ("mw_reach", "mw_push", "mw_drawer_close", "mw_button_press", "mw_window_open")
+
+
+def _r2_cv(x: torch.Tensor, y: torch.Tensor, learner: MLPLearner, folds: int = 5, seed: int = 0) -> float:
+    perm = torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(seed))
+    sse = sst = 0.0
+    for f in range(folds):
+        test = perm[f::folds]
+        train = perm[torch.isin(perm, test, invert=True)]
+        pred = learner.fit(x[train], y[train]).module(x[test])
+        sse += (pred - y[test]).pow(2).sum().item()
+        sst += (y[test] - y[train].mean(0)).pow(2).sum().item()
+    return 1 - sse / sst
+
+
+def _neighbour_gap(x: torch.Tensor, y: torch.Tensor) -> float:
+    z = (x - x.mean(0)) / x.std(0).clamp_min(1e-8)
+    d = torch.cdist(z, z)
+    d.fill_diagonal_(float("inf"))
+    nn_gap = (y - y[d.argmin(1)]).abs().sum(-1).mean()
+    g = torch.Generator().manual_seed(0)
+    random_gap = (y - y[torch.randint(y.shape[0], (y.shape[0],), generator=g)]).abs().sum(-1).mean()
+    return (nn_gap / random_gap).item()
+
+
+def describe(data, obs_key: str = "observation", act_key: str = "action") -> dict:
+    x, y = data[obs_key].double().float(), data[act_key].float()
+    goals = torch.unique(torch.round(x[:, -3:] * 1e4), dim=0).shape[0]
+    return {
+        "pairs": x.shape[0],
+        "goals": goals,
+        "saturated": (y.abs() >= 0.999).float().mean().item(),
+        "r2_64": _r2_cv(x, y, MLPLearner()),
+        "r2_256": _r2_cv(x, y, MLPLearner(num_cells=(256, 256))),
+        "neighbour_gap": _neighbour_gap(x, y),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=list(TASKS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    import sys
+
+    sys.path.insert(0, str(HERE.parent / "recipes"))
+    from mmdil_recipes.wiring import make_env, make_oracle, make_test_env
+
+    with hydra.initialize_config_dir(str(HERE.parent / "recipes" / "config"), version_base=None):
+        cfg = hydra.compose("label_efficiency_metaworld")
+    rows = []
+    for name in args.tasks:
+        c = cfg.tasks[name]
+        oracle = make_oracle(c)
+        test_env = make_test_env(c, int(c.test_episodes))
+        for seed in args.seeds:
+            for method, loop in (("BC (expert's states)", BC), ("DAgger (learner's states)", DAgger)):
+                algo = loop(
+                    make_env(c, "dagger" if loop is DAgger else "bc"),
+                    oracle,
+                    MLPLearner(),
+                    int(c.frames_per_iteration),
+                    seed=seed,
+                    progress=False,
+                )
+                records = algo.train(int(c.iterations))
+                out = evaluate(
+                    records[-1].policy, test_env, int(c.test_episodes), int(c.max_steps), seed=10_000, details=True
+                )
+                row = {"task": name, "seed": seed, "labels": method, **describe(algo.buffer.all())}
+                row["success"] = out["success"].float().mean().item()
+                rows.append(row)
+                print(row, flush=True)
+    lines = [
+        f"Config: {OmegaConf.to_container(cfg.learners.mlp)} (the default MLP), seeds {args.seeds}.",
+        "",
+        "| task | seed | labels | pairs | goals | saturated | R2 held out (64x64) | R2 held out (256x256) | "
+        "neighbour gap | success |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {r['seed']} | {r['labels']} | {r['pairs']} | {r['goals']} | {r['saturated']:.2f} | "
+            f"{r['r2_64']:.2f} | {r['r2_256']:.2f} | {r['neighbour_gap']:.2f} | {r['success']:.2f} |"
+        )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
