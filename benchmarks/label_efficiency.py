@@ -72,6 +72,7 @@ SELECTION = (
     "out_dir",
     "reuse",
     "reuse_check",
+    "reuse_learners",
     "threads",
     "hydra",
 )
@@ -82,6 +83,14 @@ def settings(cfg: DictConfig) -> dict:
     return {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in SELECTION}
 
 
+def _same_but_learners(theirs: dict, mine: dict) -> tuple[list[str], set[str]]:
+    """The settings two runs differ in apart from ``learners``, and the learners whose configs differ (a run
+    with a learner whose config is the same is reusable; one whose learner changed is not)."""
+    keys = sorted(k for k in set(theirs) | set(mine) if k != "learners" and theirs.get(k) != mine.get(k))
+    a, b = theirs.get("learners", {}), mine.get("learners", {})
+    return keys, {n for n in set(a) | set(b) if a.get(n) != b.get(n)}
+
+
 def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
     """The runs of ``cfg.reuse`` directories that stand in for jobs of this run, and those of them rerun as a
     check (``reuse_check`` of each directory's, spread evenly over the job order). A directory's ``config.yaml`` (written by every
@@ -90,18 +99,22 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
     n = check_int("reuse_check", cfg.reuse_check, 0)
     check: dict = {}
     mine = settings(cfg)
+    only = None if cfg.get("reuse_learners") is None else set(cfg.reuse_learners)
     for d in cfg.reuse:
         saved = Path(d) / "config.yaml"
+        changed: set = set()
         if saved.is_file():
             theirs = OmegaConf.to_container(OmegaConf.load(saved), resolve=True)
-            if theirs != mine:
-                keys = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
+            keys, changed = _same_but_learners(theirs, mine)
+            if keys:
                 raise SystemExit(f"reuse: {d} was run with other settings ({', '.join(keys)})")
+            if changed:
+                print(f"reuse: {d} ran learners {sorted(changed)} with other settings: their runs are made again")
         elif n < 1:
             raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
         else:
             print(f"reuse: {d} has no config.yaml; its runs are vouched for by the {n} rerun as a check")
-        runs = read_runs(d)
+        runs = {j: r for j, r in read_runs(d).items() if j[2] not in changed and (only is None or j[2] in only)}
         if twice := sorted(set(runs) & set(done)):
             raise SystemExit(f"reuse: {d} holds runs another reuse directory holds too, e.g. {twice[0]}")
         mine_there = [j for j in jobs if j in runs]

@@ -170,7 +170,7 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
 
     def rows(out):
         with open(out / "iterations.csv") as f:
-            return [{k: v for k, v in r.items() if k != "train_wall_s"} for r in csv.DictReader(f)]
+            return [{k: v for k, v in r.items() if k not in ("train_wall_s", "fit_s")} for r in csv.DictReader(f)]
 
     a, b = tmp_path / "a", tmp_path / "b"
     assert bench(a, "methods=[bc,hgdagger]", "seeds=2").returncode == 0
@@ -180,6 +180,10 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
     assert [r for r in rows(b) if r["method"] != "dagger"] == rows(a)
     other = bench(tmp_path / "c", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "tasks.car.gamma=0.5")
     assert other.returncode != 0 and "other settings (tasks)" in other.stderr
+    # a learner whose config changed: its runs are made again, not read (the other learners' still are)
+    changed = bench(tmp_path / "f", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "learners.tree.max_depth=3")
+    assert changed.returncode == 0, changed.stderr[-2000:]
+    assert "ran learners ['tree'] with other settings" in changed.stdout and "reuse: 0 of 1 runs" in changed.stdout
     (a / "config.yaml").unlink()  # no settings to compare: the check alone vouches, and finds a tampered row
     with open(a / "iterations.csv", newline="") as f:
         table = list(csv.DictReader(f))

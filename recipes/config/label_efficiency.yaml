@@ -46,6 +46,7 @@ index:
 out_dir: outputs/label_efficiency   # the committed results: out_dir=benchmarks/results/label_efficiency
 reuse: []                        # finished runs' directories: their runs are read, not rerun (same settings: config.yaml)
 reuse_check: 1                   # of each reused directory, this many runs (spread over the job order) are rerun: the very same rows or refused
+reuse_learners: null             # only the runs of these learners are read from reuse (null: every learner whose config is unchanged)
 hydra:
   run:
     dir: ${out_dir}/hydra
