@@ -33,7 +33,9 @@ class Learner(Protocol):
     """Train(D): what a loop needs of a learner. ``fit`` turns ``[n, d]`` observations and ``[n, k]`` actions into
     an expert: a TensorDictModule reading the loop's ``observation_key`` and writing its ``action_key`` (or a
     callable ``observation -> action``). A learner with ``observation_key`` / ``action_key`` attributes is given
-    the loop's keys (a copy)."""
+    the loop's keys (a copy). Two optional keywords, passed only to a learner that asks for them: ``init=`` the
+    previous fit (a learner with ``warm_start = True``) and ``groups=`` each pair's partition, 0 for D_0 (a
+    learner with an ``intervention_weight`` that is not None)."""
 
     def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> TensorDictModuleBase | Callable: ...
 
