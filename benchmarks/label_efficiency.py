@@ -99,7 +99,14 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
     n = check_int("reuse_check", cfg.reuse_check, 0)
     check: dict = {}
     mine = settings(cfg)
-    only = None if cfg.get("reuse_learners") is None else set(cfg.reuse_learners)
+    only = cfg.get("reuse_learners")
+    if only is not None:
+        if isinstance(only, str) or not all(isinstance(n, str) and n in cfg.learner_names for n in only):
+            raise SystemExit(
+                f"reuse_learners must be a list of names in learner_names {list(cfg.learner_names)} "
+                f"(e.g. reuse_learners=[tree]), got {only!r}"
+            )
+        only = set(only)
     for d in cfg.reuse:
         saved = Path(d) / "config.yaml"
         changed: set = set()

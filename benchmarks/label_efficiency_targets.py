@@ -107,7 +107,7 @@ def main(out: Path) -> str:
     return out_text
 
 
-PEERS = ("gated_mmd", "gated_ensemble", "gated_knn")
+PEERS = ("gated_mmd", "gated_ensemble", "gated_ensemble_policy", "gated_knn")
 
 
 def attention_targets(summary, test, rows=()) -> list[str]:
@@ -223,8 +223,10 @@ def attention_compact(summary, test) -> str:
         ("mmdil", "MMD-IL (default)"),
         ("gated_mmd", "MMD gate, one learner"),
         ("gated_ensemble", "ensemble gate"),
+        ("gated_ensemble_policy", "ensemble gate and policy"),
         ("gated_knn", "k-NN gate"),
     ]
+    names = [(m, n) for m, n in names if any(k[2].startswith(m + "@") for k in s)]  # the methods this run has
     lines = [
         "| task (oracle) | learner | r | " + " | ".join(n for _, n in names) + " | HG-DAgger (all steps) |",
         "|" + "---|" * (4 + len(names)),

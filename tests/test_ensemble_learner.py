@@ -160,18 +160,30 @@ def test_bad_input_is_refused_naming_the_parameter():
             MLPLearner(device="cuda")
 
 
-def test_bad_learner_arguments_are_refused_before_the_oracle_is_asked():
+def test_a_member_gate_without_an_ensemble_learner_is_refused_before_the_oracle_is_asked():
     calls = []
 
     def oracle(obs):
         calls.append(1)
         return point_oracle(obs)
 
-    with pytest.raises(ValueError, match="members"):
+    with pytest.raises(ValueError, match="MemberDisagreement"):
         RobotGatedDAgger(
-            make_point_env(), oracle, EnsembleLearner(MLPLearner(), members=0), gamma=0.1, frames_per_iteration=20
+            make_point_env(),
+            oracle,
+            MLPLearner(steps=5),
+            gamma=0.1,
+            frames_per_iteration=20,
+            query_rate=0.2,
+            novelty=MemberDisagreement(),
         )
     assert calls == []
+    with pytest.raises(ValueError, match="base"):
+        EnsembleLearner(MLPLearner)  # the class, not a learner
+    with pytest.raises(ValueError, match="lr"):
+        MLPLearner(lr=float("inf"))
+    with pytest.raises(ValueError, match="intervention_weight"):
+        MLPLearner(intervention_weight=float("inf"))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -196,8 +208,14 @@ def test_warm_start_starts_from_the_previous_fit():
     assert other.module(x).shape == (100, 2)
     ens = EnsembleLearner(MLPLearner(steps=100, warm_start=True), 3)
     e1 = ens.fit(x, y)
-    e2 = EnsembleLearner(MLPLearner(steps=1, lr=1e-7, warm_start=True), 3).fit(x, y, init=e1)
-    assert torch.allclose(member_actions(e2, x), member_actions(e1, x), atol=1e-4)
+    tiny = MLPLearner(steps=1, lr=1e-7, warm_start=True)
+    for batched in (True, False):  # either path starts member k from member k of the previous fit
+        e2 = EnsembleLearner(tiny, 3, batched=batched).fit(x, y, init=e1)
+        assert torch.allclose(member_actions(e2, x), member_actions(e1, x), atol=1e-4)
+    warm = EnsembleLearner(MLPLearner(steps=50, warm_start=True), 3)
+    a = warm.fit(x, y, init=e1)
+    b = EnsembleLearner(MLPLearner(steps=50, warm_start=True), 3, batched=False).fit(x, y, init=e1)
+    assert torch.allclose(member_actions(a, x), member_actions(b, x), atol=1e-5)
 
 
 def test_loops_warm_start_from_the_last_policy_and_resume_the_same_chain(tmp_path):
@@ -240,9 +258,10 @@ def test_the_ensemble_gate_uses_an_ensemble_learners_own_members(tmp_path):
     m = member_actions(algo.policy, q)
     assert torch.allclose(algo.intervention.novelty.score(q), m.var(0, correction=0).mean(-1))
     assert all(r.fit_s > 0 for r in records if r.labels)  # every iteration with labels refits
-    assert all(r.fit_s == 0 for r in records[1:] if r.labels == 0)
     resumed = make()
     again = resumed.train(3, checkpoint_dir=str(tmp_path))  # nothing left to run: restored and refit
+    assert [r.fit_s for r in again] == [0.0] * 4  # restored records: no iteration's fitting time
+    assert resumed.fit_seconds == 0.0  # the restore's refits are not charged to the next iteration
     assert torch.equal(again[-1].policy.module(q), records[-1].policy.module(q))
     assert torch.equal(resumed.intervention.novelty.score(q), algo.intervention.novelty.score(q))
     plain = make(learner=MLPLearner(steps=40))  # any other learner: bootstrap copies beside it, as before
@@ -300,3 +319,61 @@ def test_loops_give_each_pairs_partition_to_a_weighting_learner(weight):
     last = algo.learner.seen[-1]["groups"]
     assert last.tolist() == torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes)).tolist()
     assert algo.learner.seen[0]["groups"].tolist() == [0] * sizes[0]  # pi_0: D_0 alone
+
+
+def test_ensemble_novelty_fits_its_copies_in_one_pass_with_an_mlp():
+    x, y = _data(80)
+    fast = EnsembleNovelty(MLPLearner(steps=40), members=3, seed=2)
+    assert fast.batched and not EnsembleNovelty(DecisionTreeLearner(), members=3).batched
+    fast.fit(x, y)
+    ref = EnsembleLearner(MLPLearner(steps=40), 3, seed=2, batched=False).fit(x, y)  # rows from seed + n too
+    m = member_actions(ref, x)
+    assert torch.allclose(fast.score(x), m.var(0, correction=0).mean(-1), atol=1e-6)
+    loop = EnsembleNovelty(MLPLearner(steps=40), members=3, seed=2, batched=False)  # the copies one by one
+    loop.fit(x, y)
+    assert loop.score(x).shape == (80,) and not loop.batched
+
+
+def test_mmdil_gives_each_experts_data_its_partitions():
+    from torchrl_mmdil import MMDIL
+
+    for expert_data in ("cumulative", "with_d0", "own"):
+        learner = SpyLearner(intervention_weight=2.0)
+        algo = MMDIL(
+            make_point_env(),
+            point_oracle,
+            learner,
+            alpha=0.0,
+            gamma=0.05,
+            frames_per_iteration=30,
+            progress=False,
+            variant="paper",
+            expert_data=expert_data,
+        )
+        algo.train(2)
+        sizes = algo.buffer.sizes
+        assert len(sizes) >= 2 and len(algo.learner.seen) == len(sizes)
+        parts = {"cumulative": range(len(sizes)), "with_d0": [0, len(sizes) - 1], "own": [len(sizes) - 1]}
+        want = torch.cat([torch.full((sizes[k],), k) for k in parts[expert_data]])
+        assert algo.learner.seen[-1]["groups"].tolist() == want.tolist()
+
+
+def test_benchmark_methods_name_the_ensemble_designs():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+    from mmdil_recipes.experiment import MethodSpec, make_algorithm
+
+    env = make_point_env()
+    peer = make_algorithm(MethodSpec("gated_ensemble@0.2", gamma=0.1), env, point_oracle, MLPLearner(steps=5), 20)
+    assert isinstance(peer.learner, MLPLearner) and isinstance(peer.intervention.novelty, EnsembleNovelty)
+    thrifty = make_algorithm(
+        MethodSpec("gated_ensemble_policy@0.2", gamma=0.1), env, point_oracle, MLPLearner(steps=5), 20
+    )
+    assert isinstance(thrifty.learner, EnsembleLearner) and thrifty.learner.batched
+    assert isinstance(thrifty.intervention.novelty, MemberDisagreement)
+    trees = make_algorithm(
+        MethodSpec("gated_ensemble_policy@0.2", gamma=0.1), env, point_oracle, DecisionTreeLearner(), 20
+    )
+    assert isinstance(trees.learner, EnsembleLearner) and not trees.learner.batched

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from typing import Callable, Protocol
 
 import numpy as np
@@ -250,9 +251,9 @@ def intervention_weights(groups: torch.Tensor, weight) -> torch.Tensor | None:
 
 
 def _check_intervention_weight(value):
-    if value is None or value == "balanced" or (is_real(value) and value > 0):
+    if value is None or value == "balanced" or (is_real(value) and math.isfinite(value) and value > 0):
         return value if value is None or value == "balanced" else float(value)
-    raise ValueError(f"intervention_weight must be None, 'balanced' or a number > 0, got {value!r}")
+    raise ValueError(f"intervention_weight must be None, 'balanced' or a finite number > 0, got {value!r}")
 
 
 def _check_groups(groups, n: int) -> torch.Tensor:
@@ -275,7 +276,22 @@ def _stacked_state(module) -> tuple[list[torch.Tensor], list[torch.Tensor]] | No
     if isinstance(inner, _Standardised):
         layers = _linear_layers(inner.net)
         return [m.weight.detach().T[None] for m in layers], [m.bias.detach()[None, None] for m in layers]
+    if isinstance(inner, _MemberMean):  # the reference path's ensemble: its members' states, stacked
+        states = [_stacked_state(m) for m in inner.experts]
+        if any(st is None for st in states) or len({tuple(w.shape for w in st[0]) for st in states}) != 1:
+            return None
+        return [torch.cat(ws) for ws in zip(*(st[0] for st in states))], [
+            torch.cat(bs) for bs in zip(*(st[1] for st in states))
+        ]
     return None
+
+
+def _member_state(module, k: int):
+    """Member k's weights (``[1, ...]``) of a module these learners made, or None (no module, or too few members)."""
+    state = None if module is None else _stacked_state(module)
+    if state is None or state[0][0].shape[0] <= k:
+        return None
+    return [w[k : k + 1] for w in state[0]], [b[k : k + 1] for b in state[1]]
 
 
 #: MLPLearner's gradient steps per fit unless told otherwise (chosen by benchmarks/results/learner_defaults)
@@ -301,9 +317,9 @@ class MLPLearner:
         warm_start: a loop that refits one learner on growing data passes the previous fit as ``init``: the
             next fit starts from its weights instead of a fresh initialisation (steps mode only).
         intervention_weight: a loop passes each pair's ``groups`` (0: the demonstration D_0, i >= 1: iteration
-            i's labels, the oracle's take-overs) and minibatches are drawn by weight: ``"balanced"`` half from D_0,
-            half from the corrections (IWR's balance); a number w: a correction is w times as likely as a
-            demonstration pair. None (default): every pair alike.
+            i's labels, e.g. the oracle's take-overs) and minibatch rows are drawn with replacement by weight:
+            ``"balanced"`` half from D_0 and half from the later labels on average (IWR's balance); a number w: a
+            later label is w times as likely as a demonstration pair. None (default): epoch after epoch.
         device: where the MLP is trained and kept (``"cpu"``, ``"cuda"``, ...); the fitted module moves each
             observation to it and answers on the observation's device.
         seed: the initial weights and the minibatch order.
@@ -318,7 +334,6 @@ class MLPLearner:
     def __init__(
         self,
         num_cells: tuple[int, ...] = (64, 64),
-        steps: int | None = None,
         epochs: int | None = None,
         lr: float = 1e-3,
         batch_size: int = 256,
@@ -327,6 +342,7 @@ class MLPLearner:
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         *,
+        steps: int | None = None,
         activation: str = "tanh",
         warm_start: bool = False,
         intervention_weight: str | float | None = None,
@@ -342,10 +358,10 @@ class MLPLearner:
         self.steps = check_int("steps", steps, 1, allow_none=True)
         self.epochs = check_int("epochs", epochs, 1, allow_none=True)
         self.batch_size = check_int("batch_size", batch_size, 1)
-        if not (is_real(lr) and lr > 0):
-            raise ValueError(f"lr must be > 0, got {lr!r}")
-        if not (is_real(weight_decay) and weight_decay >= 0):
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
+        if not (is_real(lr) and math.isfinite(lr) and lr > 0):
+            raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
+        if not (is_real(weight_decay) and math.isfinite(weight_decay) and weight_decay >= 0):
+            raise ValueError(f"weight_decay must be a finite number >= 0, got {weight_decay!r}")
         cells = (
             (num_cells,)
             if isinstance(num_cells, (str, bytes)) or not hasattr(num_cells, "__iter__")
@@ -392,29 +408,31 @@ class MLPLearner:
             weight = intervention_weights(_check_groups(groups, obs.shape[0]), self.intervention_weight)
         if self.epochs is not None:
             return self._fit_epochs(obs, act)
+        return self._fit_steps(obs, act, _member_state(init, 0) if self.warm_start else None, weight, self.seed)
+
+    def _fit_steps(self, obs, act, start, weight, seed: int) -> TensorDictModule:
+        """``steps`` Adam steps on an ordinary torchrl MLP, from ``start`` (``[1, in, out]`` weights and
+        ``[1, 1, out]`` biases of a previous fit) or a fresh initialisation seeded ``seed``: the readable path,
+        and the reference the batched ensemble is tested against."""
         device = check_device(self.device)
         obs, act = obs.to(device), act.to(device)
-        net = self._net(obs.shape[1], act.shape[1], self.seed)
-        start = _stacked_state(init) if self.warm_start and init is not None else None
-        if start is None or not _same_shapes(start, net) or start[0][0].shape[0] != 1:
-            start = _stacked_state(_Standardised(net, None, None, None, None))  # the fresh initial weights
-        weights, biases = start
-        stacked = StackedMLP(
-            [w.clone().to(device) for w in weights],
-            [b.clone().to(device) for b in biases],
-            ACTIVATIONS[self.activation],
-        )
-        x_mean, x_std, y_mean, y_std = obs.mean(0), _std(obs), act.mean(0), _std(act)
-        xs, ys = ((obs - x_mean) / x_std)[None], ((act - y_mean) / y_std)[None]
-        g = torch.Generator().manual_seed(self.seed)
-        batches = _minibatches(obs.shape[0], self.steps, self.batch_size, g, weight).to(device)[None]
-        _train_stacked(stacked, xs, ys, batches, self.lr, self.weight_decay)
-        with torch.no_grad():  # the trained weights back into the torchrl MLP: an ordinary module to inspect
-            net.to(device)
-            for m, w, b in zip(_linear_layers(net), stacked.weights, stacked.biases):
-                m.weight.copy_(w[0].T)
-                m.bias.copy_(b[0, 0])
-        return self._module(_Standardised(net, x_mean, x_std, y_mean, y_std))
+        net = self._net(obs.shape[1], act.shape[1], seed)
+        if start is not None and _same_shapes(start, net) and start[0][0].shape[0] == 1:
+            with torch.no_grad():
+                for m, w, b in zip(_linear_layers(net), *start):
+                    m.weight.copy_(w[0].T)
+                    m.bias.copy_(b[0, 0])
+        net.to(device)
+        model = _Standardised(net, obs.mean(0), _std(obs), act.mean(0), _std(act))
+        xs, ys = (obs - model.x_mean) / model.x_std, (act - model.y_mean) / model.y_std
+        batches = _minibatches(obs.shape[0], self.steps, self.batch_size, torch.Generator().manual_seed(seed), weight)
+        opt = torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        for idx in batches.to(device):
+            loss = nn.functional.mse_loss(net(xs[idx]), ys[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return self._module(model)
 
     def _fit_epochs(self, obs: torch.Tensor, act: torch.Tensor) -> TensorDictModule:
         """``epochs`` passes over the data in minibatches (the behaviour before 0.2, unchanged)."""
@@ -476,7 +494,8 @@ class EnsembleLearner:
     With an :class:`MLPLearner` base in steps mode, ``batched=True`` (default) trains all members in one pass:
     their weights stacked, one batched matmul per layer, one Adam (:class:`StackedMLP`). ``batched=False`` is
     the readable reference: a Python loop of ``members`` fits, member k a copy of the base with seed
-    ``seed + k`` fit on its resample; the two agree to float32 rounding (``tests/test_ensemble_learner.py``).
+    ``seed + k`` fit on its resample (an ordinary torchrl MLP and Adam, ``MLPLearner``'s own training); the two
+    agree to float32 rounding (``tests/test_ensemble_learner.py``).
     Any other base (a :class:`DecisionTreeLearner`, a scikit-learn wrapper) needs ``batched=False``.
 
     Args:
@@ -506,7 +525,7 @@ class EnsembleLearner:
         action_key: NestedKey = "action",
     ) -> None:
         base = MLPLearner() if base is None else base
-        if not hasattr(base, "fit"):
+        if isinstance(base, type) or not hasattr(base, "fit"):
             raise ValueError(f"base must be a learner with fit(observations, actions), got {base!r}")
         if isinstance(base, EnsembleLearner):
             raise ValueError("base must be a single learner, got an EnsembleLearner")
@@ -547,21 +566,27 @@ class EnsembleLearner:
         rows = self._resamples(obs.shape[0])
         if groups is not None:
             groups = _check_groups(groups, obs.shape[0]) if self.intervention_weight is not None else None
-        if not self.batched:
+        if not self.batched:  # the reference: one fit per member
             key = getattr(self.base, "observation_key", "observation"), getattr(self.base, "action_key", "action")
-            fits = [
-                self._member(k).fit(
-                    obs[rows[k]], act[rows[k]], **({} if groups is None else {"groups": groups[rows[k]]})
-                )
-                for k in range(self.members)
-            ]
-            model = _MemberMean(fits, *key)
+            model = _MemberMean(
+                [self._fit_member(k, obs, act, rows[k], init, groups) for k in range(self.members)], *key
+            )
         else:
             model = self._fit_batched(obs, act, rows, init, groups)
         model.eval().requires_grad_(False)
         return TensorDictModule(model, in_keys=[self.observation_key], out_keys=[self.action_key])
 
+    def _fit_member(self, k: int, obs, act, rows, init, groups):
+        """Member k alone: a copy of the base seeded ``seed + k`` on its resample (from member k of ``init``)."""
+        member = self._member(k)
+        if isinstance(member, MLPLearner) and member.steps is not None:
+            weight = None if groups is None else intervention_weights(groups[rows], member.intervention_weight)
+            start = _member_state(init, k) if self.warm_start else None
+            return member._fit_steps(obs[rows], act[rows], start, weight, self.seed + k)
+        return member.fit(obs[rows], act[rows], **({} if groups is None else {"groups": groups[rows]}))
+
     def _fit_batched(self, obs, act, rows, init, groups) -> _StandardisedStack:
+        """All members at once (:class:`StackedMLP`), each as :meth:`_fit_member` would fit it."""
         base, K = self.base, self.members
         device = check_device(base.device)
         nets = [base._net(obs.shape[1], act.shape[1], self.seed + k) for k in range(K)]
@@ -569,9 +594,9 @@ class EnsembleLearner:
         if start is not None and _same_shapes(start, nets[0]) and start[0][0].shape[0] == K:
             weights, biases = start
         else:
-            layers = [_linear_layers(n) for n in nets]
-            weights = [torch.stack([ls[j].weight.detach().T for ls in layers]) for j in range(len(layers[0]))]
-            biases = [torch.stack([ls[j].bias.detach()[None] for ls in layers]) for j in range(len(layers[0]))]
+            states = [_stacked_state(_Standardised(n, None, None, None, None)) for n in nets]
+            weights = [torch.cat(ws) for ws in zip(*(st[0] for st in states))]
+            biases = [torch.cat(bs) for bs in zip(*(st[1] for st in states))]
         net = StackedMLP(
             [w.clone().to(device) for w in weights],
             [b.clone().to(device) for b in biases],

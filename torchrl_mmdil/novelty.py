@@ -77,16 +77,25 @@ class EnsembleNovelty:
         members: the ensemble's size (>= 2).
         seed: seeds the bootstrap resamples: a fit on n pairs draws them from ``seed + n`` (the same data and
             seed give the same members, in a resumed run too).
+        batched: with an ``MLPLearner`` in steps mode, fit the members in one batched pass
+            (``EnsembleLearner(learner, members, seed=seed)``: member k initialised with ``seed + k``); False, or
+            any other learner: one copy of the learner per member, fit one after the other (each with the
+            learner's own seed).
     """
 
-    def __init__(self, learner, members: int = 5, seed: int = 0) -> None:
+    def __init__(self, learner, members: int = 5, seed: int = 0, batched: bool = True) -> None:
         if not hasattr(learner, "fit"):
             raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
         if not (is_integer(members) and members >= 2):
             raise ValueError(f"members must be an int >= 2, got {members!r}")
         if not is_integer(seed):
             raise ValueError(f"seed must be an int, got {seed!r}")
+        if not isinstance(batched, bool):
+            raise ValueError(f"batched must be a bool, got {batched!r}")
         self.learner, self.members, self.seed = learner, int(members), int(seed)
+        from .learners import MLPLearner
+
+        self.batched = batched and isinstance(learner, MLPLearner) and learner.steps is not None
         self.modules: list[Callable] = []
 
     def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
@@ -95,6 +104,11 @@ class EnsembleNovelty:
             torch.as_tensor(actions).reshape(-1, torch.as_tensor(actions).shape[-1]).float(),
         )
         n = obs.shape[0]
+        if self.batched:  # the members in one pass; rows drawn from seed + n as below
+            from .learners import EnsembleLearner
+
+            self.modules = [EnsembleLearner(self.learner, self.members, seed=self.seed).fit(obs, act)]
+            return
         gen = torch.Generator().manual_seed(self.seed + n)
         self.modules = []
         for _ in range(self.members):
@@ -108,6 +122,10 @@ class EnsembleNovelty:
         if not self.modules:
             return torch.full(x.shape[:1], float("nan"))
         with torch.no_grad():
+            if self.batched:
+                from .learners import member_actions
+
+                return disagreement(member_actions(self.modules[0], x).float())
             actions = torch.stack([torch.as_tensor(m(x)).reshape(x.shape[0], -1).float() for m in self.modules])
         return disagreement(actions)
 
@@ -116,6 +134,7 @@ class EnsembleNovelty:
             "type": type(self).__name__,
             "members": self.members,
             "seed": self.seed,
+            "batched": self.batched,
             "learner": identity(self.learner),
         }
 

@@ -63,7 +63,17 @@ COLUMNS = [
 ]
 
 
-METHODS = ("mmdil", "mmdil_paper", "hgdagger", "dagger", "bc", "gated_mmd", "gated_ensemble", "gated_knn")
+METHODS = (
+    "mmdil",
+    "mmdil_paper",
+    "hgdagger",
+    "dagger",
+    "bc",
+    "gated_mmd",
+    "gated_ensemble",
+    "gated_ensemble_policy",
+    "gated_knn",
+)
 LABELS = {
     "mmdil": "MMD-IL (default)",
     "mmdil_paper": "MMD-IL (paper)",
@@ -72,14 +82,22 @@ LABELS = {
     "bc": "BC",
     "gated_mmd": "MMD gate, one learner",
     "gated_ensemble": "ensemble gate, one learner",
+    "gated_ensemble_policy": "ensemble gate, ensemble policy",
     "gated_knn": "k-NN gate, one learner",
 }
 #: the robot-gated methods: they take a target query rate, ``<method>@<r>`` (e.g. ``mmdil@0.2``)
-ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_knn")
+ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_ensemble_policy", "gated_knn")
 
 
 #: the robot-gated peers (``RobotGatedDAgger``) and the novelty each uses
-GATED_NOVELTY = {"gated_mmd": "mmd", "gated_ensemble": "ensemble", "gated_knn": "knn"}
+#: (``gated_ensemble_policy``: ThriftyDAgger's design, the learner an ``EnsembleLearner`` of 5 whose mean is the
+#: policy and whose members' variance is the gate's novelty: one training per iteration)
+GATED_NOVELTY = {
+    "gated_mmd": "mmd",
+    "gated_ensemble": "ensemble",
+    "gated_ensemble_policy": "ensemble",
+    "gated_knn": "knn",
+}
 #: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
 MMDIL_METHODS = ("mmdil", "mmdil_paper")
 
@@ -230,10 +248,9 @@ def make_algorithm(
     )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
     if spec.base in GATED_NOVELTY:
-        if spec.base == "gated_ensemble" and isinstance(learner, MLPLearner) and learner.steps is not None:
-            # ThriftyDAgger's design: the policy is the ensemble's mean, its members' variance the novelty, all
-            # members trained in one batched pass (one training per iteration instead of the learner + 5 copies)
-            learner = EnsembleLearner(learner, members=5)
+        if spec.base == "gated_ensemble_policy":  # ThriftyDAgger's design: one training for the policy and gate
+            batched = isinstance(learner, MLPLearner) and learner.steps is not None  # else one fit per member
+            learner = EnsembleLearner(learner, members=5, batched=batched)
         return RobotGatedDAgger(
             env,
             oracle,

@@ -131,6 +131,7 @@ class LoopCheckpoint:
             except ValueError as e:
                 raise ValueError(f"{where} disagrees with its data: {e}") from e
             policies = loop._restore(buffer, state["loop_state"], rng, metas)
+            loop.fit_seconds = 0.0  # the refits of a restore are no iteration's fitting time
             self._load_gate_state(rng)
             records = [
                 IterationRecord(

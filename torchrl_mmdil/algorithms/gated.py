@@ -103,6 +103,11 @@ class RobotGatedDAgger(_Aggregate):
                 ),
                 "knn": lambda: KNNNovelty(seed=self.seed),
             }[novelty]()
+        if isinstance(novelty, MemberDisagreement) and not isinstance(self.learner, EnsembleLearner):
+            raise ValueError(
+                "novelty: MemberDisagreement scores with the policy's own members and needs an EnsembleLearner as "
+                f"the learner, got {type(self.learner).__name__}; use novelty='ensemble' for bootstrap copies"
+            )
         self.intervention = NoveltyGate(
             oracle,
             novelty,
