@@ -12,4 +12,7 @@ defaults:
   - _self_
 
 task_names: [mw_reach, mw_push, mw_drawer_close, mw_button_press, mw_window_open]
+# label_efficiency's 13 methods and ThriftyDAgger's design at r = 0.2 (an ensemble policy whose members are the gate)
+methods: [mmdil_paper, mmdil, hgdagger, dagger, bc, "mmdil@0.05", "mmdil@0.2", "gated_mmd@0.05", "gated_mmd@0.2",
+          "gated_ensemble@0.05", "gated_ensemble@0.2", "gated_knn@0.05", "gated_knn@0.2", "gated_ensemble_policy@0.2"]
 out_dir: outputs/label_efficiency_metaworld   # the committed results: out_dir=benchmarks/results/label_efficiency_metaworld
