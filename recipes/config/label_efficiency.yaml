@@ -8,7 +8,7 @@ defaults:
   - env@tasks.wheelchair_static: wheelchair_static
   - env@tasks.wheelchair_pedestrian: wheelchair_pedestrian
   - learner@learners.tree: tree
-  - learner@learners.mlp: mlp
+  - learner@learners.mlp: mlp_epochs   # the MLP the committed results were made with (label_efficiency_steps: 0.2's)
   - _self_
 
 tasks:

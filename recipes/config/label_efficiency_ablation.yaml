@@ -4,7 +4,6 @@
 # below (all four given explicitly, so the tag means the same whatever the default is).
 defaults:
   - label_efficiency
-  - override learner@learners.mlp: mlp_epochs   # the MLP these committed results were made with (before 0.2)
   - _self_
 
 task_names: [car, car_train_noise, pendulum, lunar_lander]

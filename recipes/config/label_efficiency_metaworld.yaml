@@ -9,6 +9,7 @@ defaults:
   - env@tasks.mw_drawer_close: mw_drawer_close
   - env@tasks.mw_button_press: mw_button_press
   - env@tasks.mw_window_open: mw_window_open
+  - override learner@learners.mlp: mlp   # the step-budget MLP (MLPLearner's defaults)
   - _self_
 
 task_names: [mw_reach, mw_push, mw_drawer_close, mw_button_press, mw_window_open]
