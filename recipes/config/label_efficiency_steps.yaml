@@ -1,7 +1,7 @@
 # python benchmarks/label_efficiency.py --config-name label_efficiency_steps
 # The classic benchmark's MLP half with the step-budget MLP (MLPLearner's defaults: 64 x 64, 2,000 gradient steps
-# per fit), for the methods the oracle's-attention comparison turns on: every robot-gated method at r = 0.2
-# (ThriftyDAgger's ensemble policy too) and HG-DAgger, which watches every step. The committed main run
+# per fit), for the methods the r = 0.2 target turns on: MMD-IL (default) at r = 0.2, the best robot-gated peer
+# of the main run (the bootstrap-ensemble gate) and ThriftyDAgger's ensemble policy. The committed main run
 # (label_efficiency) was made with the MLP before 0.2 (200 epochs per fit); its trees are the same learner as here.
 defaults:
   - label_efficiency
@@ -9,5 +9,5 @@ defaults:
   - _self_
 
 learner_names: [mlp]
-methods: [hgdagger, "mmdil@0.2", "gated_mmd@0.2", "gated_ensemble@0.2", "gated_ensemble_policy@0.2", "gated_knn@0.2"]
+methods: ["mmdil@0.2", "gated_ensemble@0.2", "gated_ensemble_policy@0.2"]
 out_dir: outputs/label_efficiency_steps   # the committed results: out_dir=benchmarks/results/label_efficiency_steps
