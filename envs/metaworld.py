@@ -43,15 +43,26 @@ def _metaworld():
 
 
 class SuccessEnds(gym.Wrapper):
-    """Terminate an episode at its first step with ``info["success"]``, and give the info values as numpy
-    scalars (what ``torchrl``'s ``default_info_dict_reader(["success"])`` reads)."""
+    """Terminate an episode at its first step with ``info["success"]``, give the info values as numpy scalars
+    (what ``torchrl``'s ``default_info_dict_reader(["success"])`` reads), and make ``reset(seed=s)`` seed the
+    episode as gymnasium's contract says.
+
+    Meta-World 3.1's ``reset`` ignores its ``seed`` ("use seed() instead"), and unless ``seeded_rand_vec`` is set
+    it draws the object and goal positions from the *global* ``numpy.random``: without this wrapper every run's
+    episodes depended on whatever had used the global generator before (two forked benchmark workers drew the
+    same episodes for different seeds). Here the env draws them from its own generator
+    (``seeded_rand_vec = True``), which ``reset(seed=s)`` re-seeds (``unwrapped.seed(s)``); an unseeded reset
+    continues that stream."""
 
     def __init__(self, env: gym.Env, ends: bool = True) -> None:
         super().__init__(env)
         self.ends = bool(ends)
+        self.env.unwrapped.seeded_rand_vec = True
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.env.unwrapped.seed(int(seed))
+        obs, info = self.env.reset(seed=seed, options=options)
         return obs, numpy_info(info)
 
     def step(self, action):

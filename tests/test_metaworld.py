@@ -37,6 +37,32 @@ def test_oracle_contract_batched_rows_are_the_policys_answers():
         mmdil_envs.MetaWorldOracle("no-such-task-v3")
 
 
+def test_seeded_resets_fix_the_episode_whatever_the_global_generator():
+    """Meta-World 3.1 ignores reset(seed=) and draws positions from the global numpy generator; the wrapper
+    makes reset(seed=s) decide the episode (two fresh envs, the global generator in different states)."""
+
+    def first_obs(seed, global_state):
+        env = make_metaworld("push-v3")
+        np.random.seed(global_state)
+        a, _ = env.reset(seed=seed)
+        b, _ = env.reset()  # an unseeded reset continues the seeded stream
+        return a, b
+
+    a0, b0 = first_obs(0, 1)
+    a0_again, b0_again = first_obs(0, 2)
+    a1, _ = first_obs(1, 1)
+    assert np.array_equal(a0, a0_again) and np.array_equal(b0, b0_again)
+    assert not np.allclose(a0[-3:], a1[-3:])  # another seed: another goal
+    assert not np.allclose(a0[-3:], b0[-3:])
+    tr = [GymEnv("mmdil/MetaWorld-v0", task="push-v3") for _ in range(2)]
+    np.random.seed(5)
+    tr[0].set_seed(7)
+    x = tr[0].reset()["observation"]
+    np.random.seed(6)
+    tr[1].set_seed(7)
+    assert torch.equal(x, tr[1].reset()["observation"])  # torchrl's set_seed too
+
+
 def test_success_metric_matches_a_gymnasium_loop():
     oracle = mmdil_envs.MetaWorldOracle("reach-v3")
     env = GymEnv("mmdil/MetaWorld-v0", task="reach-v3")
