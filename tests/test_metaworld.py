@@ -69,7 +69,9 @@ def test_success_metric_matches_a_gymnasium_loop():
     env.set_info_dict_reader(default_info_dict_reader(["success"]))
     out = evaluate(oracle, env, episodes=3, max_steps=150, seed=10_000, details=True)
     plain = gym.make("Meta-World/MT1", env_name="reach-v3", seed=0, max_episode_steps=150)  # make_metaworld's seed
+    plain.unwrapped.seeded_rand_vec = True  # Meta-World's own way to seed an episode (its reset ignores seed=)
     for j in range(3):
+        plain.unwrapped.seed(10_000 + j)
         obs, _ = plain.reset(seed=10_000 + j)
         success, steps = False, 0
         while True:
