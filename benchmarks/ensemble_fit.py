@@ -7,9 +7,11 @@ Prints the median fit time (of ``--repeats``) of, all in this process, on one th
   (a) one member: ``MLPLearner()`` (the default MLP, 2,000 gradient steps);
   (b) ``EnsembleLearner(MLPLearner(), members=K)``: all members in one batched pass (the fast path);
   (c) the same with ``batched=False``: a Python loop of K fits (the reference path);
-  (d) what the ensemble gate cost before an ``EnsembleLearner`` could serve as its policy: the learner and then
-      K bootstrap copies fitted one by one (``EnsembleNovelty``), K + 1 fits per iteration;
-and the ratios b / a (target <= 2 at K = 5), c / b and d / b. The sizes are a Meta-World run's last iteration
+  (d) what the ensemble gate cost per iteration before: the learner and then K bootstrap copies fitted one by one
+      (``EnsembleNovelty(batched=False)``), K + 1 fits;
+  (e) the ensemble gate now: the learner and the K copies in one batched pass (``EnsembleNovelty``);
+and the ratios b / a (target <= 2 at K = 5), c / b, d / b and d / e. With ``EnsembleLearner`` as the learner
+(``gated_ensemble_policy``) one iteration costs (b) alone. The sizes are a Meta-World run's last iteration
 (1,650 labels, 39-D observations, 4-D actions); the data are synthetic (only the time is measured).
 """
 
@@ -48,9 +50,9 @@ def main() -> None:
     base = MLPLearner()
     k = args.members
 
-    def gate_before():
+    def gate(batched: bool):
         base.fit(x, y)
-        EnsembleNovelty(base, members=k).fit(x, y)
+        EnsembleNovelty(base, members=k, batched=batched).fit(x, y)
 
     rows = {
         "one member": _median_time(lambda: base.fit(x, y), args.repeats),
@@ -60,17 +62,19 @@ def main() -> None:
         f"EnsembleLearner, {k} members, batched=False": _median_time(
             lambda: EnsembleLearner(base, k, batched=False).fit(x, y), args.repeats
         ),
-        f"learner + EnsembleNovelty ({k + 1} fits)": _median_time(gate_before, args.repeats),
+        f"learner + {k} copies one by one (before)": _median_time(lambda: gate(False), args.repeats),
+        f"learner + {k} copies batched (EnsembleNovelty)": _median_time(lambda: gate(True), args.repeats),
     }
     print(
         f"n={args.n}, {args.obs_dim}-D -> {args.action_dim}-D, {base.steps} steps, 1 thread; median of {args.repeats}"
     )
     for name, t in rows.items():
         print(f"  {name:45s} {t:7.2f} s")
-    one, batched, loop, before = rows.values()
+    one, batched, loop, before, now = rows.values()
     print(f"batched / one member: {batched / one:.2f} (target <= 2 at K = 5)")
     print(f"loop of {k} fits / batched: {loop / batched:.2f}")
-    print(f"the gate before (learner + {k} copies) / batched: {before / batched:.2f}")
+    print(f"the ensemble gate before / an EnsembleLearner's one pass: {before / batched:.2f}")
+    print(f"the ensemble gate before / now (EnsembleNovelty batched): {before / now:.2f}")
 
 
 if __name__ == "__main__":
