@@ -20,12 +20,10 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "harness"))
 sys.path.insert(0, str(HERE.parent / "recipes"))
 
+from learner_comparison import _test  # noqa: E402  (each task's test, from its name)
+
 from mmdil_harness.label_efficiency import within  # noqa: E402
 from mmdil_recipes.experiment import method_label  # noqa: E402
-
-
-def _test(task: str) -> str:
-    return "assisted" if task.startswith("wheelchair") else "success" if task.startswith("mw_") else "return"
 
 
 def main() -> None:

@@ -267,6 +267,20 @@ def _linear_layers(net: nn.Module) -> list[nn.Linear]:
     return [m for m in net.modules() if isinstance(m, nn.Linear)]
 
 
+def _net_state(net: nn.Module) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """One MLP's weights as a stack of one: ``[1, in, out]`` (each ``nn.Linear``'s weight transposed) and
+    ``[1, 1, out]`` biases."""
+    layers = _linear_layers(net)
+    return [m.weight.detach().T[None] for m in layers], [m.bias.detach()[None, None] for m in layers]
+
+
+def _cat_states(states) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Stacks of weights joined along the member dimension."""
+    return [torch.cat(ws) for ws in zip(*(st[0] for st in states))], [
+        torch.cat(bs) for bs in zip(*(st[1] for st in states))
+    ]
+
+
 def _stacked_state(module) -> tuple[list[torch.Tensor], list[torch.Tensor]] | None:
     """The ``[K, in, out]`` weights and ``[K, 1, out]`` biases of a module this file's MLP learners made (a
     warm start's initial point), or None for any other module."""
@@ -274,15 +288,12 @@ def _stacked_state(module) -> tuple[list[torch.Tensor], list[torch.Tensor]] | No
     if isinstance(inner, _StandardisedStack):
         return [w.detach() for w in inner.net.weights], [b.detach() for b in inner.net.biases]
     if isinstance(inner, _Standardised):
-        layers = _linear_layers(inner.net)
-        return [m.weight.detach().T[None] for m in layers], [m.bias.detach()[None, None] for m in layers]
+        return _net_state(inner.net)
     if isinstance(inner, _MemberMean):  # the reference path's ensemble: its members' states, stacked
         states = [_stacked_state(m) for m in inner.experts]
         if any(st is None for st in states) or len({tuple(w.shape for w in st[0]) for st in states}) != 1:
             return None
-        return [torch.cat(ws) for ws in zip(*(st[0] for st in states))], [
-            torch.cat(bs) for bs in zip(*(st[1] for st in states))
-        ]
+        return _cat_states(states)
     return None
 
 
@@ -594,9 +605,7 @@ class EnsembleLearner:
         if start is not None and _same_shapes(start, nets[0]) and start[0][0].shape[0] == K:
             weights, biases = start
         else:
-            states = [_stacked_state(_Standardised(n, None, None, None, None)) for n in nets]
-            weights = [torch.cat(ws) for ws in zip(*(st[0] for st in states))]
-            biases = [torch.cat(bs) for bs in zip(*(st[1] for st in states))]
+            weights, biases = _cat_states([_net_state(n) for n in nets])
         net = StackedMLP(
             [w.clone().to(device) for w in weights],
             [b.clone().to(device) for b in biases],
