@@ -34,7 +34,7 @@ from mmdil_harness.label_efficiency import (
     summarise,
     summary_markdown,
 )
-from mmdil_recipes.experiment import write_csv
+from mmdil_recipes.experiment import MethodName, write_csv
 from mmdil_recipes.navigation import danger_rule
 from mmdil_recipes.plots import plot_label_curves
 from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup
@@ -78,17 +78,26 @@ SELECTION = (
 )
 
 
+#: settings added since results were committed, and the value a config.yaml without them was run with
+ADDED = {"gate_options": {}, "protocol": "equal_steps", "attention_cap": 10}
+#: the settings only the robot-gated methods at a rate depend on (their steps per iteration)
+PROTOCOL = ("protocol", "attention_cap")
+
+
 def settings(cfg: DictConfig) -> dict:
     """What a run's rows depend on: the resolved config without :data:`SELECTION` (written to config.yaml)."""
     return {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in SELECTION}
 
 
-def _same_but_learners(theirs: dict, mine: dict) -> tuple[list[str], set[str]]:
-    """The settings two runs differ in apart from ``learners``, and the learners whose configs differ (a run
-    with a learner whose config is the same is reusable; one whose learner changed is not)."""
-    keys = sorted(k for k in set(theirs) | set(mine) if k != "learners" and theirs.get(k) != mine.get(k))
+def _same_but_learners(theirs: dict, mine: dict) -> tuple[list[str], set[str], bool]:
+    """The settings two runs differ in apart from ``learners`` and the protocol, the learners whose configs
+    differ (a run with a learner whose config is the same is reusable; one whose learner changed is not), and
+    whether the protocol differs (the runs of methods at a rate are then not reusable; the others are)."""
+    theirs = {**ADDED, **theirs}
+    differ = {k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k)}
+    keys = sorted(differ - {"learners", *PROTOCOL})
     a, b = theirs.get("learners", {}), mine.get("learners", {})
-    return keys, {n for n in set(a) | set(b) if a.get(n) != b.get(n)}
+    return keys, {n for n in set(a) | set(b) if a.get(n) != b.get(n)}, bool(differ & set(PROTOCOL))
 
 
 def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
@@ -110,18 +119,27 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
     for d in cfg.reuse:
         saved = Path(d) / "config.yaml"
         changed: set = set()
+        protocol_changed = False
         if saved.is_file():
             theirs = OmegaConf.to_container(OmegaConf.load(saved), resolve=True)
-            keys, changed = _same_but_learners(theirs, mine)
+            keys, changed, protocol_changed = _same_but_learners(theirs, mine)
             if keys:
                 raise SystemExit(f"reuse: {d} was run with other settings ({', '.join(keys)})")
             if changed:
                 print(f"reuse: {d} ran learners {sorted(changed)} with other settings: their runs are made again")
+            if protocol_changed:
+                print(f"reuse: {d} ran another protocol: its runs of methods at a query rate are made again")
         elif n < 1:
             raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
         else:
             print(f"reuse: {d} has no config.yaml; its runs are vouched for by the {n} rerun as a check")
-        runs = {j: r for j, r in read_runs(d).items() if j[2] not in changed and (only is None or j[2] in only)}
+        runs = {
+            j: r
+            for j, r in read_runs(d).items()
+            if j[2] not in changed
+            and (only is None or j[2] in only)
+            and not (protocol_changed and MethodName.parse(j[1]).query_rate is not None)
+        }
         if twice := sorted(set(runs) & set(done)):
             raise SystemExit(f"reuse: {d} holds runs another reuse directory holds too, e.g. {twice[0]}")
         mine_there = [j for j in jobs if j in runs]
@@ -159,6 +177,9 @@ def main(cfg: DictConfig) -> None:
             test_seed=int(cfg.test_seed),
             index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
             mmdil_options=OmegaConf.to_container(cfg.mmdil_options, resolve=True),
+            gate_options=OmegaConf.to_container(cfg.gate_options, resolve=True),
+            protocol=cfg.protocol,
+            attention_cap=cfg.attention_cap,
             workers=int(cfg.workers),
             backend=cfg.parallel,
             reuse=skip,

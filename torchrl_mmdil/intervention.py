@@ -265,6 +265,17 @@ class OracleIntervention(OracleGate):
             threshold is then tracked online by :attr:`threshold`, a
             :class:`~torchrl_mmdil.threshold.QueryRateThreshold` (``window``, ``step_size``: its arguments).
         score_key: where the novelty score compared with the threshold is read (a NaN score is queried).
+        always_ask_novel: with ``query_rate``: whether a state more novel than every score in the threshold's
+            window is asked whatever the rate (True) or the budget is strict (False; see
+            :class:`~torchrl_mmdil.threshold.QueryRateThreshold`).
+        hold: ``None`` (each step decided alone) or k >= 1: after a take-over the oracle keeps control of that
+            episode — it is asked and its action executed (and labelled) at every step — until the learner's
+            proposal has been within gamma of its action (not a ``mistake``) for k steps in a row; the k-th such
+            step is the learner's again (LazyDAgger's switch-back rule: fewer robot -> oracle hand-overs). An
+            episode's end releases it: a new trajectory id under ``("collector", "traj_ids")`` (torchrl's
+            collectors write it) or ``is_init`` (torchrl's ``InitTracker``); :meth:`release` releases every
+            row (the loops call it before each iteration's batch). The rows held count as queried, so a
+            ``query_rate`` threshold takes them out of the rate it hands to new states.
 
     Example:
         >>> import torch
@@ -291,10 +302,24 @@ class OracleIntervention(OracleGate):
         score_key: NestedKey = MMD,
         window: int = 2000,
         step_size: float = 0.05,
+        always_ask_novel: bool = True,
+        hold: int | None = None,
     ) -> None:
         if alpha is not None and query_rate is not None:
             raise ValueError(f"give alpha or query_rate, not both (got alpha={alpha!r}, query_rate={query_rate!r})")
-        threshold = None if query_rate is None else QueryRateThreshold(query_rate, window, step_size)
+        if hold is not None and not (is_integer(hold) and hold >= 1):
+            raise ValueError(
+                f"hold must be None or an int >= 1 (steps of agreement before the robot drives again), got {hold!r}"
+            )
+        threshold = (
+            None
+            if query_rate is None
+            else QueryRateThreshold(query_rate, window, step_size, always_ask_novel=always_ask_novel)
+        )
+        if threshold is None and always_ask_novel is not True:
+            raise ValueError(
+                f"always_ask_novel is an option of query_rate (a tracked threshold), got {always_ask_novel!r} with alpha"
+            )
         if threshold is None:
             alpha = 0.0 if alpha is None else alpha
             _check_nonneg("alpha", alpha)
@@ -317,6 +342,22 @@ class OracleIntervention(OracleGate):
         self.gamma, self.norm = float(gamma), float(norm)
         self.mistake = mistake
         self.labels = labels
+        self.hold = None if hold is None else int(hold)
+        self.release()
+
+    def release(self) -> None:
+        """Hand every held episode back to the learner (``hold``): the loops call it before each batch."""
+        self._held = self._agreed = self._traj = self._step_traj = None
+
+    def hand_over_options(self) -> dict:
+        """``always_ask_novel`` and ``hold`` where they are not the defaults (for checkpoint fingerprints: a
+        checkpoint written before they existed still resumes)."""
+        out = {} if self.always_ask_novel else {"always_ask_novel": False}
+        return out if self.hold is None else {**out, "hold": self.hold}
+
+    @property
+    def always_ask_novel(self) -> bool:
+        return True if self.threshold is None else self.threshold.always_ask_novel
 
     @property
     def query_rate(self) -> float | None:
@@ -348,8 +389,28 @@ class OracleIntervention(OracleGate):
             return self.threshold.decide(score)
         return ~(score <= self.alpha)  # score > alpha, and a NaN score (nothing known) counts as unfamiliar
 
+    def _held_rows(self, td: TensorDictBase, batch: torch.Size) -> torch.Tensor | None:
+        """The rows the oracle still holds (``hold``), an ended episode's released; None when none is held."""
+        traj = td.get(("collector", "traj_ids"), None)
+        traj = None if traj is None else traj.reshape(batch).clone()
+        held, self._step_traj = self._held, traj
+        if held is None or held.shape != batch:
+            self._held = self._agreed = self._traj = None
+            return None
+        if traj is not None and self._traj is not None:
+            held = held & (traj.to(held.device) == self._traj.to(held.device))  # another trajectory: a new episode
+        init = td.get("is_init", None)
+        if init is not None:
+            held = held & ~init.reshape(batch).bool().to(held.device)
+        self._held = held
+        return held if bool(held.any()) else None
+
     def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
         queried = super()._query_mask(td, batch, device)
+        if self.hold is not None:
+            held = self._held_rows(td, batch)
+            if held is not None and self.label_budget != 0:
+                queried = queried | held.to(queried.device)
         if self.threshold is not None and self.label_budget != 0:  # the rows finally asked
             self.threshold.observe(td.get(self.score_key), queried)
         return queried
@@ -365,7 +426,22 @@ class OracleIntervention(OracleGate):
                 raise ValueError(f"mistake must return a mask of shape {tuple(batch)}, got {tuple(wrong.shape)}")
             wrong = wrong.bool()
         intervened = queried & wrong
+        if self.hold is not None:
+            intervened = self._hold_decision(queried, wrong, intervened)
         return intervened, (queried if self.labels == "queried" else intervened)
+
+    def _hold_decision(self, queried, wrong, intervened) -> torch.Tensor:
+        """``hold``: a held row stays the oracle's until its k-th agreeing step in a row; every row the oracle
+        drives at this step is held at the next."""
+        held = self._held if self._held is not None and self._held.shape == queried.shape else None
+        agreed = torch.zeros(queried.shape, dtype=torch.long, device=queried.device)
+        if held is not None:
+            held = held.to(queried.device) & queried
+            agreed = torch.where(held & ~wrong, self._agreed.to(queried.device) + 1, agreed)
+            intervened = intervened | (held & (agreed < self.hold))  # agreeing, not yet k times: still the oracle's
+        self._held, self._agreed = intervened.clone(), torch.where(intervened, agreed, 0)
+        self._traj = self._step_traj  # the episodes these rows were in
+        return intervened
 
     @property
     def mistake_name(self) -> str | None:
@@ -373,7 +449,9 @@ class OracleIntervention(OracleGate):
         return None if self.mistake is None else callable_name(self.mistake)
 
     def _threshold_repr(self) -> str:
-        return f"alpha={self.alpha}" if self.threshold is None else f"query_rate={self.query_rate}"
+        out = f"alpha={self.alpha}" if self.threshold is None else f"query_rate={self.query_rate}"
+        out += "" if self.always_ask_novel else ", always_ask_novel=False"
+        return out + ("" if self.hold is None else f", hold={self.hold}")
 
     def __repr__(self) -> str:
         rule = f"gamma={self.gamma}, norm={self.norm}" if self.mistake is None else f"mistake={self.mistake_name}"

@@ -256,6 +256,7 @@ class NoveltyGate(OracleIntervention):
     ``calibration="online"`` (default) tracks the threshold for ``query_rate`` from the scores seen
     (:class:`~torchrl_mmdil.threshold.QueryRateThreshold`); ``"conformal"`` uses the novelty's own
     ``conformal_threshold(query_rate)`` (:class:`KNNNovelty`), re-computed at every :meth:`fit`.
+    ``always_ask_novel`` and ``hold``: as :class:`OracleIntervention`'s.
 
     Example:
         >>> import torch
@@ -285,6 +286,8 @@ class NoveltyGate(OracleIntervention):
         calibration: str = "online",
         window: int = 2000,
         step_size: float = 0.05,
+        always_ask_novel: bool = True,
+        hold: int | None = None,
     ) -> None:
         if not (hasattr(novelty, "score") and hasattr(novelty, "fit")):
             raise ValueError(f"novelty must have fit(observations, actions) and score(states) methods, got {novelty!r}")
@@ -311,6 +314,8 @@ class NoveltyGate(OracleIntervention):
             score_key=NOVELTY,
             window=window,
             step_size=step_size,
+            always_ask_novel=always_ask_novel,
+            hold=hold,
         )
         self.in_keys = [k for k in self.in_keys if k != NOVELTY]  # it computes its score itself
         self.out_keys = [*self.out_keys, NOVELTY]

@@ -20,10 +20,16 @@ The quantile alone gives about r when the scores of the coming steps look like t
 update corrects what it does not: over T rows, ``|queried - r T| = |l_T - l_0| / step_size`` as long as the
 clip does not act. Below l = 0 every row is asked, so l never falls under ``-step_size r n`` by itself; above
 l = 1 the threshold is the window's largest score, so only a state more novel than every score in the window
-is asked — always, whatever the rate (a safety choice). Such states, and NaN scores (queried, but left out
-of ``q`` and ``n``: they say nothing about the rate the threshold sets), are the only way past 1 + step_size n;
-the clip stops the level there, so a run of them cannot starve the steps after it. Unless they keep coming,
-the realised rate is within ``(1 / step_size + n) / T`` of r whatever else the scores do.
+is asked — always, whatever the rate (``always_ask_novel=True``, the default: a safety choice). Such states,
+and NaN scores (queried, but left out of ``q`` and ``n``: they say nothing about the rate the threshold sets),
+are the only way past 1 + step_size n; the clip stops the level there, so a run of them cannot starve the steps
+after it. Unless they keep coming, the realised rate is within ``(1 / step_size + n) / T`` of r whatever else
+the scores do.
+
+A state more novel than the whole window is what the steps of a new policy often are (on 39-D states every
+iteration's states are new), and then they keep coming: the rate overshoots. ``always_ask_novel=False`` is the
+strict budget: at ``l >= 1`` the threshold is ``+inf`` (no finite score is asked), so the level comes back
+below 1 by itself and the bound above holds whatever the scores do (NaN scores are still asked).
 
 Example:
     >>> import torch
@@ -64,18 +70,25 @@ class QueryRateThreshold:
         rate: the target fraction of queried steps, in (0, 1].
         window: how many recent scores W keeps (the oldest are dropped first).
         step_size: the adaptive update's step (per row) on the quantile level.
+        always_ask_novel: at a level ``>= 1``, ask a state more novel than every score in the window (True) or
+            no finite score (False: the strict budget; module docstring).
 
     Called with a step's scores ``[*B]``, it returns the queried mask and updates itself; :meth:`threshold`
     is the threshold in effect for the next step.
     """
 
-    def __init__(self, rate: float, window: int = 2000, step_size: float = 0.05) -> None:
+    def __init__(
+        self, rate: float, window: int = 2000, step_size: float = 0.05, *, always_ask_novel: bool = True
+    ) -> None:
         if not (is_real(rate) and 0 < rate <= 1):
             raise ValueError(f"query_rate must be a number in (0, 1], got {rate!r}")
         if not (is_integer(window) and window >= 1):
             raise ValueError(f"window must be an int >= 1, got {window!r}")
         if not (is_real(step_size) and math.isfinite(step_size) and step_size >= 0):
             raise ValueError(f"step_size must be a finite number >= 0, got {step_size!r}")
+        if not isinstance(always_ask_novel, bool):
+            raise ValueError(f"always_ask_novel must be True or False, got {always_ask_novel!r}")
+        self.always_ask_novel = always_ask_novel
         self.rate, self.window, self.step_size = float(rate), int(window), float(step_size)
         self.level = 1.0 - self.rate
         self.scores = np.zeros(0, dtype=np.float64)  # W, oldest first
@@ -83,7 +96,9 @@ class QueryRateThreshold:
         self.seen = 0  # rows seen since construction
 
     def threshold(self) -> float:
-        """theta: the ``level``-quantile of the window."""
+        """theta: the ``level``-quantile of the window (``+inf`` at a level ``>= 1`` under the strict budget)."""
+        if not self.always_ask_novel and self.level >= 1.0:
+            return math.inf
         return empirical_quantile(self.scores, self.level)
 
     def refresh(self, scores) -> None:
@@ -130,4 +145,5 @@ class QueryRateThreshold:
         self.asked, self.seen = (int(v) for v in state["counts"])
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(rate={self.rate}, window={self.window}, step_size={self.step_size})"
+        strict = "" if self.always_ask_novel else ", always_ask_novel=False"
+        return f"{type(self).__name__}(rate={self.rate}, window={self.window}, step_size={self.step_size}{strict})"

@@ -36,6 +36,8 @@ from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
 __all__ = [
     "Task",
+    "PROTOCOLS",
+    "iteration_frames",
     "run_benchmark",
     "summarise",
     "summary_markdown",
@@ -52,6 +54,27 @@ TESTS = ("return", "assisted", "success")
 #: the envs' boolean info keys counted per iteration by who was driving (0 where a task has none)
 SAFETY_KEYS = ("collision", "out_of_track")
 TOLERANCES = (0.05, 0.10)
+#: how the methods are made comparable: the same robot steps per iteration, or the same oracle attention
+PROTOCOLS = ("equal_steps", "equal_attention")
+
+
+def iteration_frames(method: str, frames: int, protocol: str = "equal_steps", cap: float = 10.0) -> int:
+    """The steps one iteration of ``method`` collects when the task's iterations are ``frames`` steps.
+
+    ``"equal_steps"``: ``frames`` for every method. ``"equal_attention"``: a robot-gated method at a target
+    rate r (``"<method>@<r>"``; asked at about a fraction r of its steps) collects ``ceil(frames / r)`` steps,
+    at most ``cap * frames``, so that it asks the oracle about as often per iteration as HG-DAgger and DAgger,
+    which watch all ``frames`` steps; every other method (those, BC, a fixed alpha) collects ``frames``. D_0 is
+    the same for all.
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    if not (isinstance(cap, (int, float)) and not isinstance(cap, bool) and math.isfinite(cap) and cap >= 1):
+        raise ValueError(f"attention_cap must be a number >= 1 (steps per iteration, in units of frames), got {cap!r}")
+    rate = MethodName.parse(method).query_rate
+    if protocol == "equal_steps" or rate is None:
+        return int(frames)
+    return int(min(math.ceil(frames / rate - 1e-9), math.floor(cap * frames)))
 
 
 @dataclass
@@ -138,13 +161,14 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
         gamma=task.gamma,
         index_kwargs=_CTX["index_kwargs"],
         mmdil_options=_CTX["mmdil_options"].get(method),
+        gate_options=_CTX["gate_options"].get(method),
     )
     algo = make_algorithm(
         spec,
         env,
         task.oracle,
         _CTX["make_learner"][learner_name](),
-        task.frames_per_iteration,
+        iteration_frames(method, task.frames_per_iteration, _CTX["protocol"], _CTX["attention_cap"]),
         seed=seed,
         safety_keys=SAFETY_KEYS,
     )
@@ -180,6 +204,9 @@ def run_benchmark(
     test_seed: int = 10_000,
     index_kwargs: dict | None = None,
     mmdil_options: dict | None = None,
+    gate_options: dict | None = None,
+    protocol: str = "equal_steps",
+    attention_cap: float = 10.0,
     workers: int = 1,
     backend: str = "fork",
     progress: bool = True,
@@ -188,16 +215,31 @@ def run_benchmark(
     """Every (task, method, learner, seed) run; returns ``{"rows": [...], "oracle": {task: (mean, std)}}``.
 
     ``make_learner``: name -> factory. ``mmdil_options``: per method name, overrides of MMD-IL's mixture
-    options (ablations); ``backend``: as ``experiment.map_jobs``'s. Results do not depend on ``workers`` (every run seeds its envs and learner).
+    options (ablations); ``gate_options``: per method name, a robot-gated method's gate options
+    (``always_ask_novel``, ``hold``); ``protocol`` / ``attention_cap``: the steps each method collects per
+    iteration (:func:`iteration_frames`); ``backend``: as ``experiment.map_jobs``'s. Results do not depend on ``workers`` (every run seeds its envs and learner).
     ``reuse``: ``(task, method, learner, seed) -> rows`` of runs done before with the same settings
     (:func:`read_runs`); those jobs are not run again and their rows take their place in the job order.
     """
+    for method in methods:  # every setting checked before any oracle is asked (a bad one found late loses runs)
+        MethodSpec(
+            method,
+            mmdil_options=(mmdil_options or {}).get(method),
+            gate_options=(gate_options or {}).get(method),
+        )
+        iteration_frames(method, 1, protocol, attention_cap)
+        name = MethodName.parse(method)
+        if name.tag is not None and not ((mmdil_options or {}).get(method) or (gate_options or {}).get(method)):
+            raise ValueError(f"method {method!r} has a tag but no mmdil_options / gate_options say what it changes")
     _CTX.update(
         tasks={t.name: t for t in tasks},
         make_learner=dict(make_learner),
         test_seed=int(test_seed),
         index_kwargs=index_kwargs,
         mmdil_options=dict(mmdil_options or {}),
+        gate_options=dict(gate_options or {}),
+        protocol=protocol,
+        attention_cap=attention_cap,
     )
     clear_process_envs()
     oracle = {}
@@ -278,7 +320,10 @@ def _mean_std(vals: list[float]) -> tuple[float, float]:
 def _order(method: str) -> tuple:
     name = MethodName.parse(method)
     base = str(name.without_rate)
-    return (list(LABELS).index(base) if base in LABELS else 99, name.query_rate or 0.0, method)
+    first = list(LABELS).index(base) if base in LABELS else 99
+    if name.tag is not None and name.base != "mmdil":  # a gate's variant (gate_options) beside its method
+        first = list(LABELS).index(name.base) + 0.5
+    return (first, name.query_rate or 0.0, method)
 
 
 def normalised(metric: float, start: float, oracle: float) -> float:
@@ -367,6 +412,15 @@ def summarise(results: dict, tests: dict[str, str]) -> list[dict]:
         row["query_rate_after_1_min"], row["query_rate_after_1_max"] = (
             (min(rates), max(rates)) if rates else (float("nan"),) * 2
         )
+        training = [[r for r in runs if r["iteration"] >= 1] for runs in per_seed.values()]  # D_0 aside
+        steps = [sum(r.get("steps", 0) for r in runs) for runs in training]
+        row["training_steps"] = _mean_std(steps)[0]
+        row["robot_driven"] = _mean_std(
+            [1 - sum(r.get("interventions", 0) for r in runs) / n for runs, n in zip(training, steps) if n]
+        )[0]  # the share of training steps the learner's action was executed
+        row["switches_per_1000"] = _mean_std(
+            [1000 * sum(r.get("context_switches", 0) for r in runs) / n for runs, n in zip(training, steps) if n]
+        )[0]  # robot -> oracle hand-overs per 1,000 training steps
         row["final_context_switches"] = _mean_std([r.get("cumulative_context_switches", float("nan")) for r in last])[0]
         row["final_interventions"] = _mean_std([r.get("cumulative_interventions", float("nan")) for r in last])[0]
         h = horizon.get((task, learner, MethodName.parse(method).rate or ""))
@@ -431,8 +485,9 @@ def attention_markdown(summary: list[dict], tests: dict[str, str]) -> str:
             f"### learner: {learner}",
             "",
             "| task | method | query rate after it. 1 [seeds] | AUC vs queries | final metric | queries | labels | "
-            "take-overs | context switches | train collisions (learner / oracle driving) |",
-            "|" + "---|" * 10,
+            "take-overs | context switches | training steps | robot drives | switches / 1,000 steps | "
+            "train collisions (learner / oracle driving) |",
+            "|" + "---|" * 13,
         ]
         for r in (x for x in summary if x["learner"] == learner):
             d = 3 if tests[r["task"]] == "assisted" else 2 if tests[r["task"]] == "success" else 1
@@ -441,6 +496,7 @@ def attention_markdown(summary: list[dict], tests: dict[str, str]) -> str:
                 f"[{_fmt(r['query_rate_after_1_min'], 3)}, {_fmt(r['query_rate_after_1_max'], 3)}] | {_fmt(r['auc_queries'], 3)} | "
                 f"{_fmt(r['final_metric'], d)} ± {_fmt(r['final_metric_std'], d)} | {_fmt(r['final_queries'])} | "
                 f"{_fmt(r['final_labels'])} | {_fmt(r['final_interventions'])} | {_fmt(r['final_context_switches'])} | "
+                f"{_fmt(r['training_steps'])} | {_fmt(r['robot_driven'], 2)} | {_fmt(r['switches_per_1000'], 1)} | "
                 f"{r['train_collision_learner']} / {r['train_collision_oracle']} |"
             )
         lines.append("")

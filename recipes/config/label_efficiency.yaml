@@ -36,6 +36,12 @@ danger:                          # the navigation tasks' test-time mistake (as r
   margin: 0.05
   hold_s: 1.0
 mmdil_options: {}                # per method name, overrides of MMD-IL's mixture options (ablations)
+gate_options: {}                 # per method name, a robot-gated gate's options: {always_ask_novel: false, hold: 3}
+                                 # (a tagged name, e.g. "gated_ensemble:hold3@0.2": {hold: 3})
+protocol: equal_steps            # equal_steps: every method F steps per iteration; equal_attention: a method at
+                                 # rate r collects F / r (at most attention_cap * F), asking about as often as
+                                 # HG-DAgger watches
+attention_cap: 10
 threads: 1
 workers: 2
 parallel: fork                   # fork | joblib | ray (the runs spread over a Ray cluster); results do not depend on it

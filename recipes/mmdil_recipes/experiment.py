@@ -98,6 +98,8 @@ GATED_NOVELTY = {
     "gated_ensemble_policy": "ensemble",
     "gated_knn": "knn",
 }
+#: the options a robot-gated method's gate takes from ``gate_options`` (``MMDIL`` / ``RobotGatedDAgger`` arguments)
+GATE_OPTIONS = ("always_ask_novel", "hold")
 #: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
 MMDIL_METHODS = ("mmdil", "mmdil_paper")
 
@@ -106,8 +108,9 @@ MMDIL_METHODS = ("mmdil", "mmdil_paper")
 class MethodName:
     """A method as configs and result rows name it, parsed once: ``"<base>[:<tag>][@<rate>]"``.
 
-    ``base``: one of ``METHODS``; ``tag``: an ablation of the default MMD-IL (``"mmdil:<tag>"``, MMD-IL only);
-    ``rate``: a target query rate as written (``"mmdil@0.2"``; robot-gated methods only, 0 < r <= 1).
+    ``base``: one of ``METHODS``; ``tag``: a variant of a robot-gated method (``"mmdil:<tag>"``: an ablation of
+    the default MMD-IL's mixture, ``mmdil_options``; any robot-gated method: its gate's ``gate_options``, e.g.
+    ``"gated_ensemble:hold3@0.2"``); ``rate``: a target query rate as written (``"mmdil@0.2"``; robot-gated methods only, 0 < r <= 1).
     ``str(MethodName.parse(m)) == m``; :func:`method_label` gives the name to show.
     """
 
@@ -119,8 +122,11 @@ class MethodName:
     def parse(cls, method: str) -> "MethodName":
         name, at, rate = method.partition("@") if isinstance(method, str) else (None, "", "")
         base, colon, tag = name.partition(":") if name is not None else (None, "", "")
-        if base not in METHODS or (colon and base != "mmdil"):
-            raise ValueError(f"method must be one of {METHODS} (or 'mmdil:<tag>', '<method>@<rate>'), got {method!r}")
+        if base not in METHODS or (colon and (base not in ROBOT_GATED or not tag)):
+            raise ValueError(
+                f"method must be one of {METHODS} (or '<method>:<tag>' and '<method>@<rate>' for {ROBOT_GATED}), "
+                f"got {method!r}"
+            )
         if rate:
             try:
                 r = float(rate)
@@ -160,7 +166,9 @@ def method_label(method: str) -> str:
         name = MethodName.parse(method)
     except ValueError:
         return LABELS.get(method, method)
-    label = LABELS.get(name.base, name.base) if name.tag is None else f"{name.base}:{name.tag}"
+    label = LABELS.get(name.base, name.base)
+    if name.tag is not None:  # MMD-IL's ablations as before; a gate's variant beside its label
+        label = f"mmdil:{name.tag}" if name.base == "mmdil" else f"{label} [{name.tag}]"
     return f"{label} @ r={name.rate}" if name.rate else label
 
 
@@ -169,7 +177,8 @@ class MethodSpec:
     """Which loop and how it is set: ``method`` one of ``METHODS`` ("mmdil" is ``MMDIL`` with its default
     variant, "mmdil_paper" the paper's Algorithm 1, "mmdil:<tag>" an ablation of the default with
     ``mmdil_options``); the gate's ``alpha``/``gamma``/``norm`` (MMD-IL, HG-DAgger), DAgger's
-    ``beta_schedule``, the ``MMDIndex`` arguments and the mixture options that override the variant's.
+    ``beta_schedule``, the ``MMDIndex`` arguments, the mixture options that override the variant's (MMD-IL) and
+    the gate's hand-over options (a robot-gated method: ``always_ask_novel``, ``hold``).
     A robot-gated method (``ROBOT_GATED``) named ``"<method>@<r>"`` asks at the target query rate r instead
     of at ``alpha``; ``"gated_*"`` are ``RobotGatedDAgger`` with the MMD, ensemble or k-NN novelty."""
 
@@ -180,12 +189,21 @@ class MethodSpec:
     beta_schedule: str | float = "zero"
     index_kwargs: dict | None = None
     mmdil_options: dict | None = None
+    gate_options: dict | None = None
 
     #: ``method`` parsed (set from it; bad names are refused when the spec is made)
     name: MethodName = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "name", MethodName.parse(self.method))  # a frozen dataclass sets it this way
+        if self.mmdil_options and not self.name.is_mmdil:
+            raise ValueError(f"mmdil_options are MMD-IL's mixture options; {self.method!r} is not MMD-IL")
+        if self.gate_options:
+            if self.base not in ROBOT_GATED:
+                raise ValueError(f"gate_options are a robot-gated method's ({ROBOT_GATED}); got {self.method!r}")
+            unknown = sorted(set(self.gate_options) - set(GATE_OPTIONS))
+            if unknown:
+                raise ValueError(f"gate_options of {self.method!r}: unknown {unknown}; known: {list(GATE_OPTIONS)}")
 
     @property
     def base(self) -> str:
@@ -247,6 +265,7 @@ def make_algorithm(
         monitor=monitor,
     )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
+    threshold.update(spec.gate_options or {})
     if spec.base in GATED_NOVELTY:
         if spec.base == "gated_ensemble_policy":  # ThriftyDAgger's design: one training for the policy and gate
             batched = isinstance(learner, MLPLearner) and learner.steps is not None  # else one fit per member

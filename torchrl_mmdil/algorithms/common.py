@@ -188,6 +188,8 @@ class InteractiveLoop:
         (env seed ``seed + i``) and absorb its labelled pairs; returns the batch and its counts."""
         self.intervention.label_budget = label_budget
         self.intervention.asked = self.intervention.took_over = self.intervention.steps = 0  # this iteration's counts
+        if hasattr(self.intervention, "release"):  # a new batch: no episode is held over from the last one
+            self.intervention.release()
         self._refresh_threshold()
         chain = PolicyChain(
             self.env, self.policy, self.intervention, *([self.monitor] if self.monitor is not None else [])

@@ -42,6 +42,7 @@ class RobotGatedDAgger(_Aggregate):
             (``MemberDisagreement``: ThriftyDAgger's design, one training per iteration); with any other learner
             it fits 5 bootstrap copies of the learner beside it (``EnsembleNovelty``).
         calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
+        always_ask_novel, hold: the strict budget and the switch-back rule, as for ``MMDIL``.
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -75,6 +76,8 @@ class RobotGatedDAgger(_Aggregate):
         workers=1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        always_ask_novel: bool = True,
+        hold: int | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -120,6 +123,8 @@ class RobotGatedDAgger(_Aggregate):
             action_key=action_key,
             query_rate=query_rate,
             calibration=calibration,
+            always_ask_novel=always_ask_novel,
+            hold=hold,
         )
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
 
@@ -162,6 +167,7 @@ class RobotGatedDAgger(_Aggregate):
             "gamma": g.gamma,
             "norm": g.norm,
             "mistake": None if g.mistake is None else identity(g.mistake),
+            **g.hand_over_options(),
             "labels": g.labels,
             "novelty": novelty,
             "calibration": g.calibration,

@@ -65,6 +65,10 @@ class MMDIL(InteractiveLoop):
         safety_keys: the env's boolean info keys (``("next", key)`` in the batch, e.g. ``["collision"]``) counted
             per iteration in the records, by who was driving (``IterationRecord.burden()``).
         monitor: a module run after the gate at every step, e.g. ``HumanOracle.monitor()`` (a person's window).
+        always_ask_novel: with ``query_rate``: ask a state more novel than the threshold's whole window whatever
+            the rate (True) or hold the budget strictly (False); see ``torchrl_mmdil.threshold``.
+        hold: ``None``, or k >= 1: after a take-over the oracle keeps control of the episode until the learner
+            has agreed with it (within gamma) for k steps in a row (fewer hand-overs; ``OracleIntervention``).
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -105,6 +109,8 @@ class MMDIL(InteractiveLoop):
         query_rate: float | None = None,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        always_ask_novel: bool = True,
+        hold: int | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -152,6 +158,8 @@ class MMDIL(InteractiveLoop):
             observation_key=observation_key,
             action_key=action_key,
             query_rate=query_rate,
+            always_ask_novel=always_ask_novel,
+            hold=hold,
         )
         self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
         self.name = f"MMD-IL ({variant})"
@@ -224,6 +232,7 @@ class MMDIL(InteractiveLoop):
             "gamma": g.gamma,
             "norm": g.norm,
             "mistake": None if g.mistake is None else identity(g.mistake),
+            **g.hand_over_options(),
             "variant": self.variant,
             **self.options,
             "temperature": self.temperature,
