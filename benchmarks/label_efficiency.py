@@ -82,6 +82,8 @@ SELECTION = (
 ADDED = {"gate_options": {}, "protocol": "equal_steps", "attention_cap": 10}
 #: the settings only the robot-gated methods at a rate depend on (their steps per iteration)
 PROTOCOL = ("protocol", "attention_cap")
+#: per method name: a run depends only on its own method's entry
+PER_METHOD = ("mmdil_options", "gate_options")
 
 
 def settings(cfg: DictConfig) -> dict:
@@ -90,14 +92,20 @@ def settings(cfg: DictConfig) -> dict:
 
 
 def _same_but_learners(theirs: dict, mine: dict) -> tuple[list[str], set[str], bool]:
-    """The settings two runs differ in apart from ``learners`` and the protocol, the learners whose configs
-    differ (a run with a learner whose config is the same is reusable; one whose learner changed is not), and
-    whether the protocol differs (the runs of methods at a rate are then not reusable; the others are)."""
+    """The settings two runs differ in apart from ``learners``, the protocol and the per-method options, the
+    learners whose configs differ (a run with a learner whose config is the same is reusable; one whose learner
+    changed is not), and whether the protocol differs (the runs of methods at a rate are then not reusable;
+    the others are). The per-method options are compared per run (:func:`_same_method_options`)."""
     theirs = {**ADDED, **theirs}
     differ = {k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k)}
-    keys = sorted(differ - {"learners", *PROTOCOL})
+    keys = sorted(differ - {"learners", *PROTOCOL, *PER_METHOD})
     a, b = theirs.get("learners", {}), mine.get("learners", {})
     return keys, {n for n in set(a) | set(b) if a.get(n) != b.get(n)}, bool(differ & set(PROTOCOL))
+
+
+def _same_method_options(theirs: dict, mine: dict, method: str) -> bool:
+    theirs = {**ADDED, **theirs}
+    return all((theirs.get(k) or {}).get(method) == (mine.get(k) or {}).get(method) for k in PER_METHOD)
 
 
 def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
@@ -119,16 +127,17 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
     for d in cfg.reuse:
         saved = Path(d) / "config.yaml"
         changed: set = set()
-        protocol_changed = False
+        # a directory without a config.yaml predates the protocol and the per-method options: it ran their defaults
+        theirs = OmegaConf.to_container(OmegaConf.load(saved), resolve=True) if saved.is_file() else dict(ADDED)
+        protocol_changed = any(theirs.get(k, ADDED[k]) != mine.get(k) for k in PROTOCOL)
+        if protocol_changed:
+            print(f"reuse: {d} ran another protocol: its runs of methods at a query rate are made again")
         if saved.is_file():
-            theirs = OmegaConf.to_container(OmegaConf.load(saved), resolve=True)
-            keys, changed, protocol_changed = _same_but_learners(theirs, mine)
+            keys, changed, _ = _same_but_learners(theirs, mine)
             if keys:
                 raise SystemExit(f"reuse: {d} was run with other settings ({', '.join(keys)})")
             if changed:
                 print(f"reuse: {d} ran learners {sorted(changed)} with other settings: their runs are made again")
-            if protocol_changed:
-                print(f"reuse: {d} ran another protocol: its runs of methods at a query rate are made again")
         elif n < 1:
             raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
         else:
@@ -139,6 +148,7 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
             if j[2] not in changed
             and (only is None or j[2] in only)
             and not (protocol_changed and MethodName.parse(j[1]).query_rate is not None)
+            and _same_method_options(theirs, mine, j[1])
         }
         if twice := sorted(set(runs) & set(done)):
             raise SystemExit(f"reuse: {d} holds runs another reuse directory holds too, e.g. {twice[0]}")

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from mmdil_harness.label_efficiency import area_vs_queries, normalised, summarise, within
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,6 +65,19 @@ def test_attention_summary_hand_worked():
     seed1 = (0 * 120 + 1 * 180) / 300  # pi_0 until 120 queries, then the oracle's metric
     assert math.isclose(m["auc_queries"], ((0 * 150 + 0.5 * 100 + 1 * 50) / 300 + seed1) / 2)
     assert k["auc_queries"] == 0.0  # it reaches 0.8 only at the horizon
+
+
+def test_robot_share_and_hand_overs_hand_worked():
+    # two seeds, D_0 (iteration 0) left out: seed 0 drives 200 steps with 30 + 10 take-overs in 4 + 2 hand-overs,
+    # seed 1 100 steps with 50 take-overs in 1 hand-over
+    data = rows("mmdil@0.2", 0, [-200, -150, -100], [100, 120, 140], [100, 150, 250])
+    data += rows("mmdil@0.2", 1, [-200, -100], [100, 110], [100, 120])
+    for r, (iv, sw) in zip(data, [(100, 1), (30, 4), (10, 2), (100, 1), (50, 1)]):
+        r["interventions"], r["context_switches"] = iv, sw
+    (m,) = summarise({"rows": data, "oracle": {"t": (-100.0, 1.0)}}, {"t": "return"})
+    assert m["training_steps"] == (200 + 100) / 2
+    assert math.isclose(m["robot_driven"], ((1 - 40 / 200) + (1 - 50 / 100)) / 2)
+    assert math.isclose(m["switches_per_1000"], (1000 * 6 / 200 + 1000 * 1 / 100) / 2)
 
 
 def test_summary_hand_worked():
@@ -196,3 +211,30 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
     assert tampered.returncode != 0 and "gives other rows" in tampered.stderr
     twice = bench(tmp_path / "e", "methods=[bc]", "seeds=1", f"reuse=[{a},{a}]")
     assert twice.returncode != 0 and "another reuse directory holds too" in twice.stderr
+
+
+def test_equal_attention_reuses_only_the_runs_it_leaves_alone(tmp_path):
+    # a run at equal attention reads an equal-steps run's HG-DAgger rows (the same runs under either protocol)
+    # and makes its gated method's runs again (5x the steps); a gate variant without options is refused first
+    def bench(out, *overrides):
+        cmd = [sys.executable, str(ROOT / "benchmarks" / "label_efficiency.py"), f"out_dir={out}",
+               f"hydra.run.dir={out}/hydra", "task_names=[car]", "learner_names=[tree]", "iterations=1",
+               "workers=1", "tasks.car.test_episodes=2", "seeds=1", *overrides]  # fmt: skip
+        return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert bench(a, 'methods=[hgdagger,"gated_knn@0.2"]').returncode == 0
+    proc = bench(b, 'methods=[hgdagger,"gated_knn@0.2"]', f"reuse=[{a}]", "protocol=equal_attention", "reuse_check=0")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "ran another protocol" in proc.stdout and "reuse: 1 of 2 runs read" in proc.stdout
+    with open(b / "iterations.csv") as f:
+        steps = {(r["method"], r["iteration"]): int(r["steps"]) for r in csv.DictReader(f)}
+    assert steps[("hgdagger", "1")] == 100 and steps[("gated_knn@0.2", "1")] == 500  # car: F = 100 steps
+    assert steps[("gated_knn@0.2", "0")] == 100  # the same D_0
+    bad = bench(tmp_path / "c", 'methods=["gated_knn:hold@0.2"]')
+    assert bad.returncode != 0 and "has a tag but no" in bad.stderr and not (tmp_path / "c" / "iterations.csv").exists()
+    from mmdil_harness.label_efficiency import run_benchmark
+
+    for options, match in (({"holdd": 3}, "unknown"), ({"hold": 0}, "hold")):  # refused before any run
+        with pytest.raises(ValueError, match=match):
+            run_benchmark([], ["gated_knn:x@0.2"], {}, [0], gate_options={"gated_knn:x@0.2": options})

@@ -321,7 +321,7 @@ def _order(method: str) -> tuple:
     name = MethodName.parse(method)
     base = str(name.without_rate)
     first = list(LABELS).index(base) if base in LABELS else 99
-    if name.tag is not None and name.base != "mmdil":  # a gate's variant (gate_options) beside its method
+    if name.tag is not None:  # a variant beside its method
         first = list(LABELS).index(name.base) + 0.5
     return (first, name.query_rate or 0.0, method)
 

@@ -17,6 +17,7 @@ from typing import Callable, Iterable, Sequence
 import torch
 
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
+from torchrl_mmdil.intervention import OracleIntervention
 from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
 from torchrl_mmdil.mmd import MMDIndex
 
@@ -161,15 +162,20 @@ class MethodName:
 
 
 def method_label(method: str) -> str:
-    """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"`` (a name that is no method, e.g. ``"oracle"``, as it is)."""
+    """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"``, ``"mmdil:hold@0.2"`` -> ``"MMD-IL (default) [hold] @ r=0.2"``
+    (a name that is no method, e.g. ``"oracle"``, as it is)."""
     try:
         name = MethodName.parse(method)
     except ValueError:
         return LABELS.get(method, method)
     label = LABELS.get(name.base, name.base)
-    if name.tag is not None:  # MMD-IL's ablations as before; a gate's variant beside its label
-        label = f"mmdil:{name.tag}" if name.base == "mmdil" else f"{label} [{name.tag}]"
+    if name.tag is not None:  # a variant (an MMD-IL ablation, a gate's options) beside its method's label
+        label = f"{label} [{name.tag}]"
     return f"{label} @ r={name.rate}" if name.rate else label
+
+
+def _no_oracle(obs):  # a gate built only to check its options is never called
+    raise AssertionError("not called")
 
 
 @dataclass(frozen=True)
@@ -204,6 +210,7 @@ class MethodSpec:
             unknown = sorted(set(self.gate_options) - set(GATE_OPTIONS))
             if unknown:
                 raise ValueError(f"gate_options of {self.method!r}: unknown {unknown}; known: {list(GATE_OPTIONS)}")
+            OracleIntervention(_no_oracle, query_rate=0.5, **self.gate_options)  # its values checked as the gate will
 
     @property
     def base(self) -> str:
