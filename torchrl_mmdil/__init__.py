@@ -29,12 +29,14 @@ from .intervention import (
     OracleGate,
     OracleIntervention,
 )
+from .keys import RISK
 from .learners import DecisionTreeLearner, EnsembleLearner, MLPLearner, SklearnRegressorModule, member_actions
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .modules import as_module
 from .novelty import NOVELTY, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
 from .partition import PartitionedReplayBuffer, as_pairs
 from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
+from .risk import FailureRisk, failure_labels
 from .threshold import QueryRateThreshold
 
 __all__ = [
@@ -88,6 +90,9 @@ __all__ = [
     "MemberDisagreement",
     "MMDNovelty",
     "NoveltyGate",
+    "FailureRisk",
+    "failure_labels",
+    "RISK",
     "RobotGatedDAgger",
 ]
 __version__ = "0.1.0"

@@ -13,6 +13,7 @@ key                                holds                    written by
 ``("mmdil", "expert")``            int64, the routed k*     ``MMDMixturePolicy`` (0 from a gate without one)
 ``("mmdil", "mmd")``               float32, min_k MMD       ``MMDMixturePolicy`` (NaN from a gate without one)
 ``("mmdil", "novelty")``           float32, a novelty       ``NoveltyGate``
+``("mmdil", "risk")``              float32, P(failure)      ``NoveltyGate`` with a ``risk``
 =================================  =======================  ================================================
 
 The two actions have the env's action spec; the others are one value per step (no feature dimension).
@@ -34,6 +35,7 @@ __all__ = [
     "NOVELTY",
     "ORACLE_ACTION",
     "QUERIED",
+    "RISK",
     "key_spec",
     "update_entries",
 ]
@@ -47,6 +49,7 @@ ALPHA = ("mmdil", "alpha")
 EXPERT = ("mmdil", "expert")
 MMD = ("mmdil", "mmd")
 NOVELTY = ("mmdil", "novelty")
+RISK = ("mmdil", "risk")
 
 #: the dtype of each one-value-per-step key; the actions (``_LIKE_ACTION``) take the env's action spec
 _PER_STEP = {
@@ -57,6 +60,7 @@ _PER_STEP = {
     EXPERT: torch.int64,
     MMD: torch.float32,
     NOVELTY: torch.float32,
+    RISK: torch.float32,
 }
 _LIKE_ACTION = (LEARNER_ACTION, ORACLE_ACTION)
 

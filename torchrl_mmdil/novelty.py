@@ -31,9 +31,10 @@ from tensordict import NestedKey, TensorDictBase
 
 from ._checks import is_integer, is_real
 from .intervention import OracleIntervention
-from .keys import NOVELTY
+from .keys import NOVELTY, RISK
 from .mmd import MMDIndex
 from .modules import identity, tensor_function
+from .threshold import QueryRateThreshold
 
 __all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "MemberDisagreement", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
 
@@ -258,6 +259,13 @@ class NoveltyGate(OracleIntervention):
     ``conformal_threshold(query_rate)`` (:class:`KNNNovelty`), re-computed at every :meth:`fit`.
     ``always_ask_novel`` and ``hold``: as :class:`OracleIntervention`'s.
 
+    ``risk`` (ThriftyDAgger's second signal, e.g. :class:`~torchrl_mmdil.risk.FailureRisk`; with ``query_rate``):
+    an object with ``fit``, ``observe(batch)`` and ``score(states) -> [N]`` in [0, 1]; its score is written under
+    ``("mmdil", "risk")`` and a state is also asked where it exceeds a second threshold, tracked for
+    ``risk_rate`` (at most ``query_rate``) with floor 0 (a state of no estimated risk is never asked for it).
+    The steps asked for their risk count against ``query_rate`` too: the novelty's threshold hands out what
+    is left, so the gate still asks at about ``query_rate`` in all, of which up to ``risk_rate`` for risk.
+
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -288,6 +296,8 @@ class NoveltyGate(OracleIntervention):
         step_size: float = 0.05,
         always_ask_novel: bool = True,
         hold: int | None = None,
+        risk=None,
+        risk_rate: float | None = None,
     ) -> None:
         if not (hasattr(novelty, "score") and hasattr(novelty, "fit")):
             raise ValueError(f"novelty must have fit(observations, actions) and score(states) methods, got {novelty!r}")
@@ -321,12 +331,34 @@ class NoveltyGate(OracleIntervention):
         self.out_keys = [*self.out_keys, NOVELTY]
         self.novelty, self.calibration = novelty, calibration
         self.conformal_alpha = math.inf  # calibration="conformal": the threshold of the last fit
+        self.risk, self.risk_threshold = risk, None
+        if risk is not None:
+            if not all(hasattr(risk, m) for m in ("fit", "observe", "score")):
+                raise ValueError(f"risk must have fit, observe(batch) and score(states) methods, got {risk!r}")
+            if query_rate is None or calibration != "online":
+                raise ValueError("risk needs query_rate (its steps count against it) and calibration='online'")
+            if not (is_real(risk_rate) and 0 < risk_rate <= query_rate):
+                raise ValueError(f"risk_rate must be a number in (0, query_rate={query_rate}], got {risk_rate!r}")
+            self.risk_threshold = QueryRateThreshold(
+                risk_rate, window, step_size, always_ask_novel=always_ask_novel, floor=0.0
+            )
+            self.out_keys = [*self.out_keys, RISK]
+        elif risk_rate is not None:
+            raise ValueError(f"risk_rate is the rate of a risk= estimate; got risk_rate={risk_rate!r} without one")
+        self._risk_asked = None
 
     def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
-        """Refit the novelty on the data so far (and, for ``calibration="conformal"``, its threshold)."""
+        """Refit the novelty on the data so far (and, for ``calibration="conformal"``, its threshold); the risk is
+        refit by :meth:`observe_batch`."""
         self.novelty.fit(observations, actions)
         if self.calibration == "conformal":
             self.conformal_alpha = self.novelty.conformal_threshold(self.query_rate)
+
+    def observe_batch(self, batch: TensorDictBase) -> None:
+        """A collected batch's steps join the risk's data and the risk is refit (no risk: nothing)."""
+        if self.risk is not None:
+            self.risk.observe(batch)
+            self.risk.fit()
 
     def current_alpha(self) -> float:
         return self.conformal_alpha if self.calibration == "conformal" else super().current_alpha()
@@ -339,13 +371,29 @@ class NoveltyGate(OracleIntervention):
         score = td.get(NOVELTY)
         if self.calibration == "conformal":
             return ~(score <= self.conformal_alpha)
-        return super()._queried(td, batch, device)
+        queried = super()._queried(td, batch, device)
+        if self.risk_threshold is not None:  # the risky states too (a threshold of their own, floor 0)
+            self._risk_asked = self.risk_threshold.decide(td.get(RISK)).to(queried.device)
+            queried = queried | self._risk_asked
+        return queried
+
+    def _query_mask(self, td: TensorDictBase, batch: torch.Size, device) -> torch.Tensor:
+        self._risk_asked = None
+        queried = super()._query_mask(td, batch, device)  # the novelty's threshold counts every row asked
+        if self.risk_threshold is not None and self.label_budget != 0 and self._risk_asked is not None:
+            self.risk_threshold.observe(td.get(RISK), self._risk_asked & queried)
+        return queried
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict.set(NOVELTY, self.score(tensordict))
+        if self.risk is not None:
+            obs = tensordict.get(self.observation_key)
+            tensordict.set(RISK, self.risk.score(obs).to(obs.device).reshape(obs.shape[:-1]))
         return super().forward(tensordict)
 
     def _threshold_repr(self) -> str:
-        return f"{self.novelty!r}, {super()._threshold_repr()}" + (
-            ", conformal" if self.calibration == "conformal" else ""
+        return (
+            f"{self.novelty!r}, {super()._threshold_repr()}"
+            + (", conformal" if self.calibration == "conformal" else "")
+            + ("" if self.risk is None else f", risk={self.risk!r}, risk_rate={self.risk_threshold.rate}")
         )

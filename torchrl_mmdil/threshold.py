@@ -72,13 +72,21 @@ class QueryRateThreshold:
         step_size: the adaptive update's step (per row) on the quantile level.
         always_ask_novel: at a level ``>= 1``, ask a state more novel than every score in the window (True) or
             no finite score (False: the strict budget; module docstring).
+        floor: the threshold is never below it (``None``: no floor); a risk estimate's threshold has floor 0, so
+            a state with no estimated risk is never asked for its risk (the realised rate is then at most r).
 
     Called with a step's scores ``[*B]``, it returns the queried mask and updates itself; :meth:`threshold`
     is the threshold in effect for the next step.
     """
 
     def __init__(
-        self, rate: float, window: int = 2000, step_size: float = 0.05, *, always_ask_novel: bool = True
+        self,
+        rate: float,
+        window: int = 2000,
+        step_size: float = 0.05,
+        *,
+        always_ask_novel: bool = True,
+        floor: float | None = None,
     ) -> None:
         if not (is_real(rate) and 0 < rate <= 1):
             raise ValueError(f"query_rate must be a number in (0, 1], got {rate!r}")
@@ -89,6 +97,9 @@ class QueryRateThreshold:
         if not isinstance(always_ask_novel, bool):
             raise ValueError(f"always_ask_novel must be True or False, got {always_ask_novel!r}")
         self.always_ask_novel = always_ask_novel
+        if floor is not None and not (is_real(floor) and math.isfinite(floor)):
+            raise ValueError(f"floor must be None or a finite number, got {floor!r}")
+        self.floor = None if floor is None else float(floor)
         self.rate, self.window, self.step_size = float(rate), int(window), float(step_size)
         self.level = 1.0 - self.rate
         self.scores = np.zeros(0, dtype=np.float64)  # W, oldest first
@@ -99,7 +110,8 @@ class QueryRateThreshold:
         """theta: the ``level``-quantile of the window (``+inf`` at a level ``>= 1`` under the strict budget)."""
         if not self.always_ask_novel and self.level >= 1.0:
             return math.inf
-        return empirical_quantile(self.scores, self.level)
+        theta = empirical_quantile(self.scores, self.level)
+        return theta if self.floor is None else max(theta, self.floor)
 
     def refresh(self, scores) -> None:
         """W <- the finite ``scores`` given (e.g. the last iteration's states scored against the current data)."""

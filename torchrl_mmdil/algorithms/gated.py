@@ -43,6 +43,11 @@ class RobotGatedDAgger(_Aggregate):
             it fits 5 bootstrap copies of the learner beside it (``EnsembleNovelty``).
         calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
         always_ask_novel, hold: the strict budget and the switch-back rule, as for ``MMDIL``.
+        risk, risk_rate: ThriftyDAgger's second signal (``torchrl_mmdil.risk.FailureRisk``): the gate also asks
+            where the estimated risk of failure exceeds a threshold tracked for ``risk_rate`` (part of
+            ``query_rate``; ``NoveltyGate``); every iteration's batch refits it (D_0 is pairs, not a rollout: the
+            risk learns from the learner's iterations). The env must have
+            the flags it reads (refused before the oracle is asked).
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -78,6 +83,8 @@ class RobotGatedDAgger(_Aggregate):
         monitor: TensorDictModuleBase | None = None,
         always_ask_novel: bool = True,
         hold: int | None = None,
+        risk=None,
+        risk_rate: float | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -125,7 +132,17 @@ class RobotGatedDAgger(_Aggregate):
             calibration=calibration,
             always_ask_novel=always_ask_novel,
             hold=hold,
+            risk=risk,
+            risk_rate=risk_rate,
         )
+        if risk is not None:  # the flags it learns from: found now, not after D_0
+            have = set(self.env.full_observation_spec.keys(True, True))
+            missing = [k for k in getattr(risk, "keys", ()) if k not in have]
+            if missing:
+                raise ValueError(
+                    f"risk reads the env's flags {missing}, which this env does not have (its observation keys: "
+                    f"{sorted(map(str, have))}); a risk gate needs a failure or success signal"
+                )
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
 
     def _refit_novelty(self, policy=None) -> None:
@@ -142,6 +159,25 @@ class RobotGatedDAgger(_Aggregate):
         self._refit_novelty(policy)
         return policy
 
+    def _observe(self, batch: TensorDictBase) -> None:
+        start = time.perf_counter()
+        self.intervention.observe_batch(batch)
+        self.fit_seconds += time.perf_counter() - start
+
+    def _refresh_threshold(self) -> None:
+        super()._refresh_threshold()
+        g = self.intervention
+        if g.risk_threshold is not None and self._last_states is not None:  # re-scored under the refit risk
+            g.risk_threshold.refresh(g.risk.score(self._last_states))
+
+    def _rng_state(self) -> dict:
+        g = self.intervention
+        if g.risk is None:
+            return super()._rng_state()
+        state = {f"risk.{k}": v for k, v in g.risk.state_dict().items()}
+        state.update({f"risk_threshold.{k}": v for k, v in g.risk_threshold.state_dict().items()})
+        return {**super()._rng_state(), **state}
+
     def _absorb(self, new: TensorDictBase) -> None:
         super()._absorb(new)
         if new.shape[0]:
@@ -152,10 +188,19 @@ class RobotGatedDAgger(_Aggregate):
         if isinstance(self.intervention.novelty, MMDNovelty):
             self.intervention.novelty.index = buffer.index  # the restored buffer's index
         self._refit_novelty()
+        g = self.intervention
+        if g.risk is not None:  # the rollouts it learned from, and its threshold
+            g.risk.load_state_dict({k[5:]: v for k, v in rng.items() if k.startswith("risk.")})
+            g.risk_threshold.load_state_dict(
+                {k[len("risk_threshold.") :]: v for k, v in rng.items() if k.startswith("risk_threshold.")}
+            )
         return policies
 
     def _iterate(self, i: int, label_budget: int | None):
-        return self._gated_iteration(i, label_budget)
+        batch, counts = self._gated_iteration(i, label_budget)
+        if self.intervention.risk is not None:
+            self._observe(batch)
+        return batch, counts
 
     def _fingerprint(self) -> dict:
         g = self.intervention
@@ -171,5 +216,6 @@ class RobotGatedDAgger(_Aggregate):
             "labels": g.labels,
             "novelty": novelty,
             "calibration": g.calibration,
+            **({} if g.risk is None else {"risk": g.risk.config(), "risk_rate": g.risk_threshold.rate}),
             "index": self.buffer.index.state_dict()["config"],
         }
