@@ -184,3 +184,22 @@ def test_risk_loop_learns_resumes_and_refuses_an_env_without_the_flag(tmp_path):
         with pytest.raises(ValueError, match=match):
             FailureRisk(**kw)
     assert not asked
+
+
+def test_the_recipes_risk_options():
+    from mmdil_recipes.experiment import MethodSpec, make_risk
+
+    risk = make_risk(_cliff(), ("collision", "crash"))
+    assert risk.failure_keys == ("crash",) and risk.success_key is None  # the safety flags the env has
+    with pytest.raises(ValueError, match="no failure flag"):
+        make_risk(make_point_env(), ("crash",))
+    MethodSpec("gated_knn:risk@0.2", gate_options={"risk_rate": 0.05, "risk_horizon": 10})
+    for method, options, match in [
+        ("gated_knn:risk@0.2", {"risk_rate": 0.3}, "risk_rate"),  # more than the whole rate
+        ("gated_knn:risk@0.2", {"risk_rate": 0.05, "risk_horizon": 0}, "horizon"),
+        ("mmdil:risk@0.2", {"risk_rate": 0.05}, "robot-gated peer"),  # MMD-IL's gate has no risk half
+        ("gated_knn:risk", {"risk_rate": 0.05}, "robot-gated peer"),  # a fixed alpha: no rate to share
+        ("hgdagger", {"hold": 3}, "robot-gated"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            MethodSpec(method, gate_options=options)

@@ -15,11 +15,13 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 import torch
+from torchrl.envs import EnvBase
 
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
 from torchrl_mmdil.intervention import OracleIntervention
 from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
 from torchrl_mmdil.mmd import MMDIndex
+from torchrl_mmdil.risk import FailureRisk
 
 __all__ = [
     "METHODS",
@@ -100,7 +102,9 @@ GATED_NOVELTY = {
     "gated_knn": "knn",
 }
 #: the options a robot-gated method's gate takes from ``gate_options`` (``MMDIL`` / ``RobotGatedDAgger`` arguments)
-GATE_OPTIONS = ("always_ask_novel", "hold")
+GATE_OPTIONS = ("always_ask_novel", "hold", "risk_rate", "risk_horizon")
+#: of those, the risk gate's (``RobotGatedDAgger`` only): a ``FailureRisk`` on the env's flags (:func:`make_risk`)
+RISK_OPTIONS = ("risk_rate", "risk_horizon")
 #: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
 MMDIL_METHODS = ("mmdil", "mmdil_paper")
 
@@ -210,7 +214,18 @@ class MethodSpec:
             unknown = sorted(set(self.gate_options) - set(GATE_OPTIONS))
             if unknown:
                 raise ValueError(f"gate_options of {self.method!r}: unknown {unknown}; known: {list(GATE_OPTIONS)}")
-            OracleIntervention(_no_oracle, query_rate=0.5, **self.gate_options)  # its values checked as the gate will
+            gate = {k: v for k, v in self.gate_options.items() if k not in RISK_OPTIONS}
+            OracleIntervention(_no_oracle, query_rate=0.5, **gate)  # its values checked as the gate will
+            risk = {k: v for k, v in self.gate_options.items() if k in RISK_OPTIONS}
+            if risk:
+                if self.base not in GATED_NOVELTY or self.query_rate is None:
+                    raise ValueError(
+                        f"{list(risk)}: the risk gate is a robot-gated peer's at a rate, not {self.method!r}"
+                    )
+                rate = risk.get("risk_rate")
+                if not (isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= self.query_rate):
+                    raise ValueError(f"risk_rate of {self.method!r} must be in (0, {self.query_rate}], got {rate!r}")
+                FailureRisk(["x"], horizon=risk.get("risk_horizon", 20))  # the horizon checked as the risk will
 
     @property
     def base(self) -> str:
@@ -272,7 +287,11 @@ def make_algorithm(
         monitor=monitor,
     )
     threshold = dict(alpha=spec.alpha) if spec.query_rate is None else dict(alpha=None, query_rate=spec.query_rate)
-    threshold.update(spec.gate_options or {})
+    options = dict(spec.gate_options or {})
+    risk = {k: options.pop(k) for k in RISK_OPTIONS if k in options}
+    threshold.update(options)
+    if risk:
+        threshold.update(risk=make_risk(env, safety_keys, risk.get("risk_horizon", 20)), risk_rate=risk["risk_rate"])
     if spec.base in GATED_NOVELTY:
         if spec.base == "gated_ensemble_policy":  # ThriftyDAgger's design: one training for the policy and gate
             batched = isinstance(learner, MLPLearner) and learner.steps is not None  # else one fit per member
@@ -305,6 +324,22 @@ def make_algorithm(
     if spec.base == "dagger":
         return DAgger(env, oracle, learner, beta_schedule=spec.beta_schedule, **common)
     return BC(env, oracle, learner, **common)
+
+
+def make_risk(env, safety_keys, horizon: int = 20) -> FailureRisk:
+    """The risk estimate on an env's flags: its safety flags (``safety_keys`` the env has, e.g. the wheelchair's
+    collision and departure) as failures, or, where it has none, an episode ending without ``"success"``
+    (Meta-World). An env with neither is refused."""
+    env = env() if callable(env) and not isinstance(env, EnvBase) else env
+    have = set(env.full_observation_spec.keys(True, True))
+    failures = [k for k in safety_keys if k in have]
+    if failures:
+        return FailureRisk(failures, horizon=horizon)
+    if "success" in have:
+        return FailureRisk(success_key="success", horizon=horizon)
+    raise ValueError(
+        f"risk_rate: the env has no failure flag ({list(safety_keys)}) and no 'success' flag to learn a risk from"
+    )
 
 
 def run_method(
