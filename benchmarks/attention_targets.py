@@ -63,9 +63,7 @@ def main(out: Path) -> str:
     # 1. at equal attention vs HG-DAgger
     met = defaultdict(list)
     lines = [
-        "| task | learner | HG-DAgger final (queries) | "
-        + " | ".join(method_label(m) for m in gated)
-        + " |",
+        "| task | learner | HG-DAgger final (queries) | " + " | ".join(method_label(m) for m in gated) + " |",
         "|---|---|---|" + "---|" * len(gated),
     ]
     for t, ln in cells:
@@ -148,11 +146,7 @@ def main(out: Path) -> str:
                 sa, sb = _f(a, "switches_per_1000"), _f(b, "switches_per_1000")
                 qa, qb = _f(a, "query_rate_after_1"), _f(b, "query_rate_after_1")
                 rate = MethodName.parse(m).query_rate
-                ok = (
-                    sb <= 0.5 * sa and not_worse(fb, fa, om, test)
-                    if tag == "hold"
-                    else abs(qb - rate) <= 0.2 * rate
-                )
+                ok = sb <= 0.5 * sa and not_worse(fb, fa, om, test) if tag == "hold" else abs(qb - rate) <= 0.2 * rate
                 count[plain] += ok
                 total[plain] += 1
                 lines.append(

@@ -26,6 +26,7 @@ from mmdil_recipes.experiment import (
     clear_process_envs,
     iteration_done,
     make_algorithm,
+    make_risk,
     map_jobs,
     method_label,
     process_env,
@@ -242,6 +243,12 @@ def run_benchmark(
         attention_cap=attention_cap,
     )
     clear_process_envs()
+    risky = [m for m in methods if "risk_rate" in ((gate_options or {}).get(m) or {})]
+    for t in tasks if risky else ():  # a risk gate needs the task's flags: found before any oracle is asked
+        try:
+            make_risk(process_env(f"{t.name}/test", t.make_test_env), SAFETY_KEYS)
+        except ValueError as e:
+            raise ValueError(f"task {t.name!r}, methods {risky}: {e}") from None
     oracle = {}
     for t in tasks:
         if t.test == "success":
