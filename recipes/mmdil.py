@@ -20,7 +20,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
+from mmdil_recipes.experiment import ROBOT_GATED, MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
 from mmdil_recipes.wiring import (
     make_env,
@@ -37,6 +37,25 @@ from torchrl_mmdil import RayWorkers, evaluate
 
 def run(cfg: DictConfig) -> None:
     """The recipe for a composed config (``main`` is it under Hydra; ``dagger.py`` runs it with its own config)."""
+    # the method, checked before anything is built or written: with a target query rate, not alpha, "mmdil@0.2"
+    rate = cfg.query_rate
+    if rate is not None:
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1:
+            raise ValueError(f"query_rate must be a number in (0, 1] (a fraction of the steps), got {rate!r}")
+        if cfg.method not in ROBOT_GATED:
+            raise ValueError(
+                f"query_rate is for the robot-gated methods {ROBOT_GATED}; method={cfg.method!r} is not one"
+            )
+    method = cfg.method if rate is None else f"{cfg.method}@{rate}"
+    spec = MethodSpec(
+        method,
+        alpha=cfg.alpha,
+        gamma=cfg.gamma,
+        norm=cfg.norm,
+        beta_schedule=cfg.beta_schedule,
+        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
+    )
+
     # logger and seeds
     setup(cfg)
     logger = make_logger(cfg, cfg.method)
@@ -63,16 +82,6 @@ def run(cfg: DictConfig) -> None:
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
     train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
-    # with a target query rate, not alpha: "mmdil@0.2"
-    method = cfg.method if cfg.query_rate is None else f"{cfg.method}@{cfg.query_rate}"
-    spec = MethodSpec(
-        method,
-        alpha=cfg.alpha,
-        gamma=cfg.gamma,
-        norm=cfg.norm,
-        beta_schedule=cfg.beta_schedule,
-        index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
-    )
     # the env's flags counted per iteration, by who drove (success is the test's, not a safety event)
     safety_keys = [k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")]
     algo = make_algorithm(

@@ -111,6 +111,18 @@ def test_resume_from_nowhere_is_refused(tmp_path):
     assert not (tmp_path / "no_such_run").exists()
 
 
+def test_a_query_rate_out_of_range_is_named_plainly_before_anything_is_written(tmp_path):
+    for override, message in (
+        ("query_rate=1.5", "query_rate must be a number in (0, 1]"),
+        ("method=hgdagger query_rate=0.2", "query_rate is for the robot-gated methods"),
+    ):
+        cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), f"out_dir={tmp_path}/o",
+               f"hydra.run.dir={tmp_path}/h", *override.split()]  # fmt: skip
+        proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+        assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.slow  # (Ray collection itself: tests/test_ray.py)
 def test_collector_ray_gives_the_multisync_run(tmp_path):
     # Ray workers (a local Ray instance started by the run) seeded as the MultiSyncCollector's processes
