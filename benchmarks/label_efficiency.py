@@ -91,16 +91,16 @@ def settings(cfg: DictConfig) -> dict:
     return {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items() if k not in SELECTION}
 
 
-def _same_but_learners(theirs: dict, mine: dict) -> tuple[list[str], set[str], bool]:
-    """The settings two runs differ in apart from ``learners``, the protocol and the per-method options, the
+def _same_but_learners(theirs: dict, mine: dict) -> tuple[list[str], set[str]]:
+    """The settings two runs differ in apart from ``learners``, the protocol and the per-method options, and the
     learners whose configs differ (a run with a learner whose config is the same is reusable; one whose learner
-    changed is not), and whether the protocol differs (the runs of methods at a rate are then not reusable;
-    the others are). The per-method options are compared per run (:func:`_same_method_options`)."""
+    changed is not). The protocol (:data:`PROTOCOL`) and the per-method options (:func:`_same_method_options`)
+    are compared per run in :func:`reused_runs`."""
     theirs = {**ADDED, **theirs}
     differ = {k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k)}
     keys = sorted(differ - {"learners", *PROTOCOL, *PER_METHOD})
     a, b = theirs.get("learners", {}), mine.get("learners", {})
-    return keys, {n for n in set(a) | set(b) if a.get(n) != b.get(n)}, bool(differ & set(PROTOCOL))
+    return keys, {n for n in set(a) | set(b) if a.get(n) != b.get(n)}
 
 
 def _same_method_options(theirs: dict, mine: dict, method: str) -> bool:
@@ -129,11 +129,14 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
         changed: set = set()
         # a directory without a config.yaml predates the protocol and the per-method options: it ran their defaults
         theirs = OmegaConf.to_container(OmegaConf.load(saved), resolve=True) if saved.is_file() else dict(ADDED)
-        protocol_changed = any(theirs.get(k, ADDED[k]) != mine.get(k) for k in PROTOCOL)
+        protocol_changed = theirs.get("protocol", ADDED["protocol"]) != mine.get("protocol") or (
+            mine.get("protocol") == "equal_attention"
+            and theirs.get("attention_cap", ADDED["attention_cap"]) != mine.get("attention_cap")
+        )  # the steps a method at a rate collects differ (the cap matters only at equal attention)
         if protocol_changed:
             print(f"reuse: {d} ran another protocol: its runs of methods at a query rate are made again")
         if saved.is_file():
-            keys, changed, _ = _same_but_learners(theirs, mine)
+            keys, changed = _same_but_learners(theirs, mine)
             if keys:
                 raise SystemExit(f"reuse: {d} was run with other settings ({', '.join(keys)})")
             if changed:
@@ -148,8 +151,11 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
             if j[2] not in changed
             and (only is None or j[2] in only)
             and not (protocol_changed and MethodName.parse(j[1]).query_rate is not None)
-            and _same_method_options(theirs, mine, j[1])
         }
+        other = sorted({j[1] for j in runs if not _same_method_options(theirs, mine, j[1])})
+        if other:
+            print(f"reuse: {d} ran {other} with other mmdil_options / gate_options: their runs are made again")
+        runs = {j: r for j, r in runs.items() if j[1] not in other}
         if twice := sorted(set(runs) & set(done)):
             raise SystemExit(f"reuse: {d} holds runs another reuse directory holds too, e.g. {twice[0]}")
         mine_there = [j for j in jobs if j in runs]

@@ -106,6 +106,44 @@ def test_hold_against_a_step_by_step_reference(k):
     assert plain.sum() >= want_iv.sum()
 
 
+@pytest.mark.parametrize("strict", [False, True])
+def test_hold_keeps_the_query_budget(strict):
+    # a learner that is always wrong: every take-over would be held to the episode's end; the budget hands the
+    # episodes back once the threshold is over it, so the realised rate stays within the threshold's bound
+    rate, T = 0.05, 3000
+    gate = OracleIntervention(
+        lambda o: torch.zeros(o.shape[0], 1), gamma=0.1, query_rate=rate, always_ask_novel=not strict, hold=5
+    )
+    gen = torch.Generator().manual_seed(0)
+    gate.threshold.refresh(torch.rand(200, generator=gen))
+    asked = 0
+    for t in range(T):
+        td = TensorDict(
+            {"observation": torch.zeros(1, 2), "action": torch.ones(1, 1), MMD: torch.rand(1, generator=gen)},
+            batch_size=[1],
+        )
+        td["collector", "traj_ids"] = torch.tensor([t // 200])  # episodes of 200 steps
+        asked += int(gate(td)[QUERIED].sum())
+    step = gate.threshold.step_size
+    assert abs(asked - rate * T) <= (1 + 2 * step) / step + 1
+
+
+def test_hold_with_every_answer_a_label_asks_no_more_than_the_budget():
+    asked = []
+
+    def oracle(obs):
+        asked.append(obs.shape[0])
+        return torch.zeros(obs.shape[0], 1)
+
+    gate = OracleIntervention(oracle, alpha=0.5, gamma=0.1, labels="queried", hold=3)
+    td = TensorDict({"observation": torch.zeros(3, 2), "action": torch.ones(3, 1), MMD: torch.ones(3)}, [3])
+    gate(td)  # every row asked and taken over: all three held
+    gate.label_budget = 1
+    td = TensorDict({"observation": torch.zeros(3, 2), "action": torch.ones(3, 1), MMD: torch.zeros(3)}, [3])
+    gate(td)
+    assert asked == [3, 1] and int(td[LABELLED].sum()) == 1 == int(td[QUERIED].sum()) and gate.label_budget == 0
+
+
 def test_hold_releases_at_is_init_and_at_release():
     gate = OracleIntervention(lambda o: torch.zeros(o.shape[0], 1), alpha=0.0, gamma=0.1, hold=2)
 
@@ -168,6 +206,12 @@ def test_bad_hand_over_arguments_are_named_before_the_oracle_is_asked():
     with pytest.raises(ValueError, match="always_ask_novel"):
         RobotGatedDAgger(make_point_env(), oracle, DecisionTreeLearner(), gamma=0.1, frames_per_iteration=10,
                          novelty="knn", query_rate=0.2, always_ask_novel=None)  # fmt: skip
+    with pytest.raises(ValueError, match="always_ask_novel"):  # the conformal threshold is not tracked
+        NoveltyGate(oracle, KNNNovelty(), query_rate=0.2, calibration="conformal", always_ask_novel=False)
+    from mmdil_recipes.experiment import MethodSpec
+
+    with pytest.raises(ValueError, match="always_ask_novel"):  # a fixed alpha: found when the spec is made
+        MethodSpec("mmdil:strict", gate_options={"always_ask_novel": False})
     gate = NoveltyGate(oracle, KNNNovelty(), query_rate=0.2, always_ask_novel=False, hold=2)
     assert gate.hold == 2 and not gate.always_ask_novel and "hold=2" in repr(gate)
     assert not asked

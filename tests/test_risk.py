@@ -105,6 +105,20 @@ def test_the_gate_asks_risky_states_within_the_total_rate():
     assert gate.risk_threshold.floor == 0.0 and gate.risk_threshold.threshold() >= 0
 
 
+def test_no_deficit_piles_up_at_the_floor():
+    # a risk of 0 everywhere for 1,000 steps (nothing learned yet), then risky states: the level has not fallen,
+    # so the risky states are not all asked in a burst
+    from torchrl_mmdil import QueryRateThreshold
+
+    t = QueryRateThreshold(0.05, floor=0.0)
+    for _ in range(1000):
+        t(torch.zeros(1))
+    assert t.level == 1 - 0.05
+    gen = torch.Generator().manual_seed(0)
+    asked = [bool(t(torch.rand(1, generator=gen))) for _ in range(200)]
+    assert sum(asked[:20]) <= 5 and abs(sum(asked) - 0.05 * 200) <= 1 / t.step_size
+
+
 class Cliff(gym.Env):
     """Walk right from x in [-0.5, 0.5]; past x >= 1 is the goal, x <= -1 a fall ('crash'): s' = s + 0.25 a."""
 
@@ -168,6 +182,13 @@ def test_risk_loop_learns_resumes_and_refuses_an_env_without_the_flag(tmp_path):
         asked.append(obs)
         return point_oracle(obs)
 
+    with pytest.raises(ValueError, match="observation_key"):  # the risk would read other states than the gate
+        RobotGatedDAgger(_cliff(), oracle, DecisionTreeLearner(), gamma=0.1, frames_per_iteration=10,
+                         novelty="knn", query_rate=0.2, risk=FailureRisk(["crash"], observation_key="pixels"),
+                         risk_rate=0.1)  # fmt: skip
+    with pytest.raises(ValueError, match="workers=1"):
+        RobotGatedDAgger(_cliff, oracle, DecisionTreeLearner(), gamma=0.1, frames_per_iteration=10,
+                         novelty="knn", query_rate=0.2, risk=FailureRisk(["crash"]), risk_rate=0.1, workers=2)  # fmt: skip
     with pytest.raises(ValueError, match="crash"):  # the point env has no crash flag
         RobotGatedDAgger(make_point_env(), oracle, DecisionTreeLearner(), gamma=0.1, frames_per_iteration=10,
                          novelty="knn", query_rate=0.2, risk=FailureRisk(["crash"]), risk_rate=0.1)  # fmt: skip

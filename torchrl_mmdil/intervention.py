@@ -273,9 +273,12 @@ class OracleIntervention(OracleGate):
             proposal has been within gamma of its action (not a ``mistake``) for k steps in a row; the k-th such
             step is the learner's again (LazyDAgger's switch-back rule: fewer robot -> oracle hand-overs). An
             episode's end releases it: a new trajectory id under ``("collector", "traj_ids")`` (torchrl's
-            collectors write it) or ``is_init`` (torchrl's ``InitTracker``); :meth:`release` releases every
-            row (the loops call it before each iteration's batch). The rows held count as queried, so a
-            ``query_rate`` threshold takes them out of the rate it hands to new states.
+            collectors write it) or ``is_init`` (torchrl's ``InitTracker``); a tensordict with neither (a plain
+            ``env.rollout``) cannot show where an episode ends, so a hold then lasts across resets until the
+            learner agrees. :meth:`release` releases every row (the loops call it before each iteration's
+            batch). The rows held count as queried, so a ``query_rate`` threshold takes them out of the rate it
+            hands to new states, and once its level reaches 1 (over budget) every held episode is handed back:
+            the budget holds with a hold too.
 
     Example:
         >>> import torch
@@ -409,8 +412,12 @@ class OracleIntervention(OracleGate):
         queried = super()._query_mask(td, batch, device)
         if self.hold is not None:
             held = self._held_rows(td, batch)
+            if held is not None and self.threshold is not None and self.threshold.level >= 1.0:
+                self._held = held = None  # over budget (the level at its top): every held episode is handed back
             if held is not None and self.label_budget != 0:
                 queried = queried | held.to(queried.device)
+                if self.label_budget is not None and self._labels_every_query:
+                    queried = _first(queried, self.label_budget)  # every answer is a label: no more than allowed
         if self.threshold is not None and self.label_budget != 0:  # the rows finally asked
             self.threshold.observe(td.get(self.score_key), queried)
         return queried

@@ -310,6 +310,11 @@ class NoveltyGate(OracleIntervention):
             )
         if alpha is None and query_rate is None:
             raise ValueError("a NoveltyGate needs alpha (a fixed threshold on its novelty) or query_rate")
+        if calibration == "conformal" and always_ask_novel is not True:
+            raise ValueError(
+                "always_ask_novel is an option of the online threshold; calibration='conformal' uses the "
+                f"novelty's own threshold (got always_ask_novel={always_ask_novel!r})"
+            )
         super().__init__(
             oracle,
             alpha=alpha,

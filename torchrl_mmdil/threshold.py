@@ -73,7 +73,8 @@ class QueryRateThreshold:
         always_ask_novel: at a level ``>= 1``, ask a state more novel than every score in the window (True) or
             no finite score (False: the strict budget; module docstring).
         floor: the threshold is never below it (``None``: no floor); a risk estimate's threshold has floor 0, so
-            a state with no estimated risk is never asked for its risk (the realised rate is then at most r).
+            a state with no estimated risk is never asked for its risk (the realised rate is then at most r;
+            while the threshold is at the floor the level does not fall, so no deficit piles up into a burst).
 
     Called with a step's scores ``[*B]``, it returns the queried mask and updates itself; :meth:`threshold`
     is the threshold in effect for the next step.
@@ -137,6 +138,8 @@ class QueryRateThreshold:
         finite = np.isfinite(s)
         n, q = int(finite.sum()), int(q_all[finite].sum())
         level = self.level + self.step_size * (q - self.rate * n)
+        if self.floor is not None and level < self.level and self.threshold() <= self.floor:
+            level = self.level  # at the floor a lower level asks no more: it would only pile up (a burst later)
         self.level = min(max(level, -self.step_size * n), 1.0 + self.step_size * n) if n else self.level
         self.asked += int(q_all.sum())
         self.seen += s.size
@@ -157,5 +160,7 @@ class QueryRateThreshold:
         self.asked, self.seen = (int(v) for v in state["counts"])
 
     def __repr__(self) -> str:
-        strict = "" if self.always_ask_novel else ", always_ask_novel=False"
-        return f"{type(self).__name__}(rate={self.rate}, window={self.window}, step_size={self.step_size}{strict})"
+        extra = ("" if self.always_ask_novel else ", always_ask_novel=False") + (
+            "" if self.floor is None else f", floor={self.floor}"
+        )
+        return f"{type(self).__name__}(rate={self.rate}, window={self.window}, step_size={self.step_size}{extra})"

@@ -215,7 +215,8 @@ class MethodSpec:
             if unknown:
                 raise ValueError(f"gate_options of {self.method!r}: unknown {unknown}; known: {list(GATE_OPTIONS)}")
             gate = {k: v for k, v in self.gate_options.items() if k not in RISK_OPTIONS}
-            OracleIntervention(_no_oracle, query_rate=0.5, **gate)  # its values checked as the gate will
+            threshold = dict(alpha=self.alpha) if self.query_rate is None else dict(query_rate=self.query_rate)
+            OracleIntervention(_no_oracle, **threshold, **gate)  # its values checked as the gate will
             risk = {k: v for k, v in self.gate_options.items() if k in RISK_OPTIONS}
             if risk:
                 if self.base not in GATED_NOVELTY or self.query_rate is None:
@@ -330,8 +331,12 @@ def make_risk(env, safety_keys, horizon: int = 20) -> FailureRisk:
     """The risk estimate on an env's flags: its safety flags (``safety_keys`` the env has, e.g. the wheelchair's
     collision and departure) as failures, or, where it has none, an episode ending without ``"success"``
     (Meta-World). An env with neither is refused."""
-    env = env() if callable(env) and not isinstance(env, EnvBase) else env
-    have = set(env.full_observation_spec.keys(True, True))
+    if callable(env) and not isinstance(env, EnvBase):  # a factory (workers): one env, for its spec
+        made = env()
+        have = set(made.full_observation_spec.keys(True, True))
+        made.close()
+    else:
+        have = set(env.full_observation_spec.keys(True, True))
     failures = [k for k in safety_keys if k in have]
     if failures:
         return FailureRisk(failures, horizon=horizon)

@@ -135,6 +135,13 @@ class RobotGatedDAgger(_Aggregate):
             risk=risk,
             risk_rate=risk_rate,
         )
+        if risk is not None and self.workers > 1:  # each worker would decide on a copy nobody replays
+            raise ValueError("risk: the risk threshold runs in this process; use workers=1 with a risk gate")
+        if risk is not None and getattr(risk, "observation_key", observation_key) != observation_key:
+            raise ValueError(
+                f"risk reads the states under {risk.observation_key!r}, the loop's observation_key is "
+                f"{observation_key!r}: give FailureRisk(observation_key={observation_key!r})"
+            )
         if risk is not None:  # the flags it learns from: found now, not after D_0
             have = set(self.env.full_observation_spec.keys(True, True))
             missing = [k for k in getattr(risk, "keys", ()) if k not in have]
