@@ -9,7 +9,7 @@ Reads ``DIR/summary.csv`` (default benchmarks/results/label_efficiency_attention
    most HG-DAgger's + 0.05; a success rate: at least HG-DAgger's - 0.05) with the robot driving >= 70 % of the
    training steps; the best method's count is the target's number;
 2. every rate cell (a method at a target query rate r): the realised rate after iteration 1 within +-20 % of r;
-3. the switch-back rule (``<gate>:hold``) against its plain gate: hand-overs per 1,000 training steps at most
+3. the switch-back rule (``<gate>:hold<k>``) against its plain gate: hand-overs per 1,000 training steps at most
    half the plain gate's, at equal quality (final metric not worse by more than the 5 % above);
 4. the strict budget (``<gate>:strict``) against the plain gate: rate cells held, final metric and training
    collisions by who drove (what always asking a state more novel than the window buys in safety).
@@ -124,7 +124,7 @@ def main(out: Path) -> str:
         pairs = [
             (m, str(MethodName(n.base, None, n.rate)))
             for m in gated
-            if (n := MethodName.parse(m)).tag == tag and str(MethodName(n.base, None, n.rate)) in gated
+            if ((n := MethodName.parse(m)).tag or "").startswith(tag) and str(MethodName(n.base, None, n.rate)) in gated
         ]
         if not pairs:
             continue

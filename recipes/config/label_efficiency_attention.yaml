@@ -13,15 +13,15 @@ protocol: equal_attention
 attention_cap: 10
 learner_names: [tree]
 methods: [hgdagger, dagger, bc,
-          "mmdil@0.2", "mmdil:hold@0.2", "mmdil:strict@0.2",
-          "gated_mmd@0.2", "gated_mmd:hold@0.2", "gated_mmd:strict@0.2",
-          "gated_ensemble@0.2", "gated_ensemble:hold@0.2", "gated_ensemble:strict@0.2",
-          "gated_knn@0.2", "gated_knn:hold@0.2", "gated_knn:strict@0.2"]
+          "mmdil@0.2", "mmdil:hold5@0.2", "mmdil:strict@0.2",
+          "gated_mmd@0.2", "gated_mmd:hold5@0.2", "gated_mmd:strict@0.2",
+          "gated_ensemble@0.2", "gated_ensemble:hold5@0.2", "gated_ensemble:strict@0.2",
+          "gated_knn@0.2", "gated_knn:hold5@0.2", "gated_knn:strict@0.2"]
 gate_options:
-  "mmdil:hold@0.2": {hold: 5}
-  "gated_mmd:hold@0.2": {hold: 5}
-  "gated_ensemble:hold@0.2": {hold: 5}
-  "gated_knn:hold@0.2": {hold: 5}
+  "mmdil:hold5@0.2": {hold: 5}
+  "gated_mmd:hold5@0.2": {hold: 5}
+  "gated_ensemble:hold5@0.2": {hold: 5}
+  "gated_knn:hold5@0.2": {hold: 5}
   "mmdil:strict@0.2": {always_ask_novel: false}
   "gated_mmd:strict@0.2": {always_ask_novel: false}
   "gated_ensemble:strict@0.2": {always_ask_novel: false}
