@@ -172,6 +172,10 @@ def car_oracle(observation):
         torch = None
     is_torch = torch is not None and isinstance(observation, torch.Tensor)
     obs = observation.detach().cpu().double().numpy() if is_torch else np.asarray(observation, dtype=np.float64)
+    if obs.ndim == 0 or obs.shape[-1] != 4:
+        raise ValueError(
+            f"car_oracle expects the car's 4 features (target speed, speed, throttle, brake), got shape {obs.shape}"
+        )
     vt, v, thr, brk = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3]
     v1 = np.clip(v + _accel(v, thr, brk) / HZ, 0.0, MAX_VELOCITY)
     p = ((vt - v1) * HZ - 0.01 * (3.1**2 - v1 * v1)) / G

@@ -22,6 +22,14 @@ __all__ = ["pendulum_oracle", "mountain_car_oracle", "lunar_lander_oracle"]
 _PEND_GRAVITY, _PEND_GAIN, _PEND_MAX_TORQUE = 15.0, 3.0, 2.0
 
 
+def check_width(oracle: str, obs, width: int, what: str) -> None:
+    """A shipped oracle answers only the observations it was written for: a wrong width is refused, not answered
+    with finite actions that would pass as labels."""
+    shape = np.shape(obs)
+    if len(shape) == 0 or shape[-1] != width:
+        raise ValueError(f"{oracle} expects {what} ({width} features), got an observation of shape {tuple(shape)}")
+
+
 def _as_numpy(observation):
     try:
         import torch  # only to hand back the caller's type
@@ -43,6 +51,7 @@ def pendulum_oracle(observation, energy_gain: float = 0.5, kp: float = 10.0, kd:
     once ``|th| < capture``. ``E = th_dot^2 / 2 + 15 cos th`` is the pendulum's energy; upright at rest
     ``E* = 15``, and ``dE/dt = 3 u th_dot``, so the pumping law drives E to E*."""
     obs, back = _as_numpy(observation)
+    check_width("pendulum_oracle", obs, 3, "Pendulum-v1's cos, sin and angular velocity")
     c, s, w = obs[..., 0], obs[..., 1], obs[..., 2]
     th = np.arctan2(s, c)
     energy = 0.5 * w * w + _PEND_GRAVITY * c
@@ -56,6 +65,7 @@ def mountain_car_oracle(observation):
     """Full force along the velocity (to the right at rest): each swing adds energy until the car
     reaches the flag at x = 0.45."""
     obs, back = _as_numpy(observation)
+    check_width("mountain_car_oracle", obs, 2, "MountainCarContinuous-v0's position and velocity")
     v = obs[..., 1]
     return back(np.where(v >= 0.0, 1.0, -1.0)[..., None])
 
@@ -65,6 +75,7 @@ def lunar_lander_oracle(observation):
     ``0.55 |x|``; lateral command ``-20 [(tilt - angle) / 2 - angular_velocity]``, main command
     ``20 [(height - y) / 2 - vy / 2] - 1``; once a leg touches, only the descent is damped."""
     obs, back = _as_numpy(observation)
+    check_width("lunar_lander_oracle", obs, 8, "LunarLanderContinuous-v3's state")
     x, y, vx, vy, ang, w = (obs[..., i] for i in range(6))
     legs = (obs[..., 6] > 0.5) | (obs[..., 7] > 0.5)
     tilt = np.clip(0.5 * x + vx, -0.4, 0.4)
@@ -79,6 +90,5 @@ def panda_reach_oracle(observation, gain: float = 10.0):
     achieved_goal 0:3, desired_goal 3:6, observation 6:12): move the end effector straight at the goal,
     ``a = clip(gain (desired - achieved), -1, 1)`` (the env moves it 0.05 per unit of action)."""
     obs, back = _as_numpy(observation)
-    if obs.shape[-1] != 12:
-        raise ValueError(f"panda_reach_oracle expects PandaReach-v3's 12 flattened features, got {obs.shape[-1]}")
+    check_width("panda_reach_oracle", obs, 12, "PandaReach-v3's flattened features")
     return back(np.clip(gain * (obs[..., 3:6] - obs[..., 0:3]), -1.0, 1.0))

@@ -107,6 +107,10 @@ class MetaWorldOracle:
         import torch
 
         obs = torch.as_tensor(observation)
+        if obs.ndim == 0 or obs.shape[-1] != 39:
+            raise ValueError(
+                f"{self!r} expects Meta-World's 39 features, got an observation of shape {tuple(obs.shape)}"
+            )
         rows = obs.reshape(-1, obs.shape[-1]).detach().cpu().double().numpy()
         # the scripted policies answer one observation at a time (numpy); each row is that answer
         actions = np.stack([self.policy.get_action(row) for row in rows]) if rows.shape[0] else np.zeros((0, 4))

@@ -12,7 +12,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from .wheelchair import DT, GOAL_X, LENGTH, V_MAX, W_MAX, predicted_clearance, trajectory_clearance, unpack_oracle_state
+from .wheelchair import (
+    DT,
+    GOAL_X,
+    LENGTH,
+    ORACLE_STATE_DIM,
+    V_MAX,
+    W_MAX,
+    predicted_clearance,
+    trajectory_clearance,
+    unpack_oracle_state,
+)
 
 __all__ = ["NavigationOracle", "navigation_oracle", "ImminentDanger", "imminent_danger"]
 
@@ -111,6 +121,11 @@ class NavigationOracle:
 
     def __call__(self, oracle_state):
         s, is_torch = _to_numpy(oracle_state)
+        if s.ndim == 0 or s.shape[-1] != ORACLE_STATE_DIM:
+            raise ValueError(
+                f"the navigation oracle reads the privileged oracle_state ({ORACLE_STATE_DIM} features), got shape "
+                f"{tuple(s.shape)} (the sensor observation? give oracle_key='oracle_state')"
+            )
         batch = s.shape[:-1]
         a = self.plan(s.reshape(-1, s.shape[-1])).reshape(*batch, 2)
         if is_torch:

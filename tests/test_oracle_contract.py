@@ -91,3 +91,29 @@ def test_demonstrations_broken_answer_and_width_mismatch():
     other = TensorDict(obs=torch.zeros(10, 2), action=torch.zeros(10, 2), batch_size=[10])
     with pytest.raises(ValueError, match="observation key"):
         algo.train(1, demonstrations=other)
+
+
+def test_every_shipped_oracle_refuses_an_observation_of_another_width():
+    # a wrong width would otherwise be answered with finite actions that pass the oracle check as labels
+    import mmdil_envs
+    from mmdil_envs.wheelchair import ORACLE_STATE_DIM
+
+    oracles = {
+        "car_oracle": (mmdil_envs.car_oracle, 4),
+        "pendulum_oracle": (mmdil_envs.pendulum_oracle, 3),
+        "mountain_car_oracle": (mmdil_envs.mountain_car_oracle, 2),
+        "lunar_lander_oracle": (mmdil_envs.lunar_lander_oracle, 8),
+        "panda_reach_oracle": (mmdil_envs.panda_reach_oracle, 12),
+        "navigation_oracle": (mmdil_envs.navigation_oracle, ORACLE_STATE_DIM),
+    }
+    try:
+        oracles["MetaWorldOracle"] = (mmdil_envs.MetaWorldOracle("reach-v3"), 39)
+    except ImportError:  # the [metaworld] extra is not installed
+        pass
+    for name, (oracle, width) in oracles.items():
+        assert oracle(torch.zeros(2, width)).isfinite().all(), name  # its own width: answered
+        for bad in (width - 1, width + 1):
+            if bad < 1:
+                continue
+            with pytest.raises(ValueError, match=str(width)):
+                oracle(torch.zeros(2, bad))
