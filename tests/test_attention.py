@@ -245,7 +245,6 @@ def test_records_count_the_burden():
         frames_per_iteration=60,
         query_rate=0.2,
         progress=False,
-        safety_keys=("collision",),
     )
     records = algo.train(4)
     total_q = total_i = total_s = 0
@@ -257,7 +256,7 @@ def test_records_count_the_burden():
             total_i,
             total_s,
         )
-        assert b["collision_learner"] == b["collision_oracle"] == 0  # the point env reports none
+        assert not any(k.startswith("collision") for k in b)  # no safety key asked for (one the env lacks: refused)
         if r.iteration:
             assert (
                 r.context_switches == context_switches(r.rollout)
@@ -349,6 +348,15 @@ def test_evaluate_flags_and_early_stop_match_a_gymnasium_loop():
     assert out["success"].sum() + out["crash"].sum() == 6  # each episode either reached the goal or crashed
     assert torch.equal(evaluate(policy, env, 6, 30, seed=3), out["return"])  # the plain call: the returns
     assert evaluate(point_oracle, make_point_env(), 2, 5, seed=0, details=True)["success"].isnan().all()  # no flag
+    # a key the env lacks (a typo), the reward, or a name the result has: refused, not counted 0 or overwritten
+    for bad, match in ((["crsh"], "no info key 'crsh'"), (["reward"], "no info key"), (["success"], "already has"),
+                       (["return"], "already has"), ("crash", "sequence")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            evaluate(policy, env, episodes=1, max_steps=5, seed=3, details=True, failure_keys=bad)
+    with pytest.raises(ValueError, match="safety_keys: the env has no info key 'collision'"):
+        MMDIL(
+            env, policy, DecisionTreeLearner(), alpha=0.0, gamma=0.1, frames_per_iteration=10, safety_keys=["collision"]
+        )
 
 
 def test_a_stopped_iteration_counts_what_the_gate_counted():

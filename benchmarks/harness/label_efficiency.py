@@ -156,6 +156,9 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
     task: Task = _CTX["tasks"][task_name]
     env = process_env(f"{task_name}/train/{method}", lambda: task.make_env(method))
     start = time.perf_counter()
+    have = env.full_observation_spec.keys(True, True)
+    present = tuple(k for k in SAFETY_KEYS if k in have)  # the loops refuse a flag the env lacks
+    absent = {f"{k}_{who}": 0 for k in SAFETY_KEYS if k not in have for who in ("learner", "oracle")}  # 0: none
     spec = MethodSpec(
         method,
         alpha=task.alpha,
@@ -171,7 +174,7 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
         _CTX["make_learner"][learner_name](),
         iteration_frames(method, task.frames_per_iteration, _CTX["protocol"], _CTX["attention_cap"]),
         seed=seed,
-        safety_keys=SAFETY_KEYS,
+        safety_keys=present,
     )
     demo = oracle_demonstrations(env, task.oracle, task.demo_frames or task.frames_per_iteration, seed)
     records = algo.train(task.iterations, demonstrations=demo, on_iteration=iteration_done)
@@ -186,6 +189,7 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
                 "seed": seed,
                 **r.as_dict(),
                 **r.burden(),
+                **absent,
                 **_test(task, r.policy),
                 **training_safety(r.rollout),
                 "fit_s": r.fit_s,

@@ -15,7 +15,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from .._checks import check_int, is_integer
+from .._checks import check_flag_keys, check_int, is_integer
 from ..collection import (
     Backend,
     InProcess,
@@ -170,11 +170,7 @@ class InteractiveLoop:
             )
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor = monitor
-        if isinstance(safety_keys, str) or not all(isinstance(k, str) for k in safety_keys):
-            raise ValueError(
-                f"safety_keys must be a sequence of info key names (e.g. ['collision']), got {safety_keys!r}"
-            )
-        #: the env's boolean info keys counted per iteration as training safety events (``("next", key)``)
+        safety_keys = check_flag_keys("safety_keys", safety_keys, self.env)  # a typo would count 0, silently
         self.safety_keys = tuple(safety_keys)
         self.intervention = None  # the gate (subclasses that run one set it)
         self.buffer = None  # the labelled data, a PartitionedReplayBuffer (every subclass sets it)

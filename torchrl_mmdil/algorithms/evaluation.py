@@ -9,7 +9,7 @@ import torch
 from tensordict import NestedKey
 from torchrl.envs import EnvBase
 
-from .._checks import check_int
+from .._checks import check_flag_keys, check_int
 from ..modules import as_module
 
 __all__ = ["evaluate", "SEEDINGS", "SUCCESS_KEYS"]
@@ -47,14 +47,14 @@ def evaluate(
     ``details=True`` returns a dict of ``[episodes]`` tensors instead: ``"return"``, ``"length"`` (steps up to
     and including the first done), ``"success"`` (the env's ``is_success`` / ``success`` flag at any step up
     to the first done; NaN where the env reports none) and, for each of ``failure_keys`` (the env's boolean
-    keys, e.g. ``"collision"``), whether it was set in the episode.
+    keys, e.g. ``"collision"``; a key the env does not have, or one that is not boolean, is refused), whether it was
+    set in the episode.
     """
     episodes, max_steps = check_int("episodes", episodes, 1), check_int("max_steps", max_steps, 1)
     seed = check_int("seed", seed, allow_none=True)
     if seeding not in SEEDINGS:
         raise ValueError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
-    if isinstance(failure_keys, str):
-        raise ValueError(f"failure_keys must be a sequence of key names, got {failure_keys!r}")
+    failure_keys = check_flag_keys("failure_keys", failure_keys, env, reserved=("return", "length", "success"))
     policy = as_module(policy, observation_key, action_key)
     per = max(1, env.batch_size.numel())
     if seeding == "reset" and seed is not None and per > 1:
