@@ -102,6 +102,19 @@ def test_bad_threshold_arguments_are_named():
             QueryRateThreshold(**kw)
     with pytest.raises(ValueError, match="alpha or query_rate"):
         OracleIntervention(point_oracle, alpha=0.3, query_rate=0.2)
+    # MMDIL as a user writes it after reading "give one of alpha or query_rate": alpha may be left out
+    algo = MMDIL(
+        make_point_env(), point_oracle, DecisionTreeLearner(), gamma=0.1, query_rate=0.2, frames_per_iteration=10
+    )
+    assert algo.intervention.query_rate == 0.2
+    for kw, match in [
+        (dict(alpha=None, gamma=0.1, frames_per_iteration=10), "exactly one"),  # was: alpha = 0, silently
+        (dict(alpha=0.3, query_rate=0.2, gamma=0.1, frames_per_iteration=10), "exactly one"),
+        (dict(alpha=0.3, frames_per_iteration=10), "gamma"),
+        (dict(alpha=0.3, gamma=0.1), "frames_per_iteration"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(), **kw)
     with pytest.raises(ValueError, match="alpha.*or query_rate"):
         NoveltyGate(point_oracle, KNNNovelty())
     with pytest.raises(ValueError, match="conformal"):

@@ -46,8 +46,9 @@ class MMDIL(InteractiveLoop):
         env: a torchrl env (or a callable making one); batched envs collect several trajectories at once.
         oracle: pi*, a TensorDictModule or a callable ``observation -> action``.
         learner: has ``fit(observations, actions) -> TensorDictModule`` (``DecisionTreeLearner``, ...).
-        alpha, gamma, norm: the query and mistake thresholds of ``OracleIntervention``; ``alpha=None`` with
-            ``query_rate=r``: the query threshold is tracked online so that a fraction r of the steps is queried.
+        alpha, gamma, norm: the query and mistake thresholds of ``OracleIntervention``; give ``alpha`` or
+            ``query_rate=r`` (exactly one): with a rate the query threshold is tracked online so that a fraction r
+            of the steps is queried. ``gamma`` and ``frames_per_iteration`` are required (keywords or in order).
         frames_per_iteration: environment steps per iteration (the paper: one trajectory of length T).
         variant: ``"default"`` or ``"paper"`` (Algorithm 1 exactly); presets of the four options below
             (``MMDIL.VARIANTS``); an option passed explicitly overrides the preset.
@@ -88,9 +89,9 @@ class MMDIL(InteractiveLoop):
         env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
         learner: Learner,
-        alpha: float | None,
-        gamma: float,
-        frames_per_iteration: int,
+        alpha: float | None = None,
+        gamma: float | None = None,
+        frames_per_iteration: int | None = None,
         norm: float = 1,
         index: MMDIndex | None = None,
         observation_key: NestedKey = "observation",
@@ -112,6 +113,15 @@ class MMDIL(InteractiveLoop):
         always_ask_novel: bool = True,
         hold: int | None = None,
     ) -> None:
+        if (alpha is None) == (query_rate is None):
+            raise ValueError(
+                "give alpha (a fixed MMD threshold; 0: the oracle watches every step) or query_rate (a target "
+                f"fraction of queried steps), exactly one; got alpha={alpha!r}, query_rate={query_rate!r}"
+            )
+        if gamma is None:
+            raise ValueError("gamma (the mistake threshold on ||a* - a_learn||) is required, e.g. gamma=0.1")
+        if frames_per_iteration is None:
+            raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
         super().__init__(
             env,
             oracle,
