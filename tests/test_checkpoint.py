@@ -180,3 +180,30 @@ def test_a_damaged_checkpoint_is_named(tmp_path):
     state.write_text(state.read_text().replace('"labels": 40', '"labels": 41'))
     with pytest.raises(ValueError, match="state.json"):
         LOOPS["dagger"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda rng: rng.update({"threshold.level": torch.tensor(float("nan"), dtype=torch.float64)}), "level"),
+        (lambda rng: rng.update({"threshold.level": torch.tensor(1e9, dtype=torch.float64)}), "outside"),
+        (lambda rng: rng.update({"threshold.counts": torch.tensor([3, 4, 5])}), "counts"),
+        (lambda rng: rng.update({"threshold.counts": torch.tensor([9, 4])}), "asked <= seen"),
+    ],
+)
+def test_a_threshold_state_that_cannot_be_is_refused_naming_the_file(tmp_path, damage, match):
+    # rng.pt rewritten with a consistent manifest (what the digest cannot catch): the threshold's own check does
+    import json
+
+    from torchrl_mmdil.storage import atomic_save
+
+    LOOPS["mmdil-rate"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    d = next((tmp_path / "ck").glob("iteration_*"))
+    rng = torch.load(d / "rng.pt")
+    damage(rng)
+    manifest = json.loads((d / "manifest.json").read_text())
+    manifest["files"]["rng.pt"] = atomic_save(rng, d / "rng.pt")
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    oracle = Oracle()
+    with pytest.raises(ValueError, match=f"rng.pt.*{match}"):
+        LOOPS["mmdil-rate"](oracle).train(3, checkpoint_dir=tmp_path / "ck")

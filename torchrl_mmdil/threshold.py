@@ -154,10 +154,25 @@ class QueryRateThreshold:
             "counts": torch.tensor([self.asked, self.seen], dtype=torch.int64),
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        self.level = float(state["level"])
-        self.scores = state["scores"].double().numpy().copy()[-self.window :]
-        self.asked, self.seen = (int(v) for v in state["counts"])
+    def load_state_dict(self, state: dict, batch: int = 1) -> None:
+        """Restore what :meth:`state_dict` gave, checked first: a finite level within the clip's reach for steps
+        of up to ``batch`` rows, finite scores, counts ``0 <= asked <= seen`` (``ValueError`` otherwise)."""
+        level, scores, counts = state["level"], state["scores"], state["counts"]
+        reach = self.step_size * max(1, int(batch))
+        if not (torch.is_tensor(level) and level.numel() == 1 and math.isfinite(float(level))):
+            raise ValueError(f"the threshold's level must be one finite number, got {level!r}")
+        if not -reach - 1e-9 <= float(level) <= 1.0 + reach + 1e-9:
+            raise ValueError(f"the threshold's level {float(level)} is outside [{-reach}, {1 + reach}], where it stays")
+        if not (torch.is_tensor(scores) and scores.ndim == 1 and bool(torch.isfinite(scores).all())):
+            raise ValueError("the threshold's window must be a 1-D tensor of finite scores")
+        if not (torch.is_tensor(counts) and counts.shape == (2,) and not counts.is_floating_point()):
+            raise ValueError(f"the threshold's counts must be two integers (asked, seen), got {counts!r}")
+        asked, seen = (int(v) for v in counts)
+        if not 0 <= asked <= seen:
+            raise ValueError(f"the threshold's counts must satisfy 0 <= asked <= seen, got {asked}, {seen}")
+        self.level = float(level)
+        self.scores = scores.double().numpy().copy()[-self.window :]
+        self.asked, self.seen = asked, seen
 
     def __repr__(self) -> str:
         extra = ("" if self.always_ask_novel else ", always_ask_novel=False") + (

@@ -107,7 +107,13 @@ class LoopCheckpoint:
                 f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
                 "loop with query_rate"
             )
-        threshold.load_state_dict({k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")})
+        try:
+            threshold.load_state_dict(
+                {k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")},
+                batch=max(1, self.loop.env.batch_size.numel()) * self.loop.workers,
+            )
+        except ValueError as e:
+            raise ValueError(f"{self.store.latest() / 'rng.pt'}: {e}") from None
         self.loop._last_states = rng.get("threshold.last_states")
 
     def commit(self, records: list[IterationRecord]) -> None:
