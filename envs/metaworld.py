@@ -18,6 +18,8 @@ and the oracle is the task's scripted policy from ``metaworld.policies.ENV_POLIC
 
 from __future__ import annotations
 
+import numbers
+
 import gymnasium as gym
 import numpy as np
 
@@ -79,8 +81,11 @@ def make_metaworld(
     policies = _metaworld()
     if task not in policies:
         raise ValueError(f"task must be a Meta-World task with a scripted policy, got {task!r}; e.g. {TASKS}")
-    if not (isinstance(horizon, int) and horizon >= 1):
-        raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
+    if not (isinstance(horizon, numbers.Integral) and not isinstance(horizon, (bool, np.bool_)) and horizon >= 1):
+        raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")  # numpy integers are integers too
+    if not (isinstance(seed, numbers.Integral) and not isinstance(seed, (bool, np.bool_))):
+        raise ValueError(f"seed must be an int, got {seed!r}")  # 1.5 was truncated to 1
+    horizon, seed = int(horizon), int(seed)
     env = gym.make("Meta-World/MT1", env_name=task, seed=int(seed), max_episode_steps=horizon, **kwargs)
     return SuccessEnds(env, ends=success_ends)
 

@@ -185,3 +185,27 @@ def test_same_seed_same_records_and_data_on_an_env_with_a_task_rng(loop):
     assert torch.equal(ea, eb)
     # the goals (task RNG) and starts follow the seed: another seed sees other states
     assert not torch.equal(da["observation"][:30], dc["observation"][:30])
+
+
+def test_integer_parameters_are_integers_everywhere():
+    # a float, however whole, was truncated (2.7 landmarks -> 2), a negative capacity accepted, 'x' a raw int() error
+    import numpy as np
+
+    from torchrl_mmdil import DecisionTreeLearner, KNNNovelty, MLPLearner, MMDIndex, PartitionedReplayBuffer
+
+    for make, kw in [
+        (MMDIndex, dict(num_landmarks=2.7)),
+        (MMDIndex, dict(num_features=0)),
+        (PartitionedReplayBuffer, dict(min_capacity=2.5)),
+        (PartitionedReplayBuffer, dict(min_capacity=-1)),
+        (DecisionTreeLearner, dict(max_depth=2.5)),
+        (MLPLearner, dict(epochs=2.5)),
+        (KNNNovelty, dict(seed=1.5)),
+        (KNNNovelty, dict(seed="x")),
+    ]:
+        (name,) = kw
+        with pytest.raises(ValueError, match=name):
+            make(**kw)
+    with pytest.raises(ValueError, match="num_landmarks"):
+        MMDIndex().with_method("nystrom", num_landmarks=2.5)
+    assert MMDIndex(num_landmarks=np.int64(8)).num_landmarks == 8  # numpy integers are integers

@@ -92,3 +92,14 @@ def test_float64_observations_train_with_both_learners():
             env, oracle, learner, alpha=None, query_rate=0.2, gamma=0.8, frames_per_iteration=40, progress=False
         ).train(1)
         assert len(records) == 2 and records[1].steps == 40
+
+
+def test_make_metaworld_integer_arguments():
+    np = pytest.importorskip("numpy")
+    pytest.importorskip("metaworld")
+    from mmdil_envs import make_metaworld
+
+    with pytest.raises(ValueError, match="seed"):
+        make_metaworld(seed=1.5)  # was truncated to 1
+    env = make_metaworld(horizon=np.int64(20))  # a numpy integer is an integer (was refused)
+    env.close()

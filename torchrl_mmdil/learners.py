@@ -94,8 +94,7 @@ class DecisionTreeLearner:
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
     ) -> None:
-        if max_depth is not None and int(max_depth) < 1:
-            raise ValueError(f"max_depth must be >= 1 or None, got {max_depth!r}")
+        check_int("max_depth", max_depth, 1, allow_none=True)  # 2.5 was truncated to 2
         if int(min_samples_leaf) < 1:
             raise ValueError(f"min_samples_leaf must be >= 1, got {min_samples_leaf!r}")
         self.max_depth = None if max_depth is None else int(max_depth)

@@ -174,10 +174,8 @@ class MMDIndex:
             raise ValueError(f"bandwidth_scale must be positive, got {bandwidth_scale!r}")
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-        if int(num_landmarks) < 1:
-            raise ValueError(f"num_landmarks must be >= 1, got {num_landmarks!r}")
-        if int(num_features) < 1:
-            raise ValueError(f"num_features must be >= 1, got {num_features!r}")
+        check_int("num_landmarks", num_landmarks, 1)  # 2.7 was truncated to 2
+        check_int("num_features", num_features, 1)
         if self_term_max_rows is not None and not (is_integer(self_term_max_rows) and self_term_max_rows >= 1):
             raise ValueError(f"self_term_max_rows must be None or an int >= 1, got {self_term_max_rows!r}")
         if not (is_integer(self_term_pairs) and self_term_pairs >= 2):
@@ -451,9 +449,9 @@ class MMDIndex:
         new = self._copy()
         new.method = method
         if num_landmarks is not None:
-            new.num_landmarks = int(num_landmarks)
+            new.num_landmarks = check_int("num_landmarks", num_landmarks, 1)
         if num_features is not None:
-            new.num_features = int(num_features)
+            new.num_features = check_int("num_features", num_features, 1)
         return new
 
     # ------------------------------------------------------------------ querying

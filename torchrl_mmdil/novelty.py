@@ -29,7 +29,7 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDictBase
 
-from ._checks import is_integer, is_real
+from ._checks import check_int, is_integer, is_real
 from .intervention import OracleIntervention
 from .keys import NOVELTY, RISK
 from .mmd import MMDIndex
@@ -197,7 +197,8 @@ class KNNNovelty:
             raise ValueError(f"k must be an int >= 1, got {k!r}")
         if not (is_real(calibration_fraction) and 0 < calibration_fraction < 1):
             raise ValueError(f"calibration_fraction must be in (0, 1), got {calibration_fraction!r}")
-        self.k, self.calibration_fraction, self.seed = int(k), float(calibration_fraction), int(seed)
+        seed = check_int("seed", seed)  # 1.5 was truncated, 'x' a raw int() error
+        self.k, self.calibration_fraction, self.seed = int(k), float(calibration_fraction), seed
         self.data = torch.zeros(0, 0)
         self.mean = self.std = None
 

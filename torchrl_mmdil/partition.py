@@ -13,7 +13,7 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer, ReplayBufferEnsemble
 
-from ._checks import is_integer
+from ._checks import check_int, is_integer
 from .mmd import MMDIndex
 from .storage import (
     atomic_save,
@@ -60,7 +60,7 @@ class PartitionedReplayBuffer:
             raise ValueError("index must be empty: the buffer fills it as partitions are added")
         self.observation_key = observation_key
         self.action_key = action_key
-        self.min_capacity = int(min_capacity)
+        self.min_capacity = check_int("min_capacity", min_capacity, 1)  # 2.5 was truncated, -1 accepted
         self.buffers: list[ReplayBuffer] = []
 
     # ------------------------------------------------------------------ writing
