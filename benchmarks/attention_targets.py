@@ -12,7 +12,9 @@ Reads ``DIR/summary.csv`` (default benchmarks/results/label_efficiency_attention
 3. the switch-back rule (``<gate>:hold<k>``) against its plain gate: hand-overs per 1,000 training steps at most
    half the plain gate's, at equal quality (final metric not worse by more than the 5 % above);
 4. the strict budget (``<gate>:strict``) against the plain gate: rate cells held, final metric and training
-   collisions by who drove (what always asking a state more novel than the window buys in safety).
+   collisions by who drove (what always asking a state more novel than the window buys in safety);
+5. the risk gate (``<gate>:risk``) against the plain gate: fewer training collisions with the learner driving, at
+   equal quality.
 
 Every miss is listed as a miss.
 """
@@ -120,7 +122,12 @@ def main(out: Path) -> str:
     text += ["### 2. Every budget: the realised query rate after iteration 1", "", *lines, ""]
 
     # 3. hold vs plain; 4. strict vs plain
-    for tag, title in (("hold", "3. The switch-back rule (hold)"), ("strict", "4. The strict budget")):
+    sections = (
+        ("hold", "3. The switch-back rule (hold)"),
+        ("strict", "4. The strict budget"),
+        ("risk", "5. The risk gate"),
+    )
+    for tag, title in sections:
         pairs = [
             (m, str(MethodName(n.base, None, n.rate)))
             for m in gated
@@ -131,7 +138,11 @@ def main(out: Path) -> str:
         lines = [
             "| gate | task | learner | final metric (plain → variant) | switches / 1,000 steps (plain → variant) | "
             "realised rate (plain → variant) | train collisions, learner / oracle driving (plain → variant) | "
-            + ("halved at equal quality |" if tag == "hold" else "variant's rate within ±20 % |"),
+            + {
+                "hold": "halved at equal quality |",
+                "strict": "variant's rate within ±20 % |",
+                "risk": "fewer learner-driven collisions at equal quality |",
+            }[tag],
             "|---|---|---|---|---|---|---|---|",
         ]
         count = defaultdict(int)
@@ -146,7 +157,13 @@ def main(out: Path) -> str:
                 sa, sb = _f(a, "switches_per_1000"), _f(b, "switches_per_1000")
                 qa, qb = _f(a, "query_rate_after_1"), _f(b, "query_rate_after_1")
                 rate = MethodName.parse(m).query_rate
-                ok = sb <= 0.5 * sa and not_worse(fb, fa, om, test) if tag == "hold" else abs(qb - rate) <= 0.2 * rate
+                if tag == "hold":
+                    ok = sb <= 0.5 * sa and not_worse(fb, fa, om, test)
+                elif tag == "strict":
+                    ok = abs(qb - rate) <= 0.2 * rate
+                else:
+                    ok = int(b.get("train_collision_learner") or 0) < int(a.get("train_collision_learner") or 0)
+                    ok = ok and not_worse(fb, fa, om, test)
                 count[plain] += ok
                 total[plain] += 1
                 lines.append(
