@@ -47,6 +47,31 @@ class CountingOracle:
         return point_oracle(obs)
 
 
+class GoalEnv(gym.Env):
+    """Walk right to x >= 1 (success) or left to x <= -1 (failure, 'crash'): s' = s + 0.25 a; 30 steps at most."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-5, 5, (1,), np.float32)
+        self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.t = float(self.np_random.uniform(-0.5, 0.5)), 0
+        return np.array([self.x], np.float32), {"is_success": np.array(False), "crash": np.array(False)}
+
+    def step(self, a):
+        self.x += 0.25 * float(np.clip(a[0], -1, 1))
+        self.t += 1
+        ok, crash = self.x >= 1, self.x <= -1
+        return (
+            np.array([self.x], np.float32),
+            1.0 - abs(self.x),
+            bool(ok or crash),
+            self.t >= 30,
+            {"is_success": np.array(ok), "crash": np.array(crash)},
+        )
+
+
 def make_point_env(horizon: int = 20):
     from torchrl.envs import GymWrapper
 

@@ -2,11 +2,10 @@
 
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import make_point_env, point_oracle
+from conftest import GoalEnv, make_point_env, point_oracle
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
@@ -312,31 +311,6 @@ def test_robot_gated_dagger_trains_one_learner_at_the_rate():
 
 
 # ---------------------------------------------------------------------------- evaluate
-class GoalEnv(gym.Env):
-    """Walk right to x >= 1 (success) or left to x <= -1 (failure, 'crash'): s' = s + 0.25 a; 30 steps at most."""
-
-    def __init__(self):
-        self.observation_space = gym.spaces.Box(-5, 5, (1,), np.float32)
-        self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.x, self.t = float(self.np_random.uniform(-0.5, 0.5)), 0
-        return np.array([self.x], np.float32), {"is_success": np.array(False), "crash": np.array(False)}
-
-    def step(self, a):
-        self.x += 0.25 * float(np.clip(a[0], -1, 1))
-        self.t += 1
-        ok, crash = self.x >= 1, self.x <= -1
-        return (
-            np.array([self.x], np.float32),
-            1.0 - abs(self.x),
-            bool(ok or crash),
-            self.t >= 30,
-            {"is_success": np.array(ok), "crash": np.array(crash)},
-        )
-
-
 def test_evaluate_flags_and_early_stop_match_a_gymnasium_loop():
     from torchrl.envs.gym_like import default_info_dict_reader
 

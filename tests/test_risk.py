@@ -1,11 +1,9 @@
 """ThriftyDAgger's risk half: failure labels from rollouts, the learned estimate, the gate that also asks where
 it is high, and a resumed run that refits the same estimate."""
 
-import gymnasium as gym
-import numpy as np
 import pytest
 import torch
-from conftest import make_point_env, point_oracle
+from conftest import GoalEnv, make_point_env, point_oracle
 from tensordict import TensorDict
 from torchrl.envs import GymWrapper
 from torchrl.envs.gym_like import default_info_dict_reader
@@ -119,27 +117,8 @@ def test_no_deficit_piles_up_at_the_floor():
     assert sum(asked[:20]) <= 5 and abs(sum(asked) - 0.05 * 200) <= 1 / t.step_size
 
 
-class Cliff(gym.Env):
-    """Walk right from x in [-0.5, 0.5]; past x >= 1 is the goal, x <= -1 a fall ('crash'): s' = s + 0.25 a."""
-
-    def __init__(self):
-        self.observation_space = gym.spaces.Box(-5, 5, (1,), np.float32)
-        self.action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.x, self.t = float(self.np_random.uniform(-0.5, 0.5)), 0
-        return np.array([self.x], np.float32), {"crash": np.array(False)}
-
-    def step(self, a):
-        self.x += 0.25 * float(np.clip(a[0], -1, 1))
-        self.t += 1
-        ok, crash = self.x >= 1, self.x <= -1
-        return np.array([self.x], np.float32), 1.0, bool(ok or crash), self.t >= 20, {"crash": np.array(crash)}
-
-
-def _cliff():
-    env = GymWrapper(Cliff())
+def _cliff():  # walk right to x >= 1, or fall at x <= -1 ('crash')
+    env = GymWrapper(GoalEnv())
     env.set_info_dict_reader(default_info_dict_reader(["crash"]))
     return env
 
