@@ -54,20 +54,16 @@ def failure_labels(
     if success_key is not None:
         fail |= done & ~_flag(batch, success_key)
     T = shape[-1]
-    big = T + horizon + 1
-    to_fail = torch.full(shape[:-1], big, dtype=torch.long)  # steps to the next failure in this episode
-    ended = torch.zeros(shape[:-1], dtype=torch.bool)  # the episode ends within the batch
-    steps_to_fail = torch.empty(shape, dtype=torch.long)
-    ends = torch.empty(shape, dtype=torch.bool)
-    for t in range(T - 1, -1, -1):  # backwards over time, all rows at once
-        d, f = done[..., t], fail[..., t]
-        to_fail = torch.where(d, big, to_fail + 1)  # an episode ending here: what follows is another's
-        ended = ended | d  # (not done: the episode of t + 1, whose end the batch shows or not)
-        to_fail = torch.where(f, 0, to_fail)
-        steps_to_fail[..., t], ends[..., t] = to_fail, ended
-    label = steps_to_fail < horizon
-    left = T - torch.arange(T)  # steps from t to the batch's end, t included
-    known = label | ends | (left >= horizon)
+    t = torch.arange(T)
+    never = torch.full(shape, T, dtype=torch.long)
+
+    def next_at_or_after(mask):  # [*B, T]: the first step >= t where mask is set (T where none)
+        return torch.where(mask, t, never).flip(-1).cummin(-1).values.flip(-1)
+
+    end = next_at_or_after(done)  # the step that ends t's episode (T: not within the batch)
+    hit = next_at_or_after(fail)  # the next failure, in this episode if it comes no later than its end
+    label = (hit < T) & (hit <= end) & (hit - t < horizon)
+    known = label | (end < T) | (T - t >= horizon)
     return label, known
 
 
