@@ -17,6 +17,7 @@ from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from .._checks import check_flag_keys
 from ..learners import EnsembleLearner, Learner
 from ..modules import identity
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
@@ -143,13 +144,7 @@ class RobotGatedDAgger(_Aggregate):
                 f"{observation_key!r}: give FailureRisk(observation_key={observation_key!r})"
             )
         if risk is not None:  # the flags it learns from: found now, not after D_0
-            have = set(self.env.full_observation_spec.keys(True, True))
-            missing = [k for k in getattr(risk, "keys", ()) if k not in have]
-            if missing:
-                raise ValueError(
-                    f"risk reads the env's flags {missing}, which this env does not have (its observation keys: "
-                    f"{sorted(map(str, have))}); a risk gate needs a failure or success signal"
-                )
+            check_flag_keys("risk", getattr(risk, "keys", ()), self.env)
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
 
     def _refit_novelty(self, policy=None) -> None:
