@@ -207,3 +207,59 @@ def test_a_threshold_state_that_cannot_be_is_refused_naming_the_file(tmp_path, d
     oracle = Oracle()
     with pytest.raises(ValueError, match=f"rng.pt.*{match}"):
         LOOPS["mmdil-rate"](oracle).train(3, checkpoint_dir=tmp_path / "ck")
+
+
+@pytest.mark.parametrize("where", ["writing the data", "removing the old iteration"])
+def test_ctrl_c_inside_a_commit_finishes_it_and_says_where_the_labels_are(tmp_path, monkeypatch, where):
+    """A real SIGINT while iteration 2 is committed (as the data is written, or after LATEST names it and the
+    old iteration is being removed): the commit is finished, the KeyboardInterrupt says so, nothing is half
+    deleted, and the resume equals an uninterrupted run and leaves no pending labels it has absorbed."""
+    import os
+    import shutil
+    import signal
+
+    from torchrl_mmdil import checkpoint as ckmod
+    from torchrl_mmdil.partition import PartitionedReplayBuffer
+
+    make = LOOPS["hgdagger"]
+    ref = make(Oracle()).train(3)
+    ck = tmp_path / "ck"
+    fired = []
+
+    def interrupt():
+        if not fired:
+            fired.append(True)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    if where == "writing the data":
+        dumps = PartitionedReplayBuffer.dumps
+
+        def patched_dumps(self, path):
+            if len(self) == 3:  # iteration 2's commit: D_0, D_1, D_2
+                interrupt()
+            return dumps(self, path)
+
+        monkeypatch.setattr(PartitionedReplayBuffer, "dumps", patched_dumps)
+    else:
+        rmtree = shutil.rmtree
+
+        def patched_rmtree(path, *args, **kwargs):
+            if str(path).endswith("iteration_0001") and "pending" not in str(path):
+                interrupt()
+            return rmtree(path, *args, **kwargs)
+
+        monkeypatch.setattr(ckmod.shutil, "rmtree", patched_rmtree)
+    with pytest.raises(KeyboardInterrupt) as info:
+        make(Oracle()).train(3, checkpoint_dir=ck)
+    monkeypatch.undo()
+    assert fired
+    notes = " ".join(getattr(info.value, "__notes__", []))
+    assert "iteration 2 was being committed" in notes and str(ck) in notes
+    assert (ck / "LATEST").read_text() == "iteration_0002"
+    assert sorted(p.name for p in ck.glob("*iteration_*")) == ["iteration_0002"]  # no half-deleted one, no .tmp
+    (ck / "pending" / "iteration_0001").mkdir(parents=True, exist_ok=True)  # as an older version could leave it
+    fresh = Oracle()
+    got = make(fresh).train(3, checkpoint_dir=ck)
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in ref]
+    assert fresh.rows == ref[3].queries  # only iteration 3 was asked
+    assert sorted(p.name for p in (ck / "pending").iterdir()) == []

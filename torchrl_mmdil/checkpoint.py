@@ -28,6 +28,8 @@ import io
 import json
 import os
 import shutil
+import signal
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -40,6 +42,26 @@ from .storage import atomic_save, atomic_write, load_tensors, read_regular, read
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
+
+
+@contextlib.contextmanager
+def interrupts_held(note: Callable[[], str]):
+    """Ctrl-C (SIGINT) held until the block has run, then raised as ``KeyboardInterrupt`` with ``note()`` added:
+    a commit is never left half done. Outside the main thread (where no signal handler can be set) the block
+    runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received and previous is not signal.SIG_IGN:
+        interrupt = KeyboardInterrupt()
+        interrupt.add_note(note())
+        raise interrupt
 
 
 class Checkpoint:
@@ -93,7 +115,16 @@ class Checkpoint:
         loop_state: dict,
         rng: dict[str, torch.Tensor],
     ) -> Path:
-        """Write everything after ``iteration`` and make it the one ``LATEST`` names."""
+        """Write everything after ``iteration`` and make it the one ``LATEST`` names. A Ctrl-C while it writes
+        is held until the commit is whole, then raised with a note saying the iteration was committed."""
+        note = (
+            f"the interrupt came while iteration {iteration} was being committed; the commit was finished first, so "
+            f"its labels are in {self.path}: train again with the same checkpoint_dir to resume after it"
+        )
+        with interrupts_held(lambda: note):
+            return self._commit(iteration, buffer, records, loop_state, rng)
+
+    def _commit(self, iteration, buffer, records, loop_state, rng) -> Path:
         self.path.mkdir(parents=True, exist_ok=True)
         name = f"iteration_{iteration:04d}"
         d = self.path / name
@@ -131,6 +162,21 @@ class Checkpoint:
                     shutil.rmtree(old)
         shutil.rmtree(self.pending_dir(iteration), ignore_errors=True)
         return d
+
+    def tidy(self) -> None:
+        """Remove what an interrupted commit or run left behind, once ``LATEST`` has been read: older iterations'
+        directories, a commit's temporary directory, and the pending labels of iterations already committed
+        (their labels are in the commit). The pending labels of the next iteration are kept."""
+        latest = self.latest()
+        number = latest.name.split("_", 1)[1]
+        committed = int(number) if number.isdigit() else -1
+        for d in [*self.path.glob("iteration_*"), *self.path.glob(".iteration_*.tmp")]:
+            if d.name != latest.name:
+                d.unlink() if d.is_symlink() or not d.is_dir() else shutil.rmtree(d)
+        for d in (self.path / "pending").glob("iteration_*"):
+            suffix = d.name.split("_")[1]
+            if suffix.isdigit() and int(suffix) <= committed:
+                d.unlink() if d.is_symlink() or not d.is_dir() else shutil.rmtree(d)
 
     def latest(self) -> Path:
         """The directory ``LATEST`` names (a committed iteration here, checked)."""

@@ -129,6 +129,7 @@ class LoopCheckpoint:
         ``keep_partial`` the interrupted iteration's labels on disk become that iteration's data (committed)."""
         loop = self.loop
         state, buffer, rng = self.store.load()
+        self.store.tidy()  # what an interrupted commit left, and the pending labels already committed
         where = self.store.latest() / "state.json"
         try:
             metas = state["records"]
