@@ -18,7 +18,12 @@ mixture options: ``--config-name label_efficiency_ablation`` (and ``label_effici
 import time
 from pathlib import Path
 
-import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+
+if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
+    mmdil_recipes.cli.check_command_line(
+        Path(__file__).parents[1] / "recipes" / "config", "label_efficiency"
+    )
 
 # isort: split
 import hydra
@@ -283,5 +288,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

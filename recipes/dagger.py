@@ -3,7 +3,12 @@
 python recipes/dagger.py env=wheelchair_static beta_schedule=0.5
 """
 
-import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+from pathlib import Path
+
+import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+
+if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
+    mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "dagger")
 
 # isort: split
 import hydra
@@ -17,5 +22,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

@@ -13,13 +13,17 @@ import functools
 import math
 from pathlib import Path
 
-import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+
+if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
+    mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "mmdil")
 
 # isort: split
 import hydra
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
+from mmdil_recipes.cli import find_resume, holds_labels, resume_command
 from mmdil_recipes.experiment import ROBOT_GATED, MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
 from mmdil_recipes.wiring import (
@@ -98,19 +102,24 @@ def run(cfg: DictConfig) -> None:
     )
 
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
-    if cfg.resume and not (Path(cfg.resume) / "LATEST").exists():  # a typo would start a fresh run silently
-        raise ValueError(
-            f"resume={cfg.resume!r} holds no checkpoint (no LATEST there): give an earlier run's "
-            "checkpoint_dir (<its out_dir>/checkpoint)"
-        )
+    # resume=last: the newest run of this method under outputs/ with a checkpoint; a path: that one
+    resume = find_resume(cfg.resume, cfg.name)
+    if resume is not None:
+        print(f"resuming {resume}")
+    checkpoint = resume or cfg.checkpoint_dir
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
-    records = algo.train(
-        cfg.iterations,
-        demonstrations=demonstrations,
-        demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
-        checkpoint_dir=cfg.resume or cfg.checkpoint_dir,
-        keep_partial=cfg.keep_partial,  # true | false, nothing else
-    )
+    try:
+        records = algo.train(
+            cfg.iterations,
+            demonstrations=demonstrations,
+            demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
+            checkpoint_dir=checkpoint,
+            keep_partial=cfg.keep_partial,  # true | false, nothing else
+        )
+    except BaseException as e:  # Ctrl-C, a crash: the command that continues this run, with its labels
+        if checkpoint is not None and holds_labels(checkpoint) and not isinstance(e, ValueError):
+            e.add_note(f"to resume: {resume_command(checkpoint)}  (or resume=last)")
+        raise
 
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
     # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
@@ -172,5 +181,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

@@ -9,7 +9,10 @@ fig2_labels.png, fig3_depth.png and claims.md (the paper's claims next to ours).
 import time
 from pathlib import Path
 
-import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+
+if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
+    mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "paper_car")
 
 # isort: split
 import hydra
@@ -70,5 +73,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

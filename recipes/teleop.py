@@ -10,7 +10,10 @@ Writes the (observation, action) pairs as a memory-mapped TensorDict to ``out`` 
 
 from pathlib import Path
 
-import mmdil_recipes  # noqa: F401  (before hydra: a missing [recipes] extra is named)
+import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+
+if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
+    mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "teleop")
 
 # isort: split
 import hydra
@@ -40,5 +43,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    mmdil_recipes.check_launcher()  # a missing launcher plugin named before Hydra runs
     main()

@@ -13,17 +13,17 @@ demonstrations: null     # D*: a directory written by recipes/teleop.py; null: t
 frames_per_iteration: ${env.frames_per_iteration}   # environment steps per iteration
 
 # gate (MMD-IL, HG-DAgger) and DAgger's mixture
-alpha: ${env.alpha}
+alpha: ${env.alpha}       # MMD-IL's query threshold: ask where min_k MMD(s, D_k) > alpha
 query_rate: null         # a target fraction of queried steps instead of alpha (MMD-IL and the gated_* peers)
-gamma: ${env.gamma}
-norm: 1
+gamma: ${env.gamma}       # the mistake threshold: take over where |a* - a| > gamma
+norm: 1                  # the norm of |a* - a| (1: L1, the paper's)
 beta_schedule: zero      # DAgger: zero (beta_i = 0 for i >= 1) | a float p (beta_i = p**i)
 
 # MMD index (MMD-IL)
 index:
   method: exact          # exact | nystrom | rff
   bandwidth: null        # null: median heuristic on the standardised demonstration
-  bandwidth_scale: 1.0
+  bandwidth_scale: 1.0   # times the bandwidth
 
 # the person (oracle=human)
 human:
@@ -36,15 +36,15 @@ human:
 iterations: ${env.iterations}         # the env group's (the car: 10; the wheelchair: 8)
 test_episodes: ${env.test_episodes}   # the env group's; test=assisted (the wheelchair): assisted runs, intervention ratio
 danger:                  # test=assisted: the test-time mistake (as recipes/paper_wheelchair.py and the benchmark)
-  horizon_s: 0.8
-  margin: 0.05
-  hold_s: 1.0
-seed: 0
-threads: 1
+  horizon_s: 0.8         # the test-time mistake: the current command held this long would collide
+  margin: 0.05           # imminent: the robot's edge within this many metres of an obstacle, person or wall
+  hold_s: 1.0            # the oracle then keeps control this long
+seed: 0                  # envs, learner and index are seeded from it
+threads: 1               # torch threads (tiny tensors: more threads cost more than they give)
 logger:
   backend: csv           # csv | tensorboard | wandb (the [loggers] extra; wandb runs offline) | "" (none)
 checkpoint_dir: ${out_dir}/checkpoint   # committed after every iteration; null: none
-resume: null             # a checkpoint_dir of an earlier run: continue it (same arguments)
+resume: null             # last (this method's newest run under outputs/) or an earlier run's checkpoint_dir: continue it
 keep_partial: false      # resuming: the interrupted iteration's labels become its data
 out_dir: ${hydra:runtime.output_dir}   # one run: outputs/<name>/<time>; a --multirun sweep: one folder per job
 hydra:
