@@ -21,9 +21,7 @@ from pathlib import Path
 import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
 
 if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
-    mmdil_recipes.cli.check_command_line(
-        Path(__file__).parents[1] / "recipes" / "config", "label_efficiency"
-    )
+    mmdil_recipes.cli.check_command_line(Path(__file__).parents[1] / "recipes" / "config", "label_efficiency")
 
 # isort: split
 import hydra

@@ -48,7 +48,7 @@ def test_mountain_car_oracle_reaches_the_flag():
 
 
 def test_lunar_lander_oracle_lands():
-    pytest.importorskip("Box2D")  # the [bench] extra (installed with [test])
+    pytest.importorskip("Box2D")  # the [recipes] extra (installed with [test])
     for ret, term, obs in run("LunarLanderContinuous-v3", lunar_lander_oracle, range(3), 600):
         assert term and ret > 200 and obs[6] > 0.5 and obs[7] > 0.5  # both legs down
     a = lunar_lander_oracle(np.zeros((1, 8)))

@@ -1,5 +1,5 @@
 # gymnasium's LunarLanderContinuous-v3 with a scripted PD oracle; not in the paper (benchmark task; needs
-# the [bench] extra: box2d, pygame).
+# the [recipes] extra: box2d, pygame).
 id: LunarLanderContinuous-v3
 oracle: mmdil_envs.lunar_lander_oracle
 frames_per_iteration: 300   # the oracle lands in 150-285 steps; the collector resets and goes on
