@@ -181,23 +181,18 @@ def test_teleop_then_an_interactive_session(tmp_path):
 
 
 def test_paper_car_recipe(tmp_path):
-    out, stdout = run(
-        "paper_car.py",
-        tmp_path,
-        "seeds=1",
-        "iterations=2",
-        "test_episodes=2",
-        "depth_sweep=[3,7]",
-        "depth_iterations=2",
-        "alphas=[0.3]",
-    )
+    """The README's first command, ``python recipes/paper_car.py preset=smoke``, as written (only the output folder
+    moved): the whole protocol, small."""
+    out, stdout = run("paper_car.py", tmp_path, "preset=smoke")
     for f in ("iterations.csv", "depth.csv", "oracle.csv", "claims.md"):
         assert (out / f).stat().st_size > 0
     for f in ("fig1_reward.png", "fig2_labels.png", "fig3_depth.png"):
         assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cols, n = header(out / "iterations.csv")
     assert {"method", "alpha", "seed", "iteration", "labels", "test_reward_mean"} <= set(cols)
-    assert n == 3 * 3  # (MMD-IL paper a=0.3, MMD-IL default a=0.3, DAgger) x iterations 0..2
+    assert n == 2 * 3 * 6  # 2 seeds x (MMD-IL paper a=0.3, MMD-IL default a=0.3, DAgger) x iterations 0..5
+    assert header(out / "depth.csv")[1] == 2 * 2 * 2 * 6  # 2 seeds x depths 3, 7 x (MMD-IL, DAgger) x iterations 0..5
+    assert (out / "claims.md").read_text().startswith("2 seeds, 5 test episodes")
     assert "(4) MMD-IL with depth-3" in (out / "claims.md").read_text()
 
 

@@ -3,6 +3,7 @@ defaults:
   - env: car_pedal
   - learner: tree
   - _self_
+  - preset: null         # preset=smoke: the same protocol, small (well under a minute); after _self_, so it wins
 
 seeds: 5
 alphas: [0.1, 0.3, 0.5]                # MMD-IL, the paper's Algorithm 1 (variant="paper")
