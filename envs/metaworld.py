@@ -19,6 +19,7 @@ and the oracle is the task's scripted policy from ``metaworld.policies.ENV_POLIC
 from __future__ import annotations
 
 import numbers
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -86,6 +87,9 @@ def make_metaworld(
     if not (isinstance(seed, numbers.Integral) and not isinstance(seed, (bool, np.bool_))):
         raise ValueError(f"seed must be an int, got {seed!r}")  # 1.5 was truncated to 1
     horizon, seed = int(horizon), int(seed)
+    # gymnasium's passive checker warns on the first reset and step that the observation is outside Meta-World's
+    # declared observation space (its bounds are narrower than what its own tasks reach): nothing a user can act on
+    kwargs.setdefault("disable_env_checker", True)
     env = gym.make("Meta-World/MT1", env_name=task, seed=int(seed), max_episode_steps=horizon, **kwargs)
     return SuccessEnds(env, ends=success_ends)
 
@@ -118,7 +122,9 @@ class MetaWorldOracle:
             )
         rows = obs.reshape(-1, obs.shape[-1]).detach().cpu().double().numpy()
         # the scripted policies answer one observation at a time (numpy); each row is that answer
-        actions = np.stack([self.policy.get_action(row) for row in rows]) if rows.shape[0] else np.zeros((0, 4))
+        with warnings.catch_warnings():  # "Constant(s) may be too high": the policies' own note that the env clips
+            warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
+            actions = np.stack([self.policy.get_action(row) for row in rows]) if rows.shape[0] else np.zeros((0, 4))
         actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
         return torch.from_numpy(actions).reshape(*obs.shape[:-1], actions.shape[-1]).to(obs.device)
 

@@ -60,6 +60,11 @@ def run(cfg: DictConfig) -> None:
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
     )
 
+    # resume=last: the newest run of this method under outputs/ with a checkpoint; a path: that one
+    resume = find_resume(cfg.resume, cfg.name)
+    if resume is not None:
+        print(f"resuming {resume}")
+
     # logger and seeds
     setup(cfg)
     logger = make_logger(cfg, cfg.method)
@@ -102,10 +107,6 @@ def run(cfg: DictConfig) -> None:
     )
 
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
-    # resume=last: the newest run of this method under outputs/ with a checkpoint; a path: that one
-    resume = find_resume(cfg.resume, cfg.name)
-    if resume is not None:
-        print(f"resuming {resume}")
     checkpoint = resume or cfg.checkpoint_dir
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
     try:
@@ -176,6 +177,7 @@ def run(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="mmdil")
+@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     run(cfg)
 

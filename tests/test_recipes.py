@@ -97,30 +97,19 @@ def test_the_env_group_sets_iterations_and_the_test(tmp_path):
     assert all(0 <= float(r["intervention_ratio_mean"]) <= 1 for r in rows)
 
 
-def test_resume_from_nowhere_is_refused(tmp_path):
-    cmd = [
-        sys.executable,
-        str(ROOT / "recipes" / "mmdil.py"),
-        f"out_dir={tmp_path}/o",
-        f"hydra.run.dir={tmp_path}/h",
-        f"resume={tmp_path}/no_such_run",
-        "iterations=1",
-    ]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert proc.returncode != 0 and "holds no checkpoint" in proc.stderr
-    assert not (tmp_path / "no_such_run").exists()
-
-
-def test_a_query_rate_out_of_range_is_named_plainly_before_anything_is_written(tmp_path):
+def test_refused_runs_say_why_and_leave_no_folder_behind(tmp_path):
+    """Arguments refused inside the recipe (not by the command-line check): the message says what is wrong, and
+    the run leaves nothing under ./outputs/ (Hydra's run folder, made before the recipe ran, is removed)."""
     for override, message in (
         ("query_rate=1.5", "query_rate must be a number in (0, 1]"),
         ("method=hgdagger query_rate=0.2", "query_rate is for the robot-gated methods"),
+        (f"resume={tmp_path}/no_such_run iterations=1", "holds no checkpoint"),
     ):
-        cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), f"out_dir={tmp_path}/o",
-               f"hydra.run.dir={tmp_path}/h", *override.split()]  # fmt: skip
+        cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), *override.split()]
         proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
-        assert not (tmp_path / "o").exists()
+        assert not (tmp_path / "outputs").exists(), list((tmp_path / "outputs").rglob("*"))
+    assert not (tmp_path / "no_such_run").exists()
 
 
 @pytest.mark.slow  # (Ray collection itself: tests/test_ray.py)

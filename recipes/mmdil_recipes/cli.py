@@ -12,9 +12,11 @@ are there (:data:`ENV_OPTIONAL`, an env file's optional settings) and keys insid
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import importlib.util
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -25,6 +27,7 @@ __all__ = [
     "check_launcher",
     "find_resume",
     "holds_labels",
+    "no_empty_run_dir",
     "options_markdown",
     "resume_command",
 ]
@@ -357,3 +360,32 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     script = os.path.relpath(argv[0]) if not os.path.relpath(argv[0]).startswith("..") else argv[0]
     kept = [a for a in argv[1:] if not a.startswith(("resume=", "out_dir=", "hydra.run.dir="))]
     return shlex.join(["python", script, *kept, f"resume={checkpoint}"])
+
+
+@contextlib.contextmanager
+def no_empty_run_dir():
+    """Inside a Hydra task: if the block raises before it wrote anything, remove the run's output folder that Hydra
+    made for it (no file there but ``.hydra/`` and the job's log; and its parents, if that leaves them empty), so a
+    refused run leaves no empty ``outputs/<name>/<time>/`` behind. A folder with any other file in it (a
+    checkpoint's labels, a CSV) is kept. Usable as a decorator."""
+    try:
+        yield
+    except BaseException:
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            run_dir = Path(HydraConfig.get().runtime.output_dir)
+        except Exception:  # not under Hydra: nothing it made
+            raise
+        written = [
+            f
+            for f in (run_dir.rglob("*") if run_dir.is_dir() else [])
+            if not f.is_dir() and ".hydra" not in f.relative_to(run_dir).parts and f.suffix != ".log"
+        ]  # a file besides Hydra's own: the run wrote something (labels, a CSV), keep the folder
+        if run_dir.is_dir() and not written:
+            shutil.rmtree(run_dir, ignore_errors=True)
+            for parent in run_dir.parents:  # outputs/<name>/, outputs/: only if nothing else is there
+                if parent == Path.cwd() or not parent.is_dir() or any(parent.iterdir()):
+                    break
+                parent.rmdir()
+        raise
