@@ -171,7 +171,7 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
 
 
 @hydra.main(version_base="1.3", config_path="../recipes/config", config_name="label_efficiency")
-@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
     setup(cfg)

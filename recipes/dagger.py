@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="dagger")
-@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     run(cfg)
 

@@ -177,7 +177,7 @@ def run(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="mmdil")
-@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     run(cfg)
 

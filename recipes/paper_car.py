@@ -25,7 +25,7 @@ from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="paper_car")
-@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
     setup(cfg)

@@ -63,7 +63,7 @@ def safety_markdown(rows, methods) -> str:
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="paper_wheelchair")
-@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
     setup(cfg)

@@ -25,7 +25,7 @@ from torchrl_mmdil.human import OperatorQuit, OperatorStop
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="teleop")
-@mmdil_recipes.cli.no_empty_run_dir()  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     setup(cfg)
     env = make_env(cfg.env, render=True)

@@ -7,14 +7,23 @@ import sys
 from pathlib import Path
 
 import pytest
+from forkserver import ForkServer
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the recipes run as fresh processes, forked from one that has imported torch & co. once (tests/forkserver.py)
+SCRIPTS = ForkServer()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _close_the_fork_server():
+    yield
+    SCRIPTS.close()
 
 
 def run(script, tmp_path, *overrides):
     out = tmp_path / script.replace(".py", "")
     cmd = [sys.executable, str(ROOT / "recipes" / script), f"out_dir={out}", f"hydra.run.dir={out}/hydra", *overrides]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    proc = SCRIPTS.run(cmd, tmp_path, 600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out, proc.stdout
 
@@ -106,7 +115,7 @@ def test_refused_runs_say_why_and_leave_no_folder_behind(tmp_path):
         (f"resume={tmp_path}/no_such_run iterations=1", "holds no checkpoint"),
     ):
         cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), *override.split()]
-        proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        proc = SCRIPTS.run(cmd, tmp_path, 300)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
         assert not (tmp_path / "outputs").exists(), list((tmp_path / "outputs").rglob("*"))
     assert not (tmp_path / "no_such_run").exists()
@@ -142,7 +151,7 @@ def test_teleop_then_an_interactive_session(tmp_path):
         "human.realtime=false",
         f"hydra.run.dir={tmp_path}/t",
     ]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
+    proc = SCRIPTS.run(cmd, tmp_path, 600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     from tensordict import TensorDict
 
@@ -162,7 +171,7 @@ def test_teleop_then_an_interactive_session(tmp_path):
         f"out_dir={out}",
         f"hydra.run.dir={out}/hydra",
     ]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
+    proc = SCRIPTS.run(cmd, tmp_path, 600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(out / "mmdil.csv") as f:
         rows = list(csv.DictReader(f))
@@ -269,12 +278,7 @@ def test_paper_wheelchair_recipe(tmp_path):
     # the claims table: written by the recipe, and the same from the CSV alone
     claims = (out / "claims.md").read_text()
     assert "MMD-IL needs far fewer oracle labels" in claims
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "wheelchair_claims.py"), str(out)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = SCRIPTS.run([sys.executable, str(ROOT / "benchmarks" / "wheelchair_claims.py"), str(out)], ROOT, 120)
     assert proc.returncode == 0 and (out / "claims.md").read_text() == claims
     assert "| pedestrian | DAgger |" in table
 
@@ -305,8 +309,7 @@ def test_mmdil_recipe_interrupted_says_how_to_resume_and_resume_last_continues_i
     assert 2 <= committed < 12
     in_flight = len(list((ckpt / "pending" / f"iteration_{committed + 1:04d}").glob("*.pt")))  # one row each
     (tmp_path / "later").mkdir()  # resume=last looks under ./outputs/<method>/: run from the same folder
-    done = subprocess.run([*cmd, "resume=last", "keep_partial=true"], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=600)  # fmt: skip
+    done = SCRIPTS.run([*cmd, "resume=last", "keep_partial=true"], tmp_path, 600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"resuming {ckpt.relative_to(tmp_path)}" in done.stdout or f"resuming {ckpt}" in done.stdout
     assert (ckpt / "LATEST").read_text() == "iteration_0012"
@@ -317,9 +320,7 @@ def test_mmdil_recipe_interrupted_says_how_to_resume_and_resume_last_continues_i
     with open(out2 / "mmdil.csv") as f:
         rows = list(csv.DictReader(f))
     assert int(rows[committed + 1]["labels"]) == in_flight  # the interrupted iteration: its labels kept, no more
-    bad = subprocess.run(
-        [*cmd, "gamma=0.9", f"resume={ckpt}"], cwd=tmp_path, capture_output=True, text=True, timeout=600
-    )
+    bad = SCRIPTS.run([*cmd, "gamma=0.9", f"resume={ckpt}"], tmp_path, 600)
     assert bad.returncode != 0 and "gamma" in bad.stderr
 
 
@@ -346,17 +347,14 @@ def test_joblib_and_ray_sweeps_equal_the_sequential_one(tmp_path):
             *grid,
             *extra,
         ]
-        proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        proc = SCRIPTS.run(cmd, tmp_path, 600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs[launcher] = sweep
     for job, name in ((0, "mmdil.csv"), (1, "dagger.csv")):
         for launcher in set(launch) - {"basic"}:
             assert (outs[launcher] / str(job) / name).read_bytes() == (outs["basic"] / str(job) / name).read_bytes()
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "aggregate_sweep.py"), str(outs["joblib"])],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    proc = SCRIPTS.run(
+        [sys.executable, str(ROOT / "benchmarks" / "aggregate_sweep.py"), str(outs["joblib"])], ROOT, 300
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (outs["joblib"] / "summary.md").read_text()

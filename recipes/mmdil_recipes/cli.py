@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import functools
 import importlib.util
 import re
 import shutil
 import sys
 from pathlib import Path
+from typing import Callable
 
 __all__ = [
     "ENV_OPTIONAL",
@@ -29,6 +31,7 @@ __all__ = [
     "holds_labels",
     "no_empty_run_dir",
     "options_markdown",
+    "removing_an_empty_run_dir",
     "resume_command",
 ]
 
@@ -362,12 +365,24 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     return shlex.join(["python", script, *kept, f"resume={checkpoint}"])
 
 
+def no_empty_run_dir(task: Callable) -> Callable:
+    """A Hydra task decorator: :func:`removing_an_empty_run_dir` around it (a plain function, so the task pickles
+    for the joblib and Ray launchers; a context manager used as a decorator holds a generator, which does not)."""
+
+    @functools.wraps(task)
+    def wrapper(*args, **kwargs):
+        with removing_an_empty_run_dir():
+            return task(*args, **kwargs)
+
+    return wrapper
+
+
 @contextlib.contextmanager
-def no_empty_run_dir():
+def removing_an_empty_run_dir():
     """Inside a Hydra task: if the block raises before it wrote anything, remove the run's output folder that Hydra
     made for it (no file there but ``.hydra/`` and the job's log; and its parents, if that leaves them empty), so a
     refused run leaves no empty ``outputs/<name>/<time>/`` behind. A folder with any other file in it (a
-    checkpoint's labels, a CSV) is kept. Usable as a decorator."""
+    checkpoint's labels, a CSV) is kept."""
     try:
         yield
     except BaseException:
