@@ -96,8 +96,15 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
     )
 
 
+#: during a sweep, the runs are fresh processes forked from one that imported torch & co. once (``forkserver.py``);
+#: outside one (None), real subprocesses
+SERVER = None
+
+
 def _spawn(ckpt: Path, kill_at: int, keep_partial: bool, out: Path) -> subprocess.CompletedProcess:
     cmd = [sys.executable, __file__, "--child", str(ckpt), str(kill_at), str(int(keep_partial)), str(out)]
+    if SERVER is not None:
+        return SERVER.run(cmd, HERE, 300)
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
 
 
@@ -136,6 +143,18 @@ def kill_and_resume(tmp: Path, kill_at: int, keep_partial: bool, ref: dict) -> s
 def sweep(tmp: Path, sample: int | None = None, seed: int = 0) -> tuple[int, list[str]]:
     """Kill at every operation (or ``sample`` of them, drawn with ``seed``), both keep_partial settings for
     the full sweep, alternating for a sample; returns (cases run, failures)."""
+    global SERVER
+    from forkserver import ForkServer
+
+    SERVER = ForkServer()
+    try:
+        return _sweep(tmp, sample, seed)
+    finally:
+        SERVER.close()
+        SERVER = None
+
+
+def _sweep(tmp: Path, sample: int | None, seed: int) -> tuple[int, list[str]]:
     ref = reference(tmp)
     n = ref["operations"]
     if sample is None:

@@ -12,8 +12,9 @@ import fault_injection  # noqa: E402
 
 
 def test_killed_at_sampled_file_operations_resumes_as_if_never_killed(tmp_path):
-    cases, failures = fault_injection.sweep(tmp_path, sample=4, seed=0)
-    assert cases == 4 and not failures, "\n".join(failures)
+    # 12 kill points (4 before the runs were forked from one process: the same time bought 3 times the cases)
+    cases, failures = fault_injection.sweep(tmp_path, sample=12, seed=0)
+    assert cases == 12 and not failures, "\n".join(failures)
 
 
 @pytest.mark.slow
