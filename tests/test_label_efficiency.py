@@ -7,10 +7,19 @@ import sys
 from pathlib import Path
 
 import pytest
+from forkserver import ForkServer
 
 from mmdil_harness.label_efficiency import area_vs_queries, normalised, summarise, within
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the benchmark script run as fresh processes forked from one that imported torch & co. once (tests/forkserver.py)
+SCRIPTS = ForkServer()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _close_the_fork_server():
+    yield
+    SCRIPTS.close()
 
 
 def test_within_both_ways():
@@ -116,7 +125,7 @@ def test_benchmark_script_end_to_end(tmp_path):
         "tasks.car.test_episodes=2",
         "tasks.pendulum.test_episodes=2",
     ]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    proc = SCRIPTS.run(cmd, tmp_path, 600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for f in ("car.png", "pendulum.png"):
         assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -136,22 +145,13 @@ def test_benchmark_script_end_to_end(tmp_path):
     md = (out / "summary.md").read_text()
     assert "labels to 5 %" in md and "MMD-IL (default)" in md and "HG-DAgger" in md
     assert "| pendulum |" in (out / "oracles.md").read_text()
-    targets = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "label_efficiency_targets.py"), str(out)],
-        capture_output=True,
-        text=True,
-        timeout=120,
+    targets = SCRIPTS.run(
+        [sys.executable, str(ROOT / "benchmarks" / "label_efficiency_targets.py"), str(out)], ROOT, 120
     )
     assert targets.returncode == 0, targets.stderr[-2000:]
     text = (out / "targets.md").read_text()
     assert "meets the main target in" in text and "| car | tree |" in text and "| pendulum | tree |" in text
-    bad = subprocess.run(
-        cmd[:2] + [f"out_dir={out}2", f"hydra.run.dir={out}2/hydra", "task_names=[moon]"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    bad = SCRIPTS.run(cmd[:2] + [f"out_dir={out}2", f"hydra.run.dir={out}2/hydra", "task_names=[moon]"], tmp_path, 120)
     assert bad.returncode != 0 and "task_names" in bad.stderr
 
 
@@ -181,7 +181,7 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
             "tasks.car.test_episodes=2",
             *overrides,
         ]
-        return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        return SCRIPTS.run(cmd, tmp_path, 600)
 
     def rows(out):
         with open(out / "iterations.csv") as f:
@@ -220,7 +220,7 @@ def test_equal_attention_reuses_only_the_runs_it_leaves_alone(tmp_path):
         cmd = [sys.executable, str(ROOT / "benchmarks" / "label_efficiency.py"), f"out_dir={out}",
                f"hydra.run.dir={out}/hydra", "task_names=[car]", "learner_names=[tree]", "iterations=1",
                "workers=1", "tasks.car.test_episodes=2", "seeds=1", *overrides]  # fmt: skip
-        return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        return SCRIPTS.run(cmd, tmp_path, 600)
 
     a, b = tmp_path / "a", tmp_path / "b"
     assert bench(a, 'methods=[hgdagger,"gated_knn@0.2"]').returncode == 0
