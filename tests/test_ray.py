@@ -57,10 +57,13 @@ def test_ray_rounds_reseed_the_kept_workers(local_ray):
     env = make_point_env()
     policy = PolicyChain(env, oracle_driver(env, point_oracle))
     rounds = RayRounds(make_point_env, RayWorkers(2))
+    fresh = {}  # a fresh collector's batch per seed (seed 5 twice: the kept workers must give it again)
     try:
         for seed in (5, 9, 5):
             got = rounds.batch(policy, 20, seed)
-            want = collect_workers(make_point_env, policy, 20, seed, 2)
+            if seed not in fresh:
+                fresh[seed] = collect_workers(make_point_env, policy, 20, seed, 2)
+            want = fresh[seed]
             assert torch.equal(got["observation"], want["observation"])
             assert torch.equal(got["next", "observation"], want["next", "observation"])
     finally:

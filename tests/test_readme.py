@@ -1,31 +1,89 @@
-"""The README's TorchRL-loop example runs as written."""
+"""Every python block of the README runs as written, each on its own (a fresh namespace: none continues another)."""
 
 import re
+import warnings
 from pathlib import Path
 
+import pytest
 
-def _run_first_block_after(heading: str) -> dict:
-    """Runs the first python block of README.md after ``heading``; returns its namespace."""
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = text.split(heading, 1)[1]
-    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
-    namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)
-    return namespace
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_readme_loop_example_runs(capsys):
-    namespace = _run_first_block_after("## In your own TorchRL loop")
-    out = [line for line in capsys.readouterr().out.splitlines() if re.match(r"^\d+ queries", line)]
-    assert len(out) == 5 and out[-1].startswith("5 queries")
-    policy, buffer = namespace["policy"], namespace["buffer"]
-    assert policy.num_experts == len(buffer) == buffer.index.num_partitions
+def _blocks() -> list[tuple[str, str]]:
+    """``(the heading above it, its code)`` for every python block of the README, in order."""
+    out, heading = [], ""
+    for part in re.split(r"(```python\n.*?```)", README.read_text(), flags=re.S):
+        if part.startswith("```python"):
+            out.append((heading, part[len("```python\n") : -3]))
+        else:
+            headings = re.findall(r"^#+ (.+)$", part, re.M)
+            heading = headings[-1] if headings else heading
+    return out
 
 
-def test_readme_learner_example_runs(capsys):
-    namespace = _run_first_block_after("### Learners: `MLPLearner`, `EnsembleLearner`")
-    lines = capsys.readouterr().out.splitlines()
-    assert "torch.Size([5, 7, 2])" in lines
-    records = namespace["records"]
+BLOCKS = _blocks()
+#: the one change the test makes: the learner example's 2,000 gradient steps as 200 (what it prints is the same)
+SMALLER = {"steps=2000": "steps=200"}
+
+
+def _check_loop_example(ns, out):
+    lines = [line for line in out.splitlines() if re.match(r"^\d+ queries", line)]
+    assert len(lines) == 5 and lines[-1].startswith("5 queries")
+    assert ns["policy"].num_experts == len(ns["buffer"]) == ns["buffer"].index.num_partitions
+
+
+def _check_query_rate(ns, out):
+    records = ns["records"]
+    assert len(records) == 11 and 0 < records[-1].burden()["queries"] < 100  # asked at about 1 step in 10
+    assert ns["peer"].intervention is not None
+
+
+def _check_risk(ns, out):
+    records = ns["records"]
+    assert len(records) == 3 and records[-1].cumulative_labels > records[0].cumulative_labels
+
+
+def _check_learner(ns, out):
+    assert "torch.Size([5, 7, 2])" in out.splitlines()
+    records = ns["records"]
     assert len(records) == 4 and records[0].fit_s > 0
-    assert type(namespace["algo"].intervention.novelty).__name__ == "MemberDisagreement"
+    assert type(ns["algo"].intervention.novelty).__name__ == "MemberDisagreement"
+
+
+def _check_ray(ns, out):
+    assert ns["algo"].workers == 16  # built; Ray itself starts at train()
+
+
+CHECKS = {
+    "In your own TorchRL loop": _check_loop_example,
+    "Ask the oracle at a rate you choose: `query_rate=`": (_check_query_rate, _check_risk),
+    "Learners: `MLPLearner`, `EnsembleLearner`": _check_learner,
+    "Collection over worker processes and Ray workers": _check_ray,
+}
+
+
+def _cases():
+    seen: dict[str, int] = {}
+    for heading, code in BLOCKS:
+        n = seen[heading] = seen.get(heading, -1) + 1
+        yield pytest.param(heading, n, code, id=f"{heading[:30]}-{n}")
+
+
+def test_every_python_block_has_its_check():
+    assert len(BLOCKS) == 5 and {h for h, _ in BLOCKS} == set(CHECKS)
+
+
+@pytest.mark.parametrize("heading, n, code", list(_cases()))
+def test_readme_block_runs_as_written(capsys, heading, n, code):
+    for a, b in SMALLER.items():
+        code = code.replace(a, b)
+    namespace: dict = {"__name__": "readme"}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        exec(compile(code, "README.md", "exec"), namespace)
+    # quiet: no warning a user could not act on (torchrl's own deprecations of its internals aside)
+    loud = [f"{w.category.__name__}: {w.message}" for w in caught if not issubclass(w.category, DeprecationWarning)]
+    assert not loud, loud
+    check = CHECKS[heading]
+    check = check[n] if isinstance(check, tuple) else check
+    check(namespace, capsys.readouterr().out)
