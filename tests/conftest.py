@@ -83,9 +83,26 @@ def point_env():
     return make_point_env()
 
 
+#: test files whose every test starts processes (recipes, worker collectors, Ray, the benchmark script, kills)
+PROCESS_FILES = {
+    "test_recipes.py",
+    "test_workers.py",
+    "test_ray.py",
+    "test_label_efficiency.py",
+    "test_fault_injection.py",
+}
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests marked ``slow`` (the longer duplicates of what the suite already covers, and the full sweeps) run
-    only with ``MMDIL_SLOW=1``: the default suite stays well under 10 minutes on 2 cores."""
+    only with ``MMDIL_SLOW=1``: the default suite stays well under 10 minutes on 2 cores. Tests that start
+    processes (``PROCESS_FILES``, or marked ``processes``) are the ones that take seconds each; every other test
+    is marked ``quick``: ``pytest -m quick`` is the inner loop."""
+    for item in items:
+        if item.path.name in PROCESS_FILES:
+            item.add_marker(pytest.mark.processes)
+        if "processes" not in item.keywords and "slow" not in item.keywords:
+            item.add_marker(pytest.mark.quick)
     if os.environ.get("MMDIL_SLOW"):
         return
     skip = pytest.mark.skip(reason="slow: set MMDIL_SLOW=1")

@@ -64,6 +64,7 @@ def test_sklearn_module_equals_estimator_predict_bit_for_bit():
     assert torch.equal(fast, slow) and np.array_equal(slow.numpy(), want)
 
 
+@pytest.mark.processes
 def test_the_switch_reaches_worker_processes_and_refuses_non_bools():
     code = "import torchrl_mmdil; print(torchrl_mmdil.fast_paths_enabled())"
     with fast_paths(False):

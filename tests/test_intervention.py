@@ -225,6 +225,7 @@ def _make_gated_policy():
     return TensorDictSequential(mixture_for_point_env(), OracleIntervention(point_oracle, alpha=0.1, gamma=0.1))
 
 
+@pytest.mark.processes
 def test_in_a_multisync_collector():
     col = MultiSyncCollector(
         [make_point_env, make_point_env],

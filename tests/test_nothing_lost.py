@@ -96,6 +96,7 @@ def test_bad_arguments_found_before_any_oracle_call(tmp_path):
 
 
 # ---------------------------------------------------------------------------- 3. one run per checkpoint_dir
+@pytest.mark.processes
 def test_a_second_run_on_the_same_checkpoint_dir_is_refused(tmp_path):
     from torchrl_mmdil import Checkpoint
 
@@ -301,12 +302,14 @@ def test_a_failed_commit_says_where_the_labels_are(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "module, blocked, extra", [("mmdil_envs", "gymnasium", "[envs]"), ("mmdil_recipes", "hydra", "[recipes]")]
 )
+@pytest.mark.processes
 def test_a_missing_extra_is_named(module, blocked, extra):
     code = f"import sys; sys.modules[{blocked!r}] = None; import {module}"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and f"torchrl-mmdil{extra}" in proc.stderr
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("launcher", ["joblib", "ray"])
 def test_a_missing_launcher_plugin_names_its_extra(tmp_path, launcher):
     # the recipe run as a user would, with the plugin hidden: our message, before Hydra's (which names no extra)

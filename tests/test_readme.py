@@ -22,8 +22,8 @@ def _blocks() -> list[tuple[str, str]]:
 
 
 BLOCKS = _blocks()
-#: the one change the test makes: the learner example's 2,000 gradient steps as 200 (what it prints is the same)
-SMALLER = {"steps=2000": "steps=200"}
+#: the one change the test makes: the learner example's 2,000 gradient steps as 50 (what it prints is the same)
+SMALLER = {"steps=2000": "steps=50"}
 
 
 def _check_loop_example(ns, out):

@@ -224,6 +224,7 @@ def test_bad_arguments():
     env.close()
 
 
+@pytest.mark.processes
 def test_serial_and_parallel_envs_give_identical_streams():
     import functools
 
