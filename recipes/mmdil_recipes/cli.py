@@ -244,7 +244,11 @@ def options_markdown(config_dir: str | Path) -> str:
         comments: dict = {}
         for f in [config_dir / f"{name}.yaml", *(config_dir / "mmdil.yaml",) * (name == "dagger")]:
             comments.update({k: c for k, c in _comments(f).items() if c and not comments.get(k)})
-        groups = [g for g in sorted(p.name for p in config_dir.iterdir() if p.is_dir()) if g in cfg]
+        groups = [
+            g
+            for g in sorted(p.name for p in config_dir.iterdir() if p.is_dir())
+            if g in cfg or _group_default(config_dir, name, g) != "?"  # (a preset: in the defaults, not a key)
+        ]
         lines += [f"## `python {script}` (`recipes/config/{name}.yaml`)", ""]
         if groups:
             chosen = ", ".join(f"`{g}` (default `{_group_default(config_dir, name, g)}`)" for g in groups)
@@ -273,15 +277,19 @@ def options_markdown(config_dir: str | Path) -> str:
         lines += [f"### `{group}=`", "", ", ".join(f"`{o}`" for o in options), ""]
         for option in options:
             f = config_dir / group / f"{option}.yaml"
-            head = []
+            head, package = [], f"{group}."
             for line in f.read_text().splitlines():  # the file's leading comment block
                 if not line.startswith("#"):
                     break
+                if line.startswith("# @package _global_"):  # its keys are the recipe's own (a preset)
+                    package = ""
+                    continue
                 head.append(line[1:].strip())
             about = " ".join(head).rstrip(".")
             about = f"{about}." if about else ""
             keys = [k for k in _comments(f) if "." not in k and not k.startswith("_") and k != "defaults"]
-            lines.append(f"- `{group}={option}`: {about} Keys: {', '.join(f'`{group}.{k}`' for k in keys)}.")
+            what = "Sets" if not package else "Keys:"
+            lines.append(f"- `{group}={option}`: {about} {what} {', '.join(f'`{package}{k}`' for k in keys)}.")
         lines.append("")
     lines += [
         "### What an env file may set beyond the usual keys",
@@ -310,7 +318,7 @@ def _group_default(config_dir: Path, name: str, group: str) -> str:
     defaults = OmegaConf.to_container(OmegaConf.load(config_dir / f"{name}.yaml")).get("defaults", [])
     for d in defaults:
         if isinstance(d, dict) and group in d:
-            return str(d[group])
+            return "none" if d[group] is None else str(d[group])
         if isinstance(d, str) and d != "_self_":  # another primary config (dagger.yaml: mmdil)
             found = _group_default(config_dir, d, group)
             if found != "?":
