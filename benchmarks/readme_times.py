@@ -84,7 +84,10 @@ def measure(name: str, scratch: Path) -> dict:
     wall = time.perf_counter() - start
     ok = proc.returncode == expected
     if not ok:
-        print(f"{name}: exit {proc.returncode} (expected {expected})\n{proc.stderr[-2000:]}", file=sys.stderr)
+        print(
+            f"{name}: exit {proc.returncode} (expected {expected})\n{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}",
+            file=sys.stderr,
+        )
     return {
         "command": f"`{shown}`",
         "wall": f"{wall:.0f} s" if wall >= 10 else f"{wall:.1f} s",

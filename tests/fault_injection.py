@@ -23,6 +23,7 @@ import random
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -42,6 +43,8 @@ EVENTS = {
     "shutil.copyfile",
 }
 ITERATIONS = 3
+#: the loops a sweep can kill: MMD-IL at alpha, MMD-IL at a query rate, one learner behind a k-NN gate at a rate
+LOOPS = ("alpha", "rate", "gated")
 
 
 def _under(arg, root: str) -> bool:
@@ -52,37 +55,39 @@ def _under(arg, root: str) -> bool:
     return False
 
 
-def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
+def child(ckpt: str, kill_at: int, keep_partial: bool, out: str, loop: str = "alpha") -> None:
     """Train with a checkpoint in ``ckpt``; SIGKILL at the ``kill_at``-th file operation on it (0: never);
     write the records, a hash of the data and the number of operations to ``out`` (JSON)."""
     root = os.path.abspath(ckpt)
-    count = 0
+    count, d0 = 0, None
 
     def hook(event, args):
-        nonlocal count
+        nonlocal count, d0
         if event in EVENTS and args and _under(args[0], root):
             count += 1
+            if d0 is None and ".iteration_0000.tmp" in os.fsdecode(os.fspath(args[0])):
+                d0 = count - 1  # the operations before D_0's commit: driving D_0, its answers streamed to pending/
             if count == kill_at:
                 os.kill(os.getpid(), signal.SIGKILL)
 
     sys.path.insert(0, str(HERE))
     from conftest import make_point_env, point_oracle
 
-    from torchrl_mmdil import MMDIL, DecisionTreeLearner
+    from torchrl_mmdil import MMDIL, DecisionTreeLearner, RobotGatedDAgger
 
-    loop = MMDIL(
-        make_point_env(),
-        point_oracle,
-        DecisionTreeLearner(max_depth=4),
-        alpha=0.2,
-        gamma=0.2,
-        frames_per_iteration=20,
-        seed=1,
-        progress=False,
-    )
+    common = dict(gamma=0.2, frames_per_iteration=20, seed=1, progress=False)
+    if loop not in LOOPS:
+        raise ValueError(f"loop must be one of {LOOPS}, got {loop!r}")
+    if loop == "gated":  # one learner behind the k-NN gate at a query rate (its threshold state in the commit)
+        algo = RobotGatedDAgger(
+            make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), novelty="knn", query_rate=0.3, **common
+        )
+    else:  # MMD-IL at alpha = 0.2, or at a query rate
+        rate = dict(alpha=0.2) if loop == "alpha" else dict(query_rate=0.3)
+        algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), **rate, **common)
     sys.addaudithook(hook)  # after the imports: only the run's own operations count
-    records = loop.train(ITERATIONS, demonstration_frames=30, checkpoint_dir=ckpt, keep_partial=keep_partial)
-    data = loop.buffer.all()
+    records = algo.train(ITERATIONS, demonstration_frames=30, checkpoint_dir=ckpt, keep_partial=keep_partial)
+    data = algo.buffer.all()
     digest = hashlib.sha256(data["observation"].numpy().tobytes() + data["action"].numpy().tobytes()).hexdigest()
     Path(out).write_text(
         json.dumps(
@@ -91,6 +96,7 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
                 "partial": [bool(r.partial) for r in records],
                 "data": digest,
                 "operations": count,
+                "d0_operations": d0,
             }
         )
     )
@@ -101,28 +107,28 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str) -> None:
 SERVER = None
 
 
-def _spawn(ckpt: Path, kill_at: int, keep_partial: bool, out: Path) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, __file__, "--child", str(ckpt), str(kill_at), str(int(keep_partial)), str(out)]
+def _spawn(ckpt: Path, kill_at: int, keep_partial: bool, out: Path, loop: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, __file__, "--child", str(ckpt), str(kill_at), str(int(keep_partial)), str(out), loop]
     if SERVER is not None:
         return SERVER.run(cmd, HERE, 300)
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
 
 
-def reference(tmp: Path) -> dict:
+def reference(tmp: Path, loop: str = "alpha") -> dict:
     """An uninterrupted run: its records, data hash and number of file operations."""
-    proc = _spawn(tmp / "ref", 0, False, tmp / "ref.json")
+    proc = _spawn(tmp / "ref", 0, False, tmp / "ref.json", loop)
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr[-3000:])
     return json.loads((tmp / "ref.json").read_text())
 
 
-def kill_and_resume(tmp: Path, kill_at: int, keep_partial: bool, ref: dict) -> str | None:
+def kill_and_resume(tmp: Path, kill_at: int, keep_partial: bool, ref: dict, loop: str = "alpha") -> str | None:
     """Kill at the ``kill_at``-th operation, resume; None if the resumed run is as it must be, else why not."""
     ckpt, out = tmp / f"k{kill_at}_{int(keep_partial)}", tmp / f"k{kill_at}_{int(keep_partial)}.json"
-    killed = _spawn(ckpt, kill_at, keep_partial, out)
+    killed = _spawn(ckpt, kill_at, keep_partial, out, loop)
     if killed.returncode != -signal.SIGKILL:
         return f"K={kill_at}: the first run was not killed (exit {killed.returncode}): {killed.stderr[-800:]}"
-    resumed = _spawn(ckpt, 0, keep_partial, out)
+    resumed = _spawn(ckpt, 0, keep_partial, out, loop)
     if resumed.returncode != 0:
         return f"K={kill_at} keep_partial={keep_partial}: resume failed: {resumed.stderr[-1500:]}"
     got = json.loads(out.read_text())
@@ -140,7 +146,7 @@ def kill_and_resume(tmp: Path, kill_at: int, keep_partial: bool, ref: dict) -> s
     return None
 
 
-def sweep(tmp: Path, sample: int | None = None, seed: int = 0) -> tuple[int, list[str]]:
+def sweep(tmp: Path, sample: int | None = None, seed: int = 0, loop: str = "alpha") -> tuple[int, list[str]]:
     """Kill at every operation (or ``sample`` of them, drawn with ``seed``), both keep_partial settings for
     the full sweep, alternating for a sample; returns (cases run, failures)."""
     global SERVER
@@ -148,38 +154,42 @@ def sweep(tmp: Path, sample: int | None = None, seed: int = 0) -> tuple[int, lis
 
     SERVER = ForkServer()
     try:
-        return _sweep(tmp, sample, seed)
+        return _sweep(tmp, sample, seed, loop)
     finally:
         SERVER.close()
         SERVER = None
 
 
-def _sweep(tmp: Path, sample: int | None, seed: int) -> tuple[int, list[str]]:
-    ref = reference(tmp)
+def _sweep(tmp: Path, sample: int | None, seed: int, loop: str) -> tuple[int, list[str]]:
+    ref = reference(tmp, loop)
     n = ref["operations"]
     if sample is None:
         cases = [(k, kp) for k in range(1, n + 1) for kp in (False, True)]
-    else:
-        ks = sorted(random.Random(seed).sample(range(1, n + 1), min(sample, n)))
+    else:  # a quarter of the points (at least 2, both keep_partial settings) while D_0 is driven, the rest after
+        rng, d0 = random.Random(seed), ref["d0_operations"]
+        early = min(max(2, sample // 4), d0, sample)
+        ks = sorted(rng.sample(range(1, d0 + 1), early)) + sorted(rng.sample(range(d0 + 1, n + 1), sample - early))
         cases = [(k, bool(j % 2)) for j, k in enumerate(ks)]
-    failures = [f for k, kp in cases if (f := kill_and_resume(tmp, k, kp, ref)) is not None]
+    failures = [f for k, kp in cases if (f := kill_and_resume(tmp, k, kp, ref, loop)) is not None]
     return len(cases), failures
 
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        ckpt, kill_at, keep_partial, out = sys.argv[2:6]
-        child(ckpt, int(kill_at), bool(int(keep_partial)), out)
+        ckpt, kill_at, keep_partial, out, loop = sys.argv[2:7]
+        child(ckpt, int(kill_at), bool(int(keep_partial)), out, loop)
         return
     import tempfile
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sample", type=int, default=None, help="kill at this many operations only (default: every one)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--loop", choices=LOOPS, default="alpha", help="which loop is killed (default: MMD-IL at alpha)")
     args = p.parse_args()
+    start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        cases, failures = sweep(Path(tmp), args.sample, args.seed)
-    print(f"{cases} kill points, {len(failures)} failures")
+        cases, failures = sweep(Path(tmp), args.sample, args.seed, args.loop)
+    print(f"{args.loop}: {cases} kill points, {len(failures)} failures ({time.perf_counter() - start:.0f} s)")
     for f in failures:
         print(" -", f)
     sys.exit(1 if failures else 0)

@@ -121,6 +121,17 @@ def test_a_second_run_on_the_same_checkpoint_dir_is_refused(tmp_path):
     assert mmdil(Oracle()).train(0, checkpoint_dir=tmp_path / "ck2")[0].labels == 40
 
 
+def test_a_lock_that_is_not_a_regular_file_is_named(tmp_path):
+    """A FIFO (or any non-regular file) where LOCK goes: a ValueError naming it, before the oracle is asked (it was
+    a bare OSError [Errno 22] naming no file)."""
+    (tmp_path / "ck").mkdir()
+    os.mkfifo(tmp_path / "ck" / "LOCK")
+    oracle = Oracle()
+    with pytest.raises(ValueError, match=r"ck/LOCK is not a regular file"):
+        mmdil(oracle).train(1, checkpoint_dir=tmp_path / "ck")
+    assert oracle.calls == 0
+
+
 # ---------------------------------------------------------------------------- 4. dumps never leaves a broken dump
 def test_dumps_killed_part_way_leaves_the_previous_dump(tmp_path, monkeypatch):
     rb = PartitionedReplayBuffer()

@@ -29,6 +29,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import threading
 from pathlib import Path
 from typing import Callable
@@ -80,9 +81,14 @@ class Checkpoint:
         kernel's (``flock``): it goes with the process, so a killed run leaves no stale lock behind."""
         try:
             self.path.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path / "LOCK", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+            fd = os.open(self.path / "LOCK", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
         except OSError as e:
             raise ValueError(f"checkpoint_dir={str(self.path)!r} cannot be created or written: {e}") from e
+        if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO, a device: flock and truncate fail with a bare EINVAL
+            os.close(fd)
+            raise ValueError(
+                f"{self.path / 'LOCK'} is not a regular file: a checkpoint writes its own LOCK (remove it)"
+            )
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -505,11 +505,13 @@ class InteractiveLoop:
                     f"({records[-1].cumulative_labels} labels kept)"
                 )
             return self._run(records, iterations, label_budget, ckpt, on_iteration)
+        partial = False  # D_0 made of an interrupted drive's kept answers and a fresh drive of the rest
         if demonstrations is None:
             frames = demonstration_frames or self.frames_per_iteration
             if label_budget is not None:
                 frames = min(frames, label_budget)
-            demonstrations = self._check_demonstrations(self._drive_demonstration(frames, ckpt, keep_partial))
+            driven, partial = self._drive_demonstration(frames, ckpt, keep_partial)
+            demonstrations = self._check_demonstrations(driven)
         n0 = demonstrations.batch_size.numel()
         if label_budget is not None and n0 > label_budget:
             raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
@@ -535,14 +537,18 @@ class InteractiveLoop:
                 cumulative_interventions=n0,
                 safety=self._no_events(),
                 fit_s=self._take_fit_seconds(),
+                partial=partial,
             )
         ]
         if ckpt is not None:
             ckpt.commit(records)
         return self._run(records, iterations, label_budget, ckpt, on_iteration)
 
-    def _drive_demonstration(self, frames: int, ckpt: LoopCheckpoint | None, keep_partial: bool) -> TensorDictBase:
-        """D_0 driven by the oracle, every answer streamed to ``pending/iteration_0000`` as it is given.
+    def _drive_demonstration(
+        self, frames: int, ckpt: LoopCheckpoint | None, keep_partial: bool
+    ) -> tuple[TensorDictBase, bool]:
+        """D_0 driven by the oracle, every answer streamed to ``pending/iteration_0000`` as it is given; and
+        whether it is partial (kept answers of an interrupted drive joined to a fresh one: record 0 says so).
 
         Interrupted (Ctrl-C, a crash), the answers stay there: ``keep_partial=True`` keeps them and the oracle
         drives only the frames still missing (from a fresh reset, env seed ``seed_generator(seed)``). An
@@ -552,8 +558,8 @@ class InteractiveLoop:
         kept = ckpt.pending(0) if ckpt is not None and keep_partial else None
         parts = [] if kept is None else [kept]
         left = frames - (0 if kept is None else kept.shape[0])
-        if left <= 0:
-            return kept[:frames]
+        if left <= 0:  # every answer had been given: the same D_0 as an uninterrupted drive
+            return kept[:frames], False
         given, writer = [], None if ckpt is None else ckpt.pending_writer(0, keep=kept is not None)
 
         def sink(obs, act):
@@ -580,7 +586,7 @@ class InteractiveLoop:
                     "checkpoint_dir and keep_partial=True to keep them"
                 )
             raise
-        return torch.cat(parts) if len(parts) > 1 else parts[0]
+        return (torch.cat(parts) if len(parts) > 1 else parts[0]), kept is not None
 
     def _run(
         self,
