@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+import mmdil_recipes.runs
 
 if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
     mmdil_recipes.cli.check_command_line(Path(__file__).parents[1] / "recipes" / "config", "label_efficiency")
@@ -171,7 +172,7 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
 
 
 @hydra.main(version_base="1.3", config_path="../recipes/config", config_name="label_efficiency")
-@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.runs.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
     setup(cfg)

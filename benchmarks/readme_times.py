@@ -44,6 +44,12 @@ COMMANDS = {
         "repo",
         0,
     ),
+    "collection_scaling": (
+        "python benchmarks/collection_scaling.py",
+        ["benchmarks/collection_scaling.py"],
+        "repo",
+        0,
+    ),
     "suite": ("python -m pytest -q", ["-m", "pytest", "-q", "-p", "no:cacheprovider"], "repo", 0),
 }
 
@@ -52,7 +58,7 @@ RECORDED = {
     "python benchmarks/label_efficiency.py": "label_efficiency",
     "... --config-name label_efficiency_steps": "label_efficiency_steps",
     "... --config-name label_efficiency_attention (the runs made in the last pass)": "label_efficiency_attention",
-    "... --config-name label_efficiency_metaworld_steps": "label_efficiency_metaworld_steps",
+    '... --config-name label_efficiency_metaworld "learner_names=[mlp]" (the step-budget rerun)': "label_efficiency_metaworld_steps",
 }
 
 
@@ -74,7 +80,7 @@ def load() -> str:
 
 def measure(name: str, scratch: Path) -> dict:
     shown, argv, where, expected = COMMANDS[name]
-    argv = [a.format(scratch=scratch) for a in argv]
+    argv = list(argv)
     if argv[0].endswith(".py"):
         argv[0] = str(ROOT / argv[0])
     cwd = scratch if where == "scratch" else ROOT

@@ -14,18 +14,21 @@ import math
 from pathlib import Path
 
 import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+import mmdil_recipes.runs
 
 if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
     mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "mmdil")
 
 # isort: split
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from mmdil_recipes.cli import find_resume, holds_labels, resume_command
 from mmdil_recipes.experiment import ROBOT_GATED, MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
+from mmdil_recipes.runs import find_resume, holds_labels, resume_command
 from mmdil_recipes.wiring import (
     make_env,
     make_human,
@@ -108,6 +111,7 @@ def run(cfg: DictConfig) -> None:
 
     # train: D* from recipes/teleop.py, or driven by the oracle; committed after every iteration
     checkpoint = resume or cfg.checkpoint_dir
+    sweep = HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN  # one command per job: not printed
     demonstrations = TensorDict.load_memmap(cfg.demonstrations) if cfg.demonstrations else None
     try:
         records = algo.train(
@@ -118,7 +122,7 @@ def run(cfg: DictConfig) -> None:
             keep_partial=cfg.keep_partial,  # true | false, nothing else
         )
     except BaseException as e:  # Ctrl-C, a crash: the command that continues this run, with its labels
-        if checkpoint is not None and holds_labels(checkpoint) and not isinstance(e, ValueError):
+        if checkpoint is not None and holds_labels(checkpoint) and not isinstance(e, ValueError) and not sweep:
             e.add_note(f"to resume: {resume_command(checkpoint)}  (or resume=last)")
         raise
 
@@ -177,7 +181,7 @@ def run(cfg: DictConfig) -> None:
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="mmdil")
-@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.runs.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     run(cfg)
 

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+import mmdil_recipes.runs
 
 if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
     mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "paper_wheelchair")
@@ -63,7 +64,7 @@ def safety_markdown(rows, methods) -> str:
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="paper_wheelchair")
-@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.runs.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
     setup(cfg)

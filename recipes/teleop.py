@@ -11,6 +11,7 @@ Writes the (observation, action) pairs as a memory-mapped TensorDict to ``out`` 
 from pathlib import Path
 
 import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
+import mmdil_recipes.runs
 
 if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in a second, before torch is imported
     mmdil_recipes.cli.check_command_line(Path(__file__).parent / "config", "teleop")
@@ -25,7 +26,7 @@ from torchrl_mmdil.human import OperatorQuit, OperatorStop
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="teleop")
-@mmdil_recipes.cli.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
+@mmdil_recipes.runs.no_empty_run_dir  # a run refused before it wrote anything leaves no folder
 def main(cfg: DictConfig) -> None:
     setup(cfg)
     env = make_env(cfg.env, render=True)

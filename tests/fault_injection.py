@@ -167,8 +167,11 @@ def _sweep(tmp: Path, sample: int | None, seed: int, loop: str) -> tuple[int, li
         cases = [(k, kp) for k in range(1, n + 1) for kp in (False, True)]
     else:  # a quarter of the points (at least 2, both keep_partial settings) while D_0 is driven, the rest after
         rng, d0 = random.Random(seed), ref["d0_operations"]
+        if d0 is None:  # the reference never committed D_0: the harness, not the loop, is wrong
+            raise RuntimeError("the reference run recorded no D_0 commit")
         early = min(max(2, sample // 4), d0, sample)
-        ks = sorted(rng.sample(range(1, d0 + 1), early)) + sorted(rng.sample(range(d0 + 1, n + 1), sample - early))
+        late = min(sample - early, n - d0)
+        ks = sorted(rng.sample(range(1, d0 + 1), early)) + sorted(rng.sample(range(d0 + 1, n + 1), late))
         cases = [(k, bool(j % 2)) for j, k in enumerate(ks)]
     failures = [f for k, kp in cases if (f := kill_and_resume(tmp, k, kp, ref, loop)) is not None]
     return len(cases), failures

@@ -6,7 +6,10 @@ once, then forks a child per script: the child changes directory, sets ``sys.arg
 stdout/stderr files, and runs the script with ``runpy`` as ``__main__``, so the script itself, this project's
 packages and every import they make still run afresh in each child, as in a new process (the server imports none of
 this project's modules: a script that forgets an import of ours still fails). The child's exit status is the
-script's (a ``SystemExit`` code, 1 for an exception, minus the signal that killed it).
+script's (a ``SystemExit`` code, 1 for an exception, minus the signal that killed it); it runs in its own process
+group, which a timeout kills whole. What differs from a new process: ``env`` is merged into the server's
+environment (not a replacement), variables read when torch is imported (``OMP_NUM_THREADS``) were read by the
+server, and the child ends with ``os._exit`` after flushing (no ``atexit`` handlers).
 
 Used by ``tests/test_recipes.py`` and ``tests/fault_injection.py``; a few tests keep real subprocesses where the
 process itself is the point (the command-line check before torch is imported, a real Ctrl-C).
@@ -14,6 +17,7 @@ process itself is the point (the command-line check before torch is imported, a 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -22,6 +26,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +67,7 @@ def _serve(preload: list[str]) -> None:
         if pid == 0:  # the child: a fresh run of the script
             code = 1
             try:
+                os.setpgid(0, 0)  # its own process group: a timeout stops its workers too
                 os.chdir(req["cwd"])
                 os.environ.update(req["env"])
                 for fd, path in ((1, req["stdout"]), (2, req["stderr"])):
@@ -73,7 +79,7 @@ def _serve(preload: list[str]) -> None:
                 os.close(null)
                 sys.stdin = open(0, closefd=False)
                 sys.argv = list(req["argv"])
-                sys.path.insert(0, os.path.dirname(os.path.abspath(req["argv"][0])))
+                sys.path[0] = os.path.dirname(os.path.abspath(req["argv"][0]))  # as python <script> sets it
                 try:
                     runpy.run_path(req["argv"][0], run_name="__main__")
                     code = 0
@@ -108,24 +114,30 @@ class ForkServer:
         self.preload = preload
         self.proc: subprocess.Popen | None = None
         self.count = 0
-        self.files = Path(tempfile.mkdtemp(prefix="forkserver_"))  # the children's stdout / stderr
+        self.files: Path | None = None  # the children's stdout / stderr (made with the server)
+        self._buffer = b""
 
     def _start(self) -> None:
+        self.files = Path(tempfile.mkdtemp(prefix="forkserver_"))
+        self._buffer = b""
         self.proc = subprocess.Popen(
-            [sys.executable, __file__, "--serve", ",".join(self.preload)],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            text=True,
-            bufsize=1,
+            [sys.executable, __file__, "--serve", ",".join(self.preload)], stdin=subprocess.PIPE, stdout=subprocess.PIPE
         )
 
     def _read(self, timeout: float) -> dict:
-        ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
-        if not ready:
-            raise TimeoutError
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"the fork server ended (exit {self.proc.poll()})")
+        """The server's next line, read from the raw pipe (a buffered reader could hold a line that select() does
+        not see)."""
+        fd = self.proc.stdout.fileno()
+        deadline = time.monotonic() + timeout
+        while b"\n" not in self._buffer:
+            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                raise TimeoutError
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                raise RuntimeError(f"the fork server ended (exit {self.proc.poll()})")
+            self._buffer += chunk
+        line, self._buffer = self._buffer.split(b"\n", 1)
         return json.loads(line)
 
     def run(self, cmd: list[str], cwd: str | Path, timeout: float = 600, env: dict | None = None) -> Completed:
@@ -142,13 +154,14 @@ class ForkServer:
             "stdout": f"{base}.out",
             "stderr": f"{base}.err",
         }
-        self.proc.stdin.write(json.dumps(req) + "\n")
+        self.proc.stdin.write((json.dumps(req) + "\n").encode())
         self.proc.stdin.flush()
         pid = self._read(120)["pid"]
         try:
             rc = self._read(timeout)["returncode"]
         except TimeoutError:
-            os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ProcessLookupError):  # not reaped yet: the server waits for it
+                os.killpg(pid, signal.SIGKILL)
             self._read(60)
             raise subprocess.TimeoutExpired(cmd, timeout) from None
         texts = []
@@ -161,9 +174,15 @@ class ForkServer:
     def close(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.stdin.close()
-            self.proc.wait(timeout=60)
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
         self.proc = None
-        shutil.rmtree(self.files, ignore_errors=True)
+        if self.files is not None:
+            shutil.rmtree(self.files, ignore_errors=True)
+            self.files = None
 
 
 if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "--serve":

@@ -263,3 +263,32 @@ def test_ctrl_c_inside_a_commit_finishes_it_and_says_where_the_labels_are(tmp_pa
     assert [r.as_dict() for r in got] == [r.as_dict() for r in ref]
     assert fresh.rows == ref[3].queries  # only iteration 3 was asked
     assert sorted(p.name for p in (ck / "pending").iterdir()) == []
+
+
+def test_interrupts_held_finishes_the_block_passes_a_second_ctrl_c_and_calls_a_custom_handler():
+    import os
+    import signal
+
+    from torchrl_mmdil.checkpoint import interrupts_held
+
+    done = []
+    with pytest.raises(KeyboardInterrupt) as info:  # one Ctrl-C: the block runs to its end, then the interrupt
+        with interrupts_held(lambda: "committed"):
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("rest of the block")
+    assert done == ["rest of the block"] and info.value.__notes__ == ["committed"]
+    with pytest.raises(KeyboardInterrupt) as info:  # two: the second stops the block at once
+        with interrupts_held(lambda: "committed"):
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("not reached")
+    assert "not reached" not in done and not getattr(info.value, "__notes__", [])
+    calls = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: calls.append(signum))
+    try:  # a program's own handler: called once the block is done, instead of a KeyboardInterrupt
+        with interrupts_held(lambda: "committed"):
+            os.kill(os.getpid(), signal.SIGINT)
+        assert calls == [signal.SIGINT]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert signal.getsignal(signal.SIGINT) is previous

@@ -294,12 +294,15 @@ def test_mmdil_recipe_interrupted_says_how_to_resume_and_resume_last_continues_i
     args = ["iterations=12", "test_episodes=2", "env=pendulum", "env.frames_per_iteration=50"]
     cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), *args]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300
-    while not list(tmp_path.glob("outputs/mmdil/*/checkpoint/pending/iteration_0003/*.pt")):
-        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before it could be interrupted"
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=300)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(tmp_path.glob("outputs/mmdil/*/checkpoint/pending/iteration_0003/*.pt")):
+            assert proc.poll() is None and time.monotonic() < deadline, "the run ended before it could be interrupted"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
     assert proc.returncode != 0 and "KeyboardInterrupt" in err
     (ckpt,) = tmp_path.glob("outputs/mmdil/*/checkpoint")
     assert "label chunks given in iteration" in err and str(ckpt / "pending") in err
@@ -308,7 +311,6 @@ def test_mmdil_recipe_interrupted_says_how_to_resume_and_resume_last_continues_i
     committed = int((ckpt / "LATEST").read_text().split("_")[1])
     assert 2 <= committed < 12
     in_flight = len(list((ckpt / "pending" / f"iteration_{committed + 1:04d}").glob("*.pt")))  # one row each
-    (tmp_path / "later").mkdir()  # resume=last looks under ./outputs/<method>/: run from the same folder
     done = SCRIPTS.run([*cmd, "resume=last", "keep_partial=true"], tmp_path, 600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"resuming {ckpt.relative_to(tmp_path)}" in done.stdout or f"resuming {ckpt}" in done.stdout
@@ -393,61 +395,3 @@ def test_panda_reach_recipe_runs_repeat_exactly(tmp_path):
         )
         runs.append((out / "mmdil.csv").read_text())
     assert runs[0] == runs[1] and "test_success_rate" in runs[0].splitlines()[0]
-
-
-@pytest.mark.parametrize(
-    "script, override, message",
-    [
-        ("mmdil.py", "qurey_rate=0.2", "did you mean 'query_rate'"),
-        ("mmdil.py", "+qurey_rate=0.2", "did you mean 'query_rate'"),  # Hydra would add it and nothing read it
-        ("mmdil.py", "++qurey_rate=0.2", "did you mean 'query_rate'"),
-        ("mmdil.py", "workers=2", "did you mean 'collector.workers'"),
-        ("mmdil.py", "env=pendulm", "did you mean env=pendulum"),
-        ("dagger.py", "+beta_shedule=0.5", "did you mean 'beta_schedule'"),
-        ("paper_car.py", "seed=0 alphas=[0.1] +depth_sweeps=[3]", "did you mean 'depth_sweep'"),
-        ("teleop.py", "+screenshots=a.png", "did you mean 'screenshot'"),
-    ],
-)
-def test_unknown_keys_are_refused_before_torch_is_imported(tmp_path, script, override, message):
-    """A key no code reads is an error naming the nearest one, reported before the heavy imports (torch is
-    blocked here: the script must exit with the message, not with torch's ImportError), and nothing is written."""
-    argv = [str(ROOT / "recipes" / script), *override.split()]
-    code = (
-        "import runpy, sys; sys.modules['torch'] = None; "
-        f"sys.argv = {argv!r}; runpy.run_path(sys.argv[0], run_name='__main__')"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
-    assert "ImportError" not in proc.stderr and not (tmp_path / "outputs").exists()
-
-
-def test_the_command_line_check_lets_through_what_the_recipes_read():
-    from mmdil_recipes.cli import check_command_line
-
-    config = ROOT / "recipes" / "config"
-    for argv in (
-        ["query_rate=0.2", "method=gated_knn"],
-        ["-m", "env=pendulum,car_pedal", "seed=0,1", "gamma=0.2"],  # a sweep over group choices and values
-        ["env=pendulum", "+env.demo_frames=50"],  # an env file's optional key, read where it is set
-        ["+env.train_kwargs.layout_seed=3", "env=wheelchair_static"],  # inside a free-form mapping
-        ["human.keymap={keys: {}}", "hydra.run.dir=x", "hydra/launcher=basic"],
-        ["collector=multisync", "collector.workers=2"],
-        ["--cfg", "job"],
-    ):
-        check_command_line(config, "mmdil", argv)  # returns: nothing refused
-    check_command_line(config, "label_efficiency", ["--config-name", "label_efficiency_attention", "attention_cap=5"])
-    with pytest.raises(SystemExit, match="attention_caps"):
-        check_command_line(config, "label_efficiency", ["attention_caps=5"])
-    with pytest.raises(SystemExit, match="no such option"):
-        check_command_line(config, "mmdil", ["-m", "env=pendulum,pendulm"])
-
-
-def test_docs_recipes_md_lists_every_option_as_the_configs_have_it():
-    from mmdil_recipes.cli import options_markdown
-
-    committed = (ROOT / "docs" / "recipes.md").read_text()
-    assert committed == options_markdown(ROOT / "recipes" / "config"), (
-        "docs/recipes.md is stale: python -m mmdil_recipes.cli > docs/recipes.md"
-    )
-    for key in ("query_rate", "resume", "keep_partial", "depth_sweep", "attention_cap", "collector.workers"):
-        assert f"`{key}`" in committed

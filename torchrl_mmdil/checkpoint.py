@@ -30,6 +30,7 @@ import os
 import shutil
 import signal
 import stat
+import sys
 import threading
 from pathlib import Path
 from typing import Callable
@@ -47,22 +48,44 @@ FORMAT_VERSION = 1
 
 @contextlib.contextmanager
 def interrupts_held(note: Callable[[], str]):
-    """Ctrl-C (SIGINT) held until the block has run, then raised as ``KeyboardInterrupt`` with ``note()`` added:
-    a commit is never left half done. Outside the main thread (where no signal handler can be set) the block
-    runs as it is."""
+    """Ctrl-C (SIGINT) held until the block has run, so a commit is never left half done: the first Ctrl-C prints
+    one line and is raised as ``KeyboardInterrupt`` (with ``note()`` added) once the block ends; a second one goes
+    through at once. A Python handler that was installed instead of the default one is called then, as it would have
+    been. Outside the main thread (where no signal handler can be set) the block runs as it is."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     received: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+
+    def hold(signum, frame):
+        if received:  # a second Ctrl-C: now
+            raise KeyboardInterrupt
+        received.append(signum)
+        print(
+            "Ctrl-C: finishing the checkpoint commit first (Ctrl-C again to stop at once)", file=sys.stderr, flush=True
+        )
+
+    previous = signal.signal(signal.SIGINT, hold)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
-    if received and previous is not signal.SIG_IGN:
-        interrupt = KeyboardInterrupt()
-        interrupt.add_note(note())
-        raise interrupt
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)  # None: not set from Python
+    if not received or previous is signal.SIG_IGN:
+        return
+    if callable(previous) and previous is not signal.default_int_handler:
+        previous(signal.SIGINT, None)  # the program's own handler (e.g. "stop after this iteration")
+        return
+    interrupt = KeyboardInterrupt()
+    interrupt.add_note(note())
+    raise interrupt
+
+
+def _remove(path: Path) -> None:
+    """A file, a symlink or a directory tree (a symlink itself, never what it points to)."""
+    if path.is_symlink() or not path.is_dir():
+        path.unlink()
+    else:
+        shutil.rmtree(path)
 
 
 class Checkpoint:
@@ -178,11 +201,14 @@ class Checkpoint:
         committed = int(number) if number.isdigit() else -1
         for d in [*self.path.glob("iteration_*"), *self.path.glob(".iteration_*.tmp")]:
             if d.name != latest.name:
-                d.unlink() if d.is_symlink() or not d.is_dir() else shutil.rmtree(d)
-        for d in (self.path / "pending").glob("iteration_*"):
+                _remove(d)
+        pending = self.path / "pending"
+        if pending.is_symlink() or not pending.is_dir():  # not a directory this checkpoint wrote: left alone
+            return
+        for d in pending.glob("iteration_*"):
             suffix = d.name.split("_")[1]
             if suffix.isdigit() and int(suffix) <= committed:
-                d.unlink() if d.is_symlink() or not d.is_dir() else shutil.rmtree(d)
+                _remove(d)
 
     def latest(self) -> Path:
         """The directory ``LATEST`` names (a committed iteration here, checked)."""

@@ -6,34 +6,19 @@ its extra, a config-group choice that does not exist is named with the options t
 config does not have — ``qurey_rate=0.2``, and also ``+qurey_rate=0.2`` or ``++qurey_rate=0.2``, which Hydra would
 add and the recipe would never read — is refused with the nearest key that exists. Keys a recipe reads when they
 are there (:data:`ENV_OPTIONAL`, an env file's optional settings) and keys inside free-form mappings (``*_kwargs``,
-``*_options``, a ``null`` slot such as ``human.keymap``) may be added. ``options_markdown()`` writes
-``docs/recipes.md``: every option of every recipe with its default and its comment.
+``*_options``, a ``null`` slot such as ``human.keymap``) may be added. Every option, with its default:
+``docs/recipes.md`` (written by ``mmdil_recipes.options_doc``).
 """
 
 from __future__ import annotations
 
-import contextlib
 import difflib
-import functools
 import importlib.util
 import re
-import shutil
 import sys
 from pathlib import Path
-from typing import Callable
 
-__all__ = [
-    "ENV_OPTIONAL",
-    "RECIPES",
-    "check_command_line",
-    "check_launcher",
-    "find_resume",
-    "holds_labels",
-    "no_empty_run_dir",
-    "options_markdown",
-    "removing_an_empty_run_dir",
-    "resume_command",
-]
+__all__ = ["ENV_OPTIONAL", "RECIPES", "check_command_line", "check_launcher", "compose_config", "flat_keys"]
 
 #: what an env file (``recipes/config/env/*.yaml``) may set beyond the keys every env file has; read only where set
 ENV_OPTIONAL = {
@@ -85,18 +70,20 @@ def check_launcher(argv: list[str] | None = None) -> None:
                 )
 
 
-def _flatten(node, prefix: str = "") -> dict:
-    """Every dotted key of a plain (unresolved) config container -> its value."""
+def flat_keys(node, prefix: str = "", lists: bool = True) -> dict:
+    """Every dotted key of a plain (unresolved) config container -> its value (a list's items by index too, unless
+    ``lists=False``)."""
     out = {}
-    if isinstance(node, dict):
-        for k, v in node.items():
-            key = f"{prefix}{k}"
-            out[key] = v
-            out.update(_flatten(v, key + "."))
+    items = node.items() if isinstance(node, dict) else enumerate(node) if lists and isinstance(node, list) else ()
+    for k, v in items:  # list items: alphas.0=0.2 is a key Hydra composes
+        key = f"{prefix}{k}"
+        out[key] = v
+        out.update(flat_keys(v, key + ".", lists))
     return out
 
 
-def _compose(config_dir: Path, config_name: str, overrides: list[str]) -> dict:
+def compose_config(config_dir: Path, config_name: str, overrides: list[str]) -> dict:
+    """``config_name`` composed with ``overrides`` by Hydra's compose API, as a plain container (unresolved)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -150,7 +137,7 @@ def check_command_line(
     except ImportError:  # another Hydra than the one this was written for: Hydra's own checks only
         return
     args, _ = get_args_parser().parse_known_args(argv)
-    if args.help or args.hydra_help or args.config_path or args.config_dir or args.experimental_rerun:
+    if args.help or args.hydra_help or args.config_path or args.config_dir or getattr(args, "experimental_rerun", None):
         return
     config_dir, config_name = Path(config_dir), args.config_name or config_name
     try:
@@ -162,10 +149,15 @@ def check_command_line(
     for o in overrides:
         key = o.key_or_group
         group = key.split("@")[0]
-        if key.startswith("hydra") or o.package:
+        if key == "hydra" or key.startswith(("hydra.", "hydra/")) or o.package:  # Hydra's own: its checks
             continue
-        if group in groups and o.type != OverrideType.DEL:
-            choices = [str(v) for v in (o.sweep_string_iterator() if o.is_sweep_override() else [o.value()])]
+        if group in groups:
+            if o.type == OverrideType.DEL:  # ~preset: a defaults entry removed (Hydra checks it)
+                continue
+            try:
+                choices = [str(v) for v in (o.sweep_string_iterator() if o.is_sweep_override() else [o.value()])]
+            except HydraException:  # e.g. glob(pend*): Hydra expands it, and checks it
+                return
             options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
             for choice in choices:
                 if choice not in options:
@@ -187,7 +179,7 @@ def check_command_line(
             variants.append([*first[:n], f"{first[n].split('=', 1)[0]}={choice}", *first[n + 1 :]])
     for variant in variants:
         try:
-            keys.update(_flatten(_compose(config_dir, config_name, variant)))
+            keys.update(flat_keys(compose_config(config_dir, config_name, variant)))
         except HydraException:  # e.g. a config that needs what this check does not compose: Hydra's checks only
             return
     for o in value_overrides:
@@ -198,217 +190,3 @@ def check_command_line(
             f"{o.input_line}: the {config_name} config has no key {key!r}, so nothing would read it{_nearest(key, keys)} "
             "(every option and its default: docs/recipes.md)"
         )
-
-
-# ---------------------------------------------------------------------------------------------- docs/recipes.md
-def _comments(path: Path) -> dict:
-    """``dotted key -> its end-of-line comment`` of a YAML config file (its nesting read from the indentation)."""
-    out, stack = {}, []
-    for line in path.read_text().splitlines():
-        m = re.match(r"^(\s*)([A-Za-z_][\w@.]*):(.*)$", line)
-        if not m or line.lstrip().startswith("-"):
-            continue
-        indent, key, rest = len(m.group(1)), m.group(2), m.group(3)
-        while stack and stack[-1][0] >= indent:
-            stack.pop()
-        stack.append((indent, key))
-        comment = rest.split("#", 1)[1].strip() if "#" in rest and not rest.strip().startswith(("'", '"')) else ""
-        out[".".join(k for _, k in stack)] = comment
-    return out
-
-
-def _value(v) -> str:
-    if isinstance(v, (dict, list)):
-        import json
-
-        text = json.dumps(v)
-        return text if len(text) <= 60 else text[:57] + "..."
-    return "null" if v is None else str(v)
-
-
-def options_markdown(config_dir: str | Path) -> str:
-    """``docs/recipes.md``: every recipe's options with their defaults and comments, the config groups' choices,
-    and the optional keys of an env file. Generated (``python -m mmdil_recipes.cli > docs/recipes.md``); a test
-    checks the committed page equals it."""
-    config_dir = Path(config_dir)
-    lines = [
-        "# Recipe options",
-        "",
-        "Generated by `python -m mmdil_recipes.cli > docs/recipes.md` from `recipes/config/` (a test checks it is",
-        "current). Set any option on the command line as a Hydra override (`python recipes/mmdil.py seed=3",
-        "env=pendulum`); a key that is not listed here is refused with the nearest one that is, also with `+`.",
-        "",
-    ]
-    for script, name in RECIPES.items():
-        cfg = _compose(config_dir, name, [])
-        comments: dict = {}
-        for f in [config_dir / f"{name}.yaml", *(config_dir / "mmdil.yaml",) * (name == "dagger")]:
-            comments.update({k: c for k, c in _comments(f).items() if c and not comments.get(k)})
-        groups = [
-            g
-            for g in sorted(p.name for p in config_dir.iterdir() if p.is_dir())
-            if g in cfg or _group_default(config_dir, name, g) != "?"  # (a preset: in the defaults, not a key)
-        ]
-        lines += [f"## `python {script}` (`recipes/config/{name}.yaml`)", ""]
-        if groups:
-            chosen = ", ".join(f"`{g}` (default `{_group_default(config_dir, name, g)}`)" for g in groups)
-            lines += [f"Config groups: {chosen}.", ""]
-        packaged = sorted({k.split(".")[0] for k in _packages(config_dir / f"{name}.yaml")})
-        if packaged:  # the benchmark's tasks and learners: copies of the env and learner groups, listed below
-            where = ", ".join(f"`{k}.<name>`" for k in packaged)
-            variants = sorted(p.stem for p in config_dir.glob(f"{name}_*.yaml"))
-            lines += [
-                f"{where}: one env or learner config each, from the groups below (`env@tasks.<name>`, "
-                "`learner@learners.<name>` in the defaults list). Other configs of this script (`--config-name`): "
-                + ", ".join(f"`{v}`" for v in variants)
-                + ".",
-                "",
-            ]
-        lines += ["| option | default | what |", "|---|---|---|"]
-        for key, v in _flatten({k: v for k, v in cfg.items() if k not in groups and k not in packaged}).items():
-            if isinstance(v, dict) and v:
-                continue  # its keys are listed
-            what = comments.get(key, "").replace("|", "\\|")
-            lines.append(f"| `{key}` | `{_value(v)}` | {what} |")
-        lines.append("")
-    lines += ["## Config groups", ""]
-    for group in sorted(p.name for p in config_dir.iterdir() if p.is_dir()):
-        options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
-        lines += [f"### `{group}=`", "", ", ".join(f"`{o}`" for o in options), ""]
-        for option in options:
-            f = config_dir / group / f"{option}.yaml"
-            head, package = [], f"{group}."
-            for line in f.read_text().splitlines():  # the file's leading comment block
-                if not line.startswith("#"):
-                    break
-                if line.startswith("# @package _global_"):  # its keys are the recipe's own (a preset)
-                    package = ""
-                    continue
-                head.append(line[1:].strip())
-            about = " ".join(head).rstrip(".")
-            about = f"{about}." if about else ""
-            keys = [k for k in _comments(f) if "." not in k and not k.startswith("_") and k != "defaults"]
-            what = "Sets" if not package else "Keys:"
-            lines.append(f"- `{group}={option}`: {about} {what} {', '.join(f'`{package}{k}`' for k in keys)}.")
-        lines.append("")
-    lines += [
-        "### What an env file may set beyond the usual keys",
-        "",
-        "Read only where set (`+env.<key>=...` adds one on the command line):",
-        "",
-        "| key | what |",
-        "|---|---|",
-        *(f"| `{k}` | {v.replace('|', chr(92) + '|')} |" for k, v in ENV_OPTIONAL.items()),
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def _packages(path: Path) -> list[str]:
-    """The packages (``env@tasks.car`` -> ``tasks.car``) a primary config's defaults list places groups at."""
-    from omegaconf import OmegaConf
-
-    defaults = OmegaConf.to_container(OmegaConf.load(path)).get("defaults", [])
-    return [k.split("@", 1)[1] for d in defaults if isinstance(d, dict) for k in d if "@" in k]
-
-
-def _group_default(config_dir: Path, name: str, group: str) -> str:
-    from omegaconf import OmegaConf
-
-    defaults = OmegaConf.to_container(OmegaConf.load(config_dir / f"{name}.yaml")).get("defaults", [])
-    for d in defaults:
-        if isinstance(d, dict) and group in d:
-            return "none" if d[group] is None else str(d[group])
-        if isinstance(d, str) and d != "_self_":  # another primary config (dagger.yaml: mmdil)
-            found = _group_default(config_dir, d, group)
-            if found != "?":
-                return found
-    return "?"
-
-
-if __name__ == "__main__":
-    print(options_markdown(Path(__file__).resolve().parents[1] / "config"), end="")
-
-
-# ---------------------------------------------------------------------------------------------- resuming a run
-def holds_labels(checkpoint: str | Path) -> bool:
-    """A checkpoint directory with a commit (``LATEST``) or labels in flight (``pending/``)."""
-    d = Path(checkpoint)
-    return (d / "LATEST").exists() or any((d / "pending").glob("iteration_*/*.pt"))
-
-
-def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs") -> str | None:
-    """The checkpoint directory ``resume=`` means: ``last`` -> the newest ``<outputs>/<name>/*/checkpoint`` that
-    holds a commit or labels in flight; a path -> itself, if it holds either. Anything else is a ``ValueError``
-    (a typo would otherwise start a fresh run silently)."""
-    if resume is None:
-        return None
-    if str(resume) == "last":
-        found = sorted(
-            (d for d in Path(outputs, name).glob("*/checkpoint") if holds_labels(d)),
-            key=lambda d: max(p.stat().st_mtime for p in [d, *d.rglob("*")]),
-        )
-        if not found:
-            raise ValueError(
-                f"resume=last: no run of {name!r} under {Path(outputs, name)}/ has a checkpoint to resume "
-                "(give resume=<an earlier run's out_dir>/checkpoint)"
-            )
-        return str(found[-1])
-    if not holds_labels(Path(resume)):
-        raise ValueError(
-            f"resume={resume!r} holds no checkpoint (no LATEST, no pending labels there): give an earlier run's "
-            "checkpoint_dir (<its out_dir>/checkpoint), or resume=last"
-        )
-    return str(resume)
-
-
-def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str:
-    """The command that continues this run from ``checkpoint``: this script and its overrides, ``resume=`` set."""
-    import os
-    import shlex
-
-    argv = sys.argv if argv is None else argv
-    script = os.path.relpath(argv[0]) if not os.path.relpath(argv[0]).startswith("..") else argv[0]
-    kept = [a for a in argv[1:] if not a.startswith(("resume=", "out_dir=", "hydra.run.dir="))]
-    return shlex.join(["python", script, *kept, f"resume={checkpoint}"])
-
-
-def no_empty_run_dir(task: Callable) -> Callable:
-    """A Hydra task decorator: :func:`removing_an_empty_run_dir` around it (a plain function, so the task pickles
-    for the joblib and Ray launchers; a context manager used as a decorator holds a generator, which does not)."""
-
-    @functools.wraps(task)
-    def wrapper(*args, **kwargs):
-        with removing_an_empty_run_dir():
-            return task(*args, **kwargs)
-
-    return wrapper
-
-
-@contextlib.contextmanager
-def removing_an_empty_run_dir():
-    """Inside a Hydra task: if the block raises before it wrote anything, remove the run's output folder that Hydra
-    made for it (no file there but ``.hydra/`` and the job's log; and its parents, if that leaves them empty), so a
-    refused run leaves no empty ``outputs/<name>/<time>/`` behind. A folder with any other file in it (a
-    checkpoint's labels, a CSV) is kept."""
-    try:
-        yield
-    except BaseException:
-        try:
-            from hydra.core.hydra_config import HydraConfig
-
-            run_dir = Path(HydraConfig.get().runtime.output_dir)
-        except Exception:  # not under Hydra: nothing it made
-            raise
-        written = [
-            f
-            for f in (run_dir.rglob("*") if run_dir.is_dir() else [])
-            if not f.is_dir() and ".hydra" not in f.relative_to(run_dir).parts and f.suffix != ".log"
-        ]  # a file besides Hydra's own: the run wrote something (labels, a CSV), keep the folder
-        if run_dir.is_dir() and not written:
-            shutil.rmtree(run_dir, ignore_errors=True)
-            for parent in run_dir.parents:  # outputs/<name>/, outputs/: only if nothing else is there
-                if parent == Path.cwd() or not parent.is_dir() or any(parent.iterdir()):
-                    break
-                parent.rmdir()
-        raise
