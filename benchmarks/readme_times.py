@@ -50,6 +50,12 @@ COMMANDS = {
         "repo",
         0,
     ),
+    "quick": (
+        "python -m pytest -q -m quick",
+        ["-m", "pytest", "-q", "-m", "quick", "-p", "no:cacheprovider"],
+        "repo",
+        0,
+    ),
     "suite": ("python -m pytest -q", ["-m", "pytest", "-q", "-p", "no:cacheprovider"], "repo", 0),
 }
 

@@ -123,7 +123,7 @@ def run(cfg: DictConfig) -> None:
         )
     except BaseException as e:  # Ctrl-C, a crash: the command that continues this run, with its labels
         if checkpoint is not None and holds_labels(checkpoint) and not isinstance(e, ValueError) and not sweep:
-            e.add_note(f"to resume: {resume_command(checkpoint)}  (or resume=last)")
+            e.add_note(f"to resume: {resume_command(checkpoint)}  (resume=last finds it too)")
         raise
 
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or

@@ -94,8 +94,13 @@ def test_resume_last_finds_the_newest_run_with_labels_and_the_command_keeps_the_
             find_resume(bad, "mmdil")
     with pytest.raises(ValueError, match="resume=last: no run of 'hgdagger'"):
         find_resume("last", "hgdagger", tmp_path / "outputs")
-    argv = ["recipes/mmdil.py", "env=pendulum", "out_dir=x", "resume=old", "gamma=0.2"]
-    assert resume_command(newer, argv) == f"python recipes/mmdil.py env=pendulum gamma=0.2 resume={newer}"
+    argv = ["recipes/mmdil.py", "env=pendulum", "out_dir=x", "resume=old", "gamma=0.2", "keep_partial=false"]
+    assert resume_command(older, argv) == f"python recipes/mmdil.py env=pendulum gamma=0.2 resume={older}"
+    # labels of an interrupted iteration on disk: the printed command keeps them
+    assert (
+        resume_command(newer, argv)
+        == f"python recipes/mmdil.py env=pendulum gamma=0.2 resume={newer} keep_partial=true"
+    )
 
 
 def test_a_refused_run_removes_only_the_folder_it_left_empty(tmp_path, monkeypatch):
@@ -128,3 +133,23 @@ def test_a_refused_run_removes_only_the_folder_it_left_empty(tmp_path, monkeypat
     ck = tmp_path / "outputs" / "mmdil" / "t2"
     case(ck, ck, written=ck / "checkpoint" / "pending" / "iteration_0000" / "0000000.pt")
     assert (ck / "checkpoint" / "pending" / "iteration_0000" / "0000000.pt").exists()
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("query_rate=1.5", "query_rate must be a number in (0, 1]"),
+        ("query_rate=0", "query_rate must be a number in (0, 1]"),
+        ("keep_partial=maybe", "keep_partial must be true or false"),
+        ("logger.backend=tensorbord", "logger.backend must be csv, tensorboard, wandb"),
+        ("seed=1.5", "seed must be an integer"),
+        ("resume=no_such_dir", "holds no checkpoint"),
+        ("resume=last", "resume=last: no run of 'mmdil'"),
+    ],
+)
+def test_values_the_recipe_would_refuse_late_are_refused_first(tmp_path, monkeypatch, override, message):
+    from mmdil_recipes.cli import check_command_line
+
+    monkeypatch.chdir(tmp_path)  # resume=last looks under ./outputs/
+    with pytest.raises(SystemExit, match=message.replace("(", r"\(").replace(")", r"\)")):
+        check_command_line(ROOT / "recipes" / "config", "mmdil", [override, "hydra.run.dir=x"])

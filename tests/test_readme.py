@@ -35,7 +35,8 @@ def _check_loop_example(ns, out):
 def _check_query_rate(ns, out):
     records = ns["records"]
     assert len(records) == 11 and 0 < records[-1].burden()["queries"] < 100  # asked at about 1 step in 10
-    assert ns["peer"].intervention is not None
+    assert records[-1].cumulative_labels > records[0].cumulative_labels  # the noisy car: corrections after D_0
+    assert "'query_rate': 0.1" in out and ns["peer"].intervention is not None
 
 
 def _check_risk(ns, out):
@@ -46,7 +47,7 @@ def _check_risk(ns, out):
 def _check_learner(ns, out):
     assert "torch.Size([5, 7, 2])" in out.splitlines()
     records = ns["records"]
-    assert len(records) == 4 and records[0].fit_s > 0
+    assert len(records) == 4 and records[0].fit_s > 0 and sum(r.labels for r in records[1:]) > 0
     assert type(ns["algo"].intervention.novelty).__name__ == "MemberDisagreement"
 
 

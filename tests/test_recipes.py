@@ -305,9 +305,15 @@ def test_mmdil_recipe_interrupted_says_how_to_resume_and_resume_last_continues_i
         proc.kill()
     assert proc.returncode != 0 and "KeyboardInterrupt" in err
     (ckpt,) = tmp_path.glob("outputs/mmdil/*/checkpoint")
-    assert "label chunks given in iteration" in err and str(ckpt / "pending") in err
+    assert "label chunks (one file per oracle answer) given in iteration" in err and str(ckpt / "pending") in err
     printed = next(line for line in err.splitlines() if line.startswith("to resume: "))
-    assert shlex.split(printed.split("  (or", 1)[0])[2:] == ["python", cmd[1], *args, f"resume={ckpt}"]
+    assert shlex.split(printed.split("  (resume=last", 1)[0])[2:] == [
+        "python",
+        cmd[1],
+        *args,
+        f"resume={ckpt}",
+        "keep_partial=true",
+    ]
     committed = int((ckpt / "LATEST").read_text().split("_")[1])
     assert 2 <= committed < 12
     in_flight = len(list((ckpt / "pending" / f"iteration_{committed + 1:04d}").glob("*.pt")))  # one row each

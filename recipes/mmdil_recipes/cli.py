@@ -190,3 +190,58 @@ def check_command_line(
             f"{o.input_line}: the {config_name} config has no key {key!r}, so nothing would read it{_nearest(key, keys)} "
             "(every option and its default: docs/recipes.md)"
         )
+    if not args.multirun and not any(o.is_sweep_override() for o in overrides):
+        mine = [a for a in args.overrides if not a.lstrip("+~").startswith(("hydra.", "hydra/"))]  # Hydra's: its own
+        _check_values(config_dir, config_name, mine)
+
+
+def _rate(v) -> bool:
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1)
+
+
+#: values a recipe would refuse only after torch is imported, checked here first: key -> (test, what it must be)
+VALUES = {
+    "query_rate": (_rate, "a number in (0, 1] (a fraction of the steps) or null"),
+    "keep_partial": (lambda v: isinstance(v, bool), "true or false"),
+    "oracle": (lambda v: v in ("scripted", "human"), "scripted or human"),
+    "logger.backend": (
+        lambda v: v in ("csv", "tensorboard", "wandb", "", None),
+        'csv, tensorboard, wandb or "" (none)',
+    ),
+    "collector.kind": (lambda v: v in ("single", "multisync", "ray"), "single, multisync or ray"),
+    "seed": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    "seeds": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer >= 1"),
+}
+
+
+def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> None:
+    """The values of :data:`VALUES` and ``resume=`` (a checkpoint there, or ``last`` and one under ./outputs/), in
+    the config as the command line composes it; anything this cannot compose is left to Hydra."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(config_dir=str(config_dir.resolve()), version_base="1.3"):
+            cfg = compose(config_name, overrides=overrides)
+    except (HydraException, OmegaConfBaseException):
+        return
+    for key, (ok, must) in VALUES.items():
+        try:
+            value = OmegaConf.select(cfg, key, throw_on_missing=False)
+        except OmegaConfBaseException:  # an interpolation only Hydra's run can resolve
+            continue
+        if OmegaConf.select(cfg, key, default="<absent>") == "<absent>":
+            continue
+        if not ok(value):
+            raise SystemExit(f"{key}={value!r}: {key} must be {must}")
+    if OmegaConf.select(cfg, "resume", default=None) is not None:
+        from .runs import find_resume
+
+        try:
+            find_resume(str(cfg.resume), str(OmegaConf.select(cfg, "name", default="")))
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
+        except OmegaConfBaseException:
+            return

@@ -46,11 +46,14 @@ def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs") 
 
 
 def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str:
-    """The command that continues this run from ``checkpoint``: this script and its overrides, ``resume=`` set."""
+    """The command that continues this run from ``checkpoint``: this script and its overrides, ``resume=`` set, and
+    ``keep_partial=true`` where an interrupted iteration's labels are on disk (so that running it as printed keeps
+    them)."""
     argv = sys.argv if argv is None else argv
     script = os.path.relpath(argv[0]) if not os.path.relpath(argv[0]).startswith("..") else argv[0]
-    kept = [a for a in argv[1:] if not a.startswith(("resume=", "out_dir=", "hydra.run.dir="))]
-    return shlex.join(["python", script, *kept, f"resume={checkpoint}"])
+    kept = [a for a in argv[1:] if not a.startswith(("resume=", "out_dir=", "hydra.run.dir=", "keep_partial="))]
+    in_flight = any((Path(checkpoint) / "pending").glob("iteration_*/*.pt"))
+    return shlex.join(["python", script, *kept, f"resume={checkpoint}", *(["keep_partial=true"] * in_flight)])
 
 
 def no_empty_run_dir(task: Callable) -> Callable:

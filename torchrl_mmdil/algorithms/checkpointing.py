@@ -76,7 +76,8 @@ class LoopCheckpoint:
         chunks = len(list(d.glob("*.pt"))) if d.is_dir() else 0
         if chunks:
             return (
-                f"the {chunks} label chunks given in iteration {i} so far are in {d}; train again with the same "
+                f"the {chunks} label chunks (one file per oracle answer) given in iteration {i} so far are in {d}; "
+                "train again with the same "
                 "checkpoint_dir to resume (keep_partial=True keeps them)"
             )
         if self.loop.workers > 1:
