@@ -91,6 +91,13 @@ def run(cfg: DictConfig) -> None:
         raise ValueError(f"oracle must be 'scripted' or 'human', got {cfg.oracle!r}")
     oracle = make_oracle(cfg.env) if cfg.oracle == "scripted" else make_human(cfg, env)
 
+    # the test protocol's own arguments, checked before the oracle is asked anything (the wheelchair's test-time
+    # mistake rule; a bad danger.* found after training would waste every label)
+    kind = cfg.env.get("test", "return")  # return | assisted (the wheelchair) | success (Meta-World)
+    if kind not in ("return", "assisted", "success"):
+        raise ValueError(f"env.test must be return | assisted | success, got {kind!r}")
+    mistake = danger_rule(cfg.danger, cfg.env.oracle_key) if kind == "assisted" else None
+
     # the learner and the loop (the gate and the mixture are built by the loop)
     learner = make_learner(cfg.learner)
     train_env = env if cfg.collector.kind == "single" else functools.partial(make_env, cfg.env, cfg.method)
@@ -129,7 +136,6 @@ def run(cfg: DictConfig) -> None:
     # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
     # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
     max_steps = cfg.env.get("max_steps") or cfg.frames_per_iteration
-    kind = cfg.env.get("test", "return")  # return | assisted (the wheelchair) | success (Meta-World)
     assisted = kind == "assisted"
     test = None if kind != "return" else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
     rows = score_records(
@@ -150,7 +156,6 @@ def run(cfg: DictConfig) -> None:
                 test_success_rate=out["success"].mean().item(),
             )
     if assisted:
-        mistake = danger_rule(cfg.danger, cfg.env.oracle_key)
         for row, rec in zip(rows, records):
             metrics, _ = assisted_metrics(
                 rec.policy,

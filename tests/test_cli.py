@@ -145,6 +145,8 @@ def test_a_refused_run_removes_only_the_folder_it_left_empty(tmp_path, monkeypat
         ("seed=1.5", "seed must be an integer"),
         ("resume=no_such_dir", "holds no checkpoint"),
         ("resume=last", "resume=last: no run of 'mmdil'"),
+        ("method=mmdl", "did you mean method=mmdil?"),
+        ("method=hgdagger query_rate=0.2", "query_rate is for the robot-gated methods"),
     ],
 )
 def test_values_the_recipe_would_refuse_late_are_refused_first(tmp_path, monkeypatch, override, message):
@@ -152,4 +154,4 @@ def test_values_the_recipe_would_refuse_late_are_refused_first(tmp_path, monkeyp
 
     monkeypatch.chdir(tmp_path)  # resume=last looks under ./outputs/
     with pytest.raises(SystemExit, match=message.replace("(", r"\(").replace(")", r"\)")):
-        check_command_line(ROOT / "recipes" / "config", "mmdil", [override, "hydra.run.dir=x"])
+        check_command_line(ROOT / "recipes" / "config", "mmdil", [*override.split(), "hydra.run.dir=x"])

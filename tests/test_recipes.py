@@ -107,18 +107,18 @@ def test_the_env_group_sets_iterations_and_the_test(tmp_path):
 
 
 def test_refused_runs_say_why_and_leave_no_folder_behind(tmp_path):
-    """Arguments refused inside the recipe (not by the command-line check): the message says what is wrong, and
-    the run leaves nothing under ./outputs/ (Hydra's run folder, made before the recipe ran, is removed)."""
+    """Arguments refused inside the recipe (past the command-line check, tests/test_cli.py): the message says what is
+    wrong, the oracle is asked nothing, and the run leaves nothing under ./outputs/ (Hydra's run folder, made before
+    the recipe ran, is removed). The wheelchair's test-time rule is checked before training (it was found after)."""
     for override, message in (
-        ("query_rate=1.5", "query_rate must be a number in (0, 1]"),
-        ("method=hgdagger query_rate=0.2", "query_rate is for the robot-gated methods"),
-        (f"resume={tmp_path}/no_such_run iterations=1", "holds no checkpoint"),
+        ("index.method=rf", "method must be one of ('exact', 'nystrom', 'rff')"),
+        ("env=wheelchair_static danger.horizon_s=0", "horizon_s must be > 0"),
     ):
         cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), *override.split()]
         proc = SCRIPTS.run(cmd, tmp_path, 300)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
         assert not (tmp_path / "outputs").exists(), list((tmp_path / "outputs").rglob("*"))
-    assert not (tmp_path / "no_such_run").exists()
+        assert "MMD-IL (default):" not in proc.stderr  # no iteration started: the oracle was asked nothing
 
 
 @pytest.mark.slow  # (Ray collection itself: tests/test_ray.py)

@@ -236,6 +236,18 @@ def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> N
             continue
         if not ok(value):
             raise SystemExit(f"{key}={value!r}: {key} must be {must}")
+    method = OmegaConf.select(cfg, "method", default=None)
+    if isinstance(method, str):  # the one-method recipes (the benchmark's are a list, checked by the benchmark)
+        from .methods import METHODS, ROBOT_GATED, MethodName
+
+        try:
+            MethodName.parse(method)
+        except ValueError:
+            near = difflib.get_close_matches(method, METHODS, n=1)
+            hint = f"; did you mean method={near[0]}?" if near else ""
+            raise SystemExit(f"method={method!r}: method must be one of {', '.join(METHODS)}{hint}") from None
+        if OmegaConf.select(cfg, "query_rate", default=None) is not None and method not in ROBOT_GATED:
+            raise SystemExit(f"query_rate is for the robot-gated methods {ROBOT_GATED}; method={method!r} is not one")
     if OmegaConf.select(cfg, "resume", default=None) is not None:
         from .runs import find_resume
 

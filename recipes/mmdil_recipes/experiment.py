@@ -23,6 +23,18 @@ from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
 from torchrl_mmdil.mmd import MMDIndex
 from torchrl_mmdil.risk import FailureRisk
 
+from .methods import (  # noqa: F401  (the method names and labels: their own light module)
+    GATE_OPTIONS,
+    GATED_NOVELTY,
+    LABELS,
+    METHODS,
+    MMDIL_METHODS,
+    RISK_OPTIONS,
+    ROBOT_GATED,
+    MethodName,
+    method_label,
+)
+
 __all__ = [
     "METHODS",
     "LABELS",
@@ -64,118 +76,6 @@ COLUMNS = [
     "test_reward_mean",
     "test_reward_std",
 ]
-
-
-METHODS = (
-    "mmdil",
-    "mmdil_paper",
-    "hgdagger",
-    "dagger",
-    "bc",
-    "gated_mmd",
-    "gated_ensemble",
-    "gated_ensemble_policy",
-    "gated_knn",
-)
-LABELS = {
-    "mmdil": "MMD-IL (default)",
-    "mmdil_paper": "MMD-IL (paper)",
-    "hgdagger": "HG-DAgger",
-    "dagger": "DAgger",
-    "bc": "BC",
-    "gated_mmd": "MMD gate, one learner",
-    "gated_ensemble": "ensemble gate, one learner",
-    "gated_ensemble_policy": "ensemble gate, ensemble policy",
-    "gated_knn": "k-NN gate, one learner",
-}
-#: the robot-gated methods: they take a target query rate, ``<method>@<r>`` (e.g. ``mmdil@0.2``)
-ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_ensemble_policy", "gated_knn")
-
-
-#: the robot-gated peers (``RobotGatedDAgger``) and the novelty each uses
-#: (``gated_ensemble_policy``: ThriftyDAgger's design, the learner an ``EnsembleLearner`` of 5 whose mean is the
-#: policy and whose members' variance is the gate's novelty: one training per iteration)
-GATED_NOVELTY = {
-    "gated_mmd": "mmd",
-    "gated_ensemble": "ensemble",
-    "gated_ensemble_policy": "ensemble",
-    "gated_knn": "knn",
-}
-#: the options a robot-gated method's gate takes from ``gate_options`` (``MMDIL`` / ``RobotGatedDAgger`` arguments)
-GATE_OPTIONS = ("always_ask_novel", "hold", "risk_rate", "risk_horizon")
-#: of those, the risk gate's (``RobotGatedDAgger`` only): a ``FailureRisk`` on the env's flags (:func:`make_risk`)
-RISK_OPTIONS = ("risk_rate", "risk_horizon")
-#: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
-MMDIL_METHODS = ("mmdil", "mmdil_paper")
-
-
-@dataclass(frozen=True)
-class MethodName:
-    """A method as configs and result rows name it, parsed once: ``"<base>[:<tag>][@<rate>]"``.
-
-    ``base``: one of ``METHODS``; ``tag``: a variant of a robot-gated method (``"mmdil:<tag>"``: an ablation of
-    the default MMD-IL's mixture, ``mmdil_options``; any robot-gated method: its gate's ``gate_options``, e.g.
-    ``"gated_ensemble:hold3@0.2"``); ``rate``: a target query rate as written (``"mmdil@0.2"``; robot-gated methods only, 0 < r <= 1).
-    ``str(MethodName.parse(m)) == m``; :func:`method_label` gives the name to show.
-    """
-
-    base: str
-    tag: str | None = None
-    rate: str | None = None
-
-    @classmethod
-    def parse(cls, method: str) -> "MethodName":
-        name, at, rate = method.partition("@") if isinstance(method, str) else (None, "", "")
-        base, colon, tag = name.partition(":") if name is not None else (None, "", "")
-        if base not in METHODS or (colon and (base not in ROBOT_GATED or not tag)):
-            raise ValueError(
-                f"method must be one of {METHODS} (or '<method>:<tag>' and '<method>@<rate>' for {ROBOT_GATED}), "
-                f"got {method!r}"
-            )
-        if rate:
-            try:
-                r = float(rate)
-            except ValueError:
-                r = float("nan")
-            if base not in ROBOT_GATED or not 0 < r <= 1:
-                raise ValueError(f"method {method!r}: a query rate '@r' (0 < r <= 1) is for {ROBOT_GATED} only")
-        return cls(base, tag if colon else None, rate if at else None)
-
-    def __str__(self) -> str:
-        name = self.base + (f":{self.tag}" if self.tag is not None else "")
-        return name + (f"@{self.rate}" if self.rate is not None else "")
-
-    @property
-    def without_rate(self) -> "MethodName":
-        """The method at a fixed alpha: ``"mmdil:tag@0.2"`` -> ``"mmdil:tag"``."""
-        return MethodName(self.base, self.tag) if self.rate is not None else self
-
-    @property
-    def query_rate(self) -> float | None:
-        """The target query rate (None: the fixed ``alpha``)."""
-        return float(self.rate) if self.rate else None
-
-    @property
-    def is_mmdil(self) -> bool:
-        return self.base in MMDIL_METHODS
-
-    @property
-    def has_alpha(self) -> bool:
-        """Whether the method gates on a query threshold (MMD-IL and the robot-gated peers)."""
-        return self.is_mmdil or self.base in GATED_NOVELTY
-
-
-def method_label(method: str) -> str:
-    """``"mmdil@0.2"`` -> ``"MMD-IL (default) @ r=0.2"``, ``"mmdil:hold@0.2"`` -> ``"MMD-IL (default) [hold] @ r=0.2"``
-    (a name that is no method, e.g. ``"oracle"``, as it is)."""
-    try:
-        name = MethodName.parse(method)
-    except ValueError:
-        return LABELS.get(method, method)
-    label = LABELS.get(name.base, name.base)
-    if name.tag is not None:  # a variant (an MMD-IL ablation, a gate's options) beside its method's label
-        label = f"{label} [{name.tag}]"
-    return f"{label} @ r={name.rate}" if name.rate else label
 
 
 def _no_oracle(obs):  # a gate built only to check its options is never called
