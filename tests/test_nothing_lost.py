@@ -381,3 +381,14 @@ def test_other_bad_arguments_name_themselves(tmp_path):
     algo.train(3, checkpoint_dir=tmp_path / "ck")
     with pytest.raises(ValueError, match="already holds iterations 0-3"):
         mmdil(Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+
+
+def test_an_env_whose_package_is_missing_names_its_extra(monkeypatch):
+    """``env=panda_reach`` without panda-gym: the error names the extra that installs it (it named none)."""
+    import sys
+
+    from mmdil_recipes.wiring import _gym
+
+    monkeypatch.setitem(sys.modules, "panda_gym", None)  # as if not installed
+    with pytest.raises(ModuleNotFoundError, match=r"pip install 'torchrl-mmdil\[panda\]'"):
+        _gym("panda_gym:PandaReach-v3", flatten=True)

@@ -171,3 +171,28 @@ if __name__ == "__main__":
         [sys.executable, "-"], input=script, capture_output=True, text=True, cwd=tmp_path, timeout=300
     )
     assert "REFUSED 0 workers > 1: a worker process" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+
+
+def _make_env_here_only():
+    """The point env in the process that set MMDIL_TEST_MAIN_PID; in any other (a worker) it raises, as an env whose
+    registration or device exists only in the driver does."""
+    import os
+
+    if os.getpid() != int(os.environ["MMDIL_TEST_MAIN_PID"]):
+        raise RuntimeError("no such robot on this machine")
+    return make_point_env()
+
+
+def test_a_make_env_that_raises_in_the_worker_is_named_as_such(monkeypatch):
+    """The probe tells a make_env that raised in the worker from one that cannot be rebuilt there: the first gets its
+    own error, not the advice to define it in an importable module (it is in one)."""
+    import os
+
+    from torchrl_mmdil import MMDIL, DecisionTreeLearner
+
+    monkeypatch.setenv("MMDIL_TEST_MAIN_PID", str(os.getpid()))
+    loop = MMDIL(_make_env_here_only, point_oracle, DecisionTreeLearner(max_depth=3), alpha=0.2, gamma=0.2,
+                 frames_per_iteration=20, progress=False, workers=2)  # fmt: skip
+    with pytest.raises(ValueError, match="make_env raised in a worker process") as info:
+        loop.train(1, demonstration_frames=20)
+    assert "no such robot on this machine" in str(info.value) and "importable module" not in str(info.value)

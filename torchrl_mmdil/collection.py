@@ -260,9 +260,15 @@ def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) 
             proc.kill()
         proc.join(5)
         parent.close()
-    if answer is not None:
+    if isinstance(answer, tuple) and answer[0] == "make_env":  # rebuilt fine; the user's make_env itself raised
         raise ValueError(
-            f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {answer}. Each worker rebuilds "
+            f"workers > 1: make_env raised in a worker process ({ctx.get_start_method()}): {answer[1]}. "
+            "Nothing was asked of the oracle."
+        )
+    if answer is not None:
+        what = answer[1] if isinstance(answer, tuple) else answer
+        raise ValueError(
+            f"workers > 1: a worker process ({ctx.get_start_method()}) cannot start: {what}. Each worker rebuilds "
             "make_env and the oracle from a pickle: define them in an importable module (or a script "
             "file run with python, under `if __name__ == '__main__':`), not in code piped to python "
             "or typed at a prompt; or use workers=1. Nothing was asked of the oracle."
@@ -272,13 +278,15 @@ def probe_workers(make_env: Callable, oracle: Callable, timeout: float = 300.0) 
 def _probe_worker(payload: bytes, conn) -> None:
     import pickle
 
+    stage = "unpickle"  # which step failed: rebuilding make_env and the oracle, or make_env itself
     try:
         make_env, _ = pickle.loads(payload)
+        stage = "make_env"
         env = make_env()
         env.close()
         conn.send(None)
     except BaseException as e:  # noqa: BLE001 - reported to the driver
-        conn.send(f"{type(e).__name__}: {e}")
+        conn.send((stage, f"{type(e).__name__}: {e}"))
     finally:
         conn.close()
 

@@ -33,7 +33,24 @@ def _wrappers(env_cfg: DictConfig) -> dict:
     return out
 
 
+#: the package an env id's ``module:`` prefix imports -> the extra that installs it
+EXTRAS = {"panda_gym": "panda", "metaworld": "metaworld", "Box2D": "recipes", "mmdil_envs": "envs"}
+
+
 def _gym(
+    env_id: str, info_keys=(), flatten: bool = False, seed_every_reset: bool = False, numpy_info: bool = False, **kwargs
+):
+    try:
+        return _make_gym(env_id, info_keys, flatten, seed_every_reset, numpy_info, **kwargs)
+    except ModuleNotFoundError as e:  # panda_gym:PandaReach-v3 without panda-gym: name the extra
+        name = e.name or getattr(e.__cause__, "name", None) or ""  # gymnasium re-raises the import's error
+        extra = EXTRAS.get(name.split(".")[0])
+        if extra is None:
+            raise
+        raise ModuleNotFoundError(f"env {env_id!r} needs {name}: pip install 'torchrl-mmdil[{extra}]' ({e})") from e
+
+
+def _make_gym(
     env_id: str, info_keys=(), flatten: bool = False, seed_every_reset: bool = False, numpy_info: bool = False, **kwargs
 ):
     """``GymEnv(env_id, **kwargs)``; ``flatten``: a dict observation as one vector (gymnasium's
