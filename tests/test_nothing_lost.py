@@ -159,6 +159,33 @@ def test_dumps_killed_part_way_leaves_the_previous_dump(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary left behind
 
 
+def test_dumps_interrupted_between_its_renames_leaves_the_previous_dump_to_loads(tmp_path, monkeypatch):
+    """Interrupted after "the old dump aside" and before "the new one in", dumps left no dump at the path (the old one
+    only in a hidden ``.d.old-*/dump``); loads puts it back and reads it."""
+    from torchrl_mmdil import partition
+
+    rb = PartitionedReplayBuffer()
+    rb.add_partition(TensorDict(observation=torch.randn(10, 3), action=torch.randn(10, 1), batch_size=[10]))
+    rb.dumps(tmp_path / "d")
+    want = rb[0]["observation"].clone()
+    rb.add_partition(TensorDict(observation=torch.randn(5, 3), action=torch.randn(5, 1), batch_size=[5]))
+    real = os.replace
+
+    def dies_between_the_renames(src, dst):
+        if Path(dst) == tmp_path / "d":  # the old dump is aside (the rename before); the new one would go in now
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(partition.os, "replace", dies_between_the_renames)
+    with pytest.raises(KeyboardInterrupt):
+        rb.dumps(tmp_path / "d")
+    monkeypatch.undo()
+    assert not (tmp_path / "d").exists() and list(tmp_path.glob(".d.old-*/dump"))  # the state the kill leaves
+    back = PartitionedReplayBuffer.loads(tmp_path / "d")
+    assert back.sizes == [10] and torch.equal(back[0]["observation"], want) and (tmp_path / "d").is_dir()
+    assert not list(tmp_path.glob(".d.old-*"))
+
+
 # ---------------------------------------------------------------------------- 5. the oracle's answers and its input
 def test_an_answer_out_of_float32_range_is_refused():
     gate = OracleIntervention(lambda o: torch.full((o.shape[0], 1), 1e39, dtype=torch.float64), alpha=0.0)

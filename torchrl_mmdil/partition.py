@@ -220,13 +220,30 @@ class PartitionedReplayBuffer:
         }
         atomic_write(json.dumps(manifest, indent=1).encode(), path / "manifest.json")
 
+    @staticmethod
+    def _restore_aside(path: Path) -> None:
+        """A :meth:`dumps` over an existing dump that was killed between its two renames left no dump at ``path`` and
+        the previous one aside, in ``.<name>.old-*/dump``: put the newest such back (nothing else is touched)."""
+        aside = [
+            d / "dump"
+            for d in path.parent.glob(f".{path.name}.old-*")
+            if d.is_dir() and not d.is_symlink() and (d / "dump").is_dir() and not (d / "dump").is_symlink()
+        ]
+        if aside:
+            newest = max(aside, key=lambda d: d.stat().st_mtime)
+            os.replace(newest, path)
+            shutil.rmtree(newest.parent, ignore_errors=True)
+
     @classmethod
     def loads(cls, path: str | Path, device: torch.device | str | None = None) -> "PartitionedReplayBuffer":
         """Rebuild a buffer written by :meth:`dumps`, verifying every file against the manifest first
         (missing, truncated, zeroed or altered files raise ``ValueError`` naming the file). Nothing is
         unpickled: tensors are read with ``torch.load(weights_only=True)``; the index is recomputed from the
-        partitions and its saved self terms are checked against them."""
+        partitions and its saved self terms are checked against them. No dump at ``path`` but the previous one set
+        aside by an interrupted :meth:`dumps`: that one is put back first."""
         path = Path(path)
+        if not path.exists() and not path.is_symlink():
+            cls._restore_aside(path)
         manifest = verify_manifest(path)
         try:
             meta = json.loads(read_verified(path, "meta.json", manifest).decode())
