@@ -82,14 +82,19 @@ def flat_keys(node, prefix: str = "", lists: bool = True) -> dict:
     return out
 
 
-def compose_config(config_dir: Path, config_name: str, overrides: list[str]) -> dict:
-    """``config_name`` composed with ``overrides`` by Hydra's compose API, as a plain container (unresolved)."""
+def _composed(config_dir: Path, config_name: str, overrides: list[str]):
+    """``config_name`` composed with ``overrides`` by Hydra's compose API (a ``DictConfig``, outside any run)."""
     from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
 
     with initialize_config_dir(config_dir=str(config_dir.resolve()), version_base="1.3"):
-        cfg = compose(config_name, overrides=overrides)
-    return OmegaConf.to_container(cfg, resolve=False)
+        return compose(config_name, overrides=overrides)
+
+
+def compose_config(config_dir: Path, config_name: str, overrides: list[str]) -> dict:
+    """``config_name`` composed with ``overrides`` by Hydra's compose API, as a plain container (unresolved)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(_composed(config_dir, config_name, overrides), resolve=False)
 
 
 def _free_form(key: str, keys: dict) -> bool:
@@ -102,10 +107,8 @@ def _free_form(key: str, keys: dict) -> bool:
     return False
 
 
-def _optional(key: str, keys: dict, optional: tuple[str, ...]) -> bool:
-    """A key the script reads where it is set: ``optional`` ones, and an env file's (``<env node>.<ENV_OPTIONAL>``)."""
-    if key in optional:
-        return True
+def _optional(key: str, keys: dict) -> bool:
+    """A key the script reads where it is set: an env file's (``<env node>.<ENV_OPTIONAL>``)."""
     parent, _, leaf = key.rpartition(".")
     return leaf in ENV_OPTIONAL and isinstance(keys.get(parent), dict) and "id" in keys[parent]
 
@@ -122,11 +125,9 @@ def check_command_line(
     config_dir: str | Path,
     config_name: str,
     argv: list[str] | None = None,
-    optional: tuple[str, ...] = (),
 ) -> None:
     """Refuse, with ``SystemExit`` and one line, an override the script would fail on late or silently ignore
-    (see the module docstring). ``argv`` defaults to ``sys.argv[1:]``; ``optional``: keys the script reads with a
-    default when they are absent. Anything this check does not understand is left to Hydra."""
+    (see the module docstring). ``argv`` defaults to ``sys.argv[1:]``. Anything this check does not understand is left to Hydra."""
     argv = sys.argv[1:] if argv is None else list(argv)
     check_launcher(argv)
     try:
@@ -184,7 +185,7 @@ def check_command_line(
             return
     for o in value_overrides:
         key = o.key_or_group
-        if key in keys or _free_form(key, keys) or _optional(key, keys, optional):
+        if key in keys or _free_form(key, keys) or _optional(key, keys):
             continue
         raise SystemExit(
             f"{o.input_line}: the {config_name} config has no key {key!r}, so nothing would read it{_nearest(key, keys)} "
@@ -217,22 +218,21 @@ VALUES = {
 def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> None:
     """The values of :data:`VALUES` and ``resume=`` (a checkpoint there, or ``last`` and one under ./outputs/), in
     the config as the command line composes it; anything this cannot compose is left to Hydra."""
-    from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
     try:
-        with initialize_config_dir(config_dir=str(config_dir.resolve()), version_base="1.3"):
-            cfg = compose(config_name, overrides=overrides)
+        cfg = _composed(config_dir, config_name, overrides)
     except (HydraException, OmegaConfBaseException):
         return
+    absent = object()
     for key, (ok, must) in VALUES.items():
         try:
-            value = OmegaConf.select(cfg, key, throw_on_missing=False)
+            value = OmegaConf.select(cfg, key, default=absent)
         except OmegaConfBaseException:  # an interpolation only Hydra's run can resolve
             continue
-        if OmegaConf.select(cfg, key, default="<absent>") == "<absent>":
+        if value is absent:  # this recipe has no such key
             continue
         if not ok(value):
             raise SystemExit(f"{key}={value!r}: {key} must be {must}")

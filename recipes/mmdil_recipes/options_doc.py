@@ -119,18 +119,21 @@ def options_markdown(config_dir: str | Path) -> str:
     return "\n".join(lines)
 
 
-def _packages(path: Path) -> list[str]:
-    """The packages (``env@tasks.car`` -> ``tasks.car``) a primary config's defaults list places groups at."""
+def _defaults(path: Path) -> list:
+    """A config file's defaults list, as plain Python."""
     from omegaconf import OmegaConf
 
-    defaults = OmegaConf.to_container(OmegaConf.load(path)).get("defaults", [])
+    return OmegaConf.to_container(OmegaConf.load(path)).get("defaults", [])
+
+
+def _packages(path: Path) -> list[str]:
+    """The packages (``env@tasks.car`` -> ``tasks.car``) a primary config's defaults list places groups at."""
+    defaults = _defaults(path)
     return [k.split("@", 1)[1] for d in defaults if isinstance(d, dict) for k in d if "@" in k]
 
 
 def _group_default(config_dir: Path, name: str, group: str) -> str:
-    from omegaconf import OmegaConf
-
-    defaults = OmegaConf.to_container(OmegaConf.load(config_dir / f"{name}.yaml")).get("defaults", [])
+    defaults = _defaults(config_dir / f"{name}.yaml")
     for d in defaults:
         if isinstance(d, dict) and group in d:
             return "none" if d[group] is None else str(d[group])
@@ -143,9 +146,7 @@ def _group_default(config_dir: Path, name: str, group: str) -> str:
 
 def _primaries(config_dir: Path, name: str) -> list[Path]:
     """``name``'s file and those of the primary configs its defaults list extends (dagger.yaml: mmdil.yaml)."""
-    from omegaconf import OmegaConf
-
-    defaults = OmegaConf.to_container(OmegaConf.load(config_dir / f"{name}.yaml")).get("defaults", [])
+    defaults = _defaults(config_dir / f"{name}.yaml")
     files = [config_dir / f"{name}.yaml"]
     for d in defaults:
         if isinstance(d, str) and d != "_self_":

@@ -14,10 +14,14 @@ from typing import Callable
 __all__ = ["find_resume", "holds_labels", "no_empty_run_dir", "resume_command"]
 
 
+def _in_flight(checkpoint: str | Path) -> bool:
+    """Labels of an interrupted iteration on disk (``pending/iteration_*/``, the checkpoint's layout)."""
+    return any((Path(checkpoint) / "pending").glob("iteration_*/*.pt"))
+
+
 def holds_labels(checkpoint: str | Path) -> bool:
     """A checkpoint directory with a commit (``LATEST``) or labels in flight (``pending/``)."""
-    d = Path(checkpoint)
-    return (d / "LATEST").exists() or any((d / "pending").glob("iteration_*/*.pt"))
+    return (Path(checkpoint) / "LATEST").exists() or _in_flight(checkpoint)
 
 
 def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs") -> str | None:
@@ -52,8 +56,8 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     argv = sys.argv if argv is None else argv
     script = os.path.relpath(argv[0]) if not os.path.relpath(argv[0]).startswith("..") else argv[0]
     kept = [a for a in argv[1:] if not a.startswith(("resume=", "out_dir=", "hydra.run.dir=", "keep_partial="))]
-    in_flight = any((Path(checkpoint) / "pending").glob("iteration_*/*.pt"))
-    return shlex.join(["python", script, *kept, f"resume={checkpoint}", *(["keep_partial=true"] * in_flight)])
+    keep = ["keep_partial=true"] if _in_flight(checkpoint) else []
+    return shlex.join(["python", script, *kept, f"resume={checkpoint}", *keep])
 
 
 def no_empty_run_dir(task: Callable) -> Callable:
