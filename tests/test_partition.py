@@ -1,3 +1,5 @@
+import os
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -164,3 +166,35 @@ def test_a_refused_write_changes_nothing():
         rb.extend(0, as_pairs(torch.full((2, 3), float("nan")), torch.zeros(2, 2)))
     assert rb.sizes == [5] and rb.index.sizes == [5]
     assert torch.equal(rb.index.index(torch.zeros(2, 3)), before_index)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_childs_writes_stay_in_the_child(tmp_path):
+    # torchrl's default storage keeps its length in shared memory: a child's extend moved the parent's length over
+    # rows the parent never received ([25, 20] with an index saying [20, 20], uninitialised values, a dump that failed)
+    torch.manual_seed(0)
+    rb = PartitionedReplayBuffer()
+    rb.add_partition(as_pairs(torch.randn(20, 4), torch.rand(20, 2)))
+    rb.add_partition(as_pairs(torch.randn(20, 4), torch.rand(20, 2)))
+    before = rb.all().clone()
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: its own buffer grows, consistently
+        try:
+            rb.extend(0, as_pairs(torch.randn(5, 4), torch.rand(5, 2)))
+            rb.add_partition(as_pairs(torch.randn(3, 4), torch.rand(3, 2)))
+            ok = rb.sizes == [25, 20, 3] and rb.index.sizes == [25, 20, 3] and rb[0].shape[0] == 25
+        except BaseException:
+            ok = False
+        os.write(write, b"1" if ok else b"0")
+        os._exit(0)
+    os.close(write)
+    _, status = os.waitpid(pid, 0)
+    assert os.read(read, 1) == b"1" and status == 0
+    assert rb.sizes == [20, 20] and rb.index.sizes == [20, 20]
+    assert torch.equal(rb.all()["observation"], before["observation"])
+    rb.extend(0, as_pairs(torch.randn(2, 4), torch.rand(2, 2)))  # the parent's next write lands after its own rows
+    assert rb.sizes == [22, 20] and torch.equal(rb[0]["observation"][:20], before["observation"][:20])
+    rb.dumps(tmp_path / "dump")
+    back = PartitionedReplayBuffer.loads(tmp_path / "dump")
+    assert back.sizes == [22, 20] and torch.equal(back.all()["observation"], rb.all()["observation"])

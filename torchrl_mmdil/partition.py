@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
-from torchrl.data import LazyTensorStorage, ReplayBuffer, ReplayBufferEnsemble
+from torchrl.data import LazyTensorStorage, ReplayBuffer, ReplayBufferEnsemble, RoundRobinWriter
 
 from ._checks import check_int, is_integer
 from .mmd import MMDIndex
@@ -98,7 +98,11 @@ class PartitionedReplayBuffer:
         return data
 
     def _new_buffer(self, capacity: int) -> ReplayBuffer:
-        return ReplayBuffer(storage=LazyTensorStorage(max(capacity, self.min_capacity)), batch_size=None)
+        # compilable=True keeps the storage's length and the writer's cursor plain ints of this process: torchrl's
+        # default keeps them in shared memory (mp.Value), so a forked child's write moved the parent's length over
+        # rows the parent never received (uninitialised memory, an index out of step, a dump that failed to load)
+        storage = LazyTensorStorage(max(capacity, self.min_capacity), compilable=True)
+        return ReplayBuffer(storage=storage, writer=RoundRobinWriter(compilable=True), batch_size=None)
 
     def add_partition(self, data: TensorDictBase) -> int:
         """Store ``data`` (any batch shape, flattened) as a new dataset D_K; returns K."""
