@@ -29,14 +29,17 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mmdil_harness.label_efficiency import (
+    DIGESTS,
     Task,
     attention_markdown,
+    check_digests,
     curves,
     differing_rows,
     read_runs,
     run_benchmark,
     summarise,
     summary_markdown,
+    write_digests,
 )
 from mmdil_recipes.experiment import MethodName, write_csv
 from mmdil_recipes.navigation import danger_rule
@@ -149,6 +152,14 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
             raise SystemExit(f"reuse: {d} has no config.yaml: it needs reuse_check >= 1")
         else:
             print(f"reuse: {d} has no config.yaml; its runs are vouched for by the {n} rerun as a check")
+        try:
+            digested = check_digests(d)  # a run's rows edited since they were written are refused, checked or not
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
+        if not digested:
+            if n < 1:
+                raise SystemExit(f"reuse: {d} has no {DIGESTS} (its rows cannot be checked): it needs reuse_check >= 1")
+            print(f"reuse: {d} has no {DIGESTS}; its rows are vouched for by the {n} rerun as a check")
         runs = {
             j: r
             for j, r in read_runs(d).items()
@@ -221,6 +232,7 @@ def main(cfg: DictConfig) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(settings(cfg)))
     write_csv(results["rows"], out / "iterations.csv")
+    write_digests(out)
     summary = summarise(results, tests)
     write_csv(summary, out / "summary.csv")
     for t in tasks:

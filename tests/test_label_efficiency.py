@@ -199,14 +199,28 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
     changed = bench(tmp_path / "f", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "learners.tree.max_depth=3")
     assert changed.returncode == 0, changed.stderr[-2000:]
     assert "ran learners ['tree'] with other settings" in changed.stdout and "reuse: 0 of 1 runs" in changed.stdout
+
+    def edit(run_dir, method, seed):  # one result of a run changed by hand
+        with open(run_dir / "iterations.csv", newline="") as f:
+            table = list(csv.DictReader(f))
+        row = next(r for r in table if r["method"] == method and r["seed"] == str(seed))
+        row["metric"] = str(float(row["metric"]) + 1.0)
+        with open(run_dir / "iterations.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+
+    # a run that is read, not rerun (hgdagger seed 1: the check reruns seed 0), was copied as edited; its digest
+    # (digests.json, written beside iterations.csv) now refuses it before anything runs
+    edit(b, "hgdagger", 1)
+    unchecked = bench(tmp_path / "g", "methods=[hgdagger]", "seeds=2", f"reuse=[{b}]")
+    assert unchecked.returncode != 0 and "('car', 'hgdagger', 'tree', 1)" in unchecked.stderr
+    assert "not the ones written" in unchecked.stderr and not (tmp_path / "g" / "iterations.csv").exists()
+    (a / "digests.json").unlink()  # rows that cannot be checked are read only beside a rerun as a check
+    no_digests = bench(tmp_path / "h", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "reuse_check=0")
+    assert no_digests.returncode != 0 and "has no digests.json" in no_digests.stderr
     (a / "config.yaml").unlink()  # no settings to compare: the check alone vouches, and finds a tampered row
-    with open(a / "iterations.csv", newline="") as f:
-        table = list(csv.DictReader(f))
-    table[0]["metric"] = str(float(table[0]["metric"]) + 1.0)  # one result of bc, seed 0 changed
-    with open(a / "iterations.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(table[0]))
-        w.writeheader()
-        w.writerows(table)
+    edit(a, "bc", 0)
     tampered = bench(tmp_path / "d", "methods=[bc]", "seeds=1", f"reuse=[{a}]")
     assert tampered.returncode != 0 and "gives other rows" in tampered.stderr
     twice = bench(tmp_path / "e", "methods=[bc]", "seeds=1", f"reuse=[{a},{a}]")

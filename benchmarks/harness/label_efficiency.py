@@ -36,7 +36,9 @@ from mmdil_recipes.navigation import assisted_metrics, training_safety
 from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
 
 __all__ = [
+    "DIGESTS",
     "Task",
+    "check_digests",
     "PROTOCOLS",
     "iteration_frames",
     "run_benchmark",
@@ -44,6 +46,7 @@ __all__ = [
     "summary_markdown",
     "attention_markdown",
     "within",
+    "write_digests",
     "normalised",
     "area_vs_queries",
     "SAFETY_KEYS",
@@ -287,9 +290,8 @@ def run_benchmark(
     return {"rows": [r for j in jobs for r in (reuse[j] if j in reuse else results[j])], "oracle": oracle}
 
 
-def read_runs(run_dir) -> dict:
-    """``(task, method, learner, seed) -> rows`` from a finished run's ``iterations.csv`` (empty cells left out,
-    as the keys a run did not write)."""
+def _raw_runs(run_dir) -> dict:
+    """``(task, method, learner, seed) -> rows`` of a finished run's ``iterations.csv`` as its cells' text."""
     import csv
     from pathlib import Path
 
@@ -299,9 +301,62 @@ def read_runs(run_dir) -> dict:
     runs: dict = {}
     with path.open(newline="") as f:
         for r in csv.DictReader(f):
-            row = {k: read_cell(v) for k, v in r.items() if v != ""}
-            runs.setdefault((row["task"], row["method"], row["learner"], row["seed"]), []).append(row)
+            row = {k: v for k, v in r.items() if v != ""}
+            job = (row.get("task"), row.get("method"), row.get("learner"), read_cell(row.get("seed", "")))
+            runs.setdefault(job, []).append(row)
     return runs
+
+
+def read_runs(run_dir) -> dict:
+    """``(task, method, learner, seed) -> rows`` from a finished run's ``iterations.csv`` (empty cells left out,
+    as the keys a run did not write)."""
+    return {job: [{k: read_cell(v) for k, v in r.items()} for r in rows] for job, rows in _raw_runs(run_dir).items()}
+
+
+#: the file beside iterations.csv with one sha256 per run of its rows (what a reuse checks before it reads a run)
+DIGESTS = "digests.json"
+
+
+def _digest(rows: list[dict]) -> str:
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps([sorted(r.items()) for r in rows]).encode()).hexdigest()
+
+
+def write_digests(run_dir) -> None:
+    """Write ``run_dir/digests.json``: the sha256 of each run's rows of ``run_dir/iterations.csv`` as written."""
+    import json
+    from pathlib import Path
+
+    runs = [[*job, _digest(rows)] for job, rows in sorted(_raw_runs(run_dir).items(), key=lambda kv: str(kv[0]))]
+    text = json.dumps({"format": "mmdil_harness.label_efficiency digests", "runs": runs}, indent=0)
+    (Path(run_dir) / DIGESTS).write_text(text + "\n")
+
+
+def check_digests(run_dir) -> bool:
+    """False when ``run_dir`` has no digests file (rows written before digests were); raises ``ValueError`` naming
+    the first run whose rows are not the ones written (a cell edited by hand, a row added or removed) or that has
+    no digest, and a digests file that cannot be read."""
+    import json
+    from pathlib import Path
+
+    path = Path(run_dir) / DIGESTS
+    if not path.is_file():
+        return False
+    try:
+        saved = {tuple(e[:4]): e[4] for e in json.loads(path.read_text())["runs"]}
+    except (ValueError, KeyError, TypeError, IndexError) as e:
+        raise ValueError(f"reuse: {path} cannot be read ({type(e).__name__}: {e})") from e
+    for job, rows in _raw_runs(run_dir).items():
+        if job not in saved:
+            raise ValueError(f"reuse: run {job} of {Path(run_dir) / 'iterations.csv'} has no digest in {path}")
+        if _digest(rows) != saved[job]:
+            raise ValueError(
+                f"reuse: the rows of run {job} in {Path(run_dir) / 'iterations.csv'} are not the ones written (their "
+                f"sha256 differs from {path}: edited by hand?); rerun it, or leave {run_dir} out of reuse"
+            )
+    return True
 
 
 def differing_rows(got: list[dict], want: list[dict], ignore: Sequence[str] = ("train_wall_s", "fit_s")) -> list[str]:
