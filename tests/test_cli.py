@@ -143,6 +143,8 @@ def test_a_refused_run_removes_only_the_folder_it_left_empty(tmp_path, monkeypat
         ("keep_partial=maybe", "keep_partial must be true or false"),
         ("logger.backend=tensorbord", "logger.backend must be csv, tensorboard, wandb"),
         ("seed=1.5", "seed must be an integer"),
+        ("index.precision=float16", "index.precision must be float32 or float64"),
+        ("index.method=kdtree", "index.method must be exact, nystrom or rff"),
         ("resume=no_such_dir", "holds no checkpoint"),
         ("resume=last", "resume=last: no run of 'mmdil'"),
         ("method=mmdl", "did you mean method=mmdil?"),

@@ -184,6 +184,8 @@ def test_approximations_track_exact_on_clustered_data(method, tol, agree):
         ({"bandwidth_scale": 0.0}, "bandwidth_scale"),
         ({"method": "kdtree"}, "method"),
         ({"num_landmarks": 0}, "num_landmarks"),
+        ({"precision": "float16"}, "precision"),
+        ({"precision": torch.float64}, "precision"),
     ],
 )
 def test_invalid_parameters_raise(kwargs, name):
@@ -270,6 +272,37 @@ def test_few_states_agree_with_the_batched_path_and_do_not_depend_on_their_batch
         index.index(torch.tensor([[0.0, float("nan"), 1.0]]))
     with pytest.raises(ValueError, match="NaN"):
         index.index(torch.tensor([[0.0, float("inf"), 1.0]]))
+
+
+@pytest.mark.parametrize("d,sigma", [(4, None), (63, None), (4, 1e-3)])
+def test_float64_batched_path_does_not_depend_on_the_batch(d, sigma):
+    # the float32 GEMM gave one state 1.2247 alone and 1.1946 in a batch of 80 at sigma = 0.001; precision="float64"
+    # answers every batch as the few-states path answers one state, and as close to a float64 brute force
+    g = torch.Generator().manual_seed(d)
+    d0 = torch.randn(200, d, generator=g)
+    parts = [d0, torch.zeros(1, d) + 4.0, torch.randn(30, d, generator=g) + 1.0]
+    index = MMDIndex(bandwidth=sigma, precision="float64")
+    for p in parts:
+        index.add_partition(p)
+    q = torch.cat([parts[1] + 0.05 * torch.randn(40, d, generator=g), torch.randn(40, d, generator=g)])
+    alone = torch.cat([index.index(q[i : i + 1]) for i in range(len(q))])  # the few-states path, state by state
+    assert small_states(index, q[:1]) is not None
+    for batch in (q.repeat(2, 1), torch.cat([q, torch.randn(300, d, generator=g)])):  # batched path: > 64 states
+        assert small_states(index, batch) is None
+        assert (index.index(batch)[: len(q)] - alone).abs().max() < 1e-6
+    mean, std, s = index.mean.double(), index.std.double(), float(index.bandwidth)
+    z = lambda x: (x.double() - mean) / std / s  # noqa: E731  (the index's own scaling, float64)
+    want = brute_mmd(z(q[:10]), [z(p) for p in parts], 1.0).float()
+    tol = 1e-3 if sigma else 1e-6  # sigma = 0.001: the float32-stored points' own rounding (the few-states path's too)
+    assert (index.index(q.repeat(2, 1))[:10] - want).abs().max() < tol
+    default = MMDIndex(bandwidth=sigma)  # the default float32 path is unchanged, and not as close
+    for p in parts:
+        default.add_partition(p)
+    assert "precision" not in default.state_dict()["config"]
+    round_trip = MMDIndex.from_state_dict(index.state_dict())
+    assert round_trip.precision == "float64" and torch.equal(
+        round_trip.index(q.repeat(2, 1)), index.index(q.repeat(2, 1))
+    )
 
 
 @pytest.mark.parametrize("d,b,n", [(4, 1, 100), (63, 3, 300), (9, 64, 1), (40, 1, 1), (1, 7, 50), (12, 2, 2)])

@@ -24,6 +24,7 @@ from ._checks import check_int, is_integer, is_real
 __all__ = ["MMDIndex", "gaussian_kernel", "median_heuristic", "mmd_from_terms"]
 
 _METHODS = ("exact", "nystrom", "rff")
+_PRECISIONS = ("float32", "float64")
 #: the usable bandwidths (the units of the scaled states): outside, the float32 rows x / sigma overflow or every kernel is 1
 MIN_BANDWIDTH, MAX_BANDWIDTH = 1e-12, 1e12
 # A kernel block holds at most this many entries (16 MiB float32, 32 MiB for its float64 prefix sum): memory stays bounded for any m and B.
@@ -138,6 +139,14 @@ class MMDIndex:
             self term from ``self_term_pairs`` random pairs (standard error in ``self_term_stderr``,
             typically ~1e-4 for 1e6 pairs): a 1e6-row partition then builds in seconds instead of hours.
         device: where data is stored; default the device of the first partition.
+        precision: the arithmetic of the exact method's batched path (a batch of more states than a policy step).
+            ``"float32"`` (default): one float32 GEMM per block of stored rows, accumulated in float64 — fast,
+            but a state's MMD then depends on its batch (which rows share the GEMM) by up to ~5e-5 at the median
+            bandwidth and more at small bandwidths. ``"float64"``: the same formula in float64 from the stored
+            points and the unrounded query, as the few-states path computes it: a state's MMD is the same
+            alone or in any batch (to well under 1e-6), at about 2.4x the batched path's time on a CPU
+            (``python benchmarks/mmd_precision.py``). A policy step's few states always take the float64
+            path. Other methods are unaffected.
 
     Example:
         >>> import torch
@@ -162,6 +171,7 @@ class MMDIndex:
         device: torch.device | str | None = None,
         self_term_max_rows: int | None = None,
         self_term_pairs: int = 1_000_000,
+        precision: str = "float32",
     ) -> None:
         if bandwidth is not None and not (
             is_real(bandwidth) and math.isfinite(bandwidth) and MIN_BANDWIDTH <= bandwidth <= MAX_BANDWIDTH
@@ -174,6 +184,8 @@ class MMDIndex:
             raise ValueError(f"bandwidth_scale must be positive, got {bandwidth_scale!r}")
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+        if precision not in _PRECISIONS:
+            raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
         check_int("num_landmarks", num_landmarks, 1)  # 2.7 was truncated to 2
         check_int("num_features", num_features, 1)
         if self_term_max_rows is not None and not (is_integer(self_term_max_rows) and self_term_max_rows >= 1):
@@ -186,6 +198,7 @@ class MMDIndex:
         self.requested_bandwidth = None if bandwidth is None else float(bandwidth)
         self.bandwidth_scale = float(bandwidth_scale)
         self.method = method
+        self.precision = precision
         self.num_landmarks = int(num_landmarks)
         self.num_features = int(num_features)
         self.standardize = bool(standardize)
@@ -493,6 +506,16 @@ class MMDIndex:
         q_aug = self._augment_query(q).T.contiguous()  # one GEMV / GEMM per block: -|x - q|^2 / 2
         return self._segment_sums(lambda rows: self._kernel(rows, q_aug), q.shape[0]).T
 
+    def _cross_exact64(self, states: torch.Tensor) -> torch.Tensor:
+        """:meth:`_cross_exact` in float64 (``precision="float64"``) for unscaled states ``[B, d]``: the query scaled
+        without rounding, each block's stored points widened and re-augmented, one float64 GEMM per block."""
+        a, b = self._affine()
+        q_aug = self._augment_query(torch.addcmul(-b, states.to(self.device, torch.float64), a)).T.contiguous()
+        d = self.dim
+        return self._segment_sums(
+            lambda rows: self._kernel(self._augment(rows[:, :d].double()), q_aug), q_aug.shape[1]
+        ).T
+
     def _landmark_state(self) -> dict:
         c = self._cache
         if c.nystrom is not None:
@@ -570,15 +593,18 @@ class MMDIndex:
         batch = states.shape[:-1]
         if batch.numel() == 0:  # no state: an empty answer, whatever the method
             return torch.zeros(*batch, self.num_partitions, device=states.device)
-        q = self._scale(states.reshape(-1, self.dim))
+        flat = states.reshape(-1, self.dim)
         if self.method == "exact":
             if self._cache.sizes is None:
                 self._cache.sizes = torch.tensor(self.sizes, dtype=torch.float64, device=self.device)
-            mk = self._cross_exact(q) / self._cache.sizes
+            cross = self._cross_exact64(flat) if self.precision == "float64" else self._cross_exact(self._scale(flat))
+            mk = cross / self._cache.sizes
         elif self.method == "nystrom":
+            q = self._scale(flat)
             st = self._landmark_state()
             mk = self._kernel(self._augment_query(q), st["landmarks_aug"]) @ st["proj"]
         else:
+            q = self._scale(flat)
             st = self._rff_state()
             mk = self._rff(q, st["omega"], st["phase"]) @ st["mu"].T
         return mk.reshape(*batch, self.num_partitions).to(states.device)
@@ -617,6 +643,9 @@ class MMDIndex:
                 seed=self.seed,
                 self_term_max_rows=self.self_term_max_rows,
                 self_term_pairs=self.self_term_pairs,
+                # only when not the default: a config saved before the option existed (a checkpoint's
+                # fingerprint) reads the same as today's default one
+                **({"precision": self.precision} if self.precision != "float32" else {}),
             ),
             "effective_bandwidth": self.bandwidth,
             "mean": None if self.mean is None else self.mean.cpu(),

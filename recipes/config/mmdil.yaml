@@ -24,6 +24,7 @@ index:
   method: exact          # exact | nystrom | rff
   bandwidth: null        # null: median heuristic on the standardised demonstration
   bandwidth_scale: 1.0   # times the bandwidth
+  precision: float32     # the exact index's batched path: float32 (fast) | float64 (a state's MMD independent of its batch)
 
 # the person (oracle=human)
 human:

@@ -212,6 +212,8 @@ VALUES = {
     "collector.kind": (lambda v: v in ("single", "multisync", "ray"), "single, multisync or ray"),
     "seed": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
     "seeds": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer >= 1"),
+    "index.method": (lambda v: v in ("exact", "nystrom", "rff"), "exact, nystrom or rff"),
+    "index.precision": (lambda v: v in ("float32", "float64"), "float32 or float64"),
 }
 
 
