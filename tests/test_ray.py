@@ -95,3 +95,39 @@ def test_an_oracle_error_in_a_ray_worker_reaches_the_driver(local_ray):
     demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
     with pytest.raises(OracleError, match="finite"):
         make("dagger", make_point_env, NaNOracle(), workers=RayWorkers(2)).train(1, demonstrations=demo)
+
+
+class MakeEnvHereOnly:
+    """The point env in the process that made this object; in any other (a Ray worker) it raises, as an env whose
+    registration or device exists only on the driver's machine does."""
+
+    def __init__(self):
+        self.pid = os.getpid()
+
+    def __call__(self):
+        if os.getpid() != self.pid:
+            raise RuntimeError("no such robot on this machine")
+        return make_point_env()
+
+
+def test_a_ray_worker_that_cannot_build_the_env_is_found_before_the_oracle_is_asked(local_ray, tmp_path):
+    # it used to let the oracle drive D_0 (its answers spent), then die with ActorDiedError and hang on exit
+    oracle = FileCountingOracle(tmp_path / "asked.txt")
+    loop = make("mmdil_alpha", MakeEnvHereOnly(), oracle, workers=RayWorkers(2))
+    with pytest.raises(ValueError, match="a Ray worker cannot build the env") as info:
+        loop.train(1, demonstration_frames=40)
+    assert "RuntimeError: no such robot on this machine" in str(info.value)
+    assert not (tmp_path / "asked.txt").exists()  # nothing asked of the oracle
+    assert ray.is_initialized()  # the fixture's Ray instance is not this loop's to stop
+
+
+def test_a_ray_workers_oracle_error_says_its_own_words_first(local_ray):
+    from torchrl_mmdil import OracleError
+
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    with pytest.raises(OracleError) as info:
+        make("dagger", make_point_env, NaNOracle(), workers=RayWorkers(2)).train(1, demonstrations=demo)
+    text = str(info.value)  # was 4,563 characters of coloured traceback with the oracle's words at the end
+    assert text.startswith("iteration 1 of DAgger: oracle NaNOracle") and "finite" in text.splitlines()[0]
+    assert "\x1b[" not in text and len(text) < 600
+    assert isinstance(info.value.__cause__.__cause__, ray.exceptions.RayTaskError)  # the worker's traceback kept

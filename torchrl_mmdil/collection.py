@@ -48,6 +48,9 @@ class Backend(Protocol):
 
     def batch(self, chain: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase: ...
 
+    def probe(self, oracle: Callable) -> None:
+        """Raise ``ValueError`` if a worker cannot start (before the oracle is asked anything)."""
+
     def close(self) -> None: ...
 
 
@@ -61,6 +64,9 @@ class InProcess:
 
     def batch(self, chain: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase:
         return collect(self.env, chain, frames, seed)
+
+    def probe(self, oracle: Callable) -> None:
+        pass  # the env is built: nothing to start
 
     def close(self) -> None:
         pass
@@ -84,6 +90,9 @@ class ProcessWorkers:
                 "(with workers=RayWorkers(n) the worker's exception itself is raised here)"
             )
             raise
+
+    def probe(self, oracle: Callable) -> None:
+        probe_workers(self.make_env, oracle)
 
     def close(self) -> None:
         pass

@@ -104,6 +104,48 @@ class RayWorkers:
             raise ImportError("RayWorkers needs Ray: pip install 'torchrl-mmdil[distributed]'")
 
 
+#: the ``actor_options`` keys a Ray task accepts too (the probe runs as a task with the workers' resources)
+_TASK_OPTIONS = ("num_cpus", "num_gpus", "resources", "memory", "runtime_env", "accelerator_type", "label_selector")
+
+
+def _build_env_in_worker(make_env: Callable, oracle: Callable) -> str | None:
+    """Run in a Ray worker by :meth:`RayRounds.probe`: None if ``make_env()`` builds an env there, else its error."""
+    try:
+        make_env().close()
+    except BaseException as e:  # noqa: BLE001 - reported to the driver
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
+def _first_words(error: BaseException) -> str:
+    """A Ray error as the worker's own exception says it (``RayTaskError.cause``), else its first line."""
+    cause = getattr(error, "cause", None)
+    if isinstance(cause, BaseException):
+        return f"{type(cause).__name__}: {cause}"
+    return f"{type(error).__name__}: {str(error).strip().splitlines()[0] if str(error).strip() else ''}"
+
+
+class _worker_errors_first:
+    """Re-raise an exception raised in a Ray worker (a ``RayTaskError``, whose message is the worker's coloured
+    traceback with the error's own words at its end) as the worker's own exception type with its own message
+    first; the Ray error, traceback and all, stays its ``__cause__``."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, error, tb) -> bool:
+        import ray.exceptions
+
+        cause = getattr(error, "cause", None)
+        if isinstance(error, ray.exceptions.RayTaskError) and isinstance(cause, Exception):
+            try:
+                plain = type(cause)(f"{cause} (raised in a Ray worker; its traceback is the cause below)")
+            except Exception:  # noqa: BLE001 - an exception type that cannot be rebuilt from a message: Ray's own
+                return False
+            raise plain from error
+        return False
+
+
 class RayRounds:
     """One iteration's batch per :meth:`batch` call, from ``ray.n`` Ray workers kept across calls.
 
@@ -166,10 +208,43 @@ class RayRounds:
             self._key = key
             self._iterator = iter(self._collector)
         chain = ray.put(policy)  # pickled once, fetched by every worker
-        ray.get([c.start_round.remote(chain, s) for c, s in zip(self._collector.remote_collectors, seeds)])
-        with warnings.catch_warnings():  # (the first batch warns that no weights were synced: none are)
-            warnings.filterwarnings("ignore", message=".*weight synchronization")
-            return next(self._iterator).clone()
+        with _worker_errors_first():
+            ray.get([c.start_round.remote(chain, s) for c, s in zip(self._collector.remote_collectors, seeds)])
+            with warnings.catch_warnings():  # (the first batch warns that no weights were synced: none are)
+                warnings.filterwarnings("ignore", message=".*weight synchronization")
+                return next(self._iterator).clone()
+
+    def probe(self, oracle: Callable, timeout: float = 300.0) -> None:
+        """Before anything is asked of the oracle: start Ray if needed, check its CPUs, and build one env from
+        ``make_env`` in a Ray worker (a task with the workers' resources and runtime env), with ``oracle``
+        shipped beside it as the workers get it; raise ``ValueError`` with the worker's own error if it cannot
+        (a ``make_env`` that raises there, an object Ray cannot ship or rebuild), or if it has not answered in
+        ``timeout`` seconds. On failure the Ray instance this collector started is stopped, so the process
+        exits (a ``RayCollector`` whose actors died kept it waiting forever)."""
+        import ray
+
+        try:
+            self._check_resources()
+            options = {k: v for k, v in self.remote_config.items() if k in _TASK_OPTIONS}
+            ref = ray.remote(**options)(_build_env_in_worker).remote(self.make_env, oracle)
+            ready, _ = ray.wait([ref], timeout=timeout)
+            if not ready:
+                ray.cancel(ref, force=True)
+                answer = f"no answer in {timeout:.0f} s"
+            else:
+                try:
+                    answer = ray.get(ref)
+                except Exception as e:  # noqa: BLE001 - what Ray could not ship or rebuild in the worker
+                    answer = _first_words(e)
+        except BaseException:
+            self.close()
+            raise
+        if answer is not None:
+            self.close()
+            raise ValueError(
+                f"RayWorkers: a Ray worker cannot build the env from make_env: {answer}. Nothing was asked of "
+                "the oracle."
+            )
 
     def _check_resources(self) -> None:
         """Start Ray if needed, and refuse (instead of waiting forever for actors that cannot be placed)

@@ -468,8 +468,7 @@ class InteractiveLoop:
         demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
             demonstrations = self._check_demonstrations(demonstrations)
-        if self.workers > 1 and self.ray is None:  # a worker that cannot start is found before D_0 is driven
-            probe_workers(self.make_env, self.oracle)
+        self.backend.probe(self.oracle)  # a worker (a process, a Ray actor) that cannot start: found before D_0
         ckpt = None
         if checkpoint_dir is not None:
             ckpt = LoopCheckpoint(self, checkpoint_dir, label_budget)
