@@ -112,6 +112,10 @@ class MetaWorldOracle:
         self.policy = policies[task]()
         self.__name__ = f"metaworld_oracle[{task}]"
 
+    def fingerprint(self) -> dict:
+        """What a checkpoint records of this oracle: the task (its scripted policy is Meta-World's)."""
+        return {"task": self.task}
+
     def __call__(self, observation):
         import torch
 

@@ -87,6 +87,11 @@ class NavigationOracle:
         self.dv, self.dw = accel * DT, ang_accel * DT
         self.margin = margin
 
+    def fingerprint(self) -> dict:
+        """What a checkpoint records of this oracle: the planner's settings."""
+        return {"T": self.T, "speeds": len(set(self.v_cmd.tolist())), "turns": len(set(self.w_cmd.tolist())),
+                "dv": self.dv, "dw": self.dw, "margin": self.margin}  # fmt: skip
+
     def plan(self, s: np.ndarray) -> np.ndarray:
         st = unpack_oracle_state(s)
         x0, y0, th0 = (st["robot"][:, i : i + 1] for i in range(3))  # [N, 1]

@@ -174,6 +174,48 @@ def test_other_arguments_are_refused(tmp_path):
         LOOPS["dagger"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
 
 
+#: a threshold beside the rule that reads it (what a user edits between a run and its resume)
+TOLERANCE = 0.05
+
+
+def far_off(td, oracle_action, learner_action):
+    return (oracle_action - learner_action).abs().sum(-1) > TOLERANCE
+
+
+def other_oracle(obs):
+    return point_oracle(obs) * 0.5
+
+
+def test_a_changed_oracle_or_mistake_rule_is_refused_on_resume(tmp_path, monkeypatch):
+    # resume used to go on with another oracle, or with a rule whose module threshold had been edited
+    import json
+
+    LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "a")
+    LOOPS["mmdil"](Oracle(fail_at=10**6)).train(
+        2, checkpoint_dir=tmp_path / "a"
+    )  # other attributes, same class: resumes
+    with pytest.raises(ValueError, match="oracle: checkpoint 'test_checkpoint.Oracle' vs now 'other_oracle@"):
+        LOOPS["mmdil"](other_oracle).train(3, checkpoint_dir=tmp_path / "a")
+    LOOPS["mmdil"](point_oracle).train(1, checkpoint_dir=tmp_path / "b")
+    with pytest.raises(ValueError, match="oracle: checkpoint 'point_oracle@"):
+        LOOPS["mmdil"](other_oracle).train(2, checkpoint_dir=tmp_path / "b")
+    LOOPS["hgdagger"](Oracle(), mistake=far_off).train(1, checkpoint_dir=tmp_path / "c")
+    LOOPS["hgdagger"](Oracle(), mistake=far_off).train(2, checkpoint_dir=tmp_path / "c")  # unchanged: resumes
+    monkeypatch.setattr(__import__(__name__), "TOLERANCE", 0.5)
+    with pytest.raises(ValueError, match="mistake: checkpoint 'far_off@"):
+        LOOPS["hgdagger"](Oracle(), mistake=far_off).train(3, checkpoint_dir=tmp_path / "c")
+    # a checkpoint written before the oracle was recorded resumes as before (its oracle is unknown)
+    from torchrl_mmdil.storage import atomic_write
+
+    d = next((tmp_path / "b").glob("iteration_*"))
+    state = json.loads((d / "state.json").read_text())
+    del state["fingerprint"]["oracle"]
+    manifest = json.loads((d / "manifest.json").read_text())
+    manifest["files"]["state.json"] = atomic_write(json.dumps(state).encode(), d / "state.json")
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    assert len(LOOPS["mmdil"](other_oracle).train(2, checkpoint_dir=tmp_path / "b")) == 3
+
+
 def test_a_damaged_checkpoint_is_named(tmp_path):
     LOOPS["dagger"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
     state = next((tmp_path / "ck").glob("iteration_*")) / "state.json"

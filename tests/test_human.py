@@ -206,8 +206,16 @@ def test_quit_keeps_the_labels_given_so_far(tmp_path):
     with pytest.raises(OperatorQuit) as e:
         DAgger(env, h, DecisionTreeLearner(max_depth=3), **kw).train(2, checkpoint_dir=tmp_path / "ck")
     assert "keep_partial" in "".join(getattr(e.value, "__notes__", []))
-    # 40 demonstration labels committed, then 19 labels of iteration 1 on disk: resumed, they become its data
-    records = DAgger(car_env(), mmdil_envs.car_oracle, DecisionTreeLearner(max_depth=3), **kw).train(
+    # 40 demonstration labels committed, then 19 labels of iteration 1 on disk: resumed (a person again, at the same
+    # window settings), they become its data; the scripted oracle is another oracle, refused
+    with pytest.raises(ValueError, match='oracle: checkpoint "HumanOracle'):
+        DAgger(car_env(), mmdil_envs.car_oracle, DecisionTreeLearner(max_depth=3), **kw).train(
+            1, checkpoint_dir=tmp_path / "ck", keep_partial=True
+        )
+    again = HumanOracle(
+        CAR_LOW, CAR_HIGH, realtime=False, input=ScriptedInput(mmdil_envs.car_oracle, CAR_LOW, CAR_HIGH)
+    )
+    records = DAgger(car_env(), again, DecisionTreeLearner(max_depth=3), **kw).train(
         1, checkpoint_dir=tmp_path / "ck", keep_partial=True
     )
     assert [r.labels for r in records] == [40, 19] and records[1].partial

@@ -18,6 +18,15 @@ or, for ``LATEST`` and the pending chunks, against the shape it must have; anyth
 
 Experts are not stored: learners are deterministic given their seed, so resuming refits every expert from
 the stored partitions, which gives the same experts without ever reading a model file.
+
+What a resume checks it goes on as it started (the loop's fingerprint, refused with every difference named): the
+loop, env, keys and widths, seed, frames per iteration, the gate's thresholds and options, the index's settings,
+and the learner, the oracle and the mistake rule by what they are (``torchrl_mmdil.modules.identity``: a
+function's code, constants, defaults, closure values and the plain-valued module globals it reads; an object's
+class and public attributes, or what its ``fingerprint()`` says — a person as the oracle records only the
+window's settings). What it cannot see: who answers for a person, what a function reads that is not plain data
+(an array or object it reaches through a global, a file, a service), and code a rule calls by name (a helper
+function edited since). Give a changed oracle or rule a new ``checkpoint_dir``.
 """
 
 from __future__ import annotations
@@ -44,6 +53,9 @@ from .storage import atomic_save, atomic_write, load_tensors, read_regular, read
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
+#: fingerprint keys added since checkpoints of this format were first written: one that lacks them is not refused
+#: for their absence (what it was written with is unknown, as before)
+FINGERPRINTED_SINCE = ("oracle",)
 
 
 @contextlib.contextmanager
@@ -240,7 +252,7 @@ class Checkpoint:
         diff = {
             k: (saved.get(k), self.fingerprint.get(k))
             for k in sorted(set(saved) | set(self.fingerprint))
-            if saved.get(k) != self.fingerprint.get(k)
+            if saved.get(k) != self.fingerprint.get(k) and not (k in FINGERPRINTED_SINCE and k not in saved)
         }
         if diff:
             lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diff.items())

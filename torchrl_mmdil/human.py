@@ -300,6 +300,19 @@ class HumanOracle(TensorDictModuleBase):
         self.last = {"person": None, "learner": None}
 
     # ------------------------------------------------------------------ window
+
+    def fingerprint(self) -> dict:
+        """What a checkpoint records of this oracle (``torchrl_mmdil.modules.identity``): its settings, not its
+        counters, window state or input device (a person may go on with a gamepad). Who is at the keys cannot be
+        recorded."""
+        return {
+            "low": self.low.tolist(),
+            "high": self.high.tolist(),
+            "control_hz": self.control_hz,
+            "observation_key": str(self.observation_key),
+            "action_key": str(self.action_key),
+        }
+
     def _open(self):
         pg = _pygame()
         if self._screen is None:

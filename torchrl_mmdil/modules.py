@@ -9,7 +9,7 @@ from tensordict import NestedKey, TensorDict, unravel_key
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["as_module", "tensor_function", "callable_name", "identity"]
+__all__ = ["as_module", "tensor_function", "callable_name", "identity", "oracle_identity"]
 
 
 class _Callable(nn.Module):
@@ -51,6 +51,35 @@ def _value_identity(v, depth: int) -> str:
     return identity(v, depth + 1) if depth < 4 else type(v).__qualname__
 
 
+def _plain_data(v) -> bool:
+    if isinstance(v, _PLAIN):
+        return True
+    if isinstance(v, (tuple, list, frozenset)):
+        return all(_plain_data(x) for x in v)
+    if isinstance(v, dict):
+        return all(isinstance(k, _PLAIN) and _plain_data(x) for k, x in v.items())
+    return False
+
+
+def _global_names(code) -> set:
+    names = set(code.co_names)
+    for c in code.co_consts:
+        if hasattr(c, "co_code"):
+            names |= _global_names(c)
+    return names
+
+
+def _plain_globals(fn, code) -> tuple:
+    """``(name, value)`` of the module globals ``fn``'s code names whose values are plain data (functions, modules
+    and objects are left to their own names: a change there is not seen)."""
+    env = getattr(fn, "__globals__", None) or {}
+    return tuple(
+        (n, repr(env[n]))
+        for n in sorted(_global_names(code))
+        if n in env and not n.startswith("__") and _plain_data(env[n])
+    )
+
+
 def _code_signature(code) -> tuple:
     """A code object without where it was written (file, line numbers): its bytecode, names and constants
     (nested code objects likewise), so the same function moved in its file or to another path is the same."""
@@ -69,14 +98,20 @@ def identity(obj, _depth: int = 0) -> str:
         obj = obj.module if isinstance(obj, TensorDictModule) else obj.fn
     if isinstance(obj, functools.partial):
         return f"partial({identity(obj.func, _depth + 1)}, {_value_identity(obj.args, _depth)}, {_value_identity(obj.keywords, _depth)})"
+    hook = getattr(type(obj), "fingerprint", None)
+    if callable(hook):  # an object that says what it is (a person as the oracle: its settings, not its counters)
+        return f"{type(obj).__qualname__}({_value_identity(obj.fingerprint(), _depth)})"
     code = getattr(obj, "__code__", None)
-    if code is not None:  # what the function computes: its code, constants and names, defaults and closure values
+    if code is not None:  # what the function computes: its code, constants and names, defaults and closure values,
+        # and the plain values (numbers, strings, tuples of them) of the module globals it reads: a rule reading
+        # a threshold defined beside it is another rule once that threshold is edited
         cells = tuple(c.cell_contents if c.cell_contents is not obj else "<self>" for c in (obj.__closure__ or ()))
         what = (
             _code_signature(code),
             _value_identity(obj.__defaults__, _depth),
             _value_identity(obj.__kwdefaults__, _depth),
             _value_identity(cells, _depth),
+            *_plain_globals(obj, code),
         )
         digest = hashlib.sha256(repr(what).encode()).hexdigest()[:16]
         return f"{getattr(obj, '__qualname__', callable_name(obj))}@{digest}"
@@ -87,6 +122,24 @@ def identity(obj, _depth: int = 0) -> str:
         k: v for k, v in sorted(attrs.items()) if not k.startswith("_") and not isinstance(v, (torch.Tensor, nn.Module))
     }
     return f"{type(obj).__qualname__}({', '.join(f'{k}={_value_identity(v, _depth)}' for k, v in fields.items())})"
+
+
+def oracle_identity(oracle) -> str:
+    """What a checkpoint records of an oracle: a function by :func:`identity` (its code, constants, closure and
+    plain globals; a ``partial`` with its arguments), an object by what its ``fingerprint()`` says, else by its
+    class alone — an oracle object's public attributes are often counters or test switches, which change while
+    it answers and say nothing about the answers."""
+    import functools
+
+    while isinstance(oracle, (TensorDictModule, _Callable)):
+        oracle = oracle.module if isinstance(oracle, TensorDictModule) else oracle.fn
+    if (
+        isinstance(oracle, functools.partial)
+        or hasattr(oracle, "__code__")
+        or callable(getattr(type(oracle), "fingerprint", None))
+    ):
+        return identity(oracle)
+    return f"{type(oracle).__module__}.{type(oracle).__qualname__}"
 
 
 def as_module(

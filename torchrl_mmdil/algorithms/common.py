@@ -31,7 +31,7 @@ from ..distributed import RayRounds, RayWorkers
 from ..intervention import OracleIntervention, _first
 from ..keys import LABELLED, QUERIED
 from ..learners import Learner
-from ..modules import as_module, identity
+from ..modules import as_module, identity, oracle_identity
 from ..oracle import OperatorStop, OracleDriver, OracleError, oracle_demonstrations, oracle_driver, start_iteration
 from .checkpointing import LoopCheckpoint
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
@@ -377,6 +377,7 @@ class InteractiveLoop:
             "loop": type(self).__name__,
             "env": str(env_id) if env_id is not None else type(self.env).__name__,
             "learner": identity(self.learner),
+            "oracle": oracle_identity(self.oracle),
             "frames_per_iteration": self.frames_per_iteration,
             "seed": self.seed,
             "observation_key": str(self.observation_key),
