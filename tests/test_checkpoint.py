@@ -334,3 +334,23 @@ def test_interrupts_held_finishes_the_block_passes_a_second_ctrl_c_and_calls_a_c
     finally:
         signal.signal(signal.SIGINT, previous)
     assert signal.getsignal(signal.SIGINT) is previous
+
+
+def test_state_json_is_strict_json_with_an_infinite_threshold(tmp_path):
+    # under a query rate D_0's record has alpha = -inf, and query_rate=1 holds the threshold at -inf: state.json
+    # said -Infinity, which strict JSON readers refuse; it reads back as the same float
+    import json
+    import math
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"state.json holds {c}"))
+
+    make = lambda: MMDIL(make_point_env(), Oracle(), DecisionTreeLearner(max_depth=4), gamma=0.05, query_rate=1.0,
+                         frames_per_iteration=40, progress=False)  # fmt: skip  # noqa: E731
+    first = make().train(1, checkpoint_dir=tmp_path / "ck")
+    assert math.isinf(first[0].alpha) and first[0].alpha < 0
+    d = next((tmp_path / "ck").glob("iteration_*"))
+    state = strict((d / "state.json").read_text())
+    assert {"$float": "-inf"} in [r.get("alpha") for r in state["records"]]
+    again = make().train(2, checkpoint_dir=tmp_path / "ck")
+    assert [r.alpha for r in again[:2]] == [r.alpha for r in first] and again[0].alpha == -math.inf

@@ -35,6 +35,7 @@ import contextlib
 import fcntl
 import io
 import json
+import math
 import os
 import shutil
 import signal
@@ -56,6 +57,37 @@ FORMAT_VERSION = 1
 #: fingerprint keys added since checkpoints of this format were first written: one that lacks them is not refused
 #: for their absence (what it was written with is unknown, as before)
 FINGERPRINTED_SINCE = ("oracle",)
+
+
+#: how a float JSON has no number for (an infinite threshold: alpha = -inf under a query rate) is written
+_NON_FINITE = "$float"
+
+
+def _strict(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return {_NON_FINITE: repr(value)}  # 'inf', '-inf', 'nan'
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+def _to_json(value, indent: int | None = None) -> str:
+    """Strict JSON (RFC 8259: no ``Infinity`` / ``NaN``, which other readers refuse): a non-finite float is
+    written as ``{"$float": "-inf"}`` and read back as the float by :func:`_from_json`."""
+    return json.dumps(_strict(value), indent=indent, allow_nan=False)
+
+
+def _from_json(text: str):
+    """:func:`_to_json`'s text back (a checkpoint written before it, with ``-Infinity``, reads the same)."""
+
+    def hook(d: dict):
+        if len(d) == 1 and _NON_FINITE in d and d[_NON_FINITE] in ("inf", "-inf", "nan"):
+            return float(d[_NON_FINITE])
+        return d
+
+    return json.loads(text, object_hook=hook)
 
 
 @contextlib.contextmanager
@@ -106,7 +138,7 @@ class Checkpoint:
 
     def __init__(self, path: str | Path, fingerprint: dict) -> None:
         self.path = Path(path)
-        self.fingerprint = json.loads(json.dumps(fingerprint))  # normalised as it will be read back
+        self.fingerprint = _from_json(_to_json(fingerprint))  # normalised as it will be read back
         self._lock_fd: int | None = None
 
     # ------------------------------------------------------------------ one writer at a time
@@ -187,7 +219,7 @@ class Checkpoint:
             "loop_state": loop_state,
         }
         files = {
-            "state.json": atomic_write(json.dumps(state, indent=1).encode(), tmp / "state.json"),
+            "state.json": atomic_write(_to_json(state, indent=1).encode(), tmp / "state.json"),
             "rng.pt": atomic_save({k: v.clone() for k, v in rng.items()}, tmp / "rng.pt"),
         }
         atomic_write(
@@ -235,7 +267,7 @@ class Checkpoint:
         d = self.latest()
         manifest = verify_manifest(d)
         try:
-            state = json.loads(read_verified(d, "state.json", manifest).decode())
+            state = _from_json(read_verified(d, "state.json", manifest).decode())
             if (
                 not isinstance(state, dict)
                 or not isinstance(state.get("fingerprint"), dict)
