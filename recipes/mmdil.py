@@ -127,6 +127,7 @@ def run(cfg: DictConfig) -> None:
             demonstration_frames=cfg.env.get("demo_frames") or cfg.frames_per_iteration,
             checkpoint_dir=checkpoint,
             keep_partial=cfg.keep_partial,  # true | false, nothing else
+            record_steps=cfg.record_steps,  # every step in <checkpoint>/steps: python -m torchrl_mmdil.export
         )
     except BaseException as e:  # Ctrl-C, a crash: the command that continues this run, with its labels
         if checkpoint is not None and holds_labels(checkpoint) and not isinstance(e, ValueError) and not sweep:

@@ -51,6 +51,13 @@ def _check_learner(ns, out):
     assert type(ns["algo"].intervention.novelty).__name__ == "MemberDisagreement"
 
 
+def _check_session(ns, out):
+    steps, records = ns["steps"], ns["records"]
+    assert steps.shape[0] == 400 and len(ns["buffer"]) == 400 and ns["dataset"].total_steps == 400
+    assert f"the oracle drove {int(steps['intervened'].sum())} of 400 steps" in out
+    assert records[0].labels == int(steps["labelled"].sum())  # D_0 = the first session's labels
+
+
 def _check_ray(ns, out):
     assert ns["algo"].workers == 16  # built; Ray itself starts at train()
 
@@ -60,6 +67,7 @@ CHECKS = {
     "Ask the oracle at a rate you choose: `query_rate=`": (_check_query_rate, _check_risk),
     "Learners: `MLPLearner`, `EnsembleLearner`": _check_learner,
     "Collection over worker processes and Ray workers": _check_ray,
+    "Your data, elsewhere": _check_session,
 }
 
 
@@ -71,7 +79,7 @@ def _cases():
 
 
 def test_every_python_block_has_its_check():
-    assert len(BLOCKS) == 5 and {h for h, _ in BLOCKS} == set(CHECKS)
+    assert len(BLOCKS) == 6 and {h for h, _ in BLOCKS} == set(CHECKS)
 
 
 @pytest.mark.parametrize("heading, n, code", list(_cases()))

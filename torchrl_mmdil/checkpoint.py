@@ -48,6 +48,7 @@ from typing import Callable
 import torch
 from tensordict import NestedKey, TensorDict
 
+from ._checks import is_integer
 from .partition import PartitionedReplayBuffer
 from .storage import atomic_save, atomic_write, load_tensors, read_regular, read_verified, verify_manifest
 
@@ -187,17 +188,20 @@ class Checkpoint:
         records: list[dict],
         loop_state: dict,
         rng: dict[str, torch.Tensor],
+        steps: Callable[[], list[dict]] | None = None,
     ) -> Path:
         """Write everything after ``iteration`` and make it the one ``LATEST`` names. A Ctrl-C while it writes
-        is held until the commit is whole, then raised with a note saying the iteration was committed."""
+        is held until the commit is whole, then raised with a note saying the iteration was committed.
+        ``steps``: called first, inside the commit, to write the session log's new steps; returns every
+        iteration's entry (``torchrl_mmdil.session``), which the commit lists."""
         note = (
             f"the interrupt came while iteration {iteration} was being committed; the commit was finished first, so "
             f"its labels are in {self.path}: train again with the same checkpoint_dir to resume after it"
         )
         with interrupts_held(lambda: note):
-            return self._commit(iteration, buffer, records, loop_state, rng)
+            return self._commit(iteration, buffer, records, loop_state, rng, None if steps is None else steps())
 
-    def _commit(self, iteration, buffer, records, loop_state, rng) -> Path:
+    def _commit(self, iteration, buffer, records, loop_state, rng, steps=None) -> Path:
         self.path.mkdir(parents=True, exist_ok=True)
         name = f"iteration_{iteration:04d}"
         d = self.path / name
@@ -217,6 +221,7 @@ class Checkpoint:
             "fingerprint": self.fingerprint,
             "records": records,
             "loop_state": loop_state,
+            **({"steps": steps} if steps is not None else {}),
         }
         files = {
             "state.json": atomic_write(_to_json(state, indent=1).encode(), tmp / "state.json"),
@@ -262,9 +267,11 @@ class Checkpoint:
             raise ValueError(f"{self.path / 'LATEST'} names {name!r}, which is not a committed iteration here")
         return d
 
-    def load(self, device=None) -> tuple[dict, PartitionedReplayBuffer, dict]:
-        """``(state, buffer, rng)`` of the last commit, every file verified; the fingerprint must match."""
-        d = self.latest()
+    def read_state(self) -> dict:
+        """The last commit's ``state.json``, its files verified (whatever loop wrote it: no fingerprint compared)."""
+        return self._read_state(self.latest())[0]
+
+    def _read_state(self, d: Path) -> tuple[dict, dict]:
         manifest = verify_manifest(d)
         try:
             state = _from_json(read_verified(d, "state.json", manifest).decode())
@@ -276,6 +283,24 @@ class Checkpoint:
                 raise ValueError("no fingerprint and records")
         except (ValueError, UnicodeDecodeError, RecursionError) as e:
             raise ValueError(f"{d / 'state.json'} is malformed: {e}") from e
+        steps = state.get("steps")
+        if steps is not None and not (
+            isinstance(steps, list)
+            and all(
+                isinstance(e, dict)
+                and is_integer(e.get("iteration"))
+                and is_integer(e.get("rows"))
+                and isinstance(e.get("files"), dict)
+                for e in steps
+            )
+        ):
+            raise ValueError(f"{d / 'state.json'} is malformed: its steps are not the session log's entries")
+        return state, manifest
+
+    def load(self, device=None) -> tuple[dict, PartitionedReplayBuffer, dict]:
+        """``(state, buffer, rng)`` of the last commit, every file verified; the fingerprint must match."""
+        d = self.latest()
+        state, manifest = self._read_state(d)
         if state.get("format_version") != FORMAT_VERSION:
             raise ValueError(
                 f"{d}: checkpoint format {state.get('format_version')!r}, this version reads {FORMAT_VERSION}"

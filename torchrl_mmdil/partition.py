@@ -109,7 +109,7 @@ class PartitionedReplayBuffer:
         data = self._check(data)
         self.index.add_partition(data[self.observation_key])  # validates the states first
         rb = self._new_buffer(2 * data.shape[0])
-        _extend_quietly(rb, data.clone())
+        extend_quietly(rb, data.clone())
         self.buffers.append(rb)
         return len(self.buffers) - 1
 
@@ -123,9 +123,9 @@ class PartitionedReplayBuffer:
         cap = rb.storage.max_size
         if len(rb) + data.shape[0] > cap:
             bigger = self._new_buffer(2 * (len(rb) + data.shape[0]))
-            _extend_quietly(bigger, rb[:])
+            extend_quietly(bigger, rb[:])
             self.buffers[partition] = rb = bigger
-        _extend_quietly(rb, data.clone())
+        extend_quietly(rb, data.clone())
 
     # ------------------------------------------------------------------ reading
     def __len__(self) -> int:
@@ -292,7 +292,7 @@ class PartitionedReplayBuffer:
         for p in parts:
             p = new._check(p)
             rb = new._new_buffer(2 * p.shape[0])
-            _extend_quietly(rb, p)
+            extend_quietly(rb, p)
             new.buffers.append(rb)
         if new.sizes != meta["sizes"] or new.index.sizes != meta["sizes"]:
             raise ValueError(f"{path} is inconsistent: sizes {new.sizes} / index {new.index.sizes} vs {meta['sizes']}")
@@ -328,7 +328,7 @@ def as_pairs(
 MAX_MIN_CAPACITY = 1 << 20
 
 
-def _extend_quietly(rb: ReplayBuffer, data: TensorDictBase) -> None:
+def extend_quietly(rb: ReplayBuffer, data: TensorDictBase) -> None:
     """``rb.extend(data)`` without torchrl's INFO line ("Initialized LazyTensorStorage ...") for every new
     dataset: the torchrl logger is raised to WARNING for the call only, the user's level restored after."""
     logger = logging.getLogger("torchrl")

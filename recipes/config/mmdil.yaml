@@ -47,6 +47,7 @@ logger:
 checkpoint_dir: ${out_dir}/checkpoint   # committed after every iteration; null: none
 resume: null             # last (this method's newest run under outputs/) or an earlier run's checkpoint_dir: continue it
 keep_partial: false      # resuming: the interrupted iteration's labels become its data
+record_steps: false      # keep every step (who drove, what was asked) in the checkpoint: python -m torchrl_mmdil.export
 out_dir: ${hydra:runtime.output_dir}   # one run: outputs/<name>/<time>; a --multirun sweep: one folder per job
 hydra:
   run:

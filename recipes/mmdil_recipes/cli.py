@@ -204,6 +204,7 @@ def _rate(v) -> bool:
 VALUES = {
     "query_rate": (_rate, "a number in (0, 1] (a fraction of the steps) or null"),
     "keep_partial": (lambda v: isinstance(v, bool), "true or false"),
+    "record_steps": (lambda v: isinstance(v, bool), "true or false"),
     "oracle": (lambda v: v in ("scripted", "human"), "scripted or human"),
     "logger.backend": (
         lambda v: v in ("csv", "tensorboard", "wandb", "", None),

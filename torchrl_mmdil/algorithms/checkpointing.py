@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Callable
 from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
+from ..session import session_rows, tidy_steps, write_iteration
 from .records import IterationRecord, _check_records
 
 if TYPE_CHECKING:  # annotations only: the loop imports this module
@@ -40,9 +41,15 @@ class LoopCheckpoint:
     """The checkpoint directory ``path`` of one ``loop`` run with ``label_budget``: lock it before the oracle is
     asked anything, :meth:`commit` after every iteration, :meth:`resume` a fresh loop after the last commit."""
 
-    def __init__(self, loop: InteractiveLoop, path: str | Path, label_budget: int | None) -> None:
+    def __init__(
+        self, loop: InteractiveLoop, path: str | Path, label_budget: int | None, record_steps: bool = False
+    ) -> None:
         self.loop = loop
-        self.store = Checkpoint(path, {**loop._fingerprint(), "label_budget": label_budget})
+        # record_steps only when on: a checkpoint written before the session log existed reads as one without it
+        extra = {"record_steps": True} if record_steps else {}
+        self.store = Checkpoint(path, {**loop._fingerprint(), "label_budget": label_budget, **extra})
+        self.record_steps = record_steps
+        self.steps: list[dict] = []  # the session log's entries, one per logged iteration (torchrl_mmdil.session)
 
     @property
     def path(self) -> Path:
@@ -118,12 +125,31 @@ class LoopCheckpoint:
         self.loop._last_states = rng.get("threshold.last_states")
 
     def commit(self, records: list[IterationRecord]) -> None:
-        """The data, every record, the loop's state and its generators, as iteration ``records[-1]``'s commit."""
+        """The data, every record, the loop's state and its generators, as iteration ``records[-1]``'s commit (and,
+        with ``record_steps``, its collected steps in the session log, written first)."""
         loop = self.loop
         metas = [{**r.as_dict(), **{k: getattr(r, k) for k in META}} for r in records]
+        last = records[-1]
         self.store.commit(
-            records[-1].iteration, loop.buffer, metas, loop._loop_state(), {**loop._rng_state(), **self._gate_state()}
+            last.iteration,
+            loop.buffer,
+            metas,
+            loop._loop_state(),
+            {**loop._rng_state(), **self._gate_state()},
+            steps=(lambda: self._log_steps(last)) if self.record_steps else None,
         )
+
+    def _log_steps(self, record: IterationRecord) -> list[dict]:
+        """Write ``record``'s collected steps to the session log (none for a record without them: a D_0 given as
+        demonstrations, an iteration stopped or kept partial); every logged iteration's entry."""
+        batch = self.loop._d0_rollout if record.iteration == 0 else record.rollout
+        if batch is not None and all(e["iteration"] != record.iteration for e in self.steps):
+            first = self.steps[-1]["episodes"][1] if self.steps else 0
+            rows = session_rows(
+                batch, record.iteration, first, self.loop.observation_key, self.loop.action_key, self.loop.safety_keys
+            )
+            self.steps = [*self.steps, write_iteration(self.path, record.iteration, rows)]
+        return self.steps
 
     def resume(self, keep_partial: bool) -> list[IterationRecord]:
         """The records of the last commit, the loop's data, policies and state restored from it; with
@@ -131,6 +157,8 @@ class LoopCheckpoint:
         loop = self.loop
         state, buffer, rng = self.store.load()
         self.store.tidy()  # what an interrupted commit left, and the pending labels already committed
+        self.steps = list(state.get("steps") or [])
+        tidy_steps(self.path, self.steps)  # steps of an iteration killed before its commit: it is run again
         where = self.store.latest() / "state.json"
         try:
             metas = state["records"]

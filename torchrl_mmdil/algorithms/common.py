@@ -32,7 +32,16 @@ from ..intervention import OracleIntervention, _first
 from ..keys import LABELLED, QUERIED
 from ..learners import Learner
 from ..modules import as_module, identity, oracle_identity
-from ..oracle import OperatorStop, OracleDriver, OracleError, oracle_demonstrations, oracle_driver, start_iteration
+from ..oracle import (
+    OperatorStop,
+    OracleDriver,
+    OracleError,
+    demonstration_pairs,
+    oracle_demonstrations,
+    oracle_driver,
+    oracle_rollout,
+    start_iteration,
+)
 from .checkpointing import LoopCheckpoint
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
 from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
@@ -152,6 +161,9 @@ class InteractiveLoop:
         self.progress = progress
         self.policy = None
         self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
+        self._d0_rollout: TensorDictBase | None = (
+            None  # the collected batch of the D_0 the oracle drove (the session log)
+        )
         if monitor is not None and not isinstance(monitor, TensorDictModuleBase):
             raise ValueError(
                 f"monitor must be a TensorDictModule (e.g. HumanOracle.monitor()) or None, got {monitor!r}"
@@ -331,9 +343,14 @@ class InteractiveLoop:
         """Demonstrations and env agree on the observation and action widths, with one clear message; returns
         them with the env's floating dtypes (a float64 numpy demonstration for a float32 env is cast)."""
         if not isinstance(demo, TensorDictBase):
-            raise ValueError(
-                f"demonstrations must be a TensorDict of (observation, action) pairs, got {type(demo).__name__}"
-            )
+            from ..export import demonstrations_from, is_dataset
+
+            if not is_dataset(demo):
+                raise ValueError(
+                    "demonstrations must be a TensorDict of (observation, action) pairs or a Minari dataset (the "
+                    f"object or its directory), got {type(demo).__name__}"
+                )
+            demo = demonstrations_from(demo, self.observation_key, self.action_key)
         for name, key, spec in (
             ("observation", self.observation_key, self.env.full_observation_spec),
             ("action", self.action_key, self.env.full_action_spec),
@@ -443,6 +460,7 @@ class InteractiveLoop:
         checkpoint_dir: str | None = None,
         keep_partial: bool = False,
         on_iteration: Callable[[IterationRecord], None] | None = None,
+        record_steps: bool = False,
     ) -> list[IterationRecord]:
         """Run up to N iterations; returns one record per iteration run, record 0 being D_0 and pi_0.
 
@@ -458,6 +476,9 @@ class InteractiveLoop:
         on disk become that iteration's data (a record with ``partial=True``).
         ``on_iteration``: called with each new record (iteration 1 on) once it is committed — a progress
         counter, a logger, an early stop that raises.
+        ``record_steps``: keep every collected step (the robot's too: who drove, what was asked, the novelty and
+        threshold in effect) in ``checkpoint_dir/steps``, written with each commit (``torchrl_mmdil.session``;
+        ``torchrl_mmdil.export`` writes it as a Minari dataset). A resume must say it too.
         """
         if on_iteration is not None and not callable(on_iteration):
             raise ValueError(f"on_iteration must be a callable or None, got {on_iteration!r}")
@@ -465,6 +486,10 @@ class InteractiveLoop:
         label_budget = check_int("label_budget", label_budget, 1, allow_none=True)
         if not isinstance(keep_partial, bool):
             raise ValueError(f"keep_partial must be True or False, got {keep_partial!r}")
+        if not isinstance(record_steps, bool):
+            raise ValueError(f"record_steps must be True or False, got {record_steps!r}")
+        if record_steps and checkpoint_dir is None:
+            raise ValueError("record_steps=True keeps the steps in checkpoint_dir: give one")
         self._check_env_keys()
         demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
@@ -472,7 +497,7 @@ class InteractiveLoop:
         self.backend.probe(self.oracle)  # a worker (a process, a Ray actor) that cannot start: found before D_0
         ckpt = None
         if checkpoint_dir is not None:
-            ckpt = LoopCheckpoint(self, checkpoint_dir, label_budget)
+            ckpt = LoopCheckpoint(self, checkpoint_dir, label_budget, record_steps)
             ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked anything
         try:
             return self._train(
@@ -569,11 +594,10 @@ class InteractiveLoop:
 
         seed = self.seed if kept is None else seed_generator(self.seed)
         try:
-            parts.append(
-                oracle_demonstrations(
-                    self.env, self.oracle, left, seed, self.observation_key, self.action_key, label_sink=sink
-                )
+            self._d0_rollout = oracle_rollout(
+                self.env, self.oracle, left, seed, self.observation_key, self.action_key, label_sink=sink
             )
+            parts.append(demonstration_pairs(self._d0_rollout, self.observation_key, self.action_key))
         except OperatorStop:
             if given:
                 parts.append(_pairs(given, self.observation_key, self.action_key))

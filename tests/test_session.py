@@ -1,0 +1,256 @@
+"""The session log (train(record_steps=True)): every collected step on disk, crash-safe, exported to Minari and read
+back by minari and torchrl, and a Minari dataset as D_0."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from conftest import make_point_env, point_oracle
+from tensordict import TensorDict
+
+from torchrl_mmdil import MMDIL, DecisionTreeLearner, HGDAgger
+from torchrl_mmdil.session import read_session, session_buffer
+
+minari = pytest.importorskip("minari")
+
+from torchrl_mmdil.export import demonstrations_from, to_minari  # noqa: E402
+
+
+class Oracle:
+    """point_oracle, raising KeyboardInterrupt at its ``fail_at``-th call."""
+
+    def __init__(self, fail_at=None):
+        self.calls, self.fail_at = 0, fail_at
+
+    def __call__(self, obs):
+        self.calls += 1
+        if self.calls == self.fail_at:
+            raise KeyboardInterrupt
+        return point_oracle(obs)
+
+
+LOOPS = {
+    "mmdil": lambda oracle: MMDIL(
+        make_point_env(),
+        oracle,
+        DecisionTreeLearner(max_depth=4),
+        alpha=0.2,
+        gamma=0.1,
+        frames_per_iteration=40,
+        seed=3,
+        progress=False,
+    ),  # fmt: skip
+    "hgdagger": lambda oracle: HGDAgger(
+        make_point_env(),
+        oracle,
+        DecisionTreeLearner(max_depth=4),
+        gamma=0.1,
+        frames_per_iteration=40,
+        seed=3,
+        progress=False,
+    ),  # fmt: skip
+}
+
+
+def same(a: TensorDict, b: TensorDict) -> bool:
+    """Every column equal, NaN where NaN."""
+    return set(a.keys()) == set(b.keys()) and all(
+        torch.equal(torch.nan_to_num(a[k].float(), nan=-7.0), torch.nan_to_num(b[k].float(), nan=-7.0))
+        for k in a.keys()
+    )
+
+
+@pytest.mark.parametrize("name", ["mmdil", "hgdagger"])
+def test_the_log_holds_every_step_as_the_records_count_them(tmp_path, name):
+    loop = LOOPS[name](Oracle())
+    records = loop.train(3, demonstration_frames=30, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    rows = read_session(tmp_path / "ck")
+    assert rows.shape[0] == sum(r.steps for r in records)
+    for r in records:
+        mine = rows[rows["iteration"] == r.iteration]
+        assert mine.shape[0] == r.steps
+        assert int(mine["queried"].sum()) == r.queries and int(mine["intervened"].sum()) == r.interventions
+        assert int(mine["labelled"].sum()) == r.labels
+        if r.iteration:  # the executed action is the oracle's exactly where it took over, the learner's elsewhere
+            took = mine["intervened"]
+            assert torch.equal(mine["action"][took], mine["oracle_action"][took])
+            assert torch.equal(mine["action"][~took], mine["learner_action"][~took])
+            assert torch.isnan(mine["oracle_action"][~mine["queried"]]).all()
+    labelled = rows[rows["labelled"]]  # the stored labels, bit for bit, in order
+    data = loop.buffer.all()
+    assert torch.equal(labelled["observation"], data["observation"]) and torch.equal(
+        labelled["oracle_action"], data["action"]
+    )
+    # episodes: a new one at each iteration's start and after every done; frames count from 0 within one
+    starts = torch.ones(rows.shape[0], dtype=torch.bool)
+    starts[1:] = rows["done"][:-1] | (rows["iteration"][1:] != rows["iteration"][:-1])
+    assert torch.equal(rows["frame"] == 0, starts)
+    assert torch.equal(rows["episode"], starts.cumsum(0) - 1)
+    assert torch.equal(rows["next_observation"][:-1][~starts[1:]], rows["observation"][1:][~starts[1:]])
+    assert len(session_buffer(tmp_path / "ck")) == rows.shape[0]
+
+
+def test_a_resumed_session_logs_what_an_uninterrupted_one_does(tmp_path, monkeypatch):
+    from torchrl_mmdil import checkpoint as ckmod
+
+    ref = LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ref", record_steps=True)
+    with pytest.raises(KeyboardInterrupt):  # interrupted in iteration 2, with labels in flight
+        LOOPS["mmdil"](Oracle(fail_at=60)).train(3, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    # killed after iteration 2's steps were written and before its commit: on resume they are not the log's
+    real = ckmod.Checkpoint._commit
+
+    def dies_after_the_steps(self, iteration, buffer, records, loop_state, rng, steps=None):
+        if iteration == 2:
+            raise SystemExit("killed")
+        return real(self, iteration, buffer, records, loop_state, rng, steps)
+
+    monkeypatch.setattr(ckmod.Checkpoint, "_commit", dies_after_the_steps)
+    with pytest.raises(SystemExit):
+        LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    assert (tmp_path / "ck" / "steps" / "iteration_0002").is_dir()  # written, not committed
+    monkeypatch.setattr(ckmod.Checkpoint, "_commit", real)
+    with pytest.raises(ValueError, match="record_steps"):  # a resume must keep logging
+        LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+    again = LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    assert [r.as_dict() for r in again] == [r.as_dict() for r in ref]
+    assert same(read_session(tmp_path / "ck"), read_session(tmp_path / "ref"))
+
+
+def test_exported_to_minari_it_reads_back_with_minari_and_torchrl(tmp_path, monkeypatch):
+    from torchrl.data.datasets import MinariExperienceReplay
+
+    records = LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    rows = read_session(tmp_path / "ck")
+    ds = to_minari(tmp_path / "ck", tmp_path / "minari", "mmdil/point-v0")
+    assert ds.total_steps == rows.shape[0] == sum(r.steps for r in records)
+    assert ds.total_episodes == int(rows["episode"].max()) + 1
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    loaded = minari.load_dataset("mmdil/point-v0")
+    eps = list(loaded.iterate_episodes())
+    assert [len(e.actions) for e in eps] == torch.bincount(rows["episode"]).tolist()  # split where the env reset
+    cat = lambda f: torch.cat([torch.as_tensor(f(e)) for e in eps])  # noqa: E731
+    assert torch.equal(cat(lambda e: e.observations[:-1]), rows["observation"])
+    assert torch.equal(cat(lambda e: e.actions), rows["action"])
+    assert int(cat(lambda e: e.infos["intervened"][:-1]).sum()) == sum(r.interventions for r in records)
+    assert int(cat(lambda e: e.infos["queried"][:-1]).sum()) == sum(r.queries for r in records)
+    ends = torch.tensor([bool(e.terminations[-1] or e.truncations[-1]) for e in eps])
+    assert ends.all()  # every episode ends: the env's flag, or the iteration's end (truncated)
+    # torchrl's reader finds every step and every column (TED layout: the step data under "info")
+    data = MinariExperienceReplay(
+        "mmdil/point-v0", batch_size=8, root=tmp_path / "torchrl", load_from_local_minari=True
+    )[:]
+    assert data.shape[0] == rows.shape[0]
+    assert {"intervened", "queried", "labelled", "oracle_action", "novelty", "threshold"} <= set(data["info"].keys())
+    assert data["info", "oracle_action"].shape == rows["oracle_action"].shape
+    with pytest.raises(ValueError, match="exists"):  # nothing overwritten
+        to_minari(tmp_path / "ck", tmp_path / "minari", "mmdil/point-v0")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="torchrl 0.15's MinariExperienceReplay fills its storage with memmap_like, which copies no content: every "
+    "value it returns is 0 (minari's own reader gives the values). This passes, and so fails as strict, once fixed.",
+)
+def test_torchrls_minari_reader_gives_the_values(tmp_path, monkeypatch):
+    from torchrl.data.datasets import MinariExperienceReplay
+
+    records = LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    to_minari(tmp_path / "ck", tmp_path / "minari", "mmdil/point-v0")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    data = MinariExperienceReplay(
+        "mmdil/point-v0", batch_size=8, root=tmp_path / "torchrl", load_from_local_minari=True
+    )[:]
+    rows = read_session(tmp_path / "ck")
+    assert int(data["info", "intervened"].sum()) == sum(r.interventions for r in records)
+    assert torch.equal(data["observation"], rows["observation"])
+
+
+def test_a_minari_dataset_as_d0_trains_the_same_pi0_as_the_same_pairs(tmp_path):
+    LOOPS["hgdagger"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    to_minari(tmp_path / "ck", tmp_path / "minari", "mmdil/demo-v0")
+    path = tmp_path / "minari" / "mmdil" / "demo-v0"
+    pairs = demonstrations_from(path)
+    rows = read_session(tmp_path / "ck")  # the session's labels are the demonstrations
+    assert torch.equal(pairs["observation"], rows["observation"][rows["labelled"]])
+    assert torch.equal(pairs["action"], rows["oracle_action"][rows["labelled"]])
+    probe = torch.randn(50, 2, generator=torch.Generator().manual_seed(0))
+    answers = []
+    for demo in (pairs.clone(), str(path), minari.MinariDataset(path / "data")):
+        loop = LOOPS["mmdil"](Oracle())
+        first = loop.train(0, demonstrations=demo)
+        assert torch.equal(loop.buffer[0]["observation"], pairs["observation"])
+        answers.append(first[0].policy(TensorDict(observation=probe, batch_size=[50]))["action"])
+    assert torch.equal(answers[0], answers[1]) and torch.equal(answers[0], answers[2])
+
+
+def test_bad_input_is_named_before_the_oracle_is_asked(tmp_path, monkeypatch):
+    from torchrl.envs import GymEnv
+
+    import mmdil_envs  # noqa: F401  (registers the car)
+
+    asked = Oracle(fail_at=1)  # any question raises
+    with pytest.raises(ValueError, match="record_steps=True keeps the steps in checkpoint_dir"):
+        LOOPS["mmdil"](asked).train(1, record_steps=True)
+    with pytest.raises(ValueError, match="record_steps must be True or False"):
+        LOOPS["mmdil"](asked).train(1, checkpoint_dir=tmp_path / "x", record_steps="yes")
+    LOOPS["hgdagger"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    LOOPS["hgdagger"](Oracle()).train(1, checkpoint_dir=tmp_path / "plain")
+    with pytest.raises(ValueError, match="no session log"):
+        read_session(tmp_path / "plain")
+    to_minari(tmp_path / "ck", tmp_path / "minari", "mmdil/demo-v0")
+    path = tmp_path / "minari" / "mmdil" / "demo-v0"
+    car = MMDIL(GymEnv("mmdil/CarPedal-v0"), asked, DecisionTreeLearner(max_depth=3), alpha=0.2, gamma=0.1,
+                frames_per_iteration=20, progress=False)  # fmt: skip
+    with pytest.raises(ValueError, match="observation 'observation' has width \\(2,\\), the env's is \\(4,\\)"):
+        car.train(1, demonstrations=str(path))
+    with pytest.raises(ValueError, match="not a Minari dataset directory"):
+        LOOPS["mmdil"](asked).train(1, demonstrations=str(tmp_path))
+    # a Minari dataset with a NaN observation: refused as any demonstration is
+    import gymnasium as gym
+    import numpy as np
+    from minari.data_collector import EpisodeBuffer
+
+    obs = np.zeros((6, 2), np.float32)
+    obs[2, 1] = np.nan
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "nan"))
+    box = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    with pytest.warns(UserWarning):  # minari's advice on metadata
+        nan = minari.create_dataset_from_buffers(
+            "mmdil/nan-v0", [EpisodeBuffer(id=0, observations=obs, actions=np.zeros((5, 2), np.float32),
+                                           rewards=[0.0] * 5, terminations=[False] * 4 + [True],
+                                           truncations=[False] * 5)],
+            observation_space=box, action_space=box,
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="contain NaN"):
+        LOOPS["mmdil"](asked).train(1, demonstrations=nan)
+    # a step file changed on disk is named
+    step = tmp_path / "ck" / "steps" / "iteration_0000" / "observation.memmap"
+    data = bytearray(step.read_bytes())
+    data[:4] = b"\x00\x00\xc0\x7f"
+    step.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="observation.memmap does not match its sha256"):
+        read_session(tmp_path / "ck")
+    monkeypatch.setitem(sys.modules, "minari", None)  # the extra missing: named
+    with pytest.raises(ImportError, match=r"torchrl-mmdil\[minari\]"):
+        to_minari(tmp_path / "plain", tmp_path / "m2")
+    assert asked.calls == 0
+
+
+@pytest.mark.processes
+def test_the_export_command(tmp_path):
+    LOOPS["hgdagger"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    cmd = [sys.executable, "-m", "torchrl_mmdil.export", str(tmp_path / "ck"), "--format", "minari"]
+    ok = subprocess.run([*cmd, "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    assert "wrote" in ok.stdout and "80 steps" in ok.stdout
+    meta = json.loads((tmp_path / "out" / "torchrl_mmdil" / "session-v0" / "data" / "metadata.json").read_text())
+    assert meta["total_steps"] == 80
+    again = subprocess.run([*cmd, "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and "exists" in again.stderr
+    lerobot = subprocess.run([*cmd[:-1], "lerobot", "--out", str(tmp_path / "lr")], capture_output=True, text=True,
+                             timeout=300)  # fmt: skip
+    assert lerobot.returncode == 2 and "not in this version" in lerobot.stderr and not (tmp_path / "lr").exists()
+    assert os.environ.get("MINARI_DATASETS_PATH") is None or "out" not in os.environ["MINARI_DATASETS_PATH"]

@@ -1,0 +1,201 @@
+"""A session's steps as a dataset other libraries read, and such a dataset back as D_0.
+
+    python -m torchrl_mmdil.export CKPT --format minari --out DIR [--dataset-id NAME-v0]
+
+writes the session log of the checkpoint directory ``CKPT`` (``train(..., record_steps=True)``;
+``torchrl_mmdil.session``) as the Minari dataset ``DIR/<dataset id>`` (default ``torchrl_mmdil/session-v0``),
+one Minari episode per episode of the session: ``observations`` (the episode's observations and the one after
+its last step), ``actions`` (the executed actions), ``rewards``, ``terminations``, ``truncations`` (the env's, or
+the iteration's end for an episode it cut), and every other column of the log as step data in ``infos``
+(``oracle_action``, ``learner_action``, ``queried``, ``intervened``, ``labelled``, ``novelty``, ``threshold``,
+the flags, ``episode``, ``frame``, ``iteration``; one value per observation, the last one a filler: False, NaN or
+-1). Read it with ``minari.load_dataset`` (``MINARI_DATASETS_PATH=DIR``), ``minari.MinariDataset(DIR/<id>/data)``
+or torchrl's ``MinariExperienceReplay(<id>, load_from_local_minari=True)``. Needs the ``[minari]`` extra.
+
+:func:`demonstrations_from` reads a Minari dataset (the object or its directory) as (observation, action) pairs
+for ``train(demonstrations=...)``; for a dataset this module wrote, the pairs are the session's labels (the
+oracle's answers where they became data), not the executed actions.
+
+LeRobot: torchrl's ``LeRobotDatasetAdapter`` writes through the ``lerobot`` package, which needs ``torchvision``;
+beside this project's torch pin no ``torchvision`` imports, and ``lerobot`` >= 0.5 needs Python >= 3.12, so this
+version does not export to LeRobot (see the README).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import NestedKey, TensorDict
+
+from .session import read_session
+
+__all__ = ["FORMATS", "demonstrations_from", "export", "to_minari"]
+
+FORMATS = ("minari",)
+DEFAULT_ID = "torchrl_mmdil/session-v0"
+#: the log's columns that are Minari's own fields; every other column is step data (infos)
+_OWN = ("observation", "next_observation", "action", "reward", "terminated", "truncated", "done")
+_EXTRA = "pip install 'torchrl-mmdil[minari]'"
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError as e:
+        raise ImportError(f"exporting to Minari needs minari: {_EXTRA}") from e
+    return minari
+
+
+@contextlib.contextmanager
+def _datasets_root(root: Path):
+    """Minari writes and finds datasets under ``MINARI_DATASETS_PATH``: set for the block, restored after."""
+    before = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = before
+
+
+def _filler(column: torch.Tensor) -> torch.Tensor:
+    """The value after an episode's last step in a step-data column (Minari keeps one per observation)."""
+    shape = (1, *column.shape[1:])
+    if column.dtype == torch.bool:
+        return torch.zeros(shape, dtype=torch.bool)
+    if column.is_floating_point():
+        return torch.full(shape, float("nan"), dtype=column.dtype)
+    return torch.full(shape, -1, dtype=column.dtype)
+
+
+def _box(example: torch.Tensor):
+    import gymnasium as gym
+
+    return gym.spaces.Box(-np.inf, np.inf, tuple(example.shape[1:]), np.dtype(str(example.dtype).split(".")[-1]))
+
+
+def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEFAULT_ID):
+    """Write the session log of ``checkpoint_dir`` as the Minari dataset ``out/<dataset_id>``; returns the
+    ``minari.MinariDataset``. Refused, before anything is written: a checkpoint without a session log, a dataset
+    directory that exists, minari missing (the message names the extra)."""
+    minari = _minari()
+    out = Path(out)
+    target = out / dataset_id
+    if target.exists() or target.is_symlink():
+        raise ValueError(f"{target} exists: export writes a new dataset (remove it, or give another --out)")
+    rows = read_session(checkpoint_dir)
+    from minari.data_collector import EpisodeBuffer
+
+    episodes = rows["episode"]
+    bounds = torch.nonzero(torch.diff(episodes, prepend=episodes[:1] - 1)).squeeze(-1).tolist() + [rows.shape[0]]
+    extra = [k for k in rows.keys() if k not in _OWN]
+    buffers = []
+    for e, (s, t) in enumerate(zip(bounds[:-1], bounds[1:])):
+        ep = rows[s:t]
+        infos = {k: torch.cat([ep[k], _filler(ep[k])]).numpy() for k in extra}
+        buffers.append(
+            EpisodeBuffer(
+                id=e,
+                observations=torch.cat([ep["observation"], ep["next_observation"][-1:]]).numpy(),
+                actions=ep["action"].numpy(),
+                rewards=ep["reward"].double().tolist(),
+                terminations=ep["terminated"].tolist(),
+                truncations=(ep["truncated"] | ep["cut"]).tolist(),
+                infos=infos,
+            )
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    with _datasets_root(out), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
+        return minari.create_dataset_from_buffers(
+            dataset_id,
+            buffers,
+            observation_space=_box(rows["observation"]),
+            action_space=_box(rows["action"]),
+            algorithm_name="torchrl_mmdil session log",
+            description=f"every step of the torchrl_mmdil session in {Path(checkpoint_dir).resolve()}",
+        )
+
+
+def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", **options):
+    """:func:`to_minari` by name (``format`` one of :data:`FORMATS`)."""
+    if format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
+    return to_minari(checkpoint_dir, out, **options)
+
+
+def _as_minari(dataset):
+    minari = _minari()
+    if isinstance(dataset, minari.MinariDataset):
+        return dataset
+    path = Path(dataset)
+    data = path / "data" if (path / "data").is_dir() else path
+    if not (data / "metadata.json").is_file():
+        raise ValueError(f"demonstrations={str(dataset)!r} is not a Minari dataset directory (no data/metadata.json)")
+    return minari.MinariDataset(data)
+
+
+def demonstrations_from(
+    dataset, observation_key: NestedKey = "observation", action_key: NestedKey = "action"
+) -> TensorDict:
+    """A Minari dataset (a ``MinariDataset``, or the path of its directory) as flat (observation, action) pairs
+    under the loop's keys: every episode's observations but the last, with its actions — or, for a dataset
+    :func:`to_minari` wrote, the labelled steps with the oracle's answers (the session's labels)."""
+    ds = _as_minari(dataset)
+    obs, act = [], []
+    for episode in ds.iterate_episodes():
+        o = torch.as_tensor(np.asarray(episode.observations))[:-1]
+        infos = episode.infos or {}
+        if "labelled" in infos and "oracle_action" in infos:  # a session log: its labels are the demonstrations
+            keep = torch.as_tensor(np.asarray(infos["labelled"]))[:-1].bool()
+            o, a = o[keep], torch.as_tensor(np.asarray(infos["oracle_action"]))[:-1][keep]
+        else:
+            a = torch.as_tensor(np.asarray(episode.actions))
+        obs.append(o)
+        act.append(a)
+    if not obs or sum(o.shape[0] for o in obs) == 0:
+        raise ValueError(f"demonstrations: the Minari dataset {ds.spec.dataset_id!r} holds no step")
+    o, a = torch.cat(obs), torch.cat(act)
+    return TensorDict({observation_key: o, action_key: a}, batch_size=[o.shape[0]])
+
+
+def is_dataset(demonstrations) -> bool:
+    """Whether ``demonstrations`` is something :func:`demonstrations_from` reads (a path or a Minari dataset)."""
+    if isinstance(demonstrations, (str, os.PathLike)):
+        return True
+    return type(demonstrations).__name__ == "MinariDataset"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m torchrl_mmdil.export", description="Write a session log (record_steps=True) as a dataset."
+    )
+    parser.add_argument("checkpoint_dir", help="the checkpoint directory of a run trained with record_steps=True")
+    parser.add_argument("--format", required=True, help=f"one of {', '.join(FORMATS)}")
+    parser.add_argument("--out", required=True, help="the datasets' root directory (Minari: MINARI_DATASETS_PATH)")
+    parser.add_argument("--dataset-id", default=DEFAULT_ID, help=f"the Minari dataset id (default {DEFAULT_ID})")
+    args = parser.parse_args(argv)
+    if args.format == "lerobot":
+        parser.exit(2, "--format lerobot: not in this version (lerobot cannot be installed beside the torch pin; "
+                       "see the README's 'Your data, elsewhere')\n")  # fmt: skip
+    if args.format not in FORMATS:
+        parser.exit(2, f"--format must be one of {', '.join(FORMATS)}, got {args.format!r}\n")
+    try:
+        ds = export(args.checkpoint_dir, args.out, args.format, dataset_id=args.dataset_id)
+    except (ValueError, ImportError) as e:
+        parser.exit(2, f"{e}\n")
+    print(f"wrote {Path(args.out) / args.dataset_id}: {ds.total_episodes} episodes, {ds.total_steps} steps")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

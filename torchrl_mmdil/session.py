@@ -1,0 +1,233 @@
+"""The session log: every step a loop collects — the robot's as well as the oracle's — kept on disk in the checkpoint
+directory as TorchRL replay-buffer storage (``LazyMemmapStorage``), one directory per committed iteration.
+
+``loop.train(..., checkpoint_dir=ck, record_steps=True)`` writes, with every commit, the steps of the iteration it
+commits to ``ck/steps/iteration_0003/`` (a tensordict memmap directory, written under a temporary name and renamed),
+and the commit's ``state.json`` lists them with the sha256 and size of every file: a kill loses no committed step,
+a step directory no commit lists is removed on resume, and the resumed run goes on writing the same log.
+:func:`read_session` reads it back (every file verified first), :func:`session_buffer` as a ``ReplayBuffer``.
+
+Columns (one row per collected step; flat names, the actions with the env's action shape):
+
+======================  =====================================================================================
+``observation``         the loop's observation (``observation_key``) at the step
+``next_observation``    the observation after it
+``action``              the executed action
+``learner_action``      the learner's proposal (NaN where none was made: D_0, BC, HG-DAgger's oracle steps)
+``oracle_action``       the oracle's answer where it was asked, NaN elsewhere
+``queried``             the oracle was asked (bool)
+``intervened``          the oracle's action was executed: the oracle drove this step (bool; LeRobot's
+                        ``intervention``)
+``labelled``            (observation, oracle action) became training data (bool)
+``novelty``             the gate's score: MMD-IL's min_k MMD, a novelty gate's novelty (NaN without a score)
+``threshold``           the gate's threshold in effect (alpha; NaN without one)
+``reward``              the env's reward
+``done`` / ``terminated`` / ``truncated``  the env's flags after the step
+``cut``                 the episode was cut by the end of the iteration's steps (neither flag set)
+``<flag>``              each of the loop's ``safety_keys`` and the env's ``success`` where it has them (bool)
+``episode``             the episode's index in the session (from 0; an episode never spans iterations)
+``frame``               the step's index in its episode (from 0)
+``iteration``           the loop iteration (0: D_0, the oracle driving)
+======================  =====================================================================================
+
+What is not logged: a D_0 given as ``demonstrations=`` (no steps were collected), and an iteration ended by the
+operator's "stop this run" or kept with ``keep_partial=True`` (its labels are kept, its steps were not whole).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer
+
+from .keys import ALPHA, INTERVENED, LABELLED, LEARNER_ACTION, MMD, NOVELTY, ORACLE_ACTION, QUERIED
+from .partition import extend_quietly
+from .storage import read_regular, sha256
+
+__all__ = ["STEPS", "read_session", "session_buffer", "session_rows"]
+
+#: the session log's directory inside a checkpoint directory
+STEPS = "steps"
+
+
+def _flat(batch: TensorDictBase, key: NestedKey, n: int) -> torch.Tensor | None:
+    value = batch.get(key, None)
+    return None if value is None else value.reshape(n, *value.shape[batch.ndim :])
+
+
+def _one(batch: TensorDictBase, key: NestedKey, n: int, dtype: torch.dtype, default) -> torch.Tensor:
+    """One value per step (a trailing feature dimension of 1 dropped), ``default`` where ``batch`` has no ``key``."""
+    value = _flat(batch, key, n)
+    if value is None:
+        return torch.full((n,), default, dtype=dtype)
+    return value.reshape(n, -1)[:, 0].to(dtype)
+
+
+def session_rows(
+    batch: TensorDictBase,
+    iteration: int,
+    first_episode: int,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    flag_keys: tuple = (),
+) -> TensorDict:
+    """A collected batch (``[T]``, or ``[*workers_or_envs, T]``: each leading index one stream of steps) as log rows,
+    streams one after the other; episodes numbered from ``first_episode``, a new one at each stream's start and after
+    every ``done``. A batch without the gate's keys (``queried``) was driven by the oracle (D_0, BC)."""
+    if batch.ndim == 0:
+        raise ValueError("batch must have a time dimension")
+    T = batch.shape[-1]
+    n = batch.numel()
+    action = _flat(batch, action_key, n)
+    nan_action = torch.full_like(action, float("nan"))
+    done = _one(batch, ("next", "done"), n, torch.bool, False)
+    driven_by_oracle = batch.get(QUERIED, None) is None
+    starts = torch.zeros(n, dtype=torch.bool)
+    starts[::T] = True  # each stream starts an episode (every iteration's collection resets its envs)
+    starts[1:] |= done[:-1]
+    episode = first_episode + starts.cumsum(0) - 1
+    begin = torch.nonzero(starts).squeeze(-1)
+    frame = torch.arange(n) - begin[episode - first_episode]
+    ends = torch.roll(starts, -1)
+    ends[-1] = True
+    novelty = _one(batch, MMD, n, torch.float32, float("nan"))
+    if batch.get(MMD, None) is None:
+        novelty = _one(batch, NOVELTY, n, torch.float32, float("nan"))
+    oracle_action = _flat(batch, ORACLE_ACTION, n)
+    rows = {
+        "observation": _flat(batch, observation_key, n),
+        "next_observation": _flat(batch, unravel_key(("next", observation_key)), n),
+        "action": action,
+        "learner_action": nan_action if driven_by_oracle else _flat(batch, LEARNER_ACTION, n),
+        "oracle_action": (action if oracle_action is None else oracle_action),
+        "queried": torch.ones(n, dtype=torch.bool) if driven_by_oracle else _one(batch, QUERIED, n, torch.bool, False),
+        "intervened": torch.ones(n, dtype=torch.bool)
+        if driven_by_oracle
+        else _one(batch, INTERVENED, n, torch.bool, False),
+        "labelled": torch.ones(n, dtype=torch.bool)
+        if driven_by_oracle
+        else _one(batch, LABELLED, n, torch.bool, False),
+        "novelty": novelty,
+        "threshold": _one(batch, ALPHA, n, torch.float32, float("nan")),
+        "reward": _one(batch, ("next", "reward"), n, torch.float32, float("nan")),
+        "done": done,
+        "terminated": _one(batch, ("next", "terminated"), n, torch.bool, False),
+        "truncated": _one(batch, ("next", "truncated"), n, torch.bool, False),
+        "cut": ends & ~done,
+        "episode": episode.to(torch.int64),
+        "frame": frame.to(torch.int64),
+        "iteration": torch.full((n,), int(iteration), dtype=torch.int64),
+    }
+    if rows["learner_action"] is None:
+        rows["learner_action"] = nan_action
+    for key in flag_keys:
+        name = key if isinstance(key, str) else "_".join(key)
+        rows[name] = _one(batch, unravel_key(("next", key)), n, torch.bool, False)
+    if ("next", "success") in batch.keys(True) and "success" not in rows:
+        rows["success"] = _one(batch, ("next", "success"), n, torch.bool, False)
+    return TensorDict(rows, batch_size=[n])
+
+
+# ---------------------------------------------------------------------------------------------- on disk
+def _files(d: Path) -> dict:
+    """``{relative path: {sha256, size}}`` of every file under ``d`` (a tensordict memmap directory)."""
+    out = {}
+    for root, _, names in os.walk(d):
+        for name in sorted(names):
+            f = Path(root) / name
+            data = read_regular(f)
+            out[str(f.relative_to(d))] = {"sha256": sha256(data), "size": len(data)}
+    return out
+
+
+def write_iteration(checkpoint_dir: str | Path, iteration: int, rows: TensorDictBase) -> dict:
+    """Write one iteration's rows to ``<checkpoint_dir>/steps/iteration_XXXX/`` through a TorchRL replay buffer
+    with a ``LazyMemmapStorage`` in a fresh temporary directory, then renamed there (a previous, uncommitted
+    attempt at that iteration replaced); returns the entry the commit lists: iteration, rows, episodes, files."""
+    steps = Path(checkpoint_dir) / STEPS
+    steps.mkdir(parents=True, exist_ok=True)
+    name = f"iteration_{int(iteration):04d}"
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.tmp-", dir=steps))
+    try:
+        rb = ReplayBuffer(storage=LazyMemmapStorage(rows.shape[0], scratch_dir=tmp / "rows"), batch_size=None)
+        extend_quietly(rb, rows)
+        del rb  # the memmaps closed before they are read back and renamed
+        files = _files(tmp / "rows")
+        final = steps / name
+        if final.exists() or final.is_symlink():
+            shutil.rmtree(final) if final.is_dir() and not final.is_symlink() else final.unlink()
+        os.replace(tmp / "rows", final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    first = int(rows["episode"][0]) if rows.shape[0] else 0
+    last = int(rows["episode"][-1]) + 1 if rows.shape[0] else first
+    return {"iteration": int(iteration), "rows": int(rows.shape[0]), "episodes": [first, last], "files": files}
+
+
+def tidy_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
+    """Remove the step directories no commit lists (written by an iteration killed before its commit) and the
+    temporary ones an interrupted write left."""
+    steps = Path(checkpoint_dir) / STEPS
+    if not steps.is_dir():
+        return
+    listed = {f"iteration_{e['iteration']:04d}" for e in entries}
+    for d in steps.iterdir():
+        if d.name not in listed:
+            shutil.rmtree(d, ignore_errors=True) if d.is_dir() and not d.is_symlink() else d.unlink()
+
+
+def _verified(d: Path, files: dict) -> None:
+    if d.is_symlink() or not d.is_dir():
+        raise ValueError(f"{d} is missing (or a symlink): the session log's steps of a committed iteration")
+    found = _files(d)
+    if set(found) != set(files):
+        raise ValueError(f"{d} holds files {sorted(set(found) ^ set(files))} its commit does not list (or lacks them)")
+    for name, entry in files.items():
+        if found[name] != entry:
+            raise ValueError(f"{d / name} does not match its sha256 and size in the commit (altered or truncated)")
+        if not (name.endswith(".memmap") or name.endswith("meta.json")):
+            raise ValueError(f"{d / name} is not a memmap or meta.json file: it is not read")
+
+
+def read_session(checkpoint_dir: str | Path) -> TensorDict:
+    """Every logged step of the run in ``checkpoint_dir`` (its last commit), in order, as one TensorDict in memory;
+    every file checked against the commit first (``ValueError`` naming it)."""
+    from .checkpoint import Checkpoint
+
+    ck = Checkpoint(checkpoint_dir, {})
+    if not ck.exists():
+        raise ValueError(f"{checkpoint_dir} holds no committed checkpoint (no LATEST)")
+    state = ck.read_state()
+    entries = state.get("steps")
+    if not entries:
+        raise ValueError(
+            f"{checkpoint_dir} has no session log: train with record_steps=True (and this checkpoint_dir) to keep one"
+        )
+    parts = []
+    for e in entries:
+        d = Path(checkpoint_dir) / STEPS / f"iteration_{int(e['iteration']):04d}"
+        _verified(d, e["files"])
+        rows = TensorDict.load_memmap(d)
+        if rows.shape[0] != e["rows"]:
+            raise ValueError(f"{d} holds {rows.shape[0]} rows, its commit says {e['rows']}")
+        parts.append(rows.clone())  # in memory: the files stay the checkpoint's
+    return torch.cat(parts) if len(parts) > 1 else parts[0]
+
+
+def session_buffer(checkpoint_dir: str | Path, scratch_dir: str | Path | None = None) -> ReplayBuffer:
+    """:func:`read_session` as a TorchRL ``ReplayBuffer`` (``LazyMemmapStorage`` in ``scratch_dir`` if given, else
+    in memory), rows in session order: ``buffer[:]`` is the whole log, ``buffer.sample(n)`` draws steps."""
+    rows = read_session(checkpoint_dir)
+    storage = (
+        LazyMemmapStorage(rows.shape[0], scratch_dir=scratch_dir)
+        if scratch_dir is not None
+        else LazyTensorStorage(rows.shape[0])
+    )
+    rb = ReplayBuffer(storage=storage, batch_size=None)
+    extend_quietly(rb, rows)
+    return rb
