@@ -111,7 +111,7 @@ def test_refused_runs_say_why_and_leave_no_folder_behind(tmp_path):
     wrong, the oracle is asked nothing, and the run leaves nothing under ./outputs/ (Hydra's run folder, made before
     the recipe ran, is removed). The wheelchair's test-time rule is checked before training (it was found after)."""
     for override, message in (
-        ("index.method=rf", "method must be one of ('exact', 'nystrom', 'rff')"),
+        ("index.bandwidth=-1", "bandwidth must be None or a number in"),
         ("env=wheelchair_static danger.horizon_s=0", "horizon_s must be > 0"),
     ):
         cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), *override.split()]
