@@ -43,8 +43,9 @@ EVENTS = {
     "shutil.copyfile",
 }
 ITERATIONS = 3
-#: the loops a sweep can kill: MMD-IL at alpha, MMD-IL at a query rate, one learner behind a k-NN gate at a rate
-LOOPS = ("alpha", "rate", "gated")
+#: the loops a sweep can kill: MMD-IL at alpha, MMD-IL at a query rate, one learner behind a k-NN gate at a rate,
+#: MMD-IL at alpha keeping the session log (train(record_steps=True): every step in the checkpoint too)
+LOOPS = ("alpha", "rate", "gated", "steps")
 
 
 def _under(arg, root: str) -> bool:
@@ -83,12 +84,31 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str, loop: str = "al
             make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), novelty="knn", query_rate=0.3, **common
         )
     else:  # MMD-IL at alpha = 0.2, or at a query rate
-        rate = dict(alpha=0.2) if loop == "alpha" else dict(query_rate=0.3)
+        rate = dict(query_rate=0.3) if loop == "rate" else dict(alpha=0.2)
         algo = MMDIL(make_point_env(), point_oracle, DecisionTreeLearner(max_depth=4), **rate, **common)
     sys.addaudithook(hook)  # after the imports: only the run's own operations count
-    records = algo.train(ITERATIONS, demonstration_frames=30, checkpoint_dir=ckpt, keep_partial=keep_partial)
+    records = algo.train(
+        ITERATIONS,
+        demonstration_frames=30,
+        checkpoint_dir=ckpt,
+        keep_partial=keep_partial,
+        record_steps=loop == "steps",
+    )
     data = algo.buffer.all()
     digest = hashlib.sha256(data["observation"].numpy().tobytes() + data["action"].numpy().tobytes()).hexdigest()
+    session = None
+    if loop == "steps":  # the log read back (every file verified): its digest, and its rows per iteration
+        from torchrl_mmdil.session import read_session
+
+        rows = read_session(ckpt)
+        h = hashlib.sha256()
+        for key in sorted(rows.keys()):
+            h.update(key.encode() + rows[key].contiguous().numpy().tobytes())
+        counts = rows["iteration"].bincount(minlength=ITERATIONS + 1).tolist()
+        from torchrl_mmdil.checkpoint import Checkpoint
+
+        lost = [e["iteration"] for e in Checkpoint(ckpt, {}).read_state()["steps"] if e.get("lost")]
+        session = {"digest": h.hexdigest(), "rows_per_iteration": counts, "lost": lost}
     Path(out).write_text(
         json.dumps(
             {
@@ -97,6 +117,7 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str, loop: str = "al
                 "data": digest,
                 "operations": count,
                 "d0_operations": d0,
+                "session": session,
             }
         )
     )
@@ -140,9 +161,24 @@ def kill_and_resume(tmp: Path, kill_at: int, keep_partial: bool, ref: dict, loop
         total += r["labels"]
         if r["cumulative_labels"] != total:
             return f"K={kill_at}: record {r['iteration']} counts {r['cumulative_labels']} labels, the sum is {total}"
+    lost = [] if got["session"] is None else got["session"]["lost"]
+    if got["session"] is not None:  # every whole iteration's steps logged; of a kept partial one, none (a partial
+        # D_0: the fresh drive's steps, not the kept answers'); only a D_0 whose answers were all kept may be lost
+        rows, want = got["session"]["rows_per_iteration"], [r["steps"] for r in recs]
+        if lost and (lost != [0] or not keep_partial or rows[0] != 0):
+            return f"K={kill_at} keep_partial={keep_partial}: the log says iterations {lost} were lost"
+        for n, w, r, p in zip(rows, want, recs, got["partial"]):
+            if p:
+                expected = n < w if r["iteration"] == 0 else n == 0
+            else:
+                expected = n == 0 if r["iteration"] in lost else n == w
+            if not expected:
+                return f"K={kill_at}: the session log holds {rows} rows per iteration, the records {want} steps"
     if not keep_partial or not any(got["partial"]):
         if recs != ref["records"] or got["data"] != ref["data"]:
             return f"K={kill_at} keep_partial={keep_partial}: the resumed run differs from an uninterrupted one"
+        if not lost and got["session"] != ref["session"]:
+            return f"K={kill_at} keep_partial={keep_partial}: the session log differs from an uninterrupted run's"
     return None
 
 

@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fault_injection  # noqa: E402
 
 
-@pytest.mark.parametrize("loop, sample", [("alpha", 12), ("rate", 6), ("gated", 6)])
+@pytest.mark.parametrize("loop, sample", [("alpha", 12), ("rate", 6), ("gated", 6), ("steps", 8)])
 def test_killed_at_sampled_file_operations_resumes_as_if_never_killed(tmp_path, loop, sample):
     # a quarter of the kill points (at least 2, both keep_partial settings) while D_0 is driven; the runs are forked
     # from one process, so the time 4 points took before buys 12, and the loops at a query rate

@@ -254,3 +254,87 @@ def test_the_export_command(tmp_path):
                              timeout=300)  # fmt: skip
     assert lerobot.returncode == 2 and "not in this version" in lerobot.stderr and not (tmp_path / "lr").exists()
     assert os.environ.get("MINARI_DATASETS_PATH") is None or "out" not in os.environ["MINARI_DATASETS_PATH"]
+
+
+def test_a_d0_kept_whole_from_a_killed_commit_is_logged_if_its_steps_were_written_whole(tmp_path, monkeypatch):
+    # killed while committing D_0, resumed with keep_partial=True: every answer is kept (nothing asked again); the
+    # steps that run wrote whole are adopted (they hold exactly those labels), else the log says they were lost
+    from torchrl_mmdil import checkpoint as ckmod
+    from torchrl_mmdil import session as sessmod
+    from torchrl_mmdil.algorithms import checkpointing
+
+    ref = LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ref", record_steps=True)
+    real_commit, real_write = ckmod.Checkpoint._commit, sessmod.write_iteration
+
+    def dies_at_d0(self, iteration, *args, **kwargs):
+        raise SystemExit("killed")
+
+    monkeypatch.setattr(ckmod.Checkpoint, "_commit", dies_at_d0)  # D_0's steps written whole, its commit not
+    with pytest.raises(SystemExit):
+        LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "a", record_steps=True)
+    monkeypatch.setattr(ckmod.Checkpoint, "_commit", real_commit)
+    oracle = Oracle()
+    again = LOOPS["mmdil"](oracle).train(2, checkpoint_dir=tmp_path / "a", record_steps=True, keep_partial=True)
+    assert [r.as_dict() for r in again] == [r.as_dict() for r in ref] and oracle.calls == 80  # D_0 not asked again
+    assert same(read_session(tmp_path / "a"), read_session(tmp_path / "ref"))
+
+    def dies_writing(checkpoint_dir, iteration, rows):  # killed while D_0's steps were being written
+        raise SystemExit("killed")
+
+    monkeypatch.setattr(checkpointing, "write_iteration", dies_writing)
+    with pytest.raises(SystemExit):
+        LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "b", record_steps=True)
+    monkeypatch.setattr(checkpointing, "write_iteration", real_write)
+    again = LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "b", record_steps=True, keep_partial=True)
+    assert [r.as_dict() for r in again] == [r.as_dict() for r in ref]
+    rows = read_session(tmp_path / "b")
+    assert rows["iteration"].unique().tolist() == [1, 2]  # D_0's steps: lost, and said so
+    state = ckmod.Checkpoint(tmp_path / "b", {}).read_state()
+    assert state["steps"][0] == {"iteration": 0, "rows": 0, "episodes": [0, 0], "files": {}, "lost": True}
+
+
+def test_the_log_is_checked_on_resume_and_only_its_own_files_are_tidied(tmp_path):
+    from torchrl_mmdil import RobotGatedDAgger
+
+    LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    (tmp_path / "ck" / "steps" / "my_notes.txt").write_text("mine")
+    step = tmp_path / "ck" / "steps" / "iteration_0001" / "action.memmap"
+    good = step.read_bytes()
+    step.write_bytes(b"\x00" * len(good))
+    with pytest.raises(ValueError, match="action.memmap does not match its sha256"):  # found now, not at export
+        LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    step.write_bytes(good)
+    LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    assert (tmp_path / "ck" / "steps" / "my_notes.txt").read_text() == "mine"
+    step.unlink()
+    with pytest.raises(ValueError, match=r"lacks \['action.memmap'\], which its commit lists"):
+        read_session(tmp_path / "ck")
+    # a run trained without the log cannot start one when resumed (its steps so far were not kept)
+    LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "plain")
+    with pytest.raises(ValueError, match="record_steps: checkpoint False vs now True"):
+        LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "plain", record_steps=True)
+    with pytest.raises(ValueError, match="does not exist"):
+        read_session(tmp_path / "nowhere")
+    demo = TensorDict(observation=torch.randn(20, 2), action=torch.rand(20, 2), batch_size=[20])
+    LOOPS["mmdil"](Oracle()).train(0, demonstrations=demo, checkpoint_dir=tmp_path / "given", record_steps=True)
+    with pytest.raises(ValueError, match="is empty: no step was collected yet"):
+        read_session(tmp_path / "given")
+    # a novelty gate's score is the novelty column (the mixture's MMD key is NaN in its batches)
+    gated = RobotGatedDAgger(make_point_env(), Oracle(), DecisionTreeLearner(max_depth=4), gamma=0.1, novelty="knn",
+                             query_rate=0.3, frames_per_iteration=40, seed=3, progress=False)  # fmt: skip
+    records = gated.train(1, checkpoint_dir=tmp_path / "gated", record_steps=True)
+    rows = read_session(tmp_path / "gated")
+    it1 = rows[rows["iteration"] == 1]
+    assert torch.isfinite(it1["novelty"]).all() and torch.isfinite(it1["threshold"]).all()
+    assert torch.equal(it1["novelty"], records[1].rollout.get(("mmdil", "novelty")))
+
+
+def test_a_bad_dataset_id_or_out_is_refused_before_anything_is_written(tmp_path):
+    LOOPS["hgdagger"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    for bad in ("noversion", "a b-v0", "../../escape-v0", str(tmp_path / "abs-v0")):
+        with pytest.raises(ValueError, match="dataset_id must be a Minari dataset id"):
+            to_minari(tmp_path / "ck", tmp_path / "out", bad)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "abs-v0").exists()
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ValueError, match="is not a directory"):
+        to_minari(tmp_path / "ck", tmp_path / "afile")

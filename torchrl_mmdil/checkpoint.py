@@ -57,7 +57,7 @@ __all__ = ["Checkpoint", "FORMAT_VERSION"]
 FORMAT_VERSION = 1
 #: fingerprint keys added since checkpoints of this format were first written: one that lacks them is not refused
 #: for their absence (what it was written with is unknown, as before)
-FINGERPRINTED_SINCE = ("oracle",)
+FINGERPRINTED_SINCE = ("oracle", "record_steps")
 
 
 #: how a float JSON has no number for (an infinite threshold: alpha = -inf under a query rate) is written

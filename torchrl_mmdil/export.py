@@ -9,8 +9,10 @@ its last step), ``actions`` (the executed actions), ``rewards``, ``terminations`
 the iteration's end for an episode it cut), and every other column of the log as step data in ``infos``
 (``oracle_action``, ``learner_action``, ``queried``, ``intervened``, ``labelled``, ``novelty``, ``threshold``,
 the flags, ``episode``, ``frame``, ``iteration``; one value per observation, the last one a filler: False, NaN or
--1). Read it with ``minari.load_dataset`` (``MINARI_DATASETS_PATH=DIR``), ``minari.MinariDataset(DIR/<id>/data)``
-or torchrl's ``MinariExperienceReplay(<id>, load_from_local_minari=True)``. Needs the ``[minari]`` extra.
+-1). Read it with ``minari.load_dataset`` (``MINARI_DATASETS_PATH=DIR``) or ``minari.MinariDataset(DIR/<id>/data)``
+(torchrl 0.15's ``MinariExperienceReplay(<id>, load_from_local_minari=True)`` finds every step and column but returns
+zeros: it fills its storage with ``memmap_like``, which copies no content). The dataset has no env spec (the spaces
+are unbounded boxes of the logged shapes), so ``recover_environment`` is not available. Needs the ``[minari]`` extra.
 
 :func:`demonstrations_from` reads a Minari dataset (the object or its directory) as (observation, action) pairs
 for ``train(demonstrations=...)``; for a dataset this module wrote, the pairs are the session's labels (the
@@ -88,7 +90,20 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
     ``minari.MinariDataset``. Refused, before anything is written: a checkpoint without a session log, a dataset
     directory that exists, minari missing (the message names the extra)."""
     minari = _minari()
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:  # checked before anything is written: a malformed id made minari fail after creating its directory
+        version = parse_dataset_id(dataset_id)[2]
+    except (ValueError, TypeError):
+        version = None
+    if not isinstance(dataset_id, str) or version is None:
+        raise ValueError(
+            f"dataset_id must be a Minari dataset id, (namespace/)name-v<version> (e.g. {DEFAULT_ID}), "
+            f"got {dataset_id!r}"
+        )
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out={str(out)!r} is not a directory: export writes the dataset under it")
     target = out / dataset_id
     if target.exists() or target.is_symlink():
         raise ValueError(f"{target} exists: export writes a new dataset (remove it, or give another --out)")
@@ -113,17 +128,26 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
                 infos=infos,
             )
         )
-    out.mkdir(parents=True, exist_ok=True)
-    with _datasets_root(out), warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
-        return minari.create_dataset_from_buffers(
-            dataset_id,
-            buffers,
-            observation_space=_box(rows["observation"]),
-            action_space=_box(rows["action"]),
-            algorithm_name="torchrl_mmdil session log",
-            description=f"every step of the torchrl_mmdil session in {Path(checkpoint_dir).resolve()}",
-        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"out={str(out)!r} cannot be created: {e}") from e
+    try:
+        with _datasets_root(out), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
+            return minari.create_dataset_from_buffers(
+                dataset_id,
+                buffers,
+                observation_space=_box(rows["observation"]),
+                action_space=_box(rows["action"]),
+                algorithm_name="torchrl_mmdil session log",
+                description=f"every step of the torchrl_mmdil session in {Path(checkpoint_dir).resolve()}",
+            )
+    except BaseException:  # nothing half-written left behind to block the next try
+        import shutil
+
+        shutil.rmtree(target, ignore_errors=True)
+        raise
 
 
 def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", **options):

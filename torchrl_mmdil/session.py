@@ -13,14 +13,15 @@ Columns (one row per collected step; flat names, the actions with the env's acti
 ``observation``         the loop's observation (``observation_key``) at the step
 ``next_observation``    the observation after it
 ``action``              the executed action
-``learner_action``      the learner's proposal (NaN where none was made: D_0, BC, HG-DAgger's oracle steps)
+``learner_action``      the learner's proposal (NaN where none was made: D_0, BC)
 ``oracle_action``       the oracle's answer where it was asked, NaN elsewhere
 ``queried``             the oracle was asked (bool)
 ``intervened``          the oracle's action was executed: the oracle drove this step (bool; LeRobot's
                         ``intervention``)
 ``labelled``            (observation, oracle action) became training data (bool)
-``novelty``             the gate's score: MMD-IL's min_k MMD, a novelty gate's novelty (NaN without a score)
-``threshold``           the gate's threshold in effect (alpha; NaN without one)
+``novelty``             the gate's score: a novelty gate's novelty, else MMD-IL's min_k MMD (NaN without a score)
+``threshold``           the gate's threshold α in effect (0 for HG-DAgger and DAgger, which ask at every step;
+                        NaN where no gate ran: D_0, BC)
 ``reward``              the env's reward
 ``done`` / ``terminated`` / ``truncated``  the env's flags after the step
 ``cut``                 the episode was cut by the end of the iteration's steps (neither flag set)
@@ -31,7 +32,10 @@ Columns (one row per collected step; flat names, the actions with the env's acti
 ======================  =====================================================================================
 
 What is not logged: a D_0 given as ``demonstrations=`` (no steps were collected), and an iteration ended by the
-operator's "stop this run" or kept with ``keep_partial=True`` (its labels are kept, its steps were not whole).
+operator's "stop this run" or kept with ``keep_partial=True`` (its labels are kept, its steps were not whole); of a
+D_0 completed with ``keep_partial=True``, only the fresh drive's steps (the kept answers are pairs). A D_0 whose
+answers were all kept from a run killed while committing it is logged if that run had written its steps whole
+(they must hold exactly those labels), else its entry says ``lost``. The log cannot be started in a resumed run.
 """
 
 from __future__ import annotations
@@ -95,9 +99,8 @@ def session_rows(
     frame = torch.arange(n) - begin[episode - first_episode]
     ends = torch.roll(starts, -1)
     ends[-1] = True
-    novelty = _one(batch, MMD, n, torch.float32, float("nan"))
-    if batch.get(MMD, None) is None:
-        novelty = _one(batch, NOVELTY, n, torch.float32, float("nan"))
+    # a novelty gate's score, else the mixture's MMD (a RobotGatedDAgger batch carries the mixture key as NaN)
+    novelty = _one(batch, NOVELTY if batch.get(NOVELTY, None) is not None else MMD, n, torch.float32, float("nan"))
     oracle_action = _flat(batch, ORACLE_ACTION, n)
     rows = {
         "observation": _flat(batch, observation_key, n),
@@ -169,24 +172,60 @@ def write_iteration(checkpoint_dir: str | Path, iteration: int, rows: TensorDict
     return {"iteration": int(iteration), "rows": int(rows.shape[0]), "episodes": [first, last], "files": files}
 
 
+def adopt_iteration(
+    checkpoint_dir: str | Path, iteration: int, observations: torch.Tensor, labels: torch.Tensor
+) -> dict:
+    """The entry of a step directory written whole by a run killed before it committed, if its labelled rows are
+    exactly ``(observations, labels)`` (the answers the resume kept); else an entry saying the steps were lost."""
+    d = Path(checkpoint_dir) / STEPS / f"iteration_{int(iteration):04d}"
+    lost = {"iteration": int(iteration), "rows": 0, "episodes": [0, 0], "files": {}, "lost": True}
+    if d.is_symlink() or not d.is_dir():
+        return lost
+    try:
+        files = _files(d)
+        _verified(d, files)
+        rows = TensorDict.load_memmap(d).clone()
+    except (ValueError, OSError, RuntimeError, KeyError):
+        return lost
+    labelled = rows[rows["labelled"]]
+    if not (
+        labelled.shape[0] == observations.shape[0]
+        and torch.equal(labelled["observation"], observations)
+        and torch.equal(labelled["oracle_action"], labels)
+    ):
+        return lost
+    first, last = int(rows["episode"][0]), int(rows["episode"][-1]) + 1
+    return {"iteration": int(iteration), "rows": int(rows.shape[0]), "episodes": [first, last], "files": files}
+
+
 def tidy_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
     """Remove the step directories no commit lists (written by an iteration killed before its commit) and the
-    temporary ones an interrupted write left."""
+    temporary ones an interrupted write left; nothing else in ``steps/`` is touched."""
     steps = Path(checkpoint_dir) / STEPS
-    if not steps.is_dir():
+    if not steps.is_dir() or steps.is_symlink():
         return
-    listed = {f"iteration_{e['iteration']:04d}" for e in entries}
+    listed = {f"iteration_{e['iteration']:04d}" for e in entries if not e.get("lost")}
     for d in steps.iterdir():
-        if d.name not in listed:
+        ours = d.name.startswith("iteration_") or d.name.startswith(".iteration_")
+        if ours and d.name not in listed:
             shutil.rmtree(d, ignore_errors=True) if d.is_dir() and not d.is_symlink() else d.unlink()
+
+
+def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
+    """Every logged iteration's files against its entry (``ValueError`` naming the first that differs)."""
+    for e in entries:
+        if not e.get("lost"):
+            _verified(Path(checkpoint_dir) / STEPS / f"iteration_{int(e['iteration']):04d}", e["files"])
 
 
 def _verified(d: Path, files: dict) -> None:
     if d.is_symlink() or not d.is_dir():
         raise ValueError(f"{d} is missing (or a symlink): the session log's steps of a committed iteration")
     found = _files(d)
-    if set(found) != set(files):
-        raise ValueError(f"{d} holds files {sorted(set(found) ^ set(files))} its commit does not list (or lacks them)")
+    if missing := sorted(set(files) - set(found)):
+        raise ValueError(f"{d} lacks {missing}, which its commit lists")
+    if extra := sorted(set(found) - set(files)):
+        raise ValueError(f"{d} holds {extra}, which its commit does not list")
     for name, entry in files.items():
         if found[name] != entry:
             raise ValueError(f"{d / name} does not match its sha256 and size in the commit (altered or truncated)")
@@ -199,14 +238,22 @@ def read_session(checkpoint_dir: str | Path) -> TensorDict:
     every file checked against the commit first (``ValueError`` naming it)."""
     from .checkpoint import Checkpoint
 
+    if not Path(checkpoint_dir).is_dir():
+        raise ValueError(f"{checkpoint_dir} does not exist (or is not a directory)")
     ck = Checkpoint(checkpoint_dir, {})
     if not ck.exists():
         raise ValueError(f"{checkpoint_dir} holds no committed checkpoint (no LATEST)")
     state = ck.read_state()
     entries = state.get("steps")
-    if not entries:
+    if entries is None:
         raise ValueError(
             f"{checkpoint_dir} has no session log: train with record_steps=True (and this checkpoint_dir) to keep one"
+        )
+    entries = [e for e in entries if e["rows"]]  # a lost D_0's entry holds none
+    if not entries:
+        raise ValueError(
+            f"the session log of {checkpoint_dir} is empty: no step was collected yet (a D_0 given as "
+            "demonstrations= is not logged)"
         )
     parts = []
     for e in entries:

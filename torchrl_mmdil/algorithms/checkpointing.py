@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Callable
 from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
-from ..session import session_rows, tidy_steps, write_iteration
+from ..session import adopt_iteration, session_rows, tidy_steps, verify_steps, write_iteration
 from .records import IterationRecord, _check_records
 
 if TYPE_CHECKING:  # annotations only: the loop imports this module
@@ -45,9 +45,10 @@ class LoopCheckpoint:
         self, loop: InteractiveLoop, path: str | Path, label_budget: int | None, record_steps: bool = False
     ) -> None:
         self.loop = loop
-        # record_steps only when on: a checkpoint written before the session log existed reads as one without it
-        extra = {"record_steps": True} if record_steps else {}
-        self.store = Checkpoint(path, {**loop._fingerprint(), "label_budget": label_budget, **extra})
+        # (a checkpoint written before the session log existed has no record_steps: resume() refuses to start one)
+        self.store = Checkpoint(
+            path, {**loop._fingerprint(), "label_budget": label_budget, "record_steps": record_steps}
+        )
         self.record_steps = record_steps
         self.steps: list[dict] = []  # the session log's entries, one per logged iteration (torchrl_mmdil.session)
 
@@ -142,13 +143,22 @@ class LoopCheckpoint:
     def _log_steps(self, record: IterationRecord) -> list[dict]:
         """Write ``record``'s collected steps to the session log (none for a record without them: a D_0 given as
         demonstrations, an iteration stopped or kept partial); every logged iteration's entry."""
-        batch = self.loop._d0_rollout if record.iteration == 0 else record.rollout
-        if batch is not None and all(e["iteration"] != record.iteration for e in self.steps):
+        loop = self.loop
+        if any(e["iteration"] == record.iteration for e in self.steps):
+            return self.steps
+        batch = loop._d0_rollout if record.iteration == 0 else record.rollout
+        if batch is not None:
             first = self.steps[-1]["episodes"][1] if self.steps else 0
-            rows = session_rows(
-                batch, record.iteration, first, self.loop.observation_key, self.loop.action_key, self.loop.safety_keys
-            )
+            rows = session_rows(batch, record.iteration, first, loop.observation_key, loop.action_key, loop.safety_keys)
             self.steps = [*self.steps, write_iteration(self.path, record.iteration, rows)]
+        elif record.iteration == 0 and loop._d0_source == "kept":
+            # every D_0 answer kept from a run killed while committing D_0: its steps are those it wrote whole, if
+            # it did (they must hold exactly these labels); else the log says they were lost
+            d0 = loop.buffer[0]
+            self.steps = [
+                *self.steps,
+                adopt_iteration(self.path, 0, d0.get(loop.observation_key), d0.get(loop.action_key)),
+            ]
         return self.steps
 
     def resume(self, keep_partial: bool) -> list[IterationRecord]:
@@ -157,7 +167,14 @@ class LoopCheckpoint:
         loop = self.loop
         state, buffer, rng = self.store.load()
         self.store.tidy()  # what an interrupted commit left, and the pending labels already committed
-        self.steps = list(state.get("steps") or [])
+        steps = state.get("steps")
+        if self.record_steps and steps is None:
+            raise ValueError(
+                f"{self.path} was trained without record_steps: its steps so far were not logged, so the log "
+                "cannot be started in a resumed run (train it on without record_steps, or start a new checkpoint_dir)"
+            )
+        self.steps = list(steps or [])
+        verify_steps(self.path, self.steps)  # a damaged log is found now, not at the export
         tidy_steps(self.path, self.steps)  # steps of an iteration killed before its commit: it is run again
         where = self.store.latest() / "state.json"
         try:

@@ -161,9 +161,10 @@ class InteractiveLoop:
         self.progress = progress
         self.policy = None
         self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
-        self._d0_rollout: TensorDictBase | None = (
-            None  # the collected batch of the D_0 the oracle drove (the session log)
-        )
+        #: the session log's D_0: the batch the oracle drove (its fresh part after kept answers), and where D_0's
+        #: answers came from ("driven", "kept": all from an interrupted run's pending answers, "given")
+        self._d0_rollout: TensorDictBase | None = None
+        self._d0_source = "given"
         if monitor is not None and not isinstance(monitor, TensorDictModuleBase):
             raise ValueError(
                 f"monitor must be a TensorDictModule (e.g. HumanOracle.monitor()) or None, got {monitor!r}"
@@ -584,7 +585,9 @@ class InteractiveLoop:
         parts = [] if kept is None else [kept]
         left = frames - (0 if kept is None else kept.shape[0])
         if left <= 0:  # every answer had been given: the same D_0 as an uninterrupted drive
+            self._d0_source = "kept"
             return kept[:frames], False
+        self._d0_source = "driven"
         given, writer = [], None if ckpt is None else ckpt.pending_writer(0, keep=kept is not None)
 
         def sink(obs, act):
