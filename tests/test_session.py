@@ -32,26 +32,11 @@ class Oracle:
         return point_oracle(obs)
 
 
+#: what every loop here shares: the point env, a depth-4 tree, 40 steps per iteration
+COMMON = dict(gamma=0.1, frames_per_iteration=40, seed=3, progress=False)
 LOOPS = {
-    "mmdil": lambda oracle: MMDIL(
-        make_point_env(),
-        oracle,
-        DecisionTreeLearner(max_depth=4),
-        alpha=0.2,
-        gamma=0.1,
-        frames_per_iteration=40,
-        seed=3,
-        progress=False,
-    ),  # fmt: skip
-    "hgdagger": lambda oracle: HGDAgger(
-        make_point_env(),
-        oracle,
-        DecisionTreeLearner(max_depth=4),
-        gamma=0.1,
-        frames_per_iteration=40,
-        seed=3,
-        progress=False,
-    ),  # fmt: skip
+    "mmdil": lambda oracle: MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), alpha=0.2, **COMMON),
+    "hgdagger": lambda oracle: HGDAgger(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), **COMMON),
 }
 
 
