@@ -29,7 +29,7 @@ from mmdil_harness.label_efficiency import within  # noqa: E402
 from mmdil_recipes.experiment import MethodName, method_label  # noqa: E402
 
 
-def _test(task: str) -> str:
+def task_test(task: str) -> str:
     return "assisted" if task.startswith("wheelchair") else "success" if task.startswith("mw_") else "return"
 
 
@@ -44,11 +44,11 @@ def read(spec: str) -> tuple[str, dict]:
 
 
 def _fmt(task: str, v: float) -> str:
-    return f"{v:.3f}" if _test(task) == "assisted" else f"{v:.2f}" if _test(task) == "success" else f"{v:.0f}"
+    return f"{v:.3f}" if task_test(task) == "assisted" else f"{v:.2f}" if task_test(task) == "success" else f"{v:.0f}"
 
 
 def _ok(task: str, r: dict, tol: float) -> bool:
-    return within(float(r["final_metric"]), float(r["oracle"]), tol, _test(task))
+    return within(float(r["final_metric"]), float(r["oracle"]), tol, task_test(task))
 
 
 def targets(rows: dict) -> list[str]:

@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "harness"))
 sys.path.insert(0, str(HERE.parent / "recipes"))
 
-from learner_comparison import _test  # noqa: E402  (each task's test, from its name)
+from learner_comparison import task_test  # noqa: E402  (each task's test, from its name)
 
 from mmdil_harness.label_efficiency import within  # noqa: E402
 from mmdil_recipes.experiment import method_label  # noqa: E402
@@ -54,11 +54,11 @@ def main() -> None:
                 if r is None:
                     row.append("–")
                     continue
-                ok = within(float(r["final_metric"]), float(r["oracle"]), 0.05, _test(task))
+                ok = within(float(r["final_metric"]), float(r["oracle"]), 0.05, task_test(task))
                 hits[ln][0] += ok
                 hits[ln][1] += 1
                 wall[ln].append(float(r["train_wall_s"]))
-                d = 3 if _test(task) == "assisted" else 2 if _test(task) == "success" else 0
+                d = 3 if task_test(task) == "assisted" else 2 if task_test(task) == "success" else 0
                 row.append(
                     f"{float(r['final_metric']):.{d}f} ± {float(r['final_metric_std']):.{d}f} "
                     f"({float(r['final_labels']):,.0f}){' *' if ok else ''}"

@@ -176,7 +176,7 @@ def declares_outputs(policy: TensorDictModuleBase) -> bool:
     return all(unravel_key(k) in keys for k in getattr(policy, "out_keys", ()))
 
 
-def _check_declared(policy: TensorDictModuleBase) -> None:
+def check_declared(policy: TensorDictModuleBase) -> None:
     if not declares_outputs(policy):
         raise ValueError(
             "policy must declare what it writes (a torchrl Collector would otherwise call it once at construction, "
@@ -221,11 +221,11 @@ def collect_workers(
 
     if int(frames) < 1 or int(frames) % int(workers):
         raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({workers})")
-    _check_declared(policy)
+    check_declared(policy)
     seeds = worker_seeds(seed, workers)
     # a fresh collector (and policy copy) per iteration: the workers' private copy is what we want
     collector = MultiSyncCollector(
-        [functools.partial(_seeded, make_env, s) for s in seeds],
+        [functools.partial(seeded_env, make_env, s) for s in seeds],
         policy,
         frames_per_batch=int(frames),
         total_frames=-1,
@@ -313,7 +313,7 @@ def worker_seeds(seed: int | None, workers: int) -> list:
     return seeds
 
 
-def _seeded(make_env: Callable, seed: int | None) -> EnvBase:
+def seeded_env(make_env: Callable, seed: int | None) -> EnvBase:
     env = make_env()
     if seed is not None:
         env.set_seed(seed)

@@ -27,7 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from .collection import _check_declared, _seeded, worker_seeds
+from .collection import check_declared, seeded_env, worker_seeds
 
 __all__ = ["RayWorkers", "RoundCollector", "RayRounds"]
 
@@ -55,7 +55,7 @@ class RoundCollector(Collector):
     def __init__(self, create_env_fn, policy: TensorDictModuleBase | None = None, **kwargs) -> None:
         if not isinstance(policy, TensorDictModuleBase):
             raise ValueError(f"policy must be a TensorDictModuleBase (the loop's chain), got {type(policy).__name__}")
-        _check_declared(policy)  # each worker's collector must not call it when built (it would ask the oracle)
+        check_declared(policy)  # each worker's collector must not call it when built (it would ask the oracle)
         self._round_slot = _Slot(policy)
         super().__init__(create_env_fn, self._round_slot, **kwargs)
 
@@ -183,7 +183,7 @@ class RayRounds:
 
         if int(frames) < 1 or int(frames) % self.workers:
             raise ValueError(f"frames ({frames!r}) must be a positive multiple of workers ({self.workers})")
-        _check_declared(policy)
+        check_declared(policy)
         seeds = worker_seeds(seed, self.workers)
         key = (int(frames), tuple(map(str, policy.in_keys)), tuple(map(str, policy.out_keys)))
         if self._collector is None or key != self._key:
@@ -193,7 +193,7 @@ class RayRounds:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=".*weight")
                 self._collector = RayCollector(
-                    [functools.partial(_seeded, self.make_env, s) for s in seeds],
+                    [functools.partial(seeded_env, self.make_env, s) for s in seeds],
                     policy,
                     collector_class=RoundCollector,
                     frames_per_batch=int(frames),

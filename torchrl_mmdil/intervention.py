@@ -150,7 +150,7 @@ class OracleGate(Transform):
             return torch.zeros(batch, dtype=torch.bool, device=device)
         queried = self._queried(td, batch, device)
         if self.label_budget is not None and self._labels_every_query:
-            queried = _first(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
+            queried = first_true(queried, self.label_budget)  # every answer is a label: ask for no more than allowed
         return queried
 
     def _ask(
@@ -194,7 +194,7 @@ class OracleGate(Transform):
             )
             intervened, labelled = self._decide(tensordict, queried, oracle_action, learner)
             if self.label_budget is not None:
-                kept = _first(labelled, self.label_budget)
+                kept = first_true(labelled, self.label_budget)
                 intervened = intervened & (kept | ~labelled)  # a take-over past the budget is not executed either
                 labelled = kept
                 self.label_budget -= int(labelled.sum())
@@ -417,7 +417,7 @@ class OracleIntervention(OracleGate):
             if held is not None and self.label_budget != 0:
                 queried = queried | held.to(queried.device)
                 if self.label_budget is not None and self._labels_every_query:
-                    queried = _first(queried, self.label_budget)  # every answer is a label: no more than allowed
+                    queried = first_true(queried, self.label_budget)  # every answer is a label: no more than allowed
         if self.threshold is not None and self.label_budget != 0:  # the rows finally asked
             self.threshold.observe(td.get(self.score_key), queried)
         return queried
@@ -602,7 +602,7 @@ class DAggerMixture(OracleGate):
         return f"{type(self).__name__}({self.schedule!r}, oracle={self.oracle_name})"
 
 
-def _first(mask: torch.Tensor, n: int) -> torch.Tensor:
+def first_true(mask: torch.Tensor, n: int) -> torch.Tensor:
     """``mask`` with only its first ``n`` True entries (in flattened order) kept."""
     flat = mask.reshape(-1)
     return (flat & (flat.cumsum(0) <= n)).reshape(mask.shape)

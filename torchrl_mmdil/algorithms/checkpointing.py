@@ -17,7 +17,7 @@ from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
 from ..session import adopt_iteration, session_rows, tidy_steps, verify_steps, write_iteration
-from .records import IterationRecord, _check_records
+from .records import IterationRecord, check_records
 
 if TYPE_CHECKING:  # annotations only: the loop imports this module
     from .common import InteractiveLoop
@@ -180,7 +180,7 @@ class LoopCheckpoint:
         try:
             metas = state["records"]
             try:
-                _check_records(metas, buffer)
+                check_records(metas, buffer)
             except ValueError as e:
                 raise ValueError(f"{where} disagrees with its data: {e}") from e
             policies = loop._restore(buffer, state["loop_state"], rng, metas)

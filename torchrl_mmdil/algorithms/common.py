@@ -28,7 +28,7 @@ from ..collection import (
     worker_seeds,
 )
 from ..distributed import RayRounds, RayWorkers
-from ..intervention import OracleIntervention, _first
+from ..intervention import OracleIntervention, first_true
 from ..keys import LABELLED, QUERIED
 from ..learners import Learner
 from ..modules import as_module, identity, oracle_identity
@@ -250,7 +250,7 @@ class InteractiveLoop:
         sink_holder.label_sink = None
         batch = backend.batch(policy, frames, self.seed + i)
         if label_budget is not None:
-            batch.set(LABELLED, _first(batch.get(LABELLED), label_budget))
+            batch.set(LABELLED, first_true(batch.get(LABELLED), label_budget))
         if self.label_sink is not None:  # the labels reach the disk before anything else is done with the batch
             pairs = (
                 labelled_pairs(batch, self.observation_key, self.action_key)

@@ -28,7 +28,7 @@ from .common import InteractiveLoop, oracle_driver
 __all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
 
 
-class _Aggregate(InteractiveLoop):
+class AggregateLoop(InteractiveLoop):
     """One learner refit on every pair so far (each iteration's pairs kept as a partition, for inspection)."""
 
     def __init__(
@@ -85,7 +85,7 @@ class _Aggregate(InteractiveLoop):
         return [fits[r["num_partitions"]] for r in records]
 
 
-class DAgger(_Aggregate):
+class DAgger(AggregateLoop):
     """Execute beta_i pi* + (1 - beta_i) pi_i, label every visited state, train one policy on all data.
 
     Same arguments as ``MMDIL`` where they overlap; ``beta_schedule`` as in :func:`beta_schedule`.
@@ -157,7 +157,7 @@ class DAgger(_Aggregate):
         self.schedule.load_state_dict({"iteration": records[-1].iteration + 1})  # the next iteration's beta
 
 
-class HGDAgger(_Aggregate):
+class HGDAgger(AggregateLoop):
     """HG-DAgger: the oracle watches every step and takes over where ``||a* - a||_norm > gamma``; the
     take-over pairs are aggregated and ONE policy is refit on all of them (records: ``num_experts == 1``).
 
@@ -227,7 +227,7 @@ class HGDAgger(_Aggregate):
         return self._gated_iteration(i, label_budget)
 
 
-class BC(_Aggregate):
+class BC(AggregateLoop):
     """Behaviour cloning: each iteration the oracle drives ``frames_per_iteration`` more steps (env seed
     ``seed + i``); ONE policy is refit on all its (s, a*) pairs. Same label counts as DAgger per iteration,
     none of them on the learner's own states.

@@ -22,12 +22,12 @@ from ..learners import EnsembleLearner, Learner
 from ..modules import identity
 from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
 from ..partition import PartitionedReplayBuffer
-from .dagger import _Aggregate
+from .dagger import AggregateLoop
 
 __all__ = ["RobotGatedDAgger"]
 
 
-class RobotGatedDAgger(_Aggregate):
+class RobotGatedDAgger(AggregateLoop):
     """Ask where the state is novel, take over where the learner errs, refit one learner on all labels.
 
     Args:

@@ -132,7 +132,7 @@ def safety_events(batch: TensorDictBase, keys) -> dict:
     return out
 
 
-def _check_records(metas, buffer) -> None:
+def check_records(metas, buffer) -> None:
     """A checkpoint's records agree with its data: iterations 0..n in order, non-negative integer counts whose
     labels sum to the cumulative ones, and the last cumulative count is the number of stored pairs."""
     if not (isinstance(metas, list) and metas):
