@@ -284,14 +284,14 @@ def test_the_log_is_checked_on_resume_and_only_its_own_files_are_tidied(tmp_path
     LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
     (tmp_path / "ck" / "steps" / "my_notes.txt").write_text("mine")
     step = tmp_path / "ck" / "steps" / "iteration_0001" / "action.memmap"
-    good = step.read_bytes()
-    step.write_bytes(b"\x00" * len(good))
-    with pytest.raises(ValueError, match="action.memmap does not match its sha256"):  # found now, not at export
-        LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
-    step.write_bytes(good)
-    LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    step.write_bytes(b"\x00" * len(step.read_bytes()))
+    # found on resume, and left out with a warning: a damaged by-product never keeps the labels from being resumed
+    with pytest.warns(UserWarning, match="iteration 1 are damaged and left out: .*action.memmap does not match"):
+        records = LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    assert len(records) == 3
+    assert read_session(tmp_path / "ck")["iteration"].unique().tolist() == [0, 2]
     assert (tmp_path / "ck" / "steps" / "my_notes.txt").read_text() == "mine"
-    step.unlink()
+    (tmp_path / "ck" / "steps" / "iteration_0002" / "action.memmap").unlink()
     with pytest.raises(ValueError, match=r"lacks \['action.memmap'\], which its commit lists"):
         read_session(tmp_path / "ck")
     # a run trained without the log cannot start one when resumed (its steps so far were not kept)
@@ -301,7 +301,9 @@ def test_the_log_is_checked_on_resume_and_only_its_own_files_are_tidied(tmp_path
     with pytest.raises(ValueError, match="does not exist"):
         read_session(tmp_path / "nowhere")
     demo = TensorDict(observation=torch.randn(20, 2), action=torch.rand(20, 2), batch_size=[20])
-    LOOPS["mmdil"](Oracle()).train(0, demonstrations=demo, checkpoint_dir=tmp_path / "given", record_steps=True)
+    loop = LOOPS["mmdil"](Oracle())
+    loop.train(0, checkpoint_dir=tmp_path / "driven", record_steps=True)  # this loop drove a D_0 once ...
+    loop.train(0, demonstrations=demo, checkpoint_dir=tmp_path / "given", record_steps=True)  # ... not this one
     with pytest.raises(ValueError, match="is empty: no step was collected yet"):
         read_session(tmp_path / "given")
     # a novelty gate's score is the novelty column (the mixture's MMD key is NaN in its batches)
@@ -323,3 +325,54 @@ def test_a_bad_dataset_id_or_out_is_refused_before_anything_is_written(tmp_path)
     (tmp_path / "afile").write_text("")
     with pytest.raises(ValueError, match="is not a directory"):
         to_minari(tmp_path / "ck", tmp_path / "afile")
+
+
+def test_rows_of_several_streams_number_their_episodes_and_frames():
+    # a [workers, T] batch (local or Ray workers; a batched env): each stream starts an episode, and one starts
+    # after every done; hand-worked: stream 0 ends an episode at t = 1, stream 1 at t = 2
+    from torchrl_mmdil.session import check_loggable, session_rows
+
+    T = 4
+    done = torch.tensor([[0, 1, 0, 0], [0, 0, 1, 0]], dtype=torch.bool)[..., None]
+    obs = torch.arange(8.0).reshape(2, T, 1).expand(2, T, 2)
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.zeros(2, T, 2),
+            ("next", "observation"): obs + 100,
+            ("next", "done"): done,
+            ("next", "terminated"): done,
+            ("next", "reward"): torch.ones(2, T, 1),
+        },
+        batch_size=[2, T],
+    )
+    rows = session_rows(batch, iteration=3, first_episode=5)
+    assert rows["episode"].tolist() == [5, 5, 6, 6, 7, 7, 7, 8]
+    assert rows["frame"].tolist() == [0, 1, 0, 1, 0, 1, 2, 0]
+    assert rows["cut"].tolist() == [False, False, False, True, False, False, False, True]
+    assert torch.equal(rows["observation"][:, 0], torch.arange(8.0)) and (rows["iteration"] == 3).all()
+    assert rows["intervened"].all() and torch.isnan(rows["learner_action"]).all()  # no gate: the oracle drove
+    with pytest.raises(ValueError, match="the session log's own column 'episode'"):
+        check_loggable(make_point_env(), ("episode",))
+
+
+def test_a_plain_minari_dataset_gives_its_observations_and_actions(tmp_path, monkeypatch):
+    import gymnasium as gym
+    import numpy as np
+    from minari.data_collector import EpisodeBuffer
+
+    g = np.random.default_rng(0)
+    obs, act = g.standard_normal((2, 7, 2)).astype(np.float32), g.uniform(-1, 1, (2, 6, 2)).astype(np.float32)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    box = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    infos = {"labelled": np.zeros(7, bool), "oracle_action": np.zeros((7, 2), np.float32)}  # not a session's
+    with pytest.warns(UserWarning):
+        ds = minari.create_dataset_from_buffers(
+            "other/plain-v0",
+            [EpisodeBuffer(id=i, observations=obs[i], actions=act[i], rewards=[0.0] * 6, terminations=[False] * 5 + [True],
+                           truncations=[False] * 6, infos=infos) for i in range(2)],
+            observation_space=box, action_space=box,
+        )  # fmt: skip
+    pairs = demonstrations_from(ds)
+    assert torch.equal(pairs["observation"], torch.as_tensor(obs[:, :-1].reshape(-1, 2)))
+    assert torch.equal(pairs["action"], torch.as_tensor(act.reshape(-1, 2)))

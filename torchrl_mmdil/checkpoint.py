@@ -21,10 +21,11 @@ the stored partitions, which gives the same experts without ever reading a model
 
 What a resume checks it goes on as it started (the loop's fingerprint, refused with every difference named): the
 loop, env, keys and widths, seed, frames per iteration, the gate's thresholds and options, the index's settings,
-and the learner, the oracle and the mistake rule by what they are (``torchrl_mmdil.modules.identity``: a
-function's code, constants, defaults, closure values and the plain-valued module globals it reads; an object's
-class and public attributes, or what its ``fingerprint()`` says — a person as the oracle records only the
-window's settings). What it cannot see: who answers for a person, what a function reads that is not plain data
+and the learner and the mistake rule by what they are (``torchrl_mmdil.modules.identity``: a function's code,
+constants, defaults, closure values and the plain-valued module globals it reads; an object's class and public
+attributes, or what its ``fingerprint()`` says), the oracle likewise but an object without ``fingerprint()`` by its
+class alone (``oracle_identity``: an oracle's attributes are often counters; a person records only the window's
+settings). What it cannot see: who answers for a person, what a function reads that is not plain data
 (an array or object it reaches through a global, a file, a service), and code a rule calls by name (a helper
 function edited since). Give a changed oracle or rule a new ``checkpoint_dir``.
 """
@@ -291,6 +292,9 @@ class Checkpoint:
                 and is_integer(e.get("iteration"))
                 and is_integer(e.get("rows"))
                 and isinstance(e.get("files"), dict)
+                and isinstance(e.get("episodes"), list)
+                and len(e["episodes"]) == 2
+                and all(is_integer(x) for x in e["episodes"])
                 for e in steps
             )
         ):

@@ -30,10 +30,12 @@ __all__ = [
     "PolicyChain",
     "asks_oracle",
     "chain_spec",
+    "check_declared",
     "collect_workers",
     "declares_outputs",
     "undeclared_keys",
     "probe_workers",
+    "seeded_env",
     "worker_seeds",
 ]
 

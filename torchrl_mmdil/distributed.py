@@ -16,6 +16,7 @@ instance is started and stopped with the loop's collector.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import numbers
 import warnings
@@ -125,25 +126,24 @@ def _first_words(error: BaseException) -> str:
     return f"{type(error).__name__}: {str(error).strip().splitlines()[0] if str(error).strip() else ''}"
 
 
-class _worker_errors_first:
+@contextlib.contextmanager
+def _worker_errors_first():
     """Re-raise an exception raised in a Ray worker (a ``RayTaskError``, whose message is the worker's coloured
     traceback with the error's own words at its end) as the worker's own exception type with its own message
     first; the Ray error, traceback and all, stays its ``__cause__``."""
+    import ray.exceptions
 
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, kind, error, tb) -> bool:
-        import ray.exceptions
-
+    try:
+        yield
+    except ray.exceptions.RayTaskError as error:
         cause = getattr(error, "cause", None)
-        if isinstance(error, ray.exceptions.RayTaskError) and isinstance(cause, Exception):
-            try:
-                plain = type(cause)(f"{cause} (raised in a Ray worker; its traceback is the cause below)")
-            except Exception:  # noqa: BLE001 - an exception type that cannot be rebuilt from a message: Ray's own
-                return False
-            raise plain from error
-        return False
+        if not isinstance(cause, Exception):
+            raise
+        try:
+            plain = type(cause)(f"{cause} (raised in a Ray worker; its traceback is the cause below)")
+        except Exception:  # noqa: BLE001 - an exception type that cannot be rebuilt from a message: Ray's own
+            raise error from None
+        raise plain from error
 
 
 class RayRounds:
@@ -228,6 +228,7 @@ class RayRounds:
             options = {k: v for k, v in self.remote_config.items() if k in _TASK_OPTIONS}
             ref = ray.remote(**options)(_build_env_in_worker).remote(self.make_env, oracle)
             ready, _ = ray.wait([ref], timeout=timeout)
+            stage = "make_env"  # what failed: make_env itself in the worker, or shipping make_env and the oracle there
             if not ready:
                 ray.cancel(ref, force=True)
                 answer = f"no answer in {timeout:.0f} s"
@@ -235,16 +236,18 @@ class RayRounds:
                 try:
                     answer = ray.get(ref)
                 except Exception as e:  # noqa: BLE001 - what Ray could not ship or rebuild in the worker
-                    answer = _first_words(e)
+                    stage, answer = "ship", _first_words(e)
         except BaseException:
             self.close()
             raise
         if answer is not None:
             self.close()
-            raise ValueError(
-                f"RayWorkers: a Ray worker cannot build the env from make_env: {answer}. Nothing was asked of "
-                "the oracle."
+            what = (
+                "cannot build the env from make_env"
+                if stage == "make_env"
+                else "cannot rebuild make_env and the oracle sent to it"
             )
+            raise ValueError(f"RayWorkers: a Ray worker {what}: {answer}. Nothing was asked of the oracle.")
 
     def _check_resources(self) -> None:
         """Start Ray if needed, and refuse (instead of waiting forever for actors that cannot be placed)

@@ -42,16 +42,18 @@ __all__ = ["FORMATS", "demonstrations_from", "export", "to_minari"]
 
 FORMATS = ("minari",)
 DEFAULT_ID = "torchrl_mmdil/session-v0"
+#: the ``algorithm_name`` a dataset written by :func:`to_minari` carries (how :func:`demonstrations_from` knows one)
+ALGORITHM = "torchrl_mmdil session log"
 #: the log's columns that are Minari's own fields; every other column is step data (infos)
 _OWN = ("observation", "next_observation", "action", "reward", "terminated", "truncated", "done")
 _EXTRA = "pip install 'torchrl-mmdil[minari]'"
 
 
-def _minari():
+def _minari(purpose: str = "exporting to Minari"):
     try:
         import minari
     except ImportError as e:
-        raise ImportError(f"exporting to Minari needs minari: {_EXTRA}") from e
+        raise ImportError(f"{purpose} needs minari: {_EXTRA}") from e
     return minari
 
 
@@ -140,8 +142,8 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
                 buffers,
                 observation_space=_box(rows["observation"]),
                 action_space=_box(rows["action"]),
-                algorithm_name="torchrl_mmdil session log",
-                description=f"every step of the torchrl_mmdil session in {Path(checkpoint_dir).resolve()}",
+                algorithm_name=ALGORITHM,
+                description=f"every step of a torchrl_mmdil session (checkpoint {Path(checkpoint_dir).name!r})",
             )
     except BaseException:  # nothing half-written left behind to block the next try
         import shutil
@@ -158,7 +160,7 @@ def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", 
 
 
 def _as_minari(dataset):
-    minari = _minari()
+    minari = _minari("demonstrations= from a Minari dataset")
     if isinstance(dataset, minari.MinariDataset):
         return dataset
     path = Path(dataset)
@@ -175,11 +177,17 @@ def demonstrations_from(
     under the loop's keys: every episode's observations but the last, with its actions — or, for a dataset
     :func:`to_minari` wrote, the labelled steps with the oracle's answers (the session's labels)."""
     ds = _as_minari(dataset)
+    session = ds.storage.metadata.get("algorithm_name") == ALGORITHM  # to_minari wrote it: its labels are D_0
     obs, act = [], []
     for episode in ds.iterate_episodes():
-        o = torch.as_tensor(np.asarray(episode.observations))[:-1]
+        if not isinstance(episode.observations, np.ndarray) or not isinstance(episode.actions, np.ndarray):
+            raise ValueError(
+                f"demonstrations: the Minari dataset {ds.spec.dataset_id!r} has structured (Dict / Tuple) observations "
+                "or actions; D_0 needs one observation and one action array per step (flatten them first)"
+            )
+        o = torch.as_tensor(episode.observations)[:-1]
         infos = episode.infos or {}
-        if "labelled" in infos and "oracle_action" in infos:  # a session log: its labels are the demonstrations
+        if session and "labelled" in infos and "oracle_action" in infos:
             keep = torch.as_tensor(np.asarray(infos["labelled"]))[:-1].bool()
             o, a = o[keep], torch.as_tensor(np.asarray(infos["oracle_action"]))[:-1][keep]
         else:
@@ -193,10 +201,12 @@ def demonstrations_from(
 
 
 def is_dataset(demonstrations) -> bool:
-    """Whether ``demonstrations`` is something :func:`demonstrations_from` reads (a path or a Minari dataset)."""
+    """Whether ``demonstrations`` is something :func:`demonstrations_from` reads: a path (checked there: a Minari
+    dataset's directory) or a ``minari.MinariDataset`` (minari imported only if it is loaded already)."""
     if isinstance(demonstrations, (str, os.PathLike)):
         return True
-    return type(demonstrations).__name__ == "MinariDataset"
+    minari = sys.modules.get("minari")
+    return minari is not None and isinstance(demonstrations, minari.MinariDataset)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -65,6 +65,7 @@ __all__ = [
     "LABELLED",
     "ALPHA",
     "LABEL_RULES",
+    "first_true",
 ]
 
 LABEL_RULES = ("intervened", "queried")

@@ -26,10 +26,16 @@ class _Callable(nn.Module):
         return f"Callable({callable_name(self.fn)})"
 
 
-def callable_name(fn) -> str:
-    """A readable name for a policy, oracle or rule (for messages and fingerprints)."""
+def _unwrapped(fn):
+    """The callable inside the TensorDictModules (and ``_Callable`` wrappers) around it."""
     while isinstance(fn, (TensorDictModule, _Callable)):
         fn = fn.module if isinstance(fn, TensorDictModule) else fn.fn
+    return fn
+
+
+def callable_name(fn) -> str:
+    """A readable name for a policy, oracle or rule (for messages and fingerprints)."""
+    fn = _unwrapped(fn)
     return getattr(fn, "__name__", type(fn).__name__)
 
 
@@ -89,13 +95,14 @@ def _code_signature(code) -> tuple:
 
 def identity(obj, _depth: int = 0) -> str:
     """What an object *is*, for a checkpoint's fingerprint: its class or function name plus a digest of what
-    makes it behave as it does: a function's code and constants (so two lambdas differ), a ``partial``'s
-    function and arguments, an object's attributes (a learner's hyper-parameters)."""
+    makes it behave as it does: a function's code, constants, defaults, closure values and the plain values of the
+    module globals it names (so two lambdas differ, and so does a rule whose module threshold was edited), a
+    ``partial``'s function and arguments, an object's public attributes (a learner's hyper-parameters) — or what
+    its class's ``fingerprint()`` method says it is."""
     import functools
     import hashlib
 
-    while isinstance(obj, (TensorDictModule, _Callable)):
-        obj = obj.module if isinstance(obj, TensorDictModule) else obj.fn
+    obj = _unwrapped(obj)
     if isinstance(obj, functools.partial):
         return f"partial({identity(obj.func, _depth + 1)}, {_value_identity(obj.args, _depth)}, {_value_identity(obj.keywords, _depth)})"
     hook = getattr(type(obj), "fingerprint", None)
@@ -131,8 +138,7 @@ def oracle_identity(oracle) -> str:
     it answers and say nothing about the answers."""
     import functools
 
-    while isinstance(oracle, (TensorDictModule, _Callable)):
-        oracle = oracle.module if isinstance(oracle, TensorDictModule) else oracle.fn
+    oracle = _unwrapped(oracle)
     if (
         isinstance(oracle, functools.partial)
         or hasattr(oracle, "__code__")

@@ -17,6 +17,8 @@ from .keys import ORACLE_ACTION
 from .modules import as_module, callable_name
 
 __all__ = [
+    "demonstration_pairs",
+    "oracle_rollout",
     "OperatorStop",
     "OracleDriver",
     "OracleError",

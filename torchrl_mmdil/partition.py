@@ -23,7 +23,7 @@ from .storage import (
     verify_manifest,
 )
 
-__all__ = ["PartitionedReplayBuffer"]
+__all__ = ["PartitionedReplayBuffer", "as_pairs", "extend_quietly"]
 
 
 class PartitionedReplayBuffer:

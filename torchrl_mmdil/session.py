@@ -43,17 +43,30 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
-from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer, RoundRobinWriter
 
 from .keys import ALPHA, INTERVENED, LABELLED, LEARNER_ACTION, MMD, NOVELTY, ORACLE_ACTION, QUERIED
 from .partition import extend_quietly
 from .storage import read_regular, sha256
 
-__all__ = ["STEPS", "read_session", "session_buffer", "session_rows"]
+__all__ = [
+    "COLUMNS",
+    "STEPS",
+    "adopt_iteration",
+    "check_loggable",
+    "flag_column",
+    "read_session",
+    "session_buffer",
+    "session_rows",
+    "tidy_steps",
+    "verify_steps",
+    "write_iteration",
+]
 
 #: the session log's directory inside a checkpoint directory
 STEPS = "steps"
@@ -129,11 +142,40 @@ def session_rows(
     if rows["learner_action"] is None:
         rows["learner_action"] = nan_action
     for key in flag_keys:
-        name = key if isinstance(key, str) else "_".join(key)
-        rows[name] = _one(batch, unravel_key(("next", key)), n, torch.bool, False)
+        rows[flag_column(key)] = _one(batch, unravel_key(("next", key)), n, torch.bool, False)
     if ("next", "success") in batch.keys(True) and "success" not in rows:
         rows["success"] = _one(batch, ("next", "success"), n, torch.bool, False)
     return TensorDict(rows, batch_size=[n])
+
+
+#: the log's own columns (a flag column must not take one of these names)
+COLUMNS = (
+    "observation", "next_observation", "action", "learner_action", "oracle_action", "queried", "intervened",
+    "labelled", "novelty", "threshold", "reward", "done", "terminated", "truncated", "cut", "episode", "frame",
+    "iteration", "success",
+)  # fmt: skip
+
+
+def flag_column(key: NestedKey) -> str:
+    """The log's column of a flag key (a nested key's parts joined with ``_``)."""
+    return key if isinstance(key, str) else "_".join(key)
+
+
+def check_loggable(env, flag_keys: tuple) -> None:
+    """Before the oracle is asked anything: one reward per step, and no flag whose column is one of :data:`COLUMNS`
+    (``ValueError`` naming it)."""
+    for key in flag_keys:
+        if flag_column(key) in COLUMNS and flag_column(key) != "success":
+            raise ValueError(
+                f"safety_keys: {key!r} would be logged as the session log's own column {flag_column(key)!r}"
+            )
+    reward = env.full_reward_spec
+    for key in reward.keys(True, True):
+        per_step = reward[key].shape[len(env.batch_size) :].numel()
+        if per_step != 1:
+            raise ValueError(
+                f"record_steps: the env's reward {key!r} has {per_step} values per step; the log keeps one"
+            )
 
 
 # ---------------------------------------------------------------------------------------------- on disk
@@ -148,10 +190,27 @@ def _files(d: Path) -> dict:
     return out
 
 
+def _fsync_tree(d: Path) -> None:
+    """Every file under ``d``, and the directories, flushed to the disk (the memmaps are written without it)."""
+    for root, _dirs, names in os.walk(d):
+        for name in names:
+            fd = os.open(Path(root) / name, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        fd = os.open(root, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def write_iteration(checkpoint_dir: str | Path, iteration: int, rows: TensorDictBase) -> dict:
     """Write one iteration's rows to ``<checkpoint_dir>/steps/iteration_XXXX/`` through a TorchRL replay buffer
-    with a ``LazyMemmapStorage`` in a fresh temporary directory, then renamed there (a previous, uncommitted
-    attempt at that iteration replaced); returns the entry the commit lists: iteration, rows, episodes, files."""
+    with a ``LazyMemmapStorage`` in a fresh temporary directory, flushed to the disk, then renamed there (a
+    previous, uncommitted attempt at that iteration replaced); returns the entry the commit lists: iteration, rows,
+    episodes, files."""
     steps = Path(checkpoint_dir) / STEPS
     steps.mkdir(parents=True, exist_ok=True)
     name = f"iteration_{int(iteration):04d}"
@@ -160,7 +219,10 @@ def write_iteration(checkpoint_dir: str | Path, iteration: int, rows: TensorDict
         rb = ReplayBuffer(storage=LazyMemmapStorage(rows.shape[0], scratch_dir=tmp / "rows"), batch_size=None)
         extend_quietly(rb, rows)
         del rb  # the memmaps closed before they are read back and renamed
+        _fsync_tree(tmp / "rows")
         files = _files(tmp / "rows")
+        if odd := [n for n in files if not _readable_kind(n)]:  # found now, not when a resume reads the log
+            raise ValueError(f"the step log's storage wrote {odd}: only .memmap and meta.json files are read back")
         final = steps / name
         if final.exists() or final.is_symlink():
             shutil.rmtree(final) if final.is_dir() and not final.is_symlink() else final.unlink()
@@ -211,11 +273,24 @@ def tidy_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
             shutil.rmtree(d, ignore_errors=True) if d.is_dir() and not d.is_symlink() else d.unlink()
 
 
-def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
-    """Every logged iteration's files against its entry (``ValueError`` naming the first that differs)."""
+def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> list[dict]:
+    """Every logged iteration's files against its entry; returns the entries with each damaged one marked ``lost``
+    (and a warning naming it): the log is a by-product, so a damaged step file never keeps a run's labels from
+    being resumed."""
+    out = []
     for e in entries:
         if not e.get("lost"):
-            _verified(Path(checkpoint_dir) / STEPS / f"iteration_{int(e['iteration']):04d}", e["files"])
+            d = Path(checkpoint_dir) / STEPS / f"iteration_{int(e['iteration']):04d}"
+            try:
+                _verified(d, e["files"])
+            except (ValueError, OSError) as err:
+                warnings.warn(
+                    f"the session log's steps of iteration {e['iteration']} are damaged and left out: {err}",
+                    stacklevel=2,
+                )
+                e = {**e, "rows": 0, "files": {}, "lost": True}
+        out.append(e)
+    return out
 
 
 def _verified(d: Path, files: dict) -> None:
@@ -229,8 +304,12 @@ def _verified(d: Path, files: dict) -> None:
     for name, entry in files.items():
         if found[name] != entry:
             raise ValueError(f"{d / name} does not match its sha256 and size in the commit (altered or truncated)")
-        if not (name.endswith(".memmap") or name.endswith("meta.json")):
+        if not _readable_kind(name):
             raise ValueError(f"{d / name} is not a memmap or meta.json file: it is not read")
+
+
+def _readable_kind(name: str) -> bool:
+    return name.endswith(".memmap") or name.endswith("meta.json")
 
 
 def read_session(checkpoint_dir: str | Path) -> TensorDict:
@@ -268,13 +347,15 @@ def read_session(checkpoint_dir: str | Path) -> TensorDict:
 
 def session_buffer(checkpoint_dir: str | Path, scratch_dir: str | Path | None = None) -> ReplayBuffer:
     """:func:`read_session` as a TorchRL ``ReplayBuffer`` (``LazyMemmapStorage`` in ``scratch_dir`` if given, else
-    in memory), rows in session order: ``buffer[:]`` is the whole log, ``buffer.sample(n)`` draws steps."""
+    in memory), rows in session order: ``buffer[:]`` is the whole log, ``buffer.sample(n)`` draws steps. The log is
+    read into memory first (``scratch_dir`` keeps the buffer's own copy on disk, not the reading). Its length and
+    cursor are this process's (``compilable=True``: a forked child's writes stay in the child)."""
     rows = read_session(checkpoint_dir)
     storage = (
-        LazyMemmapStorage(rows.shape[0], scratch_dir=scratch_dir)
+        LazyMemmapStorage(rows.shape[0], scratch_dir=scratch_dir, compilable=True)
         if scratch_dir is not None
-        else LazyTensorStorage(rows.shape[0])
+        else LazyTensorStorage(rows.shape[0], compilable=True)
     )
-    rb = ReplayBuffer(storage=storage, batch_size=None)
+    rb = ReplayBuffer(storage=storage, writer=RoundRobinWriter(compilable=True), batch_size=None)
     extend_quietly(rb, rows)
     return rb

@@ -173,8 +173,7 @@ class LoopCheckpoint:
                 f"{self.path} was trained without record_steps: its steps so far were not logged, so the log "
                 "cannot be started in a resumed run (train it on without record_steps, or start a new checkpoint_dir)"
             )
-        self.steps = list(steps or [])
-        verify_steps(self.path, self.steps)  # a damaged log is found now, not at the export
+        self.steps = verify_steps(self.path, list(steps or []))  # a damaged entry is left out (warned), not fatal
         tidy_steps(self.path, self.steps)  # steps of an iteration killed before its commit: it is run again
         where = self.store.latest() / "state.json"
         try:

@@ -42,6 +42,7 @@ from ..oracle import (
     oracle_rollout,
     start_iteration,
 )
+from ..session import check_loggable
 from .checkpointing import LoopCheckpoint
 from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
 from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
@@ -491,6 +492,9 @@ class InteractiveLoop:
             raise ValueError(f"record_steps must be True or False, got {record_steps!r}")
         if record_steps and checkpoint_dir is None:
             raise ValueError("record_steps=True keeps the steps in checkpoint_dir: give one")
+        if record_steps:
+            check_loggable(self.env, self.safety_keys)
+        self._d0_rollout, self._d0_source = None, "given"  # this train()'s D_0 (a second call must not reuse one)
         self._check_env_keys()
         demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens

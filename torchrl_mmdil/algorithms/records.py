@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 from .._checks import is_integer
 from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
 
-__all__ = ["IterationRecord", "context_switches", "counts", "labelled_pairs", "safety_events"]
+__all__ = ["IterationRecord", "check_records", "context_switches", "counts", "labelled_pairs", "safety_events"]
 
 
 @dataclass
