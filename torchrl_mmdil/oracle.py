@@ -18,7 +18,6 @@ from .modules import as_module, callable_name
 
 __all__ = [
     "demonstration_pairs",
-    "oracle_rollout",
     "OperatorStop",
     "OracleDriver",
     "OracleError",
@@ -141,23 +140,8 @@ def oracle_demonstrations(
 ) -> TensorDict:
     """D*: ``frames`` steps driven by the oracle, as (observation, action) pairs (``label_sink``: called with
     each step's pairs as the oracle gives them, e.g. to stream them to disk)."""
-    return demonstration_pairs(
-        oracle_rollout(env, oracle, frames, seed, observation_key, action_key, label_sink), observation_key, action_key
-    )
-
-
-def oracle_rollout(
-    env: EnvBase,
-    oracle: Callable,
-    frames: int,
-    seed: int | None = None,
-    observation_key: NestedKey = "observation",
-    action_key: NestedKey = "action",
-    label_sink: Callable | None = None,
-) -> TensorDictBase:
-    """The collector's batch of ``frames`` steps driven by the oracle (every key the env writes; what
-    :func:`oracle_demonstrations` takes its pairs from)."""
-    return collect(env, oracle_driver(env, oracle, observation_key, action_key, label_sink), frames, seed)
+    batch = collect(env, oracle_driver(env, oracle, observation_key, action_key, label_sink), frames, seed)
+    return demonstration_pairs(batch, observation_key, action_key)
 
 
 def demonstration_pairs(

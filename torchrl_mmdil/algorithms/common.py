@@ -39,7 +39,6 @@ from ..oracle import (
     demonstration_pairs,
     oracle_demonstrations,
     oracle_driver,
-    oracle_rollout,
     start_iteration,
 )
 from ..session import check_loggable
@@ -601,9 +600,8 @@ class InteractiveLoop:
 
         seed = self.seed if kept is None else seed_generator(self.seed)
         try:
-            self._d0_rollout = oracle_rollout(
-                self.env, self.oracle, left, seed, self.observation_key, self.action_key, label_sink=sink
-            )
+            driver = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key, label_sink=sink)
+            self._d0_rollout = collect(self.env, driver, left, seed)  # the whole batch: the session log's D_0
             parts.append(demonstration_pairs(self._d0_rollout, self.observation_key, self.action_key))
         except OperatorStop:
             if given:
