@@ -131,3 +131,38 @@ def test_a_ray_workers_oracle_error_says_its_own_words_first(local_ray):
     assert text.startswith("iteration 1 of DAgger: oracle NaNOracle") and "finite" in text.splitlines()[0]
     assert "\x1b[" not in text and len(text) < 600
     assert isinstance(info.value.__cause__.__cause__, ray.exceptions.RayTaskError)  # the worker's traceback kept
+
+
+def _rebuilt_here_only(pid):
+    """Unpickling in a process other than ``pid`` (a Ray worker) fails, as an object whose class or data exists only
+    on the driver's machine does."""
+    if os.getpid() != pid:
+        raise ModuleNotFoundError("No module named 'my_lab_robot'")
+    return make_point_env
+
+
+class Unshippable:
+    """A make_env that pickles on the driver but cannot be rebuilt in a worker."""
+
+    def __reduce__(self):
+        return (_rebuilt_here_only, (os.getpid(),))
+
+    def __call__(self):
+        return make_point_env()
+
+
+def _slow_env():
+    import time
+
+    time.sleep(30)
+    return make_point_env()
+
+
+def test_the_ray_probe_tells_shipping_from_building_and_does_not_wait_forever(local_ray):
+    probe = RayRounds(Unshippable(), RayWorkers(1))
+    with pytest.raises(ValueError, match="cannot rebuild make_env and the oracle sent to it: .*my_lab_robot"):
+        probe.probe(point_oracle)
+    slow = RayRounds(_slow_env, RayWorkers(1))
+    with pytest.raises(ValueError, match="no answer in 3 s"):
+        slow.probe(point_oracle, timeout=3)
+    assert ray.is_initialized()  # the fixture's instance is not the probe's to stop
