@@ -59,7 +59,7 @@ def case(d: int, bandwidth, seed: int = 0):
     }
 
 
-def timing(n: int = 20_000, d: int = 39, batch: int = 1_000, repeats: int = 5) -> dict:
+def timing(n: int = 20_000, d: int = 39, batch: int = 1_000, repeats: int = 15) -> dict:
     """Seconds per batched query of ``batch`` states against ``n`` stored rows in 10 partitions, each precision
     (the best of ``repeats``, both timed in this process, interleaved)."""
     g = torch.Generator().manual_seed(0)
@@ -98,7 +98,7 @@ def main(out: str = "benchmarks/results/mmd_precision.md") -> str:
     lines += [
         "",
         f"What float64 costs: one batched query of {t['batch']} states (d = {t['d']}) against {t['n']} stored rows in "
-        f"10 partitions, best of 5, both in this process on {machine()}: float32 {t['float32'] * 1e3:.1f} ms, "
+        f"10 partitions, best of 15, both in this process on {machine()}: float32 {t['float32'] * 1e3:.1f} ms, "
         f"float64 {t['float64'] * 1e3:.1f} ms ({t['float64'] / t['float32']:.2f}x).",
     ]
     return write_markdown(lines, out)

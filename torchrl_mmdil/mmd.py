@@ -111,6 +111,7 @@ class _Derived:
     nystrom: dict | None = None  #: landmarks and projection (``method="nystrom"``)
     rff: dict | None = None  #: Fourier features and partition means (``method="rff"``)
     small: SmallQuery | None = None  #: the float64 columns of the few-states fast path
+    store64: torch.Tensor | None = None  #: the stored rows widened and re-augmented (``precision="float64"``)
 
     def clear(self) -> None:
         for field in dataclasses.fields(self):
@@ -144,7 +145,7 @@ class MMDIndex:
             but a state's MMD then depends on its batch (which rows share the GEMM) by up to ~5e-5 at the median
             bandwidth and more at small bandwidths. ``"float64"``: the same formula in float64 from the stored
             points and the unrounded query, as the few-states path computes it: a state's MMD is the same
-            alone or in any batch (to well under 1e-6), at about 2.4x the batched path's time on a CPU
+            alone or in any batch (to well under 1e-6), at 2-4x the batched path's time on a CPU
             (``python benchmarks/mmd_precision.py``). A policy step's few states always take the float64
             path. Other methods are unaffected.
 
@@ -468,7 +469,7 @@ class MMDIndex:
         return new
 
     # ------------------------------------------------------------------ querying
-    def _segment_sums(self, fn, out_cols: int) -> torch.Tensor:
+    def _segment_sums(self, fn, out_cols: int, store: torch.Tensor | None = None) -> torch.Tensor:
         """``[K, C]`` float64: per partition, the sum over its rows of ``fn(store_rows) -> [r, C]``.
 
         One pass over the stored rows in memory-bounded blocks, no loop over partitions or states.
@@ -489,7 +490,7 @@ class MMDIndex:
         rows = _BLOCK_ELEMS if out_cols == 1 else min(8192, max(1, _BLOCK_ELEMS // out_cols))
         for s in range(0, n, rows):  # blocks of memory, not partitions
             e = min(s + rows, n)
-            vals = fn(self._store[s:e])
+            vals = fn((self._store if store is None else store)[s:e])
             if out_cols == 1:
                 cs = vals.reshape(-1).cumsum(0, dtype=torch.float64)
                 lo, hi = bounds[:-1].clamp(s, e) - s, bounds[1:].clamp(s, e) - s
@@ -508,13 +509,13 @@ class MMDIndex:
 
     def _cross_exact64(self, states: torch.Tensor) -> torch.Tensor:
         """:meth:`_cross_exact` in float64 (``precision="float64"``) for unscaled states ``[B, d]``: the query scaled
-        without rounding, each block's stored points widened and re-augmented, one float64 GEMM per block."""
+        without rounding, the stored points widened and re-augmented once per data change (cached), one float64 GEMM
+        per block."""
         a, b = self._affine()
         q_aug = self._augment_query(torch.addcmul(-b, states.to(self.device, torch.float64), a)).T.contiguous()
-        d = self.dim
-        return self._segment_sums(
-            lambda rows: self._kernel(self._augment(rows[:, :d].double()), q_aug), q_aug.shape[1]
-        ).T
+        if self._cache.store64 is None:  # once per data change: twice the store's memory while float64 is used
+            self._cache.store64 = self._augment(self._store[: self._bounds[-1], : self.dim].double())
+        return self._segment_sums(lambda rows: self._kernel(rows, q_aug), q_aug.shape[1], self._cache.store64).T
 
     def _landmark_state(self) -> dict:
         c = self._cache
