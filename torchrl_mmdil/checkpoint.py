@@ -51,7 +51,15 @@ from tensordict import NestedKey, TensorDict
 
 from ._checks import is_integer
 from .partition import PartitionedReplayBuffer
-from .storage import atomic_save, atomic_write, load_tensors, read_regular, read_verified, verify_manifest
+from .storage import (
+    atomic_save,
+    atomic_write,
+    load_tensors,
+    read_regular,
+    read_verified,
+    remove_path,
+    verify_manifest,
+)
 
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
@@ -124,14 +132,6 @@ def interrupts_held(note: Callable[[], str]):
     interrupt = KeyboardInterrupt()
     interrupt.add_note(note())
     raise interrupt
-
-
-def _remove(path: Path) -> None:
-    """A file, a symlink or a directory tree (a symlink itself, never what it points to)."""
-    if path.is_symlink() or not path.is_dir():
-        path.unlink()
-    else:
-        shutil.rmtree(path)
 
 
 class Checkpoint:
@@ -251,14 +251,14 @@ class Checkpoint:
         committed = int(number) if number.isdigit() else -1
         for d in [*self.path.glob("iteration_*"), *self.path.glob(".iteration_*.tmp")]:
             if d.name != latest.name:
-                _remove(d)
+                remove_path(d)
         pending = self.path / "pending"
         if pending.is_symlink() or not pending.is_dir():  # not a directory this checkpoint wrote: left alone
             return
         for d in pending.glob("iteration_*"):
             suffix = d.name.split("_")[1]
             if suffix.isdigit() and int(suffix) <= committed:
-                _remove(d)
+                remove_path(d)
 
     def latest(self) -> Path:
         """The directory ``LATEST`` names (a committed iteration here, checked)."""

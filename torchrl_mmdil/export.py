@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -112,12 +113,10 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
     rows = read_session(checkpoint_dir)
     from minari.data_collector import EpisodeBuffer
 
-    episodes = rows["episode"]
-    bounds = torch.nonzero(torch.diff(episodes, prepend=episodes[:1] - 1)).squeeze(-1).tolist() + [rows.shape[0]]
+    lengths = torch.unique_consecutive(rows["episode"], return_counts=True)[1].tolist()
     extra = [k for k in rows.keys() if k not in _OWN]
     buffers = []
-    for e, (s, t) in enumerate(zip(bounds[:-1], bounds[1:])):
-        ep = rows[s:t]
+    for e, ep in enumerate(rows.split(lengths)):
         infos = {k: torch.cat([ep[k], _filler(ep[k])]).numpy() for k in extra}
         buffers.append(
             EpisodeBuffer(
@@ -146,8 +145,6 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
                 description=f"every step of a torchrl_mmdil session (checkpoint {Path(checkpoint_dir).name!r})",
             )
     except BaseException:  # nothing half-written left behind to block the next try
-        import shutil
-
         shutil.rmtree(target, ignore_errors=True)
         raise
 

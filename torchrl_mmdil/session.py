@@ -40,6 +40,7 @@ answers were all kept from a run killed while committing it is logged if that ru
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -52,7 +53,7 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer, Rou
 
 from .keys import ALPHA, INTERVENED, LABELLED, LEARNER_ACTION, MMD, NOVELTY, ORACLE_ACTION, QUERIED
 from .partition import extend_quietly
-from .storage import read_regular, sha256
+from .storage import read_regular, remove_path, sha256
 
 __all__ = [
     "COLUMNS",
@@ -101,7 +102,6 @@ def session_rows(
     T = batch.shape[-1]
     n = batch.numel()
     action = _flat(batch, action_key, n)
-    nan_action = torch.full_like(action, float("nan"))
     done = _one(batch, ("next", "done"), n, torch.bool, False)
     driven_by_oracle = batch.get(QUERIED, None) is None
     starts = torch.zeros(n, dtype=torch.bool)
@@ -115,19 +115,20 @@ def session_rows(
     # a novelty gate's score, else the mixture's MMD (a RobotGatedDAgger batch carries the mixture key as NaN)
     novelty = _one(batch, NOVELTY if batch.get(NOVELTY, None) is not None else MMD, n, torch.float32, float("nan"))
     oracle_action = _flat(batch, ORACLE_ACTION, n)
+    learner_action = None if driven_by_oracle else _flat(batch, LEARNER_ACTION, n)
+
+    def gate(key: NestedKey) -> torch.Tensor:  # a gate's flag; all True where the oracle drove every step
+        return torch.ones(n, dtype=torch.bool) if driven_by_oracle else _one(batch, key, n, torch.bool, False)
+
     rows = {
         "observation": _flat(batch, observation_key, n),
         "next_observation": _flat(batch, unravel_key(("next", observation_key)), n),
         "action": action,
-        "learner_action": nan_action if driven_by_oracle else _flat(batch, LEARNER_ACTION, n),
-        "oracle_action": (action if oracle_action is None else oracle_action),
-        "queried": torch.ones(n, dtype=torch.bool) if driven_by_oracle else _one(batch, QUERIED, n, torch.bool, False),
-        "intervened": torch.ones(n, dtype=torch.bool)
-        if driven_by_oracle
-        else _one(batch, INTERVENED, n, torch.bool, False),
-        "labelled": torch.ones(n, dtype=torch.bool)
-        if driven_by_oracle
-        else _one(batch, LABELLED, n, torch.bool, False),
+        "learner_action": torch.full_like(action, float("nan")) if learner_action is None else learner_action,
+        "oracle_action": action if oracle_action is None else oracle_action,
+        "queried": gate(QUERIED),
+        "intervened": gate(INTERVENED),
+        "labelled": gate(LABELLED),
         "novelty": novelty,
         "threshold": _one(batch, ALPHA, n, torch.float32, float("nan")),
         "reward": _one(batch, ("next", "reward"), n, torch.float32, float("nan")),
@@ -139,8 +140,6 @@ def session_rows(
         "frame": frame.to(torch.int64),
         "iteration": torch.full((n,), int(iteration), dtype=torch.int64),
     }
-    if rows["learner_action"] is None:
-        rows["learner_action"] = nan_action
     for key in flag_keys:
         rows[flag_column(key)] = _one(batch, unravel_key(("next", key)), n, torch.bool, False)
     if ("next", "success") in batch.keys(True) and "success" not in rows:
@@ -225,7 +224,7 @@ def write_iteration(checkpoint_dir: str | Path, iteration: int, rows: TensorDict
             raise ValueError(f"the step log's storage wrote {odd}: only .memmap and meta.json files are read back")
         final = steps / name
         if final.exists() or final.is_symlink():
-            shutil.rmtree(final) if final.is_dir() and not final.is_symlink() else final.unlink()
+            remove_path(final)
         os.replace(tmp / "rows", final)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -244,8 +243,9 @@ def adopt_iteration(
     if d.is_symlink() or not d.is_dir():
         return lost
     try:
-        files = _files(d)
-        _verified(d, files)
+        files = _files(d)  # read once: the kinds checked here, the digests kept for the entry
+        if not all(_readable_kind(n) for n in files):
+            return lost
         rows = TensorDict.load_memmap(d).clone()
     except (ValueError, OSError, RuntimeError, KeyError):
         return lost
@@ -270,7 +270,8 @@ def tidy_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
     for d in steps.iterdir():
         ours = d.name.startswith("iteration_") or d.name.startswith(".iteration_")
         if ours and d.name not in listed:
-            shutil.rmtree(d, ignore_errors=True) if d.is_dir() and not d.is_symlink() else d.unlink()
+            with contextlib.suppress(OSError):
+                remove_path(d)
 
 
 def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> list[dict]:

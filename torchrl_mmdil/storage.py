@@ -9,6 +9,7 @@ import hashlib
 import io
 import json
 import os
+import shutil
 import stat
 import tempfile
 from pathlib import Path
@@ -24,9 +25,18 @@ __all__ = [
     "load_tensors",
     "read_regular",
     "read_verified",
+    "remove_path",
     "sha256",
     "verify_manifest",
 ]
+
+
+def remove_path(path: Path) -> None:
+    """A file, a symlink or a directory tree (a symlink itself, never what it points to)."""
+    if path.is_symlink() or not path.is_dir():
+        path.unlink()
+    else:
+        shutil.rmtree(path)
 
 
 def sha256(data: bytes) -> str:

@@ -9,9 +9,13 @@ test seeds) or, for the navigation tasks, the oracle intervention ratio of assis
 
 from __future__ import annotations
 
+import csv
+import hashlib
+import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Sequence
 
 import torch
@@ -292,9 +296,6 @@ def run_benchmark(
 
 def _raw_runs(run_dir) -> dict:
     """``(task, method, learner, seed) -> rows`` of a finished run's ``iterations.csv`` as its cells' text."""
-    import csv
-    from pathlib import Path
-
     path = Path(run_dir) / "iterations.csv"
     if not path.is_file():
         raise ValueError(f"reuse: {run_dir} has no iterations.csv")
@@ -318,17 +319,11 @@ DIGESTS = "digests.json"
 
 
 def _digest(rows: list[dict]) -> str:
-    import hashlib
-    import json
-
     return hashlib.sha256(json.dumps([sorted(r.items()) for r in rows]).encode()).hexdigest()
 
 
 def write_digests(run_dir) -> None:
     """Write ``run_dir/digests.json``: the sha256 of each run's rows of ``run_dir/iterations.csv`` as written."""
-    import json
-    from pathlib import Path
-
     runs = [[*job, _digest(rows)] for job, rows in sorted(_raw_runs(run_dir).items(), key=lambda kv: str(kv[0]))]
     text = json.dumps({"format": "mmdil_harness.label_efficiency digests", "runs": runs}, indent=0)
     (Path(run_dir) / DIGESTS).write_text(text + "\n")
@@ -338,9 +333,6 @@ def check_digests(run_dir) -> bool:
     """False when ``run_dir`` has no digests file (rows written before digests were); raises ``ValueError`` naming
     the first run whose rows are not the ones written (a cell edited by hand, a row added or removed) or that has
     no digest, and a digests file that cannot be read."""
-    import json
-    from pathlib import Path
-
     path = Path(run_dir) / DIGESTS
     if not path.is_file():
         return False
