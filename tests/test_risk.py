@@ -193,6 +193,10 @@ def test_the_recipes_risk_options():
     assert risk.failure_keys == ("crash",) and risk.success_key is None  # the safety flags the env has
     with pytest.raises(ValueError, match="no failure flag"):
         make_risk(make_point_env(), ("crash",))
+    only_success = GymWrapper(GoalEnv())  # panda-gym's flag name: an episode ending without it is the failure
+    only_success.set_info_dict_reader(default_info_dict_reader(["is_success"]))
+    risk = make_risk(only_success, ("collision", "crash"))
+    assert risk.failure_keys == () and risk.success_key == "is_success"
     MethodSpec("gated_knn:risk@0.2", gate_options={"risk_rate": 0.05, "risk_horizon": 10})
     for method, options, match in [
         ("gated_knn:risk@0.2", {"risk_rate": 0.3}, "risk_rate"),  # more than the whole rate

@@ -18,6 +18,7 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
+from torchrl_mmdil.algorithms.evaluation import SUCCESS_KEYS
 from torchrl_mmdil.intervention import OracleIntervention
 from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
 from torchrl_mmdil.mmd import MMDIndex
@@ -229,8 +230,9 @@ def make_algorithm(
 
 def make_risk(env, safety_keys, horizon: int = 20) -> FailureRisk:
     """The risk estimate on an env's flags: its safety flags (``safety_keys`` the env has, e.g. the wheelchair's
-    collision and departure) as failures, or, where it has none, an episode ending without ``"success"``
-    (Meta-World). An env with neither is refused."""
+    collision and departure) as failures, or, where it has none, an episode ending without its success flag
+    (``"is_success"`` as panda-gym writes it, or ``"success"`` as Meta-World does). An env with neither is
+    refused."""
     if callable(env) and not isinstance(env, EnvBase):  # a factory (workers): one env, for its spec
         made = env()
         have = set(made.full_observation_spec.keys(True, True))
@@ -240,10 +242,12 @@ def make_risk(env, safety_keys, horizon: int = 20) -> FailureRisk:
     failures = [k for k in safety_keys if k in have]
     if failures:
         return FailureRisk(failures, horizon=horizon)
-    if "success" in have:
-        return FailureRisk(success_key="success", horizon=horizon)
+    for key in SUCCESS_KEYS:
+        if key in have:
+            return FailureRisk(success_key=key, horizon=horizon)
     raise ValueError(
-        f"risk_rate: the env has no failure flag ({list(safety_keys)}) and no 'success' flag to learn a risk from"
+        f"risk_rate: the env has no failure flag ({list(safety_keys)}) and no success flag ({list(SUCCESS_KEYS)}) "
+        "to learn a risk from"
     )
 
 
