@@ -28,8 +28,7 @@ from torchrl.envs import GymEnv, SerialEnv
 
 import mmdil_envs
 from torchrl_mmdil import DecisionTreeLearner, MMDIndex, MMDMixturePolicy, OracleIntervention, fast_paths
-from torchrl_mmdil.intervention import ALPHA, INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
-from torchrl_mmdil.policy import EXPERT, LEARNER_ACTION, MMD
+from torchrl_mmdil.keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED
 
 
 class _OracleCall(torch.nn.Module):

@@ -22,7 +22,8 @@ from omegaconf import DictConfig
 
 from mmdil_recipes.wiring import make_env, make_human, setup
 from torchrl_mmdil import oracle_demonstrations
-from torchrl_mmdil.human import OperatorQuit, OperatorStop
+from torchrl_mmdil.human import OperatorQuit
+from torchrl_mmdil.oracle import OperatorStop
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="teleop")

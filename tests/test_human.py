@@ -16,7 +16,8 @@ from torchrl.envs import GymEnv  # noqa: E402
 import mmdil_envs  # noqa: E402
 from mmdil_envs.car_pedal import MAX_BRAKE, MAX_THROTTLE  # noqa: E402
 from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, OracleIntervention  # noqa: E402
-from torchrl_mmdil.human import GamepadInput, HumanOracle, KeyboardInput, OperatorQuit, OperatorStop, ScriptedInput  # noqa: E402
+from torchrl_mmdil.human import GamepadInput, HumanOracle, KeyboardInput, OperatorQuit, ScriptedInput  # noqa: E402
+from torchrl_mmdil.oracle import OperatorStop  # noqa: E402
 
 CAR_LOW, CAR_HIGH = [0.0, 0.0], [MAX_THROTTLE, MAX_BRAKE]
 

@@ -6,7 +6,7 @@ from conftest import make_point_env, point_oracle
 from tensordict import TensorDict
 
 from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, HGDAgger, OracleIntervention, oracle_demonstrations
-from torchrl_mmdil.intervention import OracleError
+from torchrl_mmdil.oracle import OracleError
 
 
 def batch(n=3):

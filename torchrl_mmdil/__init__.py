@@ -9,33 +9,20 @@ from .algorithms import (
     InteractiveLoop,
     IterationRecord,
     RobotGatedDAgger,
-    beta_schedule,
     evaluate,
-    oracle_demonstrations,
 )
 from .checkpoint import Checkpoint
 from .collection import PolicyChain, collect
 from .distributed import RayWorkers
-from .intervention import (
-    ALPHA,
-    INTERVENED,
-    LABELLED,
-    ORACLE_ACTION,
-    QUERIED,
-    BetaSchedule,
-    DAggerMixture,
-    OperatorStop,
-    OracleError,
-    OracleGate,
-    OracleIntervention,
-)
-from .keys import RISK
+from .intervention import BetaSchedule, DAggerMixture, OracleGate, OracleIntervention, beta_schedule
+from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, NOVELTY, ORACLE_ACTION, QUERIED, RISK
 from .learners import DecisionTreeLearner, EnsembleLearner, MLPLearner, SklearnRegressorModule, member_actions
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .modules import as_module
-from .novelty import NOVELTY, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
+from .novelty import EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
+from .oracle import OperatorStop, OracleError, oracle_demonstrations
 from .partition import PartitionedReplayBuffer, as_pairs
-from .policy import EXPERT, LEARNER_ACTION, MMD, ROUTINGS, MMDMixturePolicy
+from .policy import ROUTINGS, MMDMixturePolicy
 from .risk import FailureRisk, failure_labels
 from .threshold import QueryRateThreshold
 

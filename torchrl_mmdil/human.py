@@ -39,7 +39,6 @@ __all__ = [
     "KeyboardInput",
     "GamepadInput",
     "ScriptedInput",
-    "OperatorStop",
     "OperatorQuit",
     "KEYMAPS",
     "CONTROL_KEYS",

@@ -47,7 +47,7 @@ from torchrl.envs.transforms import Transform
 from ._checks import is_integer, is_real
 from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED, update_entries
 from .modules import as_module, callable_name, tensor_function
-from .oracle import OperatorStop, OracleError, check_oracle_answer
+from .oracle import check_oracle_answer
 from .threshold import QueryRateThreshold
 
 __all__ = [
@@ -56,14 +56,6 @@ __all__ = [
     "DAggerMixture",
     "BetaSchedule",
     "beta_schedule",
-    "OperatorStop",
-    "OracleError",
-    "check_oracle_answer",
-    "ORACLE_ACTION",
-    "QUERIED",
-    "INTERVENED",
-    "LABELLED",
-    "ALPHA",
     "LABEL_RULES",
     "first_true",
 ]

@@ -14,7 +14,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
-from ._accel.trees import TreeBank, tree_predict  # TreeBank: importable from here, as before
+from ._accel.trees import tree_predict
 from ._checks import check_int, is_integer, is_real
 from .modules import tensor_function
 
@@ -25,7 +25,6 @@ __all__ = [
     "MLPLearner",
     "SklearnRegressorModule",
     "StackedMLP",
-    "TreeBank",
     "member_actions",
 ]
 

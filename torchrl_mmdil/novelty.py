@@ -36,7 +36,7 @@ from .mmd import MMDIndex
 from .modules import identity, tensor_function
 from .threshold import QueryRateThreshold
 
-__all__ = ["NOVELTY", "MMDNovelty", "EnsembleNovelty", "MemberDisagreement", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
+__all__ = ["MMDNovelty", "EnsembleNovelty", "MemberDisagreement", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
 
 
 def _states(x) -> torch.Tensor:

@@ -19,7 +19,7 @@ from .learners import SklearnRegressorModule
 from .mmd import MMDIndex
 from .modules import as_module, tensor_function, tensor_module
 
-__all__ = ["MMDMixturePolicy", "ROUTINGS", "LEARNER_ACTION", "EXPERT", "MMD"]
+__all__ = ["MMDMixturePolicy", "ROUTINGS"]
 
 ROUTINGS = ("min", "calibrated", "soft")
 

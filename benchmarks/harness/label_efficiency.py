@@ -37,7 +37,8 @@ from mmdil_recipes.experiment import (
     read_cell,
 )
 from mmdil_recipes.navigation import assisted_metrics, training_safety
-from torchrl_mmdil.algorithms import evaluate, oracle_demonstrations
+from torchrl_mmdil.algorithms import evaluate
+from torchrl_mmdil.oracle import oracle_demonstrations
 
 __all__ = [
     "DIGESTS",

@@ -15,10 +15,10 @@ import torch
 from tensordict import NestedKey
 from tensordict.nn import TensorDictSequential
 
-from torchrl_mmdil.algorithms import oracle_demonstrations
-from torchrl_mmdil.intervention import INTERVENED, OracleIntervention
+from torchrl_mmdil.intervention import OracleIntervention
+from torchrl_mmdil.keys import EXPERT, INTERVENED
 from torchrl_mmdil.modules import as_module
-from torchrl_mmdil.policy import EXPERT
+from torchrl_mmdil.oracle import oracle_demonstrations
 
 from .experiment import (
     LABELS,

@@ -1,8 +1,9 @@
-from ..intervention import beta_schedule
-from .common import InteractiveLoop, IterationRecord, evaluate, oracle_demonstrations
+from .common import InteractiveLoop
 from .dagger import BC, DAgger, HGDAgger
+from .evaluation import evaluate
 from .gated import RobotGatedDAgger
 from .mmdil import EXPERT_DATA, MMDIL, VARIANTS
+from .records import IterationRecord
 
 __all__ = [
     "MMDIL",
@@ -12,9 +13,7 @@ __all__ = [
     "BC",
     "InteractiveLoop",
     "IterationRecord",
-    "beta_schedule",
     "evaluate",
-    "oracle_demonstrations",
     "VARIANTS",
     "EXPERT_DATA",
 ]

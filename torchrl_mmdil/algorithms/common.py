@@ -1,7 +1,6 @@
 """What every interactive loop shares (``InteractiveLoop``): its arguments, D_0, the label budget, one record
 per iteration, checkpoint commit and resume. Collection is in ``torchrl_mmdil.collection``, the oracle driver
-and demonstrations in ``torchrl_mmdil.oracle``, records in ``records``, tests in ``evaluation``; their names are
-re-exported here for code that imported them from this module."""
+and demonstrations in ``torchrl_mmdil.oracle``, records in ``records``, tests in ``evaluation``."""
 
 from __future__ import annotations
 
@@ -22,47 +21,25 @@ from ..collection import (
     PolicyChain,
     ProcessWorkers,
     collect,
-    collect_workers,
-    probe_workers,
     undeclared_keys,
-    worker_seeds,
 )
 from ..distributed import RayRounds, RayWorkers
 from ..intervention import OracleIntervention, first_true
 from ..keys import LABELLED, QUERIED
 from ..learners import Learner
-from ..modules import as_module, identity, oracle_identity
+from ..modules import identity, oracle_identity
 from ..oracle import (
     OperatorStop,
-    OracleDriver,
     OracleError,
     demonstration_pairs,
-    oracle_demonstrations,
     oracle_driver,
     start_iteration,
 )
 from ..session import check_loggable
 from .checkpointing import LoopCheckpoint
-from .evaluation import SEEDINGS, SUCCESS_KEYS, evaluate
 from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
 
-__all__ = [
-    "IterationRecord",
-    "InteractiveLoop",
-    "as_module",
-    "collect",
-    "collect_workers",
-    "oracle_demonstrations",
-    "oracle_driver",
-    "OracleDriver",
-    "evaluate",
-    "context_switches",
-    "safety_events",
-    "worker_seeds",
-    "probe_workers",
-    "SEEDINGS",
-    "SUCCESS_KEYS",
-]
+__all__ = ["InteractiveLoop"]
 
 
 def _pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:

@@ -19,13 +19,14 @@ from torchrl.envs import EnvBase
 
 from ..collection import PolicyChain
 from ..distributed import RayWorkers
-from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention, beta_schedule
+from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention
 from ..learners import Learner
 from ..modules import identity
+from ..oracle import oracle_driver
 from ..partition import PartitionedReplayBuffer
-from .common import InteractiveLoop, oracle_driver
+from .common import InteractiveLoop
 
-__all__ = ["DAgger", "HGDAgger", "BC", "beta_schedule"]
+__all__ = ["AggregateLoop", "DAgger", "HGDAgger", "BC"]
 
 
 class AggregateLoop(InteractiveLoop):

@@ -10,7 +10,7 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from .._checks import is_integer
-from ..intervention import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
+from ..keys import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
 
 __all__ = ["IterationRecord", "check_records", "context_switches", "counts", "labelled_pairs", "safety_events"]
 
