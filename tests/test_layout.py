@@ -1,0 +1,75 @@
+"""The package's layout rules, checked on the source: one import path per name (no module re-exports a name
+another module defines) and no private name imported across modules."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = [ROOT / d for d in ("torchrl_mmdil", "envs", "recipes", "benchmarks", "tests")]
+
+
+def _module_file(module: str) -> tuple[Path | None, bool]:
+    """The file of ``torchrl_mmdil.<...>`` and whether it is a package."""
+    path = ROOT.joinpath(*module.split("."))
+    if (path / "__init__.py").exists():
+        return path / "__init__.py", True
+    if path.with_suffix(".py").exists():
+        return path.with_suffix(".py"), False
+    return None, False
+
+
+def _defined(path: Path) -> set[str]:
+    """The names a module binds at its top level by def, class or assignment (not by import)."""
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names.update(n.id for n in ast.walk(target) if isinstance(n, ast.Name))
+    return names
+
+
+def _imports():
+    """Every ``from torchrl_mmdil... import name`` of the repository: (file, line, module, name)."""
+    for source in SOURCES:
+        for f in source.rglob("*.py"):
+            for node in ast.walk(ast.parse(f.read_text())):
+                if not isinstance(node, ast.ImportFrom):
+                    continue
+                if node.level:  # relative: resolved against the file's package
+                    package = list(f.relative_to(ROOT).parts[:-1])
+                    package = package[: len(package) - (node.level - 1)]
+                    module = ".".join(package + ([node.module] if node.module else []))
+                else:
+                    module = node.module or ""
+                if module.split(".")[0] == "torchrl_mmdil":
+                    for alias in node.names:
+                        yield f.relative_to(ROOT), node.lineno, module, alias.name
+
+
+def test_every_name_is_imported_from_the_module_that_defines_it():
+    found = []
+    for f, line, module, name in _imports():
+        path, package = _module_file(module)
+        if path is not None and not package and name not in _defined(path):
+            found.append(f"{f}:{line}: {name} from {module}")
+    assert not found, "imported from a module that only re-exports them:\n" + "\n".join(found)
+
+
+def test_no_private_name_is_imported_across_the_package():
+    found = [
+        f"{f}:{line}: {name} from {module}"
+        for f, line, module, name in _imports()
+        if str(f).startswith("torchrl_mmdil") and name.startswith("_") and _module_file(f"{module}.{name}")[0] is None
+    ]  # (a private submodule, ``from . import _accel``, is the package's own)
+    assert not found, "private names imported from another module:\n" + "\n".join(found)
+
+
+def test_defined_names_leave_imported_ones_out(tmp_path):
+    """What the first rule counts as defined: def, class and assignment, not an import."""
+    re_exporter = tmp_path / "m.py"
+    re_exporter.write_text("from torch import nn\nX = 1\ndef f(): ...\nclass C: ...\n")
+    assert _defined(re_exporter) == {"X", "f", "C"}
