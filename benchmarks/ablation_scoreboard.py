@@ -15,7 +15,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from mmdil_harness.label_efficiency import within
-from mmdil_recipes.experiment import LABELS
+from mmdil_recipes.methods import LABELS
 
 DEFAULT = ["benchmarks/results/label_efficiency_ablation", "benchmarks/results/label_efficiency_ablation_wheelchair"]
 

@@ -24,7 +24,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from mmdil_recipes.experiment import MethodName, method_label
+from mmdil_recipes.methods import MethodName, method_label
 
 
 def _read(path):

@@ -41,7 +41,8 @@ from mmdil_harness.label_efficiency import (
     summary_markdown,
     write_digests,
 )
-from mmdil_recipes.experiment import MethodName, write_csv
+from mmdil_recipes.experiment import write_csv
+from mmdil_recipes.methods import MethodName
 from mmdil_recipes.navigation import danger_rule
 from mmdil_recipes.plots import plot_label_curves
 from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup

@@ -14,7 +14,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from mmdil_harness.label_efficiency import within
-from mmdil_recipes.experiment import MethodName
+from mmdil_recipes.methods import MethodName
 
 
 def _read(path):

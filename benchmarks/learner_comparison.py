@@ -26,7 +26,7 @@ sys.path.insert(0, str(HERE / "harness"))
 sys.path.insert(0, str(HERE.parent / "recipes"))
 
 from mmdil_harness.label_efficiency import within  # noqa: E402
-from mmdil_recipes.experiment import MethodName, method_label  # noqa: E402
+from mmdil_recipes.methods import MethodName, method_label  # noqa: E402
 
 
 def task_test(task: str) -> str:

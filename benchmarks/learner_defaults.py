@@ -23,7 +23,7 @@ sys.path.insert(0, str(HERE.parent / "recipes"))
 from learner_comparison import task_test  # noqa: E402  (each task's test, from its name)
 
 from mmdil_harness.label_efficiency import within  # noqa: E402
-from mmdil_recipes.experiment import method_label  # noqa: E402
+from mmdil_recipes.methods import method_label  # noqa: E402
 
 
 def main() -> None:

@@ -26,7 +26,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from mmdil_recipes.experiment import ROBOT_GATED, MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
+from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
+from mmdil_recipes.methods import ROBOT_GATED
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
 from mmdil_recipes.runs import find_resume, holds_labels, resume_command
 from mmdil_recipes.wiring import (

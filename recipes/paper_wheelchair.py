@@ -27,7 +27,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import DT, layout_from_oracle_state
-from mmdil_recipes.experiment import LABELS, aggregate, write_csv
+from mmdil_recipes.experiment import aggregate, write_csv
+from mmdil_recipes.methods import LABELS
 from mmdil_recipes.navigation import StateRule, claims_markdown, navigation_comparison
 from mmdil_recipes.plots import plot_image_grid, plot_intervention_ratio
 from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup

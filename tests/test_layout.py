@@ -10,9 +10,19 @@ ROOT = Path(__file__).resolve().parents[1]
 SOURCES = [ROOT / d for d in ("torchrl_mmdil", "envs", "recipes", "benchmarks", "tests")]
 
 
+#: the repository's packages and where their code is (pyproject.toml's package-dir)
+PACKAGES = {
+    "torchrl_mmdil": ROOT / "torchrl_mmdil",
+    "mmdil_envs": ROOT / "envs",
+    "mmdil_recipes": ROOT / "recipes" / "mmdil_recipes",
+    "mmdil_harness": ROOT / "benchmarks" / "harness",
+}
+
+
 def _module_file(module: str) -> tuple[Path | None, bool]:
-    """The file of ``torchrl_mmdil.<...>`` and whether it is a package."""
-    path = ROOT.joinpath(*module.split("."))
+    """The file of ``<package>.<...>`` (one of ``PACKAGES``) and whether it is a package."""
+    top, *rest = module.split(".")
+    path = PACKAGES[top].joinpath(*rest)
     if (path / "__init__.py").exists():
         return path / "__init__.py", True
     if path.with_suffix(".py").exists():
@@ -32,20 +42,28 @@ def _defined(path: Path) -> set[str]:
     return names
 
 
+def _package_of(f: Path) -> list[str]:
+    """The dotted package a file is in, as a list (``envs/x.py`` -> ``["mmdil_envs"]``)."""
+    for name, where in sorted(PACKAGES.items(), key=lambda kv: -len(kv[1].parts)):
+        if where in f.parents:
+            return [name, *f.parent.relative_to(where).parts]
+    return list(f.relative_to(ROOT).parts[:-1])
+
+
 def _imports():
-    """Every ``from torchrl_mmdil... import name`` of the repository: (file, line, module, name)."""
+    """Every ``from <package>... import name`` of the repository (``PACKAGES``): (file, line, module, name)."""
     for source in SOURCES:
         for f in source.rglob("*.py"):
             for node in ast.walk(ast.parse(f.read_text())):
                 if not isinstance(node, ast.ImportFrom):
                     continue
                 if node.level:  # relative: resolved against the file's package
-                    package = list(f.relative_to(ROOT).parts[:-1])
+                    package = _package_of(f)
                     package = package[: len(package) - (node.level - 1)]
                     module = ".".join(package + ([node.module] if node.module else []))
                 else:
                     module = node.module or ""
-                if module.split(".")[0] == "torchrl_mmdil":
+                if module.split(".")[0] in PACKAGES:
                     for alias in node.names:
                         yield f.relative_to(ROOT), node.lineno, module, alias.name
 
@@ -63,7 +81,10 @@ def test_no_private_name_is_imported_across_the_package():
     found = [
         f"{f}:{line}: {name} from {module}"
         for f, line, module, name in _imports()
-        if str(f).startswith("torchrl_mmdil") and name.startswith("_") and _module_file(f"{module}.{name}")[0] is None
+        if str(f).startswith("torchrl_mmdil")
+        and module.startswith("torchrl_mmdil")
+        and name.startswith("_")
+        and _module_file(f"{module}.{name}")[0] is None
     ]  # (a private submodule, ``from . import _accel``, is the package's own)
     assert not found, "private names imported from another module:\n" + "\n".join(found)
 
@@ -73,3 +94,28 @@ def test_defined_names_leave_imported_ones_out(tmp_path):
     re_exporter = tmp_path / "m.py"
     re_exporter.write_text("from torch import nn\nX = 1\ndef f(): ...\nclass C: ...\n")
     assert _defined(re_exporter) == {"X", "f", "C"}
+
+
+def test_one_registry_names_every_method_and_builds_its_loop():
+    """The recipes' method table and the package's novelty table agree, and every entry builds the loop it says."""
+    from conftest import make_point_env, point_oracle
+
+    from mmdil_recipes.experiment import MethodSpec, make_algorithm
+    from mmdil_recipes.methods import GATED_NOVELTY, LABELS, METHODS, REGISTRY, ROBOT_GATED
+    from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, EnsembleLearner, HGDAgger, RobotGatedDAgger
+    from torchrl_mmdil.novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty
+
+    assert METHODS == tuple(REGISTRY) and list(LABELS) == list(METHODS)
+    assert set(GATED_NOVELTY.values()) <= set(NOVELTIES)
+    loops = {"mmdil": MMDIL, "gated": RobotGatedDAgger, "hgdagger": HGDAgger, "dagger": DAgger, "bc": BC}
+    novelty = {"mmd": MMDNovelty, "knn": KNNNovelty, "ensemble": EnsembleNovelty}
+    for name, method in REGISTRY.items():
+        spec = MethodSpec(f"{name}@0.2" if name in ROBOT_GATED else name, alpha=0.1, gamma=0.1)
+        loop = make_algorithm(spec, make_point_env(), point_oracle, DecisionTreeLearner(3), 10)
+        assert type(loop) is loops[method.loop], name
+        if method.loop == "gated":
+            want = MemberDisagreement if method.ensemble_policy else novelty[method.novelty]
+            assert type(loop.intervention.novelty) is want, name
+            assert isinstance(loop.learner, EnsembleLearner) == method.ensemble_policy, name
+        if method.loop == "mmdil":
+            assert loop.variant == method.variant, name

@@ -36,7 +36,15 @@ from .mmd import MMDIndex
 from .modules import identity, tensor_function
 from .threshold import QueryRateThreshold
 
-__all__ = ["MMDNovelty", "EnsembleNovelty", "MemberDisagreement", "KNNNovelty", "NoveltyGate", "NOVELTIES"]
+__all__ = [
+    "MMDNovelty",
+    "EnsembleNovelty",
+    "MemberDisagreement",
+    "KNNNovelty",
+    "NoveltyGate",
+    "NOVELTIES",
+    "make_novelty",
+]
 
 
 def _states(x) -> torch.Tensor:
@@ -247,7 +255,28 @@ class KNNNovelty:
         return f"{type(self).__name__}(k={self.k})"
 
 
-NOVELTIES = {"mmd": MMDNovelty, "ensemble": EnsembleNovelty, "knn": KNNNovelty}
+def _ensemble(learner, index: MMDIndex, seed: int):
+    """An ``EnsembleLearner``'s own members (one training serves the policy and the gate), else 5 bootstrap copies
+    of the learner fit beside it."""
+    from .learners import EnsembleLearner  # (learners is the heavier module; a gate without it needs none of it)
+
+    return MemberDisagreement() if isinstance(learner, EnsembleLearner) else EnsembleNovelty(learner, seed=seed)
+
+
+#: the novelties a gate can be given by name (``RobotGatedDAgger(novelty=...)``, the recipes' ``gated_*`` methods):
+#: name -> ``factory(learner, index, seed)``, the gate's learner, the ``MMDIndex`` its buffer fills and its seed
+NOVELTIES: dict[str, Callable] = {
+    "mmd": lambda learner, index, seed: MMDNovelty(index),
+    "ensemble": _ensemble,
+    "knn": lambda learner, index, seed: KNNNovelty(seed=seed),
+}
+
+
+def make_novelty(name: str, learner, index: MMDIndex, seed: int = 0):
+    """The novelty ``name`` (one of ``NOVELTIES``) for a gate in front of ``learner``."""
+    if name not in NOVELTIES:
+        raise ValueError(f"novelty must be one of {tuple(NOVELTIES)} or a novelty object, got {name!r}")
+    return NOVELTIES[name](learner, index, seed)
 
 
 class NoveltyGate(OracleIntervention):

@@ -21,9 +21,6 @@ from typing import Callable, Sequence
 import torch
 
 from mmdil_recipes.experiment import (
-    LABELS,
-    ROBOT_GATED,
-    MethodName,
     MethodSpec,
     adopt_context,
     aggregate,
@@ -32,10 +29,10 @@ from mmdil_recipes.experiment import (
     make_algorithm,
     make_risk,
     map_jobs,
-    method_label,
     process_env,
     read_cell,
 )
+from mmdil_recipes.methods import LABELS, ROBOT_GATED, MethodName, method_label
 from mmdil_recipes.navigation import assisted_metrics, training_safety
 from torchrl_mmdil.algorithms import evaluate
 from torchrl_mmdil.oracle import oracle_demonstrations

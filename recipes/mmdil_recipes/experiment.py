@@ -24,24 +24,16 @@ from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
 from torchrl_mmdil.mmd import MMDIndex
 from torchrl_mmdil.risk import FailureRisk
 
-from .methods import (  # noqa: F401  (the method names and labels: their own light module)
+from .methods import (
     GATE_OPTIONS,
     GATED_NOVELTY,
-    LABELS,
-    METHODS,
-    MMDIL_METHODS,
+    REGISTRY,
     RISK_OPTIONS,
     ROBOT_GATED,
     MethodName,
-    method_label,
 )
 
 __all__ = [
-    "METHODS",
-    "LABELS",
-    "ROBOT_GATED",
-    "method_label",
-    "MethodName",
     "MethodSpec",
     "TestProtocol",
     "make_algorithm",
@@ -194,21 +186,15 @@ def make_algorithm(
     threshold.update(options)
     if risk:
         threshold.update(risk=make_risk(env, safety_keys, risk.get("risk_horizon", 20)), risk_rate=risk["risk_rate"])
-    if spec.base in GATED_NOVELTY:
-        if spec.base == "gated_ensemble_policy":  # ThriftyDAgger's design: one training for the policy and gate
+    method = REGISTRY[spec.base]
+    if method.loop == "gated":
+        if method.ensemble_policy:  # ThriftyDAgger's design: one training for the policy and the gate
             batched = isinstance(learner, MLPLearner) and learner.steps is not None  # else one fit per member
             learner = EnsembleLearner(learner, members=5, batched=batched)
         return RobotGatedDAgger(
-            env,
-            oracle,
-            learner,
-            gamma=spec.gamma,
-            norm=spec.norm,
-            novelty=GATED_NOVELTY[spec.base],
-            **threshold,
-            **common,
+            env, oracle, learner, gamma=spec.gamma, norm=spec.norm, novelty=method.novelty, **threshold, **common
         )
-    if spec.name.is_mmdil:
+    if method.loop == "mmdil":
         return MMDIL(
             env,
             oracle,
@@ -217,13 +203,13 @@ def make_algorithm(
             gamma=spec.gamma,
             norm=spec.norm,
             index=MMDIndex(**(spec.index_kwargs or {})),
-            variant="paper" if spec.base == "mmdil_paper" else "default",
+            variant=method.variant,
             **(spec.mmdil_options or {}),
             **common,
         )
-    if spec.base == "hgdagger":
+    if method.loop == "hgdagger":
         return HGDAgger(env, oracle, learner, gamma=spec.gamma, norm=spec.norm, **common)
-    if spec.base == "dagger":
+    if method.loop == "dagger":
         return DAgger(env, oracle, learner, beta_schedule=spec.beta_schedule, **common)
     return BC(env, oracle, learner, **common)
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
+    "REGISTRY",
+    "Method",
     "GATED_NOVELTY",
     "GATE_OPTIONS",
     "LABELS",
@@ -18,47 +20,48 @@ __all__ = [
 ]
 
 
-METHODS = (
-    "mmdil",
-    "mmdil_paper",
-    "hgdagger",
-    "dagger",
-    "bc",
-    "gated_mmd",
-    "gated_ensemble",
-    "gated_ensemble_policy",
-    "gated_knn",
-)
-LABELS = {
-    "mmdil": "MMD-IL (default)",
-    "mmdil_paper": "MMD-IL (paper)",
-    "hgdagger": "HG-DAgger",
-    "dagger": "DAgger",
-    "bc": "BC",
-    "gated_mmd": "MMD gate, one learner",
-    "gated_ensemble": "ensemble gate, one learner",
-    "gated_ensemble_policy": "ensemble gate, ensemble policy",
-    "gated_knn": "k-NN gate, one learner",
+@dataclass(frozen=True)
+class Method:
+    """One entry of :data:`REGISTRY`: how results name the method (``label``), the loop it builds (``loop``:
+    ``"mmdil"`` -> ``MMDIL`` with ``variant``, ``"gated"`` -> ``RobotGatedDAgger`` with ``novelty``, ``"hgdagger"``,
+    ``"dagger"``, ``"bc"``), whether it takes a target query rate (``robot_gated``: ``<method>@<r>``), and for
+    ``ensemble_policy`` the learner wrapped in an ``EnsembleLearner`` of 5 whose mean is the policy and whose
+    members' variance is the gate's novelty (ThriftyDAgger's design: one training per iteration)."""
+
+    label: str
+    loop: str
+    robot_gated: bool = False
+    novelty: str | None = None
+    variant: str | None = None
+    ensemble_policy: bool = False
+
+
+#: every method a config can name, in the order results list them; the tables below are views of it
+REGISTRY: dict[str, Method] = {
+    "mmdil": Method("MMD-IL (default)", "mmdil", robot_gated=True, variant="default"),
+    "mmdil_paper": Method("MMD-IL (paper)", "mmdil", variant="paper"),
+    "hgdagger": Method("HG-DAgger", "hgdagger"),
+    "dagger": Method("DAgger", "dagger"),
+    "bc": Method("BC", "bc"),
+    "gated_mmd": Method("MMD gate, one learner", "gated", robot_gated=True, novelty="mmd"),
+    "gated_ensemble": Method("ensemble gate, one learner", "gated", robot_gated=True, novelty="ensemble"),
+    "gated_ensemble_policy": Method(
+        "ensemble gate, ensemble policy", "gated", robot_gated=True, novelty="ensemble", ensemble_policy=True
+    ),
+    "gated_knn": Method("k-NN gate, one learner", "gated", robot_gated=True, novelty="knn"),
 }
+METHODS = tuple(REGISTRY)
+LABELS = {name: m.label for name, m in REGISTRY.items()}
 #: the robot-gated methods: they take a target query rate, ``<method>@<r>`` (e.g. ``mmdil@0.2``)
-ROBOT_GATED = ("mmdil", "gated_mmd", "gated_ensemble", "gated_ensemble_policy", "gated_knn")
-
-
+ROBOT_GATED = tuple(name for name, m in REGISTRY.items() if m.robot_gated)
 #: the robot-gated peers (``RobotGatedDAgger``) and the novelty each uses
-#: (``gated_ensemble_policy``: ThriftyDAgger's design, the learner an ``EnsembleLearner`` of 5 whose mean is the
-#: policy and whose members' variance is the gate's novelty: one training per iteration)
-GATED_NOVELTY = {
-    "gated_mmd": "mmd",
-    "gated_ensemble": "ensemble",
-    "gated_ensemble_policy": "ensemble",
-    "gated_knn": "knn",
-}
+GATED_NOVELTY = {name: m.novelty for name, m in REGISTRY.items() if m.loop == "gated"}
+#: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
+MMDIL_METHODS = tuple(name for name, m in REGISTRY.items() if m.loop == "mmdil")
 #: the options a robot-gated method's gate takes from ``gate_options`` (``MMDIL`` / ``RobotGatedDAgger`` arguments)
 GATE_OPTIONS = ("always_ask_novel", "hold", "risk_rate", "risk_horizon")
 #: of those, the risk gate's (``RobotGatedDAgger`` only): a ``FailureRisk`` on the env's flags (:func:`make_risk`)
 RISK_OPTIONS = ("risk_rate", "risk_horizon")
-#: the MMD-IL variants (``MMDIL``; ``"mmdil:<tag>"`` is an ablation of the default)
-MMDIL_METHODS = ("mmdil", "mmdil_paper")
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,6 @@ from torchrl_mmdil.modules import as_module
 from torchrl_mmdil.oracle import oracle_demonstrations
 
 from .experiment import (
-    LABELS,
     MethodSpec,
     adopt_context,
     aggregate,
@@ -31,6 +30,7 @@ from .experiment import (
     map_jobs,
     process_env,
 )
+from .methods import LABELS
 
 __all__ = ["assisted_runs", "assisted_metrics", "navigation_comparison", "StateRule"]
 

@@ -7,7 +7,6 @@ from typing import Callable, Sequence
 from torchrl_mmdil.algorithms import evaluate
 
 from .experiment import (
-    MethodName,
     MethodSpec,
     TestProtocol,
     adopt_context,
@@ -17,6 +16,7 @@ from .experiment import (
     process_env,
     run_method,
 )
+from .methods import MethodName
 
 __all__ = ["paper_comparison", "claims_table", "claims_markdown"]
 

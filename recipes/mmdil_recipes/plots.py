@@ -10,7 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .experiment import LABELS, MethodName, aggregate, method_label  # noqa: E402
+from .experiment import aggregate  # noqa: E402
+from .methods import LABELS, MethodName, method_label  # noqa: E402
 
 __all__ = [
     "plot_reward_per_iteration",

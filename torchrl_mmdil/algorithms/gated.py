@@ -20,7 +20,7 @@ from torchrl.envs import EnvBase
 from .._checks import check_flag_keys
 from ..learners import EnsembleLearner, Learner
 from ..modules import identity
-from ..novelty import NOVELTIES, EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
+from ..novelty import MemberDisagreement, MMDNovelty, NoveltyGate, make_novelty
 from ..partition import PartitionedReplayBuffer
 from .dagger import AggregateLoop
 
@@ -103,17 +103,7 @@ class RobotGatedDAgger(AggregateLoop):
         if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
             self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)
         if isinstance(novelty, str):
-            if novelty not in NOVELTIES:
-                raise ValueError(f"novelty must be one of {tuple(NOVELTIES)} or a novelty object, got {novelty!r}")
-            novelty = {
-                "mmd": lambda: MMDNovelty(self.buffer.index),
-                "ensemble": lambda: (  # an EnsembleLearner's own members (one training), else 5 more fits
-                    MemberDisagreement()
-                    if isinstance(self.learner, EnsembleLearner)
-                    else EnsembleNovelty(self.learner, seed=self.seed)
-                ),
-                "knn": lambda: KNNNovelty(seed=self.seed),
-            }[novelty]()
+            novelty = make_novelty(novelty, self.learner, self.buffer.index, self.seed)
         if isinstance(novelty, MemberDisagreement) and not isinstance(self.learner, EnsembleLearner):
             raise ValueError(
                 "novelty: MemberDisagreement scores with the policy's own members and needs an EnsembleLearner as "
