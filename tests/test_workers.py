@@ -6,6 +6,7 @@ from conftest import make_point_env, point_oracle
 from torchrl.envs import SerialEnv
 
 from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, oracle_demonstrations
+from torchrl_mmdil.collection import InProcess, ProcessWorkers
 
 
 class FileCountingOracle:
@@ -24,8 +25,8 @@ class FileCountingOracle:
             return sum(int(line) for line in f)
 
 
-def make(loop, env, oracle, workers=1):
-    kw = dict(frames_per_iteration=40, seed=3, progress=False, workers=workers)
+def make(loop, env, oracle, workers=1, backend=None):
+    kw = dict(frames_per_iteration=40, seed=3, progress=False, workers=workers, backend=backend)
     learner = DecisionTreeLearner(max_depth=4)
     if loop == "mmdil":
         return MMDIL(env, oracle, learner, alpha=0.0, gamma=0.2, **kw)
@@ -94,6 +95,42 @@ def test_workers_bad_input():
         )
     with pytest.raises(ValueError, match="workers"):
         make("bc", make_point_env, point_oracle, workers=0)
+
+
+class CountingBackend(InProcess):
+    """The in-process backend, recording every batch it is asked for."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.calls = []
+
+    def batch(self, chain, frames, seed):
+        self.calls.append((frames, seed))
+        return super().batch(chain, frames, seed)
+
+
+def test_a_backend_object_collects_every_batch_as_workers_would():
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
+    want = make("mmdil_alpha", make_point_env(), point_oracle).train(2, demonstrations=demo)
+    env = make_point_env()
+    backend = CountingBackend(env)
+    got = make("mmdil_alpha", env, point_oracle, backend=backend).train(2, demonstrations=demo)
+    assert backend.calls == [(40, 4), (40, 5)]  # iteration i from env seed seed + i
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
+    pool = make("dagger", make_point_env, point_oracle, backend=ProcessWorkers(make_point_env, 2))
+    assert pool.workers == 2
+    got = pool.train(1, demonstrations=demo)
+    want = make("dagger", make_point_env, point_oracle, workers=2).train(1, demonstrations=demo)
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want] and got[1].rollout.shape == (2, 20)
+
+
+def test_backend_bad_input():
+    with pytest.raises(ValueError, match="workers= or backend=, not both"):
+        make("dagger", make_point_env, point_oracle, workers=2, backend=ProcessWorkers(make_point_env, 2))
+    with pytest.raises(ValueError, match="backend must be a collection backend"):
+        make("dagger", make_point_env, point_oracle, backend=object())
+    with pytest.raises(ValueError, match="multiple of workers"):
+        BC(make_point_env, point_oracle, DecisionTreeLearner(), 41, backend=ProcessWorkers(make_point_env, 2))
 
 
 def test_workers_with_a_query_rate_account_on_the_driver():

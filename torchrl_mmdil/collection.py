@@ -47,6 +47,8 @@ class Backend(Protocol):
     chain runs in this process); False if the batch comes back whole and the loop writes its labels."""
 
     streams: bool
+    #: how many envs collect at once (the loop's frames per iteration must be a multiple of it)
+    workers: int
 
     def batch(self, chain: TensorDictModuleBase, frames: int, seed: int | None) -> TensorDictBase: ...
 
@@ -60,6 +62,7 @@ class InProcess:
     """Collect with a torchrl ``Collector`` on ``env``, in this process (:func:`collect`)."""
 
     streams = True
+    workers = 1
 
     def __init__(self, env: EnvBase) -> None:
         self.env = env

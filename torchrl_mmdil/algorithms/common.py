@@ -66,6 +66,33 @@ def _with_keys(learner, observation_key: NestedKey, action_key: NestedKey):
     return learner
 
 
+def _backend(env, workers, backend) -> Backend | None:
+    """The collection backend ``backend=`` gives, or the one ``workers=`` names (its shorthand): 1 this process
+    (None: the loop's ``InProcess``), an int > 1 local processes (``ProcessWorkers``), a ``RayWorkers`` of n > 1 Ray
+    workers (``RayRounds``); these build their envs from ``env``, which must then be a callable making one."""
+    if backend is not None:
+        if workers != 1:
+            raise ValueError(f"give workers= or backend=, not both (got workers={workers!r} and backend={backend!r})")
+        missing = [m for m in ("batch", "probe", "close", "streams", "workers") if not hasattr(backend, m)]
+        if missing or not (is_integer(backend.workers) and backend.workers >= 1):
+            raise ValueError(
+                "backend must be a collection backend (torchrl_mmdil.collection.InProcess, ProcessWorkers, "
+                f"torchrl_mmdil.distributed.RayRounds or one with batch, probe, close, streams and workers >= 1), "
+                f"got {backend!r}" + (f" (it has no {missing})" if missing else "")
+            )
+        return backend
+    n = workers.n if isinstance(workers, RayWorkers) else workers
+    if not (is_integer(n) and n >= 1):
+        raise ValueError(f"workers must be an int >= 1 or a RayWorkers, got {workers!r}")
+    if n == 1:
+        return None
+    if isinstance(env, EnvBase) or not callable(env):
+        raise ValueError(
+            f"workers > 1 needs env as a callable making one env (each worker builds its own), got {type(env).__name__}"
+        )
+    return RayRounds(env, workers) if isinstance(workers, RayWorkers) else ProcessWorkers(env, int(n))
+
+
 def _env(env) -> EnvBase:
     if isinstance(env, EnvBase):
         return env
@@ -100,37 +127,23 @@ class InteractiveLoop:
         workers: int | RayWorkers = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        backend: Backend | None = None,
     ) -> None:
         frames_per_iteration = check_int("frames_per_iteration", frames_per_iteration, 1)
         seed = check_int("seed", seed)
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
-        self.ray = workers if isinstance(workers, RayWorkers) else None  # None: local processes (MultiSync)
-        workers = workers.n if self.ray is not None else workers
-        if not (is_integer(workers) and workers >= 1):
-            raise ValueError(f"workers must be an int >= 1 or a RayWorkers, got {workers!r}")
-        self.workers = int(workers)
-        if self.workers > 1:
-            if isinstance(env, EnvBase) or not callable(env):
-                raise ValueError(
-                    "workers > 1 needs env as a callable making one env (each worker builds its own), "
-                    f"got {type(env).__name__}"
-                )
-            if int(frames_per_iteration) % self.workers:
-                raise ValueError(
-                    f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({workers})"
-                )
+        chosen = _backend(env, workers, backend)  # None: in this process (checked before the env is made)
         self.make_env = None if isinstance(env, EnvBase) else env
         self.env = _env(env)
         self._here = InProcess(self.env)
         #: where every iteration's batch comes from, chosen once (``torchrl_mmdil.collection.Backend``)
-        self.backend: Backend = (
-            self._here
-            if self.workers == 1
-            else RayRounds(self.make_env, self.ray)
-            if self.ray is not None
-            else ProcessWorkers(self.make_env, self.workers)
-        )
+        self.backend: Backend = self._here if chosen is None else chosen
+        self.workers = int(self.backend.workers)
+        if self.workers > 1 and int(frames_per_iteration) % self.workers:
+            raise ValueError(
+                f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({self.workers})"
+            )
         self.oracle, self.learner = oracle, _with_keys(learner, observation_key, action_key)
         self.frames_per_iteration = int(frames_per_iteration)
         self.observation_key, self.action_key = observation_key, action_key

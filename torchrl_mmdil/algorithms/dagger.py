@@ -46,6 +46,7 @@ class AggregateLoop(InteractiveLoop):
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        backend=None,
     ) -> None:
         super().__init__(
             env,
@@ -59,6 +60,7 @@ class AggregateLoop(InteractiveLoop):
             workers=workers,
             safety_keys=safety_keys,
             monitor=monitor,
+            backend=backend,
         )
         self.buffer = PartitionedReplayBuffer(observation_key=observation_key, action_key=action_key)
 
@@ -116,6 +118,7 @@ class DAgger(AggregateLoop):
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        backend=None,
     ) -> None:
         super().__init__(
             env,
@@ -129,6 +132,7 @@ class DAgger(AggregateLoop):
             workers=workers,
             safety_keys=safety_keys,
             monitor=monitor,
+            backend=backend,
         )
         self.intervention = DAggerMixture(
             oracle,
@@ -191,6 +195,7 @@ class HGDAgger(AggregateLoop):
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        backend=None,
     ) -> None:
         super().__init__(
             env,
@@ -204,6 +209,7 @@ class HGDAgger(AggregateLoop):
             workers=workers,
             safety_keys=safety_keys,
             monitor=monitor,
+            backend=backend,
         )
         self.intervention = OracleIntervention(
             oracle,

@@ -82,6 +82,7 @@ class RobotGatedDAgger(AggregateLoop):
         workers=1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        backend=None,
         always_ask_novel: bool = True,
         hold: int | None = None,
         risk=None,
@@ -99,6 +100,7 @@ class RobotGatedDAgger(AggregateLoop):
             workers=workers,
             safety_keys=safety_keys,
             monitor=monitor,
+            backend=backend,
         )
         if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
             self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)

@@ -66,6 +66,11 @@ class MMDIL(InteractiveLoop):
         safety_keys: the env's boolean info keys (``("next", key)`` in the batch, e.g. ``["collision"]``) counted
             per iteration in the records, by who was driving (``IterationRecord.burden()``).
         monitor: a module run after the gate at every step, e.g. ``HumanOracle.monitor()`` (a person's window).
+        workers: where the batches are collected: 1 here, n > 1 over n local processes, ``RayWorkers(n)`` over Ray
+            workers (``env`` then a callable making one env: each worker builds its own).
+        backend: instead of ``workers``, the collection backend itself (``torchrl_mmdil.collection.InProcess`` /
+            ``ProcessWorkers``, ``torchrl_mmdil.distributed.RayRounds``, or any object with ``batch``, ``probe``,
+            ``close``, ``streams`` and ``workers``: ``torchrl_mmdil.collection.Backend``).
         always_ask_novel: with ``query_rate``: ask a state more novel than the threshold's whole window whatever
             the rate (True) or hold the budget strictly (False); see ``torchrl_mmdil.threshold``.
         hold: ``None``, or k >= 1: after a take-over the oracle keeps control of the episode until the learner
@@ -110,6 +115,7 @@ class MMDIL(InteractiveLoop):
         query_rate: float | None = None,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
+        backend=None,
         always_ask_novel: bool = True,
         hold: int | None = None,
     ) -> None:
@@ -134,6 +140,7 @@ class MMDIL(InteractiveLoop):
             workers=workers,
             safety_keys=safety_keys,
             monitor=monitor,
+            backend=backend,
         )
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
