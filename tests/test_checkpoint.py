@@ -227,10 +227,11 @@ def test_a_damaged_checkpoint_is_named(tmp_path):
 @pytest.mark.parametrize(
     "damage, match",
     [
-        (lambda rng: rng.update({"threshold.level": torch.tensor(float("nan"), dtype=torch.float64)}), "level"),
-        (lambda rng: rng.update({"threshold.level": torch.tensor(1e9, dtype=torch.float64)}), "outside"),
-        (lambda rng: rng.update({"threshold.counts": torch.tensor([3, 4, 5])}), "counts"),
-        (lambda rng: rng.update({"threshold.counts": torch.tensor([9, 4])}), "asked <= seen"),
+        (lambda rng: rng.update({"gate.threshold.level": torch.tensor(float("nan"), dtype=torch.float64)}), "level"),
+        (lambda rng: rng.update({"gate.threshold.level": torch.tensor(1e9, dtype=torch.float64)}), "outside"),
+        (lambda rng: rng.update({"gate.threshold.counts": torch.tensor([3, 4, 5])}), "counts"),
+        (lambda rng: rng.update({"gate.threshold.counts": torch.tensor([9, 4])}), "asked <= seen"),
+        (lambda rng: rng.update({"gate.counts": torch.tensor([1.5, 2, 3])}), "three integers"),
     ],
 )
 def test_a_threshold_state_that_cannot_be_is_refused_naming_the_file(tmp_path, damage, match):
@@ -249,6 +250,26 @@ def test_a_threshold_state_that_cannot_be_is_refused_naming_the_file(tmp_path, d
     oracle = Oracle()
     with pytest.raises(ValueError, match=f"rng.pt.*{match}"):
         LOOPS["mmdil-rate"](oracle).train(3, checkpoint_dir=tmp_path / "ck")
+
+
+def test_a_checkpoint_with_the_earlier_flat_threshold_keys_still_resumes(tmp_path):
+    """Before the gate kept its own state, rng.pt held the threshold under flat ``threshold.*`` keys: such a
+    checkpoint resumes to the same records as an uninterrupted run."""
+    import json
+
+    from torchrl_mmdil.storage import atomic_save
+
+    want = LOOPS["mmdil-rate"](Oracle()).train(3)
+    LOOPS["mmdil-rate"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    d = next((tmp_path / "ck").glob("iteration_*"))
+    rng = torch.load(d / "rng.pt")
+    old = {k: v for k, v in rng.items() if not k.startswith("gate.")}
+    old.update({f"threshold.{k}": rng[f"gate.threshold.{k}"] for k in ("level", "scores", "counts")})
+    manifest = json.loads((d / "manifest.json").read_text())
+    manifest["files"]["rng.pt"] = atomic_save(old, d / "rng.pt")
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    got = LOOPS["mmdil-rate"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
 
 
 @pytest.mark.parametrize("where", ["writing the data", "removing the old iteration"])

@@ -256,3 +256,31 @@ def test_module_oracle_reads_privileged_keys_of_queried_rows():
     assert seen == [2]
     assert out[INTERVENED].tolist() == [False, False, False, True]
     assert torch.equal(out["action"][3], torch.ones(2)) and torch.equal(out["action"][:3], learner[:3])
+
+
+def test_a_gates_state_dict_holds_its_threshold_counts_and_budget():
+    """The gate's own state is in ``state_dict()`` (torch's extra state): a fresh gate loaded from it decides the
+    next steps as the original does, with the same counts and label budget."""
+    from torchrl_mmdil.keys import MMD, QUERIED
+
+    g = torch.Generator().manual_seed(0)
+    td = TensorDict(
+        {"observation": torch.randn(60, 1, generator=g), "action": torch.randn(60, 1, generator=g)}, batch_size=[60]
+    )
+    td.set(MMD, torch.rand(60, generator=g))
+    gate = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1, label_budget=40)
+    for chunk in td[:50].split(5):
+        gate(chunk.clone())
+    state = gate.state_dict()
+    assert set(state["_extra_state"]) == {"label_budget", "counts", "threshold"}
+    fresh = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1)
+    fresh.load_state_dict(state)
+    assert (fresh.asked, fresh.took_over, fresh.steps, fresh.label_budget) == (
+        gate.asked,
+        gate.took_over,
+        gate.steps,
+        gate.label_budget,
+    )
+    assert fresh.current_alpha() == gate.current_alpha() and gate.steps == 50
+    for chunk in td[50:].split(5):
+        assert torch.equal(gate(chunk.clone()).get(QUERIED), fresh(chunk.clone()).get(QUERIED))

@@ -5,7 +5,7 @@ import torch
 from conftest import make_point_env, point_oracle
 from torchrl.envs import SerialEnv
 
-from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, oracle_demonstrations
+from torchrl_mmdil import BC, MMDIL, DAgger, DecisionTreeLearner, OracleIntervention, oracle_demonstrations
 from torchrl_mmdil.collection import InProcess, ProcessWorkers
 
 
@@ -159,7 +159,7 @@ def test_workers_batch_labels_reach_the_disk_before_the_threshold_replay(tmp_pat
     def broken(self, batch):
         raise RuntimeError("replay failed")
 
-    monkeypatch.setattr(MMDIL, "_replay_threshold", broken)
+    monkeypatch.setattr(OracleIntervention, "account", broken)
     demo = oracle_demonstrations(make_point_env(), point_oracle, 40, seed=0)
     algo = MMDIL(
         make_point_env,

@@ -1,4 +1,5 @@
-"""The collector transform: ask the oracle where the state is unfamiliar, take over where the learner errs.
+"""The gate of the collector's policy chain: ask the oracle where the state is unfamiliar, take over where the
+learner errs.
 
 The MMD-IL rule (Kim & Pineau 2013, Algorithm 1), for every state s of the batch:
 
@@ -15,9 +16,9 @@ from ``score_key``: the mixture's ``("mmdil", "mmd")`` for MMD-IL, a peer's own 
 
 ``labels="queried"`` keeps every answer the oracle gave as a label (where it was asked, its answer is data
 even when the learner was within gamma); what is executed still follows the gamma rule, so safety is the
-same. ``label_budget`` caps the labels this transform may still hand out.
+same. ``label_budget`` caps the labels this gate may still hand out.
 
-DAgger's labelling is its own transform, :class:`DAggerMixture`: every step is queried and labelled, and
+DAgger's labelling is its own gate, :class:`DAggerMixture`: every step is queried and labelled, and
 the executed action is the oracle's with probability beta (per step), the learner's otherwise; beta follows a
 :class:`BetaSchedule` advanced with ``step()`` (as torchrl's exploration modules anneal with ``step()``).
 Both gates share one base, :class:`OracleGate`: it asks the oracle on the queried rows, checks its answers,
@@ -42,7 +43,6 @@ import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs.transforms import Transform
 
 from ._checks import is_integer, is_real
 from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED, update_entries
@@ -66,7 +66,7 @@ LABEL_RULES = ("intervened", "queried")
 _WRITTEN = [LEARNER_ACTION, ORACLE_ACTION, QUERIED, INTERVENED, LABELLED, ALPHA, EXPERT, MMD]
 
 
-class OracleGate(Transform):
+class OracleGate(TensorDictModuleBase):
     """What every oracle gate shares (subclasses say which rows are queried, intervened and labelled).
 
     The oracle becomes a TensorDictModule once, here: a callable ``observation [N, d] -> action [N, k]`` is
@@ -101,7 +101,9 @@ class OracleGate(Transform):
         label_budget: int | None = None,
         extra_in_keys: tuple = (),
     ) -> None:
-        super().__init__(in_keys=[observation_key, action_key, *extra_in_keys], out_keys=[action_key, *_WRITTEN])
+        super().__init__()
+        self.in_keys = [observation_key, action_key, *extra_in_keys]
+        self.out_keys = [action_key, *_WRITTEN]
         self.oracle_name = callable_name(oracle)
         self.oracle = as_module(oracle, observation_key, action_key, name="oracle")
         self._oracle_reads_obs_only = not isinstance(oracle, TensorDictModuleBase)
@@ -121,6 +123,29 @@ class OracleGate(Transform):
         if value is not None and not (is_integer(value) and value >= 0):
             raise ValueError(f"label_budget must be None or an int >= 0, got {value!r}")
         self._label_budget = None if value is None else int(value)
+
+    # ------------------------------------------------------------------ between batches, and its state
+    def new_batch(self, label_budget: int | None) -> None:
+        """Before each batch (the loops call it): the labels still allowed, and this batch's counts from 0."""
+        self.label_budget = label_budget
+        self.asked = self.took_over = self.steps = 0
+
+    def account(self, batch: TensorDictBase) -> None:
+        """A batch collected elsewhere (collector workers, each deciding on a copy of this gate) reaches this one:
+        what the gate tracks observes its steps (nothing here; a tracked threshold in :class:`OracleIntervention`)."""
+
+    def get_extra_state(self) -> dict:
+        """The gate's own state, in ``state_dict()`` (``"_extra_state"``; a checkpoint stores it): the label
+        budget and the counts of the last batch (subclasses add their threshold's)."""
+        return {"label_budget": self.label_budget, "counts": torch.tensor([self.asked, self.took_over, self.steps])}
+
+    def set_extra_state(self, state: dict) -> None:
+        counts = state["counts"]
+        if not (torch.is_tensor(counts) and counts.shape == (3,) and not counts.is_floating_point()):
+            raise ValueError(f"the gate's counts must be three integers (asked, took over, steps), got {counts!r}")
+        budget = state.get("label_budget")
+        self.label_budget = None if budget is None else int(budget)
+        self.asked, self.took_over, self.steps = (int(v) for v in counts)
 
     # ------------------------------------------------------------------ what a gate defines
     _labels_every_query = False  # every oracle answer becomes a label (DAgger, labels="queried")
@@ -176,7 +201,13 @@ class OracleGate(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.observation_key)
-        learner = tensordict.get(self.action_key)
+        learner = tensordict.get(self.action_key, None)
+        if learner is None:  # e.g. appended to an env: no policy proposed an action
+            raise RuntimeError(
+                f"{type(self).__name__} belongs in the policy chain after the policy, "
+                f"PolicyChain(env, policy, {type(self).__name__}(...)): the tensordict it got has no proposed "
+                f"action under {self.action_key!r} (not appended to an env)"
+            )
         batch, device = obs.shape[:-1], obs.device
         alpha = self.current_alpha()  # before the step: a tracked threshold moves once the step is decided
         queried = self._query_mask(tensordict, batch, device)
@@ -222,21 +253,9 @@ class OracleGate(Transform):
         update_entries(tensordict, entries)
         return tensordict
 
-    def _misplaced(self):
-        return RuntimeError(
-            f"{type(self).__name__} belongs in the policy chain: "
-            f"PolicyChain(env, policy, {type(self).__name__}(...)), not appended to an env"
-        )
-
-    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:  # appended to an env: not its place
-        raise self._misplaced()
-
-    def transform_output_spec(self, output_spec):  # the first thing an env asks of its transforms
-        raise self._misplaced()
-
 
 class OracleIntervention(OracleGate):
-    """The alpha/gamma gate of MMD-IL as a policy-chain transform (see :class:`OracleGate` for the oracle,
+    """The alpha/gamma gate of MMD-IL as a policy-chain module (see :class:`OracleGate` for the oracle,
     the keys, ``label_budget`` and ``label_sink``).
 
     Args:
@@ -342,8 +361,47 @@ class OracleIntervention(OracleGate):
         self.release()
 
     def release(self) -> None:
-        """Hand every held episode back to the learner (``hold``): the loops call it before each batch."""
+        """Hand every held episode back to the learner (``hold``): :meth:`new_batch` calls it."""
         self._held = self._agreed = self._traj = self._step_traj = None
+
+    def new_batch(self, label_budget: int | None) -> None:
+        super().new_batch(label_budget)
+        self.release()  # a new batch: no episode is held over from the last one
+
+    #: the most rows one step decides (the env's batch times the collector workers): a loaded threshold state
+    #: is checked against it (its level stays within the clip's reach of such steps)
+    rows_per_step = 1
+
+    def step(self, window: TensorDictBase) -> None:
+        """Between iterations (``query_rate``; as torchrl's exploration modules ``step()``): the tracked threshold's
+        window becomes ``window``'s scores, the last iteration's states as the policy now scores them (a
+        TensorDict the policy wrote). A fixed alpha: nothing."""
+        if self.threshold is not None:
+            self.threshold.refresh(self.score(window))
+
+    def account(self, batch: TensorDictBase) -> None:
+        """A batch collected elsewhere (collector workers, each deciding on a copy of this threshold): the tracked
+        threshold observes its steps in time order, all the rows of a step together."""
+        if self.threshold is None:
+            return
+        scores, queried = batch.get(self.score_key), batch.get(QUERIED)
+        for t in range(scores.shape[-1]):
+            self.threshold.observe(scores[..., t], queried[..., t])
+
+    def get_extra_state(self) -> dict:
+        state = super().get_extra_state()
+        if self.threshold is not None:
+            state["threshold"] = self.threshold.state_dict()
+        return state
+
+    def set_extra_state(self, state: dict) -> None:
+        if self.threshold is not None:
+            if "threshold" not in state:
+                raise ValueError(
+                    "the gate state has no query-rate threshold: it was not written by a gate with query_rate"
+                )
+            self.threshold.load_state_dict(state["threshold"], batch=self.rows_per_step)
+        super().set_extra_state(state)
 
     def hand_over_options(self) -> dict:
         """``always_ask_novel`` and ``hold`` where they are not the defaults (for checkpoint fingerprints: a
@@ -373,7 +431,7 @@ class OracleIntervention(OracleGate):
         if score is None:
             what = f"alpha={self.alpha} > 0" if self.threshold is None else f"query_rate={self.query_rate}"
             raise KeyError(
-                f"{what} needs the score {self.score_key} (for {MMD}: an MMDMixturePolicy placed before the transform)"
+                f"{what} needs the score {self.score_key} (for {MMD}: an MMDMixturePolicy placed before the gate)"
             )
         return score
 
@@ -525,7 +583,7 @@ class BetaSchedule:
 
 
 class DAggerMixture(OracleGate):
-    """DAgger's labelling (Ross et al. 2011) as a policy-chain transform: every step is queried and labelled
+    """DAgger's labelling (Ross et al. 2011) as a policy-chain module: every step is queried and labelled
     (within ``label_budget``), and the executed action is the oracle's with probability beta per step,
     the learner's otherwise (see :class:`OracleGate` for the oracle and the keys).
 

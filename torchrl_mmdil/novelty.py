@@ -389,6 +389,23 @@ class NoveltyGate(OracleIntervention):
         if self.calibration == "conformal":
             self.conformal_alpha = self.novelty.conformal_threshold(self.query_rate)
 
+    def step(self, window: TensorDictBase) -> None:
+        super().step(window)
+        if self.risk_threshold is not None:  # re-scored under the refit risk
+            self.risk_threshold.refresh(self.risk.score(window.get(self.observation_key)))
+
+    def get_extra_state(self) -> dict:
+        state = super().get_extra_state()
+        if self.risk is not None:  # the rollouts it learned from, and its threshold
+            state["risk"], state["risk_threshold"] = self.risk.state_dict(), self.risk_threshold.state_dict()
+        return state
+
+    def set_extra_state(self, state: dict) -> None:
+        super().set_extra_state(state)
+        if self.risk is not None:
+            self.risk.load_state_dict(state.get("risk", {}))  # (no step observed yet: an empty state)
+            self.risk_threshold.load_state_dict(state["risk_threshold"])
+
     def observe_batch(self, batch: TensorDictBase) -> None:
         """A collected batch's steps join the risk's data and the risk is refit (no risk: nothing)."""
         if self.risk is not None:

@@ -5,7 +5,8 @@ The storage itself (atomic writes, manifests, verification, the lock) is ``torch
 :class:`LoopCheckpoint` is the loop's side of it. It asks the loop (``InteractiveLoop``) only for what differs
 between methods, through the loop's hooks: ``_fingerprint`` (the arguments a checkpoint must have been written
 with), ``_loop_state`` / ``_rng_state`` (its own state and generators), ``_restore`` (data and policies from a
-checkpoint), ``_partial_record`` (an interrupted iteration's labels as its data) and ``_after_resume``.
+checkpoint), ``_partial_record`` (an interrupted iteration's labels as its data) and ``_after_resume``; and the
+gate's own state through torch's ``get_extra_state`` / ``set_extra_state`` (its ``state_dict()``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+import torch
 from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
@@ -35,6 +37,42 @@ META = (
     "cumulative_interventions",
     "cumulative_context_switches",
 )
+
+
+def _flat(prefix: str, state: dict):
+    """``(key, tensor)`` of a nested state dict, keys joined with dots (``None`` left out, numbers as tensors)."""
+    for k, v in state.items():
+        if isinstance(v, dict):
+            yield from _flat(f"{prefix}{k}.", v)
+        elif v is not None:
+            yield f"{prefix}{k}", v if torch.is_tensor(v) else torch.tensor(v)
+
+
+def _nested(prefix: str, flat: dict) -> dict:
+    """The nested state dict :func:`_flat` flattened under ``prefix`` (``{}`` if none)."""
+    out: dict = {}
+    for key, v in flat.items():
+        if key.startswith(prefix):
+            *path, last = key[len(prefix) :].split(".")
+            d = out
+            for p in path:
+                d = d.setdefault(p, {})
+            d[last] = v
+    return out
+
+
+def _gate_state_before_0_2(rng: dict) -> dict | None:
+    """A checkpoint written before the gate kept its own state: its threshold (and a risk's data and threshold)
+    under flat ``threshold.*`` / ``risk.*`` / ``risk_threshold.*`` keys, as the gate's state."""
+    if not all(f"threshold.{k}" in rng for k in ("level", "scores", "counts")):
+        return None
+    state = {"threshold": {k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")}}
+    if any(k.startswith("risk_threshold.") for k in rng):
+        state["risk"] = {k[len("risk.") :]: v for k, v in rng.items() if k.startswith("risk.")}
+        state["risk_threshold"] = {
+            k[len("risk_threshold.") :]: v for k, v in rng.items() if k.startswith("risk_threshold.")
+        }
+    return state
 
 
 class LoopCheckpoint:
@@ -97,31 +135,29 @@ class LoopCheckpoint:
 
     # ------------------------------------------------------------------ commit and resume
     def _gate_state(self) -> dict:
-        """The tracked threshold and the states it is re-estimated on (tensors, saved beside the generators)."""
-        threshold = self.loop._threshold()
-        if threshold is None:
+        """The gate's own state (``gate.state_dict()``'s extra state: its threshold, counts, budget, a risk's data)
+        and the states its threshold is re-estimated on (saved beside the generators)."""
+        gate = self.loop.intervention
+        if getattr(gate, "threshold", None) is None:  # no tracked threshold: nothing a resume needs
             return {}
-        state = {f"threshold.{k}": v for k, v in threshold.state_dict().items()}
+        state = dict(_flat("gate.", gate.get_extra_state()))  # rng.pt holds tensors: the nested state flattened
         if self.loop._last_states is not None:
             state["threshold.last_states"] = self.loop._last_states
         return state
 
     def _load_gate_state(self, rng: dict) -> None:
-        threshold = self.loop._threshold()
-        if threshold is None:
+        gate = self.loop.intervention
+        if getattr(gate, "threshold", None) is None:
             return
-        missing = [k for k in ("level", "scores", "counts") if f"threshold.{k}" not in rng]
-        if missing:
+        state = _nested("gate.", rng) or _gate_state_before_0_2(rng)  # (or a checkpoint of an earlier version)
+        if state is None or "threshold" not in state:
             raise ValueError(
-                f"the checkpoint has no query-rate threshold state ({missing}): it was not written by a "
-                "loop with query_rate"
+                "the checkpoint has no query-rate threshold state: it was not written by a loop with query_rate"
             )
+        gate.rows_per_step = max(1, self.loop.env.batch_size.numel()) * self.loop.workers
         try:
-            threshold.load_state_dict(
-                {k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")},
-                batch=max(1, self.loop.env.batch_size.numel()) * self.loop.workers,
-            )
-        except ValueError as e:
+            gate.set_extra_state({**gate.get_extra_state(), **state})
+        except (ValueError, KeyError) as e:
             raise ValueError(f"{self.store.latest() / 'rng.pt'}: {e}") from None
         self.loop._last_states = rng.get("threshold.last_states")
 

@@ -25,7 +25,7 @@ from ..collection import (
 )
 from ..distributed import RayRounds, RayWorkers
 from ..intervention import OracleIntervention, first_true
-from ..keys import LABELLED, QUERIED
+from ..keys import LABELLED
 from ..learners import Learner
 from ..modules import identity, oracle_identity
 from ..oracle import (
@@ -185,10 +185,7 @@ class InteractiveLoop:
     def _gated_iteration(self, i: int, label_budget: int | None):
         """Run ``self.policy`` with ``self.intervention`` (and the monitor) after it for one iteration
         (env seed ``seed + i``) and absorb its labelled pairs; returns the batch and its counts."""
-        self.intervention.label_budget = label_budget
-        self.intervention.asked = self.intervention.took_over = self.intervention.steps = 0  # this iteration's counts
-        if hasattr(self.intervention, "release"):  # a new batch: no episode is held over from the last one
-            self.intervention.release()
+        self.intervention.new_batch(label_budget)  # this iteration's budget and counts, no episode held over
         self._refresh_threshold()
         chain = PolicyChain(
             self.env, self.policy, self.intervention, *([self.monitor] if self.monitor is not None else [])
@@ -200,28 +197,13 @@ class InteractiveLoop:
         )
         return batch, counts(batch)
 
-    def _threshold(self):
-        """The gate's tracked query threshold (None for a fixed alpha or no gate)."""
-        return getattr(self.intervention, "threshold", None)
-
     def _refresh_threshold(self) -> None:
-        """query_rate: the threshold's window becomes the last iteration's states scored against the data now."""
-        threshold = self._threshold()
-        if threshold is None or self._last_states is None:
+        """query_rate: the gate's ``step`` with the last iteration's states as the policy scores them now."""
+        if getattr(self.intervention, "threshold", None) is None or self._last_states is None:
             return
         with torch.no_grad():
             td = TensorDict({self.observation_key: self._last_states}, batch_size=self._last_states.shape[:1])
-            threshold.refresh(self.intervention.score(self.policy(td)))
-
-    def _replay_threshold(self, batch: TensorDictBase) -> None:
-        """After a batch from collector workers (each decided on a copy of the threshold): the driver's threshold
-        accounts for its steps in time order, all workers' rows of a step together."""
-        threshold = self._threshold()
-        if threshold is None:
-            return
-        scores, queried = batch.get(self.intervention.score_key), batch.get(QUERIED)
-        for t in range(scores.shape[-1]):
-            threshold.observe(scores[..., t], queried[..., t])
+            self.intervention.step(self.policy(td))
 
     def _collect(self, policy, sink_holder, frames: int, i: int, label_budget: int | None) -> TensorDictBase:
         """One iteration's batch from the loop's collection backend (env seed ``seed + i``).
@@ -249,8 +231,8 @@ class InteractiveLoop:
             )  # the oracle drove
             if pairs.shape[0]:
                 self.label_sink(pairs[self.observation_key], pairs[self.action_key])
-        if LABELLED in batch.keys(True):  # a gate ran (not the oracle driving)
-            self._replay_threshold(batch)
+        if LABELLED in batch.keys(True):  # a gate ran (not the oracle driving): its copies' steps reach it
+            self.intervention.account(batch)
         return batch
 
     def _groups(self, parts) -> torch.Tensor:

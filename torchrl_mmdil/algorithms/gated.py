@@ -158,20 +158,6 @@ class RobotGatedDAgger(AggregateLoop):
         self.intervention.observe_batch(batch)
         self.fit_seconds += time.perf_counter() - start
 
-    def _refresh_threshold(self) -> None:
-        super()._refresh_threshold()
-        g = self.intervention
-        if g.risk_threshold is not None and self._last_states is not None:  # re-scored under the refit risk
-            g.risk_threshold.refresh(g.risk.score(self._last_states))
-
-    def _rng_state(self) -> dict:
-        g = self.intervention
-        if g.risk is None:
-            return super()._rng_state()
-        state = {f"risk.{k}": v for k, v in g.risk.state_dict().items()}
-        state.update({f"risk_threshold.{k}": v for k, v in g.risk_threshold.state_dict().items()})
-        return {**super()._rng_state(), **state}
-
     def _absorb(self, new: TensorDictBase) -> None:
         super()._absorb(new)
         if new.shape[0]:
@@ -182,12 +168,6 @@ class RobotGatedDAgger(AggregateLoop):
         if isinstance(self.intervention.novelty, MMDNovelty):
             self.intervention.novelty.index = buffer.index  # the restored buffer's index
         self._refit_novelty()
-        g = self.intervention
-        if g.risk is not None:  # the rollouts it learned from, and its threshold
-            g.risk.load_state_dict({k[5:]: v for k, v in rng.items() if k.startswith("risk.")})
-            g.risk_threshold.load_state_dict(
-                {k[len("risk_threshold.") :]: v for k, v in rng.items() if k.startswith("risk_threshold.")}
-            )
         return policies
 
     def _iterate(self, i: int, label_budget: int | None):
