@@ -18,13 +18,14 @@ import torch
 from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
+from ..modules import identity, oracle_identity
 from ..session import adopt_iteration, session_rows, tidy_steps, verify_steps, write_iteration
 from .records import IterationRecord, check_records
 
 if TYPE_CHECKING:  # annotations only: the loop imports this module
     from .common import InteractiveLoop
 
-__all__ = ["LoopCheckpoint"]
+__all__ = ["LoopCheckpoint", "loop_fingerprint"]
 
 #: the record fields a commit stores beside the counts (``IterationRecord.COUNTS``)
 META = (
@@ -73,6 +74,30 @@ def _gate_state_before_0_2(rng: dict) -> dict | None:
             k[len("risk_threshold.") :]: v for k, v in rng.items() if k.startswith("risk_threshold.")
         }
     return state
+
+
+def loop_fingerprint(loop: InteractiveLoop) -> dict:
+    """What every loop's checkpoint must have been written with: the loop, env, learner, oracle, frames, seed, keys
+    and the env's widths (each loop's ``_fingerprint`` adds its own arguments)."""
+    widths = {}
+    for name, key, spec in (
+        ("observation", loop.observation_key, loop.env.full_observation_spec),
+        ("action", loop.action_key, loop.env.full_action_spec),
+    ):
+        widths[f"{name}_width"] = int(spec[key].shape[-1]) if key in spec.keys(True) else None
+    env_id = getattr(loop.env, "env_name", None) or getattr(getattr(loop.env, "_env", None), "spec", None)
+    env_id = getattr(env_id, "id", env_id)
+    return {
+        "loop": type(loop).__name__,
+        "env": str(env_id) if env_id is not None else type(loop.env).__name__,
+        "learner": identity(loop.learner),
+        "oracle": oracle_identity(loop.oracle),
+        "frames_per_iteration": loop.frames_per_iteration,
+        "seed": loop.seed,
+        "observation_key": str(loop.observation_key),
+        "action_key": str(loop.action_key),
+        **widths,
+    }
 
 
 class LoopCheckpoint:

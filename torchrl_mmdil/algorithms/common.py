@@ -4,101 +4,45 @@ and demonstrations in ``torchrl_mmdil.oracle``, records in ``records``, tests in
 
 from __future__ import annotations
 
-import copy
 import time
 from typing import Callable, Sequence
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
+from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from .._checks import check_flag_keys, check_int, is_integer
+from .._checks import check_flag_keys, check_int
 from ..collection import (
     Backend,
     InProcess,
     PolicyChain,
-    ProcessWorkers,
-    collect,
-    undeclared_keys,
 )
-from ..distributed import RayRounds, RayWorkers
+from ..distributed import RayWorkers
 from ..intervention import OracleIntervention, first_true
 from ..keys import LABELLED
 from ..learners import Learner
-from ..modules import identity, oracle_identity
 from ..oracle import (
     OperatorStop,
     OracleError,
-    demonstration_pairs,
-    oracle_driver,
     start_iteration,
 )
 from ..session import check_loggable
-from .checkpointing import LoopCheckpoint
+from .checkpointing import LoopCheckpoint, loop_fingerprint
+from .inputs import (
+    check_demonstrations,
+    check_env_keys,
+    check_module_keys,
+    check_monitor,
+    choose_backend,
+    make_env,
+    with_keys,
+)
+from .labels import LabelSink, drive_demonstration
 from .records import IterationRecord, context_switches, counts, labelled_pairs, safety_events
 
 __all__ = ["InteractiveLoop"]
-
-
-def _pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
-    obs = torch.cat([o for o, _ in given]) if given else torch.zeros(0)
-    act = torch.cat([a for _, a in given]) if given else torch.zeros(0)
-    return TensorDict({observation_key: obs, action_key: act}, batch_size=[obs.shape[0]])
-
-
-def _with_keys(learner, observation_key: NestedKey, action_key: NestedKey):
-    """The learner, given the loop's keys: a learner with ``observation_key`` / ``action_key`` attributes
-    (``DecisionTreeLearner``, ``MLPLearner``) that differ is copied with the loop's (the user's object is
-    left alone); any learner's modules are checked against them at every fit."""
-    if not hasattr(learner, "fit"):
-        raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
-    if not (hasattr(learner, "observation_key") and hasattr(learner, "action_key")):
-        return learner
-    if (unravel_key(learner.observation_key), unravel_key(learner.action_key)) == (
-        unravel_key(observation_key),
-        unravel_key(action_key),
-    ):
-        return learner
-    learner = copy.copy(learner)
-    learner.observation_key, learner.action_key = observation_key, action_key
-    return learner
-
-
-def _backend(env, workers, backend) -> Backend | None:
-    """The collection backend ``backend=`` gives, or the one ``workers=`` names (its shorthand): 1 this process
-    (None: the loop's ``InProcess``), an int > 1 local processes (``ProcessWorkers``), a ``RayWorkers`` of n > 1 Ray
-    workers (``RayRounds``); these build their envs from ``env``, which must then be a callable making one."""
-    if backend is not None:
-        if workers != 1:
-            raise ValueError(f"give workers= or backend=, not both (got workers={workers!r} and backend={backend!r})")
-        missing = [m for m in ("batch", "probe", "close", "streams", "workers") if not hasattr(backend, m)]
-        if missing or not (is_integer(backend.workers) and backend.workers >= 1):
-            raise ValueError(
-                "backend must be a collection backend (torchrl_mmdil.collection.InProcess, ProcessWorkers, "
-                f"torchrl_mmdil.distributed.RayRounds or one with batch, probe, close, streams and workers >= 1), "
-                f"got {backend!r}" + (f" (it has no {missing})" if missing else "")
-            )
-        return backend
-    n = workers.n if isinstance(workers, RayWorkers) else workers
-    if not (is_integer(n) and n >= 1):
-        raise ValueError(f"workers must be an int >= 1 or a RayWorkers, got {workers!r}")
-    if n == 1:
-        return None
-    if isinstance(env, EnvBase) or not callable(env):
-        raise ValueError(
-            f"workers > 1 needs env as a callable making one env (each worker builds its own), got {type(env).__name__}"
-        )
-    return RayRounds(env, workers) if isinstance(workers, RayWorkers) else ProcessWorkers(env, int(n))
-
-
-def _env(env) -> EnvBase:
-    if isinstance(env, EnvBase):
-        return env
-    if callable(env):
-        return env()
-    raise ValueError(f"env must be a torchrl EnvBase or a callable returning one, got {env!r}")
 
 
 class InteractiveLoop:
@@ -133,9 +77,9 @@ class InteractiveLoop:
         seed = check_int("seed", seed)
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
-        chosen = _backend(env, workers, backend)  # None: in this process (checked before the env is made)
+        chosen = choose_backend(env, workers, backend)  # None: in this process (checked before the env is made)
         self.make_env = None if isinstance(env, EnvBase) else env
-        self.env = _env(env)
+        self.env = make_env(env)
         self._here = InProcess(self.env)
         #: where every iteration's batch comes from, chosen once (``torchrl_mmdil.collection.Backend``)
         self.backend: Backend = self._here if chosen is None else chosen
@@ -144,7 +88,7 @@ class InteractiveLoop:
             raise ValueError(
                 f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({self.workers})"
             )
-        self.oracle, self.learner = oracle, _with_keys(learner, observation_key, action_key)
+        self.oracle, self.learner = oracle, with_keys(learner, observation_key, action_key)
         self.frames_per_iteration = int(frames_per_iteration)
         self.observation_key, self.action_key = observation_key, action_key
         self.seed = int(seed)
@@ -155,22 +99,7 @@ class InteractiveLoop:
         #: answers came from ("driven", "kept": all from an interrupted run's pending answers, "given")
         self._d0_rollout: TensorDictBase | None = None
         self._d0_source = "given"
-        if monitor is not None and not isinstance(monitor, TensorDictModuleBase):
-            raise ValueError(
-                f"monitor must be a TensorDictModule (e.g. HumanOracle.monitor()) or None, got {monitor!r}"
-            )
-        if monitor is not None and not self.watches:
-            raise ValueError(
-                f"monitor: {self.name} has the oracle drive every step, there is no learner's step to watch"
-            )
-        if monitor is not None and self.workers > 1:  # refused here, not after a person has driven D_0
-            raise ValueError("monitor (a person's window) runs in this process: use workers=1 with a monitor")
-        undeclared = [] if monitor is None else undeclared_keys(self.env, monitor.out_keys, [monitor])
-        if undeclared:  # found before D_0: the chain is built at iteration 1, after the oracle drove D_0
-            raise ValueError(
-                f"monitor writes {undeclared}, whose shapes and dtypes it does not declare: give it a spec "
-                "(a torchrl Composite with those keys)"
-            )
+        check_monitor(monitor, self)
         #: a module run after the gate at every step (e.g. ``HumanOracle.monitor()``: a person's window)
         self.monitor = monitor
         safety_keys = check_flag_keys("safety_keys", safety_keys, self.env)  # a typo would count 0, silently
@@ -251,18 +180,7 @@ class InteractiveLoop:
             kwargs["groups"] = groups
         module = self.learner.fit(data[self.observation_key], data[self.action_key], **kwargs)
         self.fit_seconds += time.perf_counter() - start
-        if isinstance(module, TensorDictModuleBase):
-            keys = (
-                ("observation_key", self.observation_key, module.in_keys),
-                ("action_key", self.action_key, module.out_keys),
-            )
-            for name, key, have in keys:
-                if unravel_key(key) not in [unravel_key(k) for k in have]:
-                    raise ValueError(
-                        f"the learner {type(self.learner).__name__} returned a module with in_keys="
-                        f"{list(module.in_keys)}, out_keys={list(module.out_keys)}: it does not use the "
-                        f"loop's {name}={key!r}; give the learner the loop's keys"
-                    )
+        check_module_keys(module, self.learner, self.observation_key, self.action_key)
         return module
 
     def _take_fit_seconds(self) -> float:
@@ -295,85 +213,14 @@ class InteractiveLoop:
     def _snapshot(self) -> TensorDictModuleBase:
         return self.policy
 
-    def _check_env_keys(self) -> None:
-        """The env has the loop's observation and action keys, each with a feature dimension (checked when
-        ``train`` starts)."""
-        for name, key, spec in (
-            ("observation", self.observation_key, self.env.full_observation_spec),
-            ("action", self.action_key, self.env.full_action_spec),
-        ):
-            if key not in spec.keys(include_nested=True):
-                raise ValueError(
-                    f"the env has no {name} key {key!r} ({name}_key); its {name} keys: {list(spec.keys(True, True))}"
-                )
-            if len(spec[key].shape) <= len(self.env.batch_size):
-                raise ValueError(
-                    f"the env's {name} {key!r} has shape {tuple(spec[key].shape)}: no feature dimension "
-                    f"(a scalar {name}); give it one, e.g. torchrl's UnsqueezeTransform(-1)"
-                )
-
-    def _check_demonstrations(self, demo: TensorDictBase) -> TensorDictBase:
-        """Demonstrations and env agree on the observation and action widths, with one clear message; returns
-        them with the env's floating dtypes (a float64 numpy demonstration for a float32 env is cast)."""
-        if not isinstance(demo, TensorDictBase):
-            from ..export import demonstrations_from, is_dataset
-
-            if not is_dataset(demo):
-                raise ValueError(
-                    "demonstrations must be a TensorDict of (observation, action) pairs or a Minari dataset (the "
-                    f"object or its directory), got {type(demo).__name__}"
-                )
-            demo = demonstrations_from(demo, self.observation_key, self.action_key)
-        for name, key, spec in (
-            ("observation", self.observation_key, self.env.full_observation_spec),
-            ("action", self.action_key, self.env.full_action_spec),
-        ):
-            if key not in demo.keys(include_nested=True):
-                raise ValueError(f"demonstrations have no {name} key {key!r}; keys: {list(demo.keys(True, True))}")
-            want = spec[key].shape[-1:]
-            got = demo.get(key).shape[-1:]
-            if want != got:
-                raise ValueError(f"demonstrations' {name} {key!r} has width {tuple(got)}, the env's is {tuple(want)}")
-            if not demo.get(key).is_floating_point():
-                raise ValueError(
-                    f"demonstrations' {name} {key!r} has dtype {demo.get(key).dtype}; expected floating point"
-                )
-            if not torch.isfinite(demo.get(key)).all():
-                raise ValueError(f"demonstrations' {name} {key!r} contain NaN or infinite values")
-        if demo.batch_size.numel() == 0:
-            raise ValueError("demonstrations are empty: D_0 needs at least one (observation, action) pair")
-        out = demo.select(self.observation_key, self.action_key).reshape(-1)
-        for key, spec in (
-            (self.observation_key, self.env.full_observation_spec),
-            (self.action_key, self.env.full_action_spec),
-        ):
-            dtype = spec[key].dtype
-            if dtype.is_floating_point and out.get(key).dtype != dtype:
-                out.set(key, out.get(key).to(dtype))
-        return out
+    def _demonstrations(self, demo) -> TensorDictBase:
+        """D_0 as the loop's pairs, checked against the env (``inputs.check_demonstrations``)."""
+        return check_demonstrations(demo, self.env, self.observation_key, self.action_key)
 
     # ---------------------------------------------------------------- checkpoints (what LoopCheckpoint asks)
     def _fingerprint(self) -> dict:
         """The arguments a checkpoint must have been written with (subclasses add theirs)."""
-        widths = {}
-        for name, key, spec in (
-            ("observation", self.observation_key, self.env.full_observation_spec),
-            ("action", self.action_key, self.env.full_action_spec),
-        ):
-            widths[f"{name}_width"] = int(spec[key].shape[-1]) if key in spec.keys(True) else None
-        env_id = getattr(self.env, "env_name", None) or getattr(getattr(self.env, "_env", None), "spec", None)
-        env_id = getattr(env_id, "id", env_id)
-        return {
-            "loop": type(self).__name__,
-            "env": str(env_id) if env_id is not None else type(self.env).__name__,
-            "learner": identity(self.learner),
-            "oracle": oracle_identity(self.oracle),
-            "frames_per_iteration": self.frames_per_iteration,
-            "seed": self.seed,
-            "observation_key": str(self.observation_key),
-            "action_key": str(self.action_key),
-            **widths,
-        }
+        return loop_fingerprint(self)
 
     def _loop_state(self) -> dict:
         return {}
@@ -407,21 +254,29 @@ class InteractiveLoop:
         self._absorb(pairs)
         n = pairs.shape[0]
         queries, interventions = (n if queries is None else queries), (n if interventions is None else interventions)
-        return IterationRecord(
-            iteration=i,
+        return self._record(
+            i,
             queries=queries,
             labels=n,
             interventions=interventions,
             steps=steps,
             cumulative_labels=last.cumulative_labels + n,
+            partial=True,
+            safety=self._no_events(),
+        ).follows(last)
+
+    def _record(self, i: int, **counts) -> IterationRecord:
+        """Iteration i's record with ``counts`` and the loop as it is now: its experts, the policy, the data's
+        partitions, the threshold in effect and the fitting time since the last record."""
+        return IterationRecord(
+            iteration=i,
+            **counts,
             num_experts=self._num_experts(),
             policy=self._snapshot(),
-            partial=True,
             num_partitions=len(self.buffer),
             alpha=self._alpha(),
-            safety=self._no_events(),
             fit_s=self._take_fit_seconds(),
-        ).follows(last)
+        )
 
     # ---------------------------------------------------------------- the loop
     def train(
@@ -466,10 +321,10 @@ class InteractiveLoop:
         if record_steps:
             check_loggable(self.env, self.safety_keys)
         self._d0_rollout, self._d0_source = None, "given"  # this train()'s D_0 (a second call must not reuse one)
-        self._check_env_keys()
+        check_env_keys(self.env, self.observation_key, self.action_key)
         demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
-            demonstrations = self._check_demonstrations(demonstrations)
+            demonstrations = self._demonstrations(demonstrations)
         self.backend.probe(self.oracle)  # a worker (a process, a Ray actor) that cannot start: found before D_0
         ckpt = None
         if checkpoint_dir is not None:
@@ -512,7 +367,7 @@ class InteractiveLoop:
             if label_budget is not None:
                 frames = min(frames, label_budget)
             driven, partial = self._drive_demonstration(frames, ckpt, keep_partial)
-            demonstrations = self._check_demonstrations(driven)
+            demonstrations = self._demonstrations(driven)
         n0 = demonstrations.batch_size.numel()
         if label_budget is not None and n0 > label_budget:
             raise ValueError(f"label_budget={label_budget} is smaller than the demonstration's {n0} labels")
@@ -523,21 +378,16 @@ class InteractiveLoop:
             .clone()
         )
         records = [
-            IterationRecord(
-                iteration=0,
+            self._record(
+                0,
                 queries=n0,
                 labels=n0,
                 interventions=n0,
                 steps=n0,
                 cumulative_labels=n0,
-                num_experts=self._num_experts(),
-                policy=self._snapshot(),
-                num_partitions=len(self.buffer),
-                alpha=self._alpha(),
                 cumulative_queries=n0,
                 cumulative_interventions=n0,
                 safety=self._no_events(),
-                fit_s=self._take_fit_seconds(),
                 partial=partial,
             )
         ]
@@ -548,46 +398,12 @@ class InteractiveLoop:
     def _drive_demonstration(
         self, frames: int, ckpt: LoopCheckpoint | None, keep_partial: bool
     ) -> tuple[TensorDictBase, bool]:
-        """D_0 driven by the oracle, every answer streamed to ``pending/iteration_0000`` as it is given; and
-        whether it is partial (kept answers of an interrupted drive joined to a fresh one: record 0 says so).
-
-        Interrupted (Ctrl-C, a crash), the answers stay there: ``keep_partial=True`` keeps them and the oracle
-        drives only the frames still missing (from a fresh reset, env seed ``seed_generator(seed)``). An
-        ``OperatorStop`` ends the demonstration with the answers given so far."""
-        from torchrl._utils import seed_generator
-
-        kept = ckpt.pending(0) if ckpt is not None and keep_partial else None
-        parts = [] if kept is None else [kept]
-        left = frames - (0 if kept is None else kept.shape[0])
-        if left <= 0:  # every answer had been given: the same D_0 as an uninterrupted drive
-            self._d0_source = "kept"
-            return kept[:frames], False
+        """D_0 driven by the oracle (``labels.drive_demonstration``); the session log keeps its batch."""
         self._d0_source = "driven"
-        given, writer = [], None if ckpt is None else ckpt.pending_writer(0, keep=kept is not None)
-
-        def sink(obs, act):
-            given.append((obs.clone(), act.clone()))
-            if writer is not None:
-                writer(obs, act)
-
-        seed = self.seed if kept is None else seed_generator(self.seed)
-        try:
-            driver = oracle_driver(self.env, self.oracle, self.observation_key, self.action_key, label_sink=sink)
-            self._d0_rollout = collect(self.env, driver, left, seed)  # the whole batch: the session log's D_0
-            parts.append(demonstration_pairs(self._d0_rollout, self.observation_key, self.action_key))
-        except OperatorStop:
-            if given:
-                parts.append(_pairs(given, self.observation_key, self.action_key))
-            if not parts:
-                raise ValueError("the operator stopped the demonstration before it had a single label") from None
-        except BaseException as e:
-            if ckpt is not None:
-                e.add_note(
-                    f"the demonstration's labels so far are in {ckpt.pending_dir(0)}; train again with the same "
-                    "checkpoint_dir and keep_partial=True to keep them"
-                )
-            raise
-        return (torch.cat(parts) if len(parts) > 1 else parts[0]), kept is not None
+        pairs, partial, self._d0_rollout, self._d0_source = drive_demonstration(
+            self.env, self.oracle, self.observation_key, self.action_key, self.seed, frames, ckpt, keep_partial
+        )
+        return pairs, partial
 
     def _run(
         self,
@@ -615,14 +431,7 @@ class InteractiveLoop:
             left = None if label_budget is None else label_budget - records[-1].cumulative_labels
             if left == 0:
                 break
-            given, writer = [], None if ckpt is None else ckpt.pending_writer(i)
-
-            def sink(obs, act, given=given, writer=writer):  # every label as it is given: memory (and disk)
-                given.append((obs.clone(), act.clone()))
-                if writer is not None:
-                    writer(obs, act)
-
-            self.label_sink = sink
+            self.label_sink = sink = LabelSink(None if ckpt is None else ckpt.pending_writer(i))
             start_iteration(self.oracle, i)  # e.g. a person's window shows it
             stopped = False
             try:
@@ -646,21 +455,16 @@ class InteractiveLoop:
                     dict(queries=gate.asked, interventions=gate.took_over, steps=gate.steps) if gate is not None else {}
                 )
                 record = self._partial_record(
-                    i, records[-1], _pairs(given, self.observation_key, self.action_key), **counted
+                    i, records[-1], sink.pairs(self.observation_key, self.action_key), **counted
                 )
             else:
-                record = IterationRecord(
-                    iteration=i,
+                record = self._record(
+                    i,
                     **c,
                     cumulative_labels=records[-1].cumulative_labels + c["labels"],
-                    num_experts=self._num_experts(),
-                    policy=self._snapshot(),
                     rollout=batch,
-                    num_partitions=len(self.buffer),
                     context_switches=context_switches(batch),
-                    alpha=self._alpha(),
                     safety=safety_events(batch, self.safety_keys),
-                    fit_s=self._take_fit_seconds(),
                 ).follows(records[-1])
             records.append(record)
             if ckpt is not None:
