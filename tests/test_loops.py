@@ -2,7 +2,16 @@ import pytest
 import torch
 from conftest import make_point_env, point_oracle
 
-from torchrl_mmdil import MMDIL, DAgger, DecisionTreeLearner, beta_schedule, evaluate, oracle_demonstrations
+from torchrl_mmdil import (
+    MMDIL,
+    DAgger,
+    DecisionTreeLearner,
+    HGDAgger,
+    OracleIntervention,
+    beta_schedule,
+    evaluate,
+    oracle_demonstrations,
+)
 
 
 def run_mmdil(seed=0, iterations=8, alpha=0.2, variant="paper"):
@@ -128,3 +137,79 @@ def test_on_iteration_sees_every_new_record_and_can_stop_the_loop():
         )
     with pytest.raises(ValueError, match="on_iteration"):
         algo.train(1, on_iteration="print")
+
+
+def _gate_pair(loop):
+    """(the loop with the gate's options, the same loop with that gate passed in as gate=)."""
+    from torchrl_mmdil import BetaSchedule, DAggerMixture, KNNNovelty, NoveltyGate, RobotGatedDAgger
+
+    kw = dict(frames_per_iteration=30, seed=2, progress=False)
+    env, learner = make_point_env(), DecisionTreeLearner(max_depth=3)
+    if loop == "mmdil":
+        gate = OracleIntervention(point_oracle, alpha=0.3, gamma=0.1)
+        return MMDIL(env, point_oracle, learner, alpha=0.3, gamma=0.1, **kw), MMDIL(
+            env, point_oracle, learner, gate=gate, **kw
+        )
+    if loop == "mmdil_rate":
+        gate = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1, hold=2)
+        a = MMDIL(env, point_oracle, learner, query_rate=0.3, gamma=0.1, hold=2, **kw)
+        return a, MMDIL(env, point_oracle, learner, gate=gate, **kw)
+    if loop == "hgdagger":
+        gate = OracleIntervention(point_oracle, alpha=0.0, gamma=0.1)
+        return HGDAgger(env, point_oracle, learner, gamma=0.1, **kw), HGDAgger(
+            env, point_oracle, learner, gate=gate, **kw
+        )
+    if loop == "dagger":
+        gate = DAggerMixture(point_oracle, BetaSchedule(0.5), generator=torch.Generator().manual_seed(2))
+        return DAgger(env, point_oracle, learner, beta_schedule=0.5, **kw), DAgger(
+            env, point_oracle, learner, gate=gate, **kw
+        )
+    gate = NoveltyGate(point_oracle, KNNNovelty(seed=2), query_rate=0.3, gamma=0.1)
+    a = RobotGatedDAgger(env, point_oracle, learner, gamma=0.1, novelty="knn", query_rate=0.3, **kw)
+    return a, RobotGatedDAgger(env, point_oracle, learner, gate=gate, **kw)
+
+
+@pytest.mark.parametrize("loop", ["mmdil", "mmdil_rate", "hgdagger", "dagger", "gated_knn"])
+def test_a_gate_passed_in_runs_as_the_one_the_loop_builds(loop):
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 30, seed=0)
+    built, given = _gate_pair(loop)
+    assert given._fingerprint() == built._fingerprint()  # a checkpoint of one resumes with the other
+    want, got = built.train(3, demonstrations=demo), given.train(3, demonstrations=demo)
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
+    assert torch.equal(given.buffer.all()["action"], built.buffer.all()["action"])
+
+
+def test_a_gate_passed_in_that_does_not_fit_is_refused():
+    from torchrl_mmdil import DAggerMixture, KNNNovelty, NoveltyGate, RobotGatedDAgger
+    from torchrl_mmdil.keys import NOVELTY
+
+    kw = dict(frames_per_iteration=30, progress=False)
+    env, learner = make_point_env(), DecisionTreeLearner(max_depth=3)
+    gate = OracleIntervention(point_oracle, alpha=0.3, gamma=0.1)
+    for make, match in [
+        (lambda: MMDIL(env, point_oracle, learner, alpha=0.3, gamma=0.1, gate=gate, **kw), r"\['alpha', 'gamma'\]"),
+        (lambda: MMDIL(env, point_oracle, learner, gate=DAggerMixture(point_oracle), **kw), "OracleIntervention"),
+        (lambda: MMDIL(env, lambda obs: -obs, learner, gate=gate, **kw), "the loop's oracle"),
+        (
+            lambda: MMDIL(
+                env, point_oracle, learner, gate=OracleIntervention(point_oracle, 0.3, 0.1, observation_key="x"), **kw
+            ),
+            "observation_key",
+        ),
+        (
+            lambda: MMDIL(
+                env, point_oracle, learner, gate=OracleIntervention(point_oracle, 0.3, 0.1, score_key=NOVELTY), **kw
+            ),
+            "score_key",
+        ),
+        (lambda: HGDAgger(env, point_oracle, learner, gate=gate, **kw), "watches every step"),
+        (lambda: DAgger(env, point_oracle, learner, gate=DAggerMixture(point_oracle), **kw), "torch.Generator"),
+        (
+            lambda: RobotGatedDAgger(
+                env, point_oracle, learner, novelty="knn", gate=NoveltyGate(point_oracle, KNNNovelty(), alpha=0.5), **kw
+            ),
+            r"\['novelty'\]",
+        ),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            make()

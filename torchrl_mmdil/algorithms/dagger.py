@@ -25,6 +25,7 @@ from ..modules import identity
 from ..oracle import oracle_driver
 from ..partition import PartitionedReplayBuffer
 from .common import InteractiveLoop
+from .inputs import check_given_gate, options_set
 
 __all__ = ["AggregateLoop", "DAgger", "HGDAgger", "BC"]
 
@@ -119,6 +120,7 @@ class DAgger(AggregateLoop):
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
         backend=None,
+        gate: DAggerMixture | None = None,
     ) -> None:
         super().__init__(
             env,
@@ -134,13 +136,19 @@ class DAgger(AggregateLoop):
             monitor=monitor,
             backend=backend,
         )
-        self.intervention = DAggerMixture(
-            oracle,
-            BetaSchedule(beta_schedule),
-            observation_key=observation_key,
-            action_key=action_key,
-            generator=torch.Generator().manual_seed(int(seed)),
-        )
+        if gate is not None:
+            check_given_gate(gate, DAggerMixture, self, options_set({}, beta_schedule=(beta_schedule, "zero")))
+            if not isinstance(gate.generator, torch.Generator):
+                raise ValueError("gate: give the DAggerMixture a torch.Generator (a checkpoint keeps its state)")
+        self.intervention = gate
+        if gate is None:
+            self.intervention = DAggerMixture(
+                oracle,
+                BetaSchedule(beta_schedule),
+                observation_key=observation_key,
+                action_key=action_key,
+                generator=torch.Generator().manual_seed(int(seed)),
+            )
         self.schedule = self.intervention.schedule
 
     def _fingerprint(self) -> dict:
@@ -183,8 +191,8 @@ class HGDAgger(AggregateLoop):
         env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
         learner: Learner,
-        gamma: float,
-        frames_per_iteration: int,
+        gamma: float | None = None,
+        frames_per_iteration: int | None = None,
         norm: float = 1,
         mistake: Callable | None = None,
         observation_key: NestedKey = "observation",
@@ -196,7 +204,12 @@ class HGDAgger(AggregateLoop):
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
         backend=None,
+        gate: OracleIntervention | None = None,
     ) -> None:
+        if gamma is None and gate is None:
+            raise ValueError("gamma (the mistake threshold on ||a* - a_learn||) is required, e.g. gamma=0.1")
+        if frames_per_iteration is None:
+            raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
         super().__init__(
             env,
             oracle,
@@ -211,15 +224,23 @@ class HGDAgger(AggregateLoop):
             monitor=monitor,
             backend=backend,
         )
-        self.intervention = OracleIntervention(
-            oracle,
-            alpha=0.0,
-            gamma=gamma,
-            norm=norm,
-            mistake=mistake,
-            observation_key=observation_key,
-            action_key=action_key,
-        )
+        if gate is not None:
+            check_given_gate(
+                gate, OracleIntervention, self, options_set(dict(gamma=gamma, mistake=mistake), norm=(norm, 1))
+            )
+            if gate.threshold is not None or gate.current_alpha() != 0:
+                raise ValueError("gate: HG-DAgger's gate watches every step (alpha=0, no query_rate)")
+        self.intervention = gate
+        if gate is None:
+            self.intervention = OracleIntervention(
+                oracle,
+                alpha=0.0,
+                gamma=gamma,
+                norm=norm,
+                mistake=mistake,
+                observation_key=observation_key,
+                action_key=action_key,
+            )
 
     def _fingerprint(self) -> dict:
         g = self.intervention

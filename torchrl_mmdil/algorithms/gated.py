@@ -23,6 +23,7 @@ from ..modules import identity
 from ..novelty import MemberDisagreement, MMDNovelty, NoveltyGate, make_novelty
 from ..partition import PartitionedReplayBuffer
 from .dagger import AggregateLoop
+from .inputs import check_given_gate, options_set
 
 __all__ = ["RobotGatedDAgger"]
 
@@ -44,6 +45,8 @@ class RobotGatedDAgger(AggregateLoop):
             it fits 5 bootstrap copies of the learner beside it (``EnsembleNovelty``).
         calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
         always_ask_novel, hold: the strict budget and the switch-back rule, as for ``MMDIL``.
+        gate: instead of the gate's options above (novelty to risk_rate), the ``NoveltyGate`` itself, built with
+            the loop's oracle and keys.
         risk, risk_rate: ThriftyDAgger's second signal (``torchrl_mmdil.risk.FailureRisk``): the gate also asks
             where the estimated risk of failure exceeds a threshold tracked for ``risk_rate`` (part of
             ``query_rate``; ``NoveltyGate``); every iteration's batch refits it (D_0 is pairs, not a rollout: the
@@ -65,8 +68,8 @@ class RobotGatedDAgger(AggregateLoop):
         env: EnvBase | Callable[[], EnvBase],
         oracle: Callable,
         learner: Learner,
-        gamma: float,
-        frames_per_iteration: int,
+        gamma: float | None = None,
+        frames_per_iteration: int | None = None,
         norm: float = 1,
         mistake: Callable | None = None,
         observation_key: NestedKey = "observation",
@@ -87,7 +90,21 @@ class RobotGatedDAgger(AggregateLoop):
         hold: int | None = None,
         risk=None,
         risk_rate: float | None = None,
+        gate: NoveltyGate | None = None,
     ) -> None:
+        gate_options = options_set(
+            dict(gamma=gamma, mistake=mistake, alpha=alpha, query_rate=query_rate, hold=hold, risk=risk),
+            risk_rate=(risk_rate, None),
+            norm=(norm, 1),
+            novelty=(novelty, "ensemble"),
+            calibration=(calibration, "online"),
+            labels=(labels, "intervened"),
+            always_ask_novel=(always_ask_novel, True),
+        )
+        if gamma is None and gate is None:
+            raise ValueError("gamma (the mistake threshold on ||a* - a_learn||) is required, e.g. gamma=0.1")
+        if frames_per_iteration is None:
+            raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
         super().__init__(
             env,
             oracle,
@@ -102,6 +119,9 @@ class RobotGatedDAgger(AggregateLoop):
             monitor=monitor,
             backend=backend,
         )
+        if gate is not None:
+            check_given_gate(gate, NoveltyGate, self, gate_options)
+            novelty, risk = gate.novelty, gate.risk
         if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
             self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)
         if isinstance(novelty, str):
@@ -111,23 +131,25 @@ class RobotGatedDAgger(AggregateLoop):
                 "novelty: MemberDisagreement scores with the policy's own members and needs an EnsembleLearner as "
                 f"the learner, got {type(self.learner).__name__}; use novelty='ensemble' for bootstrap copies"
             )
-        self.intervention = NoveltyGate(
-            oracle,
-            novelty,
-            alpha=alpha,
-            gamma=gamma,
-            norm=norm,
-            mistake=mistake,
-            labels=labels,
-            observation_key=observation_key,
-            action_key=action_key,
-            query_rate=query_rate,
-            calibration=calibration,
-            always_ask_novel=always_ask_novel,
-            hold=hold,
-            risk=risk,
-            risk_rate=risk_rate,
-        )
+        self.intervention = gate
+        if gate is None:
+            self.intervention = NoveltyGate(
+                oracle,
+                novelty,
+                alpha=alpha,
+                gamma=gamma,
+                norm=norm,
+                mistake=mistake,
+                labels=labels,
+                observation_key=observation_key,
+                action_key=action_key,
+                query_rate=query_rate,
+                calibration=calibration,
+                always_ask_novel=always_ask_novel,
+                hold=hold,
+                risk=risk,
+                risk_rate=risk_rate,
+            )
         if risk is not None and self.workers > 1:  # each worker would decide on a copy nobody replays
             raise ValueError("risk: the risk threshold runs in this process; use workers=1 with a risk gate")
         if risk is not None and getattr(risk, "observation_key", observation_key) != observation_key:

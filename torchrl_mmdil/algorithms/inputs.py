@@ -13,6 +13,7 @@ from torchrl.envs import EnvBase
 from .._checks import is_integer
 from ..collection import Backend, ProcessWorkers, undeclared_keys
 from ..distributed import RayRounds, RayWorkers
+from ..modules import callable_name
 
 __all__ = [
     "check_demonstrations",
@@ -20,6 +21,8 @@ __all__ = [
     "check_module_keys",
     "check_monitor",
     "choose_backend",
+    "check_given_gate",
+    "options_set",
     "make_env",
     "with_keys",
 ]
@@ -166,4 +169,33 @@ def check_demonstrations(demo, env: EnvBase, observation_key: NestedKey, action_
         dtype = spec[key].dtype
         if dtype.is_floating_point and out.get(key).dtype != dtype:
             out.set(key, out.get(key).to(dtype))
+    return out
+
+
+def check_given_gate(gate, kind: type, loop, options: dict) -> None:
+    """``gate=``: a gate of the loop's ``kind`` built by the user for the loop's oracle and keys, with none of the
+    gate's own options given to the loop as well (``options``: those the caller set, name -> value)."""
+    if not isinstance(gate, kind):
+        raise ValueError(f"gate must be a {kind.__name__} for {loop.name}, got {type(gate).__name__}")
+    if options:
+        raise ValueError(
+            f"gate= is given, and so are {sorted(options)}: they are the gate's options; set them on the gate"
+        )
+    for name, mine, theirs in (
+        ("observation_key", loop.observation_key, gate.observation_key),
+        ("action_key", loop.action_key, gate.action_key),
+    ):
+        if unravel_key(mine) != unravel_key(theirs):
+            raise ValueError(f"gate reads {name}={theirs!r}, the loop's {name} is {mine!r}")
+    if gate.oracle_name != callable_name(loop.oracle):
+        raise ValueError(
+            f"gate asks {gate.oracle_name}, the loop's oracle is {callable_name(loop.oracle)}: build the gate with "
+            "the loop's oracle (it drives D_0; the gate asks it in every iteration)"
+        )
+
+
+def options_set(options: dict, **with_defaults) -> dict:
+    """The gate options a caller set: those not None, and those (value, default) that differ from the default."""
+    out = {k: v for k, v in options.items() if v is not None}
+    out.update({k: v for k, (v, default) in with_defaults.items() if v is not default and v != default})
     return out

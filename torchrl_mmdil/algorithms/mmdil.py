@@ -13,19 +13,21 @@ import math
 from typing import Callable, Sequence
 
 import torch
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from .._checks import is_integer, is_real
 from ..distributed import RayWorkers
 from ..intervention import LABEL_RULES, OracleIntervention
+from ..keys import MMD
 from ..learners import Learner
 from ..mmd import MMDIndex
 from ..modules import identity
 from ..partition import PartitionedReplayBuffer
 from ..policy import ROUTINGS, MMDMixturePolicy
 from .common import InteractiveLoop
+from .inputs import check_given_gate, options_set
 
 __all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
 
@@ -75,6 +77,9 @@ class MMDIL(InteractiveLoop):
             the rate (True) or hold the budget strictly (False); see ``torchrl_mmdil.threshold``.
         hold: ``None``, or k >= 1: after a take-over the oracle keeps control of the episode until the learner
             has agreed with it (within gamma) for k steps in a row (fewer hand-overs; ``OracleIntervention``).
+        gate: instead of the gate's options (alpha / query_rate, gamma, norm, mistake, labels, always_ask_novel,
+            hold), the ``OracleIntervention`` itself, built with the loop's oracle and keys (``score_key`` the
+            mixture's MMD); its label rule is the mixture's.
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -118,13 +123,19 @@ class MMDIL(InteractiveLoop):
         backend=None,
         always_ask_novel: bool = True,
         hold: int | None = None,
+        gate: OracleIntervention | None = None,
     ) -> None:
-        if (alpha is None) == (query_rate is None):
+        gate_options = options_set(
+            dict(alpha=alpha, query_rate=query_rate, gamma=gamma, mistake=mistake, labels=labels, hold=hold),
+            norm=(norm, 1),
+            always_ask_novel=(always_ask_novel, True),
+        )
+        if gate is None and (alpha is None) == (query_rate is None):  # (a gate given: checked below)
             raise ValueError(
                 "give alpha (a fixed MMD threshold; 0: the oracle watches every step) or query_rate (a target "
                 f"fraction of queried steps), exactly one; got alpha={alpha!r}, query_rate={query_rate!r}"
             )
-        if gamma is None:
+        if gamma is None and gate is None:
             raise ValueError("gamma (the mistake threshold on ||a* - a_learn||) is required, e.g. gamma=0.1")
         if frames_per_iteration is None:
             raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
@@ -145,6 +156,14 @@ class MMDIL(InteractiveLoop):
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
         opts = dict(VARIANTS[variant])
+        if gate is not None:  # the gate's own label rule
+            check_given_gate(gate, OracleIntervention, self, gate_options)
+            if unravel_key(gate.score_key) != unravel_key(MMD):
+                raise ValueError(
+                    f"gate reads its score under {gate.score_key!r}: MMD-IL's gate compares the mixture's MMD, "
+                    f"score_key={MMD!r}"
+                )
+            opts["labels"] = gate.labels
         for k, v in dict(
             routing=routing, min_expert_size=min_expert_size, expert_data=expert_data, labels=labels
         ).items():
@@ -165,19 +184,21 @@ class MMDIL(InteractiveLoop):
         self.variant = variant
         self.routing, self.temperature = opts["routing"], temperature
         self.min_expert_size, self.expert_data = n_min, opts["expert_data"]
-        self.intervention = OracleIntervention(
-            oracle,
-            alpha=alpha,
-            gamma=gamma,
-            norm=norm,
-            mistake=mistake,
-            labels=opts["labels"],
-            observation_key=observation_key,
-            action_key=action_key,
-            query_rate=query_rate,
-            always_ask_novel=always_ask_novel,
-            hold=hold,
-        )
+        self.intervention = gate
+        if gate is None:
+            self.intervention = OracleIntervention(
+                oracle,
+                alpha=alpha,
+                gamma=gamma,
+                norm=norm,
+                mistake=mistake,
+                labels=opts["labels"],
+                observation_key=observation_key,
+                action_key=action_key,
+                query_rate=query_rate,
+                always_ask_novel=always_ask_novel,
+                hold=hold,
+            )
         self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
         self.name = f"MMD-IL ({variant})"
 
