@@ -272,7 +272,7 @@ def test_a_gates_state_dict_holds_its_threshold_counts_and_budget():
     for chunk in td[:50].split(5):
         gate(chunk.clone())
     state = gate.state_dict()
-    assert set(state["_extra_state"]) == {"label_budget", "counts", "threshold"}
+    assert set(state["_extra_state"]) == {"label_budget", "counts", "rows_per_step", "threshold"}
     fresh = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1)
     fresh.load_state_dict(state)
     assert (fresh.asked, fresh.took_over, fresh.steps, fresh.label_budget) == (
@@ -284,3 +284,20 @@ def test_a_gates_state_dict_holds_its_threshold_counts_and_budget():
     assert fresh.current_alpha() == gate.current_alpha() and gate.steps == 50
     for chunk in td[50:].split(5):
         assert torch.equal(gate(chunk.clone()).get(QUERIED), fresh(chunk.clone()).get(QUERIED))
+
+
+def test_a_gate_fed_batched_steps_loads_its_own_state():
+    """A tracked threshold's level can move by step_size x the rows of a step: the gate records the widest step
+    it decided, so its state loads into a fresh gate (a level past the one-row clip is not refused)."""
+    from torchrl_mmdil.keys import MMD
+
+    gate = OracleIntervention(point_oracle, query_rate=0.05, gamma=0.0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        td = TensorDict({"observation": torch.zeros(64, 1), "action": torch.zeros(64, 1)}, batch_size=[64])
+        td.set(MMD, torch.rand(64, generator=g) + 1.0)  # ever more novel than the window: asked, over the rate
+        gate(td)
+    assert gate.rows_per_step == 64 and gate.threshold.level > 1.05
+    fresh = OracleIntervention(point_oracle, query_rate=0.05, gamma=0.0)
+    fresh.load_state_dict(gate.state_dict())
+    assert fresh.threshold.level == gate.threshold.level

@@ -203,6 +203,16 @@ def test_a_gate_passed_in_that_does_not_fit_is_refused():
             "score_key",
         ),
         (lambda: HGDAgger(env, point_oracle, learner, gate=gate, **kw), "watches every step"),
+        (
+            lambda: HGDAgger(env, point_oracle, learner, gate=NoveltyGate(point_oracle, KNNNovelty(), alpha=0.0), **kw),
+            "watches every step",
+        ),
+        (
+            lambda: HGDAgger(
+                env, point_oracle, learner, gate=OracleIntervention(point_oracle, 0.0, 0.1, labels="queried"), **kw
+            ),
+            "labels='intervened'",
+        ),
         (lambda: DAgger(env, point_oracle, learner, gate=DAggerMixture(point_oracle), **kw), "torch.Generator"),
         (
             lambda: RobotGatedDAgger(

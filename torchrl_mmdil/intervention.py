@@ -105,6 +105,7 @@ class OracleGate(TensorDictModuleBase):
         self.in_keys = [observation_key, action_key, *extra_in_keys]
         self.out_keys = [action_key, *_WRITTEN]
         self.oracle_name = callable_name(oracle)
+        self._given_oracle = (oracle,)  # the object itself (a tuple: a module oracle is not registered twice)
         self.oracle = as_module(oracle, observation_key, action_key, name="oracle")
         self._oracle_reads_obs_only = not isinstance(oracle, TensorDictModuleBase)
         self.observation_key, self.action_key = observation_key, action_key
@@ -125,6 +126,14 @@ class OracleGate(TensorDictModuleBase):
         self._label_budget = None if value is None else int(value)
 
     # ------------------------------------------------------------------ between batches, and its state
+    def asks(self, oracle) -> bool:
+        """Whether ``oracle`` is the very object this gate was built with."""
+        return self._given_oracle[0] is oracle
+
+    #: the most rows one step has decided (a batched env, collector workers): a loaded threshold state is checked
+    #: against it (its level stays within the clip's reach of such steps); kept in the gate's state
+    rows_per_step = 1
+
     def new_batch(self, label_budget: int | None) -> None:
         """Before each batch (the loops call it): the labels still allowed, and this batch's counts from 0."""
         self.label_budget = label_budget
@@ -137,10 +146,15 @@ class OracleGate(TensorDictModuleBase):
     def get_extra_state(self) -> dict:
         """The gate's own state, in ``state_dict()`` (``"_extra_state"``; a checkpoint stores it): the label
         budget and the counts of the last batch (subclasses add their threshold's)."""
-        return {"label_budget": self.label_budget, "counts": torch.tensor([self.asked, self.took_over, self.steps])}
+        return {
+            "label_budget": self.label_budget,
+            "counts": torch.tensor([self.asked, self.took_over, self.steps]),
+            "rows_per_step": self.rows_per_step,
+        }
 
     def set_extra_state(self, state: dict) -> None:
-        counts = state["counts"]
+        """Restore :meth:`get_extra_state`'s (a key it leaves out: its default — no budget, zero counts)."""
+        counts = state.get("counts", torch.zeros(3, dtype=torch.long))
         if not (torch.is_tensor(counts) and counts.shape == (3,) and not counts.is_floating_point()):
             raise ValueError(f"the gate's counts must be three integers (asked, took over, steps), got {counts!r}")
         budget = state.get("label_budget")
@@ -211,6 +225,8 @@ class OracleGate(TensorDictModuleBase):
         batch, device = obs.shape[:-1], obs.device
         alpha = self.current_alpha()  # before the step: a tracked threshold moves once the step is decided
         queried = self._query_mask(tensordict, batch, device)
+        if queried.numel() > self.rows_per_step:
+            self.rows_per_step = queried.numel()
         n = int(np.count_nonzero(queried.numpy())) if queried.device.type == "cpu" else int(queried.sum())
         if n or self._decides_every_step:
             oracle_action = (
@@ -368,10 +384,6 @@ class OracleIntervention(OracleGate):
         super().new_batch(label_budget)
         self.release()  # a new batch: no episode is held over from the last one
 
-    #: the most rows one step decides (the env's batch times the collector workers): a loaded threshold state
-    #: is checked against it (its level stays within the clip's reach of such steps)
-    rows_per_step = 1
-
     def step(self, window: TensorDictBase) -> None:
         """Between iterations (``query_rate``; as torchrl's exploration modules ``step()``): the tracked threshold's
         window becomes ``window``'s scores, the last iteration's states as the policy now scores them (a
@@ -400,6 +412,7 @@ class OracleIntervention(OracleGate):
                 raise ValueError(
                     "the gate state has no query-rate threshold: it was not written by a gate with query_rate"
                 )
+            self.rows_per_step = max(self.rows_per_step, int(state.get("rows_per_step", 1)))
             self.threshold.load_state_dict(state["threshold"], batch=self.rows_per_step)
         super().set_extra_state(state)
 

@@ -404,7 +404,7 @@ class NoveltyGate(OracleIntervention):
         super().set_extra_state(state)
         if self.risk is not None:
             self.risk.load_state_dict(state.get("risk", {}))  # (no step observed yet: an empty state)
-            self.risk_threshold.load_state_dict(state["risk_threshold"])
+            self.risk_threshold.load_state_dict(state["risk_threshold"], batch=self.rows_per_step)
 
     def observe_batch(self, batch: TensorDictBase) -> None:
         """A collected batch's steps join the risk's data and the risk is refit (no risk: nothing)."""

@@ -232,7 +232,7 @@ def navigation_comparison(
     backend: str = "fork",
     progress: bool = True,
 ) -> dict:
-    """Each of ``methods`` (``experiment.METHODS``) per variant and seed; per iteration the assisted test runs.
+    """Each of ``methods`` (``methods.METHODS``) per variant and seed; per iteration the assisted test runs.
 
     ``make_env``: per variant name, ``factory(method) -> env`` (DAgger's training env may cut runs heading
     into a collision); ``make_test_env``: per variant, ``factory() -> env``; ``oracle``: per variant, the

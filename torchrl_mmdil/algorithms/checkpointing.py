@@ -177,11 +177,12 @@ class LoopCheckpoint:
         state = _nested("gate.", rng) or _gate_state_before_0_2(rng)  # (or a checkpoint of an earlier version)
         if state is None or "threshold" not in state:
             raise ValueError(
-                "the checkpoint has no query-rate threshold state: it was not written by a loop with query_rate"
+                "the checkpoint has no query-rate threshold state (gate.threshold.level, .scores, .counts): it was "
+                "not written by a loop with query_rate"
             )
-        gate.rows_per_step = max(1, self.loop.env.batch_size.numel()) * self.loop.workers
+        gate.rows_per_step = max(gate.rows_per_step, max(1, self.loop.env.batch_size.numel()) * self.loop.workers)
         try:
-            gate.set_extra_state({**gate.get_extra_state(), **state})
+            gate.set_extra_state(state)
         except (ValueError, KeyError) as e:
             raise ValueError(f"{self.store.latest() / 'rng.pt'}: {e}") from None
         self.loop._last_states = rng.get("threshold.last_states")

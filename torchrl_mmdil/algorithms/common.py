@@ -36,7 +36,7 @@ from .inputs import (
     check_module_keys,
     check_monitor,
     choose_backend,
-    make_env,
+    env_from,
     with_keys,
 )
 from .labels import LabelSink, drive_demonstration
@@ -78,23 +78,23 @@ class InteractiveLoop:
         if oracle is None or not callable(oracle):
             raise ValueError(f"oracle must be a TensorDictModule or a callable, got {oracle!r}")
         chosen = choose_backend(env, workers, backend)  # None: in this process (checked before the env is made)
-        self.make_env = None if isinstance(env, EnvBase) else env
-        self.env = make_env(env)
-        self._here = InProcess(self.env)
-        #: where every iteration's batch comes from, chosen once (``torchrl_mmdil.collection.Backend``)
-        self.backend: Backend = self._here if chosen is None else chosen
-        self.workers = int(self.backend.workers)
+        self.workers = 1 if chosen is None else int(chosen.workers)
         if self.workers > 1 and int(frames_per_iteration) % self.workers:
             raise ValueError(
                 f"frames_per_iteration ({frames_per_iteration}) must be a multiple of workers ({self.workers})"
             )
+        self.make_env = None if isinstance(env, EnvBase) else env
+        self.env = env_from(env)
+        self._here = InProcess(self.env)
+        #: where every iteration's batch comes from, chosen once (``torchrl_mmdil.collection.Backend``)
+        self.backend: Backend = self._here if chosen is None else chosen
         self.oracle, self.learner = oracle, with_keys(learner, observation_key, action_key)
         self.frames_per_iteration = int(frames_per_iteration)
         self.observation_key, self.action_key = observation_key, action_key
         self.seed = int(seed)
         self.progress = progress
         self.policy = None
-        self.label_sink = None  # set by train(checkpoint_dir=...): called with every label as it is given
+        self.label_sink = None  # set for each iteration (labels.LabelSink): called with every label as it is given
         #: the session log's D_0: the batch the oracle drove (its fresh part after kept answers), and where D_0's
         #: answers came from ("driven", "kept": all from an interrupted run's pending answers, "given")
         self._d0_rollout: TensorDictBase | None = None

@@ -17,7 +17,7 @@ from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from ..collection import PolicyChain
+from ..collection import Backend, PolicyChain
 from ..distributed import RayWorkers
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention
 from ..learners import Learner
@@ -47,7 +47,7 @@ class AggregateLoop(InteractiveLoop):
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
-        backend=None,
+        backend: "Backend | None" = None,
     ) -> None:
         super().__init__(
             env,
@@ -92,7 +92,9 @@ class AggregateLoop(InteractiveLoop):
 class DAgger(AggregateLoop):
     """Execute beta_i pi* + (1 - beta_i) pi_i, label every visited state, train one policy on all data.
 
-    Same arguments as ``MMDIL`` where they overlap; ``beta_schedule`` as in :func:`beta_schedule`.
+    Same arguments as ``MMDIL`` where they overlap (``workers`` / ``backend`` too); ``beta_schedule`` as in
+    :func:`beta_schedule`; ``gate``: instead of ``beta_schedule``, the ``DAggerMixture`` itself (with a
+    ``torch.Generator``, built with the loop's oracle and keys).
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -119,7 +121,7 @@ class DAgger(AggregateLoop):
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
-        backend=None,
+        backend: "Backend | None" = None,
         gate: DAggerMixture | None = None,
     ) -> None:
         super().__init__(
@@ -174,7 +176,9 @@ class HGDAgger(AggregateLoop):
     """HG-DAgger: the oracle watches every step and takes over where ``||a* - a||_norm > gamma``; the
     take-over pairs are aggregated and ONE policy is refit on all of them (records: ``num_experts == 1``).
 
-    ``mistake`` replaces the norm rule as in ``OracleIntervention``.
+    ``mistake`` replaces the norm rule as in ``OracleIntervention``; ``workers`` / ``backend`` as for ``MMDIL``;
+    ``gate``: instead of ``gamma`` / ``norm`` / ``mistake``, the ``OracleIntervention(oracle, alpha=0.0,
+    gamma=...)`` itself (built with the loop's oracle and keys).
 
     Example:
         >>> from torchrl.envs import GymEnv  # doctest: +SKIP
@@ -203,7 +207,7 @@ class HGDAgger(AggregateLoop):
         workers: "int | RayWorkers" = 1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
-        backend=None,
+        backend: "Backend | None" = None,
         gate: OracleIntervention | None = None,
     ) -> None:
         if gamma is None and gate is None:
@@ -228,8 +232,10 @@ class HGDAgger(AggregateLoop):
             check_given_gate(
                 gate, OracleIntervention, self, options_set(dict(gamma=gamma, mistake=mistake), norm=(norm, 1))
             )
-            if gate.threshold is not None or gate.current_alpha() != 0:
-                raise ValueError("gate: HG-DAgger's gate watches every step (alpha=0, no query_rate)")
+            if type(gate) is not OracleIntervention or gate.threshold is not None or gate.current_alpha() != 0:
+                raise ValueError("gate: HG-DAgger's gate is an OracleIntervention that watches every step (alpha=0)")
+            if gate.labels != "intervened" or gate.hold is not None:
+                raise ValueError("gate: HG-DAgger labels the take-overs step by step (labels='intervened', no hold)")
         self.intervention = gate
         if gate is None:
             self.intervention = OracleIntervention(

@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from .._checks import check_flag_keys
+from ..collection import Backend
 from ..learners import EnsembleLearner, Learner
 from ..modules import identity
 from ..novelty import MemberDisagreement, MMDNovelty, NoveltyGate, make_novelty
@@ -33,7 +34,7 @@ class RobotGatedDAgger(AggregateLoop):
 
     Args:
         env, oracle, learner, frames_per_iteration, observation_key, action_key, seed, progress, workers,
-            safety_keys: as for ``MMDIL``.
+            backend, safety_keys, monitor: as for ``MMDIL``.
         gamma, norm, mistake, labels: the take-over and label rules, as for ``OracleIntervention``.
         alpha / query_rate: the query threshold on the novelty score: fixed, or tracked for a target rate
             (give one).
@@ -45,8 +46,9 @@ class RobotGatedDAgger(AggregateLoop):
             it fits 5 bootstrap copies of the learner beside it (``EnsembleNovelty``).
         calibration: ``"online"`` or ``"conformal"`` (``"knn"`` only), as for ``NoveltyGate``.
         always_ask_novel, hold: the strict budget and the switch-back rule, as for ``MMDIL``.
-        gate: instead of the gate's options above (novelty to risk_rate), the ``NoveltyGate`` itself, built with
-            the loop's oracle and keys.
+        gate: instead of the gate's options (gamma, norm, mistake, labels, alpha / query_rate, novelty,
+            calibration, always_ask_novel, hold, risk, risk_rate), the ``NoveltyGate`` itself, built with the
+            loop's oracle and keys.
         risk, risk_rate: ThriftyDAgger's second signal (``torchrl_mmdil.risk.FailureRisk``): the gate also asks
             where the estimated risk of failure exceeds a threshold tracked for ``risk_rate`` (part of
             ``query_rate``; ``NoveltyGate``); every iteration's batch refits it (D_0 is pairs, not a rollout: the
@@ -85,7 +87,7 @@ class RobotGatedDAgger(AggregateLoop):
         workers=1,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
-        backend=None,
+        backend: "Backend | None" = None,
         always_ask_novel: bool = True,
         hold: int | None = None,
         risk=None,

@@ -23,7 +23,7 @@ __all__ = [
     "choose_backend",
     "check_given_gate",
     "options_set",
-    "make_env",
+    "env_from",
     "with_keys",
 ]
 
@@ -73,7 +73,7 @@ def choose_backend(env, workers, backend) -> Backend | None:
     return RayRounds(env, workers) if isinstance(workers, RayWorkers) else ProcessWorkers(env, int(n))
 
 
-def make_env(env) -> EnvBase:
+def env_from(env) -> EnvBase:
     if isinstance(env, EnvBase):
         return env
     if callable(env):
@@ -187,7 +187,7 @@ def check_given_gate(gate, kind: type, loop, options: dict) -> None:
     ):
         if unravel_key(mine) != unravel_key(theirs):
             raise ValueError(f"gate reads {name}={theirs!r}, the loop's {name} is {mine!r}")
-    if gate.oracle_name != callable_name(loop.oracle):
+    if not gate.asks(loop.oracle):
         raise ValueError(
             f"gate asks {gate.oracle_name}, the loop's oracle is {callable_name(loop.oracle)}: build the gate with "
             "the loop's oracle (it drives D_0; the gate asks it in every iteration)"

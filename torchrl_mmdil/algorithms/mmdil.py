@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from .._checks import is_integer, is_real
+from ..collection import Backend
 from ..distributed import RayWorkers
 from ..intervention import LABEL_RULES, OracleIntervention
 from ..keys import MMD
@@ -120,7 +121,7 @@ class MMDIL(InteractiveLoop):
         query_rate: float | None = None,
         safety_keys: Sequence[str] = (),
         monitor: TensorDictModuleBase | None = None,
-        backend=None,
+        backend: "Backend | None" = None,
         always_ask_novel: bool = True,
         hold: int | None = None,
         gate: OracleIntervention | None = None,
