@@ -219,8 +219,8 @@ class OracleGate(TensorDictModuleBase):
         if learner is None:  # e.g. appended to an env: no policy proposed an action
             raise RuntimeError(
                 f"{type(self).__name__} belongs in the policy chain after the policy, "
-                f"PolicyChain(env, policy, {type(self).__name__}(...)): the tensordict it got has no proposed "
-                f"action under {self.action_key!r} (not appended to an env)"
+                f"PolicyChain(env, policy, {type(self).__name__}(...)), not on an env: the tensordict it got has no "
+                f"proposed action under {self.action_key!r}"
             )
         batch, device = obs.shape[:-1], obs.device
         alpha = self.current_alpha()  # before the step: a tracked threshold moves once the step is decided
@@ -407,12 +407,12 @@ class OracleIntervention(OracleGate):
         return state
 
     def set_extra_state(self, state: dict) -> None:
+        self.rows_per_step = max(self.rows_per_step, int(state.get("rows_per_step", 1)))
         if self.threshold is not None:
             if "threshold" not in state:
                 raise ValueError(
                     "the gate state has no query-rate threshold: it was not written by a gate with query_rate"
                 )
-            self.rows_per_step = max(self.rows_per_step, int(state.get("rows_per_step", 1)))
             self.threshold.load_state_dict(state["threshold"], batch=self.rows_per_step)
         super().set_extra_state(state)
 

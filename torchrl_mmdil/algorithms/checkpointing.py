@@ -62,7 +62,7 @@ def _nested(prefix: str, flat: dict) -> dict:
     return out
 
 
-def _gate_state_before_0_2(rng: dict) -> dict | None:
+def _gate_state_from_flat_keys(rng: dict) -> dict | None:
     """A checkpoint written before the gate kept its own state: its threshold (and a risk's data and threshold)
     under flat ``threshold.*`` / ``risk.*`` / ``risk_threshold.*`` keys, as the gate's state."""
     if not all(f"threshold.{k}" in rng for k in ("level", "scores", "counts")):
@@ -174,7 +174,7 @@ class LoopCheckpoint:
         gate = self.loop.intervention
         if getattr(gate, "threshold", None) is None:
             return
-        state = _nested("gate.", rng) or _gate_state_before_0_2(rng)  # (or a checkpoint of an earlier version)
+        state = _nested("gate.", rng) or _gate_state_from_flat_keys(rng)  # (or a checkpoint of an earlier version)
         if state is None or "threshold" not in state:
             raise ValueError(
                 "the checkpoint has no query-rate threshold state (gate.threshold.level, .scores, .counts): it was "

@@ -14,20 +14,12 @@ from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
 from .._checks import check_flag_keys, check_int
-from ..collection import (
-    Backend,
-    InProcess,
-    PolicyChain,
-)
+from ..collection import Backend, InProcess, PolicyChain
 from ..distributed import RayWorkers
 from ..intervention import OracleIntervention, first_true
 from ..keys import LABELLED
 from ..learners import Learner
-from ..oracle import (
-    OperatorStop,
-    OracleError,
-    start_iteration,
-)
+from ..oracle import OperatorStop, OracleError, start_iteration
 from ..session import check_loggable
 from .checkpointing import LoopCheckpoint, loop_fingerprint
 from .inputs import (
