@@ -14,7 +14,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-import torch
 from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
@@ -38,28 +37,6 @@ META = (
     "cumulative_interventions",
     "cumulative_context_switches",
 )
-
-
-def _flat(prefix: str, state: dict):
-    """``(key, tensor)`` of a nested state dict, keys joined with dots (``None`` left out, numbers as tensors)."""
-    for k, v in state.items():
-        if isinstance(v, dict):
-            yield from _flat(f"{prefix}{k}.", v)
-        elif v is not None:
-            yield f"{prefix}{k}", v if torch.is_tensor(v) else torch.tensor(v)
-
-
-def _nested(prefix: str, flat: dict) -> dict:
-    """The nested state dict :func:`_flat` flattened under ``prefix`` (``{}`` if none)."""
-    out: dict = {}
-    for key, v in flat.items():
-        if key.startswith(prefix):
-            *path, last = key[len(prefix) :].split(".")
-            d = out
-            for p in path:
-                d = d.setdefault(p, {})
-            d[last] = v
-    return out
 
 
 def _gate_state_from_flat_keys(rng: dict) -> dict | None:
@@ -165,7 +142,8 @@ class LoopCheckpoint:
         gate = self.loop.intervention
         if getattr(gate, "threshold", None) is None:  # no tracked threshold: nothing a resume needs
             return {}
-        state = dict(_flat("gate.", gate.get_extra_state()))  # rng.pt holds tensors: the nested state flattened
+        flat = TensorDict(gate.get_extra_state(), batch_size=[]).flatten_keys(".").to_dict()  # rng.pt: tensors
+        state = {f"gate.{k}": v for k, v in flat.items() if v is not None}  # (None: no label budget)
         if self.loop._last_states is not None:
             state["threshold.last_states"] = self.loop._last_states
         return state
@@ -174,7 +152,10 @@ class LoopCheckpoint:
         gate = self.loop.intervention
         if getattr(gate, "threshold", None) is None:
             return
-        state = _nested("gate.", rng) or _gate_state_from_flat_keys(rng)  # (or a checkpoint of an earlier version)
+        ours = {k[len("gate.") :]: v for k, v in rng.items() if k.startswith("gate.")}
+        state = (  # (or a checkpoint of an earlier version)
+            TensorDict(ours, batch_size=[]).unflatten_keys(".").to_dict() if ours else _gate_state_from_flat_keys(rng)
+        )
         if state is None or "threshold" not in state:
             raise ValueError(
                 "the checkpoint has no query-rate threshold state (gate.threshold.level, .scores, .counts): it was "

@@ -197,5 +197,5 @@ def check_given_gate(gate, kind: type, loop, options: dict) -> None:
 def options_set(options: dict, **with_defaults) -> dict:
     """The gate options a caller set: those not None, and those (value, default) that differ from the default."""
     out = {k: v for k, v in options.items() if v is not None}
-    out.update({k: v for k, (v, default) in with_defaults.items() if v is not default and v != default})
+    out.update({k: v for k, (v, default) in with_defaults.items() if v != default})
     return out
