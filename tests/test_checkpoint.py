@@ -272,6 +272,37 @@ def test_a_checkpoint_with_the_earlier_flat_threshold_keys_still_resumes(tmp_pat
     assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
 
 
+@pytest.mark.parametrize("loop", ["dagger", "hgdagger"])
+def test_a_checkpoint_written_before_gates_kept_their_state_still_resumes(tmp_path, loop):
+    """Before every gate kept its state in the checkpoint, DAgger's coin generator was under ``coin`` in rng.pt and
+    HG-DAgger's fingerprint had no ``alpha`` and ``labels``: such a checkpoint resumes to an uninterrupted run."""
+    import json
+
+    from torchrl_mmdil.storage import atomic_save, atomic_write
+
+    want = LOOPS[loop](Oracle()).train(3)
+    LOOPS[loop](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    d = next((tmp_path / "ck").glob("iteration_*"))
+    manifest = json.loads((d / "manifest.json").read_text())
+    rng = torch.load(d / "rng.pt")
+    old = {k: v for k, v in rng.items() if not k.startswith("gate.")}
+    if loop == "dagger":
+        old["coin"] = rng["gate.generator"]
+    manifest["files"]["rng.pt"] = atomic_save(old, d / "rng.pt")
+    state = json.loads((d / "state.json").read_text())
+    if loop == "hgdagger":
+        assert (state["fingerprint"]["alpha"], state["fingerprint"]["labels"]) == (0.0, "intervened")
+        del state["fingerprint"]["alpha"], state["fingerprint"]["labels"]
+    manifest["files"]["state.json"] = atomic_write(json.dumps(state).encode(), d / "state.json")
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    got = LOOPS[loop](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
+    if loop == "dagger":  # the coins after the resume are the uninterrupted run's (a fresh generator's are not)
+        assert torch.equal(
+            got[-1].policy(want[-1].rollout.clone())["action"], want[-1].policy(want[-1].rollout.clone())["action"]
+        )
+
+
 @pytest.mark.parametrize("where", ["writing the data", "removing the old iteration"])
 def test_ctrl_c_inside_a_commit_finishes_it_and_says_where_the_labels_are(tmp_path, monkeypatch, where):
     """A real SIGINT while iteration 2 is committed (as the data is written, or after LATEST names it and the

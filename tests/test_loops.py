@@ -173,7 +173,7 @@ def _gate_pair(loop):
 def test_a_gate_passed_in_runs_as_the_one_the_loop_builds(loop):
     demo = oracle_demonstrations(make_point_env(), point_oracle, 30, seed=0)
     built, given = _gate_pair(loop)
-    assert given._fingerprint() == built._fingerprint()  # a checkpoint of one resumes with the other
+    assert given.fingerprint() == built.fingerprint()  # a checkpoint of one resumes with the other
     want, got = built.train(3, demonstrations=demo), given.train(3, demonstrations=demo)
     assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
     assert torch.equal(given.buffer.all()["action"], built.buffer.all()["action"])
@@ -223,3 +223,67 @@ def test_a_gate_passed_in_that_does_not_fit_is_refused():
     ]:
         with pytest.raises(ValueError, match=match):
             make()
+
+
+def _same_run(a, b, demo):
+    """Both loops trained 3 iterations on ``demo``: the same records, data and final policy's actions."""
+    want, got = a.train(3, demonstrations=demo), b.train(3, demonstrations=demo)
+    assert [(r.as_dict(), r.alpha, r.num_partitions) for r in got] == [
+        (r.as_dict(), r.alpha, r.num_partitions) for r in want
+    ]
+    assert torch.equal(b.buffer.all()["action"], a.buffer.all()["action"])
+    states = a.buffer.all().select("observation")
+    assert torch.equal(b.policy(states.clone())["action"], a.policy(states.clone())["action"])
+
+
+def test_a_loop_composed_by_hand_runs_as_the_method_it_spells_out():
+    """``InteractiveLoop(env, oracle, gate, update)``: MMD-IL's default is the alpha/gamma gate with the default
+    ``Mixture``, the paper's variant a ``Mixture`` with its three options, HG-DAgger the alpha=0 gate with one
+    learner (``Aggregate``), BC no gate at all."""
+    from torchrl_mmdil import BC, Aggregate, InteractiveLoop, Mixture
+
+    demo = oracle_demonstrations(make_point_env(), point_oracle, 30, seed=0)
+    kw = dict(frames_per_iteration=30, seed=3, progress=False)
+    tree = DecisionTreeLearner(max_depth=3)
+
+    def by_hand(gate, update):
+        return InteractiveLoop(make_point_env(), point_oracle, gate, update, **kw)
+
+    def gate(alpha):
+        return OracleIntervention(point_oracle, alpha=alpha, gamma=0.1)
+
+    _same_run(
+        MMDIL(make_point_env(), point_oracle, tree, alpha=0.3, gamma=0.1, **kw), by_hand(gate(0.3), Mixture(tree)), demo
+    )
+    paper = Mixture(tree, routing="min", min_expert_size=1, expert_data="own")
+    _same_run(
+        MMDIL(make_point_env(), point_oracle, tree, alpha=0.3, gamma=0.1, variant="paper", **kw),
+        by_hand(gate(0.3), paper),
+        demo,
+    )
+    _same_run(
+        HGDAgger(make_point_env(), point_oracle, tree, gamma=0.1, **kw), by_hand(gate(0.0), Aggregate(tree)), demo
+    )
+    _same_run(BC(make_point_env(), point_oracle, tree, **kw), by_hand(None, Aggregate(tree)), demo)
+
+
+def test_a_loops_parts_that_do_not_fit_are_refused_naming_them():
+    from torchrl_mmdil import Aggregate, InteractiveLoop, Mixture
+
+    env, tree = make_point_env(), DecisionTreeLearner(max_depth=3)
+    for gate, update, match in [
+        (None, tree, "update must be a torchrl_mmdil.algorithms.updates.Update"),
+        (None, Aggregate(tree, observation_key="x"), "update reads observation_key='x'"),
+        (point_oracle, Aggregate(tree), "gate must be an OracleGate"),
+        (OracleIntervention(lambda obs: -obs, alpha=0.0), Aggregate(tree), "the loop's oracle"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            InteractiveLoop(env, point_oracle, gate, update, frames_per_iteration=10)
+    for options, match in [
+        (dict(routing="max"), "routing must be one of"),
+        (dict(min_expert_size=0), "min_expert_size must be an int >= 1"),
+        (dict(expert_data="all"), "expert_data must be one of"),
+        (dict(temperature=0.0), "temperature must be a positive number"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            Mixture(tree, **options)

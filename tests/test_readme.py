@@ -32,6 +32,18 @@ def _check_loop_example(ns, out):
     assert ns["policy"].num_experts == len(ns["buffer"]) == ns["buffer"].index.num_partitions
 
 
+def _check_composed(ns, out):
+    """The loop composed by hand gives MMDIL's records, and BC (no gate) labels every step."""
+    from torchrl.envs import GymEnv
+
+    from torchrl_mmdil import MMDIL
+
+    env = GymEnv("mmdil/CarPedal-v0", velocity_noise_std=0.1, gain_noise=0.1)
+    want = MMDIL(env, ns["oracle"], ns["learner"], alpha=0.3, gamma=0.1, frames_per_iteration=100, progress=False)
+    assert [r.as_dict() for r in ns["records"]] == [r.as_dict() for r in want.train(3)]
+    assert "BC labels [100, 100, 100, 100]" in out
+
+
 def _check_query_rate(ns, out):
     records = ns["records"]
     assert len(records) == 11 and 0 < records[-1].burden()["queries"] < 100  # asked at about 1 step in 10
@@ -63,7 +75,7 @@ def _check_ray(ns, out):
 
 
 CHECKS = {
-    "In your own TorchRL loop": _check_loop_example,
+    "In your own TorchRL loop": (_check_loop_example, _check_composed),
     "Ask the oracle at a rate you choose: `query_rate=`": (_check_query_rate, _check_risk),
     "Learners: `MLPLearner`, `EnsembleLearner`": _check_learner,
     "Collection over worker processes and Ray workers": _check_ray,
@@ -79,7 +91,7 @@ def _cases():
 
 
 def test_every_python_block_has_its_check():
-    assert len(BLOCKS) == 6 and {h for h, _ in BLOCKS} == set(CHECKS)
+    assert len(BLOCKS) == 7 and {h for h, _ in BLOCKS} == set(CHECKS)
 
 
 @pytest.mark.parametrize("heading, n, code", list(_cases()))

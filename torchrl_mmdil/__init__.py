@@ -4,11 +4,14 @@ from ._accel import fast_paths, fast_paths_enabled, set_fast_paths
 from .algorithms import (
     BC,
     MMDIL,
+    Aggregate,
     DAgger,
     HGDAgger,
     InteractiveLoop,
     IterationRecord,
+    Mixture,
     RobotGatedDAgger,
+    Update,
     evaluate,
 )
 from .checkpoint import Checkpoint
@@ -58,6 +61,9 @@ __all__ = [
     "HGDAgger",
     "BC",
     "InteractiveLoop",
+    "Update",
+    "Aggregate",
+    "Mixture",
     "IterationRecord",
     "beta_schedule",
     "evaluate",

@@ -65,8 +65,9 @@ __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
 #: fingerprint keys added since checkpoints of this format were first written: one that lacks them is not refused
-#: for their absence (what it was written with is unknown, as before)
-FINGERPRINTED_SINCE = ("oracle", "record_steps")
+#: for their absence (what it was written with is unknown, as before); ``alpha`` and ``labels``: HG-DAgger's
+#: (its gate's options, always 0 and "intervened" there; every other loop with a threshold wrote them from the start)
+FINGERPRINTED_SINCE = ("oracle", "record_steps", "alpha", "labels")
 
 
 #: how a float JSON has no number for (an infinite threshold: alpha = -inf under a query rate) is written

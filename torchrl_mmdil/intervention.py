@@ -46,7 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ._checks import is_integer, is_real
 from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED, update_entries
-from .modules import as_module, callable_name, tensor_function
+from .modules import as_module, callable_name, identity, tensor_function
 from .oracle import check_oracle_answer
 from .threshold import QueryRateThreshold
 
@@ -134,14 +134,31 @@ class OracleGate(TensorDictModuleBase):
     #: against it (its level stays within the clip's reach of such steps); kept in the gate's state
     rows_per_step = 1
 
-    def new_batch(self, label_budget: int | None) -> None:
-        """Before each batch (the loops call it): the labels still allowed, and this batch's counts from 0."""
+    #: a query threshold tracked for a target rate (``torchrl_mmdil.threshold``), which the gate's ``step(window)``
+    #: re-estimates between iterations; None: nothing to re-estimate (the loop then scores no window)
+    threshold = None
+
+    def new_batch(self, label_budget: int | None, iteration: int | None = None) -> None:
+        """Before each batch (the loop calls it): the labels still allowed, and this batch's counts from 0;
+        ``iteration``: the loop's iteration the batch is for (DAgger's beta is beta_i)."""
         self.label_budget = label_budget
         self.asked = self.took_over = self.steps = 0
 
     def account(self, batch: TensorDictBase) -> None:
         """A batch collected elsewhere (collector workers, each deciding on a copy of this gate) reaches this one:
         what the gate tracks observes its steps (nothing here; a tracked threshold in :class:`OracleIntervention`)."""
+
+    def learn(self, buffer, policy) -> None:
+        """After the loop's data or policy changed (D_0, an iteration's labels, a resume): what the gate learns from
+        the labelled data (a ``PartitionedReplayBuffer``) and the policy (nothing here; a novelty in
+        ``torchrl_mmdil.novelty.NoveltyGate``)."""
+
+    def observe_batch(self, batch: TensorDictBase) -> None:
+        """After each iteration, its whole batch (nothing here; a failure-risk estimate in ``NoveltyGate``)."""
+
+    def fingerprint(self) -> dict:
+        """The gate's options a checkpoint must have been written with (JSON-able)."""
+        return {}
 
     def get_extra_state(self) -> dict:
         """The gate's own state, in ``state_dict()`` (``"_extra_state"``; a checkpoint stores it): the label
@@ -380,8 +397,8 @@ class OracleIntervention(OracleGate):
         """Hand every held episode back to the learner (``hold``): :meth:`new_batch` calls it."""
         self._held = self._agreed = self._traj = self._step_traj = None
 
-    def new_batch(self, label_budget: int | None) -> None:
-        super().new_batch(label_budget)
+    def new_batch(self, label_budget: int | None, iteration: int | None = None) -> None:
+        super().new_batch(label_budget, iteration)
         self.release()  # a new batch: no episode is held over from the last one
 
     def step(self, window: TensorDictBase) -> None:
@@ -415,6 +432,17 @@ class OracleIntervention(OracleGate):
                 )
             self.threshold.load_state_dict(state["threshold"], batch=self.rows_per_step)
         super().set_extra_state(state)
+
+    def fingerprint(self) -> dict:
+        return {
+            "alpha": self.alpha,
+            **({"query_rate": self.query_rate} if self.query_rate else {}),
+            "gamma": self.gamma,
+            "norm": self.norm,
+            "mistake": None if self.mistake is None else identity(self.mistake),
+            **self.hand_over_options(),
+            "labels": self.labels,
+        }
 
     def hand_over_options(self) -> dict:
         """``always_ask_novel`` and ``hold`` where they are not the defaults (for checkpoint fingerprints: a
@@ -603,7 +631,7 @@ class DAggerMixture(OracleGate):
     Args:
         oracle: as for :class:`OracleIntervention`.
         schedule: a :class:`BetaSchedule`, or its spec (``"zero"``, a float p for p**i, a callable i -> beta).
-            :meth:`step` advances it (the DAgger loop calls it once per iteration).
+            :meth:`step` advances it; the loop sets it to iteration i's with ``new_batch(budget, iteration=i)``.
         generator: the ``torch.Generator`` of the coin flips (seed it for reproducible runs).
 
     Example:
@@ -653,6 +681,29 @@ class DAggerMixture(OracleGate):
     def step(self, iterations: int = 1) -> None:
         """Advance beta to the next iteration's."""
         self.schedule.step(iterations)
+
+    def new_batch(self, label_budget: int | None, iteration: int | None = None) -> None:
+        """As :class:`OracleGate`'s; with ``iteration`` beta is that iteration's (the loop gives it)."""
+        super().new_batch(label_budget, iteration)
+        if iteration is not None:
+            self.schedule.load_state_dict({"iteration": iteration})
+
+    def get_extra_state(self) -> dict:
+        """:class:`OracleGate`'s, and the coin flips' generator state (``"generator"``, where it has one)."""
+        state = super().get_extra_state()
+        if isinstance(self.generator, torch.Generator):
+            state["generator"] = self.generator.get_state()
+        return state
+
+    def set_extra_state(self, state: dict) -> None:
+        super().set_extra_state(state)
+        if "generator" in state:
+            if not isinstance(self.generator, torch.Generator):
+                raise ValueError("the gate state has a coin generator's state and this DAggerMixture has no generator")
+            self.generator.set_state(state["generator"])
+
+    def fingerprint(self) -> dict:
+        return {"beta_schedule": self.schedule.name}
 
     def _queried(self, td, batch, device):
         return torch.ones(batch, dtype=torch.bool, device=device)

@@ -389,6 +389,27 @@ class NoveltyGate(OracleIntervention):
         if self.calibration == "conformal":
             self.conformal_alpha = self.novelty.conformal_threshold(self.query_rate)
 
+    def learn(self, buffer, policy) -> None:
+        """The data grew or was restored: :class:`MemberDisagreement` scores with ``policy``'s members; any other
+        novelty is refit on ``buffer.all()`` (an :class:`MMDNovelty` reads ``buffer.index``, which the buffer fills)."""
+        if isinstance(self.novelty, MemberDisagreement):  # the policy's members: nothing to fit
+            self.novelty.attach(policy)
+            return
+        if isinstance(self.novelty, MMDNovelty):
+            self.novelty.index = buffer.index  # (a restored buffer's index)
+        data = buffer.all()
+        self.fit(data[self.observation_key], data[self.action_key])
+
+    def fingerprint(self) -> dict:
+        novelty = self.novelty.config() if hasattr(self.novelty, "config") else identity(self.novelty)
+        return {
+            **super().fingerprint(),
+            "query_rate": self.query_rate,
+            "novelty": novelty,
+            "calibration": self.calibration,
+            **({} if self.risk is None else {"risk": self.risk.config(), "risk_rate": self.risk_threshold.rate}),
+        }
+
     def step(self, window: TensorDictBase) -> None:
         super().step(window)
         if self.risk_threshold is not None:  # re-scored under the refit risk

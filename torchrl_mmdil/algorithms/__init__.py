@@ -1,9 +1,10 @@
-from .common import InteractiveLoop
 from .dagger import BC, DAgger, HGDAgger
 from .evaluation import evaluate
 from .gated import RobotGatedDAgger
-from .mmdil import EXPERT_DATA, MMDIL, VARIANTS
+from .loop import InteractiveLoop
+from .mmdil import MMDIL, VARIANTS
 from .records import IterationRecord
+from .updates import EXPERT_DATA, Aggregate, Mixture, Update
 
 __all__ = [
     "MMDIL",
@@ -12,6 +13,9 @@ __all__ = [
     "HGDAgger",
     "BC",
     "InteractiveLoop",
+    "Update",
+    "Aggregate",
+    "Mixture",
     "IterationRecord",
     "evaluate",
     "VARIANTS",

@@ -2,11 +2,10 @@
 the labels of an interrupted iteration are.
 
 The storage itself (atomic writes, manifests, verification, the lock) is ``torchrl_mmdil.checkpoint.Checkpoint``;
-:class:`LoopCheckpoint` is the loop's side of it. It asks the loop (``InteractiveLoop``) only for what differs
-between methods, through the loop's hooks: ``_fingerprint`` (the arguments a checkpoint must have been written
-with), ``_loop_state`` / ``_rng_state`` (its own state and generators), ``_restore`` (data and policies from a
-checkpoint), ``_partial_record`` (an interrupted iteration's labels as its data) and ``_after_resume``; and the
-gate's own state through torch's ``get_extra_state`` / ``set_extra_state`` (its ``state_dict()``).
+:class:`LoopCheckpoint` is the loop's side of it. It reads the loop's public parts only: ``loop.fingerprint()``
+(the arguments a checkpoint must have been written with), the update's ``state_dict()`` and the gate's (its
+``get_extra_state()``: threshold, counts, budget, a risk's data, DAgger's coin generator), ``loop.restore`` (data
+and policies from a checkpoint) and ``loop.partial_record`` (an interrupted iteration's labels as its data).
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ from ..session import adopt_iteration, session_rows, tidy_steps, verify_steps, w
 from .records import IterationRecord, check_records
 
 if TYPE_CHECKING:  # annotations only: the loop imports this module
-    from .common import InteractiveLoop
+    from .loop import InteractiveLoop
 
 __all__ = ["LoopCheckpoint", "loop_fingerprint"]
 
@@ -40,8 +39,11 @@ META = (
 
 
 def _gate_state_from_flat_keys(rng: dict) -> dict | None:
-    """A checkpoint written before the gate kept its own state: its threshold (and a risk's data and threshold)
-    under flat ``threshold.*`` / ``risk.*`` / ``risk_threshold.*`` keys, as the gate's state."""
+    """A checkpoint written before the gate kept its own state: DAgger's coin generator under ``coin``, a threshold
+    (and a risk's data and threshold) under flat ``threshold.*`` / ``risk.*`` / ``risk_threshold.*`` keys, as the
+    gate's state."""
+    if "coin" in rng:
+        return {"generator": rng["coin"]}
     if not all(f"threshold.{k}" in rng for k in ("level", "scores", "counts")):
         return None
     state = {"threshold": {k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")}}
@@ -55,7 +57,7 @@ def _gate_state_from_flat_keys(rng: dict) -> dict | None:
 
 def loop_fingerprint(loop: InteractiveLoop) -> dict:
     """What every loop's checkpoint must have been written with: the loop, env, learner, oracle, frames, seed, keys
-    and the env's widths (each loop's ``_fingerprint`` adds its own arguments)."""
+    and the env's widths (``loop.fingerprint()`` adds its gate's and its update's options)."""
     widths = {}
     for name, key, spec in (
         ("observation", loop.observation_key, loop.env.full_observation_spec),
@@ -87,7 +89,7 @@ class LoopCheckpoint:
         self.loop = loop
         # (a checkpoint written before the session log existed has no record_steps: resume() refuses to start one)
         self.store = Checkpoint(
-            path, {**loop._fingerprint(), "label_budget": label_budget, "record_steps": record_steps}
+            path, {**loop.fingerprint(), "label_budget": label_budget, "record_steps": record_steps}
         )
         self.record_steps = record_steps
         self.steps: list[dict] = []  # the session log's entries, one per logged iteration (torchrl_mmdil.session)
@@ -137,36 +139,39 @@ class LoopCheckpoint:
 
     # ------------------------------------------------------------------ commit and resume
     def _gate_state(self) -> dict:
-        """The gate's own state (``gate.state_dict()``'s extra state: its threshold, counts, budget, a risk's data)
-        and the states its threshold is re-estimated on (saved beside the generators)."""
-        gate = self.loop.intervention
-        if getattr(gate, "threshold", None) is None:  # no tracked threshold: nothing a resume needs
+        """The gate's own state (``gate.state_dict()``'s extra state: its threshold, counts, budget, a risk's data,
+        a coin generator) and the states its threshold is re-estimated on (saved beside the generators)."""
+        gate = self.loop.gate
+        if gate is None:
             return {}
         flat = TensorDict(gate.get_extra_state(), batch_size=[]).flatten_keys(".").to_dict()  # rng.pt: tensors
         state = {f"gate.{k}": v for k, v in flat.items() if v is not None}  # (None: no label budget)
-        if self.loop._last_states is not None:
-            state["threshold.last_states"] = self.loop._last_states
+        if gate.threshold is not None and self.loop.window_states is not None:
+            state["threshold.last_states"] = self.loop.window_states
         return state
 
     def _load_gate_state(self, rng: dict) -> None:
-        gate = self.loop.intervention
-        if getattr(gate, "threshold", None) is None:
+        loop, gate = self.loop, self.loop.gate
+        if gate is None:
             return
         ours = {k[len("gate.") :]: v for k, v in rng.items() if k.startswith("gate.")}
         state = (  # (or a checkpoint of an earlier version)
             TensorDict(ours, batch_size=[]).unflatten_keys(".").to_dict() if ours else _gate_state_from_flat_keys(rng)
         )
-        if state is None or "threshold" not in state:
+        if gate.threshold is not None and (state is None or "threshold" not in state):
             raise ValueError(
                 "the checkpoint has no query-rate threshold state (gate.threshold.level, .scores, .counts): it was "
                 "not written by a loop with query_rate"
             )
-        gate.rows_per_step = max(gate.rows_per_step, max(1, self.loop.env.batch_size.numel()) * self.loop.workers)
+        if state is None:  # a gate with no state a resume needs, written before gates kept theirs
+            return
+        gate.rows_per_step = max(gate.rows_per_step, max(1, loop.env.batch_size.numel()) * loop.workers)
         try:
             gate.set_extra_state(state)
         except (ValueError, KeyError) as e:
             raise ValueError(f"{self.store.latest() / 'rng.pt'}: {e}") from None
-        self.loop._last_states = rng.get("threshold.last_states")
+        if gate.threshold is not None:
+            loop.window_states = rng.get("threshold.last_states")
 
     def commit(self, records: list[IterationRecord]) -> None:
         """The data, every record, the loop's state and its generators, as iteration ``records[-1]``'s commit (and,
@@ -174,14 +179,18 @@ class LoopCheckpoint:
         loop = self.loop
         metas = [{**r.as_dict(), **{k: getattr(r, k) for k in META}} for r in records]
         last = records[-1]
-        self.store.commit(
-            last.iteration,
-            loop.buffer,
-            metas,
-            loop._loop_state(),
-            {**loop._rng_state(), **self._gate_state()},
-            steps=(lambda: self._log_steps(last)) if self.record_steps else None,
-        )
+        try:
+            self.store.commit(
+                last.iteration,
+                loop.buffer,
+                metas,
+                loop.update.state_dict(),
+                self._gate_state(),
+                steps=(lambda: self._log_steps(last)) if self.record_steps else None,
+            )
+        except OSError as e:  # disk full, a read-only directory: the labels are still in pending/
+            e.add_note(f"committing iteration {last.iteration} failed; {self.pending_note(last.iteration)}")
+            raise
 
     def _log_steps(self, record: IterationRecord) -> list[dict]:
         """Write ``record``'s collected steps to the session log (none for a record without them: a D_0 given as
@@ -189,12 +198,12 @@ class LoopCheckpoint:
         loop = self.loop
         if any(e["iteration"] == record.iteration for e in self.steps):
             return self.steps
-        batch = loop._d0_rollout if record.iteration == 0 else record.rollout
+        batch = loop.d0_rollout if record.iteration == 0 else record.rollout
         if batch is not None:
             first = self.steps[-1]["episodes"][1] if self.steps else 0
             rows = session_rows(batch, record.iteration, first, loop.observation_key, loop.action_key, loop.safety_keys)
             self.steps = [*self.steps, write_iteration(self.path, record.iteration, rows)]
-        elif record.iteration == 0 and loop._d0_source == "kept":
+        elif record.iteration == 0 and loop.d0_source == "kept":
             # every D_0 answer kept from a run killed while committing D_0: its steps are those it wrote whole, if
             # it did (they must hold exactly these labels); else the log says they were lost
             d0 = loop.buffer[0]
@@ -204,9 +213,10 @@ class LoopCheckpoint:
             ]
         return self.steps
 
-    def resume(self, keep_partial: bool) -> list[IterationRecord]:
+    def resume(self, keep_partial: bool, iterations: int | None = None) -> list[IterationRecord]:
         """The records of the last commit, the loop's data, policies and state restored from it; with
-        ``keep_partial`` the interrupted iteration's labels on disk become that iteration's data (committed)."""
+        ``keep_partial`` the interrupted iteration's labels on disk become that iteration's data (committed).
+        ``iterations``: what the loop was asked to run (a checkpoint that holds more is refused)."""
         loop = self.loop
         state, buffer, rng = self.store.load()
         self.store.tidy()  # what an interrupted commit left, and the pending labels already committed
@@ -225,8 +235,8 @@ class LoopCheckpoint:
                 check_records(metas, buffer)
             except ValueError as e:
                 raise ValueError(f"{where} disagrees with its data: {e}") from e
-            policies = loop._restore(buffer, state["loop_state"], rng, metas)
-            loop.fit_seconds = 0.0  # the refits of a restore are no iteration's fitting time
+            policies = loop.restore(buffer, state["loop_state"], metas)
+            loop.update.take_fit_seconds()  # the refits of a restore are no iteration's fitting time
             self._load_gate_state(rng)
             records = [
                 IterationRecord(
@@ -243,7 +253,12 @@ class LoopCheckpoint:
         i = records[-1].iteration + 1
         pending = self.pending(i) if keep_partial else None  # not read otherwise
         if pending is not None:  # the interrupted iteration's labels become its data
-            records.append(loop._partial_record(i, records[-1], pending))
+            records.append(loop.partial_record(i, records[-1], pending))
             self.commit(records)
-        loop._after_resume(records)
+        done = records[-1].iteration
+        if iterations is not None and done > iterations:
+            raise ValueError(
+                f"{self.path} already holds iterations 0-{done}, more than iterations={iterations}: ask for at "
+                f"least {done}"
+            )
         return records

@@ -10,26 +10,25 @@ watches every step.
 
 from __future__ import annotations
 
-import time
 from typing import Callable, Sequence
 
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from .._checks import check_flag_keys
+from .._checks import check_flag_keys, check_int
 from ..collection import Backend
 from ..learners import EnsembleLearner, Learner
-from ..modules import identity
+from ..mmd import MMDIndex
 from ..novelty import MemberDisagreement, MMDNovelty, NoveltyGate, make_novelty
-from ..partition import PartitionedReplayBuffer
-from .dagger import AggregateLoop
 from .inputs import check_given_gate, options_set
+from .loop import InteractiveLoop
+from .updates import Aggregate
 
 __all__ = ["RobotGatedDAgger"]
 
 
-class RobotGatedDAgger(AggregateLoop):
+class RobotGatedDAgger(InteractiveLoop):
     """Ask where the state is novel, take over where the learner errs, refit one learner on all labels.
 
     Args:
@@ -107,35 +106,21 @@ class RobotGatedDAgger(AggregateLoop):
             raise ValueError("gamma (the mistake threshold on ||a* - a_learn||) is required, e.g. gamma=0.1")
         if frames_per_iteration is None:
             raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
-        super().__init__(
-            env,
-            oracle,
-            learner,
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
         if gate is not None:
             check_given_gate(gate, NoveltyGate, self, gate_options)
             novelty, risk = gate.novelty, gate.risk
-        if isinstance(novelty, MMDNovelty):  # its index is the one the buffer fills (it must be empty)
-            self.buffer = PartitionedReplayBuffer(novelty.index, observation_key=observation_key, action_key=action_key)
+        # the buffer's index: an MMD novelty's own (the buffer fills it; it must be empty), else a default one
+        index = novelty.index if isinstance(novelty, MMDNovelty) else MMDIndex()
+        update = Aggregate(learner, observation_key, action_key, index, fingerprint_index=True)
         if isinstance(novelty, str):
-            novelty = make_novelty(novelty, self.learner, self.buffer.index, self.seed)
-        if isinstance(novelty, MemberDisagreement) and not isinstance(self.learner, EnsembleLearner):
+            novelty = make_novelty(novelty, update.learner, index, check_int("seed", seed))
+        if isinstance(novelty, MemberDisagreement) and not isinstance(update.learner, EnsembleLearner):
             raise ValueError(
                 "novelty: MemberDisagreement scores with the policy's own members and needs an EnsembleLearner as "
-                f"the learner, got {type(self.learner).__name__}; use novelty='ensemble' for bootstrap copies"
+                f"the learner, got {type(update.learner).__name__}; use novelty='ensemble' for bootstrap copies"
             )
-        self.intervention = gate
         if gate is None:
-            self.intervention = NoveltyGate(
+            gate = NoveltyGate(
                 oracle,
                 novelty,
                 alpha=alpha,
@@ -152,6 +137,22 @@ class RobotGatedDAgger(AggregateLoop):
                 risk=risk,
                 risk_rate=risk_rate,
             )
+        self.name = f"robot-gated DAgger ({type(novelty).__name__})"
+        super().__init__(
+            env,
+            oracle,
+            gate,
+            update,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+            monitor=monitor,
+            backend=backend,
+        )
         if risk is not None and self.workers > 1:  # each worker would decide on a copy nobody replays
             raise ValueError("risk: the risk threshold runs in this process; use workers=1 with a risk gate")
         if risk is not None and getattr(risk, "observation_key", observation_key) != observation_key:
@@ -161,59 +162,3 @@ class RobotGatedDAgger(AggregateLoop):
             )
         if risk is not None:  # the flags it learns from: found now, not after D_0
             check_flag_keys("risk", getattr(risk, "keys", ()), self.env)
-        self.name = f"robot-gated DAgger ({type(novelty).__name__})"
-
-    def _refit_novelty(self, policy=None) -> None:
-        if isinstance(self.intervention.novelty, MemberDisagreement):  # the policy's members: nothing to fit
-            self.intervention.novelty.attach(self.policy if policy is None else policy)
-            return
-        start = time.perf_counter()
-        data = self.buffer.all()
-        self.intervention.fit(data[self.observation_key], data[self.action_key])
-        self.fit_seconds += time.perf_counter() - start
-
-    def _start(self, demonstrations: TensorDictBase):
-        policy = super()._start(demonstrations)
-        self._refit_novelty(policy)
-        return policy
-
-    def _observe(self, batch: TensorDictBase) -> None:
-        start = time.perf_counter()
-        self.intervention.observe_batch(batch)
-        self.fit_seconds += time.perf_counter() - start
-
-    def _absorb(self, new: TensorDictBase) -> None:
-        super()._absorb(new)
-        if new.shape[0]:
-            self._refit_novelty()
-
-    def _restore(self, buffer, loop_state, rng, records):
-        policies = super()._restore(buffer, loop_state, rng, records)
-        if isinstance(self.intervention.novelty, MMDNovelty):
-            self.intervention.novelty.index = buffer.index  # the restored buffer's index
-        self._refit_novelty()
-        return policies
-
-    def _iterate(self, i: int, label_budget: int | None):
-        batch, counts = self._gated_iteration(i, label_budget)
-        if self.intervention.risk is not None:
-            self._observe(batch)
-        return batch, counts
-
-    def _fingerprint(self) -> dict:
-        g = self.intervention
-        novelty = g.novelty.config() if hasattr(g.novelty, "config") else identity(g.novelty)
-        return {
-            **super()._fingerprint(),
-            "alpha": g.alpha,
-            "query_rate": g.query_rate,
-            "gamma": g.gamma,
-            "norm": g.norm,
-            "mistake": None if g.mistake is None else identity(g.mistake),
-            **g.hand_over_options(),
-            "labels": g.labels,
-            "novelty": novelty,
-            "calibration": g.calibration,
-            **({} if g.risk is None else {"risk": g.risk.config(), "risk_rate": g.risk_threshold.rate}),
-            "index": self.buffer.index.state_dict()["config"],
-        }

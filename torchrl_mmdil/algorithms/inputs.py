@@ -1,5 +1,6 @@
 """What a loop checks of its arguments before the oracle is asked anything: the env and its keys, the
-collection backend, the learner's keys, a monitor, demonstrations (D_0 given as pairs or a dataset)."""
+collection backend, the gate, the learner's keys, a monitor, demonstrations (D_0 given as pairs or a dataset),
+``train``'s own arguments."""
 
 from __future__ import annotations
 
@@ -10,10 +11,12 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from .._checks import is_integer
+from .._checks import check_int, is_integer
 from ..collection import Backend, ProcessWorkers, undeclared_keys
 from ..distributed import RayRounds, RayWorkers
+from ..intervention import OracleGate
 from ..modules import callable_name
+from ..session import check_loggable
 
 __all__ = [
     "check_demonstrations",
@@ -21,7 +24,9 @@ __all__ = [
     "check_module_keys",
     "check_monitor",
     "choose_backend",
+    "check_gate",
     "check_given_gate",
+    "check_train_arguments",
     "options_set",
     "env_from",
     "with_keys",
@@ -172,14 +177,36 @@ def check_demonstrations(demo, env: EnvBase, observation_key: NestedKey, action_
     return out
 
 
-def check_given_gate(gate, kind: type, loop, options: dict) -> None:
-    """``gate=``: a gate of the loop's ``kind`` built by the user for the loop's oracle and keys, with none of the
-    gate's own options given to the loop as well (``options``: those the caller set, name -> value)."""
-    if not isinstance(gate, kind):
-        raise ValueError(f"gate must be a {kind.__name__} for {loop.name}, got {type(gate).__name__}")
-    if options:
+def check_train_arguments(
+    loop, iterations, label_budget, demonstration_frames, checkpoint_dir, keep_partial, on_iteration, record_steps
+) -> tuple[int, int | None, int | None]:
+    """``InteractiveLoop.train``'s arguments, and the env's keys, before anything is asked of the oracle:
+    ``(iterations, label_budget, demonstration_frames)`` as ints (or None)."""
+    if on_iteration is not None and not callable(on_iteration):
+        raise ValueError(f"on_iteration must be a callable or None, got {on_iteration!r}")
+    iterations = check_int("iterations", iterations, 0)
+    label_budget = check_int("label_budget", label_budget, 1, allow_none=True)
+    if not isinstance(keep_partial, bool):
+        raise ValueError(f"keep_partial must be True or False, got {keep_partial!r}")
+    if not isinstance(record_steps, bool):
+        raise ValueError(f"record_steps must be True or False, got {record_steps!r}")
+    if record_steps and checkpoint_dir is None:
+        raise ValueError("record_steps=True keeps the steps in checkpoint_dir: give one")
+    if record_steps:
+        check_loggable(loop.env, loop.safety_keys)
+    check_env_keys(loop.env, loop.observation_key, loop.action_key)
+    demonstration_frames = check_int("demonstration_frames", demonstration_frames, 1, allow_none=True)
+    return int(iterations), label_budget, demonstration_frames
+
+
+def check_gate(gate, loop) -> None:
+    """A loop's ``gate``: None (the oracle drives every step) or an ``OracleGate`` built with the loop's oracle and
+    keys (it drives D_0; the gate asks it in every iteration)."""
+    if gate is None:
+        return
+    if not isinstance(gate, OracleGate):
         raise ValueError(
-            f"gate= is given, and so are {sorted(options)}: they are the gate's options; set them on the gate"
+            f"gate must be an OracleGate (OracleIntervention, NoveltyGate, DAggerMixture) or None, got {gate!r}"
         )
     for name, mine, theirs in (
         ("observation_key", loop.observation_key, gate.observation_key),
@@ -191,6 +218,17 @@ def check_given_gate(gate, kind: type, loop, options: dict) -> None:
         raise ValueError(
             f"gate asks {gate.oracle_name}, the loop's oracle is {callable_name(loop.oracle)}: build the gate with "
             "the loop's oracle (it drives D_0; the gate asks it in every iteration)"
+        )
+
+
+def check_given_gate(gate, kind: type, loop, options: dict) -> None:
+    """``gate=``: a gate of the method's ``kind``, with none of the gate's own options given to the method as well
+    (``options``: those the caller set, name -> value)."""
+    if not isinstance(gate, kind):
+        raise ValueError(f"gate must be a {kind.__name__} for {loop.name}, got {type(gate).__name__}")
+    if options:
+        raise ValueError(
+            f"gate= is given, and so are {sorted(options)}: they are the gate's options; set them on the gate"
         )
 
 

@@ -1,21 +1,26 @@
 """Where the oracle's answers go as they are given (:class:`LabelSink`: memory, and a checkpoint's pending files
-at once), and D_0 driven by the oracle (:func:`drive_demonstration`), whose answers stream the same way."""
+at once) for an iteration's batch (:func:`collect_labels`) and for D_0 driven by the oracle
+(:func:`drive_demonstration`), and what an iteration that fails says of them (:func:`labels_in_flight`)."""
 
 from __future__ import annotations
 
+import contextlib
 from typing import TYPE_CHECKING, Callable
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
-from ..collection import collect
-from ..oracle import OperatorStop, demonstration_pairs, oracle_driver
+from ..collection import Backend, collect
+from ..intervention import first_true
+from ..keys import LABELLED
+from ..oracle import OperatorStop, OracleError, demonstration_pairs, oracle_driver
+from .records import labelled_pairs
 
 if TYPE_CHECKING:  # annotations only
     from .checkpointing import LoopCheckpoint
 
-__all__ = ["LabelSink", "drive_demonstration", "label_pairs"]
+__all__ = ["LabelSink", "collect_labels", "drive_demonstration", "label_pairs", "labels_in_flight"]
 
 
 def label_pairs(given: list, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
@@ -41,6 +46,42 @@ class LabelSink:
     def pairs(self, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
         """The labels given so far."""
         return label_pairs(self.given, observation_key, action_key)
+
+
+def collect_labels(
+    backend: Backend,
+    policy,
+    sink_holder,
+    frames: int,
+    seed: int,
+    label_budget: int | None,
+    label_sink: Callable | None,
+    observation_key: NestedKey,
+    action_key: NestedKey,
+) -> TensorDictBase:
+    """A batch of ``frames`` steps of ``policy`` from ``backend`` (env seed ``seed``), every label to ``label_sink``.
+
+    A backend that runs the chain here streams: every label reaches the sink through the gate (``sink_holder``, the
+    gate or an oracle driver) as it is given. Over workers each worker's gate holds a copy of the budget and no
+    sink: the labels past ``label_budget`` (in batch order) are dropped here and the rest reach the sink when the
+    batch is back, before anything else is done with it (a crash mid-iteration loses that iteration's labels)."""
+    if backend.streams:
+        sink_holder.label_sink = label_sink
+        try:
+            return backend.batch(policy, frames, seed)
+        finally:
+            sink_holder.label_sink = None
+    sink_holder.label_sink = None
+    batch = backend.batch(policy, frames, seed)
+    gated = LABELLED in batch.keys(True)  # a gate ran (not the oracle driving: every step is a label)
+    if gated and label_budget is not None:
+        batch.set(LABELLED, first_true(batch.get(LABELLED), label_budget))
+    if label_sink is not None:
+        keys = (observation_key, action_key)
+        pairs = labelled_pairs(batch, *keys) if gated else batch.reshape(-1).select(*keys)
+        if pairs.shape[0]:
+            label_sink(pairs[observation_key], pairs[action_key])
+    return batch
 
 
 def drive_demonstration(
@@ -88,3 +129,23 @@ def drive_demonstration(
             )
         raise
     return (torch.cat(parts) if len(parts) > 1 else parts[0]), kept is not None, rollout, "driven"
+
+
+@contextlib.contextmanager
+def labels_in_flight(i: int, name: str, ckpt: LoopCheckpoint | None):
+    """Around iteration i of loop ``name``: an ``OracleError`` is raised again naming the iteration, and any error
+    (``KeyboardInterrupt`` too) says where the labels given so far are (``ckpt.pending_note``). An
+    ``OperatorStop`` passes as it is: the loop keeps those labels."""
+    try:
+        yield
+    except OperatorStop:
+        raise
+    except OracleError as e:
+        err = OracleError(f"iteration {i} of {name}: {e}")
+        if ckpt is not None:
+            err.add_note(ckpt.pending_note(i))
+        raise err from e
+    except BaseException as e:
+        if ckpt is not None:
+            e.add_note(ckpt.pending_note(i))
+        raise

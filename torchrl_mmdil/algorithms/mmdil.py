@@ -8,31 +8,23 @@ label-efficiency benchmark found best across all its tasks (``benchmarks/label_e
 
 from __future__ import annotations
 
-import json
-import math
 from typing import Callable, Sequence
 
-import torch
-from tensordict import NestedKey, TensorDictBase, unravel_key
+from tensordict import NestedKey, unravel_key
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from .._checks import is_integer, is_real
 from ..collection import Backend
 from ..distributed import RayWorkers
 from ..intervention import LABEL_RULES, OracleIntervention
 from ..keys import MMD
 from ..learners import Learner
 from ..mmd import MMDIndex
-from ..modules import identity
-from ..partition import PartitionedReplayBuffer
-from ..policy import ROUTINGS, MMDMixturePolicy
-from .common import InteractiveLoop
 from .inputs import check_given_gate, options_set
+from .loop import InteractiveLoop
+from .updates import Mixture
 
-__all__ = ["MMDIL", "VARIANTS", "EXPERT_DATA"]
-
-EXPERT_DATA = ("own", "cumulative", "with_d0")
+__all__ = ["MMDIL", "VARIANTS"]
 
 #: The named settings of the mixture. Arguments given explicitly override the variant's.
 VARIANTS = {
@@ -140,22 +132,9 @@ class MMDIL(InteractiveLoop):
             raise ValueError("gamma (the mistake threshold on ||a* - a_learn||) is required, e.g. gamma=0.1")
         if frames_per_iteration is None:
             raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
-        super().__init__(
-            env,
-            oracle,
-            learner,
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
+        self.name = f"MMD-IL ({variant})"
         opts = dict(VARIANTS[variant])
         if gate is not None:  # the gate's own label rule
             check_given_gate(gate, OracleIntervention, self, gate_options)
@@ -170,24 +149,21 @@ class MMDIL(InteractiveLoop):
         ).items():
             if v is not None:
                 opts[k] = v
-        if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
-            raise ValueError(f"temperature must be a positive number, got {temperature!r}")
-        if opts["routing"] not in ROUTINGS:
-            raise ValueError(f"routing must be one of {ROUTINGS}, got {opts['routing']!r}")
-        n_min = opts["min_expert_size"]
-        if not (is_integer(n_min) and n_min >= 1):
-            raise ValueError(f"min_expert_size must be an int >= 1, got {n_min!r}")
-        opts["min_expert_size"] = n_min = int(n_min)
-        if opts["expert_data"] not in EXPERT_DATA:
-            raise ValueError(f"expert_data must be one of {EXPERT_DATA}, got {opts['expert_data']!r}")
+        update = Mixture(  # (it checks its options)
+            learner,
+            observation_key,
+            action_key,
+            index,
+            routing=opts["routing"],
+            temperature=temperature,
+            min_expert_size=opts["min_expert_size"],
+            expert_data=opts["expert_data"],
+            options={"variant": variant},
+        )
         if opts["labels"] not in LABEL_RULES:
             raise ValueError(f"labels must be one of {LABEL_RULES}, got {opts['labels']!r}")
-        self.variant = variant
-        self.routing, self.temperature = opts["routing"], temperature
-        self.min_expert_size, self.expert_data = n_min, opts["expert_data"]
-        self.intervention = gate
         if gate is None:
-            self.intervention = OracleIntervention(
+            gate = OracleIntervention(
                 oracle,
                 alpha=alpha,
                 gamma=gamma,
@@ -200,8 +176,29 @@ class MMDIL(InteractiveLoop):
                 always_ask_novel=always_ask_novel,
                 hold=hold,
             )
-        self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
-        self.name = f"MMD-IL ({variant})"
+        super().__init__(
+            env,
+            oracle,
+            gate,
+            update,
+            frames_per_iteration,
+            observation_key,
+            action_key,
+            seed,
+            progress,
+            workers=workers,
+            safety_keys=safety_keys,
+            monitor=monitor,
+            backend=backend,
+        )
+        self.variant = variant
+
+    # the mixture's settings, as the update holds them
+    routing = property(lambda self: self.update.routing)
+    temperature = property(lambda self: self.update.temperature)
+    min_expert_size = property(lambda self: self.update.min_expert_size)
+    expert_data = property(lambda self: self.update.expert_data)
+    pending = property(lambda self: self.update.pending, doc=Mixture.pending.__doc__)
 
     @property
     def options(self) -> dict:
@@ -210,93 +207,5 @@ class MMDIL(InteractiveLoop):
             routing=self.routing,
             min_expert_size=self.min_expert_size,
             expert_data=self.expert_data,
-            labels=self.intervention.labels,
+            labels=self.gate.labels,
         )
-
-    def _train_expert(self, k: int):
-        """Train(D) for partition k, on the data ``expert_data`` names."""
-        if self.expert_data == "own" or k == 0:
-            parts = [k]
-        elif self.expert_data == "cumulative":
-            parts = list(range(k + 1))
-        else:  # with_d0
-            parts = [0, k]
-        data = self.buffer[k] if len(parts) == 1 else torch.cat([self.buffer[j] for j in parts])
-        return self._fit(data, groups=self._groups(parts))
-
-    @property
-    def pending(self) -> int:
-        """Corrections stored but not yet numerous enough for an expert of their own."""
-        return self.buffer.sizes[-1] if len(self.buffer) > self.policy.num_experts else 0
-
-    def _num_experts(self) -> int:
-        return self.policy.num_experts
-
-    def _snapshot(self):
-        return self.policy.prefix(self.policy.num_experts)
-
-    def _start(self, demonstrations: TensorDictBase):
-        # D_0 <- D*;  pi_0 <- Train(D_0)
-        self.buffer.add_partition(demonstrations)
-        policy = MMDMixturePolicy(
-            [self._fit(self.buffer[0], groups=self._groups([0]))],
-            self.buffer.index,
-            self.observation_key,
-            self.action_key,
-            routing=self.routing,
-            temperature=self.temperature,
-        )
-        return policy
-
-    def _iterate(self, i: int, label_budget: int | None):
-        # execute pi_MMD with the oracle gate for one iteration; labels are the interventions
-        return self._gated_iteration(i, label_budget)
-
-    def _absorb(self, new: TensorDictBase) -> None:
-        if new.shape[0]:  # an iteration with no label adds no dataset and no expert
-            if self.pending:
-                self.buffer.extend(len(self.buffer) - 1, new)
-            else:
-                self.buffer.add_partition(new)
-            if self.buffer.sizes[-1] >= self.min_expert_size:
-                self.policy.add_expert(self._train_expert(len(self.buffer) - 1))  # pi_{i+1} <- Train(D_{i+1})
-
-    # checkpoints: experts are refit from the stored partitions (deterministic learners), never unpickled
-    def _fingerprint(self) -> dict:
-        g = self.intervention
-        return {
-            **super()._fingerprint(),
-            "alpha": g.alpha,
-            **({"query_rate": g.query_rate} if g.query_rate else {}),
-            "gamma": g.gamma,
-            "norm": g.norm,
-            "mistake": None if g.mistake is None else identity(g.mistake),
-            **g.hand_over_options(),
-            "variant": self.variant,
-            **self.options,
-            "temperature": self.temperature,
-            "index": self.buffer.index.state_dict()["config"],
-        }
-
-    def _loop_state(self) -> dict:
-        return {"num_experts": self.policy.num_experts}
-
-    def _restore(self, buffer, loop_state, rng, records):
-        saved, ours = buffer.index.state_dict()["config"], self.buffer.index.state_dict()["config"]
-        if json.loads(json.dumps(saved)) != json.loads(json.dumps(ours)):
-            raise ValueError(f"the checkpoint's MMD index was built with {saved}, this loop's with {ours}")
-        if not (is_integer(loop_state["num_experts"]) and 1 <= loop_state["num_experts"] <= len(buffer)):
-            raise ValueError(
-                f"loop_state num_experts {loop_state['num_experts']!r} does not fit {len(buffer)} partitions"
-            )
-        self.buffer = buffer
-        experts = [self._train_expert(k) for k in range(loop_state["num_experts"])]
-        self.policy = MMDMixturePolicy(
-            experts,
-            buffer.index,
-            self.observation_key,
-            self.action_key,
-            routing=self.routing,
-            temperature=self.temperature,
-        )
-        return [self.policy.prefix(r["num_experts"]) for r in records]

@@ -10,9 +10,19 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from .._checks import is_integer
+from ..intervention import OracleIntervention
 from ..keys import INTERVENED, LABELLED, ORACLE_ACTION, QUERIED
 
-__all__ = ["IterationRecord", "check_records", "context_switches", "counts", "labelled_pairs", "safety_events"]
+__all__ = [
+    "IterationRecord",
+    "check_records",
+    "context_switches",
+    "counts",
+    "labelled_pairs",
+    "no_events",
+    "record_of",
+    "safety_events",
+]
 
 
 @dataclass
@@ -68,6 +78,26 @@ class IterationRecord:
         self.cumulative_interventions = last.cumulative_interventions + self.interventions
         self.cumulative_context_switches = last.cumulative_context_switches + self.context_switches
         return self
+
+
+def record_of(i: int, update, gate, **counts) -> IterationRecord:
+    """Iteration i's record with ``counts`` and a loop's ``update`` and ``gate`` as they are now: the experts, the
+    policy (a snapshot), the data's partitions, the query threshold in effect (None where no threshold gate runs:
+    DAgger, BC) and the fitting time since the last record."""
+    return IterationRecord(
+        iteration=i,
+        **counts,
+        num_experts=update.num_experts,
+        policy=update.snapshot(),
+        num_partitions=len(update.buffer),
+        alpha=gate.current_alpha() if isinstance(gate, OracleIntervention) else None,
+        fit_s=update.take_fit_seconds(),
+    )
+
+
+def no_events(keys) -> dict:
+    """The safety counts of a record without a batch (D_0, an interrupted iteration's labels)."""
+    return {k: {"learner": 0, "oracle": 0} for k in keys}
 
 
 def labelled_pairs(batch: TensorDictBase, observation_key: NestedKey, action_key: NestedKey) -> TensorDict:
