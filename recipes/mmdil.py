@@ -27,7 +27,6 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
 from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
-from mmdil_recipes.methods import ROBOT_GATED
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
 from mmdil_recipes.runs import find_resume, holds_labels, resume_command
 from mmdil_recipes.wiring import (
@@ -45,18 +44,10 @@ from torchrl_mmdil import RayWorkers, evaluate
 
 def run(cfg: DictConfig) -> None:
     """The recipe for a composed config (``main`` is it under Hydra; ``dagger.py`` runs it with its own config)."""
-    # the method, checked before anything is built or written: with a target query rate, not alpha, "mmdil@0.2"
-    rate = cfg.query_rate
-    if rate is not None:
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1:
-            raise ValueError(f"query_rate must be a number in (0, 1] (a fraction of the steps), got {rate!r}")
-        if cfg.method not in ROBOT_GATED:
-            raise ValueError(
-                f"query_rate is for the robot-gated methods {ROBOT_GATED}; method={cfg.method!r} is not one"
-            )
-    method = cfg.method if rate is None else f"{cfg.method}@{rate}"
+    # the method, checked before anything is built or written (with a target query rate, not alpha)
     spec = MethodSpec(
-        method,
+        cfg.method,
+        query_rate=cfg.query_rate,
         alpha=cfg.alpha,
         gamma=cfg.gamma,
         norm=cfg.norm,

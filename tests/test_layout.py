@@ -6,6 +6,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = [ROOT / d for d in ("torchrl_mmdil", "envs", "recipes", "benchmarks", "tests")]
 
@@ -110,7 +112,7 @@ def test_one_registry_names_every_method_and_builds_its_loop():
     loops = {"mmdil": MMDIL, "gated": RobotGatedDAgger, "hgdagger": HGDAgger, "dagger": DAgger, "bc": BC}
     novelty = {"mmd": MMDNovelty, "knn": KNNNovelty, "ensemble": EnsembleNovelty}
     for name, method in REGISTRY.items():
-        spec = MethodSpec(f"{name}@0.2" if name in ROBOT_GATED else name, alpha=0.1, gamma=0.1)
+        spec = MethodSpec(name, query_rate=0.2 if name in ROBOT_GATED else None, alpha=0.1, gamma=0.1)
         loop = make_algorithm(spec, make_point_env(), point_oracle, DecisionTreeLearner(3), 10)
         assert type(loop) is loops[method.loop], name
         if method.loop == "gated":
@@ -119,3 +121,22 @@ def test_one_registry_names_every_method_and_builds_its_loop():
             assert isinstance(loop.learner, EnsembleLearner) == method.ensemble_policy, name
         if method.loop == "mmdil":
             assert loop.variant == method.variant, name
+
+
+def test_the_query_rate_is_a_field_and_a_result_rows_name_says_it():
+    """``MethodSpec(method, query_rate=r)``: the rate is a field; the row name ``"<method>@<r>"`` (how results and
+    benchmark configs name the method) is parsed to the same spec once. Giving the rate twice, to a method without
+    a query threshold, or outside (0, 1] is refused naming it."""
+    from mmdil_recipes.experiment import MethodSpec
+
+    by_field, by_name = MethodSpec("mmdil:hold5", query_rate=0.2), MethodSpec("mmdil:hold5@0.2")
+    assert by_field.query_rate == by_name.query_rate == 0.2 and str(by_field.name) == str(by_name.name)
+    assert str(by_field.name) == "mmdil:hold5@0.2" and MethodSpec("mmdil").query_rate is None
+    for kwargs, match in [
+        (dict(method="mmdil@0.2", query_rate=0.2), "give query_rate or '@r', not both"),
+        (dict(method="hgdagger", query_rate=0.2), "query_rate is for the robot-gated methods"),
+        (dict(method="mmdil", query_rate=1.5), r"query_rate must be a number in \(0, 1\]"),
+        (dict(method="mmdil", query_rate=True), r"query_rate must be a number in \(0, 1\]"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            MethodSpec(**kwargs)

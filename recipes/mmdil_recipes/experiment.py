@@ -82,8 +82,9 @@ class MethodSpec:
     ``mmdil_options``); the gate's ``alpha``/``gamma``/``norm`` (MMD-IL, HG-DAgger), DAgger's
     ``beta_schedule``, the ``MMDIndex`` arguments, the mixture options that override the variant's (MMD-IL) and
     the gate's hand-over options (a robot-gated method: ``always_ask_novel``, ``hold``).
-    A robot-gated method (``ROBOT_GATED``) named ``"<method>@<r>"`` asks at the target query rate r instead
-    of at ``alpha``; ``"gated_*"`` are ``RobotGatedDAgger`` with the MMD, ensemble or k-NN novelty."""
+    A robot-gated method (``ROBOT_GATED``) given a ``query_rate`` r asks at that target rate instead of at
+    ``alpha`` (a result row names it ``"<method>@<r>"``, and a benchmark config may name it so: the rate is read
+    from the name once, here); ``"gated_*"`` are ``RobotGatedDAgger`` with the MMD, ensemble or k-NN novelty."""
 
     method: str
     alpha: float = 0.0
@@ -93,12 +94,17 @@ class MethodSpec:
     index_kwargs: dict | None = None
     mmdil_options: dict | None = None
     gate_options: dict | None = None
+    query_rate: float | None = None
 
-    #: ``method`` parsed (set from it; bad names are refused when the spec is made)
+    #: the method as result rows name it, rate included (bad names and rates are refused when the spec is made)
     name: MethodName = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "name", MethodName.parse(self.method))  # a frozen dataclass sets it this way
+        name = MethodName.parse(self.method)
+        if self.query_rate is not None:
+            name = name.at(self.query_rate)
+        object.__setattr__(self, "name", name)  # a frozen dataclass sets them this way
+        object.__setattr__(self, "query_rate", name.query_rate)
         if self.mmdil_options and not self.name.is_mmdil:
             raise ValueError(f"mmdil_options are MMD-IL's mixture options; {self.method!r} is not MMD-IL")
         if self.gate_options:
@@ -124,11 +130,6 @@ class MethodSpec:
     @property
     def base(self) -> str:
         return self.name.base
-
-    @property
-    def query_rate(self) -> float | None:
-        """The target query rate of ``"<method>@<r>"`` (None: the fixed ``alpha``)."""
-        return self.name.query_rate
 
     @property
     def reported_alpha(self) -> float | None:
@@ -292,7 +293,7 @@ def score_records(
     for r in tqdm(records, desc=desc, disable=not (progress and test is not None)):
         queries += r.queries
         row = {
-            "method": spec.method,
+            "method": str(spec.name),
             "alpha": spec.reported_alpha,
             "max_depth": max_depth,
             "seed": seed,

@@ -100,6 +100,16 @@ class MethodName:
         name = self.base + (f":{self.tag}" if self.tag is not None else "")
         return name + (f"@{self.rate}" if self.rate is not None else "")
 
+    def at(self, query_rate) -> "MethodName":
+        """The method at the target query rate ``query_rate`` (a number, 0 < r <= 1; robot-gated methods only)."""
+        if isinstance(query_rate, bool) or not isinstance(query_rate, (int, float)) or not 0 < query_rate <= 1:
+            raise ValueError(f"query_rate must be a number in (0, 1] (a fraction of the steps), got {query_rate!r}")
+        if self.base not in ROBOT_GATED:
+            raise ValueError(f"query_rate is for the robot-gated methods {ROBOT_GATED}; {self.base!r} is not one")
+        if self.rate is not None:
+            raise ValueError(f"method {str(self)!r} names its rate already; give query_rate or '@r', not both")
+        return MethodName(self.base, self.tag, str(query_rate))
+
     @property
     def without_rate(self) -> "MethodName":
         """The method at a fixed alpha: ``"mmdil:tag@0.2"`` -> ``"mmdil:tag"``."""
