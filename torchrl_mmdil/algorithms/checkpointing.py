@@ -261,4 +261,8 @@ class LoopCheckpoint:
                 f"{self.path} already holds iterations 0-{done}, more than iterations={iterations}: ask for at "
                 f"least {done}"
             )
+        if loop.progress:
+            print(
+                f"{loop.name}: resumed {self.path} after iteration {done} ({records[-1].cumulative_labels} labels kept)"
+            )
         return records

@@ -1,11 +1,7 @@
-"""The interactive loop every method runs: ``InteractiveLoop(env, oracle, gate, update, ...)``.
-
-Per iteration i: the policy runs with the ``gate`` after it (``torchrl_mmdil.intervention``: who is asked, who
-drives, which pairs are labels) for ``frames_per_iteration`` steps (env seed ``seed + i``) on the collection
-``backend``; the labelled pairs go to the ``update`` (``updates``: how data is absorbed and the policy rebuilt).
-The methods (``MMDIL``, ``HGDAgger``, ``DAgger``, ``RobotGatedDAgger``, ``BC``) only choose a gate and an update.
-Around the iteration: D_0 (``labels.drive_demonstration``), the label budget, one record per iteration
-(``records``), checkpoints (``checkpointing``), the arguments' checks (``inputs``)."""
+"""The one loop: ``InteractiveLoop(env, oracle, gate, update, ...)``. Per iteration i the policy runs with the
+``gate`` after it (who is asked, who drives, which pairs are labels) for ``frames_per_iteration`` steps on the
+``backend``; the labels go to the ``update`` (``updates``: how data is absorbed and the policy rebuilt). ``MMDIL``,
+``HGDAgger``, ``DAgger``, ``RobotGatedDAgger`` and ``BC`` only choose a gate and an update."""
 
 from __future__ import annotations
 
@@ -207,28 +203,21 @@ class InteractiveLoop:
         ``demonstration_frames`` (default ``frames_per_iteration``) steps with env seed ``seed``.
         ``label_budget``: labels (D_0 included) never exceed it; once it is spent the oracle is not asked
         any more and the loop ends after that iteration.
-        ``checkpoint_dir``: commit data, records and generator states after every iteration (see
-        ``torchrl_mmdil.checkpoint``); every label is written there the moment the oracle gives it. A fresh
-        loop with the same arguments and the same ``checkpoint_dir`` resumes after the last committed
-        iteration (records restored; their ``rollout`` is None); arguments that differ raise ``ValueError``.
-        An interrupted iteration is run again from its start, or, with ``keep_partial=True``, its labels
-        on disk become that iteration's data (a record with ``partial=True``).
+        ``checkpoint_dir``: commit data, records and states after every iteration (``torchrl_mmdil.checkpoint``);
+        every label is written there the moment the oracle gives it. A fresh loop with the same arguments and
+        ``checkpoint_dir`` resumes after the last commit (records restored, ``rollout`` None); arguments that
+        differ raise ``ValueError``. An interrupted iteration is run again, or, with ``keep_partial=True``, its
+        labels on disk become its data (``partial=True``).
         ``on_iteration``: called with each new record (iteration 1 on) once it is committed — a progress
         counter, a logger, an early stop that raises.
         ``record_steps``: keep every collected step (the robot's too: who drove, what was asked, the novelty and
         threshold in effect) in ``checkpoint_dir/steps``, written with each commit (``torchrl_mmdil.session``;
         ``torchrl_mmdil.export`` writes it as a Minari dataset). A resume must say it too.
         """
-        args = (
-            iterations,
-            label_budget,
-            demonstration_frames,
-            checkpoint_dir,
-            keep_partial,
-            on_iteration,
-            record_steps,
+        flags = dict(keep_partial=keep_partial, on_iteration=on_iteration, record_steps=record_steps)
+        iterations, label_budget, demonstration_frames = check_train_arguments(
+            self, iterations, label_budget, demonstration_frames, checkpoint_dir, **flags
         )
-        iterations, label_budget, demonstration_frames = check_train_arguments(self, *args)
         self.d0_rollout, self.d0_source = None, "given"  # this train()'s D_0 (a second call must not reuse one)
         if demonstrations is not None:  # checked (and cast to the env's dtypes) before anything else happens
             demonstrations = check_demonstrations(demonstrations, self.env, self.observation_key, self.action_key)
@@ -238,13 +227,7 @@ class InteractiveLoop:
             ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked anything
         try:
             if ckpt is not None and ckpt.exists():
-                records = ckpt.resume(keep_partial, iterations)
-                if self.progress:
-                    last = records[-1]
-                    print(
-                        f"{self.name}: resumed {ckpt.path} after iteration {last.iteration} "
-                        f"({last.cumulative_labels} labels kept)"
-                    )
+                records = ckpt.resume(keep_partial, iterations)  # (it says so, with progress)
             else:
                 records = [self._start(demonstrations, demonstration_frames, label_budget, ckpt, keep_partial)]
             return self._run(records, iterations, label_budget, ckpt, on_iteration)
@@ -272,11 +255,9 @@ class InteractiveLoop:
             self._gate_learns(self.gate.learn, self.buffer, self.policy)
         obs = demonstrations.get(self.observation_key)
         self.window_states = obs.reshape(-1, obs.shape[-1]).clone()
-        c = dict(queries=n0, labels=n0, interventions=n0, steps=n0, cumulative_labels=n0)
-        c.update(
-            cumulative_queries=n0, cumulative_interventions=n0, safety=no_events(self.safety_keys), partial=partial
-        )
-        record = self._record(0, **c)
+        c = dict.fromkeys(("queries", "labels", "interventions", "steps", "cumulative_labels"), n0)
+        c.update(cumulative_queries=n0, cumulative_interventions=n0, safety=no_events(self.safety_keys))
+        record = self._record(0, **c, partial=partial)
         if ckpt is not None:
             ckpt.commit([record])
         return record
@@ -302,14 +283,9 @@ class InteractiveLoop:
                 kept = {} if gate is None else dict(queries=gate.asked, interventions=gate.took_over, steps=gate.steps)
                 record = self.partial_record(i, records[-1], sink.pairs(self.observation_key, self.action_key), **kept)
             else:
-                record = self._record(
-                    i,
-                    **c,
-                    cumulative_labels=records[-1].cumulative_labels + c["labels"],
-                    rollout=batch,
-                    context_switches=context_switches(batch),
-                    safety=safety_events(batch, self.safety_keys),
-                ).follows(records[-1])
+                c.update(cumulative_labels=records[-1].cumulative_labels + c["labels"], rollout=batch)
+                c.update(context_switches=context_switches(batch), safety=safety_events(batch, self.safety_keys))
+                record = self._record(i, **c).follows(records[-1])
             records.append(record)
             if ckpt is not None:
                 ckpt.commit(records)
