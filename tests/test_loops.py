@@ -287,3 +287,21 @@ def test_a_loops_parts_that_do_not_fit_are_refused_naming_them():
     ]:
         with pytest.raises(ValueError, match=match):
             Mixture(tree, **options)
+
+
+def test_every_method_takes_the_loops_arguments_with_its_defaults():
+    """A method passes ``LOOP_ARGUMENTS`` on from its ``locals()``: each lists all of them, with the loop's
+    defaults (a method whose ``seed`` defaulted otherwise would differ from the loop composed by hand)."""
+    import inspect
+
+    from torchrl_mmdil import BC, InteractiveLoop, RobotGatedDAgger
+    from torchrl_mmdil.algorithms.loop import LOOP_ARGUMENTS
+
+    loop = inspect.signature(InteractiveLoop.__init__).parameters
+    assert set(LOOP_ARGUMENTS) == set(loop) - {"self", "gate", "update"}
+    for method in (MMDIL, HGDAgger, DAgger, RobotGatedDAgger, BC):
+        params = inspect.signature(method.__init__).parameters
+        for name in LOOP_ARGUMENTS:
+            assert name in params, (method.__name__, name)
+            if loop[name].default is not inspect.Parameter.empty:  # (frames_per_iteration: required, or None)
+                assert params[name].default == loop[name].default, (method.__name__, name)

@@ -23,7 +23,7 @@ from ..distributed import RayWorkers
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention
 from ..learners import Learner
 from .inputs import check_given_gate, options_set
-from .loop import InteractiveLoop
+from .loop import InteractiveLoop, loop_arguments
 from .updates import Aggregate
 
 __all__ = ["DAgger", "HGDAgger", "BC"]
@@ -77,21 +77,8 @@ class DAgger(InteractiveLoop):
                 action_key=action_key,
                 generator=torch.Generator().manual_seed(int(seed)),
             )
-        super().__init__(
-            env,
-            oracle,
-            gate,
-            Aggregate(learner, observation_key, action_key),
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
+        update = Aggregate(learner, observation_key, action_key)  # one learner on all labels
+        super().__init__(gate=gate, update=update, **loop_arguments(locals()))
 
     schedule = property(lambda self: self.gate.schedule, doc="beta over the iterations (the gate's BetaSchedule).")
 
@@ -156,21 +143,8 @@ class HGDAgger(InteractiveLoop):
                 observation_key=observation_key,
                 action_key=action_key,
             )
-        super().__init__(
-            env,
-            oracle,
-            gate,
-            Aggregate(learner, observation_key, action_key),
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
+        update = Aggregate(learner, observation_key, action_key)  # one learner on all labels
+        super().__init__(gate=gate, update=update, **loop_arguments(locals()))
 
 
 class BC(InteractiveLoop):
@@ -203,18 +177,5 @@ class BC(InteractiveLoop):
         monitor: TensorDictModuleBase | None = None,
         backend: "Backend | None" = None,
     ) -> None:
-        super().__init__(
-            env,
-            oracle,
-            None,  # no gate: the oracle drives every step
-            Aggregate(learner, observation_key, action_key),
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
+        update = Aggregate(learner, observation_key, action_key)  # one learner on all labels
+        super().__init__(gate=None, update=update, **loop_arguments(locals()))  # no gate: the oracle drives

@@ -22,7 +22,7 @@ from ..learners import EnsembleLearner, Learner
 from ..mmd import MMDIndex
 from ..novelty import MemberDisagreement, MMDNovelty, NoveltyGate, make_novelty
 from .inputs import check_given_gate, options_set
-from .loop import InteractiveLoop
+from .loop import InteractiveLoop, loop_arguments
 from .updates import Aggregate
 
 __all__ = ["RobotGatedDAgger"]
@@ -138,21 +138,7 @@ class RobotGatedDAgger(InteractiveLoop):
                 risk_rate=risk_rate,
             )
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
-        super().__init__(
-            env,
-            oracle,
-            gate,
-            update,
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
+        super().__init__(gate=gate, update=update, **loop_arguments(locals()))
         if risk is not None and self.workers > 1:  # each worker would decide on a copy nobody replays
             raise ValueError("risk: the risk threshold runs in this process; use workers=1 with a risk gate")
         if risk is not None and getattr(risk, "observation_key", observation_key) != observation_key:

@@ -33,7 +33,16 @@ from .labels import LabelSink, collect_labels, drive_demonstration, labels_in_fl
 from .records import IterationRecord, context_switches, counts, labelled_pairs, no_events, record_of, safety_events
 from .updates import Update, check_update
 
-__all__ = ["InteractiveLoop"]
+__all__ = ["InteractiveLoop", "LOOP_ARGUMENTS", "loop_arguments"]
+
+#: the arguments a method passes on to the loop as it was given them (its own signature lists them for its users)
+LOOP_ARGUMENTS = ("env", "oracle", "frames_per_iteration", "observation_key", "action_key", "seed", "progress")
+LOOP_ARGUMENTS += ("workers", "safety_keys", "monitor", "backend")
+
+
+def loop_arguments(given: dict) -> dict:
+    """The loop's own arguments (:data:`LOOP_ARGUMENTS`) from a method's ``locals()``."""
+    return {name: given[name] for name in LOOP_ARGUMENTS}
 
 
 class InteractiveLoop:

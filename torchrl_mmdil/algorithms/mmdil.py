@@ -21,7 +21,7 @@ from ..keys import MMD
 from ..learners import Learner
 from ..mmd import MMDIndex
 from .inputs import check_given_gate, options_set
-from .loop import InteractiveLoop
+from .loop import InteractiveLoop, loop_arguments
 from .updates import Mixture
 
 __all__ = ["MMDIL", "VARIANTS"]
@@ -176,21 +176,7 @@ class MMDIL(InteractiveLoop):
                 always_ask_novel=always_ask_novel,
                 hold=hold,
             )
-        super().__init__(
-            env,
-            oracle,
-            gate,
-            update,
-            frames_per_iteration,
-            observation_key,
-            action_key,
-            seed,
-            progress,
-            workers=workers,
-            safety_keys=safety_keys,
-            monitor=monitor,
-            backend=backend,
-        )
+        super().__init__(gate=gate, update=update, **loop_arguments(locals()))
         self.variant = variant
 
     # the mixture's settings, as the update holds them
