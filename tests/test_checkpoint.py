@@ -303,6 +303,23 @@ def test_a_checkpoint_written_before_gates_kept_their_state_still_resumes(tmp_pa
         )
 
 
+def test_a_dagger_checkpoint_without_its_coins_is_refused(tmp_path):
+    """Its coin generator's state gone from rng.pt (the manifest rewritten to agree): a resume would draw other
+    coins than the run it continues, so it is refused naming the file."""
+    import json
+
+    from torchrl_mmdil.storage import atomic_save
+
+    LOOPS["dagger"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    d = next((tmp_path / "ck").glob("iteration_*"))
+    rng = {k: v for k, v in torch.load(d / "rng.pt").items() if not k.startswith("gate.")}
+    manifest = json.loads((d / "manifest.json").read_text())
+    manifest["files"]["rng.pt"] = atomic_save(rng, d / "rng.pt")
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="rng.pt.*coin generator: the state has none"):
+        LOOPS["dagger"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+
+
 @pytest.mark.parametrize("where", ["writing the data", "removing the old iteration"])
 def test_ctrl_c_inside_a_commit_finishes_it_and_says_where_the_labels_are(tmp_path, monkeypatch, where):
     """A real SIGINT while iteration 2 is committed (as the data is written, or after LATEST names it and the

@@ -127,11 +127,15 @@ def test_the_query_rate_is_a_field_and_a_result_rows_name_says_it():
     """``MethodSpec(method, query_rate=r)``: the rate is a field; the row name ``"<method>@<r>"`` (how results and
     benchmark configs name the method) is parsed to the same spec once. Giving the rate twice, to a method without
     a query threshold, or outside (0, 1] is refused naming it."""
+    import dataclasses
+
     from mmdil_recipes.experiment import MethodSpec
 
     by_field, by_name = MethodSpec("mmdil:hold5", query_rate=0.2), MethodSpec("mmdil:hold5@0.2")
     assert by_field.query_rate == by_name.query_rate == 0.2 and str(by_field.name) == str(by_name.name)
     assert str(by_field.name) == "mmdil:hold5@0.2" and MethodSpec("mmdil").query_rate is None
+    assert by_field == by_name and by_name.method == "mmdil:hold5"  # one spelling: replace() and == work
+    assert dataclasses.replace(by_name, gamma=0.3).query_rate == 0.2
     for kwargs, match in [
         (dict(method="mmdil@0.2", query_rate=0.2), "give query_rate or '@r', not both"),
         (dict(method="hgdagger", query_rate=0.2), "query_rate is for the robot-gated methods"),

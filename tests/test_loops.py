@@ -279,6 +279,20 @@ def test_a_loops_parts_that_do_not_fit_are_refused_naming_them():
     ]:
         with pytest.raises(ValueError, match=match):
             InteractiveLoop(env, point_oracle, gate, update, frames_per_iteration=10)
+    from torchrl_mmdil import DAggerMixture, MMDIndex, MMDNovelty, NoveltyGate
+
+    novelty = MMDNovelty(MMDIndex())
+    for gate, update, match in [  # parts that exist alone but not together: refused before the oracle is asked
+        (OracleIntervention(point_oracle, alpha=0.3), Aggregate(tree), r"reads \[\('mmdil', 'mmd'\)\]"),
+        (NoveltyGate(point_oracle, novelty, alpha=0.3), Aggregate(tree), "build the update with it"),
+        (DAggerMixture(point_oracle), Aggregate(tree), "torch.Generator"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            InteractiveLoop(env, point_oracle, gate, update, frames_per_iteration=10)
+    InteractiveLoop(
+        env, point_oracle, NoveltyGate(point_oracle, novelty, alpha=0.3), Aggregate(tree, index=novelty.index), 10
+    )
+    InteractiveLoop(env, point_oracle, OracleIntervention(point_oracle, alpha=0.3), Mixture(tree), 10)
     for options, match in [
         (dict(routing="max"), "routing must be one of"),
         (dict(min_expert_size=0), "min_expert_size must be an int >= 1"),
@@ -289,13 +303,30 @@ def test_a_loops_parts_that_do_not_fit_are_refused_naming_them():
             Mixture(tree, **options)
 
 
+def test_every_method_passes_the_loop_what_it_was_given():
+    """``loop_arguments(locals())``: a method's loop holds the values it was called with, not a local made since."""
+    from torchrl_mmdil import BC, RobotGatedDAgger
+
+    env, tree = make_point_env(), DecisionTreeLearner(max_depth=3)
+    kw = dict(frames_per_iteration=17, seed=7, progress=False, safety_keys=())
+    for loop in (
+        MMDIL(env, point_oracle, tree, alpha=0.3, gamma=0.1, **kw),
+        HGDAgger(env, point_oracle, tree, gamma=0.1, **kw),
+        DAgger(env, point_oracle, tree, **kw),
+        RobotGatedDAgger(env, point_oracle, tree, gamma=0.1, alpha=0.3, novelty="knn", **kw),
+        BC(env, point_oracle, tree, **kw),
+    ):
+        got = (loop.env, loop.oracle, loop.frames_per_iteration, loop.seed, loop.progress, loop.workers)
+        assert got == (env, point_oracle, 17, 7, False, 1), type(loop).__name__
+
+
 def test_every_method_takes_the_loops_arguments_with_its_defaults():
     """A method passes ``LOOP_ARGUMENTS`` on from its ``locals()``: each lists all of them, with the loop's
     defaults (a method whose ``seed`` defaulted otherwise would differ from the loop composed by hand)."""
     import inspect
 
     from torchrl_mmdil import BC, InteractiveLoop, RobotGatedDAgger
-    from torchrl_mmdil.algorithms.loop import LOOP_ARGUMENTS
+    from torchrl_mmdil.algorithms.inputs import LOOP_ARGUMENTS
 
     loop = inspect.signature(InteractiveLoop.__init__).parameters
     assert set(LOOP_ARGUMENTS) == set(loop) - {"self", "gate", "update"}

@@ -65,9 +65,11 @@ __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
 #: fingerprint keys added since checkpoints of this format were first written: one that lacks them is not refused
-#: for their absence (what it was written with is unknown, as before); ``alpha`` and ``labels``: HG-DAgger's
-#: (its gate's options, always 0 and "intervened" there; every other loop with a threshold wrote them from the start)
-FINGERPRINTED_SINCE = ("oracle", "record_steps", "alpha", "labels")
+#: for their absence (what it was written with is unknown, as before)
+FINGERPRINTED_SINCE = ("oracle", "record_steps")
+#: the same, for one loop's checkpoints only: HG-DAgger's gate options (always 0 and "intervened" there; every other
+#: loop with a threshold wrote them from the start)
+FINGERPRINTED_SINCE_BY_LOOP = {"HGDAgger": ("alpha", "labels")}
 
 
 #: how a float JSON has no number for (an infinite threshold: alpha = -inf under a query rate) is written
@@ -314,7 +316,10 @@ class Checkpoint:
         diff = {
             k: (saved.get(k), self.fingerprint.get(k))
             for k in sorted(set(saved) | set(self.fingerprint))
-            if saved.get(k) != self.fingerprint.get(k) and not (k in FINGERPRINTED_SINCE and k not in saved)
+            if saved.get(k) != self.fingerprint.get(k)
+            and not (
+                k in (*FINGERPRINTED_SINCE, *FINGERPRINTED_SINCE_BY_LOOP.get(saved.get("loop"), ())) and k not in saved
+            )
         }
         if diff:
             lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diff.items())

@@ -20,7 +20,8 @@ same. ``label_budget`` caps the labels this gate may still hand out.
 
 DAgger's labelling is its own gate, :class:`DAggerMixture`: every step is queried and labelled, and
 the executed action is the oracle's with probability beta (per step), the learner's otherwise; beta follows a
-:class:`BetaSchedule` advanced with ``step()`` (as torchrl's exploration modules anneal with ``step()``).
+:class:`BetaSchedule`, which a loop sets to iteration i's with ``new_batch(budget, iteration=i)`` (``step()``
+advances it by hand, as torchrl's exploration modules anneal with ``step()``).
 Both gates share one base, :class:`OracleGate`: it asks the oracle on the queried rows, checks its answers,
 spends the label budget, streams labels to a sink and writes the keys below, which it declares in
 ``in_keys`` / ``out_keys``.
@@ -41,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 import torch
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase
 
 from ._checks import is_integer, is_real
@@ -147,6 +148,19 @@ class OracleGate(TensorDictModuleBase):
     def account(self, batch: TensorDictBase) -> None:
         """A batch collected elsewhere (collector workers, each deciding on a copy of this gate) reaches this one:
         what the gate tracks observes its steps (nothing here; a tracked threshold in :class:`OracleIntervention`)."""
+
+    def check(self, loop) -> None:
+        """When a loop is built with this gate (its env made, its update and backend chosen): what this gate needs of
+        them, refused before the oracle is asked anything — here, a score it reads (``in_keys`` beyond the
+        observation and action) that neither the env nor the update's policy writes (``update.writes``)."""
+        own = {unravel_key(k) for k in (loop.observation_key, loop.action_key, *loop.update.writes)}
+        own |= {unravel_key(k) for k in loop.env.full_observation_spec.keys(True, True)}
+        missing = [k for k in self.in_keys if unravel_key(k) not in own]
+        if missing:
+            raise ValueError(
+                f"gate: {type(self).__name__} reads {missing}, which neither the env nor the update's policy writes "
+                f"(a score_key={MMD!r} gate needs MMD-IL's Mixture update, or alpha=0)"
+            )
 
     def learn(self, buffer, policy) -> None:
         """After the loop's data or policy changed (D_0, an iteration's labels, a resume): what the gate learns from
@@ -697,10 +711,18 @@ class DAggerMixture(OracleGate):
 
     def set_extra_state(self, state: dict) -> None:
         super().set_extra_state(state)
+        if isinstance(self.generator, torch.Generator) != ("generator" in state):
+            raise ValueError(
+                "the gate state and this DAggerMixture disagree on the coin generator: "
+                + ("the state has none" if isinstance(self.generator, torch.Generator) else "this gate has none")
+            )
         if "generator" in state:
-            if not isinstance(self.generator, torch.Generator):
-                raise ValueError("the gate state has a coin generator's state and this DAggerMixture has no generator")
             self.generator.set_state(state["generator"])
+
+    def check(self, loop) -> None:
+        super().check(loop)
+        if not isinstance(self.generator, torch.Generator):
+            raise ValueError("gate: give the DAggerMixture a torch.Generator (a checkpoint keeps its state)")
 
     def fingerprint(self) -> dict:
         return {"beta_schedule": self.schedule.name}

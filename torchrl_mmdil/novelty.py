@@ -389,6 +389,35 @@ class NoveltyGate(OracleIntervention):
         if self.calibration == "conformal":
             self.conformal_alpha = self.novelty.conformal_threshold(self.query_rate)
 
+    def check(self, loop) -> None:
+        """:class:`OracleIntervention`'s check, and what the novelty and the risk need of the loop: an
+        :class:`MMDNovelty` reads the index the update's buffer fills, :class:`MemberDisagreement` an
+        ``EnsembleLearner``'s members; the risk runs in this process on the loop's states and the env's flags."""
+        from ._checks import check_flag_keys
+        from .learners import EnsembleLearner
+
+        super().check(loop)
+        if isinstance(self.novelty, MMDNovelty) and self.novelty.index is not loop.buffer.index:
+            raise ValueError(
+                "novelty: an MMDNovelty scores with the index the update's buffer fills; build the update with it, "
+                "e.g. Aggregate(learner, index=novelty.index)"
+            )
+        if isinstance(self.novelty, MemberDisagreement) and not isinstance(loop.learner, EnsembleLearner):
+            raise ValueError(
+                "novelty: MemberDisagreement scores with the policy's own members and needs an EnsembleLearner as "
+                f"the learner, got {type(loop.learner).__name__}; use novelty='ensemble' for bootstrap copies"
+            )
+        risk = self.risk
+        if risk is not None and loop.workers > 1:  # each worker would decide on a copy nobody replays
+            raise ValueError("risk: the risk threshold runs in this process; use workers=1 with a risk gate")
+        if risk is not None and getattr(risk, "observation_key", loop.observation_key) != loop.observation_key:
+            raise ValueError(
+                f"risk reads the states under {risk.observation_key!r}, the loop's observation_key is "
+                f"{loop.observation_key!r}: give FailureRisk(observation_key={loop.observation_key!r})"
+            )
+        if risk is not None:  # the flags it learns from: found now, not after D_0
+            check_flag_keys("risk", getattr(risk, "keys", ()), loop.env)
+
     def learn(self, buffer, policy) -> None:
         """The data grew or was restored: :class:`MemberDisagreement` scores with ``policy``'s members; any other
         novelty is refit on ``buffer.all()`` (an :class:`MMDNovelty` reads ``buffer.index``, which the buffer fills)."""
@@ -396,7 +425,7 @@ class NoveltyGate(OracleIntervention):
             self.novelty.attach(policy)
             return
         if isinstance(self.novelty, MMDNovelty):
-            self.novelty.index = buffer.index  # (a restored buffer's index)
+            self.novelty.index = buffer.index  # (a resume's buffer: its index; else the same one, see check)
         data = buffer.all()
         self.fit(data[self.observation_key], data[self.action_key])
 

@@ -103,7 +103,9 @@ class MethodSpec:
         name = MethodName.parse(self.method)
         if self.query_rate is not None:
             name = name.at(self.query_rate)
+        # one spelling: the rate in its field, the method without it (``"mmdil@0.2"`` == ``"mmdil", query_rate=0.2``)
         object.__setattr__(self, "name", name)  # a frozen dataclass sets them this way
+        object.__setattr__(self, "method", str(name.without_rate))
         object.__setattr__(self, "query_rate", name.query_rate)
         if self.mmdil_options and not self.name.is_mmdil:
             raise ValueError(f"mmdil_options are MMD-IL's mixture options; {self.method!r} is not MMD-IL")

@@ -163,8 +163,7 @@ class LoopCheckpoint:
                 "the checkpoint has no query-rate threshold state (gate.threshold.level, .scores, .counts): it was "
                 "not written by a loop with query_rate"
             )
-        if state is None:  # a gate with no state a resume needs, written before gates kept theirs
-            return
+        state = {} if state is None else state  # (written before gates kept their state: a gate needing one refuses)
         gate.rows_per_step = max(gate.rows_per_step, max(1, loop.env.batch_size.numel()) * loop.workers)
         try:
             gate.set_extra_state(state)

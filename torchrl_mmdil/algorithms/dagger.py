@@ -22,8 +22,8 @@ from ..collection import Backend
 from ..distributed import RayWorkers
 from ..intervention import BetaSchedule, DAggerMixture, OracleIntervention
 from ..learners import Learner
-from .inputs import check_given_gate, options_set
-from .loop import InteractiveLoop, loop_arguments
+from .inputs import check_given_gate, loop_arguments, options_set
+from .loop import InteractiveLoop
 from .updates import Aggregate
 
 __all__ = ["DAgger", "HGDAgger", "BC"]
@@ -66,8 +66,6 @@ class DAgger(InteractiveLoop):
     ) -> None:
         if gate is not None:
             check_given_gate(gate, DAggerMixture, self, options_set({}, beta_schedule=(beta_schedule, "zero")))
-            if not isinstance(gate.generator, torch.Generator):
-                raise ValueError("gate: give the DAggerMixture a torch.Generator (a checkpoint keeps its state)")
         else:
             seed = check_int("seed", seed)  # (the coin's generator is seeded with it)
             gate = DAggerMixture(

@@ -16,13 +16,13 @@ from tensordict import NestedKey
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from .._checks import check_flag_keys, check_int
+from .._checks import check_int
 from ..collection import Backend
-from ..learners import EnsembleLearner, Learner
+from ..learners import Learner
 from ..mmd import MMDIndex
-from ..novelty import MemberDisagreement, MMDNovelty, NoveltyGate, make_novelty
-from .inputs import check_given_gate, options_set
-from .loop import InteractiveLoop, loop_arguments
+from ..novelty import MMDNovelty, NoveltyGate, make_novelty
+from .inputs import check_given_gate, loop_arguments, options_set
+from .loop import InteractiveLoop
 from .updates import Aggregate
 
 __all__ = ["RobotGatedDAgger"]
@@ -114,11 +114,6 @@ class RobotGatedDAgger(InteractiveLoop):
         update = Aggregate(learner, observation_key, action_key, index, fingerprint_index=True)
         if isinstance(novelty, str):
             novelty = make_novelty(novelty, update.learner, index, check_int("seed", seed))
-        if isinstance(novelty, MemberDisagreement) and not isinstance(update.learner, EnsembleLearner):
-            raise ValueError(
-                "novelty: MemberDisagreement scores with the policy's own members and needs an EnsembleLearner as "
-                f"the learner, got {type(update.learner).__name__}; use novelty='ensemble' for bootstrap copies"
-            )
         if gate is None:
             gate = NoveltyGate(
                 oracle,
@@ -139,12 +134,3 @@ class RobotGatedDAgger(InteractiveLoop):
             )
         self.name = f"robot-gated DAgger ({type(novelty).__name__})"
         super().__init__(gate=gate, update=update, **loop_arguments(locals()))
-        if risk is not None and self.workers > 1:  # each worker would decide on a copy nobody replays
-            raise ValueError("risk: the risk threshold runs in this process; use workers=1 with a risk gate")
-        if risk is not None and getattr(risk, "observation_key", observation_key) != observation_key:
-            raise ValueError(
-                f"risk reads the states under {risk.observation_key!r}, the loop's observation_key is "
-                f"{observation_key!r}: give FailureRisk(observation_key={observation_key!r})"
-            )
-        if risk is not None:  # the flags it learns from: found now, not after D_0
-            check_flag_keys("risk", getattr(risk, "keys", ()), self.env)

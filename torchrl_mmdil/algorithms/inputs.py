@@ -19,6 +19,8 @@ from ..modules import callable_name
 from ..session import check_loggable
 
 __all__ = [
+    "LOOP_ARGUMENTS",
+    "loop_arguments",
     "check_demonstrations",
     "check_env_keys",
     "check_module_keys",
@@ -31,6 +33,16 @@ __all__ = [
     "env_from",
     "with_keys",
 ]
+
+
+#: the arguments a method passes on to the loop as it was given them (its own signature lists them for its users)
+LOOP_ARGUMENTS = ("env", "oracle", "frames_per_iteration", "observation_key", "action_key", "seed", "progress")
+LOOP_ARGUMENTS += ("workers", "safety_keys", "monitor", "backend")
+
+
+def loop_arguments(given: dict) -> dict:
+    """The loop's own arguments (:data:`LOOP_ARGUMENTS`) from a method's ``locals()``."""
+    return {name: given[name] for name in LOOP_ARGUMENTS}
 
 
 def with_keys(learner, observation_key: NestedKey, action_key: NestedKey):

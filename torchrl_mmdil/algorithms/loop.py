@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Callable, Sequence
 
@@ -33,16 +34,7 @@ from .labels import LabelSink, collect_labels, drive_demonstration, labels_in_fl
 from .records import IterationRecord, context_switches, counts, labelled_pairs, no_events, record_of, safety_events
 from .updates import Update, check_update
 
-__all__ = ["InteractiveLoop", "LOOP_ARGUMENTS", "loop_arguments"]
-
-#: the arguments a method passes on to the loop as it was given them (its own signature lists them for its users)
-LOOP_ARGUMENTS = ("env", "oracle", "frames_per_iteration", "observation_key", "action_key", "seed", "progress")
-LOOP_ARGUMENTS += ("workers", "safety_keys", "monitor", "backend")
-
-
-def loop_arguments(given: dict) -> dict:
-    """The loop's own arguments (:data:`LOOP_ARGUMENTS`) from a method's ``locals()``."""
-    return {name: given[name] for name in LOOP_ARGUMENTS}
+__all__ = ["InteractiveLoop"]
 
 
 class InteractiveLoop:
@@ -109,6 +101,8 @@ class InteractiveLoop:
         self.safety_keys = tuple(check_flag_keys("safety_keys", safety_keys, self.env))  # a typo would count 0
         #: the last iteration's states (D_0's first): a query_rate threshold is re-estimated on them (``gate.step``)
         self.window_states: torch.Tensor | None = None
+        if gate is not None:
+            gate.check(self)  # what the gate needs of the env, the update and the backend
 
     # the loop's parts, as its users read them
     intervention = property(lambda self: self.gate, doc="The gate (``gate``): its threshold, counts, novelty.")
@@ -162,7 +156,7 @@ class InteractiveLoop:
         return batch, counts(batch)
 
     def _collect(self, policy, sink_holder, frames: int, i: int, label_budget: int | None) -> TensorDictBase:
-        """One iteration's batch (env seed ``seed + i``), every label to ``self.label_sink`` (``labels.collect``);
+        """One iteration's batch (env seed ``seed + i``), every label to ``self.label_sink`` (``labels.collect_labels``);
         a batch collected over workers reaches the gate (``account``: its copies decided it)."""
         backend = self.backend if frames % self.workers == 0 else self._here  # a last share smaller: here
         keys = (self.observation_key, self.action_key)
@@ -174,8 +168,8 @@ class InteractiveLoop:
         return batch
 
     # ---------------------------------------------------------------- records
-    def _record(self, i: int, **counts) -> IterationRecord:
-        return record_of(i, self.update, self.gate, **counts)
+    def _record(self, i: int, **fields) -> IterationRecord:
+        return record_of(i, self.update, self.gate, **fields)
 
     def partial_record(self, i: int, last: IterationRecord, pairs: TensorDictBase, **gate_counts) -> IterationRecord:
         """Iteration i cut short (resumed, or stopped by the operator): its labelled pairs become its data. The
@@ -232,18 +226,16 @@ class InteractiveLoop:
             demonstrations = check_demonstrations(demonstrations, self.env, self.observation_key, self.action_key)
         self.backend.probe(self.oracle)  # a worker (a process, a Ray actor) that cannot start: found before D_0
         ckpt = None if checkpoint_dir is None else LoopCheckpoint(self, checkpoint_dir, label_budget, record_steps)
-        if ckpt is not None:
-            ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked anything
-        try:
+        with contextlib.ExitStack() as cleanup:  # (each callback runs, the last registered first, whatever raised)
+            if ckpt is not None:
+                ckpt.lock()  # an unwritable directory or another run in it: refused before the oracle is asked
+                cleanup.callback(ckpt.unlock)
+            cleanup.callback(self.backend.close)  # e.g. the Ray workers, which live for one train()
             if ckpt is not None and ckpt.exists():
                 records = ckpt.resume(keep_partial, iterations)  # (it says so, with progress)
             else:
                 records = [self._start(demonstrations, demonstration_frames, label_budget, ckpt, keep_partial)]
             return self._run(records, iterations, label_budget, ckpt, on_iteration)
-        finally:
-            self.backend.close()  # e.g. the Ray workers, which live for one train()
-            if ckpt is not None:
-                ckpt.unlock()
 
     def _start(self, demonstrations, demonstration_frames, label_budget, ckpt, keep_partial) -> IterationRecord:
         """D_0 (given, or driven by the oracle), pi_0, and record 0 (committed)."""

@@ -20,8 +20,8 @@ from ..intervention import LABEL_RULES, OracleIntervention
 from ..keys import MMD
 from ..learners import Learner
 from ..mmd import MMDIndex
-from .inputs import check_given_gate, options_set
-from .loop import InteractiveLoop, loop_arguments
+from .inputs import check_given_gate, loop_arguments, options_set
+from .loop import InteractiveLoop
 from .updates import Mixture
 
 __all__ = ["MMDIL", "VARIANTS"]
@@ -134,7 +134,6 @@ class MMDIL(InteractiveLoop):
             raise ValueError("frames_per_iteration is required (the env steps of one iteration), e.g. 100")
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {variant!r}")
-        self.name = f"MMD-IL ({variant})"
         opts = dict(VARIANTS[variant])
         if gate is not None:  # the gate's own label rule
             check_given_gate(gate, OracleIntervention, self, gate_options)
@@ -144,6 +143,7 @@ class MMDIL(InteractiveLoop):
                     f"score_key={MMD!r}"
                 )
             opts["labels"] = gate.labels
+        self.name = f"MMD-IL ({variant})"
         for k, v in dict(
             routing=routing, min_expert_size=min_expert_size, expert_data=expert_data, labels=labels
         ).items():
@@ -180,10 +180,10 @@ class MMDIL(InteractiveLoop):
         self.variant = variant
 
     # the mixture's settings, as the update holds them
-    routing = property(lambda self: self.update.routing)
-    temperature = property(lambda self: self.update.temperature)
-    min_expert_size = property(lambda self: self.update.min_expert_size)
-    expert_data = property(lambda self: self.update.expert_data)
+    routing = property(lambda self: self.update.routing, doc="The mixture's routing (``Mixture.routing``).")
+    temperature = property(lambda self: self.update.temperature, doc="Soft routing's temperature.")
+    min_expert_size = property(lambda self: self.update.min_expert_size, doc="Pairs a new expert needs.")
+    expert_data = property(lambda self: self.update.expert_data, doc="What an expert is trained on.")
     pending = property(lambda self: self.update.pending, doc=Mixture.pending.__doc__)
 
     @property

@@ -1,7 +1,7 @@
 """What differs between methods after the oracle has answered: how the labels are absorbed and the policy rebuilt.
 
 An update holds the labelled data (a ``PartitionedReplayBuffer``: D_0, then one partition per iteration) and the
-policy made from it; ``InteractiveLoop`` calls it and nothing else does:
+policy made from it; ``InteractiveLoop`` drives it (its checkpoint reads its ``state_dict``):
 
 - :meth:`Update.start` — D_0 in, pi_0 out;
 - :meth:`Update.absorb` — an iteration's labelled pairs in, the policy updated;
@@ -23,6 +23,7 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase
 
 from .._checks import is_integer, is_real
+from ..keys import EXPERT, MMD
 from ..learners import Learner
 from ..mmd import MMDIndex
 from ..partition import PartitionedReplayBuffer
@@ -75,6 +76,9 @@ class Update:
     def fingerprint(self) -> dict:
         """The update's options a checkpoint must have been written with."""
         return {}
+
+    #: the keys its policy writes besides the action (a gate may read them: MMD-IL's gate, the mixture's MMD)
+    writes: tuple = ()
 
     @property
     def num_experts(self) -> int:
@@ -189,6 +193,8 @@ class Mixture(Update):
         self.routing, self.temperature = routing, temperature
         self.min_expert_size, self.expert_data = int(min_expert_size), expert_data
         self.options = dict(options or {})
+
+    writes = (EXPERT, MMD)
 
     @property
     def pending(self) -> int:
