@@ -267,12 +267,33 @@ def test_a_loop_composed_by_hand_runs_as_the_method_it_spells_out():
     _same_run(BC(make_point_env(), point_oracle, tree, **kw), by_hand(None, Aggregate(tree)), demo)
 
 
+def test_a_loop_trains_once():
+    """A second ``train()`` of a trained loop is refused before the oracle drives a new D_0 (its labels would join
+    the last run's data); the same loop resumes from its ``checkpoint_dir``."""
+    calls = []
+
+    def oracle(obs):
+        calls.append(obs.shape[0])
+        return point_oracle(obs)
+
+    for algo in (
+        MMDIL(make_point_env(), oracle, DecisionTreeLearner(3), alpha=0.3, gamma=0.1, frames_per_iteration=20),
+        HGDAgger(make_point_env(), oracle, DecisionTreeLearner(3), gamma=0.1, frames_per_iteration=20),
+    ):
+        algo.progress = False
+        algo.train(1)
+        asked = len(calls)
+        with pytest.raises(ValueError, match="a loop \\(and its update\\) trains once"):
+            algo.train(2)
+        assert len(calls) == asked
+
+
 def test_a_loops_parts_that_do_not_fit_are_refused_naming_them():
     from torchrl_mmdil import Aggregate, InteractiveLoop, Mixture
 
     env, tree = make_point_env(), DecisionTreeLearner(max_depth=3)
     for gate, update, match in [
-        (None, tree, "update must be a torchrl_mmdil.algorithms.updates.Update"),
+        (None, tree, r"update must be an Update \(Mixture, Aggregate\), got DecisionTreeLearner; wrap the learner"),
         (None, Aggregate(tree, observation_key="x"), "update reads observation_key='x'"),
         (point_oracle, Aggregate(tree), "gate must be an OracleGate"),
         (OracleIntervention(lambda obs: -obs, alpha=0.0), Aggregate(tree), "the loop's oracle"),

@@ -157,9 +157,15 @@ class OracleGate(TensorDictModuleBase):
         own |= {unravel_key(k) for k in loop.env.full_observation_spec.keys(True, True)}
         missing = [k for k in self.in_keys if unravel_key(k) not in own]
         if missing:
+            hint = (
+                "MMD-IL's gate reads the mixture's MMD: use the Mixture update (with one learner, a robot-gated gate is "
+                "a NoveltyGate, e.g. NoveltyGate(oracle, MMDNovelty(index), ...) with Aggregate(learner, index=index))"
+                if unravel_key(MMD) in missing
+                else "give the env or the update's policy that key"
+            )
             raise ValueError(
-                f"gate: {type(self).__name__} reads {missing}, which neither the env nor the update's policy writes "
-                f"(a score_key={MMD!r} gate needs MMD-IL's Mixture update, or alpha=0)"
+                f"gate: {type(self).__name__} reads {missing}, which neither the env nor the update's policy writes; "
+                + hint
             )
 
     def learn(self, buffer, policy) -> None:
@@ -722,7 +728,10 @@ class DAggerMixture(OracleGate):
     def check(self, loop) -> None:
         super().check(loop)
         if not isinstance(self.generator, torch.Generator):
-            raise ValueError("gate: give the DAggerMixture a torch.Generator (a checkpoint keeps its state)")
+            raise ValueError(
+                "gate: give the DAggerMixture its coins' generator, e.g. generator=torch.Generator().manual_seed(0) "
+                "(a checkpoint keeps its state, so a resume draws the coins the run would have)"
+            )
 
     def fingerprint(self) -> dict:
         return {"beta_schedule": self.schedule.name}

@@ -239,6 +239,11 @@ class InteractiveLoop:
 
     def _start(self, demonstrations, demonstration_frames, label_budget, ckpt, keep_partial) -> IterationRecord:
         """D_0 (given, or driven by the oracle), pi_0, and record 0 (committed)."""
+        if len(self.buffer):  # found before D_0 is driven: its labels would go to the last run's data
+            raise ValueError(
+                f"this loop's update already holds {len(self.buffer)} datasets from an earlier train(): a loop (and "
+                "its update) trains once; build a new one, or train with checkpoint_dir to resume"
+            )
         partial = False  # D_0 made of an interrupted drive's kept answers and a fresh drive of the rest
         if demonstrations is None:
             frames = demonstration_frames or self.frames_per_iteration

@@ -115,9 +115,12 @@ class Update:
 
 
 class Aggregate(Update):
-    """ONE policy refit on every pair so far (each iteration's pairs kept as a partition, for inspection); a
-    ``warm_start`` learner continues from the previous fit. ``fingerprint_index``: the buffer's index is part of
-    the options (the robot-gated peers, whose MMD novelty may read it)."""
+    """One policy refit on every pair so far (DAgger's aggregate; each iteration's pairs kept as a partition, for
+    inspection); a ``warm_start`` learner continues from the previous fit.
+
+    ``learner``: Train(D); ``index``: the MMD index the buffer fills (give an ``MMDNovelty``'s own, so that a
+    ``NoveltyGate`` scores with the data); ``fingerprint_index``: a checkpoint records the index's settings too
+    (``RobotGatedDAgger``'s, whose MMD novelty reads it)."""
 
     def __init__(
         self, learner, observation_key="observation", action_key="action", index=None, *, fingerprint_index=False
@@ -158,12 +161,15 @@ EXPERT_DATA = ("own", "cumulative", "with_d0")
 
 
 class Mixture(Update):
-    """MMD-IL's mixture of experts: each new dataset D_k gets an expert, routed by ``argmin_k MMD(s, D_k)``.
+    """MMD-IL's mixture of experts: each new dataset D_k gets an expert of ``learner``'s, routed by MMD to the
+    datasets (``routing="min"``: ``argmin_k MMD(s, D_k)``, the paper's; ``"soft"``, the default: a blend).
 
     Corrections accumulate in a *pending* dataset (stored, in the index, so they count for the gate's query test)
     until it holds ``min_expert_size`` pairs; only then is an expert trained on it, on the data ``expert_data``
     names (``"own"``: D_k alone, ``"cumulative"``: D_0 ... D_k, ``"with_d0"``: D_0 and D_k). ``routing`` and
-    ``temperature`` as for ``MMDMixturePolicy``; ``options``: what :meth:`fingerprint` adds (the variant).
+    ``temperature`` as for ``MMDMixturePolicy``; ``index``: the ``MMDIndex`` the buffer fills (default
+    ``MMDIndex()``: the median-heuristic bandwidth); ``options``: extra settings a checkpoint records (``MMDIL``'s
+    variant name).
     The defaults are ``MMDIL``'s default variant; the paper's Algorithm 1 is ``routing="min", min_expert_size=1,
     expert_data="own"``.
     """
@@ -272,7 +278,8 @@ class Mixture(Update):
 def check_update(update, observation_key: NestedKey, action_key: NestedKey) -> None:
     """A loop's ``update``: an :class:`Update` built with the loop's keys."""
     if not isinstance(update, Update):
-        raise ValueError(f"update must be a torchrl_mmdil.algorithms.updates.Update, got {update!r}")
+        hint = "; wrap the learner: Mixture(learner) or Aggregate(learner)" if hasattr(update, "fit") else ""
+        raise ValueError(f"update must be an Update (Mixture, Aggregate), got {type(update).__name__}{hint}")
     for name, mine in (("observation_key", observation_key), ("action_key", action_key)):
         if unravel_key(getattr(update, name)) != unravel_key(mine):
             raise ValueError(f"update reads {name}={getattr(update, name)!r}, the loop's {name} is {mine!r}")
