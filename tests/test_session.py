@@ -303,8 +303,10 @@ def test_the_log_is_checked_on_resume_and_only_its_own_files_are_tidied(tmp_path
     demo = TensorDict(observation=torch.randn(20, 2), action=torch.rand(20, 2), batch_size=[20])
     loop = LOOPS["mmdil"](Oracle())
     loop.train(0, checkpoint_dir=tmp_path / "driven", record_steps=True)  # this loop drove a D_0 once ...
-    loop.train(0, demonstrations=demo, checkpoint_dir=tmp_path / "given", record_steps=True)  # ... not this one
-    with pytest.raises(ValueError, match="is empty: no step was collected yet"):
+    with pytest.raises(ValueError, match="trains once"):  # ... and is not trained again from another D_0
+        loop.train(0, demonstrations=demo, checkpoint_dir=tmp_path / "given", record_steps=True)
+    LOOPS["mmdil"](Oracle()).train(0, demonstrations=demo, checkpoint_dir=tmp_path / "given", record_steps=True)
+    with pytest.raises(ValueError, match="is empty: no step was collected yet"):  # a given D_0 has no steps
         read_session(tmp_path / "given")
     # a novelty gate's score is the novelty column (the mixture's MMD key is NaN in its batches)
     gated = RobotGatedDAgger(make_point_env(), Oracle(), DecisionTreeLearner(max_depth=4), gamma=0.1, novelty="knn",
