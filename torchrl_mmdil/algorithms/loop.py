@@ -92,8 +92,7 @@ class InteractiveLoop:
         self.backend: Backend = self._here if chosen is None else chosen
         self.progress = progress
         self.label_sink = None  # set for each iteration (labels.LabelSink): called with every label as it is given
-        #: the session log's D_0: the batch the oracle drove, and where its answers came from ("driven", "kept":
-        #: all from an interrupted run's pending answers, "given")
+        #: the session log's D_0: the batch the oracle drove; its answers' source ("driven", "kept" pending, "given")
         self.d0_rollout: TensorDictBase | None = None
         self.d0_source = "given"
         check_monitor(monitor, self)
@@ -104,7 +103,6 @@ class InteractiveLoop:
         if gate is not None:
             gate.check(self)  # what the gate needs of the env, the update and the backend
 
-    # the loop's parts, as its users read them
     intervention = property(lambda self: self.gate, doc="The gate (``gate``): its threshold, counts, novelty.")
     policy = property(lambda self: self.update.policy, doc="The policy now (``update.policy``).")
     buffer = property(lambda self: self.update.buffer, doc="The labelled data (``update.buffer``).")
@@ -241,8 +239,8 @@ class InteractiveLoop:
         """D_0 (given, or driven by the oracle), pi_0, and record 0 (committed)."""
         if len(self.buffer):  # found before D_0 is driven: its labels would go to the last run's data
             raise ValueError(
-                f"this loop's update already holds {len(self.buffer)} datasets from an earlier train(): a loop (and "
-                "its update) trains once; build a new one, or train with checkpoint_dir to resume"
+                f"this loop's update holds {len(self.buffer)} datasets from an earlier train(): a loop (and its "
+                "update) trains once; build a new one, or train with checkpoint_dir to resume"
             )
         partial = False  # D_0 made of an interrupted drive's kept answers and a fresh drive of the rest
         if demonstrations is None:
