@@ -38,7 +38,7 @@ META = (
 )
 
 
-def _gate_state_from_flat_keys(rng: dict) -> dict | None:
+def _gate_state_of_earlier_versions(rng: dict) -> dict | None:
     """A checkpoint written before the gate kept its own state: DAgger's coin generator under ``coin``, a threshold
     (and a risk's data and threshold) under flat ``threshold.*`` / ``risk.*`` / ``risk_threshold.*`` keys, as the
     gate's state."""
@@ -156,14 +156,11 @@ class LoopCheckpoint:
             return
         ours = {k[len("gate.") :]: v for k, v in rng.items() if k.startswith("gate.")}
         state = (  # (or a checkpoint of an earlier version)
-            TensorDict(ours, batch_size=[]).unflatten_keys(".").to_dict() if ours else _gate_state_from_flat_keys(rng)
+            TensorDict(ours, batch_size=[]).unflatten_keys(".").to_dict()
+            if ours
+            else _gate_state_of_earlier_versions(rng)
         )
-        if gate.threshold is not None and (state is None or "threshold" not in state):
-            raise ValueError(
-                "the checkpoint has no query-rate threshold state (gate.threshold.level, .scores, .counts): it was "
-                "not written by a loop with query_rate"
-            )
-        state = {} if state is None else state  # (written before gates kept their state: a gate needing one refuses)
+        state = {} if state is None else state  # (no gate state written: a gate that needs one refuses it below)
         gate.rows_per_step = max(gate.rows_per_step, max(1, loop.env.batch_size.numel()) * loop.workers)
         try:
             gate.set_extra_state(state)

@@ -81,9 +81,9 @@ class IterationRecord:
 
 
 def record_of(i: int, update, gate, **fields) -> IterationRecord:
-    """Iteration i's record with ``fields`` (its counts) and a loop's ``update`` and ``gate`` as they are now: the experts, the
-    policy (a snapshot), the data's partitions, the query threshold in effect (None where no threshold gate runs:
-    DAgger, BC) and the fitting time since the last record."""
+    """Iteration i's record with ``fields`` (its counts) and a loop's ``update`` and ``gate`` as they are now: the
+    experts, the policy (a snapshot), the data's partitions, the query threshold in effect (None where no threshold
+    gate runs: DAgger, BC) and the fitting time since the last record."""
     return IterationRecord(
         iteration=i,
         **fields,
