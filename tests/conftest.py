@@ -47,6 +47,32 @@ class CountingOracle:
         return point_oracle(obs)
 
 
+class InterruptingOracle:
+    """point_oracle, raising KeyboardInterrupt at its ``fail_at``-th call."""
+
+    def __init__(self, fail_at=None):
+        self.calls, self.fail_at = 0, fail_at
+
+    def __call__(self, obs):
+        self.calls += 1
+        if self.calls == self.fail_at:
+            raise KeyboardInterrupt
+        return point_oracle(obs)
+
+
+def _session_loop(name: str, oracle):
+    from torchrl_mmdil import MMDIL, DecisionTreeLearner, HGDAgger
+
+    common = dict(gamma=0.1, frames_per_iteration=40, seed=3, progress=False)
+    if name == "mmdil":
+        return MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), alpha=0.2, **common)
+    return HGDAgger(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), **common)
+
+
+#: the session-log tests' loops (test_session, test_lerobot): the point env, a depth-4 tree, 40 steps per iteration
+SESSION_LOOPS = {name: (lambda oracle, name=name: _session_loop(name, oracle)) for name in ("mmdil", "hgdagger")}
+
+
 class GoalEnv(gym.Env):
     """Walk right to x >= 1 (success) or left to x <= -1 (failure, 'crash'): s' = s + 0.25 a; 30 steps at most."""
 

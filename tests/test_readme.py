@@ -65,7 +65,10 @@ def _check_learner(ns, out):
 
 def _check_session(ns, out):
     steps, records = ns["steps"], ns["records"]
-    assert steps.shape[0] == 400 and len(ns["buffer"]) == 400 and ns["dataset"].total_steps == 400
+    from torchrl_mmdil.lerobot_format import read_lerobot
+
+    assert steps.shape[0] == 400 and len(ns["buffer"]) == 400 and ns["minari_dataset"].total_steps == 400
+    assert read_lerobot(ns["lerobot_dir"]).shape[0] == 400 and ns["lerobot_dir"].name == "car"
     assert f"the oracle drove {int(steps['intervened'].sum())} of 400 steps" in out
     assert records[0].labels == int(steps["labelled"].sum())  # D_0 = the first session's labels
 

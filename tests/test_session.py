@@ -8,36 +8,17 @@ import sys
 
 import pytest
 import torch
-from conftest import make_point_env, point_oracle
+from conftest import SESSION_LOOPS as LOOPS
+from conftest import InterruptingOracle as Oracle
+from conftest import make_point_env
 from tensordict import TensorDict
 
-from torchrl_mmdil import MMDIL, DecisionTreeLearner, HGDAgger
+from torchrl_mmdil import MMDIL, DecisionTreeLearner
 from torchrl_mmdil.session import read_session, session_buffer
 
 minari = pytest.importorskip("minari")
 
 from torchrl_mmdil.export import demonstrations_from, to_minari  # noqa: E402
-
-
-class Oracle:
-    """point_oracle, raising KeyboardInterrupt at its ``fail_at``-th call."""
-
-    def __init__(self, fail_at=None):
-        self.calls, self.fail_at = 0, fail_at
-
-    def __call__(self, obs):
-        self.calls += 1
-        if self.calls == self.fail_at:
-            raise KeyboardInterrupt
-        return point_oracle(obs)
-
-
-#: what every loop here shares: the point env, a depth-4 tree, 40 steps per iteration
-COMMON = dict(gamma=0.1, frames_per_iteration=40, seed=3, progress=False)
-LOOPS = {
-    "mmdil": lambda oracle: MMDIL(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), alpha=0.2, **COMMON),
-    "hgdagger": lambda oracle: HGDAgger(make_point_env(), oracle, DecisionTreeLearner(max_depth=4), **COMMON),
-}
 
 
 def same(a: TensorDict, b: TensorDict) -> bool:
@@ -102,6 +83,13 @@ def test_a_resumed_session_logs_what_an_uninterrupted_one_does(tmp_path, monkeyp
     again = LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck", record_steps=True)
     assert [r.as_dict() for r in again] == [r.as_dict() for r in ref]
     assert same(read_session(tmp_path / "ck"), read_session(tmp_path / "ref"))
+    # and exports the same LeRobot dataset, file for file (the export is a function of the log alone)
+    from torchrl_mmdil.export import to_lerobot
+
+    resumed, whole = (to_lerobot(tmp_path / n, tmp_path / "lr", f"me/{n}") for n in ("ck", "ref"))
+    files = sorted(p.relative_to(whole) for p in whole.rglob("*") if p.is_file())
+    assert len(files) == 5 and files == sorted(p.relative_to(resumed) for p in resumed.rglob("*") if p.is_file())
+    assert all((resumed / f).read_bytes() == (whole / f).read_bytes() for f in files)
 
 
 def test_exported_to_minari_it_reads_back_with_minari_and_torchrl(tmp_path, monkeypatch):
@@ -191,7 +179,7 @@ def test_bad_input_is_named_before_the_oracle_is_asked(tmp_path, monkeypatch):
                 frames_per_iteration=20, progress=False)  # fmt: skip
     with pytest.raises(ValueError, match="observation 'observation' has width \\(2,\\), the env's is \\(4,\\)"):
         car.train(1, demonstrations=str(path))
-    with pytest.raises(ValueError, match="not a Minari dataset directory"):
+    with pytest.raises(ValueError, match=r"not a LeRobot \(meta/info.json\) or Minari \(data/metadata.json\) dataset"):
         LOOPS["mmdil"](asked).train(1, demonstrations=str(tmp_path))
     # a Minari dataset with a NaN observation: refused as any demonstration is
     import gymnasium as gym
@@ -235,9 +223,15 @@ def test_the_export_command(tmp_path):
     assert meta["total_steps"] == 80
     again = subprocess.run([*cmd, "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
     assert again.returncode == 2 and "exists" in again.stderr
-    lerobot = subprocess.run([*cmd[:-1], "lerobot", "--out", str(tmp_path / "lr")], capture_output=True, text=True,
+    lerobot = subprocess.run([*cmd[:-1], "lerobot", "--out", str(tmp_path / "lr"), "--dataset-id", "me/run"],
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert lerobot.returncode == 0, lerobot.stderr[-2000:]
+    assert "wrote" in lerobot.stdout and "80 steps" in lerobot.stdout
+    assert json.loads((tmp_path / "lr" / "me" / "run" / "meta" / "info.json").read_text())["total_frames"] == 80
+    unknown = subprocess.run([*cmd[:-1], "hdf5", "--out", str(tmp_path / "h")], capture_output=True, text=True,
                              timeout=300)  # fmt: skip
-    assert lerobot.returncode == 2 and "not in this version" in lerobot.stderr and not (tmp_path / "lr").exists()
+    assert unknown.returncode == 2 and "--format must be one of lerobot, minari" in unknown.stderr
+    assert not (tmp_path / "h").exists()
     assert os.environ.get("MINARI_DATASETS_PATH") is None or "out" not in os.environ["MINARI_DATASETS_PATH"]
 
 

@@ -1,32 +1,38 @@
 """A session's steps as a dataset other libraries read, and such a dataset back as D_0.
 
-    python -m torchrl_mmdil.export CKPT --format minari --out DIR [--dataset-id NAME-v0]
+    python -m torchrl_mmdil.export CKPT --format lerobot|minari --out DIR [--dataset-id ID] [--fps 10]
 
 writes the session log of the checkpoint directory ``CKPT`` (``train(..., record_steps=True)``;
-``torchrl_mmdil.session``) as the Minari dataset ``DIR/<dataset id>`` (default ``torchrl_mmdil/session-v0``),
-one Minari episode per episode of the session: ``observations`` (the episode's observations and the one after
-its last step), ``actions`` (the executed actions), ``rewards``, ``terminations``, ``truncations`` (the env's, or
-the iteration's end for an episode it cut), and every other column of the log as step data in ``infos``
-(``oracle_action``, ``learner_action``, ``queried``, ``intervened``, ``labelled``, ``novelty``, ``threshold``,
-the flags, ``episode``, ``frame``, ``iteration``; one value per observation, the last one a filler: False, NaN or
--1). Read it with ``minari.load_dataset`` (``MINARI_DATASETS_PATH=DIR``) or ``minari.MinariDataset(DIR/<id>/data)``
-(torchrl 0.15's ``MinariExperienceReplay(<id>, load_from_local_minari=True)`` finds every step and column but returns
-zeros: it fills its storage with ``memmap_like``, which copies no content). The dataset has no env spec (the spaces
-are unbounded boxes of the logged shapes), so ``recover_environment`` is not available. Needs the ``[minari]`` extra.
+``torchrl_mmdil.session``) as a dataset under ``DIR``:
 
-:func:`demonstrations_from` reads a Minari dataset (the object or its directory) as (observation, action) pairs
-for ``train(demonstrations=...)``; for a dataset this module wrote, the pairs are the session's labels (the
-oracle's answers where they became data), not the executed actions.
+- ``--format lerobot``: the LeRobot dataset ``DIR/<dataset id>`` (default ``torchrl_mmdil/session``; LeRobot's
+  on-disk format v3.0, written with pyarrow: ``torchrl_mmdil.lerobot_format`` says what is in it). Read it with
+  lerobot's ``LeRobotDataset(<id>, root=DIR/<id>)``, with torchrl's ``LeRobotExperienceReplay(<id>)`` once it is on
+  the Hugging Face hub (or in its cache), or with :func:`~torchrl_mmdil.lerobot_format.read_lerobot`. Needs the
+  ``[lerobot]`` extra.
+- ``--format minari``: the Minari dataset ``DIR/<dataset id>`` (default ``torchrl_mmdil/session-v0``),
+  one Minari episode per episode of the session: ``observations`` (the episode's observations and the one after
+  its last step), ``actions`` (the executed actions), ``rewards``, ``terminations``, ``truncations`` (the env's, or
+  the iteration's end for an episode it cut), and every other column of the log as step data in ``infos``
+  (``oracle_action``, ``learner_action``, ``queried``, ``intervened``, ``labelled``, ``novelty``, ``threshold``,
+  the flags, ``episode``, ``frame``, ``iteration``; one value per observation, the last one a filler: False, NaN or
+  -1). Read it with ``minari.load_dataset`` (``MINARI_DATASETS_PATH=DIR``) or ``minari.MinariDataset(DIR/<id>/data)``
+  (torchrl 0.15's ``MinariExperienceReplay(<id>, load_from_local_minari=True)`` finds every step and column but
+  returns zeros: it fills its storage with ``memmap_like``, which copies no content). The dataset has no env spec
+  (the spaces are unbounded boxes of the logged shapes), so ``recover_environment`` is not available. Needs the
+  ``[minari]`` extra.
 
-LeRobot: torchrl's ``LeRobotDatasetAdapter`` writes through the ``lerobot`` package, which needs ``torchvision``;
-beside this project's torch pin no ``torchvision`` imports, and ``lerobot`` >= 0.5 needs Python >= 3.12, so this
-version does not export to LeRobot (see the README).
+:func:`demonstrations_from` reads a LeRobot dataset (its directory, lerobot's ``LeRobotDataset`` or torchrl's
+``LeRobotExperienceReplay``: ``observation.state`` and ``action``) or a Minari dataset (a ``MinariDataset`` or its
+directory) as (observation, action) pairs for ``train(demonstrations=...)``; for a dataset exported here, the pairs
+are the session's labels (the oracle's answers where they became data), not the executed actions.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import shutil
 import sys
@@ -37,11 +43,20 @@ import numpy as np
 import torch
 from tensordict import NestedKey, TensorDict
 
+from .lerobot_format import (
+    DEFAULT_REPO_ID,
+    check_repo_id,
+    is_lerobot_dir,
+    read_lerobot,
+    read_table,
+    require_arrow,
+    write_lerobot,
+)
 from .session import read_session
 
-__all__ = ["FORMATS", "demonstrations_from", "export", "to_minari"]
+__all__ = ["FORMATS", "demonstrations_from", "export", "to_lerobot", "to_minari"]
 
-FORMATS = ("minari",)
+FORMATS = ("lerobot", "minari")
 DEFAULT_ID = "torchrl_mmdil/session-v0"
 #: the ``algorithm_name`` a dataset written by :func:`to_minari` carries (how :func:`demonstrations_from` knows one)
 ALGORITHM = "torchrl_mmdil session log"
@@ -149,11 +164,48 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
         raise
 
 
+def to_lerobot(
+    checkpoint_dir: str | Path,
+    out: str | Path,
+    dataset_id: str = DEFAULT_REPO_ID,
+    *,
+    fps: int = 10,
+    task: str = "torchrl_mmdil session",
+    robot_type: str | None = None,
+) -> Path:
+    """Write the session log of ``checkpoint_dir`` as the LeRobot dataset ``out/<dataset_id>`` (LeRobot's layout of
+    ``HF_LEROBOT_HOME``: ``LeRobotDataset(dataset_id, root=out/dataset_id)`` reads it; the columns:
+    ``torchrl_mmdil.lerobot_format``); returns its directory. ``fps`` gives the ``timestamp`` column (``frame /
+    fps``; this library's envs step at 10 Hz), ``task`` every frame's task. Refused, before anything is written: a
+    malformed id, a bad ``fps`` or ``task``, an ``out`` that is a file, a dataset directory that exists, a checkpoint
+    without a session log, pyarrow / pandas missing (the message names the extra)."""
+    require_arrow("exporting to LeRobot")
+    check_repo_id(dataset_id)
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+        raise ValueError(f"fps must be a positive int (LeRobot's frames per second), got {fps!r}")
+    if not isinstance(task, str) or not task:
+        raise ValueError(f"task must be a non-empty string, got {task!r}")
+    if robot_type is not None and not isinstance(robot_type, str):
+        raise ValueError(f"robot_type must be a string or None, got {robot_type!r}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out={str(out)!r} is not a directory: export writes the dataset under it")
+    target = out / dataset_id
+    if target.exists() or target.is_symlink():
+        raise ValueError(f"{target} exists: export writes a new dataset (remove it, or give another --out)")
+    rows = read_session(checkpoint_dir)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"out={str(out)!r} cannot be created: {e}") from e
+    return write_lerobot(rows, target, fps=fps, task=task, robot_type=robot_type)
+
+
 def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", **options):
-    """:func:`to_minari` by name (``format`` one of :data:`FORMATS`)."""
+    """:func:`to_lerobot` or :func:`to_minari` by name (``format`` one of :data:`FORMATS`)."""
     if format not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
-    return to_minari(checkpoint_dir, out, **options)
+    return (to_lerobot if format == "lerobot" else to_minari)(checkpoint_dir, out, **options)
 
 
 def _as_minari(dataset):
@@ -163,16 +215,59 @@ def _as_minari(dataset):
     path = Path(dataset)
     data = path / "data" if (path / "data").is_dir() else path
     if not (data / "metadata.json").is_file():
-        raise ValueError(f"demonstrations={str(dataset)!r} is not a Minari dataset directory (no data/metadata.json)")
+        raise ValueError(
+            f"demonstrations={str(dataset)!r} is not a LeRobot (meta/info.json) or Minari (data/metadata.json) "
+            "dataset directory"
+        )
     return minari.MinariDataset(data)
 
 
-def demonstrations_from(
-    dataset, observation_key: NestedKey = "observation", action_key: NestedKey = "action"
-) -> TensorDict:
-    """A Minari dataset (a ``MinariDataset``, or the path of its directory) as flat (observation, action) pairs
-    under the loop's keys: every episode's observations but the last, with its actions — or, for a dataset
-    :func:`to_minari` wrote, the labelled steps with the oracle's answers (the session's labels)."""
+def _lerobot_object(dataset):
+    """``dataset`` if it is torchrl's ``LeRobotExperienceReplay`` or lerobot's ``LeRobotDataset`` (lerobot
+    consulted only if it is imported already), else None."""
+    from torchrl.data.datasets import LeRobotExperienceReplay
+
+    lerobot = sys.modules.get("lerobot.datasets.lerobot_dataset")
+    if isinstance(dataset, LeRobotExperienceReplay) or (
+        lerobot is not None and isinstance(dataset, lerobot.LeRobotDataset)
+    ):
+        return dataset
+    return None
+
+
+def _lerobot_columns(dataset) -> tuple[dict[str, torch.Tensor], str]:
+    """A LeRobot dataset's state columns (``[N, d]``, LeRobot's names) and the name to give it in messages."""
+    if isinstance(dataset, (str, os.PathLike)):
+        return dict(read_lerobot(dataset).items()), repr(str(dataset))
+    if hasattr(dataset, "hf_dataset"):  # lerobot's LeRobotDataset: its frames (an episodes= subset: those)
+        if hasattr(dataset, "_ensure_hf_dataset_loaded"):
+            dataset._ensure_hf_dataset_loaded()
+        table = dataset.hf_dataset.with_format("arrow")[:]
+        return dict(read_table(table, dataset.meta.features).items()), repr(dataset.repo_id)
+    data = dataset[:]  # torchrl's LeRobotExperienceReplay: its storage (nested keys; a (1,)-feature as a scalar)
+    columns = {".".join(k) if isinstance(k, tuple) else k: v for k, v in data.items(True, True)}
+    columns = {k: v.unsqueeze(-1) if v.ndim == 1 else v for k, v in columns.items() if isinstance(v, torch.Tensor)}
+    return columns, repr(dataset.repo_id)
+
+
+def _lerobot_demonstrations(dataset) -> tuple[torch.Tensor, torch.Tensor]:
+    columns, name = _lerobot_columns(dataset)
+    for need in ("observation.state", "action"):
+        if need not in columns:
+            raise ValueError(
+                f"demonstrations: the LeRobot dataset {name} has no {need!r} column (columns: {sorted(columns)}); "
+                "D_0 is read from state observations and actions"
+            )
+    obs, act = columns["observation.state"], columns["action"]
+    if "labelled" in columns and "oracle_action" in columns:  # a session log exported here: its labels are D_0
+        keep = columns["labelled"].reshape(-1).bool()
+        obs, act = obs[keep], columns["oracle_action"][keep]
+    if obs.shape[0] == 0:
+        raise ValueError(f"demonstrations: the LeRobot dataset {name} holds no step")
+    return obs, act
+
+
+def _minari_demonstrations(dataset) -> tuple[torch.Tensor, torch.Tensor]:
     ds = _as_minari(dataset)
     session = ds.storage.metadata.get("algorithm_name") == ALGORITHM  # to_minari wrote it: its labels are D_0
     obs, act = [], []
@@ -193,14 +288,30 @@ def demonstrations_from(
         act.append(a)
     if not obs or sum(o.shape[0] for o in obs) == 0:
         raise ValueError(f"demonstrations: the Minari dataset {ds.spec.dataset_id!r} holds no step")
-    o, a = torch.cat(obs), torch.cat(act)
+    return torch.cat(obs), torch.cat(act)
+
+
+def demonstrations_from(
+    dataset, observation_key: NestedKey = "observation", action_key: NestedKey = "action"
+) -> TensorDict:
+    """A LeRobot dataset (its directory, lerobot's ``LeRobotDataset``, torchrl's ``LeRobotExperienceReplay``) or a
+    Minari dataset (a ``MinariDataset``, or its directory) as flat (observation, action) pairs under the loop's
+    keys: LeRobot's ``observation.state`` and ``action`` columns, Minari's observations (each episode's but the last)
+    and actions — or, for a dataset exported here, the labelled steps with the oracle's answers (the session's
+    labels: a LeRobot dataset with ``labelled`` and ``oracle_action`` columns, a Minari dataset :func:`to_minari`
+    wrote)."""
+    if _lerobot_object(dataset) is not None or (isinstance(dataset, (str, os.PathLike)) and is_lerobot_dir(dataset)):
+        o, a = _lerobot_demonstrations(dataset)
+    else:
+        o, a = _minari_demonstrations(dataset)
     return TensorDict({observation_key: o, action_key: a}, batch_size=[o.shape[0]])
 
 
 def is_dataset(demonstrations) -> bool:
-    """Whether ``demonstrations`` is something :func:`demonstrations_from` reads: a path (checked there: a Minari
-    dataset's directory) or a ``minari.MinariDataset`` (minari imported only if it is loaded already)."""
-    if isinstance(demonstrations, (str, os.PathLike)):
+    """Whether ``demonstrations`` is something :func:`demonstrations_from` reads: a path (checked there: a LeRobot
+    or Minari dataset's directory), a ``LeRobotExperienceReplay``, or a ``LeRobotDataset`` / ``MinariDataset``
+    (lerobot and minari consulted only if they are imported already)."""
+    if isinstance(demonstrations, (str, os.PathLike)) or _lerobot_object(demonstrations) is not None:
         return True
     minari = sys.modules.get("minari")
     return minari is not None and isinstance(demonstrations, minari.MinariDataset)
@@ -213,18 +324,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("checkpoint_dir", help="the checkpoint directory of a run trained with record_steps=True")
     parser.add_argument("--format", required=True, help=f"one of {', '.join(FORMATS)}")
     parser.add_argument("--out", required=True, help="the datasets' root directory (Minari: MINARI_DATASETS_PATH)")
-    parser.add_argument("--dataset-id", default=DEFAULT_ID, help=f"the Minari dataset id (default {DEFAULT_ID})")
+    parser.add_argument(
+        "--dataset-id",
+        help=f"the dataset's id: LeRobot's namespace/name (default {DEFAULT_REPO_ID}), Minari's namespace/name-v0 "
+        f"(default {DEFAULT_ID})",
+    )
+    parser.add_argument("--fps", type=int, default=10, help="LeRobot's frames per second (default 10)")
     args = parser.parse_args(argv)
-    if args.format == "lerobot":
-        parser.exit(2, "--format lerobot: not in this version (lerobot cannot be installed beside the torch pin; "
-                       "see the README's 'Your data, elsewhere')\n")  # fmt: skip
     if args.format not in FORMATS:
         parser.exit(2, f"--format must be one of {', '.join(FORMATS)}, got {args.format!r}\n")
+    dataset_id = args.dataset_id or (DEFAULT_REPO_ID if args.format == "lerobot" else DEFAULT_ID)
+    options = {"dataset_id": dataset_id, **({"fps": args.fps} if args.format == "lerobot" else {})}
     try:
-        ds = export(args.checkpoint_dir, args.out, args.format, dataset_id=args.dataset_id)
+        ds = export(args.checkpoint_dir, args.out, args.format, **options)
     except (ValueError, ImportError) as e:
         parser.exit(2, f"{e}\n")
-    print(f"wrote {Path(args.out) / args.dataset_id}: {ds.total_episodes} episodes, {ds.total_steps} steps")
+    if args.format == "lerobot":
+        info = json.loads((ds / "meta" / "info.json").read_text())
+        episodes, steps = info["total_episodes"], info["total_frames"]
+    else:
+        episodes, steps = ds.total_episodes, ds.total_steps
+    print(f"wrote {Path(args.out) / dataset_id}: {episodes} episodes, {steps} steps")
     return 0
 
 

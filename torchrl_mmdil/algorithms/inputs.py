@@ -158,7 +158,7 @@ def check_demonstrations(demo, env: EnvBase, observation_key: NestedKey, action_
 
         if not is_dataset(demo):
             raise ValueError(
-                "demonstrations must be a TensorDict of (observation, action) pairs or a Minari dataset (the "
+                "demonstrations must be a TensorDict of (observation, action) pairs, a LeRobot or a Minari dataset (the "
                 f"object or its directory), got {type(demo).__name__}"
             )
         demo = demonstrations_from(demo, observation_key, action_key)
