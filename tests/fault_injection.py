@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -108,7 +109,14 @@ def child(ckpt: str, kill_at: int, keep_partial: bool, out: str, loop: str = "al
         from torchrl_mmdil.checkpoint import Checkpoint
 
         lost = [e["iteration"] for e in Checkpoint(ckpt, {}).read_state()["steps"] if e.get("lost")]
-        session = {"digest": h.hexdigest(), "rows_per_iteration": counts, "lost": lost}
+        # and the LeRobot dataset it exports (outside the checkpoint: no operation of it counts), file for file
+        from torchrl_mmdil.export import to_lerobot
+
+        exported = to_lerobot(ckpt, f"{out}.lerobot", "fault/injection")
+        files = sorted(p for p in exported.rglob("*") if p.is_file())
+        lerobot = {str(p.relative_to(exported)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+        shutil.rmtree(f"{out}.lerobot")
+        session = {"digest": h.hexdigest(), "rows_per_iteration": counts, "lost": lost, "lerobot": lerobot}
     Path(out).write_text(
         json.dumps(
             {
