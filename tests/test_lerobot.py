@@ -145,6 +145,7 @@ def test_the_statistics_leave_nan_out_and_are_exact(tmp_path):
     assert stats["learner_action"]["q50"] == pytest.approx(torch.quantile(proposed, 0.5, dim=0).tolist())
     assert stats["learner_action"]["q99"] == pytest.approx(torch.quantile(proposed, 0.99, dim=0).tolist())
     assert stats["learner_action"]["std"] == pytest.approx(proposed.std(0, correction=0).tolist())
+    assert stats["learner_action"]["count"] == [proposed.shape[0]]  # the rows with a value
     assert stats["intervention"]["min"] == [False] and stats["intervention"]["max"] == [True]
     assert stats["intervention"]["count"] == [rows.shape[0]]
 
@@ -210,15 +211,26 @@ def test_bad_input_is_named_before_the_oracle_is_asked_and_the_checkpoint_is_unt
     for bad in ("session", "a/b/c", "../x", "me/", "me/x.", 3):
         with pytest.raises(ValueError, match="dataset_id must be a LeRobot / Hugging Face repo id"):
             to_lerobot(tmp_path / "ck", tmp_path / "out", bad)
-    for fps in (0, 2.5, True):
+    for fps in (0, 2.5, True, "10"):
         with pytest.raises(ValueError, match="fps must be a positive int"):
             to_lerobot(tmp_path / "ck", tmp_path / "out", fps=fps)
+    for task in ("", " ", 3):
+        with pytest.raises(ValueError, match="task must be a non-empty string"):
+            to_lerobot(tmp_path / "ck", tmp_path / "out", task=task)
+    with pytest.raises(ValueError, match="robot_type must be a non-empty string or None"):
+        to_lerobot(tmp_path / "ck", tmp_path / "out", robot_type="")
+    with pytest.raises(ValueError, match="out must be a path"):
+        to_lerobot(tmp_path / "ck", None)
+    with pytest.raises(ValueError, match="checkpoint_dir=.*does not exist"):
+        to_lerobot(tmp_path / "nowhere", tmp_path / "out")
     with pytest.raises(ValueError, match="exists: export writes a new dataset"):
         to_lerobot(tmp_path / "ck", tmp_path / "lerobot", "me/hgdagger")
     (tmp_path / "afile").write_text("")
     with pytest.raises(ValueError, match="is not a directory"):
         to_lerobot(tmp_path / "ck", tmp_path / "afile")
     assert not (tmp_path / "out").exists() and file_hashes(tmp_path / "ck") == before
+    assert json.loads((to_lerobot(tmp_path / "ck", tmp_path / "np", fps=np.int64(20)) / "meta" / "info.json")
+                      .read_text())["fps"] == 20  # fmt: skip
     asked = Oracle(fail_at=1)  # any question raises
     car = MMDIL(GymEnv("mmdil/CarPedal-v0"), asked, DecisionTreeLearner(max_depth=3), alpha=0.2, gamma=0.1,
                 frames_per_iteration=20, progress=False)  # fmt: skip
@@ -232,20 +244,55 @@ def test_bad_input_is_named_before_the_oracle_is_asked_and_the_checkpoint_is_unt
     i = table.schema.get_field_index("observation.state")
     table = table.set_column(i, "observation.state", pa.FixedSizeListArray.from_arrays(pa.array(values), 2))
     pq.write_table(table, nan / "data" / "chunk-000" / "file-000.parquet")
-    three = MMDIL(GymEnv("mmdil/CarPedal-v0"), asked, DecisionTreeLearner(max_depth=3), alpha=0.2, gamma=0.1,
-                  frames_per_iteration=20, progress=False)  # fmt: skip
     with pytest.raises(ValueError, match="contain NaN"):
         LOOPS["mmdil"](asked).train(1, demonstrations=nan)
     with pytest.raises(ValueError, match="has width \\(3,\\), the env's is \\(4,\\)"):
-        three.train(1, demonstrations=REFERENCE)
+        car.train(1, demonstrations=REFERENCE)
     no_state = tmp_path / "no_state"
     shutil.copytree(root, no_state)
     pq.write_table(table.drop_columns(["observation.state"]), no_state / "data" / "chunk-000" / "file-000.parquet")
     with pytest.raises(ValueError, match="has no 'observation.state' column"):
         LOOPS["mmdil"](asked).train(1, demonstrations=no_state)
+    with pytest.raises(ValueError, match=r"it holds the dataset me/hgdagger: give .*lerobot/me/hgdagger"):
+        LOOPS["mmdil"](asked).train(1, demonstrations=tmp_path / "lerobot")  # --out, not the dataset's root
+    broken = tmp_path / "broken"
+    shutil.copytree(root, broken)
+    (broken / "meta" / "info.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"broken/meta/info.json is not JSON"):
+        LOOPS["mmdil"](asked).train(1, demonstrations=broken)
+    monkeypatch.setitem(sys.modules, "minari", None)  # a mistyped path is named as one, minari or not
+    with pytest.raises(ValueError, match="is not a LeRobot .* or Minari .* dataset directory"):
+        LOOPS["mmdil"](asked).train(1, demonstrations=tmp_path / "typo")
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # the extra missing: named
     with pytest.raises(ImportError, match=r"torchrl-mmdil\[lerobot\]"):
         to_lerobot(tmp_path / "ck", tmp_path / "out2")
     with pytest.raises(ImportError, match=r"torchrl-mmdil\[lerobot\]"):
         LOOPS["mmdil"](asked).train(1, demonstrations=root)
     assert asked.calls == 0 and file_hashes(tmp_path / "ck") == before and not (tmp_path / "out2").exists()
+
+
+@pytest.mark.processes
+def test_the_export_command_refuses_what_it_would_ignore(tmp_path):
+    import subprocess
+
+    LOOPS["hgdagger"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck", record_steps=True)
+    cmd = [sys.executable, "-m", "torchrl_mmdil.export", "ck", "--out", "out"]  # relative paths, from tmp_path
+
+    def run(*args):
+        return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+
+    for args, message in (
+        (("--format", "lerobot", "--dataset-id", ""), "--dataset-id"),
+        (("--format", "lerobot", "--fps", "0"), "--fps"),
+        (("--format", "lerobot", "--fps", "ten"), "--fps"),
+        (("--format", "minari", "--fps", "5"), "--fps is LeRobot's"),
+    ):
+        bad = run(*args)
+        assert bad.returncode == 2 and message in bad.stderr, (args, bad.stderr[-800:])
+    assert not (tmp_path / "out").exists()
+    written = {"lerobot": "torchrl_mmdil/session", "minari": "torchrl_mmdil/session-v0"}
+    for fmt, where in written.items():  # a relative --out works for both (minari where it is installed)
+        if importlib.util.find_spec(fmt if fmt == "minari" else "pyarrow") is None:
+            continue
+        ok = run("--format", fmt)
+        assert ok.returncode == 0 and f"wrote out/{where}: " in ok.stdout, ok.stderr[-2000:]

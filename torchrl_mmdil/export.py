@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from tensordict import NestedKey, TensorDict
 
+from ._checks import is_integer
 from .lerobot_format import (
     DEFAULT_REPO_ID,
     check_repo_id,
@@ -103,6 +104,27 @@ def _box(example: torch.Tensor):
     return gym.spaces.Box(-np.inf, np.inf, tuple(example.shape[1:]), np.dtype(str(example.dtype).split(".")[-1]))
 
 
+def _check_out(out, dataset_id: str) -> tuple[Path, Path]:
+    """``out`` (absolute: Minari finds datasets through an environment variable) and the dataset's directory under
+    it; ``ValueError`` if ``out`` is not a path, is a file, or already holds the dataset."""
+    if not isinstance(out, (str, os.PathLike)):
+        raise ValueError(f"out must be a path (the datasets' root directory), got {type(out).__name__}")
+    out = Path(out).absolute()
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out={str(out)!r} is not a directory: export writes the dataset under it")
+    target = out / dataset_id
+    if target.exists() or target.is_symlink():
+        raise ValueError(f"{target} exists: export writes a new dataset (remove it, or give another --out)")
+    return out, target
+
+
+def _make(directory: Path) -> None:
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"out: {str(directory)!r} cannot be created: {e}") from e
+
+
 def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEFAULT_ID):
     """Write the session log of ``checkpoint_dir`` as the Minari dataset ``out/<dataset_id>``; returns the
     ``minari.MinariDataset``. Refused, before anything is written: a checkpoint without a session log, a dataset
@@ -119,12 +141,7 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
             f"dataset_id must be a Minari dataset id, (namespace/)name-v<version> (e.g. {DEFAULT_ID}), "
             f"got {dataset_id!r}"
         )
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out={str(out)!r} is not a directory: export writes the dataset under it")
-    target = out / dataset_id
-    if target.exists() or target.is_symlink():
-        raise ValueError(f"{target} exists: export writes a new dataset (remove it, or give another --out)")
+    out, target = _check_out(out, dataset_id)
     rows = read_session(checkpoint_dir)
     from minari.data_collector import EpisodeBuffer
 
@@ -144,10 +161,7 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
                 infos=infos,
             )
         )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"out={str(out)!r} cannot be created: {e}") from e
+    _make(target.parent)
     try:
         with _datasets_root(out), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
@@ -181,24 +195,16 @@ def to_lerobot(
     without a session log, pyarrow / pandas missing (the message names the extra)."""
     require_arrow("exporting to LeRobot")
     check_repo_id(dataset_id)
-    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+    if not is_integer(fps) or fps < 1:
         raise ValueError(f"fps must be a positive int (LeRobot's frames per second), got {fps!r}")
-    if not isinstance(task, str) or not task:
-        raise ValueError(f"task must be a non-empty string, got {task!r}")
-    if robot_type is not None and not isinstance(robot_type, str):
-        raise ValueError(f"robot_type must be a string or None, got {robot_type!r}")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out={str(out)!r} is not a directory: export writes the dataset under it")
-    target = out / dataset_id
-    if target.exists() or target.is_symlink():
-        raise ValueError(f"{target} exists: export writes a new dataset (remove it, or give another --out)")
+    if not isinstance(task, str) or not task.strip():
+        raise ValueError(f"task must be a non-empty string (every frame's task), got {task!r}")
+    if robot_type is not None and (not isinstance(robot_type, str) or not robot_type.strip()):
+        raise ValueError(f"robot_type must be a non-empty string or None, got {robot_type!r}")
+    _, target = _check_out(out, dataset_id)
     rows = read_session(checkpoint_dir)
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"out={str(out)!r} cannot be created: {e}") from e
-    return write_lerobot(rows, target, fps=fps, task=task, robot_type=robot_type)
+    _make(target.parent)
+    return write_lerobot(rows, target, fps=int(fps), task=task, robot_type=robot_type)
 
 
 def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", **options):
@@ -209,17 +215,35 @@ def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", 
 
 
 def _as_minari(dataset):
+    if isinstance(dataset, (str, os.PathLike)):  # checked before minari is imported: a mistyped path is named so
+        path = Path(dataset)
+        data = path / "data" if (path / "data").is_dir() else path
+        if not (data / "metadata.json").is_file():
+            raise ValueError(
+                f"demonstrations={str(dataset)!r} is not a LeRobot (meta/info.json) or Minari (data/metadata.json) "
+                f"dataset directory{_held_datasets(path)}"
+            )
+        return _minari("demonstrations= from a Minari dataset").MinariDataset(data)
     minari = _minari("demonstrations= from a Minari dataset")
-    if isinstance(dataset, minari.MinariDataset):
-        return dataset
-    path = Path(dataset)
-    data = path / "data" if (path / "data").is_dir() else path
-    if not (data / "metadata.json").is_file():
+    if not isinstance(dataset, minari.MinariDataset):
         raise ValueError(
-            f"demonstrations={str(dataset)!r} is not a LeRobot (meta/info.json) or Minari (data/metadata.json) "
-            "dataset directory"
+            "demonstrations_from: dataset must be a LeRobot or Minari dataset (the object or its directory), got "
+            f"{type(dataset).__name__}"
         )
-    return minari.MinariDataset(data)
+    return dataset
+
+
+def _held_datasets(path: Path) -> str:
+    """A hint for a directory given where a dataset's is meant: the datasets export wrote under it (``--out``)."""
+    if not path.is_dir():
+        return ""
+    found = sorted(
+        str(p.parent.parent.relative_to(path))
+        for p in (*path.glob("*/*/meta/info.json"), *path.glob("*/*/data/metadata.json"))
+    )
+    if not found:
+        return ""
+    return f"; it holds the dataset {', '.join(found)}: give {str(path / found[0])!r}"
 
 
 def _lerobot_object(dataset):
@@ -255,8 +279,9 @@ def _lerobot_demonstrations(dataset) -> tuple[torch.Tensor, torch.Tensor]:
     for need in ("observation.state", "action"):
         if need not in columns:
             raise ValueError(
-                f"demonstrations: the LeRobot dataset {name} has no {need!r} column (columns: {sorted(columns)}); "
-                "D_0 is read from state observations and actions"
+                f"demonstrations: the LeRobot dataset {name} has no {need!r} column (columns read: "
+                f"{sorted(columns)}; images, videos and features of more than one dimension are not read); D_0 is "
+                "read from state observations and actions"
             )
     obs, act = columns["observation.state"], columns["action"]
     if "labelled" in columns and "oracle_action" in columns:  # a session log exported here: its labels are D_0
@@ -317,6 +342,12 @@ def is_dataset(demonstrations) -> bool:
     return minari is not None and isinstance(demonstrations, minari.MinariDataset)
 
 
+def _positive_int(text: str) -> int:
+    if not text.strip().isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive int, got {text!r}")
+    return int(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m torchrl_mmdil.export", description="Write a session log (record_steps=True) as a dataset."
@@ -329,12 +360,16 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the dataset's id: LeRobot's namespace/name (default {DEFAULT_REPO_ID}), Minari's namespace/name-v0 "
         f"(default {DEFAULT_ID})",
     )
-    parser.add_argument("--fps", type=int, default=10, help="LeRobot's frames per second (default 10)")
+    parser.add_argument("--fps", type=_positive_int, help="LeRobot's frames per second (default 10)")
     args = parser.parse_args(argv)
     if args.format not in FORMATS:
         parser.exit(2, f"--format must be one of {', '.join(FORMATS)}, got {args.format!r}\n")
+    if args.dataset_id is not None and not args.dataset_id.strip():
+        parser.exit(2, "--dataset-id must not be empty (leave it out for the default)\n")
+    if args.fps is not None and args.format != "lerobot":
+        parser.exit(2, "--fps is LeRobot's (the timestamp column): --format minari has no use for it\n")
     dataset_id = args.dataset_id or (DEFAULT_REPO_ID if args.format == "lerobot" else DEFAULT_ID)
-    options = {"dataset_id": dataset_id, **({"fps": args.fps} if args.format == "lerobot" else {})}
+    options = {"dataset_id": dataset_id, **({"fps": args.fps or 10} if args.format == "lerobot" else {})}
     try:
         ds = export(args.checkpoint_dir, args.out, args.format, **options)
     except (ValueError, ImportError) as e:

@@ -68,7 +68,6 @@ FEATURE_OF = {
     "frame": "frame_index",
 }
 _KEPT = ("learner_action", "oracle_action", "queried", "labelled", "novelty", "threshold", "cut", "iteration")
-_DEFAULTS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 _STATS = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
 _DATA = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 _EPISODES = "meta/episodes/chunk-000/file-000.parquet"
@@ -91,7 +90,7 @@ def _dtype(column: torch.Tensor) -> str:
     return {torch.bool: "bool", torch.int64: "int64", torch.float32: "float32", torch.float64: "float64"}[column.dtype]
 
 
-def _features(rows: TensorDict) -> dict[str, torch.Tensor]:
+def _features(rows: TensorDict, fps: int) -> dict[str, torch.Tensor]:
     """LeRobot feature name -> the log's column (each ``[N]`` or ``[N, d]``), in the order written."""
     from .session import COLUMNS
 
@@ -105,13 +104,13 @@ def _features(rows: TensorDict) -> dict[str, torch.Tensor]:
         out[f"next.{name}"] = rows[name]
     for name in _KEPT:
         out[name] = rows[name]
-    out["timestamp"] = None  # filled by the caller (needs fps)
+    out["timestamp"] = (rows["frame"].double() / fps).float()
     out["frame_index"] = rows["frame"]
     out["episode_index"] = rows["episode"]
     out["index"] = torch.arange(rows.shape[0], dtype=torch.int64)
     out["task_index"] = torch.zeros(rows.shape[0], dtype=torch.int64)
     for name, column in out.items():
-        if column is not None and column.ndim > 2:
+        if column.ndim > 2:
             raise ValueError(
                 f"to_lerobot: the column {name!r} has per-step shape {tuple(column.shape[1:])}; LeRobot's state "
                 "features are vectors (flatten the observation first)"
@@ -137,8 +136,8 @@ def _hf_feature(column: torch.Tensor) -> dict:
 
 
 def _stats(column: torch.Tensor) -> dict[str, list]:
-    """LeRobot's statistics of one column over its rows, NaN left out (all NaN: NaN); a bool or int column's
-    min / max in its own type, as LeRobot writes them."""
+    """LeRobot's statistics of one column over its rows, NaN rows left out (``count`` too; no other row: NaN); a bool
+    or int column's min / max in its own type, as LeRobot writes them."""
     x = column.reshape(column.shape[0], -1).numpy()
     f = x.astype(np.float64)
     with warnings.catch_warnings():  # an all-NaN column's statistics are NaN, said so once in the docs
@@ -149,13 +148,15 @@ def _stats(column: torch.Tensor) -> dict[str, list]:
             out = {"min": np.nanmin(f, 0).tolist(), "max": np.nanmax(f, 0).tolist()}
         out["mean"] = np.nanmean(f, 0).tolist()
         out["std"] = np.nanstd(f, 0).tolist()
-        out["count"] = [int(x.shape[0])]
+        out["count"] = [int((~np.isnan(f).all(1)).sum())]  # the rows with a value
         for q in (1, 10, 50, 90, 99):
             out[f"q{q:02d}"] = np.nanquantile(f, q / 100, axis=0).tolist()
     return out
 
 
 def check_repo_id(repo_id) -> None:
+    """``repo_id`` is a Hugging Face repo id, ``namespace/name`` (what the hub, and LeRobot, take); else
+    ``ValueError``."""
     if not isinstance(repo_id, str) or not _REPO_ID.fullmatch(repo_id) or ".." in repo_id or repo_id.endswith("."):
         raise ValueError(
             f"dataset_id must be a LeRobot / Hugging Face repo id, namespace/name (e.g. {DEFAULT_REPO_ID}), "
@@ -168,8 +169,7 @@ def write_lerobot(rows: TensorDict, target: Path, *, fps: int, task: str, robot_
     must not exist), written under a temporary name beside it and renamed: a failure leaves nothing behind.
     ``fps`` gives the ``timestamp`` column (``frame / fps``), ``task`` every frame's task."""
     pa, pq, pd = require_arrow("exporting to LeRobot")
-    columns = _features(rows)
-    columns["timestamp"] = (rows["frame"].double() / fps).float()
+    columns = _features(rows, fps)
     features = {name: {"dtype": _dtype(c), "shape": _shape(c), "names": None} for name, c in columns.items()}
     episodes = rows["episode"]
     lengths = torch.unique_consecutive(episodes, return_counts=True)[1]
@@ -221,8 +221,8 @@ def write_lerobot(rows: TensorDict, target: Path, *, fps: int, task: str, robot_
         (partial / "meta").mkdir(parents=True)
         (partial / "meta" / "info.json").write_text(json.dumps(info, indent=4))
         (partial / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
-        pq.write_table(pa.Table.from_pandas(pd.DataFrame({"task_index": [0]}, index=[task])), partial / "meta" /
-                       "tasks.parquet")  # fmt: skip
+        tasks = pa.Table.from_pandas(pd.DataFrame({"task_index": [0]}, index=[task]))  # the task is the index
+        pq.write_table(tasks, partial / "meta" / "tasks.parquet")
         for relative, table in ((_EPISODES, pa.table(per_episode)), (_DATA.format(chunk_index=0, file_index=0), data)):
             (partial / relative).parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(table, partial / relative)
@@ -259,8 +259,9 @@ def _column(table, name: str, shape) -> torch.Tensor:
 
 
 def read_table(table, features: dict) -> TensorDict:
-    """The state features of a LeRobot frame table (arrow) as a TensorDict of ``[N]`` / ``[N, d]`` columns under
-    LeRobot's names, rows in ``index`` order (videos and images are not read)."""
+    """The vector features of a LeRobot frame table (arrow) as a TensorDict of ``[N, d]`` columns under LeRobot's
+    names (a (1,)-feature ``[N, 1]``), rows in ``index`` order; videos, images, strings and features of more than
+    one dimension are not read."""
     names = [
         n
         for n, f in features.items()
@@ -282,7 +283,12 @@ def read_lerobot(path: str | Path) -> TensorDict:
     root = Path(path)
     if not is_lerobot_dir(root):
         raise ValueError(f"{str(path)!r} is not a LeRobot dataset directory (no meta/info.json)")
-    info = json.loads((root / "meta" / "info.json").read_text())
+    try:
+        info = json.loads((root / "meta" / "info.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{root / 'meta' / 'info.json'} is not JSON ({e}): not a LeRobot dataset it can read") from e
+    if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
+        raise ValueError(f"{root / 'meta' / 'info.json'} has no features table: not a LeRobot dataset it can read")
     version = str(info.get("codebase_version", ""))
     if not re.fullmatch(r"v[23](\.\d+)*", version):
         raise ValueError(f"{root}: LeRobot format {version!r} is not read (v2.x and v3.x are)")
@@ -290,4 +296,4 @@ def read_lerobot(path: str | Path) -> TensorDict:
     if not files:
         raise ValueError(f"{root} holds no data/**/*.parquet file")
     table = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
-    return read_table(table, info.get("features", {}))
+    return read_table(table, info["features"])

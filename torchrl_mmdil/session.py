@@ -319,7 +319,7 @@ def read_session(checkpoint_dir: str | Path) -> TensorDict:
     from .checkpoint import Checkpoint
 
     if not Path(checkpoint_dir).is_dir():
-        raise ValueError(f"{checkpoint_dir} does not exist (or is not a directory)")
+        raise ValueError(f"checkpoint_dir={str(checkpoint_dir)!r} does not exist (or is not a directory)")
     ck = Checkpoint(checkpoint_dir, {})
     if not ck.exists():
         raise ValueError(f"{checkpoint_dir} holds no committed checkpoint (no LATEST)")
