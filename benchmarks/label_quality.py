@@ -2,6 +2,7 @@
 
     python benchmarks/label_quality.py                        # the five Meta-World tasks, seed 0
     python benchmarks/label_quality.py --tasks mw_push --seeds 0 1
+    python benchmarks/label_quality.py --seeds 0 1 2 --train-horizon 75   # training episodes cut at 75 steps
 
 For every task it runs BC (the scripted expert drives; its own states) and DAgger (beta = 0: the learner
 drives, the expert labels every state it visits) for the task's 10 iterations with the default MLP, and then
@@ -18,7 +19,9 @@ asks of each data set (1,650 pairs each on Meta-World):
     (standardised states), over the mean L1 distance between two random answers: 0 for answers that vary
     smoothly with the state, 1 for answers unrelated to it;
   - success of the policy the run ends with (10 test episodes, the benchmark's seeds).
-Prints one markdown table; ``--out`` writes it to a file too.
+``--train-horizon H`` cuts the training episodes (BC's and DAgger's alike) at H steps instead of the env's 150: a
+learner that fails then spends its labels on more episodes, so more goals; the test episodes keep the 150-step
+horizon. Prints one markdown table; ``--out`` writes it to a file too.
 """
 
 from __future__ import annotations
@@ -76,7 +79,10 @@ def main() -> None:
     p.add_argument("--tasks", nargs="+", default=list(TASKS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--out", default=None)
+    p.add_argument("--train-horizon", type=int, default=None, help="training episodes cut at this many steps")
     args = p.parse_args()
+    if args.train_horizon is not None and args.train_horizon < 1:
+        p.error(f"--train-horizon must be an int >= 1, got {args.train_horizon}")
     torch.set_num_threads(1)
     import sys
 
@@ -87,7 +93,9 @@ def main() -> None:
         cfg = hydra.compose("label_efficiency_metaworld")
     rows = []
     for name in args.tasks:
-        c = cfg.tasks[name]
+        c = cfg.tasks[name].copy()
+        if args.train_horizon is not None:
+            c.train_kwargs = {**OmegaConf.to_container(c.train_kwargs, resolve=True), "horizon": args.train_horizon}
         oracle = make_oracle(c)
         test_env = make_test_env(c, int(c.test_episodes))
         for seed in args.seeds:
@@ -108,8 +116,10 @@ def main() -> None:
                 row["success"] = out["success"].float().mean().item()
                 rows.append(row)
                 print(row, flush=True)
+    horizon = args.train_horizon or "the env's 150"
     lines = [
-        f"Config: {OmegaConf.to_container(cfg.learners.mlp)} (the default MLP), seeds {args.seeds}.",
+        f"Config: {OmegaConf.to_container(cfg.learners.mlp)} (the default MLP), seeds {args.seeds}; training "
+        f"episodes cut at {horizon} steps, test episodes at 150.",
         "",
         "| task | seed | labels | pairs | goals | saturated | R2 held out (64x64) | R2 held out (256x256) | "
         "neighbour gap | success |",
