@@ -26,9 +26,10 @@ Columns (one row per logged step; LeRobot's own names where LeRobot has one):
 
 Per episode (``meta/episodes``), beside LeRobot's own columns: ``iteration`` and, where the log has it, ``success``
 (the env said success at a step of the episode). The statistics (``meta/stats.json`` and each episode's ``stats/``
-columns: min, max, mean, std, count, q01 … q99) leave NaN out (LeRobot's own writer gives NaN for a column with one
-NaN, e.g. ``oracle_action`` wherever the oracle was not asked) and the quantiles are exact.
-"""
+columns: min, max, mean, std, count, q01 … q99) leave NaN rows out, ``count`` too (LeRobot's own writer gives NaN
+for a column with one NaN, e.g. ``learner_action``, NaN in D_0), and the quantiles are exact; a column with no other
+value gets NaN (a bare ``NaN`` in ``stats.json``, as LeRobot writes it). Everything is in one data file and one
+episodes file (LeRobot starts a new one past 100 MB; one file of any size is valid)."""
 
 from __future__ import annotations
 
