@@ -1,5 +1,6 @@
 """Shared fixtures: a tiny 2-D point-mass task with a known oracle (written here, independent of the envs)."""
 
+import functools
 import logging
 import os
 
@@ -70,7 +71,7 @@ def _session_loop(name: str, oracle):
 
 
 #: the session-log tests' loops (test_session, test_lerobot): the point env, a depth-4 tree, 40 steps per iteration
-SESSION_LOOPS = {name: (lambda oracle, name=name: _session_loop(name, oracle)) for name in ("mmdil", "hgdagger")}
+SESSION_LOOPS = {name: functools.partial(_session_loop, name) for name in ("mmdil", "hgdagger")}
 
 
 class GoalEnv(gym.Env):

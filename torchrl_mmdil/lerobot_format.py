@@ -190,7 +190,7 @@ def write_lerobot(rows: TensorDict, target: Path, *, fps: int, task: str, robot_
         "dataset_from_index": pa.array(starts.numpy()),
         "dataset_to_index": pa.array(ends.numpy()),
     }
-    parts = _split(columns, lengths.tolist())
+    parts = TensorDict(columns, batch_size=[rows.shape[0]]).split(lengths.tolist())  # one per episode
     for name in columns:
         stats = [_stats(part[name]) for part in parts]
         for s in _STATS:
@@ -232,11 +232,6 @@ def write_lerobot(rows: TensorDict, target: Path, *, fps: int, task: str, robot_
         shutil.rmtree(partial, ignore_errors=True)
         raise
     return target
-
-
-def _split(columns: dict[str, torch.Tensor], lengths: list[int]) -> list[dict[str, torch.Tensor]]:
-    pieces = {name: c.split(lengths) for name, c in columns.items()}
-    return [{name: pieces[name][e] for name in columns} for e in range(len(lengths))]
 
 
 def is_lerobot_dir(path: str | Path) -> bool:
