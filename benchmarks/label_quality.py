@@ -18,7 +18,14 @@ asks of each data set (1,650 pairs each on Meta-World):
   - neighbour gap: the mean L1 distance between a pair's answer and that of its nearest other state
     (standardised states), over the mean L1 distance between two random answers: 0 for answers that vary
     smoothly with the state, 1 for answers unrelated to it;
-  - success of the policy the run ends with (10 test episodes, the benchmark's seeds).
+  - success of the policy the run ends with (10 test episodes, the benchmark's seeds);
+  - where the labels are, on the expert's own path: the expert drives ``--path-episodes`` fresh episodes (seeds
+    20000, 20001, ...: neither set's training nor test seeds) and each of its states is put in the first or the
+    second half of its episode (by step / episode length). Per half: "NN distance", the mean distance from an
+    expert state to the nearest state of the data set (the components the path moves in, standardised by the
+    path's states), and "policy error", the mean |pi(s) - a*(s)| (L1 over the action's components) of the policy
+    the run ends with on the expert's states: how far the labels are from the states that finish the task, and
+    how wrong the learner is there.
 ``--train-horizon H`` cuts the training episodes (BC's and DAgger's alike) at H steps instead of the env's 150: a
 learner that fails then spends its labels on more episodes, so more goals; the test episodes keep the 150-step
 horizon. Prints one markdown table; ``--out`` writes it to a file too.
@@ -32,8 +39,10 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 
 from torchrl_mmdil import BC, DAgger, MLPLearner, evaluate
+from torchrl_mmdil.modules import as_module
 
 HERE = Path(__file__).resolve().parent
 TASKS = ("mw_reach", "mw_push", "mw_drawer_close", "mw_button_press", "mw_window_open")
@@ -61,6 +70,37 @@ def _neighbour_gap(x: torch.Tensor, y: torch.Tensor) -> float:
     return (nn_gap / random_gap).item()
 
 
+def expert_path(oracle, env, episodes: int, max_steps: int, seed: int = 20_000) -> dict[str, torch.Tensor]:
+    """The expert's own states on ``episodes`` fresh episodes, with the half of its episode each one is in."""
+    policy = as_module(oracle)
+    obs, act, late = [], [], []
+    for j in range(episodes):
+        td = env.rollout(
+            max_steps, policy, break_when_any_done=True, auto_reset=False, tensordict=env.reset(seed=seed + j)
+        )
+        x = td["observation"].double()
+        obs.append(x)
+        act.append(td["action"].float())  # the expert's answers on its own states
+        n = x.shape[0]
+        late.append(torch.arange(n) >= n / 2)
+    return {"observation": torch.cat(obs), "action": torch.cat(act), "late": torch.cat(late)}
+
+
+def on_path(path: dict[str, torch.Tensor], data, policy) -> dict[str, float]:
+    """NN distance from the expert's path to the data and the policy's error there, per half of an episode."""
+    xp, xd = path["observation"], data["observation"].double()
+    mu, sd = xp.mean(0), xp.std(0)
+    keep = sd > 1e-6  # the components the expert's path moves in (a constant one tells no state of it apart)
+    d = torch.cdist((xp - mu)[:, keep] / sd[keep], (xd - mu)[:, keep] / sd[keep]).min(1).values
+    pred = policy(TensorDict({"observation": xp}, batch_size=[xp.shape[0]]))["action"].float()
+    err = (pred - path["action"]).abs().sum(-1)
+    out = {}
+    for half, m in (("early", ~path["late"]), ("late", path["late"])):
+        out[f"nn_{half}"] = d[m].mean().item()
+        out[f"err_{half}"] = err[m].mean().item()
+    return out
+
+
 def describe(data, obs_key: str = "observation", act_key: str = "action") -> dict:
     x, y = data[obs_key].double().float(), data[act_key].float()
     goals = torch.unique(torch.round(x[:, -3:] * 1e4), dim=0).shape[0]
@@ -80,7 +120,12 @@ def main() -> None:
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--out", default=None)
     p.add_argument("--train-horizon", type=int, default=None, help="training episodes cut at this many steps")
+    p.add_argument(
+        "--path-episodes", type=int, default=10, help="the expert's fresh episodes the labels are set against"
+    )
     args = p.parse_args()
+    if args.path_episodes < 1:
+        p.error(f"--path-episodes must be an int >= 1, got {args.path_episodes}")
     if args.train_horizon is not None and args.train_horizon < 1:
         p.error(f"--train-horizon must be an int >= 1, got {args.train_horizon}")
     torch.set_num_threads(1)
@@ -98,6 +143,7 @@ def main() -> None:
             c.train_kwargs = {**OmegaConf.to_container(c.train_kwargs, resolve=True), "horizon": args.train_horizon}
         oracle = make_oracle(c)
         test_env = make_test_env(c, int(c.test_episodes))
+        path = expert_path(oracle, make_test_env(c, 1), args.path_episodes, int(c.max_steps))
         for seed in args.seeds:
             for method, loop in (("BC (expert's states)", BC), ("DAgger (learner's states)", DAgger)):
                 algo = loop(
@@ -114,21 +160,24 @@ def main() -> None:
                 )
                 row = {"task": name, "seed": seed, "labels": method, **describe(algo.buffer.all())}
                 row["success"] = out["success"].float().mean().item()
+                row.update(on_path(path, algo.buffer.all(), records[-1].policy))
                 rows.append(row)
                 print(row, flush=True)
     horizon = args.train_horizon or "the env's 150"
     lines = [
         f"Config: {OmegaConf.to_container(cfg.learners.mlp)} (the default MLP), seeds {args.seeds}; training "
-        f"episodes cut at {horizon} steps, test episodes at 150.",
+        f"episodes cut at {horizon} steps, test episodes at 150; the expert's path: {args.path_episodes} episodes "
+        "from seed 20000.",
         "",
         "| task | seed | labels | pairs | goals | saturated | R2 held out (64x64) | R2 held out (256x256) | "
-        "neighbour gap | success |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "neighbour gap | success | NN distance early / late | policy error early / late |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['seed']} | {r['labels']} | {r['pairs']} | {r['goals']} | {r['saturated']:.2f} | "
-            f"{r['r2_64']:.2f} | {r['r2_256']:.2f} | {r['neighbour_gap']:.2f} | {r['success']:.2f} |"
+            f"{r['r2_64']:.2f} | {r['r2_256']:.2f} | {r['neighbour_gap']:.2f} | {r['success']:.2f} | "
+            f"{r['nn_early']:.2f} / {r['nn_late']:.2f} | {r['err_early']:.2f} / {r['err_late']:.2f} |"
         )
     text = "\n".join(lines) + "\n"
     print(text)
