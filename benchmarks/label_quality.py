@@ -3,6 +3,7 @@
     python benchmarks/label_quality.py                        # the five Meta-World tasks, seed 0
     python benchmarks/label_quality.py --tasks mw_push --seeds 0 1
     python benchmarks/label_quality.py --seeds 0 1 2 --train-horizon 75   # training episodes cut at 75 steps
+    python benchmarks/label_quality.py --seeds 0 1 2 --intervention-weight balanced   # D_0 half of each batch
 
 For every task it runs BC (the scripted expert drives; its own states) and DAgger (beta = 0: the learner
 drives, the expert labels every state it visits) for the task's 10 iterations with the default MLP, and then
@@ -28,7 +29,8 @@ asks of each data set (1,650 pairs each on Meta-World):
     how wrong the learner is there.
 ``--train-horizon H`` cuts the training episodes (BC's and DAgger's alike) at H steps instead of the env's 150: a
 learner that fails then spends its labels on more episodes, so more goals; the test episodes keep the 150-step
-horizon. Prints one markdown table; ``--out`` writes it to a file too.
+horizon. ``--intervention-weight`` trains both runs' MLPs with that ``intervention_weight`` (``"balanced"``: half of
+each minibatch from D_0, the expert's one demonstration of 150 steps). Prints one markdown table; ``--out`` writes it to a file too.
 """
 
 from __future__ import annotations
@@ -121,9 +123,24 @@ def main() -> None:
     p.add_argument("--out", default=None)
     p.add_argument("--train-horizon", type=int, default=None, help="training episodes cut at this many steps")
     p.add_argument(
+        "--intervention-weight",
+        default=None,
+        help="the MLP's intervention_weight (balanced or a number): D_0, the expert's one demonstration, weighted",
+    )
+    p.add_argument(
         "--path-episodes", type=int, default=10, help="the expert's fresh episodes the labels are set against"
     )
     args = p.parse_args()
+    weight = args.intervention_weight
+    if weight is not None and weight != "balanced":
+        try:
+            weight = float(weight)
+        except ValueError:
+            p.error(f'--intervention-weight must be "balanced" or a number, got {weight!r}')
+    try:
+        MLPLearner(intervention_weight=weight)  # a bad weight is refused here, before any run
+    except ValueError as e:
+        p.error(f"--intervention-weight: {e}")
     if args.path_episodes < 1:
         p.error(f"--path-episodes must be an int >= 1, got {args.path_episodes}")
     if args.train_horizon is not None and args.train_horizon < 1:
@@ -149,7 +166,7 @@ def main() -> None:
                 algo = loop(
                     make_env(c, "dagger" if loop is DAgger else "bc"),
                     oracle,
-                    MLPLearner(),
+                    MLPLearner(intervention_weight=weight),
                     int(c.frames_per_iteration),
                     seed=seed,
                     progress=False,
@@ -165,7 +182,8 @@ def main() -> None:
                 print(row, flush=True)
     horizon = args.train_horizon or "the env's 150"
     lines = [
-        f"Config: {OmegaConf.to_container(cfg.learners.mlp)} (the default MLP), seeds {args.seeds}; training "
+        f"Config: {OmegaConf.to_container(cfg.learners.mlp)} (the default MLP), intervention_weight={weight!r}, "
+        f"seeds {args.seeds}; training "
         f"episodes cut at {horizon} steps, test episodes at 150; the expert's path: {args.path_episodes} episodes "
         "from seed 20000.",
         "",

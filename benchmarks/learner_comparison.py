@@ -69,7 +69,7 @@ def targets(rows: dict) -> list[str]:
             f"{len(hits)} Meta-World tasks: " + ", ".join(f"{t} {v:.2f} ({method_label(m)})" for t, (v, m), _ in hits)
         )
     classic = [t for t in tasks if not t.startswith("mw_")]
-    if classic:
+    if classic and any(m.endswith("@0.2") for _, m in rows):  # (c) is about r = 0.2: none, no line
         mm = [t for t in classic if (t, "mmdil@0.2") in rows]
         n_mm = sum(_ok(t, rows[t, "mmdil@0.2"], 0.05) for t in mm)
         best = []
@@ -107,8 +107,9 @@ def main() -> None:
             f"({float(r['final_labels']):,.0f})"
         )
         lines.append(f"| {t} ({_fmt(t, float(y['oracle']))}) | {method_label(m)} | {cell(x)} | {cell(y)} |")
-    lines += ["", "Targets, before:", "", *[f"- {s}" for s in targets(a)], "", "Targets, after:", ""]
-    lines += [f"- {s}" for s in targets(b)] + [""]
+    none = ["(none: this run has no method at r = 0.2 and no Meta-World task)"]
+    lines += ["", "Targets, before:", "", *[f"- {s}" for s in targets(a) or none], "", "Targets, after:", ""]
+    lines += [f"- {s}" for s in targets(b) or none] + [""]
     text = "\n".join(lines)
     print(text)
     if args.out:
