@@ -30,7 +30,8 @@ asks of each data set (1,650 pairs each on Meta-World):
 ``--train-horizon H`` cuts the training episodes (BC's and DAgger's alike) at H steps instead of the env's 150: a
 learner that fails then spends its labels on more episodes, so more goals; the test episodes keep the 150-step
 horizon. ``--intervention-weight`` trains both runs' MLPs with that ``intervention_weight`` (``"balanced"``: half of
-each minibatch from D_0, the expert's one demonstration of 150 steps). Prints one markdown table; ``--out`` writes it to a file too.
+each minibatch from D_0, the expert's first 150 steps, on average; a number w: a later label w times as likely as a
+D_0 pair). Prints one markdown table; ``--out`` writes it to a file too.
 """
 
 from __future__ import annotations
@@ -125,7 +126,8 @@ def main() -> None:
     p.add_argument(
         "--intervention-weight",
         default=None,
-        help="the MLP's intervention_weight (balanced or a number): D_0, the expert's one demonstration, weighted",
+        help="the MLP's intervention_weight: balanced (D_0, the demonstration, as likely as all later labels) or w "
+        "(a later label w times as likely as a D_0 pair)",
     )
     p.add_argument(
         "--path-episodes", type=int, default=10, help="the expert's fresh episodes the labels are set against"

@@ -30,7 +30,7 @@ def test_on_path_hand_worked():
     sd = math.sqrt(4 / 3)
     assert math.isclose(got["nn_early"], 0.0, abs_tol=1e-12)
     assert math.isclose(got["nn_late"], 2 / sd, rel_tol=1e-9)
-    # the policy answers x[0]: |0 - 1| + |2 - 1| early, |0 - 0| + |2 - 2| late
+    # the policy answers x[0]: early errors |0 - 1| and |2 - 1| (mean 1), late |0 - 0| and |2 - 2| (mean 0)
     assert math.isclose(got["err_early"], 1.0, rel_tol=1e-6)
     assert math.isclose(got["err_late"], 0.0, abs_tol=1e-6)
 
