@@ -177,9 +177,10 @@ def main() -> None:
                 out = evaluate(
                     records[-1].policy, test_env, int(c.test_episodes), int(c.max_steps), seed=10_000, details=True
                 )
-                row = {"task": name, "seed": seed, "labels": method, **describe(algo.buffer.all())}
+                data = algo.buffer.all()
+                row = {"task": name, "seed": seed, "labels": method, **describe(data)}
                 row["success"] = out["success"].float().mean().item()
-                row.update(on_path(path, algo.buffer.all(), records[-1].policy))
+                row.update(on_path(path, data, records[-1].policy))
                 rows.append(row)
                 print(row, flush=True)
     horizon = args.train_horizon or "the env's 150"
