@@ -13,8 +13,10 @@ from torchrl_mmdil import (
     MemberDisagreement,
     MLPLearner,
     RobotGatedDAgger,
+    fast_paths,
     member_actions,
 )
+from torchrl_mmdil._accel import mlp_fit
 from torchrl_mmdil.learners import _minibatches
 
 
@@ -25,28 +27,31 @@ def _data(n=120, d=5, k=2, seed=0):
 
 
 class CountSteps:
-    """Counts Adam steps (monkeypatched in)."""
+    """Counts Adam steps (monkeypatched in): torch's, which the reference path takes, and the fast path's."""
 
     def __init__(self, monkeypatch):
         self.n = 0
-        step = torch.optim.Adam.step
+        for cls in (torch.optim.Adam, mlp_fit._Adam):
+            step = cls.step
 
-        def counted(opt, *a, **kw):
-            self.n += 1
-            return step(opt, *a, **kw)
+            def counted(opt, *a, _step=step, **kw):
+                self.n += 1
+                return _step(opt, *a, **kw)
 
-        monkeypatch.setattr(torch.optim.Adam, "step", counted)
+            monkeypatch.setattr(cls, "step", counted)
 
 
 @pytest.mark.parametrize("n", [7, 300, 1000])
-def test_mlp_trains_the_same_number_of_steps_at_every_data_size(monkeypatch, n):
+@pytest.mark.parametrize("fast", [True, False])
+def test_mlp_trains_the_same_number_of_steps_at_every_data_size(monkeypatch, n, fast):
     counter = CountSteps(monkeypatch)
     x, y = _data(n)
-    MLPLearner(steps=37, batch_size=64).fit(x, y)
-    assert counter.n == 37
-    counter.n = 0
-    MLPLearner(epochs=3, batch_size=64).fit(x, y)  # epochs: the steps grow with the data
-    assert counter.n == 3 * -(-n // 64)
+    with fast_paths(fast):
+        MLPLearner(steps=37, batch_size=64).fit(x, y)
+        assert counter.n == 37
+        counter.n = 0
+        MLPLearner(epochs=3, batch_size=64).fit(x, y)  # epochs: the steps grow with the data
+        assert counter.n == 3 * -(-n // 64)
 
 
 def test_minibatches_cycle_through_every_row_equally():

@@ -14,6 +14,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.modules import MLP
 
+from ._accel.mlp_fit import fit_mlp, fit_stacked
 from ._accel.trees import tree_predict
 from ._checks import check_int, is_integer, is_real
 from .modules import tensor_function
@@ -223,13 +224,29 @@ def _train_stacked(
 ) -> None:
     """Adam on every member at once: member k sees rows ``batches[k, s]`` of ``xs[k], ys[k]`` at step s and its
     own mean squared error; the loss is the members' sum, so each member's gradient (and, Adam being
-    element-wise, its update) is exactly what training it alone would give."""
+    element-wise, its update) is exactly what training it alone would give. (The fast path,
+    ``_accel.mlp_fit.fit_stacked``, gives the same weights bit for bit.)"""
+    if fit_stacked(net, xs, ys, batches, lr, weight_decay):
+        return
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     rows = torch.arange(xs.shape[0], device=xs.device)[:, None]
     for s in range(batches.shape[1]):
         idx = batches[:, s]
         loss = (net(xs[rows, idx]) - ys[rows, idx]).pow(2).mean(dim=(1, 2)).sum()
         opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+
+def _train(net: nn.Module, xs: torch.Tensor, ys: torch.Tensor, batches, lr: float, weight_decay: float) -> None:
+    """Adam on the mean squared error, one step on rows ``idx`` of ``xs, ys`` per ``idx`` in ``batches``: the
+    readable reference (the fast path, ``_accel.mlp_fit.fit_mlp``, gives the same weights bit for bit)."""
+    if fit_mlp(net, xs, ys, batches, lr, weight_decay):
+        return
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+    for idx in batches:
+        loss = nn.functional.mse_loss(net(xs[idx]), ys[idx])
+        opt.zero_grad()
         loss.backward()
         opt.step()
 
@@ -435,12 +452,7 @@ class MLPLearner:
         model = _Standardised(net, obs.mean(0), _std(obs), act.mean(0), _std(act))
         xs, ys = (obs - model.x_mean) / model.x_std, (act - model.y_mean) / model.y_std
         batches = _minibatches(obs.shape[0], self.steps, self.batch_size, torch.Generator().manual_seed(seed), weight)
-        opt = torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
-        for idx in batches.to(device):
-            loss = nn.functional.mse_loss(net(xs[idx]), ys[idx])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        _train(net, xs, ys, batches.to(device), self.lr, self.weight_decay)
         return self._module(model)
 
     def _fit_epochs(self, obs: torch.Tensor, act: torch.Tensor) -> TensorDictModule:
@@ -450,17 +462,11 @@ class MLPLearner:
         g = torch.Generator().manual_seed(self.seed)
         net = self._net(obs.shape[1], act.shape[1], self.seed).to(device)
         model = _Standardised(net, obs.mean(0), _std(obs), act.mean(0), _std(act))
-        opt = torch.optim.Adam(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
         xs, ys = (obs - model.x_mean) / model.x_std, (act - model.y_mean) / model.y_std
         n = obs.shape[0]
-        for _ in range(self.epochs):
-            perm = torch.randperm(n, generator=g).to(device)
-            for s in range(0, n, self.batch_size):
-                idx = perm[s : s + self.batch_size]
-                loss = nn.functional.mse_loss(net(xs[idx]), ys[idx])
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+        perms = [torch.randperm(n, generator=g).to(device) for _ in range(self.epochs)]
+        batches = [perm[s : s + self.batch_size] for perm in perms for s in range(0, n, self.batch_size)]
+        _train(net, xs, ys, batches, self.lr, self.weight_decay)
         return self._module(model)
 
 

@@ -1,0 +1,166 @@
+"""Fast path for fitting the MLP learners: Adam on MSE with the backward pass written out.
+
+A fit of the default MLP is 2,000 steps of a 64×64 net on a few hundred rows; on a CPU each step's cost is
+autograd's and the optimizer's per-tensor overhead, not arithmetic. These functions run the same steps
+without autograd: the forward pass keeps each layer's pre-activation and output, the backward pass calls the
+very ATen kernels autograd would (``mse_loss_backward``, ``tanh_backward``, ... and the same matmuls, with the
+same operand layouts), and one Adam updates all weights, which live as views of one flat tensor (Adam is
+element-wise, so one tensor or six give the same numbers). The result is the reference's bit for bit
+(``tests/test_accel.py``), about 2× faster for one MLP; for the stacked ensemble, whose cost is the members'
+matmuls, ~1.15×.
+
+The references are ``MLPLearner``'s loop (``torch.optim.Adam`` on the torchrl ``MLP`` with ``loss.backward()``)
+and ``learners._train_stacked``; each function here returns False (and trains nothing) where the reference must
+run: the switch off, a tensor not on the CPU (the only device the agreement is tested on), or a net that is not
+a plain stack of ``nn.Linear`` layers and one of the learners' activations.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .. import _accel as switch
+
+__all__ = ["fit_mlp", "fit_stacked"]
+
+_aten = torch.ops.aten
+
+
+def _activation(module: nn.Module):
+    """``(forward, backward(grad, pre, out))`` for one of the learners' activation modules, else None."""
+    if type(module) is nn.Tanh:
+        return torch.tanh, lambda g, z, h: _aten.tanh_backward(g, h)
+    if type(module) is nn.ReLU and not module.inplace:
+        return torch.relu, lambda g, z, h: _aten.threshold_backward(g, h, 0)
+    if type(module) is nn.ELU and not module.inplace:
+        a = module.alpha
+        return lambda z: nn.functional.elu(z, a), lambda g, z, h: _aten.elu_backward(g, a, 1, 1, False, z)
+    if type(module) is nn.GELU:
+        ap = module.approximate
+        return lambda z: nn.functional.gelu(z, approximate=ap), lambda g, z, h: _aten.gelu_backward(
+            g, z, approximate=ap
+        )
+    if type(module) is nn.SiLU and not module.inplace:
+        return nn.functional.silu, lambda g, z, h: _aten.silu_backward(g, z)
+    return None
+
+
+def _plain_mlp(net: nn.Module):
+    """``(linears, activation)`` of a ``Linear, act, Linear, ..., Linear`` sequential with one activation
+    type, else None."""
+    if not isinstance(net, nn.Sequential) or not isinstance(getattr(net, "out_features", 0), int):
+        return None  # (a torchrl MLP with a shaped out_features reshapes its output)
+    layers = list(net)
+    linears, acts = layers[0::2], layers[1::2]
+    if len(layers) % 2 == 0 or not all(type(m) is nn.Linear and m.bias is not None for m in linears):
+        return None
+    if acts and (len({type(a) for a in acts}) != 1 or len({repr(a) for a in acts}) != 1):
+        return None
+    act = _activation(acts[0]) if acts else (None, None)
+    return None if act is None else (linears, act)
+
+
+def _flat(tensors: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, list, list]:
+    """One flat copy of ``tensors`` and a zero gradient buffer, with views of each shaped like its tensor."""
+    flat = torch.cat([t.detach().reshape(-1) for t in tensors])
+    grad = torch.zeros_like(flat)
+    sizes, shapes = [t.numel() for t in tensors], [t.shape for t in tensors]
+    return (
+        flat,
+        grad,
+        [v.view(s) for v, s in zip(flat.split(sizes), shapes)],
+        [v.view(s) for v, s in zip(grad.split(sizes), shapes)],
+    )
+
+
+class _Adam:
+    """``torch.optim.Adam(lr, weight_decay)`` with its other defaults, on one tensor and its gradient buffer:
+    the very operations of torch's single-tensor Adam (``torch.optim.adam._single_tensor_adam``), without the
+    optimizer's per-step bookkeeping (a third of a small fit's time)."""
+
+    def __init__(self, param: torch.Tensor, grad: torch.Tensor, lr: float, weight_decay: float) -> None:
+        self.param, self.grad, self.lr, self.weight_decay = param, grad, lr, weight_decay
+        self.exp_avg, self.exp_avg_sq = torch.zeros_like(param), torch.zeros_like(param)
+        self.t = 0
+
+    def step(self, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8) -> None:
+        self.t += 1
+        grad = self.grad if self.weight_decay == 0 else self.grad.add(self.param, alpha=self.weight_decay)
+        self.exp_avg.lerp_(grad, 1 - beta1)
+        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        step_size = self.lr / (1 - beta1 ** float(self.t))
+        denom = (self.exp_avg_sq.sqrt() / (1 - beta2 ** float(self.t)) ** 0.5).add_(eps)
+        self.param.addcdiv_(self.exp_avg, denom, value=-step_size)
+
+
+def _on_cpu(*tensors: torch.Tensor) -> bool:
+    return all(t.device.type == "cpu" for t in tensors)
+
+
+def fit_mlp(net: nn.Module, xs: torch.Tensor, ys: torch.Tensor, batches, lr: float, weight_decay: float) -> bool:
+    """Train ``net`` in place as ``torch.optim.Adam(net.parameters(), lr, weight_decay)`` on
+    ``mse_loss(net(xs[idx]), ys[idx])`` would, one step per ``idx`` in ``batches``; False where the reference
+    must run (nothing trained)."""
+    plain = _plain_mlp(net)
+    if not switch._ENABLED or plain is None or not _on_cpu(xs, ys, *net.parameters()):
+        return False
+    linears, (forward, backward) = plain
+    flat, grad, views, grads = _flat([t for m in linears for t in (m.weight, m.bias)])
+    w, b, gw, gb = views[0::2], views[1::2], grads[0::2], grads[1::2]
+    opt = _Adam(flat, grad, lr, weight_decay)  # grad: filled in place each step, as backward() would fill it
+    one, last = torch.ones((), dtype=xs.dtype), len(linears) - 1
+    for idx in batches:
+        outs, pres = [xs[idx]], [None]
+        for j in range(last + 1):
+            z = torch.addmm(b[j], outs[-1], w[j].t())  # nn.Linear
+            pres.append(z)
+            outs.append(forward(z) if j < last else z)
+        g = _aten.mse_loss_backward(one, outs[-1], ys[idx], 1)  # reduction "mean"
+        for j in range(last, -1, -1):
+            torch.mm(g.t(), outs[j], out=gw[j])
+            torch.sum(g, 0, out=gb[j])
+            if j:
+                g = backward(g.mm(w[j]), pres[j], outs[j])
+        opt.step()
+    with torch.no_grad():
+        for m, wj, bj in zip(linears, w, b):
+            m.weight.copy_(wj)
+            m.bias.copy_(bj)
+    return True
+
+
+def fit_stacked(net, xs: torch.Tensor, ys: torch.Tensor, batches: torch.Tensor, lr: float, weight_decay: float) -> bool:
+    """Train a ``StackedMLP`` in place as ``learners._train_stacked`` would (member k on rows
+    ``batches[k, s]`` of ``xs[k], ys[k]`` at step s, the loss the members' summed MSE); False where the
+    reference must run."""
+    act = _activation(net.activation)
+    tensors = [t for pair in zip(net.weights, net.biases) for t in pair]
+    if not switch._ENABLED or act is None or not _on_cpu(xs, ys, batches, *tensors):
+        return False
+    forward, backward = act
+    flat, grad, views, grads = _flat(tensors)
+    w, b, gw, gb = views[0::2], views[1::2], grads[0::2], grads[1::2]
+    opt = _Adam(flat, grad, lr, weight_decay)
+    rows, last = torch.arange(xs.shape[0])[:, None], len(w) - 1
+    for s in range(batches.shape[1]):
+        idx = batches[:, s]
+        outs, pres = [xs[rows, idx]], [None]
+        for j in range(last + 1):
+            z = torch.baddbmm(b[j], outs[-1], w[j])
+            pres.append(z)
+            outs.append(forward(z) if j < last else z)
+        d = outs[-1] - ys[rows, idx]
+        # autograd's chain for (d ** 2).mean(dim=(1, 2)).sum(): sum -> mean (÷ numel) -> pow (× 2 d)
+        scale = torch.ones(d.shape[0], dtype=d.dtype).div_(d.shape[1] * d.shape[2])
+        g = scale[:, None, None].expand_as(d) * (2.0 * d.pow(1.0))
+        for j in range(last, -1, -1):
+            torch.bmm(outs[j].transpose(1, 2), g, out=gw[j])
+            torch.sum(g, 1, keepdim=True, out=gb[j])
+            if j:
+                g = backward(g.bmm(w[j].transpose(1, 2)), pres[j], outs[j])
+        opt.step()
+    with torch.no_grad():
+        for p, v in zip(tensors, views):
+            p.copy_(v)
+    return True
