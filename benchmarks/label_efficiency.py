@@ -82,6 +82,7 @@ SELECTION = (
     "reuse_check",
     "reuse_learners",
     "threads",
+    "retest_unchanged",
     "hydra",
 )
 
@@ -216,6 +217,7 @@ def main(cfg: DictConfig) -> None:
             workers=int(cfg.workers),
             backend=cfg.parallel,
             reuse=skip,
+            retest_unchanged=bool(cfg.retest_unchanged),
         )
 
     if check:  # the reused runs rerun as a check come first: a mismatch stops before the long part

@@ -155,6 +155,34 @@ def test_benchmark_script_end_to_end(tmp_path):
     assert bad.returncode != 0 and "task_names" in bad.stderr
 
 
+def test_an_iteration_without_labels_takes_the_previous_test_which_a_retest_gives(tmp_path):
+    rows = {}
+    for retest in ("false", "true"):
+        out = tmp_path / retest
+        cmd = [
+            sys.executable,
+            str(ROOT / "benchmarks" / "label_efficiency.py"),
+            f"out_dir={out}",
+            f"hydra.run.dir={out}/hydra",
+            "task_names=[car]",
+            "learner_names=[tree]",
+            "seeds=1",
+            "iterations=4",
+            "workers=1",
+            "methods=[mmdil,mmdil@0.05]",
+            "tasks.car.test_episodes=3",
+            f"retest_unchanged={retest}",
+        ]
+        proc = SCRIPTS.run(cmd, tmp_path, 600)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        with open(out / "iterations.csv") as f:
+            rows[retest] = [
+                {k: v for k, v in r.items() if k not in ("fit_s", "train_wall_s")} for r in csv.DictReader(f)
+            ]
+    assert rows["false"] == rows["true"]
+    assert any(r["labels"] == "0" and r["iteration"] != "0" for r in rows["true"])  # the case was there to skip
+
+
 def test_the_plugin_imports_no_harness_dependencies():
     code = (
         "import sys, torchrl_mmdil; bad = [m for m in ('matplotlib', 'hydra', 'pybullet', 'mmdil_recipes', "

@@ -184,8 +184,12 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
     demo = oracle_demonstrations(env, task.oracle, task.demo_frames or task.frames_per_iteration, seed)
     records = algo.train(task.iterations, demonstrations=demo, on_iteration=iteration_done)
     train_s = time.perf_counter() - start
-    rows = []
+    rows, tested = [], None
     for r in records:
+        # an iteration that added no label left the policy as it was (nothing absorbed, nothing refit): its test
+        # is the previous iteration's, the same numbers (retest_unchanged=True tests it again: the check)
+        if tested is None or r.labels or _CTX["retest_unchanged"]:
+            tested = _test(task, r.policy)
         rows.append(
             {
                 "task": task_name,
@@ -195,7 +199,7 @@ def _run(job: tuple, ctx: dict | None = None) -> list[dict]:
                 **r.as_dict(),
                 **r.burden(),
                 **absent,
-                **_test(task, r.policy),
+                **tested,
                 **training_safety(r.rollout),
                 "fit_s": r.fit_s,
             }
@@ -221,6 +225,7 @@ def run_benchmark(
     backend: str = "fork",
     progress: bool = True,
     reuse: dict | None = None,
+    retest_unchanged: bool = False,
 ) -> dict:
     """Every (task, method, learner, seed) run; returns ``{"rows": [...], "oracle": {task: (mean, std)}}``.
 
@@ -230,6 +235,8 @@ def run_benchmark(
     iteration (:func:`iteration_frames`); ``backend``: as ``experiment.map_jobs``'s. Results do not depend on ``workers`` (every run seeds its envs and learner).
     ``reuse``: ``(task, method, learner, seed) -> rows`` of runs done before with the same settings
     (:func:`read_runs`); those jobs are not run again and their rows take their place in the job order.
+    ``retest_unchanged``: test the policy of an iteration that added no label again (False: its rows take the
+    previous iteration's test numbers, which are what a test again gives: that policy is the previous one).
     """
     for method in methods:  # every setting checked before any oracle is asked (a bad one found late loses runs)
         MethodSpec(
@@ -250,6 +257,7 @@ def run_benchmark(
         gate_options=dict(gate_options or {}),
         protocol=protocol,
         attention_cap=attention_cap,
+        retest_unchanged=bool(retest_unchanged),
     )
     clear_process_envs()
     risky = [m for m in methods if "risk_rate" in ((gate_options or {}).get(m) or {})]

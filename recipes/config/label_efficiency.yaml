@@ -8,7 +8,7 @@ defaults:
   - env@tasks.wheelchair_static: wheelchair_static
   - env@tasks.wheelchair_pedestrian: wheelchair_pedestrian
   - learner@learners.tree: tree
-  - learner@learners.mlp: mlp_epochs   # the MLP the committed results were made with (label_efficiency_steps: 0.2's)
+  - learner@learners.mlp: mlp   # the step-budget MLP (MLPLearner's defaults; the 200-epoch one before 0.2: mlp_epochs)
   - _self_
 
 tasks:
@@ -53,6 +53,8 @@ out_dir: outputs/label_efficiency   # the committed results: out_dir=benchmarks/
 reuse: []                        # finished runs' directories: their runs are read, not rerun (same settings: config.yaml)
 reuse_check: 1                   # of each reused directory, this many runs (spread over the job order) are rerun: the very same rows or refused
 reuse_learners: null             # only the runs of these learners are read from reuse (null: every learner whose config is unchanged)
+retest_unchanged: false          # an iteration that added no label keeps the previous policy: false: its test numbers
+                                 # are the previous iteration's (what testing it again gives); true: test it again
 hydra:
   run:
     dir: ${out_dir}/hydra

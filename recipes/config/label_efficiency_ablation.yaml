@@ -4,6 +4,7 @@
 # below (all four given explicitly, so the tag means the same whatever the default is).
 defaults:
   - label_efficiency
+  - override learner@learners.mlp: mlp_epochs   # the MLP its committed results were made with (200 epochs)
   - _self_
 
 task_names: [car, car_train_noise, pendulum, lunar_lander]
