@@ -1,8 +1,9 @@
-"""Every fast path of a policy step, behind one switch.
+"""Every fast path, behind one switch.
 
 The algorithm is written in the classes that define it (``MMDIndex``, ``MMDMixturePolicy``,
-``SklearnRegressorModule``); the fast paths live in this package, each module one of them, and make a step
-on a CPU cheap enough to sit in a collector at every step (``python benchmarks/collector_overhead.py``). Each
+``SklearnRegressorModule``, ``MLPLearner``); the fast paths live in this package, each module one of them, and
+make a policy step on a CPU cheap enough to sit in a collector at every step (``python
+benchmarks/collector_overhead.py``) and an MLP fit about half as long (``python benchmarks/mlp_fit.py``). Each
 has a readable reference path beside it, taken when the switch is off:
 
 =====================================  =========================================  ==============================
@@ -16,6 +17,9 @@ by state                                                                        
 experts in one walk
 ``trees.tree_predict``: a fitted       ``estimator.predict``                      bit for bit
 tree's ``tree_.predict``
+``mlp_fit.fit_mlp``, ``fit_stacked``:  ``torch.optim.Adam`` and ``backward()``    bit for bit (on the CPU;
+Adam with the backward pass written    (``learners._train``,                      elsewhere the reference runs)
+out                                    ``learners._train_stacked``)
 =====================================  =========================================  ==============================
 
 >>> import torchrl_mmdil
