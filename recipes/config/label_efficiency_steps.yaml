@@ -1,8 +1,8 @@
 # python benchmarks/label_efficiency.py --config-name label_efficiency_steps
 # The classic benchmark's MLP half with the step-budget MLP (MLPLearner's defaults: 64 x 64, 2,000 gradient steps
 # per fit), for the methods the r = 0.2 target turns on: MMD-IL (default) at r = 0.2, the best robot-gated peer
-# of the main run (the bootstrap-ensemble gate) and ThriftyDAgger's ensemble policy. The committed main run
-# (label_efficiency) was made with the MLP before 0.2 (200 epochs per fit); its trees are the same learner as here.
+# of the main run (the bootstrap-ensemble gate) and ThriftyDAgger's ensemble policy. Made before the main run
+# (label_efficiency) had the step-budget MLP too; only its ensemble policy is not in the main run.
 defaults:
   - label_efficiency
   - override learner@learners.mlp: mlp
