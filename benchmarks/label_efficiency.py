@@ -217,7 +217,7 @@ def main(cfg: DictConfig) -> None:
             workers=int(cfg.workers),
             backend=cfg.parallel,
             reuse=skip,
-            retest_unchanged=bool(cfg.retest_unchanged),
+            retest_unchanged=cfg.retest_unchanged,
         )
 
     if check:  # the reused runs rerun as a check come first: a mismatch stops before the long part

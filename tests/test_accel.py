@@ -158,17 +158,44 @@ def test_batched_ensemble_fit_equals_its_autograd_reference_bit_for_bit(monkeypa
         assert torch.equal(member_actions(fast, x), member_actions(slow, x))
 
 
+class _Subclass(nn.Sequential):
+    def forward(self, x):
+        return super().forward(x) * 2
+
+
+def _frozen(net):
+    net[0].weight.requires_grad_(False)
+    return net
+
+
+def _hooked(net):
+    net[2].register_forward_hook(lambda module, args, out: out * 2)
+    return net
+
+
+def _strided(net):
+    net[0].weight = nn.Parameter(torch.randn(6, 8).t())  # [8, 6], column-major
+    return net
+
+
 def test_mlp_fast_fit_declines_what_it_does_not_cover():
     x, y = _pairs(50)
+    shared = nn.Linear(6, 6)
+    y = torch.cat([y, y], 1)  # 6-D targets: the shared-layer net answers 6
     batches = [torch.arange(50)]
     with fast_paths(True):
-        assert fit_mlp(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3)), x, y, batches, 1e-3, 0.0)
+        assert fit_mlp(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 6)), x, y, batches, 1e-3, 0.0)
         for net in (
             nn.Sequential(nn.Linear(6, 8), nn.LayerNorm(8), nn.Linear(8, 3)),  # not an activation
             nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 8), nn.ReLU(), nn.Linear(8, 3)),  # mixed
             nn.Sequential(nn.Linear(6, 8), nn.Tanh()),  # an activated last layer
             nn.Sequential(nn.Linear(6, 8, bias=False), nn.Tanh(), nn.Linear(8, 3)),  # no bias
             nn.Linear(6, 3),  # not a sequential
+            _Subclass(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3)),  # a subclass may have its own forward
+            _frozen(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3))),  # a frozen layer
+            nn.Sequential(shared, nn.Tanh(), shared),  # one layer twice
+            _hooked(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3))),  # a forward hook
+            _strided(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3))),  # a non-contiguous weight
         ):
             before = _weights(net)
             assert not fit_mlp(net, x, y, batches, 1e-3, 0.0), net

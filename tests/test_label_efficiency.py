@@ -280,3 +280,5 @@ def test_equal_attention_reuses_only_the_runs_it_leaves_alone(tmp_path):
     for options, match in (({"holdd": 3}, "unknown"), ({"hold": 0}, "hold")):  # refused before any run
         with pytest.raises(ValueError, match=match):
             run_benchmark([], ["gated_knn:x@0.2"], {}, [0], gate_options={"gated_knn:x@0.2": options})
+    with pytest.raises(ValueError, match="retest_unchanged"):
+        run_benchmark([], ["bc"], {}, [0], retest_unchanged="false")  # a string is not False

@@ -238,6 +238,8 @@ def run_benchmark(
     ``retest_unchanged``: test the policy of an iteration that added no label again (False: its rows take the
     previous iteration's test numbers, which are what a test again gives: that policy is the previous one).
     """
+    if not isinstance(retest_unchanged, bool):
+        raise ValueError(f"retest_unchanged must be True or False, got {retest_unchanged!r}")
     for method in methods:  # every setting checked before any oracle is asked (a bad one found late loses runs)
         MethodSpec(
             method,
@@ -257,7 +259,7 @@ def run_benchmark(
         gate_options=dict(gate_options or {}),
         protocol=protocol,
         attention_cap=attention_cap,
-        retest_unchanged=bool(retest_unchanged),
+        retest_unchanged=retest_unchanged,
     )
     clear_process_envs()
     risky = [m for m in methods if "risk_rate" in ((gate_options or {}).get(m) or {})]

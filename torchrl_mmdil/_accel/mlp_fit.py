@@ -17,10 +17,16 @@ a plain stack of ``nn.Linear`` layers and one of the learners' activations.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import nn
+from torchrl.modules import MLP
 
 from .. import _accel as switch
+
+if TYPE_CHECKING:
+    from ..learners import StackedMLP
 
 __all__ = ["fit_mlp", "fit_stacked"]
 
@@ -46,16 +52,34 @@ def _activation(module: nn.Module):
     return None
 
 
+def _hooked(module: nn.Module) -> bool:
+    return bool(module._forward_hooks or module._forward_pre_hooks or module._backward_hooks)
+
+
+def _trainable(tensors) -> bool:
+    """Every tensor a distinct, contiguous leaf that autograd would train (a frozen or a shared one, or another
+    memory layout, and autograd would do something else)."""
+    tensors = list(tensors)
+    return all(t.requires_grad and t.is_contiguous() for t in tensors) and len({t.data_ptr() for t in tensors}) == len(
+        tensors
+    )
+
+
 def _plain_mlp(net: nn.Module):
-    """``(linears, activation)`` of a ``Linear, act, Linear, ..., Linear`` sequential with one activation
-    type, else None."""
-    if not isinstance(net, nn.Sequential) or not isinstance(getattr(net, "out_features", 0), int):
-        return None  # (a torchrl MLP with a shaped out_features reshapes its output)
+    """``(linears, activation)`` of a ``Linear, act, Linear, ..., Linear`` stack (an ``nn.Sequential`` or a
+    torchrl ``MLP`` as ``MLPLearner`` builds it) with one activation, every weight trainable, no hooks; else
+    None."""
+    if type(net) not in (nn.Sequential, MLP) or not isinstance(getattr(net, "out_features", 0), int):
+        return None  # (a subclass may have its own forward; a torchrl MLP with a shaped out_features reshapes)
     layers = list(net)
     linears, acts = layers[0::2], layers[1::2]
     if len(layers) % 2 == 0 or not all(type(m) is nn.Linear and m.bias is not None for m in linears):
         return None
-    if acts and (len({type(a) for a in acts}) != 1 or len({repr(a) for a in acts}) != 1):
+    if len(set(map(id, linears))) != len(linears) or any(_hooked(m) for m in (net, *layers)):
+        return None
+    if not _trainable(t for m in linears for t in (m.weight, m.bias)):
+        return None
+    if acts and len({repr(a) for a in acts}) != 1:  # one activation, with one configuration
         return None
     act = _activation(acts[0]) if acts else (None, None)
     return None if act is None else (linears, act)
@@ -74,6 +98,10 @@ def _flat(tensors: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, list
     )
 
 
+#: ``torch.optim.Adam``'s defaults, which the learners use (``betas``, ``eps``; no amsgrad, no maximize)
+BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
+
+
 class _Adam:
     """``torch.optim.Adam(lr, weight_decay)`` with its other defaults, on one tensor and its gradient buffer:
     the very operations of torch's single-tensor Adam (``torch.optim.adam._single_tensor_adam``), without the
@@ -84,7 +112,8 @@ class _Adam:
         self.exp_avg, self.exp_avg_sq = torch.zeros_like(param), torch.zeros_like(param)
         self.t = 0
 
-    def step(self, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8) -> None:
+    def step(self) -> None:
+        beta1, beta2, eps = BETA1, BETA2, EPS
         self.t += 1
         grad = self.grad if self.weight_decay == 0 else self.grad.add(self.param, alpha=self.weight_decay)
         self.exp_avg.lerp_(grad, 1 - beta1)
@@ -130,13 +159,19 @@ def fit_mlp(net: nn.Module, xs: torch.Tensor, ys: torch.Tensor, batches, lr: flo
     return True
 
 
-def fit_stacked(net, xs: torch.Tensor, ys: torch.Tensor, batches: torch.Tensor, lr: float, weight_decay: float) -> bool:
+def fit_stacked(
+    net: StackedMLP, xs: torch.Tensor, ys: torch.Tensor, batches: torch.Tensor, lr: float, weight_decay: float
+) -> bool:
     """Train a ``StackedMLP`` in place as ``learners._train_stacked`` would (member k on rows
     ``batches[k, s]`` of ``xs[k], ys[k]`` at step s, the loss the members' summed MSE); False where the
     reference must run."""
     act = _activation(net.activation)
     tensors = [t for pair in zip(net.weights, net.biases) for t in pair]
     if not switch._ENABLED or act is None or not _on_cpu(xs, ys, batches, *tensors):
+        return False
+    from ..learners import StackedMLP  # (learners imports this module)
+
+    if type(net) is not StackedMLP or any(_hooked(m) for m in net.modules()) or not _trainable(tensors):
         return False
     forward, backward = act
     flat, grad, views, grads = _flat(tensors)
