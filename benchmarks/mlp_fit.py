@@ -42,7 +42,7 @@ def main() -> None:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     torch.set_num_threads(1)
     print(f"1 thread; median of {args.repeats}; MLPLearner() = 64×64 tanh, 2,000 Adam steps of 256")
-    print(f"{'size':34s} {'learner':22s} {'reference s':>11s} {'fast s':>7s} {'ratio':>6s}  bit for bit")
+    print(f"{'size':40s} {'learner':22s} {'reference s':>11s} {'fast s':>7s} {'ratio':>6s}  bit for bit")
     for name, (n, d, k) in SIZES.items():
         g = torch.Generator().manual_seed(0)
         x = torch.randn(n, d, generator=g)
@@ -57,7 +57,7 @@ def main() -> None:
                 fast_s, fast = _timed(lambda: learner.fit(x, y), args.repeats)
             same = all(torch.equal(a, b) for a, b in zip(slow.module.parameters(), fast.module.parameters()))
             print(
-                f"{name + f' ({n} × {d} -> {k})':34s} {label:22s} {slow_s:11.2f} {fast_s:7.2f} {slow_s / fast_s:6.2f}  "
+                f"{name + f' ({n} × {d} -> {k})':40s} {label:22s} {slow_s:11.2f} {fast_s:7.2f} {slow_s / fast_s:6.2f}  "
                 f"{'yes' if same else 'NO'}"
             )
 
