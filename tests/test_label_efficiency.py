@@ -109,22 +109,23 @@ def test_summary_hand_worked():
     assert math.isclose(d["final_metric_std"], 2.5)
 
 
+def _command(out, *overrides) -> list[str]:
+    """The benchmark script writing to ``out``: trees, one seed, one worker, and ``overrides``."""
+    script = str(ROOT / "benchmarks" / "label_efficiency.py")
+    fixed = [f"out_dir={out}", f"hydra.run.dir={out}/hydra", "learner_names=[tree]", "seeds=1", "workers=1"]
+    return [sys.executable, script, *fixed, *overrides]
+
+
 def test_benchmark_script_end_to_end(tmp_path):
     out = tmp_path / "le"
-    cmd = [
-        sys.executable,
-        str(ROOT / "benchmarks" / "label_efficiency.py"),
-        f"out_dir={out}",
-        f"hydra.run.dir={out}/hydra",
+    cmd = _command(
+        out,
         "task_names=[car,pendulum]",
-        "learner_names=[tree]",
-        "seeds=1",
         "iterations=1",
-        "workers=1",
         "methods=[mmdil,mmdil_paper,hgdagger,dagger,bc]",
         "tasks.car.test_episodes=2",
         "tasks.pendulum.test_episodes=2",
-    ]
+    )
     proc = SCRIPTS.run(cmd, tmp_path, 600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for f in ("car.png", "pendulum.png"):
@@ -159,20 +160,14 @@ def test_an_iteration_without_labels_takes_the_previous_test_which_a_retest_give
     rows = {}
     for retest in ("false", "true"):
         out = tmp_path / retest
-        cmd = [
-            sys.executable,
-            str(ROOT / "benchmarks" / "label_efficiency.py"),
-            f"out_dir={out}",
-            f"hydra.run.dir={out}/hydra",
+        cmd = _command(
+            out,
             "task_names=[car]",
-            "learner_names=[tree]",
-            "seeds=1",
             "iterations=4",
-            "workers=1",
             "methods=[mmdil,mmdil@0.05]",
             "tasks.car.test_episodes=3",
             f"retest_unchanged={retest}",
-        ]
+        )
         proc = SCRIPTS.run(cmd, tmp_path, 600)
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
         with open(out / "iterations.csv") as f:
