@@ -6,13 +6,14 @@ without autograd: the forward pass keeps each layer's pre-activation and output,
 very ATen kernels autograd would (``mse_loss_backward``, ``tanh_backward``, ... and the same matmuls, with the
 same operand layouts), and one Adam updates all weights, which live as views of one flat tensor (Adam is
 element-wise, so one tensor or six give the same numbers). The result is the reference's bit for bit
-(``tests/test_accel.py``), about 2× faster for one MLP; for the stacked ensemble, whose cost is the members'
-matmuls, ~1.15×.
+(``tests/test_accel.py``), 1.8–3× faster for one MLP and 1.0–1.7× for the stacked ensemble, whose cost is the
+members' matmuls (``python benchmarks/mlp_fit.py``, one CPU thread).
 
 The references are ``MLPLearner``'s loop (``torch.optim.Adam`` on the torchrl ``MLP`` with ``loss.backward()``)
 and ``learners._train_stacked``; each function here returns False (and trains nothing) where the reference must
 run: the switch off, a tensor not on the CPU (the only device the agreement is tested on), or a net that is not
-a plain stack of ``nn.Linear`` layers and one of the learners' activations.
+a plain stack of ``nn.Linear`` layers and one of the learners' activations, every weight its own contiguous
+trainable tensor, no hooks.
 """
 
 from __future__ import annotations
@@ -60,9 +61,8 @@ def _trainable(tensors) -> bool:
     """Every tensor a distinct, contiguous leaf that autograd would train (a frozen or a shared one, or another
     memory layout, and autograd would do something else)."""
     tensors = list(tensors)
-    return all(t.requires_grad and t.is_contiguous() for t in tensors) and len({t.data_ptr() for t in tensors}) == len(
-        tensors
-    )
+    distinct = len({t.data_ptr() for t in tensors}) == len(tensors)
+    return distinct and all(t.requires_grad and t.is_contiguous() for t in tensors)
 
 
 def _plain_mlp(net: nn.Module):
