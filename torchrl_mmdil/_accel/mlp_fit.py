@@ -113,13 +113,12 @@ class _Adam:
         self.t = 0
 
     def step(self) -> None:
-        beta1, beta2, eps = BETA1, BETA2, EPS
         self.t += 1
         grad = self.grad if self.weight_decay == 0 else self.grad.add(self.param, alpha=self.weight_decay)
-        self.exp_avg.lerp_(grad, 1 - beta1)
-        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-        step_size = self.lr / (1 - beta1 ** float(self.t))
-        denom = (self.exp_avg_sq.sqrt() / (1 - beta2 ** float(self.t)) ** 0.5).add_(eps)
+        self.exp_avg.lerp_(grad, 1 - BETA1)
+        self.exp_avg_sq.mul_(BETA2).addcmul_(grad, grad, value=1 - BETA2)
+        step_size = self.lr / (1 - BETA1 ** float(self.t))
+        denom = (self.exp_avg_sq.sqrt() / (1 - BETA2 ** float(self.t)) ** 0.5).add_(EPS)
         self.param.addcdiv_(self.exp_avg, denom, value=-step_size)
 
 
@@ -135,7 +134,8 @@ def fit_mlp(net: nn.Module, xs: torch.Tensor, ys: torch.Tensor, batches, lr: flo
     if not switch._ENABLED or plain is None or not _on_cpu(xs, ys, *net.parameters()):
         return False
     linears, (forward, backward) = plain
-    flat, grad, views, grads = _flat([t for m in linears for t in (m.weight, m.bias)])
+    tensors = [t for m in linears for t in (m.weight, m.bias)]
+    flat, grad, views, grads = _flat(tensors)
     w, b, gw, gb = views[0::2], views[1::2], grads[0::2], grads[1::2]
     opt = _Adam(flat, grad, lr, weight_decay)  # grad: filled in place each step, as backward() would fill it
     one, last = torch.ones((), dtype=xs.dtype), len(linears) - 1
@@ -153,9 +153,8 @@ def fit_mlp(net: nn.Module, xs: torch.Tensor, ys: torch.Tensor, batches, lr: flo
                 g = backward(g.mm(w[j]), pres[j], outs[j])
         opt.step()
     with torch.no_grad():
-        for m, wj, bj in zip(linears, w, b):
-            m.weight.copy_(wj)
-            m.bias.copy_(bj)
+        for p, v in zip(tensors, views):
+            p.copy_(v)
     return True
 
 
@@ -178,6 +177,8 @@ def fit_stacked(
     w, b, gw, gb = views[0::2], views[1::2], grads[0::2], grads[1::2]
     opt = _Adam(flat, grad, lr, weight_decay)
     rows, last = torch.arange(xs.shape[0])[:, None], len(w) - 1
+    # autograd's chain for (d ** 2).mean(dim=(1, 2)).sum(): sum -> mean (÷ numel) -> pow (× 2 d); the same each step
+    scale = torch.ones(xs.shape[0], dtype=xs.dtype).div_(batches.shape[2] * ys.shape[2])[:, None, None]
     for s in range(batches.shape[1]):
         idx = batches[:, s]
         outs, pres = [xs[rows, idx]], [None]
@@ -186,9 +187,7 @@ def fit_stacked(
             pres.append(z)
             outs.append(forward(z) if j < last else z)
         d = outs[-1] - ys[rows, idx]
-        # autograd's chain for (d ** 2).mean(dim=(1, 2)).sum(): sum -> mean (÷ numel) -> pow (× 2 d)
-        scale = torch.ones(d.shape[0], dtype=d.dtype).div_(d.shape[1] * d.shape[2])
-        g = scale[:, None, None].expand_as(d) * (2.0 * d.pow(1.0))
+        g = scale.expand_as(d) * (2.0 * d.pow(1.0))
         for j in range(last, -1, -1):
             torch.bmm(outs[j].transpose(1, 2), g, out=gw[j])
             torch.sum(g, 1, keepdim=True, out=gb[j])
