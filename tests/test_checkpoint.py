@@ -188,32 +188,20 @@ def other_oracle(obs):
 
 def test_a_changed_oracle_or_mistake_rule_is_refused_on_resume(tmp_path, monkeypatch):
     # resume used to go on with another oracle, or with a rule whose module threshold had been edited
-    import json
-
     LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "a")
     LOOPS["mmdil"](Oracle(fail_at=10**6)).train(
         2, checkpoint_dir=tmp_path / "a"
     )  # other attributes, same class: resumes
-    with pytest.raises(ValueError, match="oracle: checkpoint 'test_checkpoint.Oracle' vs now 'other_oracle@"):
+    with pytest.raises(ValueError, match=r"oracle: checkpoint 'test_checkpoint.Oracle' vs now 'other_oracle\(obs\)@"):
         LOOPS["mmdil"](other_oracle).train(3, checkpoint_dir=tmp_path / "a")
     LOOPS["mmdil"](point_oracle).train(1, checkpoint_dir=tmp_path / "b")
-    with pytest.raises(ValueError, match="oracle: checkpoint 'point_oracle@"):
+    with pytest.raises(ValueError, match=r"oracle: checkpoint 'point_oracle\(obs\)@"):
         LOOPS["mmdil"](other_oracle).train(2, checkpoint_dir=tmp_path / "b")
     LOOPS["hgdagger"](Oracle(), mistake=far_off).train(1, checkpoint_dir=tmp_path / "c")
     LOOPS["hgdagger"](Oracle(), mistake=far_off).train(2, checkpoint_dir=tmp_path / "c")  # unchanged: resumes
     monkeypatch.setattr(__import__(__name__), "TOLERANCE", 0.5)
-    with pytest.raises(ValueError, match="mistake: checkpoint 'far_off@"):
+    with pytest.raises(ValueError, match=r"mistake: checkpoint 'far_off\(td, oracle_action, learner_action\)@"):
         LOOPS["hgdagger"](Oracle(), mistake=far_off).train(3, checkpoint_dir=tmp_path / "c")
-    # a checkpoint written before the oracle was recorded resumes as before (its oracle is unknown)
-    from torchrl_mmdil.storage import atomic_write
-
-    d = next((tmp_path / "b").glob("iteration_*"))
-    state = json.loads((d / "state.json").read_text())
-    del state["fingerprint"]["oracle"]
-    manifest = json.loads((d / "manifest.json").read_text())
-    manifest["files"]["state.json"] = atomic_write(json.dumps(state).encode(), d / "state.json")
-    (d / "manifest.json").write_text(json.dumps(manifest))
-    assert len(LOOPS["mmdil"](other_oracle).train(2, checkpoint_dir=tmp_path / "b")) == 3
 
 
 def test_a_damaged_checkpoint_is_named(tmp_path):
@@ -250,57 +238,6 @@ def test_a_threshold_state_that_cannot_be_is_refused_naming_the_file(tmp_path, d
     oracle = Oracle()
     with pytest.raises(ValueError, match=f"rng.pt.*{match}"):
         LOOPS["mmdil-rate"](oracle).train(3, checkpoint_dir=tmp_path / "ck")
-
-
-def test_a_checkpoint_with_the_earlier_flat_threshold_keys_still_resumes(tmp_path):
-    """Before the gate kept its own state, rng.pt held the threshold under flat ``threshold.*`` keys: such a
-    checkpoint resumes to the same records as an uninterrupted run."""
-    import json
-
-    from torchrl_mmdil.storage import atomic_save
-
-    want = LOOPS["mmdil-rate"](Oracle()).train(3)
-    LOOPS["mmdil-rate"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
-    d = next((tmp_path / "ck").glob("iteration_*"))
-    rng = torch.load(d / "rng.pt")
-    old = {k: v for k, v in rng.items() if not k.startswith("gate.")}
-    old.update({f"threshold.{k}": rng[f"gate.threshold.{k}"] for k in ("level", "scores", "counts")})
-    manifest = json.loads((d / "manifest.json").read_text())
-    manifest["files"]["rng.pt"] = atomic_save(old, d / "rng.pt")
-    (d / "manifest.json").write_text(json.dumps(manifest))
-    got = LOOPS["mmdil-rate"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
-    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
-
-
-@pytest.mark.parametrize("loop", ["dagger", "hgdagger"])
-def test_a_checkpoint_written_before_gates_kept_their_state_still_resumes(tmp_path, loop):
-    """Before every gate kept its state in the checkpoint, DAgger's coin generator was under ``coin`` in rng.pt and
-    HG-DAgger's fingerprint had no ``alpha`` and ``labels``: such a checkpoint resumes to an uninterrupted run."""
-    import json
-
-    from torchrl_mmdil.storage import atomic_save, atomic_write
-
-    want = LOOPS[loop](Oracle()).train(3)
-    LOOPS[loop](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
-    d = next((tmp_path / "ck").glob("iteration_*"))
-    manifest = json.loads((d / "manifest.json").read_text())
-    rng = torch.load(d / "rng.pt")
-    old = {k: v for k, v in rng.items() if not k.startswith("gate.")}
-    if loop == "dagger":
-        old["coin"] = rng["gate.generator"]
-    manifest["files"]["rng.pt"] = atomic_save(old, d / "rng.pt")
-    state = json.loads((d / "state.json").read_text())
-    if loop == "hgdagger":
-        assert (state["fingerprint"]["alpha"], state["fingerprint"]["labels"]) == (0.0, "intervened")
-        del state["fingerprint"]["alpha"], state["fingerprint"]["labels"]
-    manifest["files"]["state.json"] = atomic_write(json.dumps(state).encode(), d / "state.json")
-    (d / "manifest.json").write_text(json.dumps(manifest))
-    got = LOOPS[loop](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
-    assert [r.as_dict() for r in got] == [r.as_dict() for r in want]
-    if loop == "dagger":  # the coins after the resume are the uninterrupted run's (a fresh generator's are not)
-        assert torch.equal(
-            got[-1].policy(want[-1].rollout.clone())["action"], want[-1].policy(want[-1].rollout.clone())["action"]
-        )
 
 
 def test_a_dagger_checkpoint_without_its_coins_is_refused(tmp_path):

@@ -183,7 +183,7 @@ def test_hold_cuts_hand_overs_in_a_loop_and_keeps_the_records_true():
         assert r.queries == int(r.rollout[QUERIED].sum()) and r.interventions == int(r.rollout[INTERVENED].sum())
         iv, q = r.rollout[INTERVENED], r.rollout[QUERIED]
         assert bool((~iv | q).all())  # a held step is a queried step
-    assert "hold" not in a.fingerprint() and b.fingerprint()["hold"] == 3  # old checkpoints still resume
+    assert a.fingerprint()["hold"] is None and b.fingerprint()["hold"] == 3
 
 
 def test_bad_hand_over_arguments_are_named_before_the_oracle_is_asked():

@@ -1,5 +1,10 @@
 """torchrl-mmdil: MMD imitation learning (Kim & Pineau, RSS 2013) as TorchRL components."""
 
+from .versions import check_torch
+
+check_torch()  # before torchrl is imported: an older torch is named here, not deep inside torchrl
+
+# isort: split
 from ._accel import fast_paths, fast_paths_enabled, set_fast_paths
 from .algorithms import (
     BC,

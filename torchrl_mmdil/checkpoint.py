@@ -21,13 +21,19 @@ the stored partitions, which gives the same experts without ever reading a model
 
 What a resume checks it goes on as it started (the loop's fingerprint, refused with every difference named): the
 loop, env, keys and widths, seed, frames per iteration, the gate's thresholds and options, the index's settings,
-and the learner and the mistake rule by what they are (``torchrl_mmdil.modules.identity``: a function's code,
-constants, defaults, closure values and the plain-valued module globals it reads; an object's class and public
-attributes, or what its ``fingerprint()`` says), the oracle likewise but an object without ``fingerprint()`` by its
-class alone (``oracle_identity``: an oracle's attributes are often counters; a person records only the window's
-settings). What it cannot see: who answers for a person, what a function reads that is not plain data
-(an array or object it reaches through a global, a file, a service), and code a rule calls by name (a helper
-function edited since). Give a changed oracle or rule a new ``checkpoint_dir``.
+and the learner, the oracle and the mistake rule by what they are (``torchrl_mmdil.modules.identity``):
+
+- an object by what its class's ``fingerprint()`` says, else by its class and public attributes (an oracle object
+  without ``fingerprint()`` by its class alone: its attributes are often counters);
+- a function by its qualified name, its declared parameters, its defaults, closure values and the plain-valued
+  module globals it reads; its code (bytecode, names, constants) only when the checkpoint was written on the same
+  Python minor version, where bytecode is exact (across versions it is left out and a warning says so).
+
+``state.json`` records the versions it was written with (Python, torchrl-mmdil, torch, torchrl, tensordict): they
+are not compared (an upgrade between a run and its resume is allowed) and are named in a refusal. What a resume cannot
+see: who answers for a person, what a function reads that is not plain data (an array or object it reaches through
+a global, a file, a service), code a rule calls by name (a helper function edited since), and, after a Python
+upgrade, a function body edited since. Give a changed oracle or rule a new ``checkpoint_dir``.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ import signal
 import stat
 import sys
 import threading
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -50,6 +57,7 @@ import torch
 from tensordict import NestedKey, TensorDict
 
 from ._checks import is_integer
+from .modules import PYTHON_TAG, code_digest_tags, without_code_digests
 from .partition import PartitionedReplayBuffer
 from .storage import (
     atomic_save,
@@ -60,16 +68,17 @@ from .storage import (
     remove_path,
     verify_manifest,
 )
+from .versions import written_with
 
 __all__ = ["Checkpoint", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
-#: fingerprint keys added since checkpoints of this format were first written: one that lacks them is not refused
-#: for their absence (what it was written with is unknown, as before)
-FINGERPRINTED_SINCE = ("oracle", "record_steps")
-#: the same, for one loop's checkpoints only: HG-DAgger's gate options (always 0 and "intervened" there; every other
-#: loop with a threshold wrote them from the start)
-FINGERPRINTED_SINCE_BY_LOOP = {"HGDAgger": ("alpha", "labels")}
+
+
+def _versions_said(versions) -> str:
+    if not isinstance(versions, dict):
+        return "unknown versions"
+    return ", ".join(f"{k} {v}" for k, v in versions.items() if isinstance(k, str) and isinstance(v, str))
 
 
 #: how a float JSON has no number for (an infinite threshold: alpha = -inf under a query rate) is written
@@ -93,7 +102,7 @@ def _to_json(value, indent: int | None = None) -> str:
 
 
 def _from_json(text: str):
-    """:func:`_to_json`'s text back (a checkpoint written before it, with ``-Infinity``, reads the same)."""
+    """:func:`_to_json`'s text back."""
 
     def hook(d: dict):
         if len(d) == 1 and _NON_FINITE in d and d[_NON_FINITE] in ("inf", "-inf", "nan"):
@@ -221,6 +230,7 @@ class Checkpoint:
         state = {
             "format": "torchrl_mmdil.checkpoint",
             "format_version": FORMAT_VERSION,
+            "versions": written_with(),
             "iteration": iteration,
             "fingerprint": self.fingerprint,
             "records": records,
@@ -308,24 +318,48 @@ class Checkpoint:
         """``(state, buffer, rng)`` of the last commit, every file verified; the fingerprint must match."""
         d = self.latest()
         state, manifest = self._read_state(d)
-        if state.get("format_version") != FORMAT_VERSION:
+        written = state.get("versions")
+        found = state.get("format_version")
+        if found != FORMAT_VERSION:
+            newer = is_integer(found) and found > FORMAT_VERSION
             raise ValueError(
-                f"{d}: checkpoint format {state.get('format_version')!r}, this version reads {FORMAT_VERSION}"
+                f"{d}: checkpoint format {found!r} (written with {_versions_said(written)}); this version "
+                f"({_versions_said(written_with())}) reads format {FORMAT_VERSION}"
+                + (": upgrade torchrl-mmdil to resume it (pip install -U torchrl-mmdil)" if newer else "")
+                + f". Nothing in {self.path} was changed."
             )
         saved = state["fingerprint"]
+        # a function's code digest is exact on one Python minor version only: written on another, it is left out of
+        # the comparison (names, parameters, defaults, closure values, plain globals and attributes still count)
+        other_python = sorted(code_digest_tags(_to_json(saved)) - {PYTHON_TAG})
+
+        def said(value) -> str:
+            text = _to_json(value)
+            return without_code_digests(text) if other_python else text
+
         diff = {
             k: (saved.get(k), self.fingerprint.get(k))
             for k in sorted(set(saved) | set(self.fingerprint))
-            if saved.get(k) != self.fingerprint.get(k)
-            and not (
-                k in (*FINGERPRINTED_SINCE, *FINGERPRINTED_SINCE_BY_LOOP.get(saved.get("loop"), ())) and k not in saved
-            )
+            if said(saved.get(k)) != said(self.fingerprint.get(k))
         }
         if diff:
             lines = ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diff.items())
+            versions = (
+                ""
+                if written == written_with()
+                else f" (it was written with {_versions_said(written)}; now {_versions_said(written_with())})"
+            )
             raise ValueError(
-                f"{self.path} was written by a loop with other arguments ({lines}); "
-                "use a new checkpoint_dir or the same arguments"
+                f"{self.path} was written by a loop with other arguments ({lines}){versions}; "
+                f"use a new checkpoint_dir or the same arguments. Nothing in {self.path} was changed."
+            )
+        if other_python:
+            warnings.warn(
+                f"{self.path} was written on {', '.join(other_python)} and is resumed on {PYTHON_TAG}: the code of its "
+                "functions (a mistake= rule, a function oracle or learner) cannot be compared across Python versions, "
+                "only their names, parameters, defaults, closure values and plain globals were; if you edited one's "
+                "body since, stop and use a new checkpoint_dir",
+                stacklevel=2,
             )
         rng = load_tensors(d, "rng.pt", manifest, None)
         if not (

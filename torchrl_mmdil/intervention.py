@@ -460,15 +460,10 @@ class OracleIntervention(OracleGate):
             "gamma": self.gamma,
             "norm": self.norm,
             "mistake": None if self.mistake is None else identity(self.mistake),
-            **self.hand_over_options(),
+            "always_ask_novel": self.always_ask_novel,
+            "hold": self.hold,
             "labels": self.labels,
         }
-
-    def hand_over_options(self) -> dict:
-        """``always_ask_novel`` and ``hold`` where they are not the defaults (for checkpoint fingerprints: a
-        checkpoint written before they existed still resumes)."""
-        out = {} if self.always_ask_novel else {"always_ask_novel": False}
-        return out if self.hold is None else {**out, "hold": self.hold}
 
     @property
     def always_ask_novel(self) -> bool:

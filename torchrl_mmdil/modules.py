@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import inspect
+import re
+import sys
 from typing import Callable
 
 import torch
@@ -9,7 +14,15 @@ from tensordict import NestedKey, TensorDict, unravel_key
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["as_module", "tensor_function", "callable_name", "identity", "oracle_identity"]
+__all__ = [
+    "as_module",
+    "tensor_function",
+    "callable_name",
+    "identity",
+    "oracle_identity",
+    "code_digest_tags",
+    "without_code_digests",
+]
 
 
 class _Callable(nn.Module):
@@ -93,35 +106,66 @@ def _code_signature(code) -> tuple:
     return (code.co_code.hex(), code.co_names, code.co_varnames, consts)
 
 
-def identity(obj, _depth: int = 0) -> str:
-    """What an object *is*, for a checkpoint's fingerprint: its class or function name plus a digest of what
-    makes it behave as it does: a function's code, constants, defaults, closure values and the plain values of the
-    module globals it names (so two lambdas differ, and so does a rule whose module threshold was edited), a
-    ``partial``'s function and arguments, an object's public attributes (a learner's hyper-parameters) — or what
-    its class's ``fingerprint()`` method says it is."""
-    import functools
-    import hashlib
+#: the interpreter a function's code digest was taken on: bytecode is the same for the same source on one Python
+#: minor version (its magic number is fixed from the first release candidate on) and differs between them
+PYTHON_TAG = f"py{sys.version_info.major}.{sys.version_info.minor}"
 
+#: a function's code digest inside an identity (``... code@py3.11:0123abcd...``): what
+#: :func:`without_code_digests` removes to compare identities taken on two Python versions
+CODE_DIGEST = re.compile(r" code@(py\d+\.\d+):[0-9a-f]{16}")
+
+
+def _parameters(fn) -> str:
+    """A function's declared parameters, by name and kind (``a, b=, *args, c=, **kw``): defaults are in the digest."""
+    try:
+        parameters = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):  # a builtin without a signature
+        return "..."
+    prefix = {inspect.Parameter.VAR_POSITIONAL: "*", inspect.Parameter.VAR_KEYWORD: "**"}
+    out, star = [], False
+    for p in parameters:
+        if p.kind is inspect.Parameter.KEYWORD_ONLY and not star:
+            out.append("*")
+        star = star or p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.VAR_POSITIONAL)
+        default = "=" if p.default is not inspect.Parameter.empty else ""
+        out.append(f"{prefix.get(p.kind, '')}{p.name}{default}")
+    return ", ".join(out)
+
+
+def _digest(what) -> str:
+    return hashlib.sha256(repr(what).encode()).hexdigest()[:16]
+
+
+def identity(obj, _depth: int = 0) -> str:
+    """What an object *is*, for a checkpoint's fingerprint.
+
+    - A function: ``qualname(parameters)@D code@pyX.Y:C``. ``D`` digests what is data and the same on every
+      interpreter: its defaults, closure values and the plain values (numbers, strings, tuples of them) of the module
+      globals it names (a rule reading a threshold defined beside it is another rule once that threshold is edited).
+      ``C`` digests its code (bytecode, names, constants), which is exact on one Python minor version and differs
+      between them: a resume compares it only when the checkpoint was written on the same minor version
+      (:func:`without_code_digests`), so a Python upgrade never refuses a resume for it.
+    - A ``partial``: its function and arguments.
+    - An object whose class has a ``fingerprint()`` method: what that says (a person as the oracle: its settings,
+      not its counters).
+    - Any other object: its class and public attributes (a learner's hyper-parameters)."""
     obj = _unwrapped(obj)
     if isinstance(obj, functools.partial):
         return f"partial({identity(obj.func, _depth + 1)}, {_value_identity(obj.args, _depth)}, {_value_identity(obj.keywords, _depth)})"
     hook = getattr(type(obj), "fingerprint", None)
-    if callable(hook):  # an object that says what it is (a person as the oracle: its settings, not its counters)
+    if callable(hook):
         return f"{type(obj).__qualname__}({_value_identity(obj.fingerprint(), _depth)})"
     code = getattr(obj, "__code__", None)
-    if code is not None:  # what the function computes: its code, constants and names, defaults and closure values,
-        # and the plain values (numbers, strings, tuples of them) of the module globals it reads: a rule reading
-        # a threshold defined beside it is another rule once that threshold is edited
+    if code is not None:
         cells = tuple(c.cell_contents if c.cell_contents is not obj else "<self>" for c in (obj.__closure__ or ()))
-        what = (
-            _code_signature(code),
+        data = (
             _value_identity(obj.__defaults__, _depth),
             _value_identity(obj.__kwdefaults__, _depth),
             _value_identity(cells, _depth),
             *_plain_globals(obj, code),
         )
-        digest = hashlib.sha256(repr(what).encode()).hexdigest()[:16]
-        return f"{getattr(obj, '__qualname__', callable_name(obj))}@{digest}"
+        name = getattr(obj, "__qualname__", callable_name(obj))
+        return f"{name}({_parameters(obj)})@{_digest(data)} code@{PYTHON_TAG}:{_digest(_code_signature(code))}"
     attrs = getattr(obj, "__dict__", None)
     if attrs is None:
         return type(obj).__qualname__
@@ -131,13 +175,23 @@ def identity(obj, _depth: int = 0) -> str:
     return f"{type(obj).__qualname__}({', '.join(f'{k}={_value_identity(v, _depth)}' for k, v in fields.items())})"
 
 
+def code_digest_tags(text: str) -> set[str]:
+    """The Python versions (``py3.11``) the function code digests in ``text`` (an identity, or JSON holding some)
+    were taken on."""
+    return set(CODE_DIGEST.findall(text))
+
+
+def without_code_digests(text: str) -> str:
+    """``text`` with every function code digest removed: what two identities taken on different Python versions
+    are compared by (names, parameters, defaults, closure values, plain globals, attributes)."""
+    return CODE_DIGEST.sub("", text)
+
+
 def oracle_identity(oracle) -> str:
     """What a checkpoint records of an oracle: a function by :func:`identity` (its code, constants, closure and
     plain globals; a ``partial`` with its arguments), an object by what its ``fingerprint()`` says, else by its
     class alone — an oracle object's public attributes are often counters or test switches, which change while
     it answers and say nothing about the answers."""
-    import functools
-
     oracle = _unwrapped(oracle)
     if (
         isinstance(oracle, functools.partial)

@@ -38,23 +38,6 @@ META = (
 )
 
 
-def _gate_state_of_earlier_versions(rng: dict) -> dict | None:
-    """A checkpoint written before the gate kept its own state: DAgger's coin generator under ``coin``, a threshold
-    (and a risk's data and threshold) under flat ``threshold.*`` / ``risk.*`` / ``risk_threshold.*`` keys, as the
-    gate's state."""
-    if "coin" in rng:
-        return {"generator": rng["coin"]}
-    if not all(f"threshold.{k}" in rng for k in ("level", "scores", "counts")):
-        return None
-    state = {"threshold": {k: rng[f"threshold.{k}"] for k in ("level", "scores", "counts")}}
-    if any(k.startswith("risk_threshold.") for k in rng):
-        state["risk"] = {k[len("risk.") :]: v for k, v in rng.items() if k.startswith("risk.")}
-        state["risk_threshold"] = {
-            k[len("risk_threshold.") :]: v for k, v in rng.items() if k.startswith("risk_threshold.")
-        }
-    return state
-
-
 def loop_fingerprint(loop: InteractiveLoop) -> dict:
     """What every loop's checkpoint must have been written with: the loop, env, learner, oracle, frames, seed, keys
     and the env's widths (``loop.fingerprint()`` adds its gate's and its update's options)."""
@@ -87,7 +70,6 @@ class LoopCheckpoint:
         self, loop: InteractiveLoop, path: str | Path, label_budget: int | None, record_steps: bool = False
     ) -> None:
         self.loop = loop
-        # (a checkpoint written before the session log existed has no record_steps: resume() refuses to start one)
         self.store = Checkpoint(
             path, {**loop.fingerprint(), "label_budget": label_budget, "record_steps": record_steps}
         )
@@ -155,12 +137,8 @@ class LoopCheckpoint:
         if gate is None:
             return
         ours = {k[len("gate.") :]: v for k, v in rng.items() if k.startswith("gate.")}
-        state = (  # (or a checkpoint of an earlier version)
-            TensorDict(ours, batch_size=[]).unflatten_keys(".").to_dict()
-            if ours
-            else _gate_state_of_earlier_versions(rng)
-        )
-        state = {} if state is None else state  # (no gate state written: a gate that needs one refuses it below)
+        # (no gate state written: a gate that needs one refuses it below)
+        state = TensorDict(ours, batch_size=[]).unflatten_keys(".").to_dict() if ours else {}
         gate.rows_per_step = max(gate.rows_per_step, max(1, loop.env.batch_size.numel()) * loop.workers)
         try:
             gate.set_extra_state(state)
