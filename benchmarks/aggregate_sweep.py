@@ -11,7 +11,10 @@ return against cumulative oracle labels).
 
 import argparse
 import csv
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))  # mmdil_recipes (not installed)
 
 from mmdil_recipes.experiment import aggregate, read_cell, write_csv
 

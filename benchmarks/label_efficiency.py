@@ -15,8 +15,11 @@ Overrides as usual, e.g. ``task_names=[car,pendulum] learner_names=[tree] seeds=
 mixture options: ``--config-name label_efficiency_ablation`` (and ``label_efficiency_ablation_wheelchair``).
 """
 
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))  # mmdil_recipes (not installed)
 
 import mmdil_recipes.cli  # before anything heavy: a missing [recipes] extra is named
 import mmdil_recipes.runs
@@ -41,7 +44,7 @@ from mmdil_harness.label_efficiency import (
     summary_markdown,
     write_digests,
 )
-from mmdil_recipes.experiment import write_csv
+from mmdil_recipes.experiment import write_csv, write_versions
 from mmdil_recipes.methods import MethodName
 from mmdil_recipes.navigation import danger_rule
 from mmdil_recipes.plots import plot_label_curves
@@ -235,6 +238,7 @@ def main(cfg: DictConfig) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(settings(cfg)))
     write_csv(results["rows"], out / "iterations.csv")
+    write_versions(out)
     write_digests(out)
     summary = summarise(results, tests)
     write_csv(summary, out / "summary.csv")

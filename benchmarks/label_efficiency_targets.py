@@ -13,6 +13,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))  # mmdil_recipes (not installed)
+
 from mmdil_harness.label_efficiency import within
 from mmdil_recipes.methods import MethodName
 

@@ -22,8 +22,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE / "harness"))
-sys.path.insert(0, str(HERE.parent / "recipes"))
+sys.path.insert(0, str(HERE.parent / "recipes"))  # mmdil_recipes (not installed)
 
 from mmdil_harness.label_efficiency import within  # noqa: E402
 from mmdil_recipes.methods import MethodName, method_label  # noqa: E402

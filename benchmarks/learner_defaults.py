@@ -17,8 +17,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE / "harness"))
-sys.path.insert(0, str(HERE.parent / "recipes"))
+sys.path.insert(0, str(HERE.parent / "recipes"))  # mmdil_recipes (not installed)
 
 from learner_comparison import task_test  # noqa: E402  (each task's test, from its name)
 

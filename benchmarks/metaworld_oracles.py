@@ -9,11 +9,15 @@ or at 150 steps) and the env steps per second, and writes them to ``benchmarks/r
 
 import sys
 import time
+from pathlib import Path
 
 from torchrl.envs import GymEnv
 from torchrl.envs.libs.gym import default_info_dict_reader
 
 from mmdil_envs.metaworld import HORIZON, TASKS, MetaWorldOracle
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))  # mmdil_recipes (not installed)
+
 from mmdil_recipes.experiment import write_markdown
 from torchrl_mmdil import evaluate
 

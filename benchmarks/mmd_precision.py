@@ -10,8 +10,11 @@ Writes benchmarks/results/mmd_precision.md (``out=...``).
 
 import sys
 import time
+from pathlib import Path
 
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))  # mmdil_recipes (not installed)
 
 from mmdil_recipes.experiment import write_markdown
 from torchrl_mmdil import MMDIndex

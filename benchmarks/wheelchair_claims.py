@@ -9,6 +9,8 @@ import csv
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))  # mmdil_recipes (not installed)
+
 from mmdil_recipes.experiment import read_cell
 from mmdil_recipes.navigation import claims_markdown
 

@@ -26,7 +26,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv
+from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv, write_versions
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
 from mmdil_recipes.runs import find_resume, holds_labels, resume_command
 from mmdil_recipes.wiring import (
@@ -176,6 +176,7 @@ def run(cfg: DictConfig) -> None:
                     logger.log_scalar(f"burden/{k}", float(v), step=int(rec.iteration))
     print_table(rows)
     print("wrote", write_csv(rows, Path(cfg.out_dir) / f"{cfg.name}.csv"))
+    write_versions(cfg.out_dir)
 
 
 @hydra.main(version_base="1.3", config_path="config", config_name="mmdil")

@@ -19,7 +19,7 @@ if __name__ == "__main__":  # a typo, an unknown key, a missing plugin: named in
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from mmdil_recipes.experiment import write_csv
+from mmdil_recipes.experiment import write_csv, write_versions
 from mmdil_recipes.paper import claims_markdown, claims_table, paper_comparison
 from mmdil_recipes.plots import plot_depth_sweep, plot_labels_per_iteration, plot_reward_per_iteration
 from mmdil_recipes.wiring import make_env, make_learner, make_oracle, make_test_env, setup
@@ -53,6 +53,7 @@ def main(cfg: DictConfig) -> None:
         backend=cfg.parallel,
     )
     write_csv(results["iterations"], out / "iterations.csv")
+    write_versions(out)
     write_csv(
         [{"policy": "oracle", "test_reward_mean": results["oracle"][0], "test_reward_std": results["oracle"][1]}],
         out / "oracle.csv",

@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mmdil_envs import ImminentDanger, WheelchairEnv
 from mmdil_envs.wheelchair import DT, layout_from_oracle_state
-from mmdil_recipes.experiment import aggregate, write_csv
+from mmdil_recipes.experiment import aggregate, write_csv, write_versions
 from mmdil_recipes.methods import LABELS
 from mmdil_recipes.navigation import StateRule, claims_markdown, navigation_comparison
 from mmdil_recipes.plots import plot_image_grid, plot_intervention_ratio
@@ -106,6 +106,7 @@ def main(cfg: DictConfig) -> None:
     )
     rows = results["rows"]
     write_csv(rows, out / "iterations.csv")
+    write_versions(out)
     for v in variants:
         ratio_png, paths_png, title = FIG[v]
         plot_intervention_ratio([r for r in rows if r["variant"] == v], out / ratio_png, title=title)

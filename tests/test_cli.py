@@ -67,7 +67,7 @@ def test_docs_recipes_md_lists_every_option_as_the_configs_have_it():
 
     committed = (ROOT / "docs" / "recipes.md").read_text()
     assert committed == options_markdown(ROOT / "recipes" / "config"), (
-        "docs/recipes.md is stale: python -m mmdil_recipes.options_doc > docs/recipes.md"
+        "docs/recipes.md is stale: PYTHONPATH=recipes python -m mmdil_recipes.options_doc > docs/recipes.md"
     )
     for key in ("query_rate", "resume", "keep_partial", "depth_sweep", "attention_cap", "collector.workers"):
         assert f"`{key}`" in committed

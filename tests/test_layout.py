@@ -12,12 +12,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SOURCES = [ROOT / d for d in ("torchrl_mmdil", "envs", "recipes", "benchmarks", "tests")]
 
 
-#: the repository's packages and where their code is (pyproject.toml's package-dir)
+#: the repository's packages and where their code is (pyproject.toml's package-dir; the last two are not installed)
 PACKAGES = {
     "torchrl_mmdil": ROOT / "torchrl_mmdil",
     "mmdil_envs": ROOT / "envs",
     "mmdil_recipes": ROOT / "recipes" / "mmdil_recipes",
-    "mmdil_harness": ROOT / "benchmarks" / "harness",
+    "mmdil_harness": ROOT / "benchmarks" / "mmdil_harness",
 }
 
 
@@ -144,3 +144,20 @@ def test_the_query_rate_is_a_field_and_a_result_rows_name_says_it():
     ]:
         with pytest.raises(ValueError, match=match):
             MethodSpec(**kwargs)
+
+
+@pytest.mark.processes
+def test_importing_the_plugin_imports_no_extra_and_nothing_outside_it():
+    """``import torchrl_mmdil`` brings neither the recipes' wiring (not installed) nor hydra, matplotlib, pybullet
+    or gymnasium's environments of this repository."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, torchrl_mmdil; "
+        "print(sorted(m for m in ('hydra', 'matplotlib', 'pybullet', 'mmdil_envs', 'mmdil_recipes', 'mmdil_harness') "
+        "if m in sys.modules))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT / "tests")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "[]"

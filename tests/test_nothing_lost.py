@@ -342,7 +342,8 @@ def test_a_failed_commit_says_where_the_labels_are(tmp_path, monkeypatch):
 )
 @pytest.mark.processes
 def test_a_missing_extra_is_named(module, blocked, extra):
-    code = f"import sys; sys.modules[{blocked!r}] = None; import {module}"
+    recipes = str(Path(__file__).resolve().parents[1] / "recipes")  # mmdil_recipes is not installed
+    code = f"import sys; sys.path.insert(0, {recipes!r}); sys.modules[{blocked!r}] = None; import {module}"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and f"torchrl-mmdil{extra}" in proc.stderr
 

@@ -1,12 +1,14 @@
 """The recipes run end to end with tiny overrides and write what they promise."""
 
 import csv
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 from forkserver import ForkServer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,6 +194,9 @@ def test_paper_car_recipe(tmp_path):
     assert header(out / "depth.csv")[1] == 2 * 2 * 2 * 6  # 2 seeds x depths 3, 7 x (MMD-IL, DAgger) x iterations 0..5
     assert (out / "claims.md").read_text().startswith("2 seeds, 5 test episodes")
     assert "(4) MMD-IL with depth-3" in (out / "claims.md").read_text()
+    assert (
+        json.loads((out / "versions.json").read_text())["torch"] == torch.__version__
+    )  # what the results were made with
 
 
 def test_paper_comparison_does_not_depend_on_workers_or_backend():

@@ -34,6 +34,7 @@ from .methods import (
 )
 
 __all__ = [
+    "write_versions",
     "MethodSpec",
     "TestProtocol",
     "make_algorithm",
@@ -339,6 +340,19 @@ def read_cell(v: str):
         except ValueError:
             pass
     return None if v == "" else v
+
+
+def write_versions(directory: str | Path) -> Path:
+    """Write ``directory/versions.json``: the versions the results beside it were made with (Python, torchrl-mmdil,
+    torch, torchrl, tensordict; ``torchrl_mmdil.versions.written_with``)."""
+    import json
+
+    from torchrl_mmdil.versions import written_with
+
+    path = Path(directory) / "versions.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(written_with(), indent=1) + "\n")
+    return path
 
 
 def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
