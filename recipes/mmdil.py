@@ -26,7 +26,15 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from mmdil_recipes.experiment import MethodSpec, TestProtocol, make_algorithm, score_records, write_csv, write_versions
+from mmdil_recipes.experiment import (
+    MethodSpec,
+    TestProtocol,
+    make_algorithm,
+    ray_runtime_env,
+    score_records,
+    write_csv,
+    write_versions,
+)
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
 from mmdil_recipes.runs import find_resume, holds_labels, resume_command
 from mmdil_recipes.wiring import (
@@ -73,7 +81,7 @@ def run(cfg: DictConfig) -> None:
     if cfg.collector.kind == "ray":  # Ray workers: a local instance, $RAY_ADDRESS, or collector.address
         workers = RayWorkers(
             workers,
-            ray_init={"address": cfg.collector.address},
+            ray_init={"address": cfg.collector.address, "runtime_env": ray_runtime_env()},
             actor_options={"num_cpus": cfg.collector.cpus_per_worker},
         )
     test_env = make_test_env(cfg.env, cfg.test_episodes)

@@ -30,7 +30,8 @@ def test_unknown_keys_are_refused_before_torch_is_imported(tmp_path, script, ove
     argv = [str(ROOT / "recipes" / script), *override.split()]
     code = (
         "import runpy, sys; sys.modules['torch'] = None; "
-        f"sys.argv = {argv!r}; runpy.run_path(sys.argv[0], run_name='__main__')"
+        f"sys.argv = {argv!r}; sys.path.insert(0, {argv[0].rsplit('/', 1)[0]!r}); "  # as python <script> sets it
+        "runpy.run_path(sys.argv[0], run_name='__main__')"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]

@@ -356,6 +356,7 @@ def test_a_missing_launcher_plugin_names_its_extra(tmp_path, launcher):
     code = (
         f"import sys; sys.modules['hydra_plugins.hydra_{launcher}_launcher'] = None; "
         f"sys.argv = [{str(recipe)!r}, '-m', 'hydra/launcher={launcher}', 'seed=0,1']; "
+        f"sys.path.insert(0, {str(recipe.parent)!r}); "  # as python <script> sets it
         f"import runpy; runpy.run_path({str(recipe)!r}, run_name='__main__')"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)

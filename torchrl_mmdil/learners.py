@@ -330,8 +330,11 @@ class MLPLearner:
     By default it is trained for a fixed number of gradient ``steps`` whatever the number of pairs (minibatches
     of ``batch_size`` drawn epoch after epoch from random permutations), so a fit on the few labels an
     interactive method collects is trained as far as one on many. ``epochs=`` instead trains that many passes
-    over the data (the number of steps then grows with the data: the behaviour before 0.2, kept to reproduce
-    its results).
+    over the data (the number of steps then grows with the data). It is kept because it is measured to be the
+    better setting somewhere: 200 epochs beat the step budget by more than a standard deviation in 13 of the 91
+    cells of ``benchmarks/results/label_efficiency/comparison.md`` (every MLP method on mountain car; DAgger,
+    MMD-IL and the k-NN gate on the wheelchair with a pedestrian), and the committed ablation results were made
+    with it.
 
     Args:
         num_cells: the hidden layers' widths.
@@ -456,7 +459,7 @@ class MLPLearner:
         return self._module(model)
 
     def _fit_epochs(self, obs: torch.Tensor, act: torch.Tensor) -> TensorDictModule:
-        """``epochs`` passes over the data in minibatches (the behaviour before 0.2, unchanged)."""
+        """``epochs`` passes over the data in minibatches."""
         device = check_device(self.device)
         obs, act = obs.to(device), act.to(device)
         g = torch.Generator().manual_seed(self.seed)

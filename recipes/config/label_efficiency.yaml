@@ -8,7 +8,7 @@ defaults:
   - env@tasks.wheelchair_static: wheelchair_static
   - env@tasks.wheelchair_pedestrian: wheelchair_pedestrian
   - learner@learners.tree: tree
-  - learner@learners.mlp: mlp   # the step-budget MLP (MLPLearner's defaults; the 200-epoch one before 0.2: mlp_epochs)
+  - learner@learners.mlp: mlp   # the step-budget MLP (MLPLearner's defaults; the 200-epoch one: mlp_epochs)
   - _self_
 
 tasks:

@@ -34,6 +34,7 @@ from .methods import (
 )
 
 __all__ = [
+    "ray_runtime_env",
     "write_versions",
     "MethodSpec",
     "TestProtocol",
@@ -409,6 +410,15 @@ def _experiment(context: dict | None) -> dict:
     return {**(context or {}), "_token": uuid.uuid4().hex}  # one experiment's context
 
 
+def ray_runtime_env() -> dict:
+    """The Ray ``runtime_env`` that brings the packages of this repository that are not installed (``mmdil_recipes``,
+    and ``mmdil_harness`` where a benchmark imported it) to every Ray worker, local or on a cluster: the jobs and env
+    factories refer to their functions by module, and a Ray worker has only the driver's script folder on its path."""
+    import sys
+
+    return {"py_modules": [sys.modules[m] for m in ("mmdil_recipes", "mmdil_harness") if m in sys.modules]}
+
+
 def _map_ray(fn: Callable, jobs: Sequence, workers: int, context: dict, bar: dict) -> list:
     """Ray tasks of one CPU each, at most ``workers`` in flight; results in job order."""
     import ray
@@ -416,7 +426,7 @@ def _map_ray(fn: Callable, jobs: Sequence, workers: int, context: dict, bar: dic
 
     started = not ray.is_initialized()
     if started:  # a local instance for this call ($RAY_ADDRESS: that cluster)
-        ray.init(include_dashboard=False, logging_level="warning")
+        ray.init(include_dashboard=False, logging_level="warning", runtime_env=ray_runtime_env())
     try:
         task, ctx = ray.remote(num_cpus=1)(fn), ray.put(context)
         refs, pending = [], []
