@@ -14,7 +14,7 @@ from conftest import make_point_env
 from tensordict import TensorDict
 
 from torchrl_mmdil import MMDIL, DecisionTreeLearner
-from torchrl_mmdil.session import read_session, session_buffer
+from torchrl_mmdil.session import read_session, session_buffer, session_gaps
 
 minari = pytest.importorskip("minari")
 
@@ -279,12 +279,26 @@ def test_the_log_is_checked_on_resume_and_only_its_own_files_are_tidied(tmp_path
     (tmp_path / "ck" / "steps" / "my_notes.txt").write_text("mine")
     step = tmp_path / "ck" / "steps" / "iteration_0001" / "action.memmap"
     step.write_bytes(b"\x00" * len(step.read_bytes()))
-    # found on resume, and left out with a warning: a damaged by-product never keeps the labels from being resumed
-    with pytest.warns(UserWarning, match="iteration 1 are damaged and left out: .*action.memmap does not match"):
+    damaged = step.read_bytes()
+    # found on resume, and left out with a warning: a damaged by-product never keeps the labels from being resumed;
+    # its files are set aside whole (the answers that did not become labels live only there), not removed
+    with pytest.warns(UserWarning, match=r"iteration 1 are damaged and left out of the log \(set aside in .*"
+                      r"quarantine/steps/iteration_0001\): .*action.memmap does not match"):  # fmt: skip
         records = LOOPS["mmdil"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck", record_steps=True)
     assert len(records) == 3
-    assert read_session(tmp_path / "ck")["iteration"].unique().tolist() == [0, 2]
+    aside = tmp_path / "ck" / "quarantine" / "steps" / "iteration_0001"
+    assert (aside / "action.memmap").read_bytes() == damaged and (aside / "meta.json").is_file()
+    # every reader says which iteration is missing, and why
+    with pytest.warns(UserWarning, match=r"lacks the steps of iterations \[1\]: 1: damaged .*quarantine"):
+        logged = read_session(tmp_path / "ck")
+    assert logged["iteration"].unique().tolist() == [0, 2]
+    assert list(session_gaps(tmp_path / "ck")) == [1]
     assert (tmp_path / "ck" / "steps" / "my_notes.txt").read_text() == "mine"
+    (tmp_path / "ck" / "steps" / "iteration_0002" / "notes.txt").write_text("an added file is not damage")
+    with pytest.warns(UserWarning, match=r"iterations \[1\]"):
+        assert same(read_session(tmp_path / "ck"), logged)
+    assert len(LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck", record_steps=True)) == 4
+    assert (tmp_path / "ck" / "steps" / "iteration_0002" / "notes.txt").is_file()  # resumed: not set aside
     (tmp_path / "ck" / "steps" / "iteration_0002" / "action.memmap").unlink()
     with pytest.raises(ValueError, match=r"lacks \['action.memmap'\], which its commit lists"):
         read_session(tmp_path / "ck")

@@ -36,6 +36,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -46,6 +47,7 @@ from tensordict import NestedKey, TensorDict
 from ._checks import is_integer
 from .lerobot_format import (
     DEFAULT_REPO_ID,
+    check_name_lengths,
     check_repo_id,
     is_lerobot_dir,
     read_lerobot,
@@ -53,7 +55,7 @@ from .lerobot_format import (
     require_arrow,
     write_lerobot,
 )
-from .session import read_session
+from .session import read_session, session_gaps
 
 __all__ = ["FORMATS", "demonstrations_from", "export", "to_lerobot", "to_minari"]
 
@@ -118,11 +120,44 @@ def _check_out(out, dataset_id: str) -> tuple[Path, Path]:
     return out, target
 
 
-def _make(directory: Path) -> None:
+def _make(directory: Path) -> list[Path]:
+    """Create ``directory`` and its missing parents; returns those it created, deepest first (what
+    :func:`_unmake` removes again when the export fails)."""
+    created, d = [], directory
+    while not d.exists() and d != d.parent:
+        created.append(d)
+        d = d.parent
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ValueError(f"out: {str(directory)!r} cannot be created: {e}") from e
+    return created
+
+
+def _unmake(created: list[Path]) -> None:
+    """Remove the directories :func:`_make` created, if they are still empty (a failed export leaves no trace)."""
+    for d in created:
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+#: what a Minari dataset needs on disk beyond its arrays' bytes (HDF5's metadata and chunk index, metadata.json)
+_MINARI_OVERHEAD_BYTES = 4 << 20
+
+
+def _check_space(out: Path, rows) -> None:
+    """Refuse, before anything is written, an ``out`` whose file system has less room than the dataset needs (h5py
+    can crash the process on a full disk instead of raising)."""
+    need = sum(v.numel() * v.element_size() for v in rows.values(True, True)) * 2 + _MINARI_OVERHEAD_BYTES
+    d = out
+    while not d.exists() and d != d.parent:
+        d = d.parent
+    free = shutil.disk_usage(d).free
+    if free < need:
+        raise ValueError(
+            f"out: {str(out)!r} has {free / 1e6:.1f} MB free; the Minari dataset needs about {need / 1e6:.1f} MB "
+            "(free some space, or give another --out); nothing was written"
+        )
 
 
 def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEFAULT_ID):
@@ -141,8 +176,10 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
             f"dataset_id must be a Minari dataset id, (namespace/)name-v<version> (e.g. {DEFAULT_ID}), "
             f"got {dataset_id!r}"
         )
+    check_name_lengths(dataset_id)
     out, target = _check_out(out, dataset_id)
     rows = read_session(checkpoint_dir)
+    _check_space(out, rows)
     from minari.data_collector import EpisodeBuffer
 
     lengths = torch.unique_consecutive(rows["episode"], return_counts=True)[1].tolist()
@@ -161,21 +198,37 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
                 infos=infos,
             )
         )
-    _make(target.parent)
+    created = _make(target.parent)
+    # written under a temporary datasets root beside the target (same file system), then renamed into place: a
+    # failure part way (a full disk) leaves no half dataset to block the next try
+    scratch = Path(tempfile.mkdtemp(prefix=".minari-export-", dir=out))
     try:
-        with _datasets_root(out), warnings.catch_warnings():
+        with _datasets_root(scratch), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*(is set to None|env_spec is None)", category=UserWarning)
-            return minari.create_dataset_from_buffers(
+            minari.create_dataset_from_buffers(
                 dataset_id,
                 buffers,
                 observation_space=_box(rows["observation"]),
                 action_space=_box(rows["action"]),
                 algorithm_name=ALGORITHM,
-                description=f"every step of a torchrl_mmdil session (checkpoint {Path(checkpoint_dir).name!r})",
+                description=f"every step of a torchrl_mmdil session (checkpoint {Path(checkpoint_dir).name!r})"
+                + _gaps_said(session_gaps(checkpoint_dir)),
             )
-    except BaseException:  # nothing half-written left behind to block the next try
-        shutil.rmtree(target, ignore_errors=True)
+        os.rename(scratch / dataset_id, target)
+    except BaseException:
+        _unmake(created)
         raise
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    with _datasets_root(out):
+        return minari.load_dataset(dataset_id)
+
+
+def _gaps_said(gaps: dict[int, str]) -> str:
+    """What a dataset's description says of the committed iterations its steps lack (nothing when none)."""
+    if not gaps:
+        return ""
+    return "; iterations without steps: " + "; ".join(f"{i}: {why}" for i, why in sorted(gaps.items()))
 
 
 def to_lerobot(
@@ -203,8 +256,13 @@ def to_lerobot(
         raise ValueError(f"robot_type must be a non-empty string or None, got {robot_type!r}")
     _, target = _check_out(out, dataset_id)
     rows = read_session(checkpoint_dir)
-    _make(target.parent)
-    return write_lerobot(rows, target, fps=int(fps), task=task, robot_type=robot_type)
+    created = _make(target.parent)
+    gaps = {str(i): why for i, why in session_gaps(checkpoint_dir).items()}
+    try:
+        return write_lerobot(rows, target, fps=int(fps), task=task, robot_type=robot_type, gaps=gaps)
+    except BaseException:  # write_lerobot removed its own files; the namespace directory made for it goes too
+        _unmake(created)
+        raise
 
 
 def export(checkpoint_dir: str | Path, out: str | Path, format: str = "minari", **options):
@@ -370,10 +428,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, "--fps is LeRobot's (the timestamp column): --format minari has no use for it\n")
     dataset_id = args.dataset_id or (DEFAULT_REPO_ID if args.format == "lerobot" else DEFAULT_ID)
     options = {"dataset_id": dataset_id, **({"fps": args.fps or 10} if args.format == "lerobot" else {})}
-    try:
-        ds = export(args.checkpoint_dir, args.out, args.format, **options)
-    except (ValueError, ImportError) as e:
-        parser.exit(2, f"{e}\n")
+    with warnings.catch_warnings(record=True) as notes:
+        warnings.simplefilter("always")
+        try:
+            ds = export(args.checkpoint_dir, args.out, args.format, **options)
+        except (ValueError, ImportError) as e:
+            parser.exit(2, f"{e}\n")
+        except OSError as e:  # a full disk, a read-only directory: one line, and nothing was left behind
+            parser.exit(1, f"the export failed and left nothing behind: {e}\n")
+    for note in notes:
+        if issubclass(note.category, UserWarning) and "session log" in str(note.message):
+            print(f"note: {note.message}", file=sys.stderr)
     if args.format == "lerobot":
         info = json.loads((ds / "meta" / "info.json").read_text())
         episodes, steps = info["total_episodes"], info["total_frames"]

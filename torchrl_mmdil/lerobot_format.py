@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -51,6 +52,8 @@ __all__ = [
     "read_lerobot",
     "read_table",
     "write_lerobot",
+    "GAPS_FILE",
+    "check_name_lengths",
 ]
 
 CODEBASE_VERSION = "v3.0"
@@ -155,20 +158,51 @@ def _stats(column: torch.Tensor) -> dict[str, list]:
     return out
 
 
+#: the longest part of a dataset id, in bytes: a file name is at most 255 bytes on the usual file systems, and the
+#: export first writes under a temporary name that adds up to 24 characters
+MAX_NAME_BYTES = 200
+
+
+def check_name_lengths(dataset_id: str) -> None:
+    """Every ``/``-separated part of ``dataset_id`` at most :data:`MAX_NAME_BYTES` bytes (the id becomes directory
+    names); else ``ValueError`` naming the part, before anything is written."""
+    for part in dataset_id.split("/"):
+        if len(part.encode()) > MAX_NAME_BYTES:
+            raise ValueError(
+                f"dataset_id: its part {part[:40]!r}... has {len(part.encode())} bytes; a part becomes a directory "
+                f"name and may have at most {MAX_NAME_BYTES}"
+            )
+
+
 def check_repo_id(repo_id) -> None:
-    """``repo_id`` is a Hugging Face repo id, ``namespace/name`` (what the hub, and LeRobot, take); else
-    ``ValueError``."""
+    """``repo_id`` is a Hugging Face repo id, ``namespace/name`` (what the hub, and LeRobot, take), each part at most
+    :data:`MAX_NAME_BYTES` bytes; else ``ValueError``."""
     if not isinstance(repo_id, str) or not _REPO_ID.fullmatch(repo_id) or ".." in repo_id or repo_id.endswith("."):
         raise ValueError(
             f"dataset_id must be a LeRobot / Hugging Face repo id, namespace/name (e.g. {DEFAULT_REPO_ID}), "
             f"got {repo_id!r}"
         )
+    check_name_lengths(repo_id)
 
 
-def write_lerobot(rows: TensorDict, target: Path, *, fps: int, task: str, robot_type: str | None = None) -> Path:
+#: the file of a LeRobot export that names the committed iterations whose steps the session log lacks (written only
+#: when some are: ``{"iteration": "why"}``, ``torchrl_mmdil.session.session_gaps``)
+GAPS_FILE = "meta/torchrl_mmdil_gaps.json"
+
+
+def write_lerobot(
+    rows: TensorDict,
+    target: Path,
+    *,
+    fps: int,
+    task: str,
+    robot_type: str | None = None,
+    gaps: dict[str, str] | None = None,
+) -> Path:
     """Session-log rows (``torchrl_mmdil.session.read_session``) as the LeRobot dataset directory ``target`` (which
     must not exist), written under a temporary name beside it and renamed: a failure leaves nothing behind.
-    ``fps`` gives the ``timestamp`` column (``frame / fps``), ``task`` every frame's task."""
+    ``fps`` gives the ``timestamp`` column (``frame / fps``), ``task`` every frame's task; ``gaps`` (iteration ->
+    why), the iterations the log lacks, go to :data:`GAPS_FILE`."""
     pa, pq, pd = require_arrow("exporting to LeRobot")
     columns = _features(rows, fps)
     features = {name: {"dtype": _dtype(c), "shape": _shape(c), "names": None} for name, c in columns.items()}
@@ -216,12 +250,15 @@ def write_lerobot(rows: TensorDict, target: Path, *, fps: int, task: str, robot_
         "features": features,
     }
     stats = {name: _stats(c) for name, c in columns.items()}
-    partial = target.parent / f".{target.name}.partial"
-    shutil.rmtree(partial, ignore_errors=True)
+    # created here, exclusively, under an unpredictable name: nothing planted beside the target (a symlink named like
+    # a temporary directory) is ever followed or written through
+    partial = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
     try:
-        (partial / "meta").mkdir(parents=True)
+        (partial / "meta").mkdir()
         (partial / "meta" / "info.json").write_text(json.dumps(info, indent=4))
         (partial / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
+        if gaps:
+            (partial / GAPS_FILE).write_text(json.dumps(gaps, indent=4))
         tasks = pa.Table.from_pandas(pd.DataFrame({"task_index": [0]}, index=[task]))  # the task is the index
         pq.write_table(tasks, partial / "meta" / "tasks.parquet")
         for relative, table in ((_EPISODES, pa.table(per_episode)), (_DATA.format(chunk_index=0, file_index=0), data)):
@@ -292,4 +329,6 @@ def read_lerobot(path: str | Path) -> TensorDict:
     if not files:
         raise ValueError(f"{root} holds no data/**/*.parquet file")
     table = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
+    if table.num_rows == 0:
+        raise ValueError(f"{root}: its data tables ({len(files)} parquet files) hold no frame")
     return read_table(table, info["features"])

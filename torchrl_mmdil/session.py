@@ -4,7 +4,8 @@ directory as TorchRL replay-buffer storage (``LazyMemmapStorage``), one director
 ``loop.train(..., checkpoint_dir=ck, record_steps=True)`` writes, with every commit, the steps of the iteration it
 commits to ``ck/steps/iteration_0003/`` (a tensordict memmap directory, written under a temporary name and renamed),
 and the commit's ``state.json`` lists them with the sha256 and size of every file: a kill loses no committed step,
-a step directory no commit lists is removed on resume, and the resumed run goes on writing the same log.
+a step directory no commit lists is removed on resume, one whose files are damaged is moved whole to
+``ck/quarantine/steps/`` (:func:`verify_steps`), and the resumed run goes on writing the same log.
 :func:`read_session` reads it back (every file verified first), :func:`session_buffer` as a ``ReplayBuffer``.
 
 Columns (one row per collected step; flat names, the actions with the env's action shape):
@@ -57,12 +58,14 @@ from .storage import read_regular, remove_path, sha256
 
 __all__ = [
     "COLUMNS",
+    "QUARANTINE",
     "STEPS",
     "adopt_iteration",
     "check_loggable",
     "flag_column",
     "read_session",
     "session_buffer",
+    "session_gaps",
     "session_rows",
     "tidy_steps",
     "verify_steps",
@@ -71,6 +74,8 @@ __all__ = [
 
 #: the session log's directory inside a checkpoint directory
 STEPS = "steps"
+#: where a resume moves what it finds damaged, inside a checkpoint directory (``quarantine/steps/iteration_0001``)
+QUARANTINE = "quarantine"
 
 
 def _flat(batch: TensorDictBase, key: NestedKey, n: int) -> torch.Tensor | None:
@@ -275,9 +280,10 @@ def tidy_steps(checkpoint_dir: str | Path, entries: list[dict]) -> None:
 
 
 def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> list[dict]:
-    """Every logged iteration's files against its entry; returns the entries with each damaged one marked ``lost``
-    (and a warning naming it): the log is a by-product, so a damaged step file never keeps a run's labels from
-    being resumed."""
+    """Every logged iteration's files against its entry; returns the entries with each damaged one marked ``lost``:
+    its directory is moved, whole, to ``<checkpoint_dir>/quarantine/steps/`` (the oracle answers that were asked but
+    did not become labels live only there) and a warning names both. The log is a by-product, so a damaged step file
+    never keeps a run's labels from being resumed. A file its commit does not list is not damage (it is never read)."""
     out = []
     for e in entries:
         if not e.get("lost"):
@@ -285,37 +291,62 @@ def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> list[dict]:
             try:
                 _verified(d, e["files"])
             except (ValueError, OSError) as err:
+                aside = _set_aside(Path(checkpoint_dir), d)
+                where = f"set aside in {aside}" if aside is not None else "nothing there to set aside"
                 warnings.warn(
-                    f"the session log's steps of iteration {e['iteration']} are damaged and left out: {err}",
+                    f"the session log's steps of iteration {e['iteration']} are damaged and left out of the log "
+                    f"({where}): {err}",
                     stacklevel=2,
                 )
-                e = {**e, "rows": 0, "files": {}, "lost": True}
+                e = {**e, "rows": 0, "files": {}, "lost": True, "damaged": str(err)}
+                if aside is not None:
+                    e["set_aside"] = str(aside.relative_to(checkpoint_dir))
         out.append(e)
     return out
 
 
+def _set_aside(checkpoint_dir: Path, d: Path) -> Path | None:
+    """Move the step directory ``d`` to ``quarantine/steps/`` under a name not taken yet (``iteration_0001``,
+    ``iteration_0001.2``, ...); None if there is nothing to move (missing, or a symlink: removed, never followed)."""
+    if d.is_symlink():
+        d.unlink()
+        return None
+    if not d.exists():
+        return None
+    aside = checkpoint_dir / QUARANTINE / STEPS
+    aside.mkdir(parents=True, exist_ok=True)
+    target, n = aside / d.name, 1
+    while target.exists() or target.is_symlink():
+        n += 1
+        target = aside / f"{d.name}.{n}"
+    os.replace(d, target)
+    return target
+
+
 def _verified(d: Path, files: dict) -> None:
+    """The files ``files`` lists are in ``d`` as the commit wrote them (sha256 and size); a file it does not list is
+    left alone (never read: the memmap directory's ``meta.json`` names what is read)."""
     if d.is_symlink() or not d.is_dir():
         raise ValueError(f"{d} is missing (or a symlink): the session log's steps of a committed iteration")
-    found = _files(d)
-    if missing := sorted(set(files) - set(found)):
-        raise ValueError(f"{d} lacks {missing}, which its commit lists")
-    if extra := sorted(set(found) - set(files)):
-        raise ValueError(f"{d} holds {extra}, which its commit does not list")
     for name, entry in files.items():
-        if found[name] != entry:
-            raise ValueError(f"{d / name} does not match its sha256 and size in the commit (altered or truncated)")
+        relative = Path(name)
+        if relative.is_absolute() or ".." in relative.parts:
+            raise ValueError(f"the commit lists {name!r} in {d}: not a file inside it")
         if not _readable_kind(name):
             raise ValueError(f"{d / name} is not a memmap or meta.json file: it is not read")
+        try:
+            data = read_regular(d / name)
+        except ValueError as err:
+            raise ValueError(f"{d} lacks {[name]}, which its commit lists ({err})") from None
+        if {"sha256": sha256(data), "size": len(data)} != entry:
+            raise ValueError(f"{d / name} does not match its sha256 and size in the commit (altered or truncated)")
 
 
 def _readable_kind(name: str) -> bool:
     return name.endswith(".memmap") or name.endswith("meta.json")
 
 
-def read_session(checkpoint_dir: str | Path) -> TensorDict:
-    """Every logged step of the run in ``checkpoint_dir`` (its last commit), in order, as one TensorDict in memory;
-    every file checked against the commit first (``ValueError`` naming it)."""
+def _log_entries(checkpoint_dir: str | Path) -> tuple[dict, list[dict]]:
     from .checkpoint import Checkpoint
 
     if not Path(checkpoint_dir).is_dir():
@@ -329,7 +360,43 @@ def read_session(checkpoint_dir: str | Path) -> TensorDict:
         raise ValueError(
             f"{checkpoint_dir} has no session log: train with record_steps=True (and this checkpoint_dir) to keep one"
         )
-    entries = [e for e in entries if e["rows"]]  # a lost D_0's entry holds none
+    return state, entries
+
+
+def session_gaps(checkpoint_dir: str | Path) -> dict[int, str]:
+    """The committed iterations whose steps the session log of ``checkpoint_dir`` does not hold, each with why:
+    damaged (and where its files were set aside), lost (a D_0 killed while its steps were written), or not logged
+    (a D_0 given as ``demonstrations=``, an iteration stopped by the operator or kept with ``keep_partial``)."""
+    state, entries = _log_entries(checkpoint_dir)
+    by_iteration = {int(e["iteration"]): e for e in entries}
+    gaps = {}
+    for record in state["records"]:
+        i = int(record.get("iteration", -1)) if isinstance(record, dict) else -1
+        e = by_iteration.get(i)
+        if i < 0 or (e is not None and not e.get("lost")):
+            continue
+        if e is None:
+            gaps[i] = "not logged (a D_0 given as demonstrations=, or an iteration stopped or kept partial)"
+        elif "damaged" in e:
+            where = f"; its files are in {Path(checkpoint_dir) / e['set_aside']}" if e.get("set_aside") else ""
+            gaps[i] = f"damaged and left out on a resume ({e['damaged']}){where}"
+        else:
+            gaps[i] = "lost (the run was killed while its steps were written)"
+    return gaps
+
+
+def read_session(checkpoint_dir: str | Path) -> TensorDict:
+    """Every logged step of the run in ``checkpoint_dir`` (its last commit), in order, as one TensorDict in memory;
+    every file checked against the commit first (``ValueError`` naming it). Iterations whose steps were damaged or
+    lost are named in a warning (:func:`session_gaps` says which and why)."""
+    _, entries = _log_entries(checkpoint_dir)
+    if missing := {i: why for i, why in session_gaps(checkpoint_dir).items() if not why.startswith("not logged")}:
+        warnings.warn(
+            f"the session log of {checkpoint_dir} lacks the steps of iterations {sorted(missing)}: "
+            + "; ".join(f"{i}: {why}" for i, why in sorted(missing.items())),
+            stacklevel=2,
+        )
+    entries = [e for e in entries if e["rows"]]  # a lost entry holds none
     if not entries:
         raise ValueError(
             f"the session log of {checkpoint_dir} is empty: no step was collected yet (a D_0 given as "
