@@ -360,3 +360,27 @@ def test_state_json_is_strict_json_with_an_infinite_threshold(tmp_path):
     assert {"$float": "-inf"} in [r.get("alpha") for r in state["records"]]
     again = make().train(2, checkpoint_dir=tmp_path / "ck")
     assert [r.alpha for r in again[:2]] == [r.alpha for r in first] and again[0].alpha == -math.inf
+
+
+@pytest.mark.parametrize("edit", ["removed", "emptied", "other width"])
+def test_a_threshold_window_removed_or_emptied_is_refused(tmp_path, edit):
+    """The states a query-rate threshold is re-estimated on (``threshold.last_states`` in rng.pt) gone, 0 rows or
+    another width (the manifest rewritten to agree): the resumed run would ask at another rate, so it is refused
+    naming the file (it resumed, at a realised rate of 0.40 for a 0.3 target)."""
+    import json
+
+    from torchrl_mmdil.storage import atomic_save
+
+    LOOPS["mmdil-rate"](Oracle()).train(2, checkpoint_dir=tmp_path / "ck")
+    d = next((tmp_path / "ck").glob("iteration_*"))
+    rng = torch.load(d / "rng.pt")
+    window = rng.pop("threshold.last_states")
+    if edit == "emptied":
+        rng["threshold.last_states"] = window[:0]
+    elif edit == "other width":
+        rng["threshold.last_states"] = torch.cat([window, window], -1)
+    manifest = json.loads((d / "manifest.json").read_text())
+    manifest["files"]["rng.pt"] = atomic_save(rng, d / "rng.pt")
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"rng.pt: the query-rate threshold's window \(threshold.last_states\)"):
+        LOOPS["mmdil-rate"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")

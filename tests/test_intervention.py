@@ -272,7 +272,7 @@ def test_a_gates_state_dict_holds_its_threshold_counts_and_budget():
     for chunk in td[:50].split(5):
         gate(chunk.clone())
     state = gate.state_dict()
-    assert set(state["_extra_state"]) == {"label_budget", "counts", "rows_per_step", "threshold"}
+    assert set(state["_extra_state"]) == {"gate", "label_budget", "counts", "rows_per_step", "threshold"}
     fresh = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1)
     fresh.load_state_dict(state)
     assert (fresh.asked, fresh.took_over, fresh.steps, fresh.label_budget) == (
@@ -301,3 +301,29 @@ def test_a_gate_fed_batched_steps_loads_its_own_state():
     fresh = OracleIntervention(point_oracle, query_rate=0.05, gamma=0.0)
     fresh.load_state_dict(gate.state_dict())
     assert fresh.threshold.level == gate.threshold.level
+
+
+def test_a_gates_state_is_refused_by_a_gate_built_otherwise():
+    """A gate's ``state_dict`` loaded into another kind of gate, or one with other options, raises naming what
+    differs (it used to load with "All keys matched": the threshold dropped or adopted)."""
+    from torchrl_mmdil import KNNNovelty, NoveltyGate
+    from torchrl_mmdil.keys import MMD
+
+    td = TensorDict({"observation": torch.randn(20, 1), "action": torch.randn(20, 1)}, batch_size=[20])
+    td.set(MMD, torch.rand(20))
+    gate = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1)
+    gate(td)
+    state = gate.state_dict()
+    for other, differs in [
+        (OracleIntervention(point_oracle, alpha=0.1, gamma=0.1), r"alpha: state .* vs this gate 0.1.*query_rate: state 0.3 vs this gate None"),
+        (OracleIntervention(point_oracle, query_rate=0.9, gamma=0.1), r"query_rate: state 0.3 vs this gate 0.9"),
+        (OracleIntervention(point_oracle, query_rate=0.3, gamma=0.2), r"gamma: state 0.1 vs this gate 0.2"),
+        (NoveltyGate(point_oracle, KNNNovelty(), query_rate=0.3, gamma=0.1), r"class: state 'OracleIntervention' vs this gate 'NoveltyGate'"),
+    ]:  # fmt: skip
+        before = other.state_dict()["_extra_state"]
+        with pytest.raises(ValueError, match=r"the gate state was written by another gate \(.*" + differs):
+            other.load_state_dict(state)
+        assert repr(other.state_dict()["_extra_state"]) == repr(before)  # refused before anything was set
+    same = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1)
+    same.load_state_dict(state)
+    assert same.steps == gate.steps == 20

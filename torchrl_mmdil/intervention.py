@@ -37,6 +37,7 @@ step for all envs), and inside each worker process for ``MultiSyncCollector`` / 
 from __future__ import annotations
 
 import functools
+import json
 import math
 from typing import Callable
 
@@ -180,17 +181,41 @@ class OracleGate(TensorDictModuleBase):
         """The gate's options a checkpoint must have been written with (JSON-able)."""
         return {}
 
+    def _built_as(self) -> str:
+        """The gate's class and options (its :meth:`fingerprint`), as JSON: what its state may be loaded into."""
+        return json.dumps({"class": type(self).__qualname__, **self.fingerprint()}, sort_keys=True, default=str)
+
+    def _refuse_other_gates(self, state: dict) -> None:
+        """``ValueError`` naming what differs when ``state`` was written by a gate of another class or options
+        (checked before any of it is set)."""
+        written_by = state.get("gate")
+        if written_by is not None and written_by != self._built_as():
+            theirs, mine = json.loads(written_by), json.loads(self._built_as())
+            differs = ", ".join(
+                f"{k}: state {theirs.get(k)!r} vs this gate {mine.get(k)!r}"
+                for k in sorted(set(theirs) | set(mine))
+                if theirs.get(k) != mine.get(k)
+            )
+            raise ValueError(
+                f"the gate state was written by another gate ({differs}): load it into a gate built the same way"
+            )
+
     def get_extra_state(self) -> dict:
-        """The gate's own state, in ``state_dict()`` (``"_extra_state"``; a checkpoint stores it): the label
-        budget and the counts of the last batch (subclasses add their threshold's)."""
+        """The gate's own state, in ``state_dict()`` (``"_extra_state"``; a checkpoint stores it): the gate it was
+        written by (``"gate"``: class and options), the label budget and the counts of the last batch (subclasses
+        add their threshold's)."""
         return {
+            "gate": self._built_as(),
             "label_budget": self.label_budget,
             "counts": torch.tensor([self.asked, self.took_over, self.steps]),
             "rows_per_step": self.rows_per_step,
         }
 
     def set_extra_state(self, state: dict) -> None:
-        """Restore :meth:`get_extra_state`'s (a key it leaves out: its default — no budget, zero counts)."""
+        """Restore :meth:`get_extra_state`'s (a key it leaves out: its default — no budget, zero counts). A state
+        written by another kind of gate, or by one with other options, is refused naming what differs (a checkpoint
+        compares the same options in its fingerprint and leaves ``"gate"`` out)."""
+        self._refuse_other_gates(state)
         counts = state.get("counts", torch.zeros(3, dtype=torch.long))
         if not (torch.is_tensor(counts) and counts.shape == (3,) and not counts.is_floating_point()):
             raise ValueError(f"the gate's counts must be three integers (asked, took over, steps), got {counts!r}")
@@ -444,6 +469,7 @@ class OracleIntervention(OracleGate):
         return state
 
     def set_extra_state(self, state: dict) -> None:
+        self._refuse_other_gates(state)
         self.rows_per_step = max(self.rows_per_step, int(state.get("rows_per_step", 1)))
         if self.threshold is not None:
             if "threshold" not in state:

@@ -126,7 +126,9 @@ class LoopCheckpoint:
         gate = self.loop.gate
         if gate is None:
             return {}
-        flat = TensorDict(gate.get_extra_state(), batch_size=[]).flatten_keys(".").to_dict()  # rng.pt: tensors
+        # rng.pt holds tensors; the gate's "gate" (its class and options) is the fingerprint's to compare
+        own = {k: v for k, v in gate.get_extra_state().items() if k != "gate"}
+        flat = TensorDict(own, batch_size=[]).flatten_keys(".").to_dict()
         state = {f"gate.{k}": v for k, v in flat.items() if v is not None}  # (None: no label budget)
         if gate.threshold is not None and self.loop.window_states is not None:
             state["threshold.last_states"] = self.loop.window_states
@@ -144,8 +146,16 @@ class LoopCheckpoint:
             gate.set_extra_state(state)
         except (ValueError, KeyError) as e:
             raise ValueError(f"{self.store.latest() / 'rng.pt'}: {e}") from None
-        if gate.threshold is not None:
-            loop.window_states = rng.get("threshold.last_states")
+        if gate.threshold is not None:  # the states the threshold is re-estimated on: every commit writes them
+            window = rng.get("threshold.last_states")
+            width = loop.buffer[0][loop.observation_key].shape[-1]
+            if window is None or window.ndim != 2 or window.shape[0] < 1 or window.shape[1] != width:
+                found = "none" if window is None else f"a tensor of shape {tuple(window.shape)}"
+                raise ValueError(
+                    f"{self.store.latest() / 'rng.pt'}: the query-rate threshold's window (threshold.last_states) "
+                    f"must be the last iteration's states, [n >= 1, {width}]; found {found}"
+                )
+            loop.window_states = window
 
     def commit(self, records: list[IterationRecord]) -> None:
         """The data, every record, the loop's state and its generators, as iteration ``records[-1]``'s commit (and,
