@@ -161,10 +161,11 @@ def reused_runs(cfg: DictConfig, jobs: list) -> tuple[dict, dict]:
             digested = check_digests(d)  # a run's rows edited since they were written are refused, checked or not
         except ValueError as e:
             raise SystemExit(str(e)) from None
-        if not digested:
-            if n < 1:
-                raise SystemExit(f"reuse: {d} has no {DIGESTS} (its rows cannot be checked): it needs reuse_check >= 1")
-            print(f"reuse: {d} has no {DIGESTS}; its rows are vouched for by the {n} rerun as a check")
+        if not digested:  # a rerun as a check vouches only for the runs it reruns, not for the rows read beside it
+            raise SystemExit(
+                f"reuse: {d} has no {DIGESTS}: its rows cannot be checked against what was written; rerun them "
+                f"(leave {d} out of reuse=)"
+            )
         runs = {
             j: r
             for j, r in read_runs(d).items()

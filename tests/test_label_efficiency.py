@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from forkserver import ForkServer
 
-from mmdil_harness.label_efficiency import area_vs_queries, normalised, summarise, within
+from mmdil_harness.label_efficiency import area_vs_queries, normalised, summarise, within, write_digests
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the benchmark script run as fresh processes forked from one that imported torch & co. once (tests/forkserver.py)
@@ -239,11 +239,14 @@ def test_reused_runs_stand_in_for_runs_of_the_same_settings(tmp_path):
     unchecked = bench(tmp_path / "g", "methods=[hgdagger]", "seeds=2", f"reuse=[{b}]")
     assert unchecked.returncode != 0 and "('car', 'hgdagger', 'tree', 1)" in unchecked.stderr
     assert "not the ones written" in unchecked.stderr and not (tmp_path / "g" / "iterations.csv").exists()
-    (a / "digests.json").unlink()  # rows that cannot be checked are read only beside a rerun as a check
-    no_digests = bench(tmp_path / "h", "methods=[bc]", "seeds=1", f"reuse=[{a}]", "reuse_check=0")
-    assert no_digests.returncode != 0 and "has no digests.json" in no_digests.stderr
+    (a / "digests.json").unlink()  # rows that cannot be checked are refused, a rerun as a check beside them or not
+    for check in ("reuse_check=0", "reuse_check=1"):
+        no_digests = bench(tmp_path / f"h{check[-1]}", "methods=[bc]", "seeds=1", f"reuse=[{a}]", check)
+        assert no_digests.returncode != 0 and "has no digests.json: its rows cannot be checked" in no_digests.stderr
+        assert not (tmp_path / f"h{check[-1]}" / "iterations.csv").exists()
     (a / "config.yaml").unlink()  # no settings to compare: the check alone vouches, and finds a tampered row
     edit(a, "bc", 0)
+    write_digests(a)  # a careful hand-edit: the digests rewritten to agree
     tampered = bench(tmp_path / "d", "methods=[bc]", "seeds=1", f"reuse=[{a}]")
     assert tampered.returncode != 0 and "gives other rows" in tampered.stderr
     twice = bench(tmp_path / "e", "methods=[bc]", "seeds=1", f"reuse=[{a},{a}]")
