@@ -406,3 +406,48 @@ def test_panda_reach_recipe_runs_repeat_exactly(tmp_path):
         )
         runs.append((out / "mmdil.csv").read_text())
     assert runs[0] == runs[1] and "test_success_rate" in runs[0].splitlines()[0]
+
+
+ENV_CONFIGS = sorted(p.stem for p in (ROOT / "recipes" / "config" / "env").glob("*.yaml") if p.stem != "metaworld")
+
+
+@pytest.mark.parametrize("env_name", ENV_CONFIGS)
+def test_every_env_config_can_keep_a_session_log(env_name):
+    """``record_steps=true`` on every env config: each flag the recipe counts gets a column of its own, the log's
+    own columns are left as they are (the wheelchair's ``cut`` flag took the log's ``cut`` and was refused, on
+    exactly the tasks a person drives)."""
+    from omegaconf import OmegaConf
+
+    from mmdil_recipes.cli import compose_config
+    from mmdil_recipes.wiring import make_env
+    from torchrl_mmdil.session import COLUMNS, check_loggable, flag_column, session_rows
+
+    if env_name.startswith("mw_"):
+        pytest.importorskip("metaworld")
+    if env_name == "panda_reach":
+        pytest.importorskip("panda_gym")
+    cfg = OmegaConf.create(compose_config(ROOT / "recipes" / "config", "mmdil", [f"env={env_name}"]))
+    safety_keys = [k for k in cfg.env.get("info_keys", []) if k not in ("success", "is_success")]  # as the recipe
+    env = make_env(cfg.env, "mmdil")
+    try:
+        check_loggable(env, tuple(safety_keys))
+        batch = env.rollout(5, break_when_any_done=False)
+    finally:
+        env.close()
+    rows = session_rows(batch, 1, 0, flag_keys=tuple(safety_keys))
+    assert set(COLUMNS) - {"success"} <= set(rows.keys())
+    assert torch.equal(rows["cut"], torch.tensor([False] * 4 + [True]) & ~rows["done"])  # the iteration's end
+    for key in safety_keys:
+        assert torch.equal(rows[flag_column(key)], batch["next", key].reshape(-1).bool()), key
+    if "cut" in safety_keys:
+        assert flag_column("cut") == "env_cut"
+
+
+def test_the_wheelchair_recipe_keeps_a_session_log(tmp_path):
+    from torchrl_mmdil.session import read_session
+
+    out, _ = run("mmdil.py", tmp_path, "env=wheelchair_static", "record_steps=true", "iterations=1",
+                 "env.frames_per_iteration=40", "env.demo_frames=40", "test_episodes=1", "env.max_steps=40",
+                 "logger.backend=")  # fmt: skip
+    rows = read_session(out / "checkpoint")
+    assert {"env_cut", "collision", "out_of_track", "cut"} <= set(rows.keys()) and rows.shape[0] == 80

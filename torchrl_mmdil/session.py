@@ -26,7 +26,8 @@ Columns (one row per collected step; flat names, the actions with the env's acti
 ``reward``              the env's reward
 ``done`` / ``terminated`` / ``truncated``  the env's flags after the step
 ``cut``                 the episode was cut by the end of the iteration's steps (neither flag set)
-``<flag>``              each of the loop's ``safety_keys`` and the env's ``success`` where it has them (bool)
+``<flag>``              each of the loop's ``safety_keys`` and the env's ``success`` where it has them (bool;
+                        ``env_<flag>`` where the flag's name is one of these columns: the wheelchair's ``env_cut``)
 ``episode``             the episode's index in the session (from 0; an episode never spans iterations)
 ``frame``               the step's index in its episode (from 0)
 ``iteration``           the loop iteration (0: D_0, the oracle driving)
@@ -161,18 +162,22 @@ COLUMNS = (
 
 
 def flag_column(key: NestedKey) -> str:
-    """The log's column of a flag key (a nested key's parts joined with ``_``)."""
-    return key if isinstance(key, str) else "_".join(key)
+    """The log's column of a flag key: its name (a nested key's parts joined with ``_``), or ``env_<name>`` where the
+    name is one of the log's own :data:`COLUMNS` (the wheelchair's ``cut``, the operator's cut before a collision,
+    is ``env_cut``: the log's ``cut`` is the iteration's end); ``success`` stays ``success``."""
+    name = key if isinstance(key, str) else "_".join(key)
+    return f"env_{name}" if name in COLUMNS and name != "success" else name
 
 
 def check_loggable(env, flag_keys: tuple) -> None:
-    """Before the oracle is asked anything: one reward per step, and no flag whose column is one of :data:`COLUMNS`
-    (``ValueError`` naming it)."""
+    """Before the oracle is asked anything: one reward per step, and no two flags logged as one column
+    (``ValueError`` naming them)."""
+    columns: dict[str, NestedKey] = {}
     for key in flag_keys:
-        if flag_column(key) in COLUMNS and flag_column(key) != "success":
-            raise ValueError(
-                f"safety_keys: {key!r} would be logged as the session log's own column {flag_column(key)!r}"
-            )
+        column = flag_column(key)
+        if column in columns and columns[column] != key:
+            raise ValueError(f"safety_keys: {columns[column]!r} and {key!r} would both be logged as {column!r}")
+        columns[column] = key
     reward = env.full_reward_spec
     for key in reward.keys(True, True):
         per_step = reward[key].shape[len(env.batch_size) :].numel()
