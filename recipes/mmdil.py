@@ -36,7 +36,7 @@ from mmdil_recipes.experiment import (
     write_versions,
 )
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
-from mmdil_recipes.runs import find_resume, holds_labels, resume_command
+from mmdil_recipes.runs import committed_env, find_resume, holds_labels, resume_command, training_kept_on_interrupt
 from mmdil_recipes.wiring import (
     make_env,
     make_human,
@@ -63,10 +63,10 @@ def run(cfg: DictConfig) -> None:
         index_kwargs=OmegaConf.to_container(cfg.index, resolve=True),
     )
 
-    # resume=last: the newest run of this method under outputs/ with a checkpoint; a path: that one
-    resume = find_resume(cfg.resume, cfg.name)
+    # resume=last: the newest run of this method and env under outputs/ with a checkpoint; a path: that one
+    resume = find_resume(cfg.resume, cfg.name, env=cfg.env.id)
     if resume is not None:
-        print(f"resuming {resume}")
+        print(f"resuming {resume} (env {committed_env(resume) or cfg.env.id})")
 
     # logger and seeds
     setup(cfg)
@@ -134,47 +134,58 @@ def run(cfg: DictConfig) -> None:
             e.add_note(f"to resume: {resume_command(checkpoint)}  (resume=last finds it too)")
         raise
 
-    # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
-    # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
-    max_steps = cfg.env.get("max_steps") or cfg.frames_per_iteration
-    assisted = kind == "assisted"
-    test = None if kind != "return" else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
-    rows = score_records(
-        records,
-        spec,
-        test,
-        max_depth=getattr(learner, "max_depth", None),
-        seed=cfg.seed,
-        logger=logger if kind == "return" else None,
-        progress=True,
-    )
-    if kind == "success":  # episode j from reset(seed=10000 + j): the success rate, and the return beside it
-        for row, rec in zip(rows, records):
-            out = evaluate(rec.policy, test_env, cfg.test_episodes, max_steps, seed=10_000, details=True)
-            row.update(
-                test_reward_mean=out["return"].mean().item(),
-                test_reward_std=out["return"].std(correction=0).item(),
-                test_success_rate=out["success"].mean().item(),
-            )
-    if assisted:
-        for row, rec in zip(rows, records):
-            metrics, _ = assisted_metrics(
-                rec.policy,
-                test_env,
-                make_oracle(cfg.env),
-                cfg.gamma,
-                cfg.test_episodes,
-                max_steps,
-                seed=10_000,
-                mistake=mistake,
-            )
-            row.pop("test_reward_mean"), row.pop("test_reward_std")
-            row.update(metrics)
-    if kind != "return" and logger is not None:  # (score_records logged the return tests' rows)
-        for row, rec in zip(rows, records):
-            for k, v in row.items():
-                if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "iteration" and math.isfinite(v):
-                    logger.log_scalar(k, float(v), step=int(rec.iteration))
+    def training_counts() -> Path:  # what a Ctrl-C in the tests leaves: every iteration's counts, no test
+        write_versions(cfg.out_dir)
+        counts = [{"iteration": rec.iteration, **rec.burden(), "env": cfg.env.id} for rec in records]
+        return write_csv(counts, Path(cfg.out_dir) / f"{cfg.name}.csv")
+
+    with training_kept_on_interrupt(checkpoint, training_counts):
+        # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
+        # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
+        max_steps = cfg.env.get("max_steps") or cfg.frames_per_iteration
+        assisted = kind == "assisted"
+        test = None if kind != "return" else TestProtocol(test_env, episodes=cfg.test_episodes, max_steps=max_steps)
+        rows = score_records(
+            records,
+            spec,
+            test,
+            max_depth=getattr(learner, "max_depth", None),
+            seed=cfg.seed,
+            logger=logger if kind == "return" else None,
+            progress=True,
+        )
+        if kind == "success":  # episode j from reset(seed=10000 + j): the success rate, and the return beside it
+            for row, rec in zip(rows, records):
+                out = evaluate(rec.policy, test_env, cfg.test_episodes, max_steps, seed=10_000, details=True)
+                row.update(
+                    test_reward_mean=out["return"].mean().item(),
+                    test_reward_std=out["return"].std(correction=0).item(),
+                    test_success_rate=out["success"].mean().item(),
+                )
+        if assisted:
+            for row, rec in zip(rows, records):
+                metrics, _ = assisted_metrics(
+                    rec.policy,
+                    test_env,
+                    make_oracle(cfg.env),
+                    cfg.gamma,
+                    cfg.test_episodes,
+                    max_steps,
+                    seed=10_000,
+                    mistake=mistake,
+                )
+                row.pop("test_reward_mean"), row.pop("test_reward_std")
+                row.update(metrics)
+        if kind != "return" and logger is not None:  # (score_records logged the return tests' rows)
+            for row, rec in zip(rows, records):
+                for k, v in row.items():
+                    if (
+                        isinstance(v, (int, float))
+                        and not isinstance(v, bool)
+                        and k != "iteration"
+                        and math.isfinite(v)
+                    ):
+                        logger.log_scalar(k, float(v), step=int(rec.iteration))
     # the oracle's burden (queries, take-overs, context switches, the alpha in effect, safety events) beside them
     rows = [{**r, **rec.burden(), "env": cfg.env.id} for r, rec in zip(rows, records)]  # env: a sweep's runs told apart
     if logger is not None:

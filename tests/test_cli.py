@@ -158,3 +158,31 @@ def test_values_the_recipe_would_refuse_late_are_refused_first(tmp_path, monkeyp
     monkeypatch.chdir(tmp_path)  # resume=last looks under ./outputs/
     with pytest.raises(SystemExit, match=message.replace("(", r"\(").replace(")", r"\)")):
         check_command_line(ROOT / "recipes" / "config", "mmdil", [*override.split(), "hydra.run.dir=x"])
+
+
+def test_resume_last_takes_the_newest_run_of_the_same_env(tmp_path):
+    """``resume=last`` used to take the newest run of the method whatever its env (and the resume then refused it
+    with a 500-character line); it takes the newest of the same env, or says which envs there are."""
+    import json
+    import os
+    import time
+
+    from mmdil_recipes.runs import committed_env, find_resume
+
+    def run(name, env, age):
+        ck = tmp_path / "outputs" / "mmdil" / name / "checkpoint"
+        (ck / "iteration_0001").mkdir(parents=True)
+        (ck / "LATEST").write_text("iteration_0001")
+        (ck / "iteration_0001" / "state.json").write_text(json.dumps({"fingerprint": {"env": env}}))
+        for f in [ck, *ck.rglob("*")]:
+            os.utime(f, (time.time() - age, time.time() - age))
+        return ck
+
+    pendulum = run("t1", "Pendulum-v1", 300)
+    run("t2", "mmdil/WheelchairStatic-v0", 100)  # newer, another env
+    outputs = tmp_path / "outputs"
+    assert committed_env(pendulum) == "Pendulum-v1" and committed_env(tmp_path / "nowhere") is None
+    assert find_resume("last", "mmdil", outputs, env="Pendulum-v1") == str(pendulum)
+    assert find_resume("last", "mmdil", outputs) != str(pendulum)  # no env given: the newest, as before
+    with pytest.raises(ValueError, match=r"were trained on \['Pendulum-v1', 'mmdil/WheelchairStatic-v0'\], not "):
+        find_resume("last", "mmdil", outputs, env="MountainCarContinuous-v0")

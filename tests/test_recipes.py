@@ -451,3 +451,31 @@ def test_the_wheelchair_recipe_keeps_a_session_log(tmp_path):
                  "logger.backend=")  # fmt: skip
     rows = read_session(out / "checkpoint")
     assert {"env_cut", "collision", "out_of_track", "cut"} <= set(rows.keys()) and rows.shape[0] == 80
+
+
+def test_a_ctrl_c_while_testing_says_where_the_training_is_and_how_to_test_again(tmp_path):
+    """Every iteration committed, then a Ctrl-C in the tests: two lines (no traceback), the training counts written
+    to the CSV, and the printed command tests again without asking the oracle anything."""
+    import signal
+    import time
+
+    args = ["iterations=1", "test_episodes=200", "env=pendulum", "env.frames_per_iteration=50", "logger.backend="]
+    cmd = [sys.executable, str(ROOT / "recipes" / "mmdil.py"), *args]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not any(p.read_text() == "iteration_0001" for p in tmp_path.glob("outputs/mmdil/*/checkpoint/LATEST")):
+            assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its tests"
+            time.sleep(0.02)
+        time.sleep(1.0)  # the commit's last steps done: the tests run
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    (ckpt,) = tmp_path.glob("outputs/mmdil/*/checkpoint")
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert f"Ctrl-C while testing: every iteration is committed in {ckpt}" in err
+    printed = next(line for line in err.splitlines() if line.startswith("to test again: "))
+    assert f"resume={ckpt}" in printed
+    cols, n = header(ckpt.parent / "mmdil.csv")
+    assert n == 2 and "labels" in cols and "test_reward_mean" not in cols

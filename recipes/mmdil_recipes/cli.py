@@ -255,7 +255,8 @@ def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> N
         from .runs import find_resume
 
         try:
-            find_resume(str(cfg.resume), str(OmegaConf.select(cfg, "name", default="")))
+            env = OmegaConf.select(cfg, "env.id", default=None)
+            find_resume(str(cfg.resume), str(OmegaConf.select(cfg, "name", default="")), env=env)
         except ValueError as e:
             raise SystemExit(str(e)) from None
         except OmegaConfBaseException:

@@ -3,7 +3,9 @@ Hydra made for a run refused before it wrote anything."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import json
 import os
 import shlex
 import shutil
@@ -11,7 +13,14 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["find_resume", "holds_labels", "no_empty_run_dir", "resume_command"]
+__all__ = [
+    "committed_env",
+    "find_resume",
+    "holds_labels",
+    "no_empty_run_dir",
+    "resume_command",
+    "training_kept_on_interrupt",
+]
 
 
 def _in_flight(checkpoint: str | Path) -> bool:
@@ -24,10 +33,25 @@ def holds_labels(checkpoint: str | Path) -> bool:
     return (Path(checkpoint) / "LATEST").exists() or _in_flight(checkpoint)
 
 
-def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs") -> str | None:
+def committed_env(checkpoint: str | Path) -> str | None:
+    """The env a checkpoint's last commit was trained on (its fingerprint's ``env``), read as plain JSON (no torch
+    import: the command line is checked before it); None where there is no commit or it cannot be read (the resume
+    itself verifies every file)."""
+    try:
+        latest = (Path(checkpoint) / "LATEST").read_text().strip()
+        state = json.loads((Path(checkpoint) / latest / "state.json").read_text())
+        env = state["fingerprint"]["env"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return env if isinstance(env, str) else None
+
+
+def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs", env: str | None = None) -> str | None:
     """The checkpoint directory ``resume=`` means: ``last`` -> the newest ``<outputs>/<name>/*/checkpoint`` that
-    holds a commit or labels in flight; a path -> itself, if it holds either. Anything else is a ``ValueError``
-    (a typo would otherwise start a fresh run silently)."""
+    holds a commit or labels in flight and, with ``env`` given, whose commit was trained on that env (a checkpoint
+    with labels in flight but no commit yet cannot say and is taken); a path -> itself, if it holds either. Anything
+    else is a ``ValueError`` (a typo would otherwise start a fresh run silently; a run of another env would be
+    refused later, with every difference of its arguments listed)."""
     if resume is None:
         return None
     if str(resume) == "last":
@@ -40,6 +64,16 @@ def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs") 
                 f"resume=last: no run of {name!r} under {Path(outputs, name)}/ has a checkpoint to resume "
                 "(give resume=<an earlier run's out_dir>/checkpoint)"
             )
+        if env is not None:
+            envs = {d: committed_env(d) for d in found}
+            same = [d for d in found if envs[d] in (env, None)]
+            if not same:
+                others = sorted({e for e in envs.values() if e is not None})
+                raise ValueError(
+                    f"resume=last: the runs of {name!r} under {Path(outputs, name)}/ were trained on {others}, not "
+                    f"{env!r} (give that env=, or resume=<an earlier run's out_dir>/checkpoint)"
+                )
+            found = same
         return str(found[-1])
     if not holds_labels(Path(resume)):
         raise ValueError(
@@ -58,6 +92,25 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     kept = [a for a in argv[1:] if not a.startswith(("resume=", "out_dir=", "hydra.run.dir=", "keep_partial="))]
     keep = ["keep_partial=true"] if _in_flight(checkpoint) else []
     return shlex.join(["python", script, *kept, f"resume={checkpoint}", *keep])
+
+
+@contextlib.contextmanager
+def training_kept_on_interrupt(checkpoint: str | Path | None, save: Callable[[], Path]):
+    """A Ctrl-C in the block (the tests, run after every iteration was committed) ends the run in two lines instead of
+    a traceback: ``save()`` writes what training measured (its path is printed), then the command that tests again
+    (a resume trains nothing more: every iteration is committed); exit status 130, as for any Ctrl-C."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        path = save()
+        where = f" in {checkpoint}" if checkpoint is not None else ""
+        lines = [
+            f"Ctrl-C while testing: every iteration is committed{where}; the training counts (no test) are in {path}"
+        ]
+        if checkpoint is not None and holds_labels(checkpoint):
+            lines.append(f"to test again: {resume_command(checkpoint)}  (it trains nothing more, then tests)")
+        print("\n".join(lines), file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
 
 
 def no_empty_run_dir(task: Callable) -> Callable:
