@@ -150,6 +150,13 @@ def test_a_refused_run_removes_only_the_folder_it_left_empty(tmp_path, monkeypat
         ("resume=last", "resume=last: no run of 'mmdil'"),
         ("method=mmdl", "did you mean method=mmdil?"),
         ("method=hgdagger query_rate=0.2", "query_rate is for the robot-gated methods"),
+        # the README's cluster command as it was: 150 frames over 16 Ray workers, refused 12 s in
+        (
+            "env=wheelchair_static collector=ray collector.workers=16 collector.address=auto",
+            "collector.workers=16: frames_per_iteration (150) must be a multiple of it .* e.g. collector.workers=15, "
+            "or env.frames_per_iteration=160",
+        ),
+        ("collector=multisync collector.workers=7", "collector.workers=7: frames_per_iteration"),
     ],
 )
 def test_values_the_recipe_would_refuse_late_are_refused_first(tmp_path, monkeypatch, override, message):

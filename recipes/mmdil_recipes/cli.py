@@ -97,6 +97,29 @@ def compose_config(config_dir: Path, config_name: str, overrides: list[str]) -> 
     return OmegaConf.to_container(_composed(config_dir, config_name, overrides), resolve=False)
 
 
+def _check_workers(cfg) -> None:
+    """With worker collectors, each worker collects ``frames_per_iteration / workers`` steps: a count that does not
+    divide is refused here, naming the nearest counts that do (the loop refused it after the imports)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        kind = OmegaConf.select(cfg, "collector.kind", default=None)
+        workers = OmegaConf.select(cfg, "collector.workers", default=None)
+        frames = OmegaConf.select(cfg, "frames_per_iteration", default=None)
+    except OmegaConfBaseException:
+        return
+    if kind not in ("multisync", "ray") or not all(isinstance(v, int) and v > 0 for v in (workers, frames)):
+        return
+    if frames % workers:
+        fewer = max(w for w in range(1, workers + 1) if frames % w == 0)
+        raise SystemExit(
+            f"collector.workers={workers}: frames_per_iteration ({frames}) must be a multiple of it (each worker "
+            f"collects frames_per_iteration / workers steps): e.g. collector.workers={fewer}, or "
+            f"env.frames_per_iteration={frames + workers - frames % workers}"
+        )
+
+
 def _free_form(key: str, keys: dict) -> bool:
     """``key`` lies inside a mapping any key may be added to (``*_kwargs``, ``*_options``, or a ``null`` slot)."""
     parts = key.split(".")
@@ -239,6 +262,7 @@ def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> N
             continue
         if not ok(value):
             raise SystemExit(f"{key}={value!r}: {key} must be {must}")
+    _check_workers(cfg)
     method = OmegaConf.select(cfg, "method", default=None)
     if isinstance(method, str):  # the one-method recipes (the benchmark's are a list, checked by the benchmark)
         from .methods import METHODS, ROBOT_GATED, MethodName
