@@ -384,3 +384,22 @@ def test_a_threshold_window_removed_or_emptied_is_refused(tmp_path, edit):
     (d / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ValueError, match=r"rng.pt: the query-rate threshold's window \(threshold.last_states\)"):
         LOOPS["mmdil-rate"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+
+
+def test_a_planted_pending_chunk_is_refused_without_torchs_unsafe_advice(tmp_path, monkeypatch):
+    import os
+
+    class Payload:  # unpickling this runs code
+        def __reduce__(self):
+            return (os.system, ("touch PWNED",))
+
+    monkeypatch.chdir(tmp_path)
+    LOOPS["mmdil"](Oracle()).train(1, checkpoint_dir=tmp_path / "ck")
+    pending = tmp_path / "ck" / "pending" / "iteration_0002"
+    pending.mkdir(parents=True)
+    torch.save({"observation": Payload(), "action": torch.zeros(1, 1)}, pending / "0000000.pt")
+    with pytest.raises(
+        ValueError, match=r"0000000.pt \(a pending label chunk\) cannot be read: it holds more than"
+    ) as e:
+        LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck", keep_partial=True)
+    assert not (tmp_path / "PWNED").exists() and "weights_only" not in str(e.value)

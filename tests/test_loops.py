@@ -179,6 +179,13 @@ def test_a_gate_passed_in_runs_as_the_one_the_loop_builds(loop):
     assert torch.equal(given.buffer.all()["action"], built.buffer.all()["action"])
 
 
+class Counter:
+    """An oracle object (point_oracle), for two instances of one class."""
+
+    def __call__(self, obs):
+        return point_oracle(obs)
+
+
 def test_a_gate_passed_in_that_does_not_fit_is_refused():
     from torchrl_mmdil import DAggerMixture, KNNNovelty, NoveltyGate, RobotGatedDAgger
     from torchrl_mmdil.keys import NOVELTY
@@ -189,7 +196,11 @@ def test_a_gate_passed_in_that_does_not_fit_is_refused():
     for make, match in [
         (lambda: MMDIL(env, point_oracle, learner, alpha=0.3, gamma=0.1, gate=gate, **kw), r"\['alpha', 'gamma'\]"),
         (lambda: MMDIL(env, point_oracle, learner, gate=DAggerMixture(point_oracle), **kw), "OracleIntervention"),
-        (lambda: MMDIL(env, lambda obs: -obs, learner, gate=gate, **kw), "the loop's oracle"),
+        (lambda: MMDIL(env, lambda obs: -obs, learner, gate=gate, **kw), "the loop's oracle is <lambda>"),
+        (  # two objects of one class: said so (not "asks Counter, the loop's oracle is Counter")
+            lambda: MMDIL(env, Counter(), learner, gate=OracleIntervention(Counter(), alpha=0.3, gamma=0.1), **kw),
+            r"gate asks another Counter than the loop's \(two objects of one class\)",
+        ),
         (
             lambda: MMDIL(
                 env, point_oracle, learner, gate=OracleIntervention(point_oracle, 0.3, 0.1, observation_key="x"), **kw

@@ -112,9 +112,11 @@ def test_a_pickle_payload_is_refused_even_with_a_matching_manifest(tmp_path, nam
     manifest = json.loads((path / "manifest.json").read_text())  # an attacker rewrites the manifest too
     manifest["files"][name] = {"sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
     (path / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(Exception):  # noqa: B017 - any refusal will do; the point is that nothing ran
+    with pytest.raises(ValueError, match=f"{name}.* holds more than tensors .*never unpickles") as e:
         PartitionedReplayBuffer.loads(path)
     assert not (tmp_path / "PWNED").exists()
+    # torch's advice to load it with weights_only=False (which would run it) is not passed on
+    assert "weights_only" not in str(e.value) and "Re-running" not in str(e.value)
 
 
 @pytest.mark.parametrize("damage", ["truncate", "zero", "delete", "flip"])

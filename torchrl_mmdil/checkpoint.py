@@ -62,6 +62,7 @@ from .partition import PartitionedReplayBuffer
 from .storage import (
     atomic_save,
     atomic_write,
+    load_error,
     load_tensors,
     read_regular,
     read_verified,
@@ -413,7 +414,7 @@ class Checkpoint:
                         f"observations {tuple(o.shape)} and actions {tuple(a.shape)} do not pair with the other chunks'"
                     )
             except Exception as e:  # a damaged chunk: torch's reader raises many kinds
-                raise ValueError(f"{f} (a pending label chunk) cannot be read: {type(e).__name__}: {e}") from e
+                raise ValueError(f"{f} (a pending label chunk) cannot be read: {load_error(e)}") from None
             obs.append(o)
             act.append(a)
         obs, act = torch.cat(obs), torch.cat(act)

@@ -9,6 +9,7 @@ import hashlib
 import io
 import json
 import os
+import pickle
 import shutil
 import stat
 import tempfile
@@ -98,13 +99,27 @@ def read_verified(path: Path, name: str, manifest: dict) -> bytes:
     return data
 
 
+def load_error(e: BaseException) -> str:
+    """What ``torch.load(weights_only=True)``'s error ``e`` says of a file, without torch's advice to load it with
+    ``weights_only=False`` (never right for a file that was refused: it runs whatever the file holds)."""
+    text = str(e)
+    if isinstance(e, pickle.UnpicklingError) and "weights_only" in text:
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        why = next((line for line in lines[1:] if "weights_only" not in line and "documentation" not in line), "")
+        return (
+            f"it holds more than tensors ({why.rstrip('.') or 'an object torch will not load as data'}); this "
+            "library never unpickles objects, so the file is refused: it was not written by it, or was altered"
+        )
+    return f"{type(e).__name__}: {text}"
+
+
 def load_tensors(path: Path, name: str, manifest: dict, device):
     """``torch.load(weights_only=True)`` of the verified bytes of ``path/name`` (what was checked is what is read)."""
     data = read_verified(path, name, manifest)
     try:
         return torch.load(io.BytesIO(data), weights_only=True, map_location=device or "cpu")
     except Exception as e:  # torch's unpickler raises many kinds for a damaged file
-        raise ValueError(f"{path / name} cannot be read as tensors: {type(e).__name__}: {e}") from e
+        raise ValueError(f"{path / name} cannot be read as tensors: {load_error(e)}") from None
 
 
 def verify_manifest(path: str | Path) -> dict:

@@ -227,9 +227,15 @@ def check_gate(gate, loop) -> None:
         if unravel_key(mine) != unravel_key(theirs):
             raise ValueError(f"gate reads {name}={theirs!r}, the loop's {name} is {mine!r}")
     if not gate.asks(loop.oracle):
+        theirs, mine = gate.oracle_name, callable_name(loop.oracle)
+        which = (
+            f"gate asks another {theirs} than the loop's (two objects of one class)"
+            if theirs == mine
+            else f"gate asks {theirs}, the loop's oracle is {mine}"
+        )
         raise ValueError(
-            f"gate asks {gate.oracle_name}, the loop's oracle is {callable_name(loop.oracle)}: build the gate with "
-            "the loop's oracle (it drives D_0; the gate asks it in every iteration)"
+            f"{which}: build the gate with the loop's oracle itself (it drives D_0; the gate asks it in every "
+            "iteration)"
         )
 
 
