@@ -343,8 +343,8 @@ def test_interrupts_held_finishes_the_block_passes_a_second_ctrl_c_and_calls_a_c
 
 
 def test_state_json_is_strict_json_with_an_infinite_threshold(tmp_path):
-    # under a query rate D_0's record has alpha = -inf, and query_rate=1 holds the threshold at -inf: state.json
-    # said -Infinity, which strict JSON readers refuse; it reads back as the same float
+    # query_rate=1 holds the threshold at -inf: state.json said -Infinity, which strict JSON readers refuse; it
+    # reads back as the same float. D_0's record has none (the oracle drove; no threshold estimated yet)
     import json
     import math
 
@@ -354,12 +354,12 @@ def test_state_json_is_strict_json_with_an_infinite_threshold(tmp_path):
     make = lambda: MMDIL(make_point_env(), Oracle(), DecisionTreeLearner(max_depth=4), gamma=0.05, query_rate=1.0,
                          frames_per_iteration=40, progress=False)  # fmt: skip  # noqa: E731
     first = make().train(1, checkpoint_dir=tmp_path / "ck")
-    assert math.isinf(first[0].alpha) and first[0].alpha < 0
+    assert first[0].alpha is None and math.isinf(first[1].alpha) and first[1].alpha < 0
     d = next((tmp_path / "ck").glob("iteration_*"))
     state = strict((d / "state.json").read_text())
     assert {"$float": "-inf"} in [r.get("alpha") for r in state["records"]]
     again = make().train(2, checkpoint_dir=tmp_path / "ck")
-    assert [r.alpha for r in again[:2]] == [r.alpha for r in first] and again[0].alpha == -math.inf
+    assert [r.alpha for r in again[:2]] == [r.alpha for r in first] and again[1].alpha == -math.inf
 
 
 @pytest.mark.parametrize("edit", ["removed", "emptied", "other width"])

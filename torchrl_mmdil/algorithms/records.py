@@ -42,7 +42,8 @@ class IterationRecord:
     num_partitions: int = field(default=0, repr=False)  # datasets stored after this iteration
     # the oracle's burden beyond the counts above, and the training safety events (see ``burden()``)
     context_switches: int = 0  # robot -> oracle hand-overs: taken-over steps whose previous step was not
-    alpha: float | None = None  # the query threshold in effect at the iteration's end (None: no threshold)
+    alpha: float | None = None  # the query threshold in effect at the iteration's end (None: no threshold, or D_0
+    # under a query rate: the oracle drove, no threshold estimated yet)
     safety: dict = field(default_factory=dict)  # {info key: {"learner": n, "oracle": m}} events by who drove
     cumulative_queries: int = 0
     cumulative_interventions: int = 0
@@ -84,13 +85,15 @@ def record_of(i: int, update, gate, **fields) -> IterationRecord:
     """Iteration i's record with ``fields`` (its counts) and a loop's ``update`` and ``gate`` as they are now: the
     experts, the policy (a snapshot), the data's partitions, the query threshold in effect (None where no threshold
     gate runs: DAgger, BC) and the fitting time since the last record."""
+    # D_0 under a query rate: no threshold estimated yet (its level starts at -inf): none, the oracle drove
+    estimating = i == 0 and isinstance(gate, OracleIntervention) and gate.threshold is not None
     return IterationRecord(
         iteration=i,
         **fields,
         num_experts=update.num_experts,
         policy=update.snapshot(),
         num_partitions=len(update.buffer),
-        alpha=gate.current_alpha() if isinstance(gate, OracleIntervention) else None,
+        alpha=gate.current_alpha() if isinstance(gate, OracleIntervention) and not estimating else None,
         fit_s=update.take_fit_seconds(),
     )
 
