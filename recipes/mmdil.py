@@ -36,7 +36,7 @@ from mmdil_recipes.experiment import (
     write_versions,
 )
 from mmdil_recipes.navigation import assisted_metrics, danger_rule
-from mmdil_recipes.runs import committed_env, find_resume, holds_labels, resume_command, training_kept_on_interrupt
+from mmdil_recipes.runs import env_key, find_resume, holds_labels, resume_command, run_env, training_kept_on_interrupt
 from mmdil_recipes.wiring import (
     make_env,
     make_human,
@@ -64,9 +64,9 @@ def run(cfg: DictConfig) -> None:
     )
 
     # resume=last: the newest run of this method and env under outputs/ with a checkpoint; a path: that one
-    resume = find_resume(cfg.resume, cfg.name, env=cfg.env.id)
+    resume = find_resume(cfg.resume, cfg.name, env=env_key(OmegaConf.to_container(cfg.env, resolve=True)))
     if resume is not None:
-        print(f"resuming {resume} (env {committed_env(resume) or cfg.env.id})")
+        print(f"resuming {resume} (env {run_env(resume) or cfg.env.id})")
 
     # logger and seeds
     setup(cfg)
@@ -139,7 +139,7 @@ def run(cfg: DictConfig) -> None:
         counts = [{"iteration": rec.iteration, **rec.burden(), "env": cfg.env.id} for rec in records]
         return write_csv(counts, Path(cfg.out_dir) / f"{cfg.name}.csv")
 
-    with training_kept_on_interrupt(checkpoint, training_counts):
+    with training_kept_on_interrupt(checkpoint, training_counts, say_resume=not sweep):
         # test every iteration's policy on the same seeded episodes; one row per iteration: the test return, or
         # (the wheelchair: test=assisted) the oracle intervention ratio of assisted runs, as the paper reports it
         max_steps = cfg.env.get("max_steps") or cfg.frames_per_iteration

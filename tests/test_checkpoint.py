@@ -403,3 +403,4 @@ def test_a_planted_pending_chunk_is_refused_without_torchs_unsafe_advice(tmp_pat
     ) as e:
         LOOPS["mmdil"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck", keep_partial=True)
     assert not (tmp_path / "PWNED").exists() and "weights_only" not in str(e.value)
+    assert "add_safe_globals" not in str(e.value) and "trust" not in str(e.value)  # no way to load it is suggested

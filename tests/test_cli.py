@@ -154,7 +154,7 @@ def test_a_refused_run_removes_only_the_folder_it_left_empty(tmp_path, monkeypat
         (
             "env=wheelchair_static collector=ray collector.workers=16 collector.address=auto",
             "collector.workers=16: frames_per_iteration (150) must be a multiple of it .* e.g. collector.workers=15, "
-            "or env.frames_per_iteration=160",
+            "or frames_per_iteration=160",
         ),
         ("collector=multisync collector.workers=7", "collector.workers=7: frames_per_iteration"),
     ],
@@ -169,27 +169,69 @@ def test_values_the_recipe_would_refuse_late_are_refused_first(tmp_path, monkeyp
 
 def test_resume_last_takes_the_newest_run_of_the_same_env(tmp_path):
     """``resume=last`` used to take the newest run of the method whatever its env (and the resume then refused it
-    with a 500-character line); it takes the newest of the same env, or says which envs there are."""
+    with a 500-character line); it takes the newest of the same env (and task: Meta-World's share one id), or says
+    which envs there are."""
     import json
     import os
     import time
 
-    from mmdil_recipes.runs import committed_env, find_resume
+    import yaml
 
-    def run(name, env, age):
+    from mmdil_recipes.runs import committed_env, env_key, find_resume, run_env
+
+    def run(name, age, fingerprint_env, config_env=None):
         ck = tmp_path / "outputs" / "mmdil" / name / "checkpoint"
         (ck / "iteration_0001").mkdir(parents=True)
         (ck / "LATEST").write_text("iteration_0001")
-        (ck / "iteration_0001" / "state.json").write_text(json.dumps({"fingerprint": {"env": env}}))
-        for f in [ck, *ck.rglob("*")]:
+        (ck / "iteration_0001" / "state.json").write_text(json.dumps({"fingerprint": {"env": fingerprint_env}}))
+        if config_env is not None:  # what Hydra writes beside the checkpoint of a recipe run
+            (ck.parent / ".hydra").mkdir()
+            (ck.parent / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"env": config_env}))
+        for f in [ck.parent, *ck.parent.rglob("*")]:
             os.utime(f, (time.time() - age, time.time() - age))
         return ck
 
-    pendulum = run("t1", "Pendulum-v1", 300)
-    run("t2", "mmdil/WheelchairStatic-v0", 100)  # newer, another env
+    push = {"id": "mmdil/MetaWorld-v0", "task": "push-v3"}
+    reach = {"id": "mmdil/MetaWorld-v0", "task": "reach-v3"}
+    pendulum = run("t1", 500, "Pendulum-v1")  # no Hydra config: the commit's env id
+    mw_push = run("t2", 400, "mmdil/MetaWorld-v0", push)
+    panda = run("t3", 300, "PandaReach-v3")  # the fingerprint's id has no package prefix
+    run("t4", 100, "mmdil/MetaWorld-v0", reach)  # the newest: another task of the same id
     outputs = tmp_path / "outputs"
     assert committed_env(pendulum) == "Pendulum-v1" and committed_env(tmp_path / "nowhere") is None
+    assert run_env(mw_push) == "mmdil/MetaWorld-v0 task=push-v3" == env_key(push)
     assert find_resume("last", "mmdil", outputs, env="Pendulum-v1") == str(pendulum)
-    assert find_resume("last", "mmdil", outputs) != str(pendulum)  # no env given: the newest, as before
-    with pytest.raises(ValueError, match=r"were trained on \['Pendulum-v1', 'mmdil/WheelchairStatic-v0'\], not "):
+    assert find_resume("last", "mmdil", outputs, env=env_key(push)) == str(mw_push)
+    assert find_resume("last", "mmdil", outputs, env=env_key({"id": "panda_gym:PandaReach-v3"})) == str(panda)
+    assert find_resume("last", "mmdil", outputs) == str(outputs / "mmdil" / "t4" / "checkpoint")  # no env: newest
+    with pytest.raises(ValueError, match=r"were trained on \[.*'Pendulum-v1'.*\], not 'MountainCarContinuous-v0'"):
         find_resume("last", "mmdil", outputs, env="MountainCarContinuous-v0")
+    # a FIFO where LATEST should be: not read (the command-line check would block on it forever)
+    fifo = tmp_path / "outputs" / "mmdil" / "t5" / "checkpoint"
+    fifo.mkdir(parents=True)
+    os.mkfifo(fifo / "LATEST")
+    assert committed_env(fifo) is None
+
+
+@pytest.mark.parametrize(
+    "override, module, extra",
+    [
+        ("collector=ray collector.workers=2", "ray", "distributed"),
+        ("logger.backend=tensorboard", "tensorboard", "loggers"),
+        ("logger.backend=wandb", "wandb", "loggers"),
+        ("env=mw_reach", "metaworld", "metaworld"),
+        ("env=panda_reach", "panda_gym", "panda"),
+    ],
+)
+def test_a_choice_whose_package_is_missing_names_its_extra_first(monkeypatch, override, module, extra):
+    """It failed after the imports, as a Hydra traceback (Ray: 4.75 s in); now before torch is imported."""
+    import importlib.util
+
+    from mmdil_recipes.cli import check_command_line
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == module else real(name, *a))
+    with pytest.raises(SystemExit, match=rf"needs {module}: pip install 'torchrl-mmdil\[{extra}\]'"):
+        check_command_line(ROOT / "recipes" / "config", "mmdil", [*override.split(), "hydra.run.dir=x"])
+    monkeypatch.undo()
+    check_command_line(ROOT / "recipes" / "config", "mmdil", [*override.split(), "hydra.run.dir=x"])  # installed: on

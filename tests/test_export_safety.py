@@ -75,7 +75,7 @@ def test_a_failed_lerobot_export_leaves_no_empty_namespace_folder(session, tmp_p
     monkeypatch.setattr(export, "write_lerobot", full)
     with pytest.raises(OSError, match="No space left"):
         to_lerobot(session, tmp_path / "out", "me/x")
-    assert _files(tmp_path / "out") == []  # out itself was made for it: gone too
+    assert not (tmp_path / "out").exists()  # out itself was made for it: gone too
 
 
 def test_a_full_disk_leaves_no_half_minari_dataset_and_the_next_export_works(session, tmp_path, monkeypatch):
@@ -94,7 +94,7 @@ def test_a_full_disk_leaves_no_half_minari_dataset_and_the_next_export_works(ses
     monkeypatch.setattr(minari, "create_dataset_from_buffers", half_then_full)
     with pytest.raises(OSError, match="No space left"):
         to_minari(session, tmp_path / "out", "me/run-v0")
-    assert _files(tmp_path / "out") == []
+    assert not (tmp_path / "out").exists()  # no half dataset, no scratch, and the out it made is gone
     monkeypatch.setattr(minari, "create_dataset_from_buffers", real)
     ds = to_minari(session, tmp_path / "out", "me/run-v0")
     assert ds.total_steps == 80 and [p.name for p in (tmp_path / "out").iterdir()] == ["me"]
@@ -108,7 +108,7 @@ def test_too_little_room_is_refused_before_minari_writes(session, tmp_path, monk
     monkeypatch.setattr(export.shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 1000, 1000))
     with pytest.raises(ValueError, match=r"out: .* has 0.0 MB free; the Minari dataset needs about .* nothing was"):
         export.to_minari(session, tmp_path / "out", "me/run-v0")
-    assert _files(tmp_path / "out") == []
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("fmt", ["lerobot", "minari"])
@@ -117,7 +117,12 @@ def test_an_id_too_long_for_a_file_name_is_refused_by_name(session, tmp_path, fm
     from torchrl_mmdil.export import export
 
     long = "me/" + "x" * 300 + ("-v0" if fmt == "minari" else "")
-    with pytest.raises(ValueError, match=r"dataset_id: its part 'x+'\.\.\. has 30\d bytes; .* at most 200"):
+    match = (
+        r"dataset_id \(--dataset-id\) has 30\d characters; a Hugging Face repo id .* at most 96"
+        if fmt == "lerobot"
+        else r"dataset_id \(--dataset-id\): its part 'x+'\.\.\. has 30\d bytes; .* at most 200"
+    )
+    with pytest.raises(ValueError, match=match):
         export(session, tmp_path / "out", fmt, dataset_id=long)
     assert not (tmp_path / "out").exists()
 
@@ -135,7 +140,7 @@ def test_the_export_command_says_a_full_disk_in_one_line(session, tmp_path, monk
     assert e.value.code == 1 and err.strip().splitlines() == [
         "the export failed and left nothing behind: [Errno 28] No space left on device"
     ]
-    assert _files(tmp_path / "out") == []
+    assert not (tmp_path / "out").exists()
 
 
 def test_an_empty_lerobot_table_as_d0_is_named(session, tmp_path):

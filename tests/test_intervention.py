@@ -327,3 +327,19 @@ def test_a_gates_state_is_refused_by_a_gate_built_otherwise():
     same = OracleIntervention(point_oracle, query_rate=0.3, gamma=0.1)
     same.load_state_dict(state)
     assert same.steps == gate.steps == 20
+
+
+def _far_off(td, oracle_action, learner_action):
+    return (oracle_action - learner_action).abs().sum(-1) > 0.05
+
+
+def test_a_gates_state_from_another_python_loads_when_only_the_code_digests_differ():
+    import re
+
+    gate = OracleIntervention(point_oracle, alpha=0.1, gamma=0.1, mistake=_far_off)
+    state = gate.state_dict()
+    extra = state["_extra_state"]
+    extra["gate"] = re.sub(r" code@py\d+\.\d+:[0-9a-f]{16}", " code@py3.10:0123456789abcdef", extra["gate"])
+    OracleIntervention(point_oracle, alpha=0.1, gamma=0.1, mistake=_far_off).load_state_dict(state)  # loads
+    with pytest.raises(ValueError, match="gamma: state 0.1 vs this gate 0.2"):  # what is data still counts
+        OracleIntervention(point_oracle, alpha=0.1, gamma=0.2, mistake=_far_off).load_state_dict(state)

@@ -197,9 +197,9 @@ def test_a_gate_passed_in_that_does_not_fit_is_refused():
         (lambda: MMDIL(env, point_oracle, learner, alpha=0.3, gamma=0.1, gate=gate, **kw), r"\['alpha', 'gamma'\]"),
         (lambda: MMDIL(env, point_oracle, learner, gate=DAggerMixture(point_oracle), **kw), "OracleIntervention"),
         (lambda: MMDIL(env, lambda obs: -obs, learner, gate=gate, **kw), "the loop's oracle is <lambda>"),
-        (  # two objects of one class: said so (not "asks Counter, the loop's oracle is Counter")
+        (  # two oracles of one name: said so (not "asks Counter, the loop's oracle is Counter")
             lambda: MMDIL(env, Counter(), learner, gate=OracleIntervention(Counter(), alpha=0.3, gamma=0.1), **kw),
-            r"gate asks another Counter than the loop's \(two objects of one class\)",
+            r"gate asks a Counter that is not the loop's oracle \(two oracles of one name\)",
         ),
         (
             lambda: MMDIL(

@@ -116,7 +116,7 @@ def test_a_pickle_payload_is_refused_even_with_a_matching_manifest(tmp_path, nam
         PartitionedReplayBuffer.loads(path)
     assert not (tmp_path / "PWNED").exists()
     # torch's advice to load it with weights_only=False (which would run it) is not passed on
-    assert "weights_only" not in str(e.value) and "Re-running" not in str(e.value)
+    assert "weights_only" not in str(e.value) and "Re-running" not in str(e.value) and "trust" not in str(e.value)
 
 
 @pytest.mark.parametrize("damage", ["truncate", "zero", "delete", "flip"])

@@ -340,7 +340,7 @@ def test_a_bad_dataset_id_or_out_is_refused_before_anything_is_written(tmp_path)
 def test_rows_of_several_streams_number_their_episodes_and_frames():
     # a [workers, T] batch (local or Ray workers; a batched env): each stream starts an episode, and one starts
     # after every done; hand-worked: stream 0 ends an episode at t = 1, stream 1 at t = 2
-    from torchrl_mmdil.session import check_loggable, session_rows
+    from torchrl_mmdil.session import check_loggable, flag_column, session_rows
 
     T = 4
     done = torch.tensor([[0, 1, 0, 0], [0, 0, 1, 0]], dtype=torch.bool)[..., None]
@@ -362,8 +362,11 @@ def test_rows_of_several_streams_number_their_episodes_and_frames():
     assert rows["cut"].tolist() == [False, False, False, True, False, False, False, True]
     assert torch.equal(rows["observation"][:, 0], torch.arange(8.0)) and (rows["iteration"] == 3).all()
     assert rows["intervened"].all() and torch.isnan(rows["learner_action"]).all()  # no gate: the oracle drove
-    with pytest.raises(ValueError, match="the session log's own column 'episode'"):
-        check_loggable(make_point_env(), ("episode",))
+    # a flag named like one of the log's own columns gets a column of its own; two flags of one column are refused
+    assert flag_column("episode") == "env_episode" and flag_column(("a", "b")) == "a_b"
+    check_loggable(make_point_env(), ("episode", "cut"))
+    with pytest.raises(ValueError, match=r"safety_keys: 'a_b' and \('a', 'b'\) would both be logged as 'a_b'"):
+        check_loggable(make_point_env(), ("a_b", ("a", "b")))
 
 
 def test_a_plain_minari_dataset_gives_its_observations_and_actions(tmp_path, monkeypatch):

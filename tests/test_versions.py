@@ -75,6 +75,41 @@ def test_a_closure_value_counts_everywhere():
     assert without_code_digests(identity(make(0.1))) != without_code_digests(identity(make(0.2)))
 
 
+def _helper(x):
+    return x
+
+
+def test_a_function_holding_functions_is_the_same_on_another_python(monkeypatch):
+    """A rule built by a factory or given a function as a default: the functions it holds bring their own code
+    digests, which must stay out of its data digest (else a Python upgrade refuses it after all)."""
+    import functools
+
+    import torchrl_mmdil.modules as modules
+
+    def make(h):
+        def rule(td, a, b):
+            return h(a) > 0
+
+        return rule
+
+    def with_default(td, a, b, f=_helper):
+        return f(a) > 0
+
+    compiled = modules._code_signature
+    for fn in (make(_helper), with_default, functools.partial(with_default, f=_helper)):
+        here = identity(fn)
+        # another interpreter: other tags, other bytecode for the same source
+        monkeypatch.setattr(modules, "PYTHON_TAG", "py3.99")
+        monkeypatch.setattr(modules, "_code_signature", lambda code: ("another compiler", compiled(code)))
+        there = identity(fn)
+        monkeypatch.undo()
+        assert here != there and without_code_digests(here) == without_code_digests(there), (here, there)
+    # on one Python the body of a function it holds counts: another helper of the same name is another rule
+    other = _function("def _helper(x):\n    return -x\n", "_helper")
+    assert identity(make(other)) != identity(make(_helper))
+    assert without_code_digests(identity(make(other))) == without_code_digests(identity(make(_helper)))
+
+
 # ---------------------------------------------------------------------------- a resume after an upgrade
 TOLERANCE = 0.05
 
@@ -181,9 +216,10 @@ def test_a_checkpoint_of_a_newer_format_is_refused_and_left_as_it_is(tmp_path):
         make(oracle).train(3, checkpoint_dir=tmp_path / "ck")
     assert list((tmp_path / "ck" / "pending").rglob("*.pt"))  # labels in flight
 
-    def newer(state):
+    def newer(state):  # a later release's layout: the format first, whatever else it changed
         state["format_version"] = 2
         state["versions"]["torchrl-mmdil"] = "0.3.0"
+        state["fingerprint_v2"] = state.pop("fingerprint")
         return state
 
     _edit_state(tmp_path / "ck", newer)

@@ -96,10 +96,10 @@ def _strict(value):
     return value
 
 
-def _to_json(value, indent: int | None = None) -> str:
+def _to_json(value, indent: int | None = None, sort_keys: bool = False) -> str:
     """Strict JSON (RFC 8259: no ``Infinity`` / ``NaN``, which other readers refuse): a non-finite float is
     written as ``{"$float": "-inf"}`` and read back as the float by :func:`_from_json`."""
-    return json.dumps(_strict(value), indent=indent, allow_nan=False)
+    return json.dumps(_strict(value), indent=indent, allow_nan=False, sort_keys=sort_keys)
 
 
 def _from_json(text: str):
@@ -286,7 +286,32 @@ class Checkpoint:
         """The last commit's ``state.json``, its files verified (whatever loop wrote it: no fingerprint compared)."""
         return self._read_state(self.latest())[0]
 
+    def _check_format(self, d: Path, found, versions=None) -> None:
+        """A commit of another format (a newer torchrl-mmdil's) is refused first, before its layout is read, with
+        both versions named and nothing on disk changed."""
+        if found == FORMAT_VERSION:
+            return
+        newer = is_integer(found) and found > FORMAT_VERSION
+        raise ValueError(
+            f"{d}: checkpoint format {found!r} (written with {_versions_said(versions)}); this version "
+            f"({_versions_said(written_with())}) reads format {FORMAT_VERSION}"
+            + (": upgrade torchrl-mmdil to resume it (pip install -U torchrl-mmdil)" if newer else "")
+            + f". Nothing in {self.path} was changed."
+        )
+
+    def _peek(self, d: Path, name: str) -> dict:
+        """``d/name`` as JSON before any check (to read its format first); ``{}`` where it cannot be read."""
+        try:
+            found = json.loads(read_regular(d / name, 1 << 26))
+        except (ValueError, OSError, RecursionError):
+            return {}
+        return found if isinstance(found, dict) else {}
+
     def _read_state(self, d: Path) -> tuple[dict, dict]:
+        manifest_said, state_said = self._peek(d, "manifest.json"), self._peek(d, "state.json")
+        for said in (manifest_said, state_said):
+            if "format_version" in said:
+                self._check_format(d, said["format_version"], state_said.get("versions"))
         manifest = verify_manifest(d)
         try:
             state = _from_json(read_verified(d, "state.json", manifest).decode())
@@ -320,22 +345,14 @@ class Checkpoint:
         d = self.latest()
         state, manifest = self._read_state(d)
         written = state.get("versions")
-        found = state.get("format_version")
-        if found != FORMAT_VERSION:
-            newer = is_integer(found) and found > FORMAT_VERSION
-            raise ValueError(
-                f"{d}: checkpoint format {found!r} (written with {_versions_said(written)}); this version "
-                f"({_versions_said(written_with())}) reads format {FORMAT_VERSION}"
-                + (": upgrade torchrl-mmdil to resume it (pip install -U torchrl-mmdil)" if newer else "")
-                + f". Nothing in {self.path} was changed."
-            )
+        self._check_format(d, state.get("format_version"), written)
         saved = state["fingerprint"]
         # a function's code digest is exact on one Python minor version only: written on another, it is left out of
         # the comparison (names, parameters, defaults, closure values, plain globals and attributes still count)
         other_python = sorted(code_digest_tags(_to_json(saved)) - {PYTHON_TAG})
 
-        def said(value) -> str:
-            text = _to_json(value)
+        def said(value) -> str:  # (keys sorted: a later release may order a config's keys otherwise)
+            text = _to_json(value, sort_keys=True)
             return without_code_digests(text) if other_python else text
 
         diff = {

@@ -216,10 +216,10 @@ def to_minari(checkpoint_dir: str | Path, out: str | Path, dataset_id: str = DEF
             )
         os.rename(scratch / dataset_id, target)
     except BaseException:
+        shutil.rmtree(scratch, ignore_errors=True)  # first: it lies in out, which _unmake removes if it made it
         _unmake(created)
         raise
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    shutil.rmtree(scratch, ignore_errors=True)
     with _datasets_root(out):
         return minari.load_dataset(dataset_id)
 
@@ -257,8 +257,8 @@ def to_lerobot(
     _, target = _check_out(out, dataset_id)
     rows = read_session(checkpoint_dir)
     created = _make(target.parent)
-    gaps = {str(i): why for i, why in session_gaps(checkpoint_dir).items()}
     try:
+        gaps = {str(i): why for i, why in session_gaps(checkpoint_dir).items()}
         return write_lerobot(rows, target, fps=int(fps), task=task, robot_type=robot_type, gaps=gaps)
     except BaseException:  # write_lerobot removed its own files; the namespace directory made for it goes too
         _unmake(created)
@@ -428,17 +428,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, "--fps is LeRobot's (the timestamp column): --format minari has no use for it\n")
     dataset_id = args.dataset_id or (DEFAULT_REPO_ID if args.format == "lerobot" else DEFAULT_ID)
     options = {"dataset_id": dataset_id, **({"fps": args.fps or 10} if args.format == "lerobot" else {})}
+    failed = None
     with warnings.catch_warnings(record=True) as notes:
-        warnings.simplefilter("always")
+        warnings.simplefilter("always", UserWarning)
         try:
             ds = export(args.checkpoint_dir, args.out, args.format, **options)
         except (ValueError, ImportError) as e:
-            parser.exit(2, f"{e}\n")
+            failed = (2, f"{e}")
         except OSError as e:  # a full disk, a read-only directory: one line, and nothing was left behind
-            parser.exit(1, f"the export failed and left nothing behind: {e}\n")
-    for note in notes:
-        if issubclass(note.category, UserWarning) and "session log" in str(note.message):
+            failed = (1, f"the export failed and left nothing behind: {e}")
+    for note in notes:  # what the log's reader warned of (the iterations it lacks), one line each
+        if issubclass(note.category, UserWarning):
             print(f"note: {note.message}", file=sys.stderr)
+    if failed is not None:
+        parser.exit(failed[0], failed[1] + "\n")
     if args.format == "lerobot":
         info = json.loads((ds / "meta" / "info.json").read_text())
         episodes, steps = info["total_episodes"], info["total_frames"]

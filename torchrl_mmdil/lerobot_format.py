@@ -163,14 +163,18 @@ def _stats(column: torch.Tensor) -> dict[str, list]:
 MAX_NAME_BYTES = 200
 
 
-def check_name_lengths(dataset_id: str) -> None:
-    """Every ``/``-separated part of ``dataset_id`` at most :data:`MAX_NAME_BYTES` bytes (the id becomes directory
-    names); else ``ValueError`` naming the part, before anything is written."""
+#: the longest Hugging Face repo id (the hub refuses longer ones: ``huggingface_hub.utils.validate_repo_id``)
+MAX_REPO_ID = 96
+
+
+def check_name_lengths(dataset_id: str, limit: int = MAX_NAME_BYTES) -> None:
+    """Every ``/``-separated part of ``dataset_id`` at most ``limit`` bytes (the id becomes directory names); else
+    ``ValueError`` naming the part, before anything is written."""
     for part in dataset_id.split("/"):
-        if len(part.encode()) > MAX_NAME_BYTES:
+        if len(part.encode()) > limit:
             raise ValueError(
-                f"dataset_id: its part {part[:40]!r}... has {len(part.encode())} bytes; a part becomes a directory "
-                f"name and may have at most {MAX_NAME_BYTES}"
+                f"dataset_id (--dataset-id): its part {part[:40]!r}... has {len(part.encode())} bytes; a part "
+                f"becomes a directory name and may have at most {limit}"
             )
 
 
@@ -181,6 +185,11 @@ def check_repo_id(repo_id) -> None:
         raise ValueError(
             f"dataset_id must be a LeRobot / Hugging Face repo id, namespace/name (e.g. {DEFAULT_REPO_ID}), "
             f"got {repo_id!r}"
+        )
+    if len(repo_id) > MAX_REPO_ID:
+        raise ValueError(
+            f"dataset_id (--dataset-id) has {len(repo_id)} characters; a Hugging Face repo id (what LeRobot reads) "
+            f"may have at most {MAX_REPO_ID}"
         )
     check_name_lengths(repo_id)
 

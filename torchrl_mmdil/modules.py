@@ -133,7 +133,7 @@ def _parameters(fn) -> str:
 
 
 def _digest(what) -> str:
-    return hashlib.sha256(repr(what).encode()).hexdigest()[:16]
+    return hashlib.sha256((what if isinstance(what, str) else repr(what)).encode()).hexdigest()[:16]
 
 
 def identity(obj, _depth: int = 0) -> str:
@@ -164,8 +164,13 @@ def identity(obj, _depth: int = 0) -> str:
             _value_identity(cells, _depth),
             *_plain_globals(obj, code),
         )
+        # the functions among the defaults and closure values bring their own code digests: out of the data digest
+        # (which must be the same on every interpreter), into this function's code digest
+        text = repr(data)
+        nested = [m.group(0) for m in CODE_DIGEST.finditer(text)]
+        code_digest = _digest((_code_signature(code), nested))
         name = getattr(obj, "__qualname__", callable_name(obj))
-        return f"{name}({_parameters(obj)})@{_digest(data)} code@{PYTHON_TAG}:{_digest(_code_signature(code))}"
+        return f"{name}({_parameters(obj)})@{_digest(without_code_digests(text))} code@{PYTHON_TAG}:{code_digest}"
     attrs = getattr(obj, "__dict__", None)
     if attrs is None:
         return type(obj).__qualname__

@@ -313,12 +313,16 @@ def verify_steps(checkpoint_dir: str | Path, entries: list[dict]) -> list[dict]:
 def _set_aside(checkpoint_dir: Path, d: Path) -> Path | None:
     """Move the step directory ``d`` to ``quarantine/steps/`` under a name not taken yet (``iteration_0001``,
     ``iteration_0001.2``, ...); None if there is nothing to move (missing, or a symlink: removed, never followed)."""
+    aside = checkpoint_dir / QUARANTINE / STEPS
+    for planted in (checkpoint_dir / QUARANTINE, aside):
+        if planted.is_symlink() or (planted.exists() and not planted.is_dir()):
+            raise ValueError(f"{planted} is not a directory: a checkpoint writes its own (remove it)")
     if d.is_symlink():
         d.unlink()
         return None
-    if not d.exists():
-        return None
-    aside = checkpoint_dir / QUARANTINE / STEPS
+    if not d.exists():  # set aside by a resume that died before its commit said so: point to it
+        earlier = sorted(aside.glob(f"{d.name}*")) if aside.is_dir() else []
+        return earlier[-1] if earlier else None
     aside.mkdir(parents=True, exist_ok=True)
     target, n = aside / d.name, 1
     while target.exists() or target.is_symlink():
@@ -372,21 +376,29 @@ def session_gaps(checkpoint_dir: str | Path) -> dict[int, str]:
     """The committed iterations whose steps the session log of ``checkpoint_dir`` does not hold, each with why:
     damaged (and where its files were set aside), lost (a D_0 killed while its steps were written), or not logged
     (a D_0 given as ``demonstrations=``, an iteration stopped by the operator or kept with ``keep_partial``)."""
+    return {i: why for i, (_, why) in _gaps(checkpoint_dir).items()}
+
+
+def _gaps(checkpoint_dir: str | Path) -> dict[int, tuple[str, str]]:
+    """:func:`session_gaps` with each gap's kind: ``"not logged"``, ``"damaged"`` or ``"lost"``."""
     state, entries = _log_entries(checkpoint_dir)
-    by_iteration = {int(e["iteration"]): e for e in entries}
+    by_iteration = {e["iteration"]: e for e in entries}  # (integers: the commit's entries are checked on read)
     gaps = {}
     for record in state["records"]:
-        i = int(record.get("iteration", -1)) if isinstance(record, dict) else -1
+        i = record.get("iteration") if isinstance(record, dict) else None
         e = by_iteration.get(i)
-        if i < 0 or (e is not None and not e.get("lost")):
+        if not isinstance(i, int) or (e is not None and not e.get("lost")):
             continue
         if e is None:
-            gaps[i] = "not logged (a D_0 given as demonstrations=, or an iteration stopped or kept partial)"
+            gaps[i] = (
+                "not logged",
+                "not logged (a D_0 given as demonstrations=, or an iteration stopped or kept partial)",
+            )
         elif "damaged" in e:
             where = f"; its files are in {Path(checkpoint_dir) / e['set_aside']}" if e.get("set_aside") else ""
-            gaps[i] = f"damaged and left out on a resume ({e['damaged']}){where}"
+            gaps[i] = ("damaged", f"damaged and left out on a resume ({e['damaged']}){where}")
         else:
-            gaps[i] = "lost (the run was killed while its steps were written)"
+            gaps[i] = ("lost", "lost (the run was killed while its steps were written)")
     return gaps
 
 
@@ -395,7 +407,7 @@ def read_session(checkpoint_dir: str | Path) -> TensorDict:
     every file checked against the commit first (``ValueError`` naming it). Iterations whose steps were damaged or
     lost are named in a warning (:func:`session_gaps` says which and why)."""
     _, entries = _log_entries(checkpoint_dir)
-    if missing := {i: why for i, why in session_gaps(checkpoint_dir).items() if not why.startswith("not logged")}:
+    if missing := {i: why for i, (kind, why) in _gaps(checkpoint_dir).items() if kind != "not logged"}:
         warnings.warn(
             f"the session log of {checkpoint_dir} lacks the steps of iterations {sorted(missing)}: "
             + "; ".join(f"{i}: {why}" for i, why in sorted(missing.items())),

@@ -10,6 +10,7 @@ import io
 import json
 import os
 import pickle
+import re
 import shutil
 import stat
 import tempfile
@@ -105,7 +106,9 @@ def load_error(e: BaseException) -> str:
     text = str(e)
     if isinstance(e, pickle.UnpicklingError) and "weights_only" in text:
         lines = [line.strip() for line in text.splitlines() if line.strip()]
-        why = next((line for line in lines[1:] if "weights_only" not in line and "documentation" not in line), "")
+        why = next((line for line in lines[1:] if "GLOBAL" in line or "Unsupported" in line), "")
+        # torch's advice (allow-list the class, load with weights_only=False) is cut: the file is refused
+        why = re.split(r"\. (?:Please|To|If|Check|Re-running)\b", why.replace("WeightsUnpickler error: ", ""))[0]
         return (
             f"it holds more than tensors ({why.rstrip('.') or 'an object torch will not load as data'}); this "
             "library never unpickles objects, so the file is refused: it was not written by it, or was altered"

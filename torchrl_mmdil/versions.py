@@ -23,7 +23,8 @@ def check_torch(version: str | None = None) -> None:
         floor = ".".join(str(x) for x in TORCH_FLOOR)
         raise ImportError(
             f"torchrl-mmdil needs torch>={floor} (torchrl 0.15's floor); this environment has torch {version}. "
-            f"Upgrade it (pip install 'torch>={floor}'), or use another environment"
+            "Install a torch in the range for your platform, e.g. the reference one: pip install torch==2.13.0 "
+            "(CPU only: add --index-url https://download.pytorch.org/whl/cpu), or use another environment"
         )
 
 

@@ -52,6 +52,38 @@ RECIPES = {
 _PLUGINS = {"joblib": "hydra_plugins.hydra_joblib_launcher", "ray": "hydra_plugins.hydra_ray_launcher"}
 
 
+#: what a config's choices need beyond [recipes]: (key, value test, module, extra)
+_NEEDS = (
+    ("collector.kind", lambda v: v == "ray", "ray", "distributed"),
+    ("logger.backend", lambda v: v == "tensorboard", "tensorboard", "loggers"),
+    ("logger.backend", lambda v: v == "wandb", "wandb", "loggers"),
+    ("env.id", lambda v: v == "mmdil/MetaWorld-v0", "metaworld", "metaworld"),
+    ("env.id", lambda v: isinstance(v, str) and v.startswith("panda_gym:"), "panda_gym", "panda"),
+)
+
+
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ModuleNotFoundError, ValueError):  # a parent package missing, or a blocked module
+        return False
+
+
+def _check_extras(cfg) -> None:
+    """A choice whose package is not installed (``collector=ray`` without Ray, ``logger.backend=tensorboard``,
+    a Meta-World or panda-gym task) is named with its extra now, not after the imports as a traceback."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    for key, chosen, module, extra in _NEEDS:
+        try:
+            value = OmegaConf.select(cfg, key, default=None)
+        except OmegaConfBaseException:
+            continue
+        if chosen(value) and not _installed(module):
+            raise SystemExit(f"{key}={value}: needs {module}: pip install 'torchrl-mmdil[{extra}]'")
+
+
 def check_launcher(argv: list[str] | None = None) -> None:
     """``hydra/launcher=joblib|ray`` on the command line needs a Hydra plugin: name its extra before Hydra
     composes the config (Hydra's own error lists the launchers it found and names no package)."""
@@ -116,7 +148,7 @@ def _check_workers(cfg) -> None:
         raise SystemExit(
             f"collector.workers={workers}: frames_per_iteration ({frames}) must be a multiple of it (each worker "
             f"collects frames_per_iteration / workers steps): e.g. collector.workers={fewer}, or "
-            f"env.frames_per_iteration={frames + workers - frames % workers}"
+            f"frames_per_iteration={frames + workers - frames % workers}"
         )
 
 
@@ -193,7 +225,11 @@ def check_command_line(
             group_args.append((o, choices))
         else:
             value_overrides.append(o)
+    single = not args.multirun and not any(o.is_sweep_override() for o in overrides)
+    mine = [a for a in args.overrides if not a.lstrip("+~").startswith(("hydra.", "hydra/"))]  # Hydra's: its own
     if not value_overrides:
+        if group_args and single:  # a group's choice alone (env=mw_reach): what it needs installed, its frames
+            _check_values(config_dir, config_name, mine)
         return
     keys: dict = {}
     first = [f"{o.input_line.split('=', 1)[0]}={choices[0]}" for o, choices in group_args]
@@ -214,8 +250,7 @@ def check_command_line(
             f"{o.input_line}: the {config_name} config has no key {key!r}, so nothing would read it{_nearest(key, keys)} "
             "(every option and its default: docs/recipes.md)"
         )
-    if not args.multirun and not any(o.is_sweep_override() for o in overrides):
-        mine = [a for a in args.overrides if not a.lstrip("+~").startswith(("hydra.", "hydra/"))]  # Hydra's: its own
+    if single:
         _check_values(config_dir, config_name, mine)
 
 
@@ -263,6 +298,7 @@ def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> N
         if not ok(value):
             raise SystemExit(f"{key}={value!r}: {key} must be {must}")
     _check_workers(cfg)
+    _check_extras(cfg)
     method = OmegaConf.select(cfg, "method", default=None)
     if isinstance(method, str):  # the one-method recipes (the benchmark's are a list, checked by the benchmark)
         from .methods import METHODS, ROBOT_GATED, MethodName
@@ -276,11 +312,12 @@ def _check_values(config_dir: Path, config_name: str, overrides: list[str]) -> N
         if OmegaConf.select(cfg, "query_rate", default=None) is not None and method not in ROBOT_GATED:
             raise SystemExit(f"query_rate is for the robot-gated methods {ROBOT_GATED}; method={method!r} is not one")
     if OmegaConf.select(cfg, "resume", default=None) is not None:
-        from .runs import find_resume
+        from .runs import env_key, find_resume
 
         try:
-            env = OmegaConf.select(cfg, "env.id", default=None)
-            find_resume(str(cfg.resume), str(OmegaConf.select(cfg, "name", default="")), env=env)
+            env = OmegaConf.select(cfg, "env", default=None)
+            key = env_key(OmegaConf.to_container(env, resolve=False)) if env is not None else None
+            find_resume(str(cfg.resume), str(OmegaConf.select(cfg, "name", default="")), env=key)
         except ValueError as e:
             raise SystemExit(str(e)) from None
         except OmegaConfBaseException:

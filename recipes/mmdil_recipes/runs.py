@@ -9,16 +9,19 @@ import json
 import os
 import shlex
 import shutil
+import stat
 import sys
 from pathlib import Path
 from typing import Callable
 
 __all__ = [
     "committed_env",
+    "env_key",
     "find_resume",
     "holds_labels",
     "no_empty_run_dir",
     "resume_command",
+    "run_env",
     "training_kept_on_interrupt",
 ]
 
@@ -33,25 +36,75 @@ def holds_labels(checkpoint: str | Path) -> bool:
     return (Path(checkpoint) / "LATEST").exists() or _in_flight(checkpoint)
 
 
+def _small_file(path: Path, limit: int = 1 << 22) -> str | None:
+    """The text of ``path`` if it is a regular file of at most ``limit`` bytes (a FIFO would block the command-line
+    check forever), else None."""
+    try:
+        st = os.lstat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > limit:
+            return None
+        return path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return None
+
+
 def committed_env(checkpoint: str | Path) -> str | None:
     """The env a checkpoint's last commit was trained on (its fingerprint's ``env``), read as plain JSON (no torch
     import: the command line is checked before it); None where there is no commit or it cannot be read (the resume
     itself verifies every file)."""
+    latest = (_small_file(Path(checkpoint) / "LATEST", 64) or "").strip()
+    if not latest.startswith("iteration_") or "/" in latest:
+        return None
+    text = _small_file(Path(checkpoint) / latest / "state.json")
     try:
-        latest = (Path(checkpoint) / "LATEST").read_text().strip()
-        state = json.loads((Path(checkpoint) / latest / "state.json").read_text())
-        env = state["fingerprint"]["env"]
-    except (OSError, ValueError, KeyError, TypeError):
+        env = json.loads(text)["fingerprint"]["env"] if text is not None else None
+    except (ValueError, KeyError, TypeError):
         return None
     return env if isinstance(env, str) else None
 
 
+def env_key(env: dict) -> str:
+    """A recipe's env config as the key runs are matched by: its gymnasium id and, for the tasks of one id
+    (Meta-World's), its ``task``."""
+    task = env.get("task")
+    return f"{env.get('id')}" + (f" task={task}" if isinstance(task, str) else "")
+
+
+def _run_env(checkpoint: str | Path) -> tuple[str | None, bool]:
+    """``(key, from_config)``: the run folder's Hydra config's :func:`env_key` (``.hydra/config.yaml`` beside the
+    checkpoint), else the commit's env id without a ``package:`` prefix (the task unknown), else None."""
+    import yaml
+
+    text = _small_file(Path(checkpoint).parent / ".hydra" / "config.yaml")
+    try:
+        saved = yaml.safe_load(text) if text is not None else None
+    except yaml.YAMLError:
+        saved = None
+    if isinstance(saved, dict) and isinstance(saved.get("env"), dict) and "id" in saved["env"]:
+        return env_key(saved["env"]), True
+    env = committed_env(checkpoint)
+    return (None if env is None else env.split(":")[-1]), False
+
+
+def run_env(checkpoint: str | Path) -> str | None:
+    """The env of the recipe run a checkpoint belongs to: its Hydra config's :func:`env_key`, else its commit's env
+    id; None where neither says."""
+    return _run_env(checkpoint)[0]
+
+
+def _same_env(found: tuple[str | None, bool], env: str) -> bool:
+    key, from_config = found
+    if key is None:  # labels in flight, no commit and no config: it cannot say (the resume checks it)
+        return True
+    return key == env if from_config else key == env.split(" task=")[0].split(":")[-1]
+
+
 def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs", env: str | None = None) -> str | None:
     """The checkpoint directory ``resume=`` means: ``last`` -> the newest ``<outputs>/<name>/*/checkpoint`` that
-    holds a commit or labels in flight and, with ``env`` given, whose commit was trained on that env (a checkpoint
-    with labels in flight but no commit yet cannot say and is taken); a path -> itself, if it holds either. Anything
-    else is a ``ValueError`` (a typo would otherwise start a fresh run silently; a run of another env would be
-    refused later, with every difference of its arguments listed)."""
+    holds a commit or labels in flight and, with ``env`` given (an :func:`env_key`), that belongs to a run of that
+    env (:func:`run_env`); a path -> itself, if it holds either. Anything else is a ``ValueError`` (a typo would
+    otherwise start a fresh run silently; a run of another env would be refused later, with every difference of its
+    arguments listed)."""
     if resume is None:
         return None
     if str(resume) == "last":
@@ -65,10 +118,10 @@ def find_resume(resume: str | None, name: str, outputs: str | Path = "outputs", 
                 "(give resume=<an earlier run's out_dir>/checkpoint)"
             )
         if env is not None:
-            envs = {d: committed_env(d) for d in found}
-            same = [d for d in found if envs[d] in (env, None)]
+            envs = {d: _run_env(d) for d in found}
+            same = [d for d in found if _same_env(envs[d], env)]
             if not same:
-                others = sorted({e for e in envs.values() if e is not None})
+                others = sorted({e for e, _ in envs.values() if e is not None})
                 raise ValueError(
                     f"resume=last: the runs of {name!r} under {Path(outputs, name)}/ were trained on {others}, not "
                     f"{env!r} (give that env=, or resume=<an earlier run's out_dir>/checkpoint)"
@@ -95,7 +148,7 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
 
 
 @contextlib.contextmanager
-def training_kept_on_interrupt(checkpoint: str | Path | None, save: Callable[[], Path]):
+def training_kept_on_interrupt(checkpoint: str | Path | None, save: Callable[[], Path], say_resume: bool = True):
     """A Ctrl-C in the block (the tests, run after every iteration was committed) ends the run in two lines instead of
     a traceback: ``save()`` writes what training measured (its path is printed), then the command that tests again
     (a resume trains nothing more: every iteration is committed); exit status 130, as for any Ctrl-C."""
@@ -103,11 +156,9 @@ def training_kept_on_interrupt(checkpoint: str | Path | None, save: Callable[[],
         yield
     except KeyboardInterrupt:
         path = save()
-        where = f" in {checkpoint}" if checkpoint is not None else ""
-        lines = [
-            f"Ctrl-C while testing: every iteration is committed{where}; the training counts (no test) are in {path}"
-        ]
-        if checkpoint is not None and holds_labels(checkpoint):
+        done = f"every iteration is committed in {checkpoint}" if checkpoint is not None else "training is done"
+        lines = [f"Ctrl-C while testing: {done}; the training counts (no test) are in {path}"]
+        if say_resume and checkpoint is not None and holds_labels(checkpoint):
             lines.append(f"to test again: {resume_command(checkpoint)}  (it trains nothing more, then tests)")
         print("\n".join(lines), file=sys.stderr, flush=True)
         raise SystemExit(130) from None

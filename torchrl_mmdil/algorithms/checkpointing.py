@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+import torch
 from tensordict import TensorDict
 
 from ..checkpoint import Checkpoint
@@ -71,7 +72,13 @@ class LoopCheckpoint:
     ) -> None:
         self.loop = loop
         self.store = Checkpoint(
-            path, {**loop.fingerprint(), "label_budget": label_budget, "record_steps": record_steps}
+            path,
+            {
+                **loop.fingerprint(),
+                "gate": None if loop.gate is None else type(loop.gate).__qualname__,
+                "label_budget": label_budget,
+                "record_steps": record_steps,
+            },
         )
         self.record_steps = record_steps
         self.steps: list[dict] = []  # the session log's entries, one per logged iteration (torchrl_mmdil.session)
@@ -148,12 +155,19 @@ class LoopCheckpoint:
             raise ValueError(f"{self.store.latest() / 'rng.pt'}: {e}") from None
         if gate.threshold is not None:  # the states the threshold is re-estimated on: every commit writes them
             window = rng.get("threshold.last_states")
-            width = loop.buffer[0][loop.observation_key].shape[-1]
-            if window is None or window.ndim != 2 or window.shape[0] < 1 or window.shape[1] != width:
-                found = "none" if window is None else f"a tensor of shape {tuple(window.shape)}"
+            width = self.store.fingerprint.get("observation_width")
+            if (
+                window is None
+                or window.ndim != 2
+                or window.shape[0] < 1
+                or (width is not None and window.shape[1] != width)
+                or not window.is_floating_point()
+                or not bool(torch.isfinite(window).all())
+            ):
+                found = "none" if window is None else f"a {window.dtype} tensor of shape {tuple(window.shape)}"
                 raise ValueError(
                     f"{self.store.latest() / 'rng.pt'}: the query-rate threshold's window (threshold.last_states) "
-                    f"must be the last iteration's states, [n >= 1, {width}]; found {found}"
+                    f"must be the last iteration's states, finite floats [n >= 1, {width}]; found {found}"
                 )
             loop.window_states = window
 
@@ -203,15 +217,12 @@ class LoopCheckpoint:
         ``iterations``: what the loop was asked to run (a checkpoint that holds more is refused)."""
         loop = self.loop
         state, buffer, rng = self.store.load()
-        self.store.tidy()  # what an interrupted commit left, and the pending labels already committed
         steps = state.get("steps")
         if self.record_steps and steps is None:
             raise ValueError(
                 f"{self.path} was trained without record_steps: its steps so far were not logged, so the log "
                 "cannot be started in a resumed run (train it on without record_steps, or start a new checkpoint_dir)"
             )
-        self.steps = verify_steps(self.path, list(steps or []))  # a damaged entry is left out (warned), not fatal
-        tidy_steps(self.path, self.steps)  # steps of an iteration killed before its commit: it is run again
         where = self.store.latest() / "state.json"
         try:
             metas = state["records"]
@@ -234,6 +245,10 @@ class LoopCheckpoint:
             ]
         except (KeyError, TypeError, AttributeError, IndexError, RecursionError) as e:
             raise ValueError(f"{where} does not describe this loop's state: {type(e).__name__}: {e}") from e
+        # every refusal above changed nothing on disk; from here the resume goes on, and tidies
+        self.store.tidy()  # what an interrupted commit left, and the pending labels already committed
+        self.steps = verify_steps(self.path, list(steps or []))  # a damaged entry is set aside (warned), not fatal
+        tidy_steps(self.path, self.steps)  # steps of an iteration killed before its commit: it is run again
         i = records[-1].iteration + 1
         pending = self.pending(i) if keep_partial else None  # not read otherwise
         if pending is not None:  # the interrupted iteration's labels become its data

@@ -229,7 +229,7 @@ def check_gate(gate, loop) -> None:
     if not gate.asks(loop.oracle):
         theirs, mine = gate.oracle_name, callable_name(loop.oracle)
         which = (
-            f"gate asks another {theirs} than the loop's (two objects of one class)"
+            f"gate asks a {theirs} that is not the loop's oracle (two oracles of one name)"
             if theirs == mine
             else f"gate asks {theirs}, the loop's oracle is {mine}"
         )
