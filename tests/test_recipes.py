@@ -456,6 +456,7 @@ def test_the_wheelchair_recipe_keeps_a_session_log(tmp_path):
 def test_a_ctrl_c_while_testing_says_where_the_training_is_and_how_to_test_again(tmp_path):
     """Every iteration committed, then a Ctrl-C in the tests: two lines (no traceback), the training counts written
     to the CSV, and the printed command tests again without asking the oracle anything."""
+    import shlex
     import signal
     import time
 
@@ -479,3 +480,12 @@ def test_a_ctrl_c_while_testing_says_where_the_training_is_and_how_to_test_again
     assert f"resume={ckpt}" in printed
     cols, n = header(ckpt.parent / "mmdil.csv")
     assert n == 2 and "labels" in cols and "test_reward_mean" not in cols
+    # the printed command, run as printed (test_episodes=2 to keep it short): the tests, nothing trained
+    again = shlex.split(printed[len("to test again: ") :].split("  (", 1)[0])
+    again = [sys.executable, *[a if not a.startswith("test_episodes=") else "test_episodes=2" for a in again[1:]]]
+    done = SCRIPTS.run(again, tmp_path, 600)
+    assert done.returncode == 0 and f"resuming {ckpt}" in done.stdout, done.stderr[-3000:]
+    (tested,) = [d for d in tmp_path.glob("outputs/mmdil/*") if d != ckpt.parent]
+    cols, n = header(tested / "mmdil.csv")
+    assert n == 2 and "test_reward_mean" in cols
+    assert (ckpt / "LATEST").read_text() == "iteration_0001"  # nothing more committed
