@@ -183,6 +183,9 @@ def test_a_forked_childs_writes_stay_in_the_child(tmp_path):
     pid = os.fork()
     if pid == 0:  # the child: its own buffer grows, consistently
         try:
+            # one thread: a fork of a process whose OpenMP pool ran (an earlier test in this worker) deadlocks in
+            # the child's first parallel op otherwise
+            torch.set_num_threads(1)
             rb.extend(0, as_pairs(torch.randn(5, 4), torch.rand(5, 2)))
             rb.add_partition(as_pairs(torch.randn(3, 4), torch.rand(3, 2)))
             ok = rb.sizes == [25, 20, 3] and rb.index.sizes == [25, 20, 3] and rb[0].shape[0] == 25
