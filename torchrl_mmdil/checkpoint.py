@@ -57,7 +57,7 @@ import torch
 from tensordict import NestedKey, TensorDict
 
 from ._checks import is_integer
-from .modules import PYTHON_TAG, code_digest_tags, without_code_digests
+from .modules import PYTHON_TAG, other_pythons, without_code_digests
 from .partition import PartitionedReplayBuffer
 from .storage import (
     atomic_save,
@@ -349,7 +349,7 @@ class Checkpoint:
         saved = state["fingerprint"]
         # a function's code digest is exact on one Python minor version only: written on another, it is left out of
         # the comparison (names, parameters, defaults, closure values, plain globals and attributes still count)
-        other_python = sorted(code_digest_tags(_to_json(saved)) - {PYTHON_TAG})
+        other_python = other_pythons(_to_json(saved))
 
         def said(value) -> str:  # (keys sorted: a later release may order a config's keys otherwise)
             text = _to_json(value, sort_keys=True)

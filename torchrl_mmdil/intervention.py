@@ -48,15 +48,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ._checks import is_integer, is_real
 from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, ORACLE_ACTION, QUERIED, update_entries
-from .modules import (
-    PYTHON_TAG,
-    as_module,
-    callable_name,
-    code_digest_tags,
-    identity,
-    tensor_function,
-    without_code_digests,
-)
+from .modules import as_module, callable_name, identity, other_pythons, tensor_function, without_code_digests
 from .oracle import check_oracle_answer
 from .threshold import QueryRateThreshold
 
@@ -197,7 +189,7 @@ class OracleGate(TensorDictModuleBase):
         """``ValueError`` naming what differs when ``state`` was written by a gate of another class or options
         (checked before any of it is set)."""
         written_by, built_as = state.get("gate"), self._built_as()
-        if written_by is not None and code_digest_tags(written_by) - {PYTHON_TAG}:  # written on another Python
+        if written_by is not None and other_pythons(written_by):  # written on another Python
             written_by, built_as = without_code_digests(written_by), without_code_digests(built_as)
         if written_by is not None and written_by != built_as:
             theirs, mine = json.loads(written_by), json.loads(built_as)

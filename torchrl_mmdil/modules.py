@@ -20,7 +20,7 @@ __all__ = [
     "callable_name",
     "identity",
     "oracle_identity",
-    "code_digest_tags",
+    "other_pythons",
     "without_code_digests",
 ]
 
@@ -180,10 +180,10 @@ def identity(obj, _depth: int = 0) -> str:
     return f"{type(obj).__qualname__}({', '.join(f'{k}={_value_identity(v, _depth)}' for k, v in fields.items())})"
 
 
-def code_digest_tags(text: str) -> set[str]:
-    """The Python versions (``py3.11``) the function code digests in ``text`` (an identity, or JSON holding some)
-    were taken on."""
-    return set(CODE_DIGEST.findall(text))
+def other_pythons(text: str) -> list[str]:
+    """The Python versions other than this one (``py3.10``) the function code digests in ``text`` (an identity, or
+    JSON holding some) were taken on: where there are any, ``text`` is compared :func:`without_code_digests`."""
+    return sorted(set(CODE_DIGEST.findall(text)) - {PYTHON_TAG})
 
 
 def without_code_digests(text: str) -> str:

@@ -376,12 +376,12 @@ def session_gaps(checkpoint_dir: str | Path) -> dict[int, str]:
     """The committed iterations whose steps the session log of ``checkpoint_dir`` does not hold, each with why:
     damaged (and where its files were set aside), lost (a D_0 killed while its steps were written), or not logged
     (a D_0 given as ``demonstrations=``, an iteration stopped by the operator or kept with ``keep_partial``)."""
-    return {i: why for i, (_, why) in _gaps(checkpoint_dir).items()}
+    return {i: why for i, (_, why) in _gaps(checkpoint_dir, *_log_entries(checkpoint_dir)).items()}
 
 
-def _gaps(checkpoint_dir: str | Path) -> dict[int, tuple[str, str]]:
-    """:func:`session_gaps` with each gap's kind: ``"not logged"``, ``"damaged"`` or ``"lost"``."""
-    state, entries = _log_entries(checkpoint_dir)
+def _gaps(checkpoint_dir: str | Path, state: dict, entries: list[dict]) -> dict[int, tuple[str, str]]:
+    """:func:`session_gaps` of the commit ``state`` (its log ``entries``), with each gap's kind: ``"not logged"``,
+    ``"damaged"`` or ``"lost"``."""
     by_iteration = {e["iteration"]: e for e in entries}  # (integers: the commit's entries are checked on read)
     gaps = {}
     for record in state["records"]:
@@ -406,8 +406,8 @@ def read_session(checkpoint_dir: str | Path) -> TensorDict:
     """Every logged step of the run in ``checkpoint_dir`` (its last commit), in order, as one TensorDict in memory;
     every file checked against the commit first (``ValueError`` naming it). Iterations whose steps were damaged or
     lost are named in a warning (:func:`session_gaps` says which and why)."""
-    _, entries = _log_entries(checkpoint_dir)
-    if missing := {i: why for i, (kind, why) in _gaps(checkpoint_dir).items() if kind != "not logged"}:
+    state, entries = _log_entries(checkpoint_dir)
+    if missing := {i: why for i, (kind, why) in _gaps(checkpoint_dir, state, entries).items() if kind != "not logged"}:
         warnings.warn(
             f"the session log of {checkpoint_dir} lacks the steps of iterations {sorted(missing)}: "
             + "; ".join(f"{i}: {why}" for i, why in sorted(missing.items())),

@@ -91,11 +91,7 @@ def check_launcher(argv: list[str] | None = None) -> None:
     for arg in argv:
         key, _, value = arg.lstrip("+").partition("=")
         if key == "hydra/launcher" and value in _PLUGINS:
-            try:
-                found = importlib.util.find_spec(_PLUGINS[value]) is not None
-            except (ModuleNotFoundError, ValueError):  # a parent package missing, or a blocked module
-                found = False
-            if not found:
+            if not _installed(_PLUGINS[value]):
                 raise SystemExit(
                     f"hydra/launcher={value} needs Hydra's {value} launcher plugin: "
                     "pip install 'torchrl-mmdil[distributed]'"
