@@ -382,8 +382,11 @@ def test_a_threshold_window_removed_or_emptied_is_refused(tmp_path, edit):
     manifest = json.loads((d / "manifest.json").read_text())
     manifest["files"]["rng.pt"] = atomic_save(rng, d / "rng.pt")
     (d / "manifest.json").write_text(json.dumps(manifest))
+    files = lambda: {p: p.read_bytes() for p in (tmp_path / "ck").rglob("*") if p.is_file() and p.name != "LOCK"}  # noqa: E731
+    before = files()
     with pytest.raises(ValueError, match=r"rng.pt: the query-rate threshold's window \(threshold.last_states\)"):
         LOOPS["mmdil-rate"](Oracle()).train(3, checkpoint_dir=tmp_path / "ck")
+    assert files() == before  # refused before the resume tidied anything
 
 
 def test_a_planted_pending_chunk_is_refused_without_torchs_unsafe_advice(tmp_path, monkeypatch):
