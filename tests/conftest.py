@@ -10,6 +10,8 @@ import pytest
 import torch
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
+if os.environ.get("PYTEST_XDIST_WORKER"):  # -n 2 on 2 cores: one thread per worker, as the benchmarks run (two
+    torch.set_num_threads(1)  # workers of two OpenMP threads each oversubscribe the cores, a small fit 3x slower)
 
 
 class PointEnv(gym.Env):

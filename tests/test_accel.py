@@ -7,7 +7,6 @@ import sys
 import numpy as np
 import pytest
 import torch
-from torch import nn
 
 import torchrl_mmdil
 from torchrl_mmdil import (
@@ -17,10 +16,8 @@ from torchrl_mmdil import (
     MMDIndex,
     MMDMixturePolicy,
     fast_paths,
-    learners,
     member_actions,
 )
-from torchrl_mmdil._accel.mlp_fit import fit_mlp
 from torchrl_mmdil._accel.small_mmd import small_states
 
 
@@ -97,108 +94,35 @@ def _pairs(n, d=6, k=3, seed=3):
     return x, torch.tanh(x[:, :k] - 0.5 * x[:, k : 2 * k])
 
 
-def _weights(module):
-    return [p.detach().clone() for p in module.parameters()]
-
-
-def _fit_both(learner, x, y, monkeypatch, **kw):
-    """The fit with the fast path and with the reference; fails unless the fast path trained the first."""
-    answers = []
-    for name in ("fit_mlp", "fit_stacked"):
-        real = getattr(learners, name)
-
-        def recorded(*a, _real=real, **k):
-            answers.append(_real(*a, **k))
-            return answers[-1]
-
-        monkeypatch.setattr(learners, name, recorded)
-    with fast_paths(True):
-        fast = learner.fit(x, y, **kw)
-    assert answers and all(answers), "the fast path did not run"
-    answers.clear()
-    with fast_paths(False):
-        slow = learner.fit(x, y, **kw)
-    assert answers and not any(answers)
-    return fast, slow
-
-
 @pytest.mark.parametrize("activation", ["tanh", "relu", "elu", "gelu", "silu"])
-@pytest.mark.parametrize("n", [40, 300])  # fewer rows than a minibatch (whole-data steps), and more
-def test_mlp_fit_equals_autograd_adam_bit_for_bit(activation, n, monkeypatch):
-    x, y = _pairs(n)
-    learner = MLPLearner(num_cells=(16, 8), steps=60, batch_size=128, activation=activation, weight_decay=1e-3)
-    fast, slow = _fit_both(learner, x, y, monkeypatch)
-    assert all(torch.equal(a, b) for a, b in zip(_weights(fast), _weights(slow)))
-    assert torch.equal(fast.module(x), slow.module(x))
-    untrained = learner._net(x.shape[1], y.shape[1], learner.seed)  # and training moved the weights
-    assert not torch.equal(_weights(untrained)[0], _weights(fast)[0])
-
-
-def test_mlp_fit_modes_equal_their_reference_bit_for_bit(monkeypatch):
-    x, y = _pairs(200)
-    groups = torch.repeat_interleave(torch.arange(4), 50)
-    cases = [
-        (MLPLearner(epochs=3, batch_size=64), {}),  # epochs mode (a short last minibatch each epoch)
-        (MLPLearner(steps=40, intervention_weight="balanced"), {"groups": groups}),  # drawn by weight
-        (MLPLearner(num_cells=(), steps=30), {}),  # no hidden layer: one Linear
-    ]
-    warm = MLPLearner(steps=30, warm_start=True)
-    cases.append((warm, {"init": warm.fit(x[:100], y[:100])}))
-    for learner, kw in cases:
-        fast, slow = _fit_both(learner, x, y, monkeypatch, **kw)
-        assert all(torch.equal(a, b) for a, b in zip(_weights(fast), _weights(slow))), learner
-
-
-def test_batched_ensemble_fit_equals_its_autograd_reference_bit_for_bit(monkeypatch):
-    x, y = _pairs(150)
-    for activation in ("tanh", "gelu"):
-        ens = EnsembleLearner(MLPLearner(num_cells=(16, 16), steps=50, activation=activation), members=3)
-        fast, slow = _fit_both(ens, x, y, monkeypatch)
-        assert all(torch.equal(a, b) for a, b in zip(_weights(fast), _weights(slow)))
-        assert torch.equal(member_actions(fast, x), member_actions(slow, x))
-
-
-class _Subclass(nn.Sequential):
-    def forward(self, x):
-        return super().forward(x) * 2
-
-
-def _frozen(net):
-    net[0].weight.requires_grad_(False)
-    return net
-
-
-def _hooked(net):
-    net[2].register_forward_hook(lambda module, args, out: out * 2)
-    return net
-
-
-def _strided(net):
-    net[0].weight = nn.Parameter(torch.randn(6, 8).t())  # [8, 6], column-major
-    return net
-
-
-def test_mlp_fast_fit_declines_what_it_does_not_cover():
-    x, y = _pairs(50)
-    shared = nn.Linear(6, 6)
-    y = torch.cat([y, y], 1)  # 6-D targets: the shared-layer net answers 6
-    batches = [torch.arange(50)]
+def test_stacked_mlp_ensemble_equals_its_vmap_reference(activation):
+    """The fast form of an MLP ensemble (one baddbmm per layer, autograd, torch's Adam) against the base's BCLoss
+    under torch.vmap: the same members to float32 rounding, in training and in answering."""
+    x, y = _pairs(120)
+    learner = EnsembleLearner(
+        MLPLearner(num_cells=(16, 8), steps=60, batch_size=32, activation=activation, weight_decay=1e-3), members=3
+    )
     with fast_paths(True):
-        assert fit_mlp(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 6)), x, y, batches, 1e-3, 0.0)
-        for net in (
-            nn.Sequential(nn.Linear(6, 8), nn.LayerNorm(8), nn.Linear(8, 3)),  # not an activation
-            nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 8), nn.ReLU(), nn.Linear(8, 3)),  # mixed
-            nn.Sequential(nn.Linear(6, 8), nn.Tanh()),  # an activated last layer
-            nn.Sequential(nn.Linear(6, 8, bias=False), nn.Tanh(), nn.Linear(8, 3)),  # no bias
-            nn.Linear(6, 3),  # not a sequential
-            _Subclass(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3)),  # a subclass may have its own forward
-            _frozen(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3))),  # a frozen layer
-            nn.Sequential(shared, nn.Tanh(), shared),  # one layer twice
-            _hooked(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3))),  # a forward hook
-            _strided(nn.Sequential(nn.Linear(6, 8), nn.Tanh(), nn.Linear(8, 3))),  # a non-contiguous weight
-        ):
-            before = _weights(net)
-            assert not fit_mlp(net, x, y, batches, 1e-3, 0.0), net
-            assert all(torch.equal(a, b) for a, b in zip(before, _weights(net)))  # nothing trained
+        fast = learner.fit(x, y)
     with fast_paths(False):
-        assert not fit_mlp(nn.Sequential(nn.Linear(6, 3)), x, y, batches, 1e-3, 0.0)
+        slow = learner.fit(x, y)
+        slow_answers = member_actions(slow, x)
+        fast_by_vmap = member_actions(fast, x)  # the fast fit's members answered under vmap
+    assert torch.allclose(member_actions(fast, x), slow_answers, atol=1e-5)
+    assert torch.allclose(member_actions(fast, x), fast_by_vmap, atol=1e-6)
+
+
+def test_no_private_torch_api_in_the_library():
+    """The library uses torch's public API only: no ``torch.ops.aten`` kernels, no underscored torch functions."""
+    import pathlib
+    import re
+
+    root = pathlib.Path(torchrl_mmdil.__file__).parent
+    private = re.compile(r"\btorch\.ops\.|\btorch(\.\w+)*\._[A-Za-z]|_single_tensor_adam|from torch(\.\w+)* import _")
+    found = [
+        f"{path.relative_to(root)}:{i}: {line.strip()}"
+        for path in sorted(root.rglob("*.py"))
+        for i, line in enumerate(path.read_text().splitlines(), 1)
+        if private.search(line.split("#")[0])
+    ]
+    assert found == [], found

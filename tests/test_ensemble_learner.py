@@ -16,8 +16,7 @@ from torchrl_mmdil import (
     fast_paths,
     member_actions,
 )
-from torchrl_mmdil._accel import mlp_fit
-from torchrl_mmdil.learners import _minibatches
+from torchrl_mmdil.learners import minibatches as _minibatches
 
 
 def _data(n=120, d=5, k=2, seed=0):
@@ -27,11 +26,11 @@ def _data(n=120, d=5, k=2, seed=0):
 
 
 class CountSteps:
-    """Counts Adam steps (monkeypatched in): torch's, which the reference path takes, and the fast path's."""
+    """Counts torch's Adam steps (monkeypatched in)."""
 
     def __init__(self, monkeypatch):
         self.n = 0
-        for cls in (torch.optim.Adam, mlp_fit._Adam):
+        for cls in (torch.optim.Adam,):
             step = cls.step
 
             def counted(opt, *a, _step=step, **kw):
@@ -66,11 +65,11 @@ def test_minibatches_cycle_through_every_row_equally():
 
 def test_mlp_fits_seeded_and_fits_a_smooth_map():
     x, y = _data(400)
-    a = MLPLearner(steps=800, lr=3e-3).fit(x, y)
-    b = MLPLearner(steps=800, lr=3e-3).fit(x, y)
+    a = MLPLearner(steps=800, lr=3e-3, early_stopping=None).fit(x, y)
+    b = MLPLearner(steps=800, lr=3e-3, early_stopping=None).fit(x, y)
     assert torch.equal(a.module(x), b.module(x))
     assert (a.module(x) - y).pow(2).mean() < 0.05 * y.var()
-    assert not torch.equal(MLPLearner(steps=800, lr=3e-3, seed=1).fit(x, y).module(x), a.module(x))
+    assert not torch.equal(MLPLearner(steps=800, lr=3e-3, seed=1, early_stopping=None).fit(x, y).module(x), a.module(x))
 
 
 def test_one_step_is_adams_first_step_by_hand():
@@ -83,7 +82,7 @@ def test_one_step_is_adams_first_step_by_hand():
     xs = (x - x.mean(0)) / x.std(0)
     ys = (y - y.mean(0)) / y.std(0)
     torch.nn.functional.mse_loss(net(xs), ys).backward()
-    got = [m for m in fitted.module.net.modules() if isinstance(m, torch.nn.Linear)]
+    got = [m for m in fitted.module.actor.modules() if isinstance(m, torch.nn.Linear)]
     for m, g in zip([m for m in net.modules() if isinstance(m, torch.nn.Linear)], got):
         want = m.weight.detach() - 0.01 * torch.sign(m.weight.grad)
         assert torch.allclose(g.weight, want, atol=1e-6)
@@ -145,8 +144,6 @@ def test_bad_input_is_refused_naming_the_parameter():
         EnsembleLearner(MLPLearner(), members=1)
     with pytest.raises(ValueError, match="batched=False"):
         EnsembleLearner(DecisionTreeLearner())
-    with pytest.raises(ValueError, match="epochs"):
-        EnsembleLearner(MLPLearner(epochs=10))
     with pytest.raises(ValueError, match="steps"):
         MLPLearner(steps=0)
     with pytest.raises(ValueError, match="steps"):

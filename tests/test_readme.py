@@ -59,8 +59,9 @@ def _check_risk(ns, out):
 def _check_learner(ns, out):
     assert "torch.Size([5, 7, 2])" in out.splitlines()
     records = ns["records"]
-    assert len(records) == 4 and records[0].fit_s > 0 and sum(r.labels for r in records[1:]) > 0
+    assert len(records) == 3 and records[0].fit_s > 0 and sum(r.labels for r in records[1:]) > 0
     assert type(ns["algo"].intervention.novelty).__name__ == "MemberDisagreement"
+    assert type(ns["actor"]).__name__ == "ProbabilisticActor"  # a TorchRL actor of the user's, trained as given
 
 
 def _check_session(ns, out):
@@ -80,7 +81,7 @@ def _check_ray(ns, out):
 CHECKS = {
     "In your own TorchRL loop": (_check_loop_example, _check_composed),
     "Ask the oracle at a rate you choose: `query_rate=`": (_check_query_rate, _check_risk),
-    "Learners: `MLPLearner`, `EnsembleLearner`": _check_learner,
+    "Learners: bring your TorchRL actor and loss": _check_learner,
     "Collection over worker processes and Ray workers": _check_ray,
     "Your data, elsewhere": _check_session,
 }

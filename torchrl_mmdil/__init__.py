@@ -24,7 +24,16 @@ from .collection import PolicyChain, collect
 from .distributed import RayWorkers
 from .intervention import BetaSchedule, DAggerMixture, OracleGate, OracleIntervention, beta_schedule
 from .keys import ALPHA, EXPERT, INTERVENED, LABELLED, LEARNER_ACTION, MMD, NOVELTY, ORACLE_ACTION, QUERIED, RISK
-from .learners import DecisionTreeLearner, EnsembleLearner, MLPLearner, SklearnRegressorModule, member_actions
+from .learners import (
+    DecisionTreeLearner,
+    EarlyStopping,
+    EnsembleLearner,
+    Learner,
+    LossLearner,
+    MLPLearner,
+    SklearnRegressorModule,
+    member_actions,
+)
 from .mmd import MMDIndex, gaussian_kernel, median_heuristic
 from .modules import as_module
 from .novelty import EnsembleNovelty, KNNNovelty, MemberDisagreement, MMDNovelty, NoveltyGate
@@ -58,6 +67,9 @@ __all__ = [
     "as_module",
     "DecisionTreeLearner",
     "MLPLearner",
+    "LossLearner",
+    "EarlyStopping",
+    "Learner",
     "EnsembleLearner",
     "member_actions",
     "SklearnRegressorModule",

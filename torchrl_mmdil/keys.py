@@ -14,6 +14,7 @@ key                                holds                    written by
 ``("mmdil", "mmd")``               float32, min_k MMD       ``MMDMixturePolicy`` (NaN from a gate without one)
 ``("mmdil", "novelty")``           float32, a novelty       ``NoveltyGate``
 ``("mmdil", "risk")``              float32, P(failure)      ``NoveltyGate`` with a ``risk``
+``("mmdil", "iteration")``         int64, the pair's D_i    the loop, in the data a learner is handed (0: D_0)
 =================================  =======================  ================================================
 
 The two actions have the env's action spec; the others are one value per step (no feature dimension).
@@ -29,6 +30,7 @@ __all__ = [
     "ALPHA",
     "EXPERT",
     "INTERVENED",
+    "ITERATION",
     "LABELLED",
     "LEARNER_ACTION",
     "MMD",
@@ -50,6 +52,7 @@ EXPERT = ("mmdil", "expert")
 MMD = ("mmdil", "mmd")
 NOVELTY = ("mmdil", "novelty")
 RISK = ("mmdil", "risk")
+ITERATION = ("mmdil", "iteration")
 
 #: the dtype of each one-value-per-step key; the actions (``_LIKE_ACTION``) take the env's action spec
 _PER_STEP = {

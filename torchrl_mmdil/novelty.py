@@ -86,7 +86,7 @@ class EnsembleNovelty:
         members: the ensemble's size (>= 2).
         seed: seeds the bootstrap resamples: a fit on n pairs draws them from ``seed + n`` (the same data and
             seed give the same members, in a resumed run too).
-        batched: with an ``MLPLearner`` in steps mode, fit the members in one batched pass
+        batched: with a ``LossLearner`` (an ``MLPLearner``, any TorchRL actor and loss), fit the members in one pass
             (``EnsembleLearner(learner, members, seed=seed)``: member k initialised with ``seed + k``); False, or
             any other learner: one copy of the learner per member, fit one after the other (each with the
             learner's own seed).
@@ -102,9 +102,9 @@ class EnsembleNovelty:
         if not isinstance(batched, bool):
             raise ValueError(f"batched must be a bool, got {batched!r}")
         self.learner, self.members, self.seed = learner, int(members), int(seed)
-        from .learners import MLPLearner
+        from .learners import LossLearner
 
-        self.batched = batched and isinstance(learner, MLPLearner) and learner.steps is not None
+        self.batched = batched and isinstance(learner, LossLearner)
         self.modules: list[Callable] = []
 
     def fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:

@@ -20,7 +20,7 @@ from torchrl.envs import EnvBase
 from torchrl_mmdil.algorithms import BC, MMDIL, DAgger, HGDAgger, RobotGatedDAgger, evaluate
 from torchrl_mmdil.algorithms.evaluation import SUCCESS_KEYS
 from torchrl_mmdil.intervention import OracleIntervention
-from torchrl_mmdil.learners import EnsembleLearner, MLPLearner
+from torchrl_mmdil.learners import EnsembleLearner, LossLearner
 from torchrl_mmdil.mmd import MMDIndex
 from torchrl_mmdil.risk import FailureRisk
 
@@ -194,7 +194,7 @@ def make_algorithm(
     method = REGISTRY[spec.base]
     if method.loop == "gated":
         if method.ensemble_policy:  # ThriftyDAgger's design: one training for the policy and the gate
-            batched = isinstance(learner, MLPLearner) and learner.steps is not None  # else one fit per member
+            batched = isinstance(learner, LossLearner)  # else one fit per member
             learner = EnsembleLearner(learner, members=5, batched=batched)
         return RobotGatedDAgger(
             env, oracle, learner, gamma=spec.gamma, norm=spec.norm, novelty=method.novelty, **threshold, **common

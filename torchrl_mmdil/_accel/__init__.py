@@ -3,8 +3,8 @@
 The algorithm is written in the classes that define it (``MMDIndex``, ``MMDMixturePolicy``,
 ``SklearnRegressorModule``, ``MLPLearner``); the fast paths live in this package, each module one of them, and
 make a policy step on a CPU cheap enough to sit in a collector at every step (``python
-benchmarks/collector_overhead.py``) and an MLP fit about half as long (``python benchmarks/mlp_fit.py``). Each
-has a readable reference path beside it, taken when the switch is off:
+benchmarks/collector_overhead.py``) and a batched MLP ensemble a few matmuls per layer (``python
+benchmarks/ensemble_fit.py``). Each has a readable reference path beside it, taken when the switch is off:
 
 =====================================  =========================================  ==============================
 fast path (on, the default)            reference (off)                            agreement (tests/test_accel.py)
@@ -17,9 +17,9 @@ by state                                                                        
 experts in one walk
 ``trees.tree_predict``: a fitted       ``estimator.predict``                      bit for bit
 tree's ``tree_.predict``
-``mlp_fit.fit_mlp``, ``fit_stacked``:  ``torch.optim.Adam`` and ``backward()``    bit for bit (on the CPU;
-Adam with the backward pass written    (``learners._train``,                      elsewhere the reference runs)
-out                                    ``learners._train_stacked``)
+``learners.ensemble``: a stacked MLP   the base's loss under ``torch.vmap``       float32 rounding
+ensemble's forward as one ``baddbmm``  (``StackedExperts``, ``train_stacked``)
+per layer (autograd, torch's Adam)
 =====================================  =========================================  ==============================
 
 >>> import torchrl_mmdil

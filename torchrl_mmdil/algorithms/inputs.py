@@ -50,7 +50,10 @@ def with_keys(learner, observation_key: NestedKey, action_key: NestedKey):
     (``DecisionTreeLearner``, ``MLPLearner``) that differ is copied with the loop's (the user's object is
     left alone); any learner's modules are checked against them at every fit."""
     if not hasattr(learner, "fit"):
-        raise ValueError(f"learner must have a fit(observations, actions) method, got {learner!r}")
+        raise ValueError(f"learner must have a fit(data) method, got {learner!r}")
+    check = getattr(learner, "check_keys", None)
+    if callable(check):  # a learner whose actor is built with keys of its own (LossLearner) says if they fit
+        check(observation_key, action_key)
     if not (hasattr(learner, "observation_key") and hasattr(learner, "action_key")):
         return learner
     if (unravel_key(learner.observation_key), unravel_key(learner.action_key)) == (

@@ -23,8 +23,8 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModuleBase
 
 from .._checks import is_integer, is_real
-from ..keys import EXPERT, MMD
-from ..learners import Learner
+from ..keys import EXPERT, ITERATION, MMD
+from ..learners import Learner, as_learner
 from ..mmd import MMDIndex
 from ..partition import PartitionedReplayBuffer
 from ..policy import ROUTINGS, MMDMixturePolicy
@@ -50,6 +50,9 @@ class Update:
         index: MMDIndex | None = None,
     ) -> None:
         self.learner = with_keys(learner, observation_key, action_key)
+        #: the learner as Train(D) calls it: ``fit(data)`` on a TensorDict (a ``fit(observations, actions)``
+        #: learner through ``PairLearner``)
+        self.trainer = as_learner(self.learner, observation_key, action_key)
         self.observation_key, self.action_key = observation_key, action_key
         self.buffer = PartitionedReplayBuffer(index, observation_key=observation_key, action_key=action_key)
         self.policy: TensorDictModuleBase | None = None
@@ -95,15 +98,15 @@ class Update:
         return torch.cat([torch.full((sizes[k],), k, dtype=torch.long) for k in parts])
 
     def fit(self, data: TensorDictBase, init: TensorDictModuleBase | None = None, groups: torch.Tensor | None = None):
-        """Train(D) on ``data``. ``init``: the previous fit, which a ``warm_start`` learner starts from;
-        ``groups``: each row's partition (0 = D_0), given to a learner with an ``intervention_weight``."""
+        """Train(D) on ``data``: the learner is handed its pairs as a TensorDict with ``("mmdil", "iteration")``,
+        each row's partition ``groups`` (0 = D_0). ``init``: the previous fit, which a ``warm_start`` learner
+        starts from."""
         start = time.perf_counter()
-        kwargs = {}
-        if init is not None and getattr(self.learner, "warm_start", False):
-            kwargs["init"] = init
-        if groups is not None and getattr(self.learner, "intervention_weight", None) is not None:
-            kwargs["groups"] = groups
-        module = self.learner.fit(data[self.observation_key], data[self.action_key], **kwargs)
+        pairs = data.select(self.observation_key, self.action_key)
+        if groups is not None:
+            pairs.set(ITERATION, groups)
+        kwargs = {"init": init} if init is not None and getattr(self.learner, "warm_start", False) else {}
+        module = self.trainer.fit(pairs, **kwargs)
         self.fit_seconds += time.perf_counter() - start
         check_module_keys(module, self.learner, self.observation_key, self.action_key)
         return module
