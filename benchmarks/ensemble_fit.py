@@ -70,7 +70,9 @@ def _before(rev: str, args) -> float:
         try:
             code = _BEFORE.format(n=args.n, d=args.obs_dim, k=args.action_dim, m=args.members, repeats=args.repeats)
             env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"}
-            out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True)
+            out = subprocess.run(
+                [sys.executable, "-c", code], env=env, cwd=tree, check=True, capture_output=True, text=True
+            )  # cwd: the earlier commit's package, not this checkout's, comes first on the path
             return float(out.stdout.strip().splitlines()[-1])
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)

@@ -138,11 +138,11 @@ class _MemberMean(nn.Module):
         return self.members(observation).mean(0)
 
 
-def _mse_members(layers, params, batch, observation_key, action_key) -> torch.Tensor:
-    """``[K]`` each member's mean squared error on its rows of ``batch [K, b]`` (the plain-MLP fast form of
-    ``BCLoss``'s mean squared error under ``vmap``)."""
-    out = _stacked_mlp_forward(layers, params.get("actor_network_params"), batch.get(observation_key))
-    return (out - batch.get(action_key)).pow(2).flatten(1).mean(1)
+def _mse_members(layers, params, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``[K]`` each member's mean squared error on its rows ``x [K, b, d]``, ``y [K, b, k]`` (the plain-MLP fast
+    form of ``BCLoss``'s mean squared error under ``vmap``)."""
+    out = _stacked_mlp_forward(layers, params.get("actor_network_params"), x)
+    return (out - y).pow(2).flatten(1).mean(1)
 
 
 def train_stacked(
@@ -175,9 +175,11 @@ def train_stacked(
             return total_loss(template(td))
 
     def per_member(td):
-        if fast_layers is not None:
-            return _mse_members(fast_layers, params, td, *keys)
         return torch.vmap(call, (0, 0), randomness="different")(params, td)
+
+    if fast_layers is not None:  # plain tensors: a TensorDict's indexing costs more than the step's arithmetic
+        obs, act = data.get(keys[0]), data.get(keys[1])
+        held = None if held_out is None else (held_out.get(keys[0]), held_out.get(keys[1]))
 
     total = max(steps)
     batches = torch.stack(
@@ -188,7 +190,11 @@ def train_stacked(
     best, best_step, bad = [math.inf] * K, [0] * K, [0] * K
     done = [False] * K
     for s in range(total):
-        value = per_member(data[rows, batches[:, s]]).sum()
+        if fast_layers is not None:
+            idx = batches[:, s]
+            value = _mse_members(fast_layers, params, obs[rows, idx], act[rows, idx]).sum()
+        else:
+            value = per_member(data[rows, batches[:, s]]).sum()
         opt.zero_grad(set_to_none=True)
         value.backward()
         opt.step()
@@ -197,7 +203,8 @@ def train_stacked(
                 taken[k] = params[k].detach().clone()
         if held_out is not None and (s + 1) % stopping.every == 0:
             with torch.no_grad():
-                scores = per_member(held_out).tolist()
+                scores = (_mse_members(fast_layers, params, *held) if fast_layers is not None else per_member(held_out))
+                scores = scores.tolist()
             for k in range(K):
                 if done[k]:
                     continue

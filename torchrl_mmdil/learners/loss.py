@@ -117,13 +117,12 @@ def _standardized(data: TensorDictBase, stats: dict, observation_key, action_key
 
 
 def make_optimizer(params, lr: float, weight_decay: float, factory=None) -> torch.optim.Optimizer:
-    """``factory(params)``, or torch's Adam: fused on CUDA; on the CPU its default (single-tensor) form — the
-    fused CPU kernel is 20 % faster on an idle core but 20-80x slower when another process shares the cores
-    (``python benchmarks/learner_fit.py``), which a learner beside a collector's workers always does."""
+    """``factory(params)``, or torch's Adam, fused where every parameter allows it (CPU or CUDA floats: one kernel
+    for all tensors, the fastest form at a small fit's sizes, ``python benchmarks/learner_fit.py``)."""
     params = list(params)
     if factory is not None:
         return factory(params)
-    fused = bool(params) and all(p.is_floating_point() and p.device.type == "cuda" for p in params)
+    fused = bool(params) and all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
     return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True if fused else None)
 
 
@@ -194,7 +193,7 @@ class LossLearner:
     ``actor`` reads the loop's ``observation_key`` and writes its ``action_key``; ``loss`` is a
     ``torchrl.objectives.LossModule`` built on it (default ``BCLoss(actor)``: mean squared error for a
     deterministic actor, the negative log-likelihood for a ``ProbabilisticActor``), and the sum of its ``loss_*``
-    entries is minimised with torch's Adam (fused on CUDA) or ``optimizer(params)``.
+    entries is minimised with torch's Adam (fused) or ``optimizer(params)``.
 
     Args:
         actor: a TensorDictModule (``Actor``, ``ProbabilisticActor``, a LeRobot policy wrapper, ...).

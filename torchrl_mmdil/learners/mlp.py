@@ -42,7 +42,7 @@ class MLPLearner(LossLearner):
         seed: the initial weights and the minibatch order.
         steps: gradient steps per fit (the ceiling with early stopping; default 2,000).
         activation: ``"tanh"``, ``"relu"``, ``"elu"``, ``"gelu"`` or ``"silu"``.
-        warm_start, intervention_weight, device: as :class:`LossLearner`'s.
+        warm_start, intervention_weight, device, optimizer: as :class:`LossLearner`'s.
         early_stopping: an :class:`EarlyStopping`, None (train ``steps`` exactly), or ``"auto"`` (default:
             ``EarlyStopping()`` in steps mode, None with ``epochs``).
 
@@ -72,6 +72,7 @@ class MLPLearner(LossLearner):
         intervention_weight: str | float | None = None,
         device=None,
         early_stopping: EarlyStopping | str | None = _AUTO,
+        optimizer=None,
     ) -> None:
         if isinstance(early_stopping, str) and early_stopping != _AUTO:
             raise ValueError(f"early_stopping must be an EarlyStopping, None or 'auto', got {early_stopping!r}")
@@ -87,6 +88,7 @@ class MLPLearner(LossLearner):
             lr=lr,
             weight_decay=weight_decay,
             batch_size=batch_size,
+            optimizer=optimizer,
             standardize=True,
             warm_start=warm_start,
             intervention_weight=intervention_weight,
