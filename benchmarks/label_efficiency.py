@@ -200,6 +200,10 @@ def main(cfg: DictConfig) -> None:
     for name in cfg.learner_names:
         if name not in cfg.learners:
             raise ValueError(f"learner_names: unknown learner {name!r}; known: {sorted(cfg.learners)}")
+        try:  # every learner built once now: a bad option is named before the first run, not after nine
+            make_learner(cfg.learners[name])
+        except Exception as e:  # noqa: BLE001 - hydra wraps the learner's own error
+            raise ValueError(f"learners.{name}: {e}") from e
     tasks = [build_task(n, cfg.tasks[n], cfg) for n in cfg.task_names]
     tests = {t.name: t.test for t in tasks}
     seeds = range(int(cfg.seed), int(cfg.seed) + int(cfg.seeds))

@@ -154,6 +154,12 @@ def test_benchmark_script_end_to_end(tmp_path):
     assert "meets the main target in" in text and "| car | tree |" in text and "| pendulum | tree |" in text
     bad = SCRIPTS.run(cmd[:2] + [f"out_dir={out}2", f"hydra.run.dir={out}2/hydra", "task_names=[moon]"], tmp_path, 120)
     assert bad.returncode != 0 and "task_names" in bad.stderr
+    # a learner option the learner refuses is named before the first run (not after the runs of the others)
+    bad = SCRIPTS.run(
+        cmd[:2] + [f"out_dir={out}3", f"hydra.run.dir={out}3/hydra", "learners.mlp.steps=0"], tmp_path, 120
+    )
+    assert bad.returncode != 0 and "learners.mlp" in bad.stderr and "steps" in bad.stderr
+    assert not (out.parent / "le3" / "iterations.csv").exists()
 
 
 def test_an_iteration_without_labels_takes_the_previous_test_which_a_retest_gives(tmp_path):

@@ -119,11 +119,12 @@ def test_early_stopping_is_the_fixed_budget_at_the_step_count_it_chose():
 
 def test_early_stopping_floor_and_tiny_data():
     x, y = _data(12)
-    few = MLPLearner(steps=2000).fit(x, y)  # 12 pairs: too few to hold 8 out, the floor
+    stop = EarlyStopping()
+    few = MLPLearner(steps=2000, early_stopping=stop).fit(x, y)  # 12 pairs: too few to hold 8 out, the floor
     assert few.module.trained_steps == 200
-    assert MLPLearner(steps=150).fit(*_data(400)).module.trained_steps == 150  # a ceiling under the floor
-    assert MLPLearner(epochs=2).early_stopping is None and MLPLearner().early_stopping == EarlyStopping()
-    assert MLPLearner(early_stopping=None).fit(x, y).module.trained_steps == 2000
+    assert MLPLearner(steps=150, early_stopping=stop).fit(*_data(400)).module.trained_steps == 150  # under the floor
+    assert MLPLearner().early_stopping is None and MLPLearner().fit(x, y).module.trained_steps == 2000
+    assert MLPLearner(early_stopping={"holdout": 0.3}).early_stopping == EarlyStopping(holdout=0.3)  # Hydra's
 
 
 def test_bad_input_is_refused_naming_the_parameter():
@@ -256,3 +257,26 @@ def test_warm_start_starts_from_the_previous_fit():
     assert torch.allclose(near.module(x), first.module(x), atol=1e-4)
     cold = LossLearner(actor, steps=1, lr=1e-7).fit(x, y, init=first)
     assert not torch.allclose(cold.module(x), first.module(x), atol=1e-2)
+
+
+def test_the_preset_is_plain_autograd_and_adam_bit_for_bit():
+    """MLPLearner through BCLoss equals the plain loop written here — a torchrl MLP seeded as the learner seeds it,
+    standardised data, the learner's minibatches, torch's single-tensor Adam on the mean squared error — bit for
+    bit (the hand-written fit it replaced was tested equal to this same loop)."""
+    from torchrl_mmdil.learners import minibatches
+
+    x, y = _data(90)
+    opt = functools.partial(torch.optim.Adam, lr=3e-3, foreach=False)
+    learner = MLPLearner(num_cells=(16, 16), steps=40, batch_size=32, lr=3e-3, seed=4, optimizer=opt)
+    fitted = learner.fit(x, y)
+    torch.manual_seed(4)
+    net = MLP(in_features=4, out_features=2, num_cells=[16, 16], activation_class=nn.Tanh)
+    xs, ys = (x - x.mean(0)) / x.std(0), (y - y.mean(0)) / y.std(0)
+    adam = torch.optim.Adam(net.parameters(), lr=3e-3, foreach=False)
+    for idx in minibatches(90, 40, 32, torch.Generator().manual_seed(4)):
+        loss = nn.functional.mse_loss(net(xs[idx]), ys[idx])
+        adam.zero_grad()
+        loss.backward()
+        adam.step()
+    want = net(xs).detach() * y.std(0) + y.mean(0)
+    assert torch.equal(fitted.module(x), want)

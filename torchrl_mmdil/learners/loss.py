@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import math
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
@@ -262,6 +263,8 @@ class LossLearner:
             raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
         if not (is_real(weight_decay) and math.isfinite(weight_decay) and weight_decay >= 0):
             raise ValueError(f"weight_decay must be a finite number >= 0, got {weight_decay!r}")
+        if isinstance(early_stopping, Mapping):  # a Hydra config's mapping of EarlyStopping's fields
+            early_stopping = EarlyStopping(**early_stopping)
         if early_stopping is not None and not isinstance(early_stopping, EarlyStopping):
             raise ValueError(f"early_stopping must be an EarlyStopping or None, got {early_stopping!r}")
         if early_stopping is not None and self.steps is None:

@@ -1,5 +1,5 @@
 """``MLPLearner``: the default learner, a preset of :class:`~torchrl_mmdil.learners.LossLearner` — a torchrl
-``MLP`` actor, ``BCLoss`` (mean squared error), standardised data, held-out early stopping."""
+``MLP`` actor, ``BCLoss`` (mean squared error), standardised data, a fixed step budget."""
 
 from __future__ import annotations
 
@@ -20,19 +20,16 @@ __all__ = ["ACTIVATIONS", "MLPLearner"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "gelu": nn.GELU, "silu": nn.SiLU}
 
-_AUTO = "auto"
-
-
 class MLPLearner(LossLearner):
     """An MLP (``torchrl.modules.MLP``) trained with TorchRL's ``BCLoss`` (mean squared error) and Adam on
     standardised observations and actions: :class:`LossLearner` with the actor built for the data's sizes.
 
-    By default a fit trains at most ``steps`` (2,000) gradient steps whatever the number of pairs, and held-out
-    labels choose how many (:class:`EarlyStopping`: 20 % held out, scored every 50 steps, at least 200 steps,
-    then the final fit on every pair): a fit on the few labels an interactive method collects is neither
-    under-trained (a budget in epochs) nor over-fitted (a fixed 2,000 steps on 200 labels).
-    ``early_stopping=None`` trains exactly ``steps``; ``epochs=`` trains that many passes over the data instead
-    (the committed ablation results were made with 200 epochs).
+    By default a fit trains ``steps`` (2,000) gradient steps whatever the number of pairs, so a fit on the few
+    labels an interactive method collects is trained as far as one on many. ``early_stopping=EarlyStopping()``
+    lets held-out labels choose the step count instead (at most ``steps``); on the benchmark's pendulum it was
+    measured worse at 200-800 labels than the fixed budget (``--config-name label_efficiency_small_data``), so it
+    is not the default. ``epochs=`` trains that many passes over the data (the committed ablation results were
+    made with 200 epochs).
 
     Args:
         num_cells: the hidden layers' widths.
@@ -43,8 +40,7 @@ class MLPLearner(LossLearner):
         steps: gradient steps per fit (the ceiling with early stopping; default 2,000).
         activation: ``"tanh"``, ``"relu"``, ``"elu"``, ``"gelu"`` or ``"silu"``.
         warm_start, intervention_weight, device, optimizer: as :class:`LossLearner`'s.
-        early_stopping: an :class:`EarlyStopping`, None (train ``steps`` exactly), or ``"auto"`` (default:
-            ``EarlyStopping()`` in steps mode, None with ``epochs``).
+        early_stopping: an :class:`EarlyStopping` (``steps`` the ceiling) or None (default: exactly ``steps``).
 
     Example:
         >>> import torch
@@ -71,15 +67,9 @@ class MLPLearner(LossLearner):
         warm_start: bool = False,
         intervention_weight: str | float | None = None,
         device=None,
-        early_stopping: EarlyStopping | str | None = _AUTO,
+        early_stopping: EarlyStopping | None = None,
         optimizer=None,
     ) -> None:
-        if isinstance(early_stopping, str) and early_stopping != _AUTO:
-            raise ValueError(f"early_stopping must be an EarlyStopping, None or 'auto', got {early_stopping!r}")
-        if isinstance(early_stopping, dict):  # a Hydra config's mapping
-            early_stopping = EarlyStopping(**early_stopping)
-        if early_stopping == _AUTO:
-            early_stopping = EarlyStopping() if epochs is None else None
         super().__init__(
             None,
             steps=steps,

@@ -1,5 +1,5 @@
-# An MLP trained for at most 2,000 gradient steps whatever the number of labels, held-out labels choosing how
-# many (MLPLearner's defaults: EarlyStopping(), 20 % held out, at least 200 steps, the final fit on every label).
+# An MLP trained for a fixed number of gradient steps whatever the number of labels (MLPLearner's defaults; held-out
+# early stopping instead: early_stopping: {holdout: 0.2}, measured worse on the pendulum, label_efficiency_small_data).
 _target_: torchrl_mmdil.MLPLearner
 num_cells: [64, 64]
 steps: 2000
