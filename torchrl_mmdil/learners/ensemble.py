@@ -203,7 +203,7 @@ def train_stacked(
                 taken[k] = params[k].detach().clone()
         if held_out is not None and (s + 1) % stopping.every == 0:
             with torch.no_grad():
-                scores = (_mse_members(fast_layers, params, *held) if fast_layers is not None else per_member(held_out))
+                scores = _mse_members(fast_layers, params, *held) if fast_layers is not None else per_member(held_out)
                 scores = scores.tolist()
             for k in range(K):
                 if done[k]:

@@ -20,6 +20,7 @@ __all__ = ["ACTIVATIONS", "MLPLearner"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "gelu": nn.GELU, "silu": nn.SiLU}
 
+
 class MLPLearner(LossLearner):
     """An MLP (``torchrl.modules.MLP``) trained with TorchRL's ``BCLoss`` (mean squared error) and Adam on
     standardised observations and actions: :class:`LossLearner` with the actor built for the data's sizes.
