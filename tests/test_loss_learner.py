@@ -280,3 +280,23 @@ def test_the_preset_is_plain_autograd_and_adam_bit_for_bit():
         adam.step()
     want = net(xs).detach() * y.std(0) + y.mean(0)
     assert torch.equal(fitted.module(x), want)
+
+
+def test_the_fingerprint_is_the_same_in_another_process_and_changes_with_the_settings():
+    import subprocess
+    import sys
+
+    from torchrl_mmdil.modules import identity
+
+    code = (
+        "import torch, functools; from torchrl_mmdil import MLPLearner, EarlyStopping; "
+        "from torchrl_mmdil.modules import identity; "
+        "print(identity(MLPLearner(early_stopping=EarlyStopping(), optimizer=lambda p: torch.optim.SGD(p, lr=0.1))))"
+    )
+    here = identity(MLPLearner(early_stopping=EarlyStopping(), optimizer=lambda p: torch.optim.SGD(p, lr=0.1)))
+    there = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    # a lambda by its code and data digests (its qualname says where it was written), never by its address
+    assert "0x" not in here and here.split("<lambda>")[1] == there.split("<lambda>")[1]
+    assert here.split("'optimizer'")[0] == there.split("'optimizer'")[0]
+    assert identity(MLPLearner(steps=10)) != identity(MLPLearner(steps=11))
+    assert identity(LossLearner(_mlp_actor())) != identity(LossLearner(_mlp_actor()))  # other initial weights

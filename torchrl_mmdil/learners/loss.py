@@ -17,6 +17,7 @@ from torchrl.objectives import BCLoss, LossModule
 
 from .._checks import check_int, is_real
 from ..keys import ITERATION
+from ..modules import identity
 from .data import check_data, check_device, check_intervention_weight, intervention_weights, minibatches
 
 __all__ = ["DEFAULT_STEPS", "EarlyStopping", "LossLearner", "TrainedActor", "total_loss"]
@@ -458,7 +459,7 @@ class LossLearner:
         """What a checkpoint records of this learner: its settings and what the actor and loss are."""
         out = {k: v for k, v in sorted(vars(self).items()) if not k.startswith("_")}
         out["early_stopping"] = None if self.early_stopping is None else repr(self.early_stopping)
-        out["optimizer"] = None if self.optimizer is None else repr(self.optimizer)
+        out["optimizer"] = None if self.optimizer is None else identity(self.optimizer)  # a lambda: its code
         if self._loss is not None:
             out["loss"] = (
                 f"{type(self._loss).__qualname__}({self._loss.tensor_keys if hasattr(self._loss, 'tensor_keys') else ''})"
