@@ -21,6 +21,7 @@ __all__ = [
     "as_learner",
     "check_data",
     "check_device",
+    "fit_data",
     "intervention_weights",
     "labelled_data",
     "takes_tensordict",
@@ -63,6 +64,18 @@ def labelled_data(
     if iterations is not None:
         entries[ITERATION] = _check_iterations(iterations, obs.shape[0], "groups")
     return TensorDict(entries, batch_size=[obs.shape[0]])
+
+
+def fit_data(data, actions, groups, observation_key: NestedKey, action_key: NestedKey) -> TensorDictBase:
+    """What a learner's ``fit(data, actions=None, *, groups=None)`` was given, as one TensorDict: ``data`` itself
+    (a TensorDict carries its iterations) or the ``observations``, ``actions`` and ``groups`` it was called with."""
+    if actions is None and isinstance(data, TensorDictBase):
+        if groups is not None:
+            raise ValueError("groups= goes with fit(observations, actions); a TensorDict carries them as iterations")
+        return data
+    if actions is None:
+        raise ValueError("fit takes a TensorDict of labelled pairs, or observations and actions")
+    return labelled_data(data, actions, groups, observation_key=observation_key, action_key=action_key)
 
 
 def _check_iterations(values, n: int, name: str = "iteration") -> torch.Tensor:

@@ -14,7 +14,7 @@ from torch import nn
 from .. import _accel as switch
 from .._checks import check_int, is_integer
 from ..modules import tensor_function
-from .data import as_learner, check_data, labelled_data, minibatches
+from .data import as_learner, check_data, fit_data, minibatches
 from .loss import EarlyStopping, LossLearner, make_optimizer, std_or_one, total_loss, trained_actor_of
 from .mlp import MLPLearner
 
@@ -320,12 +320,7 @@ class EnsembleLearner:
     def fit(self, data, actions=None, *, init=None, groups=None) -> TensorDictModule:
         """Fit the members on the loop's TensorDict, or on ``observations`` and ``actions`` (``init``,
         ``groups``: as :meth:`LossLearner.fit`'s, for a base that uses them)."""
-        if actions is not None or not isinstance(data, TensorDictBase):
-            if actions is None:
-                raise ValueError("fit takes a TensorDict of labelled pairs, or observations and actions")
-            data = labelled_data(
-                data, actions, groups, observation_key=self.observation_key, action_key=self.action_key
-            )
+        data = fit_data(data, actions, groups, self.observation_key, self.action_key)
         flat = getattr(self.base, "_flat", True) or not isinstance(self.base, LossLearner)
         data = check_data(data, self.observation_key, self.action_key, flat=flat)
         init = init if self.warm_start else None

@@ -18,7 +18,7 @@ from torchrl.objectives import BCLoss, LossModule
 from .._checks import check_int, is_real
 from ..keys import ITERATION
 from ..modules import identity
-from .data import check_data, check_device, check_intervention_weight, intervention_weights, minibatches
+from .data import check_data, check_device, check_intervention_weight, fit_data, intervention_weights, minibatches
 
 __all__ = ["DEFAULT_STEPS", "EarlyStopping", "LossLearner", "TrainedActor", "total_loss"]
 
@@ -367,16 +367,7 @@ class LossLearner:
         """Train on the loop's TensorDict of labelled pairs (:class:`~torchrl_mmdil.learners.Learner`), or on
         ``observations [n, ...]`` and ``actions [n, ...]`` (``groups``: each pair's iteration). ``init``
         (``warm_start=True``): a module a previous fit returned, whose weights the training starts from."""
-        if actions is not None or not isinstance(data, TensorDictBase):
-            from .data import labelled_data
-
-            if actions is None:
-                raise ValueError("fit takes a TensorDict of labelled pairs, or observations and actions")
-            data = labelled_data(
-                data, actions, groups, observation_key=self.observation_key, action_key=self.action_key
-            )
-        elif groups is not None:
-            raise ValueError("groups= goes with fit(observations, actions); a TensorDict carries them as iterations")
+        data = fit_data(data, actions, groups, self.observation_key, self.action_key)
         data = check_data(data, self.observation_key, self.action_key, flat=self._flat)
         return self._fit(data, init if self.warm_start else None)
 

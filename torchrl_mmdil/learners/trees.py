@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 from sklearn.tree import DecisionTreeRegressor
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey
 from tensordict.nn import TensorDictModule
 from torch import nn
 
 from .._accel.trees import tree_predict
 from .._checks import check_int
-from .data import check_data, labelled_data
+from .data import check_data, fit_data
 
 __all__ = ["DecisionTreeLearner", "SklearnRegressorModule"]
 
@@ -64,10 +64,7 @@ class DecisionTreeLearner:
 
     def fit(self, data, actions=None) -> TensorDictModule:
         """Fit on the loop's TensorDict of labelled pairs, or on ``observations [n, d]`` and ``actions [n, k]``."""
-        if actions is not None or not isinstance(data, TensorDictBase):
-            if actions is None:
-                raise ValueError("fit takes a TensorDict of labelled pairs, or observations and actions")
-            data = labelled_data(data, actions, observation_key=self.observation_key, action_key=self.action_key)
+        data = fit_data(data, actions, None, self.observation_key, self.action_key)
         data = check_data(data, self.observation_key, self.action_key, flat=True)
         obs, act = data.get(self.observation_key), data.get(self.action_key)
         tree = DecisionTreeRegressor(
