@@ -379,8 +379,8 @@ class EnsembleLearner:
         common = dict(batch_size=base.batch_size, lr=base.lr, weight_decay=base.weight_decay, seeds=seeds)
         common.update(optimizer=base.optimizer, fast_layers=fast, keys=(obs_key, act_key))
         if stop is not None:
-            held = max(stop.min_holdout, round(stop.holdout * n))
-            if n - held < 1 or held > n // 2:
+            held = stop.held_out(n)
+            if held is None:
                 steps = [min(s, stop.min_steps) for s in steps]
             elif steps[0] > stop.min_steps:
                 orders = torch.stack(

@@ -49,6 +49,12 @@ class EarlyStopping:
         for name in ("every", "patience", "min_steps", "min_holdout"):
             check_int(name, getattr(self, name), 1)
 
+    def held_out(self, n: int) -> int | None:
+        """How many of ``n`` pairs a fit holds out, or None where that would be more than half of them (the
+        fit then trains ``min_steps`` on all pairs)."""
+        held = max(self.min_holdout, round(self.holdout * n))
+        return None if held > n // 2 else held
+
 
 def total_loss(losses: TensorDictBase) -> torch.Tensor:
     """The sum of a TorchRL loss module's ``loss_*`` entries (what its sota recipes minimise)."""
@@ -406,8 +412,8 @@ class LossLearner:
         returns it and the steps it trained."""
         n, steps, stop = train.shape[0], self.steps_for(train.shape[0]), self.early_stopping
         if stop is not None:
-            held = max(stop.min_holdout, round(stop.holdout * n))
-            if n - held < 1 or held > n // 2:
+            held = stop.held_out(n)
+            if held is None:
                 steps = min(steps, stop.min_steps)  # too few pairs to hold any out: the floor
             elif steps > stop.min_steps:
                 order = torch.randperm(n, generator=torch.Generator().manual_seed(seed + n)).to(train.device)
